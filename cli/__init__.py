@@ -1,0 +1,1 @@
+"""The ``drive-irl`` command line (the only place that imports typer)."""

@@ -1,0 +1,1 @@
+"""Path-integral maximum-entropy IRL: replay buffers, numerics, training, evaluation."""

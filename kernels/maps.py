@@ -1,0 +1,30 @@
+"""Bilinear lookup of the interleaved feature map (twin: planner_warp.maps.bilinear)."""
+
+import warp as wp
+
+vec8 = wp.types.vector(length=8, dtype=wp.float32)
+
+
+@wp.func
+def sample_map(fmap: wp.array2d(dtype=vec8), ox: float, oy: float, inv_res: float, x: float, y: float) -> vec8:
+    """All C channels at world position (x, y) [m], bilinear between cell centres, clamped at the border.
+
+    fmap: (ny, nx) vec8, cell (0, 0) centred at (ox, oy); inv_res = 1 / resolution [1/m]."""
+    nx = fmap.shape[1]
+    ny = fmap.shape[0]
+    fx = wp.clamp((x - ox) * inv_res, 0.0, float(nx - 1))
+    fy = wp.clamp((y - oy) * inv_res, 0.0, float(ny - 1))
+    i0 = wp.min(int(wp.floor(fx)), nx - 2)
+    j0 = wp.min(int(wp.floor(fy)), ny - 2)
+    wx = fx - float(i0)
+    wy = fy - float(j0)
+    return (fmap[j0, i0] * ((1.0 - wx) * (1.0 - wy)) + fmap[j0, i0 + 1] * (wx * (1.0 - wy))
+            + fmap[j0 + 1, i0] * ((1.0 - wx) * wy) + fmap[j0 + 1, i0 + 1] * (wx * wy))
+
+
+@wp.kernel(enable_backward=False)
+def sample_map_points(fmap: wp.array2d(dtype=vec8), ox: float, oy: float, inv_res: float,
+                      xs: wp.array(dtype=float), ys: wp.array(dtype=float), out: wp.array(dtype=vec8)):
+    """out[i] = sample_map(xs[i], ys[i]); used by tests and tools."""
+    i = wp.tid()
+    out[i] = sample_map(fmap, ox, oy, inv_res, xs[i], ys[i])

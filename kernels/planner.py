@@ -1,0 +1,387 @@
+"""The planner's kernels (method.md sections 1 to 5): action sampling fused with transition integration,
+pruning by label, state-space cell and value, and backtracking.
+
+One thread per (state, action); the actions of one state are neighbouring threads, so they read neighbouring
+map cells. Features accumulate in registers; one record per transition is written.
+Twin: planner_warp/reference.py."""
+
+import warp as wp
+
+from kernels.maps import sample_map, vec8
+from kernels.vehicle import bicycle_step, profile_speed, smoothstep, smoothstep_rate
+
+vec12 = wp.types.vector(length=12, dtype=wp.float32)
+
+INVALID_KEY = wp.constant(2147483647)
+BIG = wp.constant(3.0e38)
+LABEL_OFF_ROAD = wp.constant(1)
+LABEL_DYNAMICS = wp.constant(2)
+LABEL_COLLISION = wp.constant(4)
+LABEL_RED_LIGHT = wp.constant(8)
+LABEL_EMPTY = wp.constant(16)  # no parent behind this thread (fewer states than the budget)
+PCG_MUL = wp.constant(wp.uint32(747796405))
+PCG_INC = wp.constant(wp.uint32(2891336453))
+PCG_OUT = wp.constant(wp.uint32(277803737))
+GOLDEN = wp.constant(wp.uint32(2654435769))
+
+
+@wp.struct
+class PlanParams:
+    """Scalars of one planner configuration (units as in planner_warp.config)."""
+
+    big_t: float  # [s] transition length T
+    n_sub: int  # sub-steps per transition
+    dt: float  # [s] T / n_sub
+    budget: int  # N
+    n_lon: int
+    n_lat: int
+    n_actions: int  # n_lon * n_lat
+    wheelbase: float  # [m]
+    a_min: float  # [m/s^2] (negative)
+    a_max: float
+    dj: float  # [m/s^2] largest |a1 - a0| per transition (jerk limit)
+    dd: float  # [rad] largest |delta1 - delta0| per transition (steering-rate limit)
+    delta_max: float  # [rad]
+    a_lat_max: float  # [m/s^2]
+    a_fric: float  # [m/s^2]
+    v_max: float  # [m/s]
+    v_scale: float
+    a_scale: float
+    j_scale: float
+    alat_scale: float
+    jlat_scale: float
+    v_creep: float
+    log_gamma: float  # ln(discount) per second
+    log_alpha: float  # ln(projection discount) per second
+    w_yaw: float  # [m / rad^2]
+    stop_decel: float  # [m/s^2]
+    stop_margin: float  # [m]
+    map_ox: float
+    map_oy: float
+    map_inv_res: float
+    inv_cx: float  # 1 / cell sizes
+    inv_cy: float
+    inv_cyaw: float
+    inv_cv: float
+    seed: int
+
+
+@wp.func
+def pcg_hash(x: wp.uint32) -> wp.uint32:
+    """PCG-RXS-M-XS 32-bit hash (counter-based random numbers; twin: reference.pcg_hash)."""
+    state = x * PCG_MUL + PCG_INC
+    word = ((state >> ((state >> wp.uint32(28)) + wp.uint32(4))) ^ state) * PCG_OUT
+    return (word >> wp.uint32(22)) ^ word
+
+
+@wp.func
+def unit_float(h: wp.uint32) -> float:
+    """[0, 1) from the top 24 bits (exact in float32)."""
+    return float(h >> wp.uint32(8)) * 5.9604645e-08
+
+
+@wp.func
+def wrap(a: float) -> float:
+    """Wrap an angle to [-pi, pi)."""
+    two_pi = 6.2831853
+    return a - two_pi * wp.floor((a + 3.14159265) / two_pi)
+
+
+@wp.func
+def ordered_range(lo: float, hi: float) -> wp.vec2:
+    """An empty range (lo > hi, when limits conflict) collapses to its midpoint."""
+    if lo > hi:
+        m = 0.5 * (lo + hi)
+        return wp.vec2(m, m)
+    return wp.vec2(lo, hi)
+
+
+@wp.func
+def target_speed(v_map: float, x: float, y: float, t_abs: float, stops: wp.array2d(dtype=float),
+                 p: PlanParams) -> float:
+    """Map target speed lowered before a red stop line to sqrt(2 b (d - margin)) (0 at the line)."""
+    vt = v_map
+    for s in range(stops.shape[0]):
+        if t_abs >= stops[s, 5] and t_abs <= stops[s, 6]:
+            rx = x - stops[s, 0]
+            ry = y - stops[s, 1]
+            along = rx * stops[s, 2] + ry * stops[s, 3]
+            lat = wp.abs(-rx * stops[s, 3] + ry * stops[s, 2])
+            if along < 0.0 and along > -100.0 and lat < stops[s, 4]:
+                d = wp.max(-along - p.stop_margin, 0.0)
+                vt = wp.min(vt, wp.sqrt(2.0 * p.stop_decel * d))
+    return vt
+
+
+@wp.func
+def crosses_red(x0: float, y0: float, x1: float, y1: float, t_abs: float, stops: wp.array2d(dtype=float)) -> int:
+    for s in range(stops.shape[0]):
+        if t_abs >= stops[s, 5] and t_abs <= stops[s, 6]:
+            a0 = (x0 - stops[s, 0]) * stops[s, 2] + (y0 - stops[s, 1]) * stops[s, 3]
+            a1 = (x1 - stops[s, 0]) * stops[s, 2] + (y1 - stops[s, 1]) * stops[s, 3]
+            lat = wp.abs(-(x1 - stops[s, 0]) * stops[s, 3] + (y1 - stops[s, 1]) * stops[s, 2])
+            if a0 < 0.0 and a1 >= 0.0 and lat < stops[s, 4]:
+                return 1
+    return 0
+
+
+@wp.kernel(enable_backward=False)
+def expand(
+    # parents: layer `layer` of the node arrays, (H+1) * N entries each
+    node_x: wp.array(dtype=float), node_y: wp.array(dtype=float), node_yaw: wp.array(dtype=float),
+    node_v: wp.array(dtype=float), node_a: wp.array(dtype=float), node_delta: wp.array(dtype=float),
+    node_feat: wp.array(dtype=vec12), node_dist: wp.array(dtype=float), node_count: wp.array(dtype=int),
+    layer: int, is_last: int,
+    fmap: wp.array2d(dtype=vec8), stops: wp.array2d(dtype=float),
+    odo: wp.array(dtype=wp.vec3), weights: wp.array(dtype=float), dyn: wp.array(dtype=float),
+    p: PlanParams,
+    # candidates, one per (parent, action)
+    c_x: wp.array(dtype=float), c_y: wp.array(dtype=float), c_yaw: wp.array(dtype=float),
+    c_v: wp.array(dtype=float), c_a: wp.array(dtype=float), c_delta: wp.array(dtype=float),
+    c_parent: wp.array(dtype=int), c_action: wp.array(dtype=wp.vec2), c_feat: wp.array(dtype=vec12),
+    c_dist: wp.array(dtype=float), c_value: wp.array(dtype=float), c_label: wp.array(dtype=int),
+):
+    """Sample action (tid % A) of parent (tid / A) within its feasible bounds and integrate it.
+
+    dyn = [t0 (scenario time of the cycle start, s), cycle index, has odometry (0/1)];
+    odo: (H * n_sub,) odometry (x, y, yaw) at every sub-step time; weights: (K,) theta."""
+    tid = wp.tid()
+    parent = tid / p.n_actions
+    action = tid - parent * p.n_actions
+    if parent >= node_count[layer]:
+        c_label[tid] = LABEL_EMPTY
+        c_value[tid] = -BIG
+        return
+    src = layer * p.budget + parent
+    x = node_x[src]
+    y = node_y[src]
+    yaw = node_yaw[src]
+    v0 = node_v[src]
+    a0 = node_a[src]
+    d0 = node_delta[src]
+    feat = node_feat[src]
+    dist = node_dist[src]
+    t0 = dyn[0]
+    cycle = int(dyn[1])
+
+    # --- counter-based stratified sampling (seed, cycle, layer, parent, action) -------------------------
+    h = pcg_hash(wp.uint32(p.seed) ^ pcg_hash(wp.uint32(cycle) ^ pcg_hash(
+        wp.uint32(layer) ^ pcg_hash(wp.uint32(parent * p.n_actions + action)))))
+    u_lon = unit_float(pcg_hash(h))
+    u_lat = unit_float(pcg_hash(h ^ GOLDEN))
+    i_lon = action / p.n_lat
+    i_lat = action - i_lon * p.n_lat
+    alat0 = v0 * v0 * wp.tan(d0) / p.wheelbase
+    fr = wp.sqrt(wp.max(p.a_fric * p.a_fric - alat0 * alat0, 0.0))
+    ar = ordered_range(wp.max(wp.max(p.a_min, a0 - p.dj), -fr), wp.min(wp.min(p.a_max, a0 + p.dj), fr))
+    a1 = ar[0] + (float(i_lon) + u_lon) / float(p.n_lon) * (ar[1] - ar[0])
+    bound = wp.min(p.delta_max, wp.atan(p.wheelbase * p.a_lat_max / wp.max(v0 * v0, 1.0e-3)))
+    dr = ordered_range(wp.max(-bound, d0 - p.dd), wp.min(bound, d0 + p.dd))
+    d1 = dr[0] + (float(i_lat) + u_lat) / float(p.n_lat) * (dr[1] - dr[0])
+
+    # --- integrate through the environment model ---------------------------------------------------------
+    label = int(0)
+    stopped = int(0)
+    v = v0
+    a = a0
+    d = d0
+    cosd = float(1.0)
+    t_layer = float(layer) * p.big_t
+    for k in range(p.n_sub):
+        tau_m = (float(k) + 0.5) * p.dt
+        v_m = float(0.0)
+        if stopped == 0:
+            v_m = wp.max(profile_speed(v0, a0, a1, p.big_t, tau_m), 0.0)
+        d_m = d0 + (d1 - d0) * smoothstep(tau_m / p.big_t)
+        xp = x
+        yp = y
+        q = bicycle_step(x, y, yaw, v_m, d_m, p.wheelbase, p.dt)
+        x = q[0]
+        y = q[1]
+        yaw = q[2]
+        tau = float(k + 1) * p.dt
+        u = tau / p.big_t
+        v = profile_speed(v0, a0, a1, p.big_t, tau)
+        j = (a1 - a0) * smoothstep_rate(u) / p.big_t
+        if stopped == 1 or v <= 0.0:
+            stopped = 1
+            v = 0.0
+            a = 0.0
+            j = 0.0
+        else:
+            a = a0 + (a1 - a0) * smoothstep(u)
+        d = d0 + (d1 - d0) * smoothstep(u)
+        d_rate = (d1 - d0) * smoothstep_rate(u) / p.big_t
+        t_rel = t_layer + tau
+        t_abs = t0 + t_rel
+        w = wp.exp(p.log_gamma * t_rel) * p.dt
+        m = sample_map(fmap, p.map_ox, p.map_oy, p.map_inv_res, x, y)
+        vt = target_speed(m[6], x, y, t_abs, stops, p)
+        tan_d = wp.tan(d)
+        kappa = tan_d / p.wheelbase
+        alat = v * v * kappa
+        cos_d = wp.cos(d)
+        jlat = 2.0 * v * a * kappa + v * v * d_rate / (p.wheelbase * cos_d * cos_d)
+        nrm = wp.max(wp.sqrt(m[3] * m[3] + m[4] * m[4]), 1.0e-6)
+        cosd = (wp.cos(yaw) * m[3] + wp.sin(yaw) * m[4]) / nrm
+        ev = (v - vt) / p.v_scale
+        ea = a / p.a_scale
+        ej = j / p.j_scale
+        el = alat / p.alat_scale
+        ejl = jlat / p.jlat_scale
+        creep = float(0.0)
+        if v > 1.0e-3 and v < p.v_creep:
+            creep = 1.0 - v / p.v_creep
+        feat = feat + w * vec12(ev * ev, ea * ea, ej * ej, el * el, ejl * ejl, 0.0, creep,
+                                m[0], m[1], m[2], 1.0 - cosd, m[5] * v / p.v_scale)
+        if m[7] < 0.5:
+            label = label | LABEL_OFF_ROAD
+        if m[7] < -0.25:
+            label = label | LABEL_COLLISION
+        if wp.abs(alat) > p.a_lat_max * 1.05 or v > p.v_max:
+            label = label | LABEL_DYNAMICS
+        if crosses_red(xp, yp, x, y, t_abs, stops) == 1:
+            label = label | LABEL_RED_LIGHT
+        if dyn[2] > 0.5:
+            o = odo[layer * p.n_sub + k]
+            ex = x - o[0]
+            ey = y - o[1]
+            dy = wrap(yaw - o[2])
+            dist += wp.exp(p.log_alpha * t_rel) * (wp.sqrt(ex * ex + ey * ey) + p.w_yaw * dy * dy) * p.dt
+    if is_last == 1:
+        feat[5] = feat[5] + wp.exp(p.log_gamma * (t_layer + p.big_t)) * (1.0 - cosd)
+    c_x[tid] = x
+    c_y[tid] = y
+    c_yaw[tid] = yaw
+    c_v[tid] = v
+    if stopped == 1:
+        c_a[tid] = 0.0
+    else:
+        c_a[tid] = a1
+    c_delta[tid] = d1
+    c_parent[tid] = parent
+    c_action[tid] = wp.vec2(a1, d1)
+    c_feat[tid] = feat
+    c_dist[tid] = dist
+    val = float(0.0)
+    for i in range(12):
+        val -= weights[i] * feat[i]
+    c_value[tid] = val
+    c_label[tid] = label
+
+
+@wp.func
+def cell_key(x: float, y: float, yaw: float, v: float, p: PlanParams) -> int:
+    """Hash of the quantized (x, y, yaw, v) cell as a non-negative int32 below INVALID_KEY."""
+    ix = int(wp.floor(x * p.inv_cx)) + 1073741824
+    iy = int(wp.floor(y * p.inv_cy)) + 1073741824
+    iw = int(wp.floor(wrap(yaw) * p.inv_cyaw)) + 1073741824
+    iv = int(wp.floor(v * p.inv_cv)) + 1073741824
+    h = pcg_hash(wp.uint32(ix) ^ pcg_hash(wp.uint32(iy) ^ pcg_hash(wp.uint32(iw) ^ pcg_hash(wp.uint32(iv)))))
+    k = int(h >> wp.uint32(1))
+    if k == INVALID_KEY:
+        k = INVALID_KEY - 1
+    return k
+
+
+@wp.kernel(enable_backward=False)
+def value_keys(c_value: wp.array(dtype=float), c_label: wp.array(dtype=int), keys: wp.array(dtype=float),
+               order: wp.array(dtype=int), n_valid: wp.array(dtype=int), layer: int):
+    """keys = -value of valid candidates (+BIG for labelled ones), order = identity: sort ascending.
+    n_valid[layer] counts the unlabelled candidates."""
+    i = wp.tid()
+    if c_label[i] == 0:
+        keys[i] = 0.0 - c_value[i]
+        wp.atomic_add(n_valid, layer, 1)
+    else:
+        keys[i] = BIG
+    order[i] = i
+
+
+@wp.kernel(enable_backward=False)
+def cell_keys(order: wp.array(dtype=int), c_x: wp.array(dtype=float), c_y: wp.array(dtype=float),
+              c_yaw: wp.array(dtype=float), c_v: wp.array(dtype=float), c_label: wp.array(dtype=int),
+              p: PlanParams, keys: wp.array(dtype=int), order_out: wp.array(dtype=int)):
+    """In value order: the cell key of each candidate (INVALID_KEY for labelled ones)."""
+    r = wp.tid()
+    i = order[r]
+    if c_label[i] == 0:
+        keys[r] = cell_key(c_x[i], c_y[i], c_yaw[i], c_v[i], p)
+    else:
+        keys[r] = INVALID_KEY
+    order_out[r] = i
+
+
+@wp.kernel(enable_backward=False)
+def mark_winners(keys: wp.array(dtype=int), order: wp.array(dtype=int), c_value: wp.array(dtype=float),
+                 win_keys: wp.array(dtype=float), win_order: wp.array(dtype=int), n_win: wp.array(dtype=int)):
+    """After the stable sorts by value then cell, the first candidate of each cell is its best (ties by index)."""
+    r = wp.tid()
+    i = order[r]
+    k = keys[r]
+    first = k != INVALID_KEY
+    if r > 0:
+        if keys[r - 1] == k:
+            first = False
+    if first:
+        win_keys[r] = 0.0 - c_value[i]
+        wp.atomic_add(n_win, 0, 1)
+    else:
+        win_keys[r] = BIG
+    win_order[r] = i
+
+
+@wp.kernel(enable_backward=False)
+def gather_survivors(
+    win_order: wp.array(dtype=int), n_win: wp.array(dtype=int), layer: int, budget: int,
+    c_x: wp.array(dtype=float), c_y: wp.array(dtype=float), c_yaw: wp.array(dtype=float),
+    c_v: wp.array(dtype=float), c_a: wp.array(dtype=float), c_delta: wp.array(dtype=float),
+    c_parent: wp.array(dtype=int), c_action: wp.array(dtype=wp.vec2), c_feat: wp.array(dtype=vec12),
+    c_dist: wp.array(dtype=float), c_value: wp.array(dtype=float),
+    node_x: wp.array(dtype=float), node_y: wp.array(dtype=float), node_yaw: wp.array(dtype=float),
+    node_v: wp.array(dtype=float), node_a: wp.array(dtype=float), node_delta: wp.array(dtype=float),
+    node_parent: wp.array(dtype=int), node_action: wp.array(dtype=wp.vec2), node_feat: wp.array(dtype=vec12),
+    node_dist: wp.array(dtype=float), node_value: wp.array(dtype=float), node_count: wp.array(dtype=int),
+):
+    """Keep the `budget` best cells: rank r of the value-sorted winners becomes slot r of layer + 1."""
+    r = wp.tid()
+    n = wp.min(n_win[0], budget)
+    if r == 0:
+        node_count[layer + 1] = n
+    if r >= n:
+        return
+    i = win_order[r]
+    dst = (layer + 1) * budget + r
+    node_x[dst] = c_x[i]
+    node_y[dst] = c_y[i]
+    node_yaw[dst] = c_yaw[i]
+    node_v[dst] = c_v[i]
+    node_a[dst] = c_a[i]
+    node_delta[dst] = c_delta[i]
+    node_parent[dst] = c_parent[i]
+    node_action[dst] = c_action[i]
+    node_feat[dst] = c_feat[i]
+    node_dist[dst] = c_dist[i]
+    node_value[dst] = c_value[i]
+
+
+@wp.kernel(enable_backward=False)
+def zero_int(a: wp.array(dtype=int)):
+    a[wp.tid()] = 0
+
+
+@wp.kernel(enable_backward=False)
+def backtrack(node_parent: wp.array(dtype=int), node_count: wp.array(dtype=int), horizon: int, budget: int,
+              paths: wp.array2d(dtype=int)):
+    """paths[r, t] = slot in layer t of the node on leaf r's path (t = 0 .. H), -1 for empty leaves."""
+    r = wp.tid()
+    if r >= node_count[horizon]:
+        for t in range(horizon + 1):
+            paths[r, t] = -1
+        return
+    s = r
+    for step in range(horizon):
+        t = horizon - step
+        paths[r, t] = s
+        s = node_parent[t * budget + s]
+    paths[r, 0] = s

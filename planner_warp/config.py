@@ -1,0 +1,355 @@
+"""Typed, frozen configuration loaded from TOML and validated on load (house style, practice 3).
+
+Each field carries its unit, allowed range and a one-line description in its metadata; the same metadata
+generates ``docs/configuration.md`` (see :func:`configuration_reference`), so the docs cannot drift.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import ConfigError
+from .features import FEATURE_NAMES, K
+
+
+def _f(default: Any, unit: str, lo: float | None, hi: float | None, doc: str, **kw: Any) -> Any:
+    return field(default=default, metadata={"unit": unit, "min": lo, "max": hi, "doc": doc, **kw})
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """The planning cycle (method.md sections 1, 2, 4, 5)."""
+
+    horizon_steps: int = _f(8, "", 1, 32, "transitions per policy (H)")
+    transition_s: float = _f(0.5, "s", 0.05, 5.0, "duration of one transition (T)")
+    substeps: int = _f(10, "", 1, 100, "integration sub-steps per transition")
+    actions_lon: int = _f(8, "", 1, 64, "longitudinal strata per state (end accelerations)")
+    actions_lat: int = _f(8, "", 1, 64, "lateral strata per state (end wheel angles)")
+    budget: int = _f(4096, "states", 1, 1_048_576, "states kept per horizon step after pruning (N)")
+    cell_x_m: float = _f(0.5, "m", 0.01, 100.0, "pruning cell size in x")
+    cell_y_m: float = _f(0.5, "m", 0.01, 100.0, "pruning cell size in y")
+    cell_yaw_deg: float = _f(5.0, "deg", 0.1, 360.0, "pruning cell size in yaw")
+    cell_v_mps: float = _f(0.5, "m/s", 0.01, 50.0, "pruning cell size in speed")
+    discount: float = _f(0.9, "1/s", 0.01, 1.0, "feature discount gamma per second (gamma^t)")
+    projection_discount: float = _f(1.0, "1/s", 0.01, 1.0, "projection-distance discount alpha per second")
+    projection_yaw_weight_m: float = _f(2.0, "m/rad^2", 0.0, 100.0, "weight of the squared yaw error in d")
+    demo_tolerance: float = _f(0.05, "", 0.0, 10.0, "policies within (1 + tol) x best distance join the demo set")
+    demo_max: int = _f(8, "policies", 1, 4096, "at most this many demonstration policies per cycle")
+    demo_threshold_m: float = _f(1.0, "m", 0.0, 100.0, "time-averaged distance over which a cycle has no demo")
+    period_s: float = _f(0.2, "s", 0.01, 5.0, "MPC period: time a selected policy is executed")
+    seed: int = _f(0, "", 0, 2**31 - 1, "seed of the action jitter (counter based)")
+
+    @property
+    def actions(self) -> int:
+        """Actions per state (n_lon x n_lat)."""
+        return self.actions_lon * self.actions_lat
+
+    @property
+    def horizon_s(self) -> float:
+        return self.horizon_steps * self.transition_s
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Kinematic single-track vehicle and its limits."""
+
+    wheelbase_m: float = _f(2.8, "m", 0.5, 10.0, "wheelbase L")
+    width_m: float = _f(1.9, "m", 0.5, 5.0, "body width (plots)")
+    length_m: float = _f(4.8, "m", 1.0, 20.0, "body length (plots)")
+    accel_max_mps2: float = _f(3.0, "m/s^2", 0.1, 20.0, "largest longitudinal acceleration")
+    decel_max_mps2: float = _f(6.0, "m/s^2", 0.1, 20.0, "largest deceleration (positive number)")
+    jerk_max_mps3: float = _f(8.0, "m/s^3", 0.1, 100.0, "largest longitudinal jerk")
+    wheel_angle_max_rad: float = _f(0.6, "rad", 0.01, 1.5, "largest wheel angle")
+    steering_rate_max_radps: float = _f(0.6, "rad/s", 0.01, 10.0, "largest wheel-angle rate")
+    lat_accel_max_mps2: float = _f(4.0, "m/s^2", 0.1, 20.0, "largest lateral acceleration")
+    friction_accel_mps2: float = _f(8.0, "m/s^2", 0.1, 30.0, "friction circle: combined acceleration limit")
+    speed_max_mps: float = _f(40.0, "m/s", 1.0, 100.0, "largest speed")
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """Scales of the feature integrands and map shapes (method.md section 3)."""
+
+    v_scale_mps: float = _f(5.0, "m/s", 0.01, 100.0, "velocity_deviation and conflict scale")
+    a_scale_mps2: float = _f(2.0, "m/s^2", 0.01, 100.0, "acceleration_lon scale")
+    j_scale_mps3: float = _f(2.0, "m/s^3", 0.01, 100.0, "jerk_lon scale")
+    a_lat_scale_mps2: float = _f(2.0, "m/s^2", 0.01, 100.0, "acceleration_lat scale")
+    j_lat_scale_mps3: float = _f(2.0, "m/s^3", 0.01, 100.0, "jerk_lat scale")
+    creep_mps: float = _f(1.5, "m/s", 0.01, 20.0, "speeds in (0, creep) are penalized by the creeping feature")
+    curb_range_m: float = _f(1.5, "m", 0.05, 20.0, "curb map falls from 1 at the edge to 0 at this distance")
+    curve_lat_accel_mps2: float = _f(2.0, "m/s^2", 0.1, 20.0, "target speed map: v <= sqrt(a / curvature)")
+    stop_decel_mps2: float = _f(2.0, "m/s^2", 0.1, 20.0, "target speed before a red stop line: sqrt(2 b d)")
+    stop_margin_m: float = _f(1.0, "m", 0.0, 20.0, "stop this far before a red stop line")
+    map_resolution_m: float = _f(0.25, "m", 0.02, 5.0, "feature map cell size")
+    map_margin_m: float = _f(6.0, "m", 0.0, 100.0, "map extends this far beyond the road")
+
+
+@dataclass(frozen=True)
+class DriverStyle:
+    """A synthetic human driver (path tracking, not the planner): see planner_warp/driver.py."""
+
+    name: str = field(default="calm", metadata={"unit": "", "min": None, "max": None, "doc": "style name"})
+    lateral_offset_m: float = _f(0.2, "m", -1.5, 1.5, "personal offset from the lane center (left +)")
+    lookahead_base_m: float = _f(4.0, "m", 0.5, 50.0, "pure-pursuit look-ahead at standstill")
+    lookahead_gain_s: float = _f(0.8, "s", 0.0, 5.0, "look-ahead grows by this times the speed")
+    speed_factor: float = _f(0.9, "", 0.3, 1.5, "desired speed as a share of the speed limit")
+    accel_comfort_mps2: float = _f(1.2, "m/s^2", 0.1, 10.0, "comfortable acceleration")
+    decel_comfort_mps2: float = _f(1.8, "m/s^2", 0.1, 10.0, "comfortable deceleration")
+    lat_accel_pref_mps2: float = _f(1.8, "m/s^2", 0.1, 10.0, "preferred lateral acceleration in curves")
+    crosswalk_speed_mps: float = _f(4.0, "m/s", 0.0, 30.0, "speed when passing a crosswalk (yielding)")
+    speed_gain_1ps: float = _f(0.8, "1/s", 0.05, 10.0, "speed-tracking gain")
+    noise_speed_mps: float = _f(0.4, "m/s", 0.0, 5.0, "std of the smooth random speed variation")
+    noise_offset_m: float = _f(0.15, "m", 0.0, 2.0, "std of the smooth random lateral variation")
+    noise_tau_s: float = _f(4.0, "s", 0.1, 60.0, "correlation time of the random variation")
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything a planner needs: ``[planner]``, ``[vehicle]`` and ``[features]`` of one TOML file."""
+
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+
+    def replace(self, **planner_overrides: Any) -> Config:
+        """A copy with some planner fields changed (validated)."""
+        p = _build(PlannerConfig, {**dataclasses.asdict(self.planner), **planner_overrides}, "<override>", "planner")
+        return Config(p, self.vehicle, self.features)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        return {
+            "planner": dataclasses.asdict(self.planner),
+            "vehicle": dataclasses.asdict(self.vehicle),
+            "features": dataclasses.asdict(self.features),
+        }
+
+
+SECTIONS: dict[str, type] = {"planner": PlannerConfig, "vehicle": VehicleConfig, "features": FeatureConfig}
+
+
+def _check_value(cls: type, f: dataclasses.Field, value: Any, path: object, section: str) -> Any:
+    key = f"[{section}] {f.name}"
+    want = f.type if isinstance(f.type, type) else {"int": int, "float": float, "str": str}[str(f.type)]
+    if want is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"expected a number, got {type(value).__name__} {value!r}", path, key)
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"must be finite, got {value}", path, key)
+    elif want is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"expected an integer, got {type(value).__name__} {value!r}", path, key)
+    elif want is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"expected a string, got {type(value).__name__} {value!r}", path, key)
+        return value
+    lo, hi = f.metadata.get("min"), f.metadata.get("max")
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise ConfigError(f"{value} is out of range; allowed [{lo}, {hi}] {f.metadata.get('unit', '')}".rstrip(),
+                          path, key)
+    return value
+
+
+def _build(cls: type, data: dict[str, Any], path: object, section: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f"[{section}] must be a table", path)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(f"unknown key(s) {', '.join(unknown)}; allowed: {', '.join(fields)}", path,
+                          f"[{section}]")
+    kwargs = {name: _check_value(cls, fields[name], v, path, section) for name, v in data.items()}
+    return cls(**kwargs)
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Parse a TOML file, turning every failure into a :class:`ConfigError` naming the file."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError("file not found", p) from None
+    except IsADirectoryError:
+        raise ConfigError("is a directory, expected a TOML file", p) from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"malformed TOML: {e}", p) from None
+    except UnicodeDecodeError:
+        raise ConfigError("not a text (UTF-8) TOML file", p) from None
+    except OSError as e:
+        raise ConfigError(f"cannot read: {e.strerror}", p) from None
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load ``[planner]``, ``[vehicle]``, ``[features]`` from TOML; missing keys take their defaults."""
+    if path is None:
+        return Config()
+    data = read_toml(path)
+    unknown = sorted(set(data) - set(SECTIONS))
+    if unknown:
+        raise ConfigError(f"unknown section(s) {', '.join(unknown)}; allowed: {', '.join(SECTIONS)}", path)
+    parts = {name: _build(cls, data.get(name, {}), path, name) for name, cls in SECTIONS.items()}
+    cfg = Config(**parts)
+    validate_limits(cfg, path)
+    return cfg
+
+
+def validate_limits(cfg: Config, path: object = None) -> None:
+    """Cross-field checks: limits that make every action infeasible are refused up front."""
+    v = cfg.vehicle
+    if v.accel_max_mps2 > v.friction_accel_mps2 or v.decel_max_mps2 > v.friction_accel_mps2 * 1.5:
+        raise ConfigError(
+            "impossible limits: accel_max_mps2 must not exceed friction_accel_mps2 and decel_max_mps2 must not "
+            "exceed 1.5 x friction_accel_mps2", path, "[vehicle]")
+    if v.lat_accel_max_mps2 > v.friction_accel_mps2:
+        raise ConfigError("impossible limits: lat_accel_max_mps2 exceeds friction_accel_mps2", path, "[vehicle]")
+
+
+def load_driver_style(path: str | Path) -> DriverStyle:
+    data = read_toml(path)
+    unknown = sorted(set(data) - {"driver"})
+    if unknown or "driver" not in data:
+        raise ConfigError("expected exactly one table [driver]", path)
+    return _build(DriverStyle, data["driver"], path, "driver")
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Reward weights by feature name; R = -theta . f.  ``scales`` (optional) are the per-feature
+    normalization scales IRL measured over its buffers: ``theta = theta_normalized / scales``."""
+
+    theta: tuple[float, ...]
+    """(K,) float, one weight per feature of FEATURE_NAMES, >= 0."""
+    scales: tuple[float, ...] | None = None
+    name: str = ""
+
+    def as_array(self) -> np.ndarray:
+        return np.asarray(self.theta, dtype=np.float32)
+
+    def to_toml(self) -> str:
+        lines = []
+        if self.name:
+            lines.append(f"# {self.name}")
+        lines.append("[weights]")
+        lines += [f"{n} = {float(w)!r}" for n, w in zip(FEATURE_NAMES, self.theta, strict=True)]
+        if self.scales is not None:
+            lines.append("")
+            lines.append("[normalization]  # feature scales measured over the training buffers")
+            lines += [f"{n} = {float(s)!r}" for n, s in zip(FEATURE_NAMES, self.scales, strict=True)]
+        return "\n".join(lines) + "\n"
+
+    @staticmethod
+    def from_array(theta: np.ndarray, scales: np.ndarray | None = None, name: str = "") -> Weights:
+        t = tuple(float(x) for x in np.asarray(theta, dtype=np.float64).reshape(K))
+        s = None if scales is None else tuple(float(x) for x in np.asarray(scales).reshape(K))
+        return Weights(t, s, name)
+
+
+def _weights_table(table: Any, path: object, section: str, allow_negative: bool = False) -> tuple[float, ...]:
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{section}] must be a table of feature = number", path)
+    unknown = sorted(set(table) - set(FEATURE_NAMES))
+    if unknown:
+        raise ConfigError(f"unknown feature(s) {', '.join(unknown)}; known: {', '.join(FEATURE_NAMES)}", path,
+                          f"[{section}]")
+    missing = [n for n in FEATURE_NAMES if n not in table]
+    if missing:
+        raise ConfigError(f"missing weight(s) for {', '.join(missing)}; every one of the {K} features needs one",
+                          path, f"[{section}]")
+    out = []
+    for n in FEATURE_NAMES:
+        v = table[n]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
+            raise ConfigError(f"expected a finite number, got {v!r}", path, f"[{section}] {n}")
+        if float(v) < 0 and not allow_negative:
+            raise ConfigError(f"weights are costs and must be >= 0, got {v}", path, f"[{section}] {n}")
+        out.append(float(v))
+    return tuple(out)
+
+
+def load_weights(path: str | Path) -> Weights:
+    """Read ``[weights]`` (and the optional ``[normalization]``) from a TOML file."""
+    data = read_toml(path)
+    unknown = sorted(set(data) - {"weights", "normalization"})
+    if unknown:
+        raise ConfigError(f"unknown section(s) {', '.join(unknown)}; allowed: weights, normalization", path)
+    if "weights" not in data:
+        raise ConfigError("missing table [weights]", path)
+    theta = _weights_table(data["weights"], path, "weights")
+    scales = None
+    if "normalization" in data:
+        scales = _weights_table(data["normalization"], path, "normalization")
+        if min(scales) <= 0:
+            raise ConfigError("normalization scales must be > 0", path, "[normalization]")
+    return Weights(theta, scales, Path(path).stem)
+
+
+def random_weights(seed: int, low: float = 0.0, high: float = 1.0) -> Weights:
+    """Seeded random weights (the paper's random initialization / random reward function)."""
+    rng = np.random.default_rng(seed)
+    return Weights.from_array(rng.uniform(low, high, K), name=f"random(seed={seed})")
+
+
+def repo_root() -> Path:
+    return Path(__file__).resolve().parent.parent
+
+
+def configs_dir() -> Path:
+    """The shipped ``configs/`` folder (the package is installed editable from the repository)."""
+    d = repo_root() / "configs"
+    if not d.is_dir():
+        raise ConfigError("the default configs/ folder was not found; install drive-irl with `pip install -e .`", d)
+    return d
+
+
+def configuration_reference() -> str:
+    """Markdown listing every key with unit, default and allowed range (written to docs/configuration.md)."""
+    out = [
+        "# Configuration reference",
+        "",
+        "Generated from the dataclasses in `planner_warp/config.py` (`python -m planner_warp.config > "
+        "docs/configuration.md`); a test checks that this page is current.",
+        "",
+        "A planner configuration is one TOML file with the tables `[planner]`, `[vehicle]` and `[features]` "
+        "(`configs/planner.toml` holds the defaults). Keys left out take their defaults; an unknown key, a wrong "
+        "type or a value out of range is an error naming the file, the key and what is allowed.",
+        "",
+    ]
+    tables = [("planner", PlannerConfig), ("vehicle", VehicleConfig), ("features", FeatureConfig),
+              ("driver", DriverStyle)]
+    for name, cls in tables:
+        out.append(f"## `[{name}]`")
+        out.append("")
+        if name == "driver":
+            out.append("Driver styles (`configs/drivers/*.toml`) of the synthetic human driver.")
+            out.append("")
+        out.append("| key | unit | default | allowed | meaning |")
+        out.append("|---|---|---|---|---|")
+        for f in dataclasses.fields(cls):
+            m = f.metadata
+            lo, hi = m.get("min"), m.get("max")
+            allowed = "any" if lo is None and hi is None else f"[{lo}, {hi}]"
+            out.append(f"| `{f.name}` | {m.get('unit') or '-'} | {f.default!r} | {allowed} | {m.get('doc', '')} |")
+        out.append("")
+    out += [
+        "## Weights (`[weights]`, e.g. `configs/weights/expert.toml`)",
+        "",
+        f"One non-negative finite number per feature, all {K} required: "
+        + ", ".join(f"`{n}`" for n in FEATURE_NAMES)
+        + ". The reward is R = -theta . f. Files written by `drive-irl train` add a `[normalization]` table "
+        "with the per-feature scales measured over the training buffers (the weights in `[weights]` are already "
+        "divided by them, so any tool may use them directly).",
+        "",
+    ]
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    print(configuration_reference(), end="")

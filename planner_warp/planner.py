@@ -1,0 +1,331 @@
+"""The Warp planner: buffers allocated once, one planning cycle as a fixed sequence of launches
+(captured once as a CUDA graph on CUDA and replayed), results as a :class:`PolicySet`."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from kernels import planner as kp
+from kernels.maps import vec8
+
+from .config import Config
+from .errors import InputError, ResourceError
+from .features import K
+from .maps import FeatureMap
+from .odometry import Odometry
+from .scenario import StopLine
+from .vehicle import integrate_transition
+
+STATE_KEYS = ("x", "y", "yaw", "v", "a", "delta")
+
+
+@dataclass
+class PolicySet:
+    """Every policy (leaf of the last layer) a cycle considered. n = number of policies."""
+
+    features: np.ndarray
+    """(n, K) float32 discounted feature integrals"""
+    value: np.ndarray
+    """(n,) float32 V = -theta . f"""
+    distance: np.ndarray
+    """(n,) float32 projection distance to the odometry [m s] (zeros without odometry)"""
+    selected: int
+    """index of the best-valued policy, -1 when the fallback was used"""
+    fallback: bool
+    paths: np.ndarray
+    """(n, H+1) int32 slot of each path node in its layer"""
+    nodes: dict[str, np.ndarray]
+    """per state key (x, y, yaw, v, a, delta, a1, d1): (H+1, N) node values"""
+    counts: np.ndarray
+    """(H+1,) states kept per layer"""
+    valid_candidates: np.ndarray
+    """(H,) unlabelled successors per expansion step"""
+    candidates: np.ndarray
+    """(H,) successors per expansion step"""
+    fallback_states: np.ndarray | None = None
+    """(H+1, 6) braking fallback path when ``fallback``"""
+
+    @property
+    def n(self) -> int:
+        return len(self.value)
+
+    def trajectory(self, i: int) -> np.ndarray:
+        """(H+1, 6) node states (x, y, yaw, v, a, delta) of policy i."""
+        slots = self.paths[i]
+        return np.stack([[self.nodes[k][t, s] for k in STATE_KEYS] for t, s in enumerate(slots)])
+
+    def xy(self) -> np.ndarray:
+        """(n, H+1, 2) node positions of every policy."""
+        t = np.arange(self.paths.shape[1])[None, :]
+        return np.stack([self.nodes["x"][t, self.paths], self.nodes["y"][t, self.paths]], axis=-1)
+
+    def first_action(self, i: int) -> tuple[float, float]:
+        s = self.paths[i, 1]
+        return float(self.nodes["a1"][1, s]), float(self.nodes["d1"][1, s])
+
+    def actions(self, i: int) -> list[tuple[float, float]]:
+        return [(float(self.nodes["a1"][t, s]), float(self.nodes["d1"][t, s]))
+                for t, s in enumerate(self.paths[i]) if t > 0]
+
+
+def stop_line_table(stop_lines: tuple[StopLine, ...] | list[StopLine]) -> np.ndarray:
+    """(S, 8) float32 rows (x, y, cos, sin, half length, red start, red end, 0), one per red window; at least
+    one row (an inactive one when there are no stop lines)."""
+    rows = []
+    for s in stop_lines:
+        mid = s.points.mean(axis=0)
+        half = 0.5 * float(np.linalg.norm(s.points[1] - s.points[0]))
+        wins = s.red or ((-1e9, 1e9),)
+        for a, b in wins:
+            rows.append([mid[0], mid[1], math.cos(s.approach_yaw), math.sin(s.approach_yaw), half, a, b, 0.0])
+    if not rows:
+        rows.append([0.0, 0.0, 1.0, 0.0, 0.0, 1.0, -1.0, 0.0])
+    return np.asarray(rows, dtype=np.float32)
+
+
+def plan_params(cfg: Config, fmap: FeatureMap) -> kp.PlanParams:
+    pc, vc, fc = cfg.planner, cfg.vehicle, cfg.features
+    p = kp.PlanParams()
+    p.big_t = pc.transition_s
+    p.n_sub = pc.substeps
+    p.dt = pc.transition_s / pc.substeps
+    p.budget = pc.budget
+    p.n_lon = pc.actions_lon
+    p.n_lat = pc.actions_lat
+    p.n_actions = pc.actions
+    p.wheelbase = vc.wheelbase_m
+    p.a_min = -vc.decel_max_mps2
+    p.a_max = vc.accel_max_mps2
+    # S'(u) peaks at 1.5: |a1 - a0| <= j_max T / 1.5 keeps the jerk within its limit (same for the rate).
+    p.dj = vc.jerk_max_mps3 * pc.transition_s / 1.5
+    p.dd = vc.steering_rate_max_radps * pc.transition_s / 1.5
+    p.delta_max = vc.wheel_angle_max_rad
+    p.a_lat_max = vc.lat_accel_max_mps2
+    p.a_fric = vc.friction_accel_mps2
+    p.v_max = vc.speed_max_mps
+    p.v_scale = fc.v_scale_mps
+    p.a_scale = fc.a_scale_mps2
+    p.j_scale = fc.j_scale_mps3
+    p.alat_scale = fc.a_lat_scale_mps2
+    p.jlat_scale = fc.j_lat_scale_mps3
+    p.v_creep = fc.creep_mps
+    p.log_gamma = math.log(pc.discount)
+    p.log_alpha = math.log(pc.projection_discount)
+    p.w_yaw = pc.projection_yaw_weight_m
+    p.stop_decel = fc.stop_decel_mps2
+    p.stop_margin = fc.stop_margin_m
+    p.map_ox = fmap.origin[0]
+    p.map_oy = fmap.origin[1]
+    p.map_inv_res = 1.0 / fmap.resolution
+    p.inv_cx = 1.0 / pc.cell_x_m
+    p.inv_cy = 1.0 / pc.cell_y_m
+    p.inv_cyaw = 1.0 / math.radians(pc.cell_yaw_deg)
+    p.inv_cv = 1.0 / pc.cell_v_mps
+    p.seed = pc.seed
+    return p
+
+
+def estimate_bytes(cfg: Config, fmap_cells: int) -> int:
+    """Device memory the planner allocates [bytes] (checked before anything is allocated)."""
+    pc = cfg.planner
+    n_nodes = (pc.horizon_steps + 1) * pc.budget
+    m = pc.budget * pc.actions
+    node_bytes = n_nodes * (4 * 9 + 8 + 4 * K)
+    cand_bytes = m * (4 * 10 + 8 + 4 * K)
+    sort_bytes = 2 * m * 4 * 5
+    return int(node_bytes + cand_bytes + sort_bytes + fmap_cells * 32 + pc.budget * (pc.horizon_steps + 1) * 4)
+
+
+def odometry_samples(odometry: Odometry, t0: float, cfg: Config) -> np.ndarray:
+    """(H * n_sub, 3) float32 odometry (x, y, yaw) at every sub-step time of a cycle starting at t0."""
+    pc = cfg.planner
+    dt = pc.transition_s / pc.substeps
+    times = t0 + dt * np.arange(1, pc.horizon_steps * pc.substeps + 1)
+    times = np.minimum(times, odometry.t[-1])
+    s = odometry.at(times)
+    return np.stack([s["x"], s["y"], s["yaw"]], axis=1).astype(np.float32)
+
+
+class Planner:
+    """A planner for one configuration, map and set of stop lines on one device.
+
+    Every buffer is allocated in ``__init__`` for the configured budget and actions; :meth:`plan` allocates
+    nothing on the device and on CUDA replays one CUDA graph of the whole cycle."""
+
+    def __init__(self, cfg: Config, fmap: FeatureMap, stop_lines=(), device: str = "cpu",
+                 use_graph: bool | None = None, memory_limit_bytes: int | None = None):
+        wp.config.quiet = True
+        wp.init()
+        try:
+            self.device = wp.get_device(device)
+        except (RuntimeError, ValueError):
+            names = ", ".join(str(d) for d in wp.get_devices())
+            raise InputError(f"device {device!r} is not available; available: {names}", key="--device") from None
+        self.cfg = cfg
+        self.fmap = fmap
+        pc = cfg.planner
+        self.H, self.N, self.A = pc.horizon_steps, pc.budget, pc.actions
+        self.M = self.N * self.A
+        need = estimate_bytes(cfg, fmap.data.shape[0] * fmap.data.shape[1])
+        limit = memory_limit_bytes
+        if limit is None and self.device.is_cuda:
+            limit = int(self.device.free_memory * 0.9)
+        if limit is not None and need > limit:
+            raise ResourceError(f"this configuration needs about {need / 2**20:.0f} MiB of device memory on "
+                                f"{self.device}, {limit / 2**20:.0f} MiB are available; lower budget or actions")
+        self.params = plan_params(cfg, fmap)
+        dev = self.device
+        n_nodes = (self.H + 1) * self.N
+        z = lambda n, dt=float: wp.zeros(n, dtype=dt, device=dev)  # noqa: E731
+        self.node = {k: z(n_nodes) for k in STATE_KEYS}
+        self.node_parent = z(n_nodes, int)
+        self.node_action = z(n_nodes, wp.vec2)
+        self.node_feat = z(n_nodes, kp.vec12)
+        self.node_dist = z(n_nodes)
+        self.node_value = z(n_nodes)
+        self.node_count = z(self.H + 1, int)
+        self.cand = {k: z(self.M) for k in STATE_KEYS}
+        self.c_parent = z(self.M, int)
+        self.c_action = z(self.M, wp.vec2)
+        self.c_feat = z(self.M, kp.vec12)
+        self.c_dist = z(self.M)
+        self.c_value = z(self.M)
+        self.c_label = z(self.M, int)
+        self.keys_f = z(2 * self.M)
+        self.keys_i = z(2 * self.M, int)
+        self.order = z(2 * self.M, int)
+        self.order2 = z(2 * self.M, int)
+        self.n_win = z(1, int)
+        self.n_valid = z(self.H, int)
+        self.paths = wp.zeros((self.N, self.H + 1), dtype=int, device=dev)
+        self.map = wp.array(fmap.data.reshape(fmap.data.shape[0], fmap.data.shape[1], 8), dtype=vec8, device=dev)
+        self.stops = wp.array(stop_line_table(stop_lines), dtype=float, device=dev)
+        self.odo = z(self.H * pc.substeps, wp.vec3)
+        self.weights = z(K)
+        self.dyn = z(3)
+        self.use_graph = dev.is_cuda if use_graph is None else (use_graph and dev.is_cuda)
+        self.graph = None
+        self._start_np = np.zeros(1, dtype=np.float32)
+
+    # ------------------------------------------------------------------------------------------------ cycle
+    def _launch_cycle(self) -> None:
+        dev, p = self.device, self.params
+        wp.launch(kp.zero_int, dim=self.H, inputs=[self.n_valid], device=dev)
+        for t in range(self.H):
+            m_t = self.A if t == 0 else self.M
+            wp.launch(kp.expand, dim=m_t, device=dev, inputs=[
+                self.node["x"], self.node["y"], self.node["yaw"], self.node["v"], self.node["a"],
+                self.node["delta"], self.node_feat, self.node_dist, self.node_count, t, int(t == self.H - 1),
+                self.map, self.stops, self.odo, self.weights, self.dyn, p,
+                self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"], self.cand["a"],
+                self.cand["delta"], self.c_parent, self.c_action, self.c_feat, self.c_dist, self.c_value,
+                self.c_label])
+            wp.launch(kp.value_keys, dim=m_t, device=dev,
+                      inputs=[self.c_value, self.c_label, self.keys_f, self.order, self.n_valid, t])
+            wp.utils.radix_sort_pairs(self.keys_f, self.order, m_t)
+            wp.launch(kp.cell_keys, dim=m_t, device=dev,
+                      inputs=[self.order, self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"],
+                              self.c_label, p, self.keys_i, self.order2])
+            wp.utils.radix_sort_pairs(self.keys_i, self.order2, m_t)
+            wp.launch(kp.zero_int, dim=1, inputs=[self.n_win], device=dev)
+            wp.launch(kp.mark_winners, dim=m_t, device=dev,
+                      inputs=[self.keys_i, self.order2, self.c_value, self.keys_f, self.order, self.n_win])
+            wp.utils.radix_sort_pairs(self.keys_f, self.order, m_t)
+            wp.launch(kp.gather_survivors, dim=self.N, device=dev, inputs=[
+                self.order, self.n_win, t, self.N,
+                self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"], self.cand["a"],
+                self.cand["delta"], self.c_parent, self.c_action, self.c_feat, self.c_dist, self.c_value,
+                self.node["x"], self.node["y"], self.node["yaw"], self.node["v"], self.node["a"],
+                self.node["delta"], self.node_parent, self.node_action, self.node_feat, self.node_dist,
+                self.node_value, self.node_count])
+        wp.launch(kp.backtrack, dim=self.N, device=dev,
+                  inputs=[self.node_parent, self.node_count, self.H, self.N, self.paths])
+
+    def run_cycle(self) -> None:
+        """Launch (or replay) one cycle on the inputs already on the device; no host synchronization."""
+        if self.use_graph:
+            if self.graph is None:
+                with wp.ScopedCapture(device=self.device, force_module_load=True) as cap:
+                    self._launch_cycle()
+                self.graph = cap.graph
+            wp.capture_launch(self.graph)
+        else:
+            self._launch_cycle()
+
+    def set_inputs(self, start: dict, weights: np.ndarray, t0: float = 0.0, cycle: int = 0,
+                   odometry: Odometry | None = None) -> None:
+        w = np.asarray(weights, dtype=np.float32).reshape(-1)
+        if w.shape != (K,) or not np.all(np.isfinite(w)):
+            raise InputError(f"weights must be {K} finite numbers")
+        for k in STATE_KEYS:
+            val = float(start[k])
+            if not math.isfinite(val):
+                raise InputError(f"start state {k} is not finite")
+        if not self.fmap.contains(float(start["x"]), float(start["y"])):
+            x0, x1, y0, y1 = self.fmap.extent()
+            raise InputError(f"start position ({start['x']:.1f}, {start['y']:.1f}) is off the map "
+                             f"[{x0:.1f}, {x1:.1f}] x [{y0:.1f}, {y1:.1f}]")
+        # Layer 0 holds the start state in slot 0; everything else is overwritten by the cycle.
+        for k in STATE_KEYS:
+            v = float(start[k])
+            if k == "v":
+                v = max(v, 0.0)
+            self.node[k][0:1].assign(np.array([v], dtype=np.float32))
+        self.node_feat[0:1].zero_()
+        self.node_dist[0:1].zero_()
+        self.node_count[0:1].assign(np.array([1], dtype=np.int32))
+        self.weights.assign(w)
+        has = 0.0
+        if odometry is not None:
+            self.odo.assign(odometry_samples(odometry, t0, self.cfg))
+            has = 1.0
+        self.dyn.assign(np.array([t0, float(cycle), has], dtype=np.float32))
+
+    def plan(self, start: dict, weights: np.ndarray, t0: float = 0.0, cycle: int = 0,
+             odometry: Odometry | None = None) -> PolicySet:
+        """Plan from ``start`` (x, y, yaw, v, a, delta) at scenario time t0 with weights theta (K,)."""
+        self.set_inputs(start, weights, t0, cycle, odometry)
+        self.run_cycle()
+        return self.read_policy_set(start)
+
+    def read_policy_set(self, start: dict) -> PolicySet:
+        counts = self.node_count.numpy()
+        n = int(counts[self.H])
+        sl = slice(self.H * self.N, self.H * self.N + n)
+        feats = self.node_feat.numpy()[sl].astype(np.float32)
+        value = self.node_value.numpy()[sl]
+        dist = self.node_dist.numpy()[sl]
+        nodes = {k: self.node[k].numpy().reshape(self.H + 1, self.N) for k in STATE_KEYS}
+        act = self.node_action.numpy().reshape(self.H + 1, self.N, 2)
+        nodes["a1"], nodes["d1"] = act[..., 0], act[..., 1]
+        for k in STATE_KEYS:
+            nodes[k][0, 0] = float(start[k])
+        paths = self.paths.numpy()[:n]
+        cand = np.array([self.A] + [self.A * int(c) for c in counts[1:self.H]])
+        ps = PolicySet(feats, value, dist, -1, n == 0, paths, nodes, counts, self.n_valid.numpy(), cand)
+        if n == 0:
+            ps.fallback_states = braking_fallback(start, self.cfg)
+        else:
+            # Ties by index (the value-sorted order is stable): the first best.
+            ps.selected = int(np.argmax(value))
+        return ps
+
+
+def braking_fallback(start: dict, cfg: Config) -> np.ndarray:
+    """(H+1, 6) node states of the fallback: brake as hard as the jerk limit allows, wheel angle to 0."""
+    pc, vc = cfg.planner, cfg.vehicle
+    dj = vc.jerk_max_mps3 * pc.transition_s / 1.5
+    dd = vc.steering_rate_max_radps * pc.transition_s / 1.5
+    s = {k: float(start[k]) for k in STATE_KEYS}
+    out = [[s[k] for k in STATE_KEYS]]
+    for _ in range(pc.horizon_steps):
+        a1 = max(-vc.decel_max_mps2, s["a"] - dj)
+        d1 = float(np.clip(0.0, s["delta"] - dd, s["delta"] + dd))
+        tr = integrate_transition(s, a1, d1, pc.transition_s, pc.substeps, vc.wheelbase_m)
+        s = {k: float(tr[k][-1]) for k in STATE_KEYS}
+        out.append([s[k] for k in STATE_KEYS])
+    return np.asarray(out)

@@ -1,0 +1,245 @@
+"""A readable NumPy reference of one planning cycle (house style, practice 6).
+
+Same algorithm as kernels/planner.py, vectorized over (parent, action) in float32: sampling, integration,
+features, labels, projection distance, pruning (labels, best per cell, N best) and backtracking. Tests check the
+Warp planner against it on small configurations."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .config import Config
+from .features import K
+from .maps import FeatureMap, bilinear
+from .odometry import Odometry
+from .planner import STATE_KEYS, PolicySet, braking_fallback, odometry_samples, plan_params, stop_line_table
+from .vehicle import bicycle_step, profile_speed, smoothstep, smoothstep_rate
+
+f32 = np.float32
+U32 = np.uint32
+INVALID_KEY = 2147483647
+LABEL_OFF_ROAD, LABEL_DYNAMICS, LABEL_COLLISION, LABEL_RED_LIGHT = 1, 2, 4, 8
+
+
+def pcg_hash(x: np.ndarray) -> np.ndarray:
+    """Twin of kernels.planner.pcg_hash on uint32 arrays (wrapping arithmetic)."""
+    x = np.asarray(x, dtype=U32)
+    with np.errstate(over="ignore"):
+        state = x * U32(747796405) + U32(2891336453)
+        word = ((state >> ((state >> U32(28)) + U32(4))) ^ state) * U32(277803737)
+    return (word >> U32(22)) ^ word
+
+
+def unit_float(h: np.ndarray) -> np.ndarray:
+    return (h >> U32(8)).astype(f32) * f32(5.9604645e-08)
+
+
+def wrap(a):
+    two_pi = f32(6.2831853)
+    return a - two_pi * np.floor((a + f32(3.14159265)) / two_pi)
+
+
+def ordered_range(lo, hi):
+    m = f32(0.5) * (lo + hi)
+    bad = lo > hi
+    return np.where(bad, m, lo), np.where(bad, m, hi)
+
+
+def sample_actions(v0, a0, d0, parent, layer, cycle, p) -> tuple[np.ndarray, np.ndarray]:
+    """(P,) parent states -> (P, A) end accelerations and wheel angles (method.md section 2)."""
+    A = p.n_actions
+    action = np.arange(A, dtype=np.int64)[None, :]
+    pid = (parent[:, None].astype(np.int64) * A + action).astype(U32)
+    h = pcg_hash(U32(p.seed) ^ pcg_hash(U32(cycle) ^ pcg_hash(U32(layer) ^ pcg_hash(pid))))
+    u_lon = unit_float(pcg_hash(h))
+    u_lat = unit_float(pcg_hash(h ^ U32(2654435769)))
+    i_lon = (action // p.n_lat).astype(f32)
+    i_lat = (action % p.n_lat).astype(f32)
+    v0, a0, d0 = v0[:, None], a0[:, None], d0[:, None]
+    L = f32(p.wheelbase)
+    alat0 = v0 * v0 * np.tan(d0) / L
+    fr = np.sqrt(np.maximum(f32(p.a_fric) * f32(p.a_fric) - alat0 * alat0, f32(0.0)))
+    lo, hi = ordered_range(np.maximum(np.maximum(f32(p.a_min), a0 - f32(p.dj)), -fr),
+                           np.minimum(np.minimum(f32(p.a_max), a0 + f32(p.dj)), fr))
+    a1 = lo + (i_lon + u_lon) / f32(p.n_lon) * (hi - lo)
+    bound = np.minimum(f32(p.delta_max), np.arctan(L * f32(p.a_lat_max) / np.maximum(v0 * v0, f32(1e-3))))
+    lo, hi = ordered_range(np.maximum(-bound, d0 - f32(p.dd)), np.minimum(bound, d0 + f32(p.dd)))
+    d1 = lo + (i_lat + u_lat) / f32(p.n_lat) * (hi - lo)
+    return a1.astype(f32), d1.astype(f32)
+
+
+def _target_speed(v_map, x, y, t_abs, stops, p):
+    vt = v_map
+    for s in stops:
+        if s[5] <= t_abs <= s[6]:
+            rx, ry = x - s[0], y - s[1]
+            along = rx * s[2] + ry * s[3]
+            lat = np.abs(-rx * s[3] + ry * s[2])
+            hit = (along < 0) & (along > -100.0) & (lat < s[4])
+            d = np.maximum(-along - f32(p.stop_margin), f32(0.0))
+            vt = np.where(hit, np.minimum(vt, np.sqrt(f32(2.0 * p.stop_decel) * d)), vt)
+    return vt
+
+
+def _crosses_red(x0, y0, x1, y1, t_abs, stops):
+    out = np.zeros(x1.shape, dtype=bool)
+    for s in stops:
+        if s[5] <= t_abs <= s[6]:
+            a0 = (x0 - s[0]) * s[2] + (y0 - s[1]) * s[3]
+            a1 = (x1 - s[0]) * s[2] + (y1 - s[1]) * s[3]
+            lat = np.abs(-(x1 - s[0]) * s[3] + (y1 - s[1]) * s[2])
+            out |= (a0 < 0) & (a1 >= 0) & (lat < s[4])
+    return out
+
+
+def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, fmap: FeatureMap,
+                     stops: np.ndarray, odo: np.ndarray | None, weights: np.ndarray, t0: float, cycle: int,
+                     p) -> dict[str, np.ndarray]:
+    """Expand P parents (arrays (P,) per state key, 'feat' (P, K), 'dist' (P,)) into (P * A,) candidates."""
+    P = len(parents["x"])
+    A = p.n_actions
+    v0, a0, d0 = (parents[k].astype(f32) for k in ("v", "a", "delta"))
+    a1, d1 = sample_actions(v0, a0, d0, np.arange(P), layer, cycle, p)
+    rep = lambda a: np.repeat(a.astype(f32)[:, None], A, axis=1)  # noqa: E731
+    x, y, yaw = rep(parents["x"]), rep(parents["y"]), rep(parents["yaw"])
+    v0, a0, d0 = rep(v0), rep(a0), rep(d0)
+    feat = np.repeat(parents["feat"].astype(f32)[:, None, :], A, axis=1)
+    dist = rep(parents["dist"])
+    label = np.zeros((P, A), dtype=np.int32)
+    stopped = np.zeros((P, A), dtype=bool)
+    T, dt, L = f32(p.big_t), f32(p.dt), f32(p.wheelbase)
+    t_layer = f32(layer) * T
+    cosd = np.ones((P, A), dtype=f32)
+    v = v0
+    a = a0
+    for k in range(p.n_sub):
+        tau_m = (f32(k) + f32(0.5)) * dt
+        v_m = np.where(stopped, f32(0.0), np.maximum(profile_speed(v0, a0, a1, T, tau_m), f32(0.0)))
+        d_m = d0 + (d1 - d0) * smoothstep(tau_m / T)
+        xp, yp = x, y
+        x, y, yaw = bicycle_step(x, y, yaw, v_m, d_m, L, dt)
+        tau = f32(k + 1) * dt
+        u = tau / T
+        v = profile_speed(v0, a0, a1, T, tau)
+        j = (a1 - a0) * smoothstep_rate(u) / T
+        stopped = stopped | (v <= 0)
+        v = np.where(stopped, f32(0.0), v)
+        a = np.where(stopped, f32(0.0), a0 + (a1 - a0) * smoothstep(u))
+        j = np.where(stopped, f32(0.0), j)
+        d = d0 + (d1 - d0) * smoothstep(u)
+        d_rate = (d1 - d0) * smoothstep_rate(u) / T
+        t_rel = t_layer + tau
+        t_abs = f32(t0) + t_rel
+        w = f32(math.exp(p.log_gamma * float(t_rel))) * dt
+        m = bilinear(fmap, x, y)
+        vt = _target_speed(m[..., 6], x, y, t_abs, stops, p)
+        kappa = np.tan(d) / L
+        alat = v * v * kappa
+        cos_d = np.cos(d)
+        jlat = f32(2.0) * v * a * kappa + v * v * d_rate / (L * cos_d * cos_d)
+        nrm = np.maximum(np.sqrt(m[..., 3] ** 2 + m[..., 4] ** 2), f32(1e-6))
+        cosd = (np.cos(yaw) * m[..., 3] + np.sin(yaw) * m[..., 4]) / nrm
+        creep = np.where((v > f32(1e-3)) & (v < f32(p.v_creep)), f32(1.0) - v / f32(p.v_creep), f32(0.0))
+        inc = np.stack([((v - vt) / f32(p.v_scale)) ** 2, (a / f32(p.a_scale)) ** 2, (j / f32(p.j_scale)) ** 2,
+                        (alat / f32(p.alat_scale)) ** 2, (jlat / f32(p.jlat_scale)) ** 2, np.zeros_like(v), creep,
+                        m[..., 0], m[..., 1], m[..., 2], f32(1.0) - cosd, m[..., 5] * v / f32(p.v_scale)], axis=-1)
+        feat = feat + w * inc
+        label |= np.where(m[..., 7] < 0.5, LABEL_OFF_ROAD, 0)
+        label |= np.where(m[..., 7] < -0.25, LABEL_COLLISION, 0)
+        label |= np.where((np.abs(alat) > f32(p.a_lat_max * 1.05)) | (v > f32(p.v_max)), LABEL_DYNAMICS, 0)
+        label |= np.where(_crosses_red(xp, yp, x, y, t_abs, stops), LABEL_RED_LIGHT, 0)
+        if odo is not None:
+            o = odo[layer * p.n_sub + k]
+            ex, ey = x - o[0], y - o[1]
+            dy = wrap(yaw - o[2])
+            dist = dist + f32(math.exp(p.log_alpha * float(t_rel))) * (
+                np.sqrt(ex * ex + ey * ey) + f32(p.w_yaw) * dy * dy) * dt
+    if is_last:
+        feat[..., 5] += f32(math.exp(p.log_gamma * float(t_layer + T))) * (f32(1.0) - cosd)
+    value = -(feat * weights.astype(f32)).sum(axis=-1)
+    flat = lambda z: z.reshape(P * A, *z.shape[2:])  # noqa: E731
+    return {"x": flat(x), "y": flat(y), "yaw": flat(yaw), "v": flat(v), "a": flat(np.where(stopped, 0, a1)),
+            "delta": flat(d1), "parent": flat(np.repeat(np.arange(P)[:, None], A, axis=1)),
+            "a1": flat(a1), "d1": flat(d1), "feat": flat(feat), "dist": flat(dist), "value": flat(value),
+            "label": flat(label)}
+
+
+def cell_keys(c: dict[str, np.ndarray], p) -> np.ndarray:
+    """Twin of kernels.planner.cell_key: int64 keys in [0, INVALID_KEY)."""
+    off = 1073741824
+    q = lambda z, inv: (np.floor(z * f32(inv)).astype(np.int64) + off).astype(U32)  # noqa: E731
+    h = pcg_hash(q(c["x"], p.inv_cx) ^ pcg_hash(q(c["y"], p.inv_cy) ^ pcg_hash(
+        q(wrap(c["yaw"]), p.inv_cyaw) ^ pcg_hash(q(c["v"], p.inv_cv)))))
+    k = (h >> U32(1)).astype(np.int64)
+    return np.where(k == INVALID_KEY, INVALID_KEY - 1, k)
+
+
+def prune_reference(c: dict[str, np.ndarray], budget: int, p) -> np.ndarray:
+    """Indices of the kept candidates in rank order: drop labelled, best per cell (ties by index),
+    N best by value. Mirrors the three stable sorts of the Warp planner."""
+    n = len(c["value"])
+    valid = c["label"] == 0
+    key_v = np.where(valid, f32(0.0) - c["value"], f32(3.0e38)).astype(f32)
+    order = np.argsort(key_v, kind="stable")
+    ck = np.where(valid[order], cell_keys({k: c[k][order] for k in ("x", "y", "yaw", "v")}, p), INVALID_KEY)
+    o2 = np.argsort(ck, kind="stable")
+    order2 = order[o2]
+    ck2 = ck[o2]
+    first = ck2 != INVALID_KEY
+    first[1:] &= ck2[1:] != ck2[:-1]
+    win_key = np.where(first, f32(0.0) - c["value"][order2], f32(3.0e38)).astype(f32)
+    o3 = np.argsort(win_key, kind="stable")
+    n_win = int(first.sum())
+    del n
+    return order2[o3][:min(n_win, budget)]
+
+
+def plan_reference(cfg: Config, fmap: FeatureMap, stop_lines, start: dict, weights: np.ndarray, t0: float = 0.0,
+                   cycle: int = 0, odometry: Odometry | None = None) -> PolicySet:
+    """One cycle of the planner in NumPy; returns the same PolicySet layout as Planner.plan."""
+    p = plan_params(cfg, fmap)
+    H, N = cfg.planner.horizon_steps, cfg.planner.budget
+    stops = stop_line_table(stop_lines)
+    odo = None if odometry is None else odometry_samples(odometry, t0, cfg)
+    w = np.asarray(weights, dtype=f32)
+    nodes = {k: np.zeros((H + 1, N), dtype=f32) for k in (*STATE_KEYS, "a1", "d1")}
+    parent_slots = np.zeros((H + 1, N), dtype=np.int64)
+    counts = np.zeros(H + 1, dtype=np.int64)
+    for k in STATE_KEYS:
+        nodes[k][0, 0] = max(float(start[k]), 0.0) if k == "v" else float(start[k])
+    counts[0] = 1
+    layer = {k: nodes[k][0, :1].copy() for k in STATE_KEYS}
+    layer["feat"] = np.zeros((1, K), dtype=f32)
+    layer["dist"] = np.zeros(1, dtype=f32)
+    n_valid, n_cand = [], []
+    feats = value = dist = None
+    for t in range(H):
+        c = expand_reference(layer, t, t == H - 1, fmap, stops, odo, w, t0, cycle, p)
+        n_cand.append(len(c["value"]))
+        n_valid.append(int((c["label"] == 0).sum()))
+        keep = prune_reference(c, N, p)
+        n = len(keep)
+        counts[t + 1] = n
+        for k in (*STATE_KEYS, "a1", "d1"):
+            nodes[k][t + 1, :n] = c[k][keep]
+        parent_slots[t + 1, :n] = c["parent"][keep]
+        layer = {k: c[k][keep] for k in (*STATE_KEYS, "feat", "dist")}
+        feats, value, dist = c["feat"][keep], c["value"][keep], c["dist"][keep]
+    n = int(counts[H])
+    paths = np.zeros((n, H + 1), dtype=np.int32)
+    for r in range(n):
+        s = r
+        for t in range(H, 0, -1):
+            paths[r, t] = s
+            s = parent_slots[t, s]
+        paths[r, 0] = s
+    ps = PolicySet(feats if n else np.zeros((0, K), f32), value if n else np.zeros(0, f32),
+                   dist if n else np.zeros(0, f32), -1, n == 0, paths, nodes, counts, np.array(n_valid),
+                   np.array(n_cand))
+    if n == 0:
+        ps.fallback_states = braking_fallback(start, cfg)
+    else:
+        ps.selected = int(np.argmax(value))
+    return ps

@@ -1,0 +1,344 @@
+"""Scenarios: lanes, road edges, conflict areas, stop lines, obstacles and demonstrations, in a JSON format
+documented in docs/formats.md. :func:`read_scenario` validates everything a user may write by hand."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+from .odometry import Odometry, read_odometry_csv
+
+FORMAT = "drive-irl-scenario"
+VERSION = 1
+
+
+@dataclass(frozen=True)
+class Lane:
+    id: str
+    centerline: np.ndarray
+    """(n, 2) float64 [m], ordered in the driving direction"""
+    width_m: np.ndarray
+    """(n,) float64 [m] lane width at each centerline point"""
+    speed_limit_mps: float
+    cost: float = 0.0
+    """lane cost potential: 0 preferred lane, higher for others, 1 against traffic"""
+    left_neighbor: str | None = None
+    right_neighbor: str | None = None
+
+
+@dataclass(frozen=True)
+class ConflictArea:
+    id: str
+    polygon: np.ndarray
+    """(n, 2) [m]"""
+    kind: str = "crosswalk"
+
+
+@dataclass(frozen=True)
+class StopLine:
+    id: str
+    points: np.ndarray
+    """(2, 2) [m] the two ends of the line"""
+    red: tuple[tuple[float, float], ...] = ()
+    """[s] time windows during which the line must not be crossed; empty = always red"""
+    approach_yaw: float = 0.0
+    """[rad] direction from which traffic approaches (set from the nearest lane on load)"""
+
+    def is_red(self, t: float) -> bool:
+        if not self.red:
+            return True
+        return any(a <= t <= b for a, b in self.red)
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    id: str
+    polygon: np.ndarray
+
+
+@dataclass(frozen=True)
+class Demonstration:
+    id: str
+    odometry: Odometry
+    driver: str = ""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    id: str
+    lanes: tuple[Lane, ...]
+    road_edges: tuple[np.ndarray, ...] = ()
+    conflict_areas: tuple[ConflictArea, ...] = ()
+    stop_lines: tuple[StopLine, ...] = ()
+    obstacles: tuple[Obstacle, ...] = ()
+    demonstrations: tuple[Demonstration, ...] = ()
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def demo(self, demo_id: str) -> Demonstration:
+        for d in self.demonstrations:
+            if d.id == demo_id:
+                return d
+        known = ", ".join(d.id for d in self.demonstrations) or "none"
+        raise InputError(f"no demonstration {demo_id!r} in scenario {self.id!r}; known: {known}")
+
+    def bounds(self, margin: float = 0.0) -> tuple[float, float, float, float]:
+        pts = [ln.centerline for ln in self.lanes] + list(self.road_edges)
+        allp = np.concatenate(pts, axis=0)
+        wmax = max(float(ln.width_m.max()) for ln in self.lanes)
+        m = margin + wmax
+        return (float(allp[:, 0].min() - m), float(allp[:, 1].min() - m),
+                float(allp[:, 0].max() + m), float(allp[:, 1].max() + m))
+
+
+# ----------------------------------------------------------------------------------------------- reading
+def _points(value: Any, src: object, key: str, min_len: int = 2) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError("expected a list of [x, y] points", src, key) from None
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise InputError(f"expected a list of [x, y] points, got shape {arr.shape}", src, key)
+    if len(arr) < min_len:
+        raise InputError(f"needs at least {min_len} points, got {len(arr)}", src, key)
+    if not np.all(np.isfinite(arr)):
+        raise InputError("NaN or infinite coordinate", src, key)
+    return arr
+
+
+def _num(d: dict, name: str, src: object, key: str, default: Any = None, lo: float | None = None,
+         hi: float | None = None) -> float:
+    if name not in d:
+        if default is None:
+            raise InputError(f"missing {name!r}", src, key)
+        return default
+    v = d[name]
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
+        raise InputError(f"expected a finite number, got {v!r}", src, f"{key}.{name}")
+    if (lo is not None and v < lo) or (hi is not None and v > hi):
+        raise InputError(f"{v} out of range [{lo}, {hi}]", src, f"{key}.{name}")
+    return float(v)
+
+
+def _check_keys(d: Any, allowed: set[str], src: object, key: str) -> dict:
+    if not isinstance(d, dict):
+        raise InputError("expected an object", src, key)
+    unknown = sorted(set(d) - allowed)
+    if unknown:
+        raise InputError(f"unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}", src, key)
+    return d
+
+
+def _lane(d: Any, src: object, key: str) -> Lane:
+    _check_keys(d, {"id", "centerline", "width_m", "left", "right", "speed_limit_mps", "cost", "direction",
+                    "left_neighbor", "right_neighbor"}, src, key)
+    lid = str(d.get("id", key))
+    if "centerline" in d:
+        c = _points(d["centerline"], src, f"{key}.centerline")
+        w = d.get("width_m", 3.5)
+        if isinstance(w, list):
+            w = np.asarray(w, dtype=np.float64)
+            if w.shape != (len(c),):
+                raise InputError(f"needs {len(c)} widths (one per point), got {w.shape}", src, f"{key}.width_m")
+        else:
+            w = np.full(len(c), _num(d, "width_m", src, key, 3.5, 0.5, 50.0))
+        if not np.all(np.isfinite(w)) or np.any(w < 0.5):
+            raise InputError("widths must be finite and >= 0.5 m", src, f"{key}.width_m")
+    elif "left" in d and "right" in d:
+        left = _points(d["left"], src, f"{key}.left")
+        right = _points(d["right"], src, f"{key}.right")
+        if len(left) != len(right):
+            left, right = _resample_pair(left, right)
+        c = 0.5 * (left + right)
+        w = np.linalg.norm(left - right, axis=1)
+        if np.any(w < 0.5):
+            raise InputError("left and right boundaries are closer than 0.5 m", src, key)
+    else:
+        raise InputError("a lane needs a 'centerline' (with 'width_m') or 'left' and 'right' boundaries", src, key)
+    direction = d.get("direction", "forward")
+    if direction not in ("forward", "backward"):
+        raise InputError(f"direction must be 'forward' or 'backward', got {direction!r}", src, f"{key}.direction")
+    if direction == "backward":
+        c, w = c[::-1].copy(), w[::-1].copy()
+    seg = np.linalg.norm(np.diff(c, axis=0), axis=1)
+    if np.any(seg < 1e-6):
+        keep = np.concatenate([[True], seg >= 1e-6])
+        c, w = c[keep], w[keep]
+        if len(c) < 2:
+            raise InputError("centerline has fewer than 2 distinct points", src, key)
+    return Lane(
+        id=lid, centerline=c, width_m=w,
+        speed_limit_mps=_num(d, "speed_limit_mps", src, key, 13.9, 0.1, 100.0),
+        cost=_num(d, "cost", src, key, 0.0, 0.0, 1.0),
+        left_neighbor=d.get("left_neighbor"), right_neighbor=d.get("right_neighbor"),
+    )
+
+
+def _resample_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = max(len(a), len(b))
+    return resample_polyline(a, n), resample_polyline(b, n)
+
+
+def resample_polyline(p: np.ndarray, n: int) -> np.ndarray:
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    q = np.linspace(0.0, s[-1], n)
+    return np.stack([np.interp(q, s, p[:, 0]), np.interp(q, s, p[:, 1])], axis=1)
+
+
+def _demo(d: Any, src: object, key: str, base: Path | None) -> Demonstration:
+    _check_keys(d, {"id", "driver", "odometry", "odometry_csv"}, src, key)
+    did = str(d.get("id", key))
+    if "odometry" in d:
+        odo = d["odometry"]
+        if not isinstance(odo, dict):
+            raise InputError("odometry must be an object of columns {t: [...], x: [...], ...}", src, key)
+        od = Odometry.from_columns(odo, f"{src}: {key}.odometry")
+    elif "odometry_csv" in d:
+        p = Path(d["odometry_csv"])
+        if not p.is_absolute() and base is not None:
+            p = base / p
+        od = read_odometry_csv(p)
+    else:
+        raise InputError("a demonstration needs 'odometry' columns or an 'odometry_csv' path", src, key)
+    return Demonstration(did, od, str(d.get("driver", "")))
+
+
+def scenario_from_dict(data: Any, src: object = "<scenario>", base: Path | None = None) -> Scenario:
+    _check_keys(data, {"format", "version", "id", "lanes", "road_edges", "conflict_areas", "stop_lines",
+                       "obstacles", "demonstrations", "meta"}, src, "scenario")
+    if data.get("format", FORMAT) != FORMAT:
+        raise InputError(f"format is {data.get('format')!r}, expected {FORMAT!r}", src, "format")
+    if data.get("version", VERSION) != VERSION:
+        raise InputError(f"version {data.get('version')!r} is not supported; this tool reads version {VERSION}",
+                         src, "version")
+    lanes_raw = data.get("lanes")
+    if not isinstance(lanes_raw, list) or not lanes_raw:
+        raise InputError("a scenario needs at least one lane", src, "lanes")
+    lanes = tuple(_lane(d, src, f"lanes[{i}]") for i, d in enumerate(lanes_raw))
+    ids = [ln.id for ln in lanes]
+    if len(set(ids)) != len(ids):
+        raise InputError("lane ids must be unique", src, "lanes")
+    for ln in lanes:
+        for nb in (ln.left_neighbor, ln.right_neighbor):
+            if nb is not None and nb not in ids:
+                raise InputError(f"neighbour {nb!r} is not a lane id", src, f"lane {ln.id}")
+    edges = tuple(_points(e, src, f"road_edges[{i}]") for i, e in enumerate(_list(data, "road_edges", src)))
+    conflicts = []
+    for i, c in enumerate(_list(data, "conflict_areas", src)):
+        _check_keys(c, {"id", "kind", "polygon"}, src, f"conflict_areas[{i}]")
+        conflicts.append(ConflictArea(str(c.get("id", i)), _points(c.get("polygon"), src,
+                                                                   f"conflict_areas[{i}].polygon", 3),
+                                      str(c.get("kind", "crosswalk"))))
+    stops = []
+    for i, s in enumerate(_list(data, "stop_lines", src)):
+        k = f"stop_lines[{i}]"
+        _check_keys(s, {"id", "points", "red"}, src, k)
+        pts = _points(s.get("points"), src, f"{k}.points")
+        if len(pts) != 2:
+            raise InputError("a stop line has exactly 2 points", src, f"{k}.points")
+        red = []
+        for j, win in enumerate(s.get("red", [])):
+            if (not isinstance(win, list) or len(win) != 2
+                    or not all(isinstance(v, int | float) and math.isfinite(v) for v in win) or win[0] > win[1]):
+                raise InputError("each red window is [t_start, t_end] with t_start <= t_end", src, f"{k}.red[{j}]")
+            red.append((float(win[0]), float(win[1])))
+        stops.append(StopLine(str(s.get("id", i)), pts, tuple(red), _approach_yaw(pts, lanes)))
+    obstacles = []
+    for i, o in enumerate(_list(data, "obstacles", src)):
+        _check_keys(o, {"id", "polygon"}, src, f"obstacles[{i}]")
+        obstacles.append(Obstacle(str(o.get("id", i)), _points(o.get("polygon"), src, f"obstacles[{i}].polygon",
+                                                                 3)))
+    demos = tuple(_demo(d, src, f"demonstrations[{i}]", base)
+                  for i, d in enumerate(_list(data, "demonstrations", src)))
+    dids = [d.id for d in demos]
+    if len(set(dids)) != len(dids):
+        raise InputError("demonstration ids must be unique", src, "demonstrations")
+    meta = data.get("meta", {})
+    if not isinstance(meta, dict):
+        raise InputError("meta must be an object", src, "meta")
+    return Scenario(str(data.get("id", "scenario")), lanes, edges, tuple(conflicts), tuple(stops),
+                    tuple(obstacles), demos, meta)
+
+
+def _list(data: dict, name: str, src: object) -> list:
+    v = data.get(name, [])
+    if not isinstance(v, list):
+        raise InputError("expected a list", src, name)
+    return v
+
+
+def _approach_yaw(pts: np.ndarray, lanes: tuple[Lane, ...]) -> float:
+    mid = pts.mean(axis=0)
+    best, yaw = math.inf, 0.0
+    for ln in lanes:
+        c = ln.centerline
+        d = np.linalg.norm(c - mid, axis=1)
+        i = int(np.argmin(d))
+        if d[i] < best:
+            j = min(i, len(c) - 2)
+            tangent = c[j + 1] - c[j]
+            best, yaw = d[i], math.atan2(tangent[1], tangent[0])
+    return yaw
+
+
+def read_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario JSON file; every problem is an :class:`InputError` naming the file."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise InputError("file not found", p) from None
+    except IsADirectoryError:
+        raise InputError("is a directory, expected a scenario JSON file", p) from None
+    except UnicodeDecodeError:
+        raise InputError("not a text (UTF-8) JSON file", p) from None
+    except OSError as e:
+        raise InputError(f"cannot read: {e.strerror}", p) from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise InputError(f"malformed JSON at line {e.lineno} column {e.colno}: {e.msg}", p) from None
+    except RecursionError:
+        raise InputError("malformed JSON: nested too deeply", p) from None
+    return scenario_from_dict(data, p, p.parent)
+
+
+# ----------------------------------------------------------------------------------------------- writing
+def _r(a: np.ndarray, nd: int = 4) -> list:
+    return np.round(np.asarray(a, dtype=np.float64), nd).tolist()
+
+
+def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "id": sc.id,
+        "lanes": [
+            {"id": ln.id, "centerline": _r(ln.centerline), "width_m": _r(ln.width_m, 3),
+             "speed_limit_mps": ln.speed_limit_mps, "cost": ln.cost, "left_neighbor": ln.left_neighbor,
+             "right_neighbor": ln.right_neighbor}
+            for ln in sc.lanes
+        ],
+        "road_edges": [_r(e) for e in sc.road_edges],
+        "conflict_areas": [{"id": c.id, "kind": c.kind, "polygon": _r(c.polygon)} for c in sc.conflict_areas],
+        "stop_lines": [{"id": s.id, "points": _r(s.points), "red": [list(w) for w in s.red]} for s in sc.stop_lines],
+        "obstacles": [{"id": o.id, "polygon": _r(o.polygon)} for o in sc.obstacles],
+        "demonstrations": [
+            {"id": d.id, "driver": d.driver, "odometry": {k: _r(v, 5) for k, v in d.odometry.to_columns().items()}}
+            for d in sc.demonstrations
+        ],
+        "meta": sc.meta,
+    }
+
+
+def write_scenario(sc: Scenario, path: str | Path) -> None:
+    """Write atomically (temporary file, then rename)."""
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(json.dumps(scenario_to_dict(sc), separators=(",", ":")))
+    tmp.replace(p)

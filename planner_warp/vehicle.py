@@ -1,0 +1,59 @@
+"""NumPy twin of kernels/vehicle.py: the kinematic single-track model and the action profiles."""
+
+from __future__ import annotations
+
+import numpy as np
+
+f32 = np.float32
+
+
+def smoothstep(u):
+    return u * u * (3.0 - 2.0 * u)
+
+
+def smoothstep_rate(u):
+    return 6.0 * u * (1.0 - u)
+
+
+def profile_speed(v0, a0, a1, big_t, tau):
+    u = tau / big_t
+    return v0 + a0 * tau + (a1 - a0) * big_t * (u * u * u - 0.5 * u * u * u * u)
+
+
+def bicycle_step(x, y, yaw, v_mid, delta_mid, wheelbase, dt):
+    """Midpoint rule; works on scalars or arrays of any float dtype."""
+    yaw_rate = v_mid * np.tan(delta_mid) / wheelbase
+    yaw_mid = yaw + 0.5 * dt * yaw_rate
+    return x + v_mid * np.cos(yaw_mid) * dt, y + v_mid * np.sin(yaw_mid) * dt, yaw + yaw_rate * dt
+
+
+def integrate_transition(state: dict, a1: float, d1: float, big_t: float, substeps: int, wheelbase: float,
+                         until: float | None = None) -> dict[str, np.ndarray]:
+    """Sub-step states of one transition from ``state`` (x, y, yaw, v, a, delta) with end values (a1, d1).
+
+    Same rules as the expansion kernel: speed never below 0, stop and hold (a = 0 once stopped).
+    Returns arrays (substeps + 1,) including the start; ``until`` [s] cuts the transition short (MPC)."""
+    dt = big_t / substeps
+    x, y, yaw = float(state["x"]), float(state["y"]), float(state["yaw"])
+    v0, a0, d0 = float(state["v"]), float(state["a"]), float(state["delta"])
+    out = {k: [float(state[k])] for k in ("x", "y", "yaw", "v", "a", "delta")}
+    out["t"] = [0.0]
+    stopped = False
+    n = substeps if until is None else max(1, int(round(until / dt)))
+    for k in range(n):
+        tau_m = (k + 0.5) * dt
+        v_m = 0.0 if stopped else max(profile_speed(v0, a0, a1, big_t, tau_m), 0.0)
+        d_m = d0 + (d1 - d0) * smoothstep(tau_m / big_t)
+        x, y, yaw = bicycle_step(x, y, yaw, v_m, d_m, wheelbase, dt)
+        tau = (k + 1) * dt
+        u = min(tau / big_t, 1.0)
+        v = profile_speed(v0, a0, a1, big_t, tau)
+        if stopped or v <= 0.0:
+            stopped = True
+            v, a = 0.0, 0.0
+        else:
+            a = a0 + (a1 - a0) * smoothstep(u)
+        for key, val in (("x", x), ("y", y), ("yaw", yaw), ("v", v), ("a", a),
+                         ("delta", d0 + (d1 - d0) * smoothstep(u)), ("t", tau)):
+            out[key].append(val)
+    return {k: np.asarray(v) for k, v in out.items()}
