@@ -63,6 +63,8 @@ class PlanParams:
     inv_cy: float
     inv_cyaw: float
     inv_cv: float
+    inv_div_xy: float  # 1 / diversity cell size [1/m] (0: one group, plain N best by value)
+    inv_div_v: float  # 1 / diversity cell size in speed [s/m]
     seed: int
 
 
@@ -180,16 +182,16 @@ def expand(
     d1 = dr[0] + (float(i_lat) + u_lat) / float(p.n_lat) * (dr[1] - dr[0])
 
     # --- integrate through the environment model ---------------------------------------------------------
-    label = int(0)
-    stopped = int(0)
+    label = 0
+    stopped = 0
     v = v0
     a = a0
     d = d0
-    cosd = float(1.0)
+    cosd = 1.0
     t_layer = float(layer) * p.big_t
     for k in range(p.n_sub):
         tau_m = (float(k) + 0.5) * p.dt
-        v_m = float(0.0)
+        v_m = 0.0
         if stopped == 0:
             v_m = wp.max(profile_speed(v0, a0, a1, p.big_t, tau_m), 0.0)
         d_m = d0 + (d1 - d0) * smoothstep(tau_m / p.big_t)
@@ -229,7 +231,7 @@ def expand(
         ej = j / p.j_scale
         el = alat / p.alat_scale
         ejl = jlat / p.jlat_scale
-        creep = float(0.0)
+        creep = 0.0
         if v > 1.0e-3 and v < p.v_creep:
             creep = 1.0 - v / p.v_creep
         feat = feat + w * vec12(ev * ev, ea * ea, ej * ej, el * el, ejl * ejl, 0.0, creep,
@@ -263,7 +265,7 @@ def expand(
     c_action[tid] = wp.vec2(a1, d1)
     c_feat[tid] = feat
     c_dist[tid] = dist
-    val = float(0.0)
+    val = 0.0
     for i in range(12):
         val -= weights[i] * feat[i]
     c_value[tid] = val
@@ -329,6 +331,60 @@ def mark_winners(keys: wp.array(dtype=int), order: wp.array(dtype=int), c_value:
     else:
         win_keys[r] = BIG
     win_order[r] = i
+
+
+@wp.kernel(enable_backward=False)
+def coarse_keys(win_keys: wp.array(dtype=float), win_order: wp.array(dtype=int), c_x: wp.array(dtype=float),
+                c_y: wp.array(dtype=float), c_v: wp.array(dtype=float), p: PlanParams, keys: wp.array(dtype=int),
+                pos: wp.array(dtype=int)):
+    """For the value-sorted winners: the key of their diversity cell (coarse x, y, v); pos = value rank."""
+    r = wp.tid()
+    if win_keys[r] < BIG:
+        i = win_order[r]
+        ix = int(wp.floor(c_x[i] * p.inv_div_xy)) + 1073741824
+        iy = int(wp.floor(c_y[i] * p.inv_div_xy)) + 1073741824
+        iv = int(wp.floor(c_v[i] * p.inv_div_v)) + 1073741824
+        h = pcg_hash(wp.uint32(ix) ^ pcg_hash(wp.uint32(iy) ^ pcg_hash(wp.uint32(iv) ^ GOLDEN)))
+        k = int(h >> wp.uint32(1))
+        if k == INVALID_KEY:
+            k = INVALID_KEY - 1
+        keys[r] = k
+    else:
+        keys[r] = INVALID_KEY
+    pos[r] = r
+
+
+@wp.kernel(enable_backward=False)
+def group_flags(keys: wp.array(dtype=int), flags: wp.array(dtype=int)):
+    q = wp.tid()
+    f = 0
+    if keys[q] != INVALID_KEY:
+        f = 1
+        if q > 0:
+            if keys[q - 1] == keys[q]:
+                f = 0
+    flags[q] = f
+
+
+@wp.kernel(enable_backward=False)
+def group_starts(flags: wp.array(dtype=int), gid: wp.array(dtype=int), starts: wp.array(dtype=int)):
+    q = wp.tid()
+    if flags[q] == 1:
+        starts[gid[q] - 1] = q
+
+
+@wp.kernel(enable_backward=False)
+def round_robin_keys(keys: wp.array(dtype=int), pos: wp.array(dtype=int), gid: wp.array(dtype=int),
+                     starts: wp.array(dtype=int), win_order: wp.array(dtype=int), max_rank: int, m: int,
+                     out_keys: wp.array(dtype=int), out_order: wp.array(dtype=int)):
+    """Key = (rank within the diversity cell, value rank): every cell's best first, then every second best..."""
+    q = wp.tid()
+    if keys[q] != INVALID_KEY:
+        rank = wp.min(q - starts[gid[q] - 1], max_rank)
+        out_keys[q] = rank * m + pos[q]
+    else:
+        out_keys[q] = INVALID_KEY
+    out_order[q] = win_order[pos[q]]
 
 
 @wp.kernel(enable_backward=False)

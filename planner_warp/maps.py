@@ -15,7 +15,6 @@ from scipy import ndimage
 from .config import FeatureConfig
 from .errors import InputError
 from .features import (
-    C,
     CH_CONFLICT,
     CH_COS,
     CH_CURB,
@@ -24,6 +23,7 @@ from .features import (
     CH_LANE_COST,
     CH_SIN,
     CH_TARGET_SPEED,
+    C,
 )
 from .scenario import Lane, Scenario
 
@@ -79,6 +79,10 @@ def lane_curvature(c: np.ndarray, smooth_m: float = 6.0) -> np.ndarray:
     """(n,) signed curvature [1/m] along a polyline, smoothed over about ``smooth_m``."""
     d = np.diff(c, axis=0)
     seg = np.linalg.norm(d, axis=1)
+    if np.any(seg < 1e-9):
+        keep = np.concatenate([[True], seg >= 1e-9])
+        k = lane_curvature(c[keep], smooth_m) if keep.sum() >= 2 else np.zeros(int(keep.sum()))
+        return np.interp(np.arange(len(c)), np.flatnonzero(keep), k) if len(k) else np.zeros(len(c))
     heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
     if len(heading) < 2:
         return np.zeros(len(c))
@@ -86,7 +90,9 @@ def lane_curvature(c: np.ndarray, smooth_m: float = 6.0) -> np.ndarray:
     k = np.gradient(heading, s_mid)
     step = max(float(np.median(seg)), 1e-3)
     win = max(1, int(round(smooth_m / step)))
-    if win > 1:
+    if win > len(k):
+        k = np.full(len(k), float(k.mean()))
+    elif win > 1:
         k = np.convolve(k, np.ones(win) / win, mode="same")
     k = np.concatenate([k, k[-1:]])
     return k

@@ -125,8 +125,15 @@ def plan_params(cfg: Config, fmap: FeatureMap) -> kp.PlanParams:
     p.inv_cy = 1.0 / pc.cell_y_m
     p.inv_cyaw = 1.0 / math.radians(pc.cell_yaw_deg)
     p.inv_cv = 1.0 / pc.cell_v_mps
+    p.inv_div_xy = 0.0 if pc.diversity_cell_m == 0 else 1.0 / pc.diversity_cell_m
+    p.inv_div_v = 0.0 if pc.diversity_cell_m == 0 else 1.0 / pc.diversity_cell_v_mps
     p.seed = pc.seed
     return p
+
+
+def max_rank(m: int) -> int:
+    """Ranks within a diversity cell are capped so that rank * m + value rank fits an int32 key."""
+    return max(0, (2**31 - 2) // m - 1)
 
 
 def estimate_bytes(cfg: Config, fmap_cells: int) -> int:
@@ -200,6 +207,10 @@ class Planner:
         self.order = z(2 * self.M, int)
         self.order2 = z(2 * self.M, int)
         self.n_win = z(1, int)
+        self.pos = z(2 * self.M, int)
+        self.flags = z(self.M, int)
+        self.gid = z(self.M, int)
+        self.starts = z(self.M, int)
         self.n_valid = z(self.H, int)
         self.paths = wp.zeros((self.N, self.H + 1), dtype=int, device=dev)
         self.map = wp.array(fmap.data.reshape(fmap.data.shape[0], fmap.data.shape[1], 8), dtype=vec8, device=dev)
@@ -235,8 +246,19 @@ class Planner:
             wp.launch(kp.mark_winners, dim=m_t, device=dev,
                       inputs=[self.keys_i, self.order2, self.c_value, self.keys_f, self.order, self.n_win])
             wp.utils.radix_sort_pairs(self.keys_f, self.order, m_t)
+            # Diversity: round-robin over coarse cells of the reachable set, each in value order.
+            wp.launch(kp.coarse_keys, dim=m_t, device=dev, inputs=[
+                self.keys_f, self.order, self.cand["x"], self.cand["y"], self.cand["v"], p, self.keys_i, self.pos])
+            wp.utils.radix_sort_pairs(self.keys_i, self.pos, m_t)
+            wp.launch(kp.group_flags, dim=m_t, device=dev, inputs=[self.keys_i, self.flags])
+            wp.utils.array_scan(self.flags, self.gid, inclusive=True)
+            wp.launch(kp.group_starts, dim=m_t, device=dev, inputs=[self.flags, self.gid, self.starts])
+            wp.launch(kp.round_robin_keys, dim=m_t, device=dev, inputs=[
+                self.keys_i, self.pos, self.gid, self.starts, self.order, max_rank(m_t), m_t, self.keys_i,
+                self.order2])
+            wp.utils.radix_sort_pairs(self.keys_i, self.order2, m_t)
             wp.launch(kp.gather_survivors, dim=self.N, device=dev, inputs=[
-                self.order, self.n_win, t, self.N,
+                self.order2, self.n_win, t, self.N,
                 self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"], self.cand["a"],
                 self.cand["delta"], self.c_parent, self.c_action, self.c_feat, self.c_dist, self.c_value,
                 self.node["x"], self.node["y"], self.node["yaw"], self.node["v"], self.node["a"],

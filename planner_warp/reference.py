@@ -14,7 +14,15 @@ from .config import Config
 from .features import K
 from .maps import FeatureMap, bilinear
 from .odometry import Odometry
-from .planner import STATE_KEYS, PolicySet, braking_fallback, odometry_samples, plan_params, stop_line_table
+from .planner import (
+    STATE_KEYS,
+    PolicySet,
+    braking_fallback,
+    max_rank,
+    odometry_samples,
+    plan_params,
+    stop_line_table,
+)
 from .vehicle import bicycle_step, profile_speed, smoothstep, smoothstep_rate
 
 f32 = np.float32
@@ -191,9 +199,30 @@ def prune_reference(c: dict[str, np.ndarray], budget: int, p) -> np.ndarray:
     first[1:] &= ck2[1:] != ck2[:-1]
     win_key = np.where(first, f32(0.0) - c["value"][order2], f32(3.0e38)).astype(f32)
     o3 = np.argsort(win_key, kind="stable")
+    win_order = order2[o3]
     n_win = int(first.sum())
-    del n
-    return order2[o3][:min(n_win, budget)]
+    # Diversity: round-robin over coarse (x, y, v) cells, each in value order.
+    is_win = first[o3]
+    ck = np.where(is_win, coarse_keys({k: c[k][win_order] for k in ("x", "y", "v")}, p), INVALID_KEY)
+    o4 = np.argsort(ck, kind="stable")  # o4[q] = value rank of the q-th element
+    ck4 = ck[o4]
+    start = np.ones(n, dtype=bool)
+    start[1:] = ck4[1:] != ck4[:-1]
+    start_idx = np.maximum.accumulate(np.where(start, np.arange(n), 0))
+    rank = np.minimum(np.arange(n) - start_idx, max_rank(n))
+    key = np.where(ck4 != INVALID_KEY, rank.astype(np.int64) * n + o4, INVALID_KEY)
+    o5 = np.argsort(key, kind="stable")
+    return win_order[o4[o5]][:min(n_win, budget)]
+
+
+def coarse_keys(c: dict[str, np.ndarray], p) -> np.ndarray:
+    """Twin of the diversity-cell key of kernels.planner.coarse_keys."""
+    off = 1073741824
+    q = lambda z, inv: (np.floor(z * f32(inv)).astype(np.int64) + off).astype(U32)  # noqa: E731
+    h = pcg_hash(q(c["x"], p.inv_div_xy) ^ pcg_hash(q(c["y"], p.inv_div_xy) ^ pcg_hash(
+        q(c["v"], p.inv_div_v) ^ U32(2654435769))))
+    k = (h >> U32(1)).astype(np.int64)
+    return np.where(k == INVALID_KEY, INVALID_KEY - 1, k)
 
 
 def plan_reference(cfg: Config, fmap: FeatureMap, stop_lines, start: dict, weights: np.ndarray, t0: float = 0.0,

@@ -1,0 +1,230 @@
+"""``drive-irl``: the command line. Parses arguments, loads configs, calls the library, prints.
+
+Every error the library reports (``DriveIrlError``) becomes a one-line message and exit status 1; usage errors
+(bad flags) exit with 2. No traceback is shown for either."""
+
+from __future__ import annotations
+
+import json
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from planner_warp.errors import DriveIrlError, InputError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="drive-irl: learn a driving style from human demonstrations (Driving with Style, IROS 2019).")
+scenario_app = typer.Typer(no_args_is_help=True, help="Make and look at scenarios.")
+import_app = typer.Typer(no_args_is_help=True, help="Import scenarios from other formats.")
+app.add_typer(scenario_app, name="scenario")
+app.add_typer(import_app, name="import")
+
+DeviceOpt = Annotated[str, typer.Option("--device", help="Warp device: cpu or cuda:0.")]
+ConfigOpt = Annotated[Path | None, typer.Option("--config", help="Planner TOML ([planner], [vehicle], [features]); "
+                                                "default configs/planner.toml.")]
+
+
+def fail(msg: str, code: int = 1) -> None:
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(code)
+
+
+@contextmanager
+def progress_bar(total: int, label: str):
+    """A rich progress bar; yields a callback (done, total)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  transient=False, disable=not sys.stderr.isatty()) as prog:
+        task = prog.add_task(label, total=total)
+
+        def cb(done: int, tot: int | None = None) -> None:
+            prog.update(task, completed=done, total=tot or total)
+
+        yield cb
+
+
+def _load_cfg(config: Path | None):
+    from planner_warp.config import configs_dir, load_config
+
+    return load_config(config if config is not None else configs_dir() / "planner.toml")
+
+
+def _load_weights(path: Path | None):
+    from planner_warp.config import configs_dir, load_weights
+
+    return load_weights(path if path is not None else configs_dir() / "weights" / "expert.toml")
+
+
+def _out_dir(out: Path) -> Path:
+    if out.exists() and not out.is_dir():
+        raise InputError("exists and is not a directory", out, "--out")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _write_json(path: Path, obj) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2))
+    tmp.replace(path)
+
+
+# ----------------------------------------------------------------------------------------------- scenario
+@scenario_app.command("make")
+def scenario_make(
+    kind: Annotated[str, typer.Argument(help="straight, curvy or urban")],
+    out: Annotated[Path, typer.Option("--out", help="Scenario JSON to write.")],
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the road and the driver.")] = 0,
+    driver: Annotated[list[str] | None, typer.Option("--driver", help="Driver style name (configs/drivers) or "
+                                                     "TOML file; repeat for several drives.")] = None,
+    length: Annotated[float | None, typer.Option("--length", help="Road length [m] (default per kind).")] = None,
+):
+    """Generate a built-in scenario with a synthetic human drive on it."""
+    from planner_warp.generators import KINDS, make
+    from planner_warp.scenario import write_scenario
+
+    if kind not in KINDS:
+        fail(f"unknown scenario kind {kind!r}; choose one of {', '.join(KINDS)}", 2)
+    if length is not None and not (50.0 <= length <= 20000.0):
+        fail(f"--length {length} out of range [50, 20000] m", 2)
+    styles = tuple(_driver_style(d) for d in (driver or ["calm"]))
+    kw = {"length_m": length} if length is not None else {}
+    sc = make(kind, seed, styles=styles, **kw)
+    write_scenario(sc, out)
+    d = sc.demonstrations[0].odometry
+    typer.echo(f"wrote {out}: {kind}, {len(sc.lanes)} lanes, {len(sc.demonstrations)} demonstration(s) of "
+               f"{d.duration_s:.0f} s")
+
+
+def _driver_style(name: str):
+    from planner_warp.config import configs_dir, load_driver_style
+
+    p = Path(name)
+    if p.suffix == ".toml":
+        return load_driver_style(p)
+    f = configs_dir() / "drivers" / f"{name}.toml"
+    if not f.is_file():
+        known = ", ".join(sorted(q.stem for q in (configs_dir() / "drivers").glob("*.toml")))
+        raise InputError(f"unknown driver style {name!r}; known: {known} (or a .toml file)", key="--driver")
+    return load_driver_style(f)
+
+
+@scenario_app.command("show")
+def scenario_show(
+    scenario: Annotated[Path, typer.Argument(help="Scenario JSON.")],
+    out: Annotated[Path, typer.Option("--out", help="PNG to write.")],
+    config: ConfigOpt = None,
+):
+    """Draw lanes, edges, conflict areas, every feature map as a panel, and the demonstrations."""
+    from planner_warp.maps import rasterize
+    from planner_warp.plots import scenario_figure
+    from planner_warp.scenario import read_scenario
+
+    cfg = _load_cfg(config)
+    sc = read_scenario(scenario)
+    fmap = rasterize(sc, cfg.features)
+    scenario_figure(sc, fmap, out)
+    typer.echo(f"wrote {out}: {fmap.shape[1]} x {fmap.shape[0]} cells at {fmap.resolution} m")
+
+
+@import_app.command("commonroad")
+def import_commonroad_cmd(
+    file: Annotated[Path, typer.Argument(help="CommonRoad XML scenario.")],
+    out: Annotated[Path, typer.Option("--out", help="Directory for the scenario JSON.")],
+    min_duration: Annotated[float, typer.Option("--min-duration", help="Shortest track kept [s].")] = 3.0,
+    speed_limit: Annotated[float | None, typer.Option("--speed-limit", help="Speed limit [m/s] (default: 90th "
+                                                      "percentile of recorded speeds).")] = None,
+):
+    """Import a CommonRoad scenario: lanelets become lanes and edges, recorded vehicles demonstrations."""
+    from planner_warp.commonroad_import import import_commonroad
+    from planner_warp.scenario import write_scenario
+
+    sc = import_commonroad(file, min_duration, speed_limit)
+    d = _out_dir(out)
+    target = d / (file.stem + ".json")
+    write_scenario(sc, target)
+    typer.echo(f"wrote {target}: {len(sc.lanes)} lanes, {len(sc.road_edges)} road edges, "
+               f"{len(sc.demonstrations)} demonstrations")
+
+
+# ----------------------------------------------------------------------------------------------- plan
+@app.command("plan")
+def plan_cmd(
+    scenario: Annotated[Path, typer.Option("--scenario", help="Scenario JSON.")],
+    out: Annotated[Path, typer.Option("--out", help="Output directory.")],
+    weights: Annotated[Path | None, typer.Option("--weights", help="Weights TOML (default expert).")] = None,
+    device: DeviceOpt = "cpu",
+    cycles: Annotated[int | None, typer.Option("--cycles", min=1, help="Planning cycles (default: to the end "
+                                               "of the road).")] = None,
+    period: Annotated[float | None, typer.Option("--period", min=0.01, max=5.0, help="MPC period [s].")] = None,
+    figure_cycle: Annotated[int | None, typer.Option("--figure-cycle", min=0, help="Cycle drawn in "
+                                                     "plan.png.")] = None,
+    config: ConfigOpt = None,
+):
+    """Drive a scenario closed-loop (model-predictive control) with a reward function."""
+    from planner_warp.maps import rasterize
+    from planner_warp.mpc import drive_closed_loop, summarize
+    from planner_warp.planner import Planner
+    from planner_warp.plots import policy_figure
+    from planner_warp.scenario import read_scenario
+
+    cfg = _load_cfg(config)
+    w = _load_weights(weights)
+    sc = read_scenario(scenario)
+    d = _out_dir(out)
+    fmap = rasterize(sc, cfg.features)
+    planner = Planner(cfg, fmap, sc.stop_lines, device)
+    total = cycles or 5000
+    with progress_bar(total, "plan") as cb:
+        res = drive_closed_loop(sc, fmap, cfg, w.as_array(), planner, cycles, period, figure_cycle, cb)
+    _write_plan_outputs(d, res, cfg, str(planner.device), sc, fmap)
+    s = summarize(res, cfg, str(planner.device))
+    typer.echo(f"{s['cycles']} cycles{' (interrupted)' if res.interrupted else ''}: median "
+               f"{s['median_valid_policies']:.0f} policies, {s['fallback_cycles']} fallbacks, "
+               f"{s['offroad_events']} off-road, {s['limit_events']} limit events, "
+               f"{s['median_cycle_ms']:.1f} ms per cycle on {s['device']}; wrote {d}")
+    if res.interrupted:
+        raise typer.Exit(130)
+    del policy_figure
+
+
+def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> None:
+    import numpy as np
+
+    from planner_warp.mpc import summarize
+    from planner_warp.plots import policy_figure
+
+    traj = res.trajectory()
+    tmp = d / "trajectory.csv.tmp"
+    np.savetxt(tmp, traj, delimiter=",", header="t,x,y,yaw,v,a,delta", comments="", fmt="%.6f")
+    tmp.replace(d / "trajectory.csv")
+    _write_json(d / "metrics.json", {"summary": summarize(res, cfg, device), "cycles": res.cycles})
+    if res.figure_policy_set is not None:
+        odo_xy = None
+        if sc.demonstrations:
+            od = sc.demonstrations[0].odometry
+            c = res.cycles[res.figure_cycle]
+            tt = c["t"] + cfg.planner.transition_s * np.arange(cfg.planner.horizon_steps + 1)
+            if tt[-1] <= od.t[-1]:
+                s = od.at(tt)
+                odo_xy = np.stack([s["x"], s["y"]], axis=1)
+        policy_figure(sc, fmap, res.figure_policy_set, d / "plan.png", driven=traj[:, 1:3], odometry_xy=odo_xy,
+                      title=f"cycle {res.figure_cycle}: {res.figure_policy_set.n} policies")
+
+
+def main() -> None:
+    try:
+        app()
+    except DriveIrlError as e:
+        typer.echo(f"error: {e}", err=True)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,117 @@
+"""CommonRoad XML import (optional extra ``commonroad``): lanelets become lanes and road edges, each recorded
+vehicle with a long enough track becomes a demonstration. NGSIM jitter is smoothed before derivatives."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from .errors import InputError
+from .odometry import Odometry
+from .scenario import Demonstration, Lane, Scenario
+
+
+def _smooth(z: np.ndarray, window: int) -> np.ndarray:
+    w = min(window, len(z) - (1 - len(z) % 2))
+    if w < 5:
+        return z
+    return savgol_filter(z, w, 2, mode="interp")
+
+
+def track_to_odometry(t: np.ndarray, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, v: np.ndarray,
+                      dt: float, source: str, wheelbase_m: float = 2.8, smooth_s: float = 1.5) -> Odometry:
+    """Smooth a recorded track (positions, speed) and derive heading, acceleration and wheel angle."""
+    win = max(5, int(round(smooth_s / dt)) | 1)
+    xs, ys = _smooth(x, win), _smooth(y, win)
+    vx, vy = np.gradient(xs, t), np.gradient(ys, t)
+    speed_pos = np.hypot(vx, vy)
+    yaw_rec = np.unwrap(yaw)
+    yaw_mov = np.unwrap(np.arctan2(vy, vx))
+    # Where the car moves, its heading is the direction of motion (less jitter than the tracker's heading).
+    yaw_s = np.where(speed_pos > 1.0, yaw_mov, yaw_rec)
+    yaw_s = _smooth(np.unwrap(yaw_s), win)
+    vs = np.maximum(_smooth(v, win), 0.0)
+    a = _smooth(np.gradient(vs, t), win)
+    yaw_rate = _smooth(np.gradient(yaw_s, t), win)
+    delta = np.arctan(wheelbase_m * yaw_rate / np.maximum(vs, 1.0))
+    return Odometry.from_columns({"t": t, "x": xs, "y": ys, "yaw": yaw_s, "v": vs, "a": a, "delta": delta},
+                                 source)
+
+
+def import_commonroad(path: str | Path, min_duration_s: float = 3.0, speed_limit_mps: float | None = None,
+                      max_demos: int | None = None) -> Scenario:
+    """Read a CommonRoad scenario into the project's format (needs ``pip install drive-irl[commonroad]``)."""
+    p = Path(path)
+    try:
+        from commonroad.common.file_reader import CommonRoadFileReader
+    except ImportError:
+        raise InputError("CommonRoad import needs the extra: pip install -e '.[commonroad]'") from None
+    if not p.is_file():
+        raise InputError("file not found", p)
+    try:
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            cr, _ = CommonRoadFileReader(str(p)).open()
+    except Exception as e:  # the reader raises many types on malformed XML
+        raise InputError(f"not a readable CommonRoad scenario: {type(e).__name__}: {e}", p) from None
+    dt = float(cr.dt)
+    net = cr.lanelet_network
+    if not net.lanelets:
+        raise InputError("the scenario has no lanelets", p)
+    demos = []
+    all_speeds = []
+    for ob in sorted(cr.dynamic_obstacles, key=lambda o: o.obstacle_id):
+        states = [ob.initial_state] + list(getattr(ob.prediction.trajectory, "state_list", []) or [])
+        if len(states) < 3:
+            continue
+        t = np.array([s.time_step * dt for s in states], dtype=np.float64)
+        if t[-1] - t[0] < min_duration_s:
+            continue
+        pos = np.array([s.position for s in states], dtype=np.float64)
+        yaw = np.array([float(s.orientation) for s in states])
+        v = np.array([float(getattr(s, "velocity", 0.0) or 0.0) for s in states])
+        order = np.argsort(t)
+        t, pos, yaw, v = t[order], pos[order], yaw[order], v[order]
+        keep = np.concatenate([[True], np.diff(t) > 0])
+        t, pos, yaw, v = t[keep], pos[keep], yaw[keep], v[keep]
+        if not np.all(np.isfinite(pos)) or not np.all(np.isfinite(v)):
+            continue
+        odo = track_to_odometry(t, pos[:, 0], pos[:, 1], yaw, np.abs(v), dt, f"{p.name}: vehicle {ob.obstacle_id}")
+        demos.append(Demonstration(f"vehicle-{ob.obstacle_id}", odo, "ngsim"))
+        all_speeds.append(np.abs(v))
+    if max_demos is not None:
+        demos = demos[:max_demos]
+    if speed_limit_mps is None:
+        # No traffic signs are read: the limit is the 90th percentile of the recorded speeds, rounded up.
+        sp = np.concatenate(all_speeds) if all_speeds else np.array([13.9])
+        speed_limit_mps = float(max(5.0, math.ceil(np.percentile(sp, 90))))
+    lanes = []
+    edges = []
+    for ll in net.lanelets:
+        left, right = np.asarray(ll.left_vertices, float), np.asarray(ll.right_vertices, float)
+        c = np.asarray(ll.center_vertices, float)
+        w = np.linalg.norm(left - right, axis=1) if len(left) == len(right) else None
+        if w is None or len(c) != len(w):
+            c = 0.5 * (left + right) if len(left) == len(right) else c
+            w = np.full(len(c), float(np.median(np.linalg.norm(left[:1] - right[:1], axis=1))))
+        w = np.maximum(w, 0.5)
+        lanes.append(Lane(f"lanelet-{ll.lanelet_id}", c, w, speed_limit_mps, 0.0,
+                          f"lanelet-{ll.adj_left}" if ll.adj_left is not None and ll.adj_left_same_direction
+                          else None,
+                          f"lanelet-{ll.adj_right}" if ll.adj_right is not None and ll.adj_right_same_direction
+                          else None))
+        if ll.adj_left is None:
+            edges.append(left)
+        if ll.adj_right is None:
+            edges.append(right)
+    ids = {ln.id for ln in lanes}
+    lanes = [Lane(ln.id, ln.centerline, ln.width_m, ln.speed_limit_mps, ln.cost,
+                  ln.left_neighbor if ln.left_neighbor in ids else None,
+                  ln.right_neighbor if ln.right_neighbor in ids else None) for ln in lanes]
+    return Scenario(str(cr.scenario_id), tuple(lanes), tuple(edges), demonstrations=tuple(demos),
+                    meta={"source": p.name, "importer": "commonroad", "dt_s": dt,
+                          "speed_limit_mps": speed_limit_mps})

@@ -1,0 +1,150 @@
+"""Closed-loop driving (model-predictive control): plan, execute the selected policy for one period, plan again
+from the reached state (the previous policy initializes the next cycle)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import Config
+from .features import CH_DRIVABLE
+from .maps import FeatureMap, bilinear
+from .planner import STATE_KEYS, Planner, PolicySet
+from .scenario import Scenario
+from .vehicle import integrate_transition
+
+
+@dataclass
+class ClosedLoopResult:
+    rows: list[list[float]] = field(default_factory=list)
+    """driven path at sub-step resolution: t, x, y, yaw, v, a, delta"""
+    cycles: list[dict] = field(default_factory=list)
+    figure_cycle: int = -1
+    figure_policy_set: PolicySet | None = None
+    interrupted: bool = False
+    reached_end: bool = False
+
+    def trajectory(self) -> np.ndarray:
+        return np.asarray(self.rows, dtype=np.float64).reshape(-1, 7)
+
+
+def start_state(sc: Scenario, t0: float = 0.0) -> dict:
+    """The first demonstration's state at t0, or the preferred lane's start at 80 % of its speed limit."""
+    if sc.demonstrations:
+        s = sc.demonstrations[0].odometry.at(t0)
+        return {k: float(s[k][0]) for k in STATE_KEYS}
+    lane = min(sc.lanes, key=lambda ln: ln.cost)
+    c = lane.centerline
+    d = c[1] - c[0]
+    return {"x": float(c[0, 0]), "y": float(c[0, 1]), "yaw": float(np.arctan2(d[1], d[0])),
+            "v": 0.8 * lane.speed_limit_mps, "a": 0.0, "delta": 0.0}
+
+
+def execute(ps: PolicySet, state: dict, duration: float, cfg: Config) -> dict[str, np.ndarray]:
+    """Sub-step states (t from 0) of the selected policy (or the fallback) over ``duration`` seconds."""
+    pc = cfg.planner
+    if ps.fallback:
+        s = ps.fallback_states
+        acts = [(float(s[i + 1, 4]), float(s[i + 1, 5])) for i in range(len(s) - 1)]
+    else:
+        acts = ps.actions(ps.selected)
+    out = {k: [np.array([state[k]])] for k in STATE_KEYS}
+    out["t"] = [np.array([0.0])]
+    s = dict(state)
+    left, t_base = duration, 0.0
+    for a1, d1 in acts:
+        if left <= 1e-9:
+            break
+        seg = integrate_transition(s, a1, d1, pc.transition_s, pc.substeps, cfg.vehicle.wheelbase_m,
+                                   until=min(left, pc.transition_s) if left < pc.transition_s else None)
+        for k in STATE_KEYS:
+            out[k].append(seg[k][1:])
+        out["t"].append(t_base + seg["t"][1:])
+        s = {k: float(seg[k][-1]) for k in STATE_KEYS}
+        t_base += float(seg["t"][-1])
+        left -= float(seg["t"][-1])
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def drive_closed_loop(sc: Scenario, fmap: FeatureMap, cfg: Config, weights: np.ndarray, planner: Planner,
+                      cycles: int | None = None, period_s: float | None = None, figure_cycle: int | None = None,
+                      progress: Callable[[int, int], None] | None = None, t_start: float = 0.0) -> ClosedLoopResult:
+    period = period_s or cfg.planner.period_s
+    lane = min(sc.lanes, key=lambda ln: ln.cost)
+    end = lane.centerline[-1]
+    horizon_m = 30.0
+    max_cycles = cycles if cycles is not None else 5000
+    fig_c = figure_cycle if figure_cycle is not None else min(max_cycles - 1, 40)
+    res = ClosedLoopResult()
+    state = start_state(sc, t_start)
+    t = t_start
+    res.rows.append([t] + [state[k] for k in STATE_KEYS])
+    try:
+        for c in range(max_cycles):
+            t_wall = time.perf_counter()
+            ps = planner.plan(state, weights, t0=t, cycle=c)
+            ms = (time.perf_counter() - t_wall) * 1e3
+            seg = execute(ps, state, period, cfg)
+            drv = bilinear(fmap, seg["x"][1:], seg["y"][1:])[..., CH_DRIVABLE]
+            kappa = np.tan(seg["delta"]) / cfg.vehicle.wheelbase_m
+            alat = seg["v"] ** 2 * kappa
+            limit = bool(np.any(np.abs(alat) > cfg.vehicle.lat_accel_max_mps2 * 1.05)
+                         or np.any(seg["a"] > cfg.vehicle.accel_max_mps2 + 1e-3)
+                         or np.any(seg["a"] < -cfg.vehicle.decel_max_mps2 - 1e-3))
+            res.cycles.append({
+                "cycle": c, "t": round(t, 4), "policies": ps.n,
+                "valid_share": float(ps.valid_candidates[-1] / max(ps.candidates[-1], 1)),
+                "selected_value": float(ps.value[ps.selected]) if not ps.fallback else None,
+                "fallback": bool(ps.fallback), "offroad": bool(np.any(drv < 0.5)), "limit": limit,
+                "plan_ms": round(ms, 3),
+            })
+            if c == fig_c:
+                res.figure_cycle, res.figure_policy_set = c, ps
+            for i in range(1, len(seg["t"])):
+                res.rows.append([t + float(seg["t"][i])] + [float(seg[k][i]) for k in STATE_KEYS])
+            state = {k: float(seg[k][-1]) for k in STATE_KEYS}
+            t += period
+            if progress:
+                progress(c + 1, max_cycles)
+            if np.hypot(state["x"] - end[0], state["y"] - end[1]) < horizon_m or not fmap.contains(
+                    state["x"], state["y"]):
+                res.reached_end = True
+                break
+    except KeyboardInterrupt:
+        res.interrupted = True
+    if res.figure_policy_set is None and res.cycles:
+        res.figure_cycle = len(res.cycles) - 1
+    return res
+
+
+def summarize(res: ClosedLoopResult, cfg: Config, device: str) -> dict:
+    traj = res.trajectory()
+    cyc = res.cycles
+    out = {
+        "cycles": len(cyc),
+        "median_valid_policies": float(np.median([c["policies"] for c in cyc])) if cyc else 0.0,
+        "median_valid_share": float(np.median([c["valid_share"] for c in cyc])) if cyc else 0.0,
+        "fallback_cycles": int(sum(c["fallback"] for c in cyc)),
+        "offroad_events": int(sum(c["offroad"] for c in cyc)),
+        "limit_events": int(sum(c["limit"] for c in cyc)),
+        "median_cycle_ms": float(np.median([c["plan_ms"] for c in cyc[1:] or cyc])) if cyc else 0.0,
+        "device": device,
+        "reached_end": res.reached_end,
+        "interrupted": res.interrupted,
+    }
+    if len(traj) > 3:
+        t, v, a, d = traj[:, 0], traj[:, 4], traj[:, 5], traj[:, 6]
+        dt = np.maximum(np.diff(t), 1e-9)
+        jerk = np.diff(a) / dt
+        alat = v ** 2 * np.tan(d) / cfg.vehicle.wheelbase_m
+        out.update({
+            "distance_m": float(np.sum(np.hypot(np.diff(traj[:, 1]), np.diff(traj[:, 2])))),
+            "duration_s": float(t[-1] - t[0]),
+            "mean_speed_mps": float(v.mean()), "min_speed_mps": float(v.min()),
+            "max_abs_accel_mps2": float(np.abs(a).max()), "rms_jerk_mps3": float(np.sqrt(np.mean(jerk ** 2))),
+            "max_abs_jerk_mps3": float(np.abs(jerk).max()), "max_abs_lat_accel_mps2": float(np.abs(alat).max()),
+        })
+    return out

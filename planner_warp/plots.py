@@ -1,0 +1,144 @@
+"""Pictures: the scenario with its feature maps, and the paper's Fig. 1 (a cycle's policy set)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
+from matplotlib.patches import Polygon  # noqa: E402
+
+from .features import MAP_CHANNELS  # noqa: E402
+from .maps import FeatureMap  # noqa: E402
+from .scenario import Scenario  # noqa: E402
+
+
+def save(fig, path: str | Path, dpi: int = 110) -> None:
+    """Write atomically (temporary file, then rename)."""
+    p = Path(path)
+    tmp = p.with_name(p.stem + ".tmp" + p.suffix)
+    fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
+    plt.close(fig)
+    tmp.replace(p)
+
+
+def draw_scenario(ax, sc: Scenario, demos: bool = True) -> None:
+    for ln in sc.lanes:
+        ax.plot(ln.centerline[:, 0], ln.centerline[:, 1], color="white", lw=0.6, ls="--", alpha=0.8)
+    for e in sc.road_edges:
+        ax.plot(e[:, 0], e[:, 1], color="black", lw=1.2)
+    for ca in sc.conflict_areas:
+        ax.add_patch(Polygon(ca.polygon, closed=True, fc="orange", ec="darkorange", alpha=0.5))
+    for s in sc.stop_lines:
+        ax.plot(s.points[:, 0], s.points[:, 1], color="red", lw=2.5)
+    for o in sc.obstacles:
+        ax.add_patch(Polygon(o.polygon, closed=True, fc="dimgray", ec="black"))
+    if demos:
+        for i, d in enumerate(sc.demonstrations[:30]):
+            ax.plot(d.odometry.x, d.odometry.y, color="red", lw=1.0, alpha=0.9,
+                    label="demonstrations" if i == 0 else None)
+
+
+def _crop(fmap: FeatureMap, sc: Scenario, max_cells: int = 1_500_000):
+    step = max(1, int(np.ceil(np.sqrt(fmap.data.shape[0] * fmap.data.shape[1] / max_cells))))
+    return fmap.data[::step, ::step], fmap.extent()
+
+
+def scenario_figure(sc: Scenario, fmap: FeatureMap, path: str | Path) -> None:
+    """Lanes, edges, conflict areas and stop lines, every feature-map channel as a panel, demonstrations on top."""
+    data, ext = _crop(fmap, sc)
+    w, h = ext[1] - ext[0], ext[3] - ext[2]
+    aspect = h / max(w, 1e-9)
+    ncols = 2 if aspect < 0.3 else 3
+    nrows = int(np.ceil((len(MAP_CHANNELS) + 1) / ncols))
+    pw = 8.0 if ncols == 2 else 5.0
+    fig, axes = plt.subplots(nrows, ncols, figsize=(pw * ncols, max(1.6, pw * aspect + 0.9) * nrows),
+                             squeeze=False)
+    ax0 = axes[0, 0]
+    ax0.imshow(data[..., 7], origin="lower", extent=ext, cmap="Greys_r", vmin=-1, vmax=1)
+    draw_scenario(ax0, sc)
+    ax0.set_title(f"{sc.id}: road, conflict areas, stop lines, {len(sc.demonstrations)} demonstration(s)")
+    cmaps = {"direction_cos": "coolwarm", "direction_sin": "coolwarm", "target_speed": "viridis"}
+    for k, name in enumerate(MAP_CHANNELS):
+        ax = axes[(k + 1) // ncols, (k + 1) % ncols]
+        layer = data[..., k]
+        if name not in ("drivable", "curb", "lane_center"):
+            layer = np.where(data[..., 7] > 0, layer, np.nan)  # off the road these channels mean nothing
+        im = ax.imshow(layer, origin="lower", extent=ext, cmap=cmaps.get(name, "magma"))
+        for d in sc.demonstrations[:30]:
+            ax.plot(d.odometry.x, d.odometry.y, color="red", lw=0.6, alpha=0.7)
+        unit = " [m/s]" if name == "target_speed" else ""
+        ax.set_title(f"{name}{unit}")
+        fig.colorbar(im, ax=ax, fraction=0.03, pad=0.01)
+    for ax in axes.ravel():
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=7)
+    for k in range(len(MAP_CHANNELS) + 1, nrows * ncols):
+        axes[k // ncols, k % ncols].axis("off")
+    fig.tight_layout()
+    save(fig, path)
+
+
+def policy_figure(sc: Scenario, fmap: FeatureMap, ps, path: str | Path, driven: np.ndarray | None = None,
+                  odometry_xy: np.ndarray | None = None, channel: int = 0, title: str = "") -> None:
+    """The paper's Fig. 1: a feature map as ground plane, the policy set coloured by value, the selected policy
+    in black, the human odometry in red and its projection (closest policy) in green; with the driven path."""
+    xy = ps.xy() if ps.n else np.zeros((0, 2, 2))
+    if driven is not None:
+        fig = plt.figure(figsize=(11, 11))
+        ax = fig.add_axes([0.06, 0.36, 0.88, 0.6])
+        ax2 = fig.add_axes([0.06, 0.04, 0.88, 0.26])
+    else:
+        fig, ax = plt.subplots(figsize=(8, 7))
+    if ps.n:
+        c = xy.reshape(-1, 2)
+        lo, hi = c.min(axis=0) - 8, c.max(axis=0) + 8
+    else:
+        s = ps.fallback_states
+        lo, hi = s[:, :2].min(axis=0) - 15, s[:, :2].max(axis=0) + 15
+    span = max(hi - lo) / 2
+    mid = (lo + hi) / 2
+    lo, hi = mid - span, mid + span
+    ext = fmap.extent()
+    ax.imshow(fmap.data[..., channel], origin="lower", extent=ext, cmap="Greys", alpha=0.6)
+    draw_scenario(ax, sc, demos=False)
+    if ps.n:
+        order = np.argsort(ps.value)
+        lc = LineCollection(xy[order], array=ps.value[order], cmap="viridis", linewidths=0.7, alpha=0.7)
+        ax.add_collection(lc)
+        fig.colorbar(lc, ax=ax, fraction=0.04, label="value V = -theta . f")
+        sel = xy[ps.selected]
+        ax.plot(sel[:, 0], sel[:, 1], color="black", lw=2.5, label="selected policy")
+        if odometry_xy is not None:
+            # The projection: the policy closest to the odometry (the planner's d when it measured one,
+            # else the mean node distance at the same times).
+            if np.any(ps.distance > 0):
+                best = int(np.argmin(ps.distance))
+            else:
+                best = int(np.argmin(np.linalg.norm(xy - odometry_xy[None, : xy.shape[1]], axis=-1).mean(axis=1)))
+            proj = xy[best]
+            ax.plot(proj[:, 0], proj[:, 1], color="limegreen", lw=2.5, label="projection of the demonstration")
+    else:
+        s = ps.fallback_states
+        ax.plot(s[:, 0], s[:, 1], color="black", lw=2.5, ls=":", label="braking fallback")
+    if odometry_xy is not None:
+        ax.plot(odometry_xy[:, 0], odometry_xy[:, 1], color="red", lw=2.0, label="human odometry")
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title(title or f"policy set: {ps.n} policies")
+    if driven is not None:
+        ax2.imshow(fmap.data[..., 7], origin="lower", extent=ext, cmap="Greys_r", vmin=-1, vmax=1)
+        draw_scenario(ax2, sc, demos=False)
+        for d in sc.demonstrations[:1]:
+            ax2.plot(d.odometry.x, d.odometry.y, color="red", lw=1.0, label="human")
+        ax2.plot(driven[:, 0], driven[:, 1], color="royalblue", lw=1.5, label="driven (closed loop)")
+        ax2.set_aspect("equal")
+        ax2.legend(fontsize=8)
+        ax2.set_title("driven path over the scenario")
+    save(fig, path)
