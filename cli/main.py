@@ -215,6 +215,175 @@ def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> None:
                       title=f"cycle {res.figure_cycle}: {res.figure_policy_set.n} policies")
 
 
+# ----------------------------------------------------------------------------------------------- learning
+def _jobs(scenarios: list[Path], demo: list[str] | None):
+    from planner_warp.scenario import read_scenario
+
+    jobs = []
+    for p in scenarios:
+        sc = read_scenario(p)
+        ids = demo or None
+        if ids:
+            ids = [i for i in ids if any(d.id == i for d in sc.demonstrations)]
+            if not ids:
+                known = ", ".join(d.id for d in sc.demonstrations) or "none"
+                raise InputError(f"none of --demo {', '.join(demo)} is in this scenario; known: {known}", p)
+        jobs.append((sc, ids))
+    return jobs
+
+
+@app.command("record")
+def record_cmd(
+    scenario: Annotated[list[Path], typer.Option("--scenario", help="Scenario JSON (repeat for several).")],
+    out: Annotated[Path, typer.Option("--out", help="Replay buffer (HDF5) to write.")],
+    weights: Annotated[Path | None, typer.Option("--weights", help="Recording weights TOML (default expert).")] = None,
+    demo: Annotated[list[str] | None, typer.Option("--demo", help="Demonstration id (repeat; default all).")] = None,
+    device: DeviceOpt = "cpu",
+    resume: Annotated[bool, typer.Option("--resume", help="Continue an interrupted recording.")] = False,
+    stride: Annotated[int, typer.Option("--stride", min=1, max=100, help="Record every n-th cycle.")] = 1,
+    max_cycles: Annotated[int | None, typer.Option("--max-cycles", min=1, help="At most this many cycles per "
+                                                   "demonstration.")] = None,
+    config: ConfigOpt = None,
+):
+    """Play back demonstrations and write a replay buffer (HDF5), cycle by cycle."""
+    from irl.record import record
+
+    cfg = _load_cfg(config)
+    w = _load_weights(weights)
+    jobs = _jobs(scenario, demo)
+    if out.exists() and not resume:
+        fail(f"{out}: exists; pass --resume to continue it, or remove it first")
+    with progress_bar(1, "record") as cb:
+        try:
+            st = record(jobs, cfg, w, str(out), device, resume, stride, max_cycles, cb)
+        except KeyboardInterrupt:
+            typer.echo(f"interrupted; {out} holds every finished cycle (continue with --resume)", err=True)
+            raise typer.Exit(130) from None
+    typer.echo(f"wrote {out}: {st.cycles} new cycles ({st.skipped_resume} already there), {st.without_demo} "
+               f"without a valid demonstration, {st.fallbacks} fallbacks")
+
+
+@app.command("train")
+def train_cmd(
+    buffers: Annotated[list[Path], typer.Argument(help="Replay buffers (HDF5).")],
+    out: Annotated[Path, typer.Option("--out", help="Output directory.")],
+    init: Annotated[str, typer.Option("--init", help="random, expert or a weights TOML.")] = "random",
+    epochs: Annotated[int, typer.Option("--epochs", min=1, max=100000)] = 60,
+    batch_size: Annotated[int, typer.Option("--batch-size", min=1, max=100000)] = 8,
+    lr: Annotated[float, typer.Option("--lr", min=1e-6, max=10.0, help="Adam step size (normalized space).")] = 0.05,
+    seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
+    val_fraction: Annotated[float, typer.Option("--val-fraction", min=0.0, max=0.9)] = 0.2,
+    allow_negative: Annotated[bool, typer.Option("--allow-negative", help="Do not project weights onto >= 0.")] = False,
+    rerecord_every: Annotated[int, typer.Option("--rerecord-every", min=0, help="Re-play the demonstrations under "
+                                                "the current weights every K epochs (needs --scenario).")] = 0,
+    scenario: Annotated[list[Path] | None, typer.Option("--scenario", help="Scenarios of the buffers, for "
+                                                        "--rerecord-every.")] = None,
+    device: DeviceOpt = "cpu",
+    config: ConfigOpt = None,
+):
+    """Learn reward weights with path-integral maximum-entropy IRL."""
+    from dataclasses import replace
+
+    from irl.buffer import read_buffer
+    from irl.plots import training_figure
+    from irl.record import record
+    from irl.train import train
+    from planner_warp.config import configs_dir, load_weights, random_weights
+
+    bufs = [read_buffer(b) for b in buffers]
+    if init == "random":
+        w0 = replace(random_weights(seed), name="random")
+    elif init == "expert":
+        w0 = load_weights(configs_dir() / "weights" / "expert.toml")
+    else:
+        w0 = load_weights(Path(init))
+    rerec = None
+    d = _out_dir(out)
+    if rerecord_every:
+        if not scenario:
+            fail("--rerecord-every needs --scenario (the scenarios the buffers were recorded on)", 2)
+        cfg = _load_cfg(config)
+        jobs = _jobs(scenario, None)
+
+        def rerec(w):
+            p = d / "rerecorded.h5"
+            p.unlink(missing_ok=True)
+            record(jobs, cfg, w, str(p), device)
+            return [read_buffer(p)]
+
+    with progress_bar(epochs, "train") as cb:
+        res = train(bufs, w0, epochs, batch_size, lr, seed, val_fraction, not allow_negative, d, cb, rerec,
+                    rerecord_every, name=f"irl_{init if init in ('random', 'expert') else Path(init).stem}")
+    training_figure(res.history, d / "training.png")
+    h = res.history[-1]
+    typer.echo(f"{len(res.history) - 1} epochs{' (interrupted)' if res.interrupted else ''}: EVD "
+               f"{res.history[0]['train_evd']:.4g} -> {h['train_evd']:.4g} (-{100 * res.evd_reduction:.0f} %), ED "
+               f"{res.history[0]['train_ed']:.4g} -> {h['train_ed']:.4g} m (-{100 * res.ed_reduction:.0f} %); "
+               f"wrote {d / 'weights.toml'}")
+    if res.interrupted:
+        raise typer.Exit(130)
+
+
+@app.command("evaluate")
+def evaluate_cmd(
+    scenario: Annotated[list[Path], typer.Option("--scenario", help="Held-out scenario JSON (repeat).")],
+    weights: Annotated[list[str], typer.Option("--weights", help="NAME=W.toml (repeat; one test drive each).")],
+    out: Annotated[Path, typer.Option("--out", help="Output directory.")],
+    demo: Annotated[list[str] | None, typer.Option("--demo", help="Demonstration id (repeat; default all).")] = None,
+    expert: Annotated[Path | None, typer.Option("--expert", help="Expert weights for the expected value "
+                                                "(default configs/weights/expert.toml).")] = None,
+    device: DeviceOpt = "cpu",
+    stride: Annotated[int, typer.Option("--stride", min=1, max=100)] = 1,
+    max_cycles: Annotated[int | None, typer.Option("--max-cycles", min=1)] = None,
+    config: ConfigOpt = None,
+):
+    """Compare reward functions in playback on held-out segments (the paper's Fig. 4)."""
+    from irl.evaluate import evaluate, summarize
+    from irl.plots import evaluation_figures
+    from planner_warp.config import load_weights
+
+    ws = {}
+    for item in weights:
+        if "=" not in item:
+            fail(f"--weights {item!r}: expected NAME=FILE.toml", 2)
+        name, path = item.split("=", 1)
+        if not name or name in ws:
+            fail(f"--weights {item!r}: names must be non-empty and unique", 2)
+        ws[name] = load_weights(Path(path))
+    cfg = _load_cfg(config)
+    ex = _load_weights(expert)
+    jobs = _jobs(scenario, demo)
+    d = _out_dir(out)
+    with progress_bar(1, "evaluate") as cb:
+        res = evaluate(jobs, cfg, ws, ex, device, stride, max_cycles, cb)
+    summary = summarize(res)
+    _write_json(d / "summary.json", summary)
+    evaluation_figures(res, ws, d)
+    for n, r in summary["reward_functions"].items():
+        typer.echo(f"{n}: {r['cycles']} cycles, optimal-policy distance {r['mean_optimal_distance']:.3f} "
+                   f"+/- {r['std_optimal_distance']:.3f} m, expected {r['mean_expected_distance']:.3f} m")
+    for n, r in summary["reductions"].items():
+        typer.echo(f"{n} vs {r['vs']}: {100 * r['optimal_distance']:.0f} % lower optimal-policy distance")
+    typer.echo(f"wrote {d / 'summary.json'}")
+
+
+@app.command("demo")
+def demo_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("demo_out"),
+    quick: Annotated[bool, typer.Option("--quick", help="Short segments (under 3 minutes on 2 CPU cores).")] = False,
+    device: DeviceOpt = "cpu",
+):
+    """The paper's experiment end to end on the built-in default (synthetic drivers + one real NGSIM segment)."""
+    from irl.experiment import run_demo
+
+    d = _out_dir(out)
+    s = run_demo(d, quick, device, log=typer.echo)
+    for kind, seg in s["segments"].items():
+        for n, r in seg["reductions"].items():
+            typer.echo(f"{kind}: {n} {100 * r['optimal_distance']:.0f} % below {r['vs']}")
+    typer.echo(f"wrote {d / 'summary.json'} and {d / 'report.md'} in {s['elapsed_s']} s")
+
+
 def main() -> None:
     try:
         app()

@@ -182,16 +182,16 @@ def expand(
     d1 = dr[0] + (float(i_lat) + u_lat) / float(p.n_lat) * (dr[1] - dr[0])
 
     # --- integrate through the environment model ---------------------------------------------------------
-    label = 0
-    stopped = 0
+    label = int(0)
+    stopped = int(0)
     v = v0
     a = a0
     d = d0
-    cosd = 1.0
+    cosd = float(1.0)
     t_layer = float(layer) * p.big_t
     for k in range(p.n_sub):
         tau_m = (float(k) + 0.5) * p.dt
-        v_m = 0.0
+        v_m = float(0.0)
         if stopped == 0:
             v_m = wp.max(profile_speed(v0, a0, a1, p.big_t, tau_m), 0.0)
         d_m = d0 + (d1 - d0) * smoothstep(tau_m / p.big_t)
@@ -231,7 +231,7 @@ def expand(
         ej = j / p.j_scale
         el = alat / p.alat_scale
         ejl = jlat / p.jlat_scale
-        creep = 0.0
+        creep = float(0.0)
         if v > 1.0e-3 and v < p.v_creep:
             creep = 1.0 - v / p.v_creep
         feat = feat + w * vec12(ev * ev, ea * ea, ej * ej, el * el, ejl * ejl, 0.0, creep,
@@ -265,7 +265,7 @@ def expand(
     c_action[tid] = wp.vec2(a1, d1)
     c_feat[tid] = feat
     c_dist[tid] = dist
-    val = 0.0
+    val = float(0.0)
     for i in range(12):
         val -= weights[i] * feat[i]
     c_value[tid] = val

@@ -1,0 +1,245 @@
+"""Replay buffers in HDF5 (schema in docs/formats.md).
+
+Cycles are appended one by one and flushed; the root attribute ``n_cycles`` is written last, so a recording
+that is interrupted (even killed) leaves a file whose ``n_cycles`` first cycles are whole. Readers trust
+``n_cycles`` only. The file is opened with HDF5's file locking, so a second writer is refused."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from planner_warp import __version__
+from planner_warp.errors import InputError
+from planner_warp.features import FEATURE_NAMES, K
+
+SCHEMA = "drive-irl-replay-buffer"
+SCHEMA_VERSION = 1
+CHUNK_POLICIES = 16384
+CHUNK_CYCLES = 256
+
+POLICY_SETS = {"features": (np.float32, (K,)), "distance": (np.float32, ()), "value": (np.float32, ()),
+               "valid": (np.bool_, ())}
+CYCLE_SETS = {"offset": (np.int64, ()), "count": (np.int32, ()), "demo_offset": (np.int64, ()),
+              "demo_count": (np.int32, ()), "selected": (np.int32, ()), "start_state": (np.float32, (6,)),
+              "t": (np.float64, ()), "source": (np.int32, ()), "best_distance": (np.float32, ()),
+              "fallback": (np.bool_, ())}
+
+
+@dataclass
+class CycleRecord:
+    features: np.ndarray  # (n, K) float32
+    distance: np.ndarray  # (n,) float32 [m s]
+    value: np.ndarray  # (n,) float32 under the recording weights
+    valid: np.ndarray  # (n,) bool
+    demo_index: np.ndarray  # (m,) int32 indices into this cycle's policies (empty: no valid demonstration)
+    selected: int
+    start_state: np.ndarray  # (6,) x, y, yaw, v, a, delta
+    t: float
+    source: int
+    best_distance: float  # time-averaged [m]
+    fallback: bool = False
+
+
+def _open_error(path: Path, e: Exception) -> InputError:
+    msg = str(e)
+    if "lock" in msg.lower():
+        return InputError("is open in another process (HDF5 file lock); two writers on one buffer are refused",
+                          path)
+    return InputError(f"not a readable HDF5 file ({msg.splitlines()[0] if msg else type(e).__name__})", path)
+
+
+class BufferWriter:
+    """Appends cycles to a new buffer, or continues an existing one (``resume``)."""
+
+    def __init__(self, path: str | Path, attrs: dict, resume: bool = False, overwrite: bool = True):
+        self.path = Path(path)
+        if resume and self.path.exists():
+            try:
+                self.f = h5py.File(self.path, "a")
+            except (OSError, BlockingIOError) as e:
+                raise _open_error(self.path, e) from None
+            check_schema(self.f, self.path)
+            for key in ("recording_weights", "config"):
+                if key in attrs and str(self.f.attrs.get(key)) != str(attrs[key]):
+                    self.f.close()
+                    raise InputError(f"cannot resume: its {key} differ from this run's", self.path)
+            self.sources = json.loads(self.f.attrs["sources"])
+        else:
+            if self.path.exists() and not overwrite:
+                raise InputError("exists; pass --resume to continue it or remove it", self.path)
+            tmp = self.path.with_name(self.path.name + ".tmp")
+            try:
+                self.f = h5py.File(tmp, "w", libver="latest")
+            except (OSError, BlockingIOError) as e:
+                raise _open_error(tmp, e) from None
+            self.f.attrs["schema"] = SCHEMA
+            self.f.attrs["schema_version"] = SCHEMA_VERSION
+            self.f.attrs["feature_names"] = json.dumps(list(FEATURE_NAMES))
+            self.f.attrs["tool_version"] = __version__
+            for k, v in attrs.items():
+                self.f.attrs[k] = v
+            self.f.attrs["sources"] = "[]"
+            self.f.attrs["n_cycles"] = 0
+            self.f.attrs["n_policies"] = 0
+            self.f.attrs["n_demos"] = 0
+            g = self.f.create_group("policies")
+            for name, (dt, shape) in POLICY_SETS.items():
+                g.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dt,
+                                 chunks=(CHUNK_POLICIES, *shape), compression="gzip", compression_opts=4,
+                                 shuffle=True)
+            g = self.f.create_group("cycles")
+            for name, (dt, shape) in CYCLE_SETS.items():
+                g.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dt,
+                                 chunks=(CHUNK_CYCLES, *shape), compression="gzip", compression_opts=4)
+            self.f.create_dataset("demos/index", shape=(0,), maxshape=(None,), dtype=np.int32, chunks=(4096,),
+                                  compression="gzip", compression_opts=4)
+            self.f.flush()
+            self.f.close()
+            tmp.replace(self.path)
+            self.f = h5py.File(self.path, "a")
+            self.sources = []
+        self.n_cycles = int(self.f.attrs["n_cycles"])
+        self.n_pol = int(self.f.attrs["n_policies"])
+        self.n_demo = int(self.f.attrs["n_demos"])
+
+    def source_index(self, scenario_id: str, demo_id: str) -> int:
+        key = {"scenario": scenario_id, "demo": demo_id}
+        if key not in self.sources:
+            self.sources.append(key)
+            self.f.attrs["sources"] = json.dumps(self.sources)
+        return self.sources.index(key)
+
+    def cycles_of(self, source: int) -> int:
+        """Finished cycles of one source (to resume where it stopped)."""
+        if self.n_cycles == 0:
+            return 0
+        return int(np.sum(self.f["cycles/source"][: self.n_cycles] == source))
+
+    def append(self, rec: CycleRecord) -> None:
+        n = len(rec.value)
+        p0, c0, d0 = self.n_pol, self.n_cycles, self.n_demo
+        g = self.f["policies"]
+        for name, arr in (("features", rec.features), ("distance", rec.distance), ("value", rec.value),
+                          ("valid", rec.valid)):
+            ds = g[name]
+            ds.resize(p0 + n, axis=0)
+            ds[p0:p0 + n] = arr
+        di = self.f["demos/index"]
+        m = len(rec.demo_index)
+        di.resize(d0 + m, axis=0)
+        di[d0:d0 + m] = rec.demo_index
+        vals = {"offset": p0, "count": n, "demo_offset": d0, "demo_count": m, "selected": rec.selected,
+                "start_state": rec.start_state, "t": rec.t, "source": rec.source,
+                "best_distance": rec.best_distance, "fallback": rec.fallback}
+        g = self.f["cycles"]
+        for name, v in vals.items():
+            ds = g[name]
+            ds.resize(c0 + 1, axis=0)
+            ds[c0] = v
+        # Commit marker last: readers trust these counts only.
+        self.n_pol, self.n_cycles, self.n_demo = p0 + n, c0 + 1, d0 + m
+        self.f.attrs["n_policies"] = self.n_pol
+        self.f.attrs["n_demos"] = self.n_demo
+        self.f.attrs["n_cycles"] = self.n_cycles
+        self.f.flush()
+
+    def close(self) -> None:
+        if self.f:
+            self.f.flush()
+            self.f.close()
+            self.f = None
+
+    def __enter__(self) -> BufferWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def check_schema(f: h5py.File, path: Path) -> None:
+    if f.attrs.get("schema") != SCHEMA:
+        raise InputError(f"not a drive-irl replay buffer (schema attribute {f.attrs.get('schema')!r})", path)
+    v = int(f.attrs.get("schema_version", -1))
+    if v != SCHEMA_VERSION:
+        raise InputError(f"schema version {v} is not supported; this tool reads version {SCHEMA_VERSION}", path)
+    names = json.loads(f.attrs.get("feature_names", "[]"))
+    if list(names) != list(FEATURE_NAMES):
+        raise InputError(f"its feature names {names} differ from this tool's {list(FEATURE_NAMES)}", path)
+
+
+@dataclass
+class Buffer:
+    """A buffer loaded into memory (all arrays NumPy)."""
+
+    path: Path
+    features: np.ndarray  # (P, K) float32
+    distance: np.ndarray  # (P,)
+    value: np.ndarray  # (P,)
+    valid: np.ndarray  # (P,) bool
+    offset: np.ndarray  # (C,) int64
+    count: np.ndarray  # (C,)
+    demo_offset: np.ndarray
+    demo_count: np.ndarray
+    demo_index: np.ndarray  # (D,)
+    selected: np.ndarray
+    start_state: np.ndarray  # (C, 6)
+    t: np.ndarray
+    source: np.ndarray
+    best_distance: np.ndarray
+    fallback: np.ndarray
+    attrs: dict
+    sources: list
+
+    @property
+    def n_cycles(self) -> int:
+        return len(self.offset)
+
+    @property
+    def has_demo(self) -> np.ndarray:
+        return self.demo_count > 0
+
+
+def read_buffer(path: str | Path) -> Buffer:
+    """Load a buffer; any problem is an InputError naming the file."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError("file not found", p)
+    try:
+        f = h5py.File(p, "r", locking=False)
+    except (OSError, BlockingIOError) as e:
+        raise _open_error(p, e) from None
+    try:
+        with f:
+            check_schema(f, p)
+            nc, npol, nd = (int(f.attrs[k]) for k in ("n_cycles", "n_policies", "n_demos"))
+            out = {name: f[f"policies/{name}"][:npol] for name in POLICY_SETS}
+            out.update({name: f[f"cycles/{name}"][:nc] for name in CYCLE_SETS})
+            out["demo_index"] = f["demos/index"][:nd]
+            attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+            sources = json.loads(attrs.get("sources", "[]"))
+    except InputError:
+        raise
+    except (KeyError, OSError, ValueError, TypeError) as e:
+        raise InputError(f"damaged or incomplete buffer: {e}", p) from None
+    b = Buffer(p, attrs=attrs, sources=sources, **out)
+    _validate(b, p)
+    return b
+
+
+def _validate(b: Buffer, p: Path) -> None:
+    P = len(b.value)
+    if len(b.features) != P or (b.n_cycles and (b.offset[-1] + b.count[-1] > P)):
+        raise InputError("inconsistent buffer: cycle offsets run past the policies", p)
+    if b.n_cycles and (b.demo_offset[-1] + b.demo_count[-1] > len(b.demo_index)):
+        raise InputError("inconsistent buffer: demonstration offsets run past the index", p)
+    if not np.all(np.isfinite(b.features)):
+        raise InputError("non-finite feature values", p)
+    for c in range(b.n_cycles):
+        di = b.demo_index[b.demo_offset[c]: b.demo_offset[c] + b.demo_count[c]]
+        if len(di) and (di.min() < 0 or di.max() >= b.count[c]):
+            raise InputError(f"cycle {c}: demonstration index out of range", p)

@@ -1,0 +1,108 @@
+"""The paper's Fig. 3 (training curves) and Fig. 4 (evaluation of reward functions)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from planner_warp.config import Weights  # noqa: E402
+from planner_warp.features import FEATURE_NAMES  # noqa: E402
+from planner_warp.plots import save  # noqa: E402
+
+
+def training_figure(history: list[dict], path: str | Path, title: str = "") -> None:
+    """EVD and ED over epochs, train and validation (Fig. 3)."""
+    ep = [h["epoch"] for h in history]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, key, label in ((axes[0], "evd", "expected value difference"), (axes[1], "ed", "expected distance [m]")):
+        ax.plot(ep, [h[f"train_{key}"] for h in history], label="train", color="tab:blue")
+        if any(np.isfinite(h[f"val_{key}"]) for h in history):
+            ax.plot(ep, [h[f"val_{key}"] for h in history], label="validation", color="tab:orange", ls="--")
+        ax.set_xlabel("epoch")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend()
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    save(fig, path)
+
+
+def evaluation_figures(results: dict, weights: dict[str, Weights], out_dir: Path, prefix: str = "") -> list[Path]:
+    """Fig. 4: weights per reward function, histograms with fitted Gaussians, distance over cycles (+/- 1 std),
+    expected value (expert reward) against expected distance. Returns the files written."""
+    out_dir = Path(out_dir)
+    files = []
+    names = list(results)
+    colors = {n: c for n, c in zip(names, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False)}
+    # weights (each normalized to sum 1, so reward functions of different scale compare)
+    fig, ax = plt.subplots(figsize=(11, 3.6))
+    wdt = 0.8 / max(len(weights), 1)
+    for i, (n, w) in enumerate(weights.items()):
+        th = np.asarray(w.theta)
+        ax.bar(np.arange(len(th)) + i * wdt, th / max(th.sum(), 1e-12), wdt, label=n, color=colors.get(n))
+    ax.set_xticks(np.arange(len(FEATURE_NAMES)) + 0.4 - wdt / 2)
+    ax.set_xticklabels(FEATURE_NAMES, rotation=35, ha="right", fontsize=8)
+    ax.set_ylabel("weight (share of the sum)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    files.append(out_dir / f"{prefix}weights.png")
+    save(fig, files[-1])
+    # histograms with fitted Gaussians
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    allv = np.concatenate([results[n]["optimal_distance"] for n in names if len(results[n]["optimal_distance"])]
+                          or [np.zeros(1)])
+    bins = np.linspace(0, np.percentile(allv, 99) + 1e-6, 40)
+    xs = np.linspace(bins[0], bins[-1], 200)
+    for n in names:
+        d = results[n]["optimal_distance"]
+        if not len(d):
+            continue
+        ax.hist(d, bins=bins, density=True, alpha=0.35, color=colors[n], label=n)
+        mu, sd = d.mean(), max(d.std(), 1e-6)
+        ax.plot(xs, np.exp(-0.5 * ((xs - mu) / sd) ** 2) / (sd * np.sqrt(2 * np.pi)), color=colors[n])
+    ax.set_xlabel("distance of the optimal policy to the odometry [m]")
+    ax.set_ylabel("density")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    files.append(out_dir / f"{prefix}histograms.png")
+    save(fig, files[-1])
+    # distance over cycles with a one-standard-deviation band (rolling over 15 cycles)
+    fig, ax = plt.subplots(figsize=(9, 3.6))
+    for n in names:
+        d = results[n]["optimal_distance"]
+        if len(d) < 2:
+            continue
+        k = min(15, len(d))
+        ker = np.ones(k) / k
+        mu = np.convolve(d, ker, mode="same")
+        sd = np.sqrt(np.maximum(np.convolve(d * d, ker, mode="same") - mu * mu, 0))
+        x = np.arange(len(d))
+        ax.plot(x, mu, color=colors[n], label=n)
+        ax.fill_between(x, mu - sd, mu + sd, color=colors[n], alpha=0.2)
+    ax.set_xlabel("cycle")
+    ax.set_ylabel("optimal-policy distance [m]")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    files.append(out_dir / f"{prefix}distance_over_cycles.png")
+    save(fig, files[-1])
+    # expected value under the expert reward vs expected distance
+    if all(len(results[n]["expected_expert_value"]) for n in names):
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        for n in names:
+            r = results[n]
+            ax.scatter(r["expected_distance"], r["expected_expert_value"], s=4, alpha=0.25, color=colors[n])
+            ax.scatter([r["expected_distance"].mean()], [r["expected_expert_value"].mean()], s=90,
+                       color=colors[n], edgecolor="black", label=n)
+        ax.set_xlabel("expected distance [m]")
+        ax.set_ylabel("expected value under the expert reward")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        files.append(out_dir / f"{prefix}value_vs_distance.png")
+        save(fig, files[-1])
+    return files

@@ -1,0 +1,126 @@
+"""Playback recording of replay buffers (paper: "Projection of Demonstration in State Space").
+
+Every cycle starts from the human odometry (reset after each cycle); the planner expands with the given
+weights and measures each policy's projection distance to the odometry inside the expansion; the
+demonstration set is chosen (method.md section 5) and the cycle appended to the buffer."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner_warp.config import Config, Weights
+from planner_warp.errors import InputError
+from planner_warp.maps import rasterize
+from planner_warp.planner import STATE_KEYS, Planner, PolicySet
+from planner_warp.scenario import Demonstration, Scenario
+
+from .buffer import BufferWriter, CycleRecord
+
+
+def cycle_times(demo: Demonstration, cfg: Config, stride: int = 1) -> np.ndarray:
+    """Start times of the playback cycles: every period (x stride) while the whole horizon has odometry."""
+    od = demo.odometry
+    step = cfg.planner.period_s * stride
+    last = od.t[-1] - cfg.planner.horizon_s
+    if last < od.t[0]:
+        return np.zeros(0)
+    return od.t[0] + step * np.arange(int(np.floor((last - od.t[0]) / step + 1e-9)) + 1)
+
+
+def demo_set(ps: PolicySet, cfg: Config) -> tuple[np.ndarray, float]:
+    """Demonstration policies: within (1 + tol) of the best distance and under the threshold, at most demo_max,
+    nearest first. Returns (indices, best time-averaged distance [m]); empty when the human is out of reach."""
+    pc = cfg.planner
+    if ps.n == 0:
+        return np.zeros(0, dtype=np.int32), float("inf")
+    d = ps.distance / pc.horizon_s
+    best = float(d.min())
+    if best > pc.demo_threshold_m:
+        return np.zeros(0, dtype=np.int32), best
+    ok = np.flatnonzero(d <= max(best * (1.0 + pc.demo_tolerance), best + 1e-6))
+    ok = ok[np.argsort(d[ok], kind="stable")][: pc.demo_max]
+    return ok.astype(np.int32), best
+
+
+def start_from_odometry(demo: Demonstration, t: float) -> dict:
+    s = demo.odometry.at(t)
+    return {k: float(s[k][0]) for k in STATE_KEYS}
+
+
+@dataclass
+class RecordStats:
+    cycles: int = 0
+    without_demo: int = 0
+    fallbacks: int = 0
+    skipped_resume: int = 0
+
+
+class Playback:
+    """Runs playback cycles over one scenario's demonstrations (one planner per scenario map)."""
+
+    def __init__(self, sc: Scenario, cfg: Config, device: str = "cpu"):
+        self.sc, self.cfg = sc, cfg
+        self.fmap = rasterize(sc, cfg.features)
+        self.planner = Planner(cfg, self.fmap, sc.stop_lines, device)
+
+    def cycle(self, demo: Demonstration, t: float, c: int, weights: np.ndarray) -> tuple[PolicySet, dict]:
+        start = start_from_odometry(demo, t)
+        ps = self.planner.plan(start, weights, t0=t, cycle=c, odometry=demo.odometry)
+        return ps, start
+
+
+def record(jobs: list[tuple[Scenario, list[str] | None]], cfg: Config, weights: Weights, out: str, device: str = "cpu",
+           resume: bool = False, stride: int = 1, max_cycles: int | None = None,
+           progress: Callable[[int, int], None] | None = None) -> RecordStats:
+    """Record buffers for every (scenario, demo ids or None = all) into ``out``."""
+    attrs = {"recording_weights": json.dumps(list(weights.theta)), "weights_name": weights.name,
+             "config": json.dumps(cfg.to_dict(), sort_keys=True)}
+    plan = []
+    for sc, ids in jobs:
+        demos = list(sc.demonstrations) if not ids else [sc.demo(i) for i in ids]
+        if not demos:
+            raise InputError(f"scenario {sc.id!r} has no demonstrations to play back")
+        for d in demos:
+            times = cycle_times(d, cfg, stride)
+            if max_cycles is not None:
+                times = times[:max_cycles]
+            if len(times) == 0:
+                raise InputError(f"demonstration {d.id!r} ({d.odometry.duration_s:.1f} s) is shorter than the "
+                                 f"planning horizon ({cfg.planner.horizon_s} s)")
+            plan.append((sc, d, times))
+    total = sum(len(t) for _, _, t in plan)
+    stats = RecordStats()
+    w = weights.as_array()
+    done = 0
+    with BufferWriter(out, attrs, resume=resume) as buf:
+        playback = {}
+        for sc, d, times in plan:
+            src = buf.source_index(sc.id, d.id)
+            skip = buf.cycles_of(src) if resume else 0
+            stats.skipped_resume += skip
+            done += skip
+            if skip >= len(times):
+                continue
+            if sc.id not in playback:
+                playback = {sc.id: Playback(sc, cfg, device)}
+            pb = playback[sc.id]
+            for c in range(skip, len(times)):
+                t = float(times[c])
+                ps, start = pb.cycle(d, t, c, w)
+                idx, best = demo_set(ps, cfg)
+                buf.append(CycleRecord(
+                    features=ps.features, distance=ps.distance, value=ps.value,
+                    valid=np.ones(ps.n, dtype=bool), demo_index=idx, selected=ps.selected,
+                    start_state=np.array([start[k] for k in STATE_KEYS], dtype=np.float32), t=t, source=src,
+                    best_distance=best if np.isfinite(best) else -1.0, fallback=ps.fallback))
+                stats.cycles += 1
+                stats.without_demo += int(len(idx) == 0)
+                stats.fallbacks += int(ps.fallback)
+                done += 1
+                if progress:
+                    progress(done, total)
+    return stats

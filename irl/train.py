@@ -1,0 +1,198 @@
+"""Training: path-integral MaxEnt IRL with experience replay over replay buffers (method.md section 6)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from planner_warp.config import Weights
+from planner_warp.errors import InputError
+from planner_warp.features import K
+
+from .buffer import Buffer
+from .maxent import Adam, Batch, cycle_stats, gradient
+
+HISTORY_COLUMNS = ("epoch", "train_evd", "train_ed", "train_ll", "val_evd", "val_ed", "val_ll", "grad_norm",
+                   "train_cycles", "val_cycles")
+
+
+@dataclass
+class CycleSet:
+    """Cycles with a demonstration, contiguous: features (P, K), distance (P,) [m, time-averaged]."""
+
+    features: np.ndarray
+    distance: np.ndarray
+    starts: np.ndarray  # (C,)
+    counts: np.ndarray  # (C,)
+    demo_rows: np.ndarray  # (D,) absolute rows
+    demo_cycle: np.ndarray  # (D,)
+
+    @property
+    def n(self) -> int:
+        return len(self.starts)
+
+    def batch(self, c0: int, c1: int) -> Batch:
+        """Cycles c0 .. c1-1 as a Batch (views, no copies of the features)."""
+        r0 = int(self.starts[c0])
+        r1 = int(self.starts[c1]) if c1 < self.n else len(self.distance)
+        lo, hi = np.searchsorted(self.demo_cycle, [c0, c1])
+        return Batch(self.features[r0:r1], self.distance[r0:r1], self.starts[c0:c1] - r0,
+                     self.demo_rows[lo:hi] - r0, self.demo_cycle[lo:hi] - c0)
+
+    def all(self) -> Batch:
+        return self.batch(0, self.n)
+
+
+def collect_cycles(buffers: list[Buffer]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(features, time-averaged distance, demo indices) of every cycle with a valid demonstration."""
+    out = []
+    for b in buffers:
+        horizon = json.loads(b.attrs["config"])["planner"]
+        horizon_s = horizon["horizon_steps"] * horizon["transition_s"]
+        for c in range(b.n_cycles):
+            if b.demo_count[c] == 0 or b.count[c] == 0:
+                continue
+            sl = slice(int(b.offset[c]), int(b.offset[c] + b.count[c]))
+            valid = b.valid[sl]
+            di = b.demo_index[b.demo_offset[c]: b.demo_offset[c] + b.demo_count[c]]
+            if not np.all(valid):
+                keep = np.flatnonzero(valid)
+                remap = -np.ones(len(valid), dtype=np.int64)
+                remap[keep] = np.arange(len(keep))
+                di = remap[di]
+                di = di[di >= 0]
+                if len(di) == 0:
+                    continue
+                out.append((b.features[sl][keep], b.distance[sl][keep] / horizon_s, di))
+            else:
+                out.append((b.features[sl], b.distance[sl] / horizon_s, di))
+    return out
+
+
+def make_cycle_set(cycles: list, scales: np.ndarray) -> CycleSet:
+    if not cycles:
+        return CycleSet(np.zeros((0, K)), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                        np.zeros(0, np.int64), np.zeros(0, np.int64))
+    counts = np.array([len(c[1]) for c in cycles], dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    feats = np.concatenate([c[0] for c in cycles]).astype(np.float64) / scales
+    dist = np.concatenate([c[1] for c in cycles]).astype(np.float64)
+    demo_rows = np.concatenate([starts[i] + c[2] for i, c in enumerate(cycles)]).astype(np.int64)
+    demo_cycle = np.concatenate([np.full(len(c[2]), i) for i, c in enumerate(cycles)]).astype(np.int64)
+    return CycleSet(feats, dist, starts, counts, demo_rows, demo_cycle)
+
+
+def feature_scales(cycles: list) -> np.ndarray:
+    """Per-feature normalization: the mean magnitude over all policies of the buffers (1 where a feature is 0)."""
+    tot = np.zeros(K)
+    n = 0
+    for f, _, _ in cycles:
+        tot += np.abs(f).sum(axis=0)
+        n += len(f)
+    s = tot / max(n, 1)
+    return np.where(s > 1e-9, s, 1.0)
+
+
+@dataclass
+class TrainResult:
+    weights: Weights
+    history: list[dict] = field(default_factory=list)
+    interrupted: bool = False
+    evd_reduction: float = float("nan")
+    ed_reduction: float = float("nan")
+    rerecords: int = 0
+
+
+def _metrics(theta_n: np.ndarray, cs: CycleSet) -> tuple[float, float, float]:
+    if cs.n == 0:
+        return float("nan"), float("nan"), float("nan")
+    st = cycle_stats(theta_n, cs.all())
+    return float(st["evd"].mean()), float(st["ed"].mean()), float(st["ll"].sum() / max(st["m"].sum(), 1))
+
+
+def write_history(path: Path, rows: list[dict]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=HISTORY_COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{r[k]:.6g}" if isinstance(r[k], float) else r[k]) for k in HISTORY_COLUMNS})
+    tmp.replace(path)
+
+
+def write_weights(path: Path, w: Weights) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(w.to_toml())
+    tmp.replace(path)
+
+
+def train(buffers: list[Buffer], init: Weights, epochs: int = 60, batch_size: int = 16, lr: float = 0.05,
+          seed: int = 0, val_fraction: float = 0.2, nonneg: bool = True, out_dir: Path | None = None,
+          progress: Callable[[int, int], None] | None = None,
+          rerecord: Callable[[Weights], list[Buffer]] | None = None, rerecord_every: int = 0,
+          name: str = "irl") -> TrainResult:
+    """Learn reward weights from buffers; writes weights.toml (each epoch, as a checkpoint) and history.csv."""
+    cycles = collect_cycles(buffers)
+    if not cycles:
+        raise InputError("the buffers hold no cycle with a valid demonstration (every human drive was out of the "
+                         "planner's reach, or the buffers are empty); nothing to learn from")
+    scales = feature_scales(cycles)
+    rng = np.random.default_rng(seed)
+
+    def split(cyc: list) -> tuple[CycleSet, CycleSet]:
+        perm = rng.permutation(len(cyc))
+        n_val = int(round(val_fraction * len(cyc))) if len(cyc) >= 5 else 0
+        return (make_cycle_set([cyc[i] for i in perm[n_val:]], scales),
+                make_cycle_set([cyc[i] for i in perm[:n_val]], scales))
+
+    tr, va = split(cycles)
+    theta = np.asarray(init.theta, dtype=np.float64) * scales  # the same reward function, normalized space
+    opt = Adam(lr)
+    res = TrainResult(Weights.from_array(theta / scales, scales, name))
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+
+    def log(epoch: int, gnorm: float) -> None:
+        t_evd, t_ed, t_ll = _metrics(theta, tr)
+        v_evd, v_ed, v_ll = _metrics(theta, va)
+        res.history.append({"epoch": epoch, "train_evd": t_evd, "train_ed": t_ed, "train_ll": t_ll,
+                            "val_evd": v_evd, "val_ed": v_ed, "val_ll": v_ll, "grad_norm": gnorm,
+                            "train_cycles": tr.n, "val_cycles": va.n})
+        res.weights = Weights.from_array(theta / scales, scales, name)
+        if out_dir is not None:
+            write_weights(out_dir / "weights.toml", res.weights)
+            write_history(out_dir / "history.csv", res.history)
+
+    log(0, float("nan"))
+    try:
+        for epoch in range(1, epochs + 1):
+            if rerecord is not None and rerecord_every > 0 and epoch > 1 and (epoch - 1) % rerecord_every == 0:
+                cycles = collect_cycles(rerecord(res.weights))
+                if cycles:
+                    tr, va = split(cycles)
+                    res.rerecords += 1
+            nb = max(1, math.ceil(tr.n / batch_size))
+            off = int(rng.integers(0, batch_size)) if tr.n > batch_size else 0
+            bounds = sorted({0, tr.n, *[min(tr.n, off + k * batch_size) for k in range(nb + 1)]})
+            pairs = list(zip(bounds[:-1], bounds[1:], strict=True))
+            gsum = np.zeros(K)
+            for j in rng.permutation(len(pairs)):
+                c0, c1 = pairs[j]
+                g, _ = gradient(theta, tr.batch(c0, c1))
+                gsum += g * (c1 - c0)
+                theta = opt.step(theta, g, nonneg)
+            log(epoch, float(np.linalg.norm(gsum / max(tr.n, 1))))
+            if progress:
+                progress(epoch, epochs)
+    except KeyboardInterrupt:
+        res.interrupted = True
+    h0, h1 = res.history[0], res.history[-1]
+    res.evd_reduction = 1.0 - h1["train_evd"] / h0["train_evd"] if h0["train_evd"] > 0 else float("nan")
+    res.ed_reduction = 1.0 - h1["train_ed"] / h0["train_ed"] if h0["train_ed"] > 0 else float("nan")
+    return res
