@@ -384,6 +384,27 @@ def demo_cmd(
     typer.echo(f"wrote {d / 'summary.json'} and {d / 'report.md'} in {s['elapsed_s']} s")
 
 
+@app.command("bench")
+def bench_cmd(
+    out: Annotated[Path, typer.Option("--out", help="JSON file to write.")],
+    device: DeviceOpt = "cpu",
+    sizes: Annotated[str | None, typer.Option("--sizes", help="STATESxACTIONS,... (default: a sweep per "
+                                              "device).")] = None,
+    quick: Annotated[bool, typer.Option("--quick", help="Fewer sizes and repeats (CI-sized).")] = False,
+):
+    """Time the kernels, the full cycle (eager and CUDA graph), record and train; write JSON."""
+    from planner_warp.bench import bench, parse_sizes
+
+    try:
+        sz = parse_sizes(sizes) if sizes else None
+    except InputError as e:
+        fail(str(e), 2)
+    res = bench(device, sz, quick, log=typer.echo)
+    res["command"] = " ".join(["drive-irl", *sys.argv[1:]])
+    _write_json(out, res)
+    typer.echo(f"wrote {out}")
+
+
 def main() -> None:
     try:
         app()

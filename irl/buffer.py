@@ -74,7 +74,7 @@ class BufferWriter:
                 raise InputError("exists; pass --resume to continue it or remove it", self.path)
             tmp = self.path.with_name(self.path.name + ".tmp")
             try:
-                self.f = h5py.File(tmp, "w", libver="latest")
+                self.f = h5py.File(tmp, "w")  # default format: no open-for-write flag survives a kill
             except (OSError, BlockingIOError) as e:
                 raise _open_error(tmp, e) from None
             self.f.attrs["schema"] = SCHEMA
@@ -89,9 +89,9 @@ class BufferWriter:
             self.f.attrs["n_demos"] = 0
             g = self.f.create_group("policies")
             for name, (dt, shape) in POLICY_SETS.items():
+                # lzf: fast enough for hundreds of cycles per second (gzip costs milliseconds per cycle)
                 g.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dt,
-                                 chunks=(CHUNK_POLICIES, *shape), compression="gzip", compression_opts=4,
-                                 shuffle=True)
+                                 chunks=(CHUNK_POLICIES, *shape), compression="lzf", shuffle=True)
             g = self.f.create_group("cycles")
             for name, (dt, shape) in CYCLE_SETS.items():
                 g.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dt,

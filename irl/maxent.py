@@ -43,20 +43,35 @@ def cycle_stats(theta: np.ndarray, b: Batch) -> dict[str, np.ndarray]:
     """Per cycle: E_p[f] (C, K), demo mean features (C, K), log-likelihood, EVD, ED, m_c.
 
     p_c(pi | theta) = exp(-theta . f_pi) / Z_c;  ln p = -theta . f - ln Z;
-    EVD_c = |E_p[V] - mean_{pi in D} V(pi)| with V = -theta . f;  ED_c = sum_pi p(pi) d(pi)."""
+    EVD_c = |E_p[V] - mean_{pi in D} V(pi)| with V = -theta . f;  ED_c = sum_pi p(pi) d(pi).
+    Every cycle of the batch must hold at least one demonstration (demo_cycle sorted)."""
     feats = b.features
-    logits = -(feats @ theta)
-    p, log_z = segment_softmax(logits, b.starts)
-    e_f = np.add.reduceat(p[:, None] * feats, b.starts, axis=0)
-    ed = np.add.reduceat(p * b.distance, b.starts)
-    m = np.bincount(b.demo_cycle, minlength=b.n_cycles).astype(np.float64)
-    f_d = np.zeros_like(e_f)
-    np.add.at(f_d, b.demo_cycle, feats[b.demo_rows])
-    f_d /= np.maximum(m, 1)[:, None]
-    ll = np.zeros(b.n_cycles)
-    np.add.at(ll, b.demo_cycle, logits[b.demo_rows] - log_z[b.demo_cycle])
-    ev = -(e_f @ theta)
-    v_d = -(f_d @ theta)
+    th = theta.astype(feats.dtype)
+    n_rows, n_cyc = len(feats), b.n_cycles
+    counts = np.diff(np.append(b.starts, n_rows))
+    if n_cyc and np.all(counts == counts[0]):
+        # Fast path: equally sized cycles are a (C, n, K) view; batched matrix products, no copies.
+        f3 = feats.reshape(n_cyc, counts[0], -1)
+        logits = -(f3 @ th)
+        mx = logits.max(axis=1, keepdims=True)
+        z = np.exp(logits - mx)
+        s = z.sum(axis=1, keepdims=True)
+        p3 = z / s
+        log_z = (mx + np.log(s))[:, 0]
+        e_f = (p3[:, None, :] @ f3)[:, 0, :]
+        ed = (p3 * b.distance.reshape(n_cyc, counts[0])).sum(axis=1)
+        logits = logits.reshape(-1)
+    else:
+        logits = -(feats @ th)
+        p, log_z = segment_softmax(logits, b.starts)
+        e_f = np.add.reduceat(p[:, None] * feats, b.starts, axis=0)
+        ed = np.add.reduceat(p * b.distance, b.starts)
+    d_starts = np.searchsorted(b.demo_cycle, np.arange(n_cyc))
+    m = np.diff(np.append(d_starts, len(b.demo_cycle))).astype(np.float64)
+    f_d = np.add.reduceat(feats[b.demo_rows], d_starts, axis=0) / m[:, None]
+    ll = np.add.reduceat(logits[b.demo_rows], d_starts) - m * log_z
+    ev = -(e_f @ th)
+    v_d = -(f_d @ th)
     return {"e_f": e_f, "f_d": f_d, "m": m, "ll": ll, "evd": np.abs(ev - v_d), "ed": ed}
 
 

@@ -67,9 +67,10 @@ class Playback:
         self.fmap = rasterize(sc, cfg.features)
         self.planner = Planner(cfg, self.fmap, sc.stop_lines, device)
 
-    def cycle(self, demo: Demonstration, t: float, c: int, weights: np.ndarray) -> tuple[PolicySet, dict]:
+    def cycle(self, demo: Demonstration, t: float, c: int, weights: np.ndarray,
+              trajectories: bool = False) -> tuple[PolicySet, dict]:
         start = start_from_odometry(demo, t)
-        ps = self.planner.plan(start, weights, t0=t, cycle=c, odometry=demo.odometry)
+        ps = self.planner.plan(start, weights, t0=t, cycle=c, odometry=demo.odometry, trajectories=trajectories)
         return ps, start
 
 

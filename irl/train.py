@@ -81,7 +81,7 @@ def make_cycle_set(cycles: list, scales: np.ndarray) -> CycleSet:
                         np.zeros(0, np.int64), np.zeros(0, np.int64))
     counts = np.array([len(c[1]) for c in cycles], dtype=np.int64)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    feats = np.concatenate([c[0] for c in cycles]).astype(np.float64) / scales
+    feats = (np.concatenate([c[0] for c in cycles]) / scales).astype(np.float32)
     dist = np.concatenate([c[1] for c in cycles]).astype(np.float64)
     demo_rows = np.concatenate([starts[i] + c[2] for i, c in enumerate(cycles)]).astype(np.int64)
     demo_cycle = np.concatenate([np.full(len(c[2]), i) for i, c in enumerate(cycles)]).astype(np.int64)

@@ -127,6 +127,44 @@ def crosses_red(x0: float, y0: float, x1: float, y1: float, t_abs: float, stops:
     return 0
 
 
+@wp.func
+def sample_action(v0: float, a0: float, d0: float, parent: int, action: int, layer: int, cycle: int,
+                  p: PlanParams) -> wp.vec2:
+    """End acceleration a1 [m/s^2] and wheel angle delta1 [rad] of action `action` of a state (v0, a0, d0):
+    stratum (action / n_lat, action % n_lat) of the feasible box, with counter-based jitter
+    (seed, cycle, layer, parent, action) inside the stratum (method.md section 2)."""
+    h = pcg_hash(wp.uint32(p.seed) ^ pcg_hash(wp.uint32(cycle) ^ pcg_hash(
+        wp.uint32(layer) ^ pcg_hash(wp.uint32(parent * p.n_actions + action)))))
+    u_lon = unit_float(pcg_hash(h))
+    u_lat = unit_float(pcg_hash(h ^ GOLDEN))
+    i_lon = action / p.n_lat
+    i_lat = action - i_lon * p.n_lat
+    # jerk reach and the friction circle bound a1; wheel-angle, steering-rate and lateral-acceleration
+    # limits bound delta1
+    alat0 = v0 * v0 * wp.tan(d0) / p.wheelbase
+    fr = wp.sqrt(wp.max(p.a_fric * p.a_fric - alat0 * alat0, 0.0))
+    ar = ordered_range(wp.max(wp.max(p.a_min, a0 - p.dj), -fr), wp.min(wp.min(p.a_max, a0 + p.dj), fr))
+    a1 = ar[0] + (float(i_lon) + u_lon) / float(p.n_lon) * (ar[1] - ar[0])
+    bound = wp.min(p.delta_max, wp.atan(p.wheelbase * p.a_lat_max / wp.max(v0 * v0, 1.0e-3)))
+    dr = ordered_range(wp.max(-bound, d0 - p.dd), wp.min(bound, d0 + p.dd))
+    d1 = dr[0] + (float(i_lat) + u_lat) / float(p.n_lat) * (dr[1] - dr[0])
+    return wp.vec2(a1, d1)
+
+
+@wp.kernel(enable_backward=False)
+def sample_actions(node_v: wp.array(dtype=float), node_a: wp.array(dtype=float), node_delta: wp.array(dtype=float),
+                   node_count: wp.array(dtype=int), layer: int, dyn: wp.array(dtype=float), p: PlanParams,
+                   c_action: wp.array(dtype=wp.vec2)):
+    """Action sampling on its own (the expansion kernel fuses it; this one serves tests and benchmarks)."""
+    tid = wp.tid()
+    parent = tid / p.n_actions
+    if parent >= node_count[layer]:
+        return
+    src = layer * p.budget + parent
+    c_action[tid] = sample_action(node_v[src], node_a[src], node_delta[src], parent, tid - parent * p.n_actions,
+                                  layer, int(dyn[1]), p)
+
+
 @wp.kernel(enable_backward=False)
 def expand(
     # parents: layer `layer` of the node arrays, (H+1) * N entries each
@@ -166,20 +204,9 @@ def expand(
     t0 = dyn[0]
     cycle = int(dyn[1])
 
-    # --- counter-based stratified sampling (seed, cycle, layer, parent, action) -------------------------
-    h = pcg_hash(wp.uint32(p.seed) ^ pcg_hash(wp.uint32(cycle) ^ pcg_hash(
-        wp.uint32(layer) ^ pcg_hash(wp.uint32(parent * p.n_actions + action)))))
-    u_lon = unit_float(pcg_hash(h))
-    u_lat = unit_float(pcg_hash(h ^ GOLDEN))
-    i_lon = action / p.n_lat
-    i_lat = action - i_lon * p.n_lat
-    alat0 = v0 * v0 * wp.tan(d0) / p.wheelbase
-    fr = wp.sqrt(wp.max(p.a_fric * p.a_fric - alat0 * alat0, 0.0))
-    ar = ordered_range(wp.max(wp.max(p.a_min, a0 - p.dj), -fr), wp.min(wp.min(p.a_max, a0 + p.dj), fr))
-    a1 = ar[0] + (float(i_lon) + u_lon) / float(p.n_lon) * (ar[1] - ar[0])
-    bound = wp.min(p.delta_max, wp.atan(p.wheelbase * p.a_lat_max / wp.max(v0 * v0, 1.0e-3)))
-    dr = ordered_range(wp.max(-bound, d0 - p.dd), wp.min(bound, d0 + p.dd))
-    d1 = dr[0] + (float(i_lat) + u_lat) / float(p.n_lat) * (dr[1] - dr[0])
+    act = sample_action(v0, a0, d0, parent, action, layer, cycle, p)
+    a1 = act[0]
+    d1 = act[1]
 
     # --- integrate through the environment model ---------------------------------------------------------
     label = int(0)

@@ -65,7 +65,8 @@ def import_commonroad(path: str | Path, min_duration_s: float = 3.0, speed_limit
     demos = []
     all_speeds = []
     for ob in sorted(cr.dynamic_obstacles, key=lambda o: o.obstacle_id):
-        states = [ob.initial_state] + list(getattr(ob.prediction.trajectory, "state_list", []) or [])
+        traj = getattr(ob.prediction, "trajectory", None)  # None for a parked car without a prediction
+        states = [ob.initial_state] + list(getattr(traj, "state_list", []) or [])
         if len(states) < 3:
             continue
         t = np.array([s.time_step * dt for s in states], dtype=np.float64)

@@ -354,5 +354,18 @@ def configuration_reference() -> str:
     return "\n".join(out)
 
 
+def default_planner_toml() -> str:
+    """configs/planner.toml: every key of [planner], [vehicle], [features] at its default, with unit and meaning."""
+    cfg = Config()
+    out = ["# drive-irl planner defaults (every key: docs/configuration.md)"]
+    for sec, obj in (("planner", cfg.planner), ("vehicle", cfg.vehicle), ("features", cfg.features)):
+        out.append(f"\n[{sec}]")
+        for f in dataclasses.fields(obj):
+            out.append(f"{f.name} = {getattr(obj, f.name)!r}  # [{f.metadata['unit'] or '-'}] {f.metadata['doc']}")
+    return "\n".join(out) + "\n"
+
+
 if __name__ == "__main__":
-    print(configuration_reference(), end="")
+    import sys
+
+    print(default_planner_toml() if "--planner-toml" in sys.argv else configuration_reference(), end="")

@@ -223,49 +223,69 @@ class Planner:
         self._start_np = np.zeros(1, dtype=np.float32)
 
     # ------------------------------------------------------------------------------------------------ cycle
-    def _launch_cycle(self) -> None:
-        dev, p = self.device, self.params
-        wp.launch(kp.zero_int, dim=self.H, inputs=[self.n_valid], device=dev)
-        for t in range(self.H):
-            m_t = self.A if t == 0 else self.M
-            wp.launch(kp.expand, dim=m_t, device=dev, inputs=[
-                self.node["x"], self.node["y"], self.node["yaw"], self.node["v"], self.node["a"],
-                self.node["delta"], self.node_feat, self.node_dist, self.node_count, t, int(t == self.H - 1),
-                self.map, self.stops, self.odo, self.weights, self.dyn, p,
-                self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"], self.cand["a"],
-                self.cand["delta"], self.c_parent, self.c_action, self.c_feat, self.c_dist, self.c_value,
-                self.c_label])
-            wp.launch(kp.value_keys, dim=m_t, device=dev,
-                      inputs=[self.c_value, self.c_label, self.keys_f, self.order, self.n_valid, t])
-            wp.utils.radix_sort_pairs(self.keys_f, self.order, m_t)
-            wp.launch(kp.cell_keys, dim=m_t, device=dev,
-                      inputs=[self.order, self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"],
-                              self.c_label, p, self.keys_i, self.order2])
-            wp.utils.radix_sort_pairs(self.keys_i, self.order2, m_t)
-            wp.launch(kp.zero_int, dim=1, inputs=[self.n_win], device=dev)
-            wp.launch(kp.mark_winners, dim=m_t, device=dev,
-                      inputs=[self.keys_i, self.order2, self.c_value, self.keys_f, self.order, self.n_win])
-            wp.utils.radix_sort_pairs(self.keys_f, self.order, m_t)
-            # Diversity: round-robin over coarse cells of the reachable set, each in value order.
-            wp.launch(kp.coarse_keys, dim=m_t, device=dev, inputs=[
-                self.keys_f, self.order, self.cand["x"], self.cand["y"], self.cand["v"], p, self.keys_i, self.pos])
-            wp.utils.radix_sort_pairs(self.keys_i, self.pos, m_t)
-            wp.launch(kp.group_flags, dim=m_t, device=dev, inputs=[self.keys_i, self.flags])
-            wp.utils.array_scan(self.flags, self.gid, inclusive=True)
-            wp.launch(kp.group_starts, dim=m_t, device=dev, inputs=[self.flags, self.gid, self.starts])
-            wp.launch(kp.round_robin_keys, dim=m_t, device=dev, inputs=[
-                self.keys_i, self.pos, self.gid, self.starts, self.order, max_rank(m_t), m_t, self.keys_i,
-                self.order2])
-            wp.utils.radix_sort_pairs(self.keys_i, self.order2, m_t)
-            wp.launch(kp.gather_survivors, dim=self.N, device=dev, inputs=[
-                self.order2, self.n_win, t, self.N,
-                self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"], self.cand["a"],
-                self.cand["delta"], self.c_parent, self.c_action, self.c_feat, self.c_dist, self.c_value,
-                self.node["x"], self.node["y"], self.node["yaw"], self.node["v"], self.node["a"],
-                self.node["delta"], self.node_parent, self.node_action, self.node_feat, self.node_dist,
-                self.node_value, self.node_count])
-        wp.launch(kp.backtrack, dim=self.N, device=dev,
+    def _m(self, t: int) -> int:
+        """Candidates of expansion step t (one parent at t = 0)."""
+        return self.A if t == 0 else self.M
+
+    def launch_expand(self, t: int) -> None:
+        """Sample and integrate every (state, action) of layer t into the candidate buffers."""
+        wp.launch(kp.expand, dim=self._m(t), device=self.device, inputs=[
+            self.node["x"], self.node["y"], self.node["yaw"], self.node["v"], self.node["a"],
+            self.node["delta"], self.node_feat, self.node_dist, self.node_count, t, int(t == self.H - 1),
+            self.map, self.stops, self.odo, self.weights, self.dyn, self.params,
+            self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"], self.cand["a"],
+            self.cand["delta"], self.c_parent, self.c_action, self.c_feat, self.c_dist, self.c_value,
+            self.c_label])
+
+    def launch_sample(self, t: int) -> None:
+        """Action sampling alone (fused into launch_expand in a cycle; for benchmarks and tests)."""
+        wp.launch(kp.sample_actions, dim=self._m(t), device=self.device, inputs=[
+            self.node["v"], self.node["a"], self.node["delta"], self.node_count, t, self.dyn, self.params,
+            self.c_action])
+
+    def launch_prune(self, t: int) -> None:
+        """Candidates of step t -> layer t + 1: drop labelled, best per cell, N best with round-robin diversity."""
+        dev, p, m_t = self.device, self.params, self._m(t)
+        wp.launch(kp.value_keys, dim=m_t, device=dev,
+                  inputs=[self.c_value, self.c_label, self.keys_f, self.order, self.n_valid, t])
+        wp.utils.radix_sort_pairs(self.keys_f, self.order, m_t)
+        wp.launch(kp.cell_keys, dim=m_t, device=dev,
+                  inputs=[self.order, self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"],
+                          self.c_label, p, self.keys_i, self.order2])
+        wp.utils.radix_sort_pairs(self.keys_i, self.order2, m_t)
+        wp.launch(kp.zero_int, dim=1, inputs=[self.n_win], device=dev)
+        wp.launch(kp.mark_winners, dim=m_t, device=dev,
+                  inputs=[self.keys_i, self.order2, self.c_value, self.keys_f, self.order, self.n_win])
+        wp.utils.radix_sort_pairs(self.keys_f, self.order, m_t)
+        # Diversity: round-robin over coarse cells of the reachable set, each in value order.
+        wp.launch(kp.coarse_keys, dim=m_t, device=dev, inputs=[
+            self.keys_f, self.order, self.cand["x"], self.cand["y"], self.cand["v"], p, self.keys_i, self.pos])
+        wp.utils.radix_sort_pairs(self.keys_i, self.pos, m_t)
+        wp.launch(kp.group_flags, dim=m_t, device=dev, inputs=[self.keys_i, self.flags])
+        wp.utils.array_scan(self.flags, self.gid, inclusive=True)
+        wp.launch(kp.group_starts, dim=m_t, device=dev, inputs=[self.flags, self.gid, self.starts])
+        wp.launch(kp.round_robin_keys, dim=m_t, device=dev, inputs=[
+            self.keys_i, self.pos, self.gid, self.starts, self.order, max_rank(m_t), m_t, self.keys_i,
+            self.order2])
+        wp.utils.radix_sort_pairs(self.keys_i, self.order2, m_t)
+        wp.launch(kp.gather_survivors, dim=self.N, device=dev, inputs=[
+            self.order2, self.n_win, t, self.N,
+            self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"], self.cand["a"],
+            self.cand["delta"], self.c_parent, self.c_action, self.c_feat, self.c_dist, self.c_value,
+            self.node["x"], self.node["y"], self.node["yaw"], self.node["v"], self.node["a"],
+            self.node["delta"], self.node_parent, self.node_action, self.node_feat, self.node_dist,
+            self.node_value, self.node_count])
+
+    def launch_backtrack(self) -> None:
+        wp.launch(kp.backtrack, dim=self.N, device=self.device,
                   inputs=[self.node_parent, self.node_count, self.H, self.N, self.paths])
+
+    def _launch_cycle(self) -> None:
+        wp.launch(kp.zero_int, dim=self.H, inputs=[self.n_valid], device=self.device)
+        for t in range(self.H):
+            self.launch_expand(t)
+            self.launch_prune(t)
+        self.launch_backtrack()
 
     def run_cycle(self) -> None:
         """Launch (or replay) one cycle on the inputs already on the device; no host synchronization."""
@@ -308,25 +328,29 @@ class Planner:
         self.dyn.assign(np.array([t0, float(cycle), has], dtype=np.float32))
 
     def plan(self, start: dict, weights: np.ndarray, t0: float = 0.0, cycle: int = 0,
-             odometry: Odometry | None = None) -> PolicySet:
-        """Plan from ``start`` (x, y, yaw, v, a, delta) at scenario time t0 with weights theta (K,)."""
+             odometry: Odometry | None = None, trajectories: bool = True) -> PolicySet:
+        """Plan from ``start`` (x, y, yaw, v, a, delta) at scenario time t0 with weights theta (K,).
+        ``trajectories=False`` copies back only what learning needs (features, values, distances)."""
         self.set_inputs(start, weights, t0, cycle, odometry)
         self.run_cycle()
-        return self.read_policy_set(start)
+        return self.read_policy_set(start, trajectories)
 
-    def read_policy_set(self, start: dict) -> PolicySet:
+    def read_policy_set(self, start: dict, trajectories: bool = True) -> PolicySet:
         counts = self.node_count.numpy()
         n = int(counts[self.H])
-        sl = slice(self.H * self.N, self.H * self.N + n)
-        feats = self.node_feat.numpy()[sl].astype(np.float32)
-        value = self.node_value.numpy()[sl]
-        dist = self.node_dist.numpy()[sl]
-        nodes = {k: self.node[k].numpy().reshape(self.H + 1, self.N) for k in STATE_KEYS}
-        act = self.node_action.numpy().reshape(self.H + 1, self.N, 2)
-        nodes["a1"], nodes["d1"] = act[..., 0], act[..., 1]
-        for k in STATE_KEYS:
-            nodes[k][0, 0] = float(start[k])
-        paths = self.paths.numpy()[:n]
+        lo = self.H * self.N
+        feats = self.node_feat[lo:lo + n].numpy()
+        value = self.node_value[lo:lo + n].numpy()
+        dist = self.node_dist[lo:lo + n].numpy()
+        if trajectories:
+            nodes = {k: self.node[k].numpy().reshape(self.H + 1, self.N) for k in STATE_KEYS}
+            act = self.node_action.numpy().reshape(self.H + 1, self.N, 2)
+            nodes["a1"], nodes["d1"] = act[..., 0], act[..., 1]
+            for k in STATE_KEYS:
+                nodes[k][0, 0] = float(start[k])
+            paths = self.paths.numpy()[:n]
+        else:
+            nodes, paths = {}, np.zeros((n, 0), dtype=np.int32)
         cand = np.array([self.A] + [self.A * int(c) for c in counts[1:self.H]])
         ps = PolicySet(feats, value, dist, -1, n == 0, paths, nodes, counts, self.n_valid.numpy(), cand)
         if n == 0:

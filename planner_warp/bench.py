@@ -1,0 +1,200 @@
+"""``drive-irl bench``: kernel and pipeline timings over a sweep of sizes, written as JSON.
+
+Timings: warm-up first, then repeats; median and spread (IQR). On CUDA every timed block ends with a device
+synchronize; the full cycle is timed eagerly and as a CUDA-graph replay. Speed belongs here, never in tests."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import platform
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from .config import Config, PlannerConfig, configs_dir, load_weights
+from .errors import InputError
+from .features import K
+from .generators import make
+from .maps import rasterize
+from .planner import Planner, estimate_bytes
+from .reference import plan_reference
+
+# H100 figures of this kernel shape (../shared/gpu/README.md): interleaved float4 map lookups, and the
+# arithmetic alone without lookups.
+ROOFLINE_LOOKUP_GSUBSTEPS = 86.0
+ROOFLINE_ARITHMETIC_GSUBSTEPS = 285.0
+
+
+def parse_sizes(text: str) -> list[tuple[int, int]]:
+    """'4096x64,65536x64' -> [(4096, 64), (65536, 64)]; actions must split into 8 x (actions / 8) or 4 x 4."""
+    out = []
+    for item in text.split(","):
+        try:
+            n, a = (int(v) for v in item.lower().split("x"))
+        except ValueError:
+            raise InputError(f"size {item!r} is not STATESxACTIONS (for example 4096x64)", key="--sizes") from None
+        if not (1 <= n <= 1_048_576) or a < 1 or a > 4096:
+            raise InputError(f"size {item!r} out of range (states 1..1048576, actions 1..4096)", key="--sizes")
+        out.append((n, a))
+    return out
+
+
+def split_actions(a: int) -> tuple[int, int]:
+    lon = 8 if a % 8 == 0 else (4 if a % 4 == 0 else 1)
+    return lon, a // lon
+
+
+def _timeit(fn: Callable[[], None], device, repeats: int, warmup: int = 2) -> dict:
+    for _ in range(warmup):
+        fn()
+    wp.synchronize_device(device)
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        wp.synchronize_device(device)
+        ts.append((time.perf_counter() - t0) * 1e3)
+    q = np.percentile(ts, [25, 50, 75])
+    return {"median_ms": float(q[1]), "iqr_ms": float(q[2] - q[0]), "min_ms": float(min(ts)), "repeats": repeats}
+
+
+def _start(sc):
+    s = sc.demonstrations[0].odometry.at(10.0)
+    return {k: float(s[k][0]) for k in ("x", "y", "yaw", "v", "a", "delta")}
+
+
+def bench(device: str = "cpu", sizes: list[tuple[int, int]] | None = None, quick: bool = False,
+          log: Callable[[str], None] = print) -> dict:
+    wp.init()
+    dev = wp.get_device(device) if device in [str(d) for d in wp.get_devices()] else None
+    if dev is None:
+        raise InputError(f"device {device!r} is not available; available: "
+                         f"{', '.join(str(d) for d in wp.get_devices())}", key="--device")
+    if sizes is None:
+        if dev.is_cuda:
+            sizes = [(1024, 16), (4096, 16), (4096, 64), (4096, 128), (16384, 64), (65536, 64)]
+            if quick:
+                sizes = [(4096, 64), (65536, 64)]
+        else:
+            sizes = [(256, 16), (1024, 64)] if quick else [(256, 16), (1024, 16), (1024, 64), (4096, 64)]
+    repeats = 5 if quick else (50 if dev.is_cuda else 10)
+    sc = make("curvy", 5, length_m=600.0)
+    fmap = rasterize(sc)
+    theta = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
+    od = sc.demonstrations[0].odometry
+    start = _start(sc)
+    out: dict = {
+        "device": str(dev), "device_name": dev.name, "warp_version": wp.config.version,
+        "python": platform.python_version(), "machine": platform.machine(),
+        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"), "quick": quick,
+        "map_cells": int(fmap.data.shape[0] * fmap.data.shape[1]), "sizes": [],
+        "roofline_reference": {"lookup_bound_gsubsteps": ROOFLINE_LOOKUP_GSUBSTEPS,
+                               "arithmetic_bound_gsubsteps": ROOFLINE_ARITHMETIC_GSUBSTEPS,
+                               "source": "H100, ../shared/gpu/README.md"},
+    }
+    for n, a in sizes:
+        lon, lat = split_actions(a)
+        cfg = Config(PlannerConfig(budget=n, actions_lon=lon, actions_lat=lat))
+        pl = Planner(cfg, fmap, sc.stop_lines, str(dev))
+        pl.set_inputs(start, theta, 10.0, 0, od)
+        pl.use_graph = False
+        pl.run_cycle()
+        wp.synchronize_device(dev)
+        counts = pl.node_count.numpy()
+        mid = min(4, cfg.planner.horizon_steps - 1)
+        n_par = int(counts[mid])
+        substeps_step = n_par * a * cfg.planner.substeps
+        r = {"states": n, "actions": a, "horizon": cfg.planner.horizon_steps, "substeps": cfg.planner.substeps,
+             "kept_per_layer": counts.tolist()}
+        r["sample_actions"] = _timeit(lambda: pl.launch_sample(mid), dev, repeats)
+        r["expand"] = _timeit(lambda: pl.launch_expand(mid), dev, repeats)
+        r["expand"]["gsubsteps_per_s"] = substeps_step / (r["expand"]["median_ms"] * 1e-3) / 1e9
+        r["prune"] = _timeit(lambda: pl.launch_prune(mid), dev, repeats)
+        r["backtrack"] = _timeit(pl.launch_backtrack, dev, repeats)
+        # restore a consistent state after timing single steps, then the full cycle
+        pl.set_inputs(start, theta, 10.0, 0, od)
+        r["cycle_eager"] = _timeit(pl.run_cycle, dev, repeats)
+        total_sub = sum(int(c) * a for c in counts[: cfg.planner.horizon_steps]) * cfg.planner.substeps
+        r["cycle_eager"]["gsubsteps_per_s"] = total_sub / (r["cycle_eager"]["median_ms"] * 1e-3) / 1e9
+        if dev.is_cuda:
+            pl.use_graph = True
+            r["cycle_graph"] = _timeit(pl.run_cycle, dev, repeats)
+            r["cycle_graph"]["gsubsteps_per_s"] = total_sub / (r["cycle_graph"]["median_ms"] * 1e-3) / 1e9
+            r["expand"]["share_of_lookup_bound"] = r["expand"]["gsubsteps_per_s"] / ROOFLINE_LOOKUP_GSUBSTEPS
+            r["expand"]["share_of_arithmetic_bound"] = (r["expand"]["gsubsteps_per_s"]
+                                                        / ROOFLINE_ARITHMETIC_GSUBSTEPS)
+            try:
+                r["device_memory_used_mib"] = wp.get_mempool_used_mem_current(dev) / 2**20
+            except Exception:  # older Warp without mempool statistics
+                pass
+        r["planner_memory_estimate_mib"] = estimate_bytes(cfg, out["map_cells"]) / 2**20
+        r["full_cycle_ms"] = r.get("cycle_graph", r["cycle_eager"])["median_ms"]
+        # NumPy reference of the same cycle (small sizes only: it is slow)
+        if n * a <= (65536 if dev.is_cuda else 65536):
+            ref = _timeit(lambda cfg=cfg: plan_reference(cfg, fmap, sc.stop_lines, start, theta, 10.0, 0, od),
+                          "cpu", max(2, repeats // 5), warmup=1)
+            r["numpy_reference"] = ref
+            r["speedup_vs_numpy"] = ref["median_ms"] / r["full_cycle_ms"]
+        log(f"{n:>6} x {a:<4} cycle {r['full_cycle_ms']:.3f} ms, expand {r['expand']['median_ms']:.3f} ms "
+            f"({r['expand']['gsubsteps_per_s']:.2f} G sub-steps/s), prune {r['prune']['median_ms']:.3f} ms"
+            + (f", {r['speedup_vs_numpy']:.1f}x NumPy" if "speedup_vs_numpy" in r else ""))
+        out["sizes"].append(r)
+        del pl
+    out["record"] = bench_record(sc, dev, quick, log)
+    out["train"] = bench_train(quick, log)
+    return out
+
+
+def bench_record(sc, dev, quick: bool, log) -> dict:
+    """Playback cycles per second at paper scale (or smaller on the CPU), including the HDF5 append."""
+    from irl.record import record
+
+    n, a = (4096, 64) if dev.is_cuda else ((256, 16) if quick else (512, 32))
+    cfg = Config(PlannerConfig(budget=n, actions_lon=split_actions(a)[0], actions_lat=split_actions(a)[1]))
+    cycles = 20 if quick else (200 if dev.is_cuda else 30)
+    w = load_weights(configs_dir() / "weights" / "expert.toml")
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "b.h5"
+        record([(sc, None)], cfg, w, str(p), str(dev), max_cycles=3)  # warm-up: compile, map upload
+        p.unlink()
+        t0 = time.perf_counter()
+        st = record([(sc, None)], cfg, w, str(p), str(dev), max_cycles=cycles)
+        dt = time.perf_counter() - t0
+        size = p.stat().st_size
+    res = {"states": n, "actions": a, "cycles": st.cycles, "seconds": dt, "cycles_per_s": st.cycles / dt,
+           "file_bytes_per_cycle": size / max(st.cycles, 1), "includes": "map rasterization, planner set-up, "
+           "playback cycles and HDF5 appends"}
+    log(f"record {n} x {a}: {res['cycles_per_s']:.1f} cycles/s including the HDF5 write")
+    return res
+
+
+def bench_train(quick: bool, log) -> dict:
+    wp.init()
+    """Cycle-gradients per second of the IRL gradient at 4,096 policies per cycle (NumPy, CPU)."""
+    from irl.maxent import Batch, gradient
+
+    rng = np.random.default_rng(0)
+    n_pol, n_cyc = 4096, (64 if quick else 256)
+    feats = rng.gamma(2.0, 1.0, (n_pol * n_cyc, K)).astype(np.float32)
+    dist = rng.uniform(0, 3, n_pol * n_cyc)
+    starts = np.arange(n_cyc) * n_pol
+    demo_rows = starts + rng.integers(0, n_pol, n_cyc)
+    batch_size = 16
+    theta = rng.uniform(0, 1, K)
+    batches = [Batch(feats[c * n_pol:(c + batch_size) * n_pol], dist[c * n_pol:(c + batch_size) * n_pol],
+                     starts[c:c + batch_size] - c * n_pol, demo_rows[c:c + batch_size] - c * n_pol,
+                     np.arange(batch_size)) for c in range(0, n_cyc, batch_size)]
+
+    def epoch():
+        for b in batches:
+            gradient(theta, b)
+
+    t = _timeit(epoch, "cpu", 3 if quick else 5, warmup=1)
+    res = {"policies_per_cycle": n_pol, "cycles_per_epoch": n_cyc, "batch_size": batch_size, "epoch": t,
+           "cycle_gradients_per_s": n_cyc / (t["median_ms"] * 1e-3)}
+    log(f"train: {res['cycle_gradients_per_s']:.0f} cycle-gradients/s at {n_pol} policies per cycle")
+    return res

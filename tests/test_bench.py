@@ -1,0 +1,16 @@
+import json
+
+from .conftest import run_cli
+
+
+def test_bench_quick_writes_json(tmp_path, capsys):
+    out = tmp_path / "b.json"
+    code, _, err = run_cli(["bench", "--device", "cpu", "--quick", "--sizes", "64x16", "--out", out], capsys)
+    assert code == 0, err
+    r = json.loads(out.read_text())
+    assert r["device"] == "cpu" and r["warp_version"] and r["command"].startswith("drive-irl bench")
+    s = r["sizes"][0]
+    for k in ("sample_actions", "expand", "prune", "backtrack", "cycle_eager"):
+        assert s[k]["median_ms"] > 0 and s[k]["repeats"] >= 5
+    assert s["expand"]["gsubsteps_per_s"] > 0 and s["speedup_vs_numpy"] > 0
+    assert r["record"]["cycles_per_s"] > 0 and r["train"]["cycle_gradients_per_s"] > 0

@@ -1,0 +1,89 @@
+"""The command line: the happy paths that matter, and bad input (one-line message, exit code, no traceback)."""
+
+import json
+
+import pytest
+
+from .conftest import DATA, run_cli, small_config
+
+
+def test_help_lists_every_command(capsys):
+    code, out, _ = run_cli(["--help"], capsys)
+    assert code == 0
+    for c in ("scenario", "import", "plan", "record", "train", "evaluate", "bench", "demo"):
+        assert c in out
+
+
+def test_scenario_make_and_show(tmp_path, capsys):
+    f = tmp_path / "c.json"
+    code, out, err = run_cli(["scenario", "make", "curvy", "--seed", "1", "--length", "200", "--out", f], capsys)
+    assert code == 0, err
+    code, out, err = run_cli(["scenario", "show", f, "--out", tmp_path / "c.png"], capsys)
+    assert code == 0, err
+    assert (tmp_path / "c.png").stat().st_size > 10_000
+
+
+def test_plan_drives_closed_loop(tmp_path, capsys):
+    f = tmp_path / "s.json"
+    run_cli(["scenario", "make", "straight", "--length", "200", "--out", f], capsys)
+    cfgp = tmp_path / "p.toml"
+    cfgp.write_text("[planner]\nbudget = 64\nactions_lon = 4\nactions_lat = 4\n")
+    code, out, err = run_cli(["plan", "--scenario", f, "--cycles", "5", "--config", cfgp, "--out",
+                              tmp_path / "o"], capsys)
+    assert code == 0, err
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    for k in ("median_valid_policies", "fallback_cycles", "offroad_events", "limit_events", "median_cycle_ms",
+              "device"):
+        assert k in m["summary"]
+    assert m["summary"]["cycles"] == 5 and (tmp_path / "o" / "plan.png").is_file()
+    head = (tmp_path / "o" / "trajectory.csv").read_text().splitlines()[0]
+    assert head == "t,x,y,yaw,v,a,delta"
+
+
+def _bad_cases(tmp):
+    (tmp / "bad.json").write_text("{oops")
+    (tmp / "nolanes.json").write_text(json.dumps({"lanes": []}))
+    (tmp / "bad.toml").write_text("[weights\n")
+    (tmp / "unknown.toml").write_text("[weights]\nspeed = 1\n")
+    (tmp / "cfg.toml").write_text("[planner]\nbudget = -1\n")
+    (tmp / "notbuf.h5").write_text("not hdf5")
+    return [
+        (["scenario", "make", "spiral", "--out", tmp / "x.json"], 2, "unknown scenario kind"),
+        (["scenario", "show", tmp / "missing.json", "--out", tmp / "x.png"], 1, "file not found"),
+        (["scenario", "show", tmp / "bad.json", "--out", tmp / "x.png"], 1, "malformed JSON"),
+        (["plan", "--scenario", tmp / "nolanes.json", "--out", tmp / "o"], 1, "at least one lane"),
+        (["plan", "--scenario", DATA / "none.json", "--weights", tmp / "bad.toml", "--out", tmp / "o"], 1,
+         "malformed TOML"),
+        (["plan", "--scenario", tmp / "nolanes.json", "--weights", tmp / "unknown.toml", "--out", tmp / "o"], 1,
+         "unknown feature"),
+        (["plan", "--scenario", tmp / "nolanes.json", "--config", tmp / "cfg.toml", "--out", tmp / "o"], 1,
+         "out of range"),
+        (["plan", "--scenario", tmp / "nolanes.json", "--cycles", "0", "--out", tmp / "o"], 2, ""),
+        (["train", tmp / "notbuf.h5", "--out", tmp / "t"], 1, "not a readable HDF5"),
+        (["train", tmp / "missing.h5", "--out", tmp / "t"], 1, "file not found"),
+        (["evaluate", "--scenario", tmp / "bad.json", "--weights", "noequals", "--out", tmp / "e"], 2,
+         "expected NAME=FILE"),
+        (["import", "commonroad", tmp / "missing.xml", "--out", tmp / "i"], 1, ""),
+        (["bench", "--sizes", "abc", "--out", tmp / "b.json"], 2, ""),
+    ]
+
+
+def test_bad_input_gives_one_line_errors(tmp_path, capsys):
+    for args, want, needle in _bad_cases(tmp_path):
+        code, out, err = run_cli(args, capsys)
+        assert code == want, (args, code, err)
+        assert "Traceback" not in err + out, args
+        if want == 1:
+            lines = [ln for ln in err.strip().splitlines() if not ln.startswith("Warp")]
+            assert len(lines) == 1 and lines[0].startswith("error: "), (args, err)
+            assert needle in lines[0], (args, lines[0])
+
+
+def test_small_config_helper_is_valid():
+    assert small_config().planner.actions == 16
+
+
+@pytest.mark.parametrize("kind", ["straight", "urban"])
+def test_make_every_kind(tmp_path, capsys, kind):
+    code, _, err = run_cli(["scenario", "make", kind, "--length", "150", "--out", tmp_path / "k.json"], capsys)
+    assert code == 0, err

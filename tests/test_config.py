@@ -1,0 +1,97 @@
+import dataclasses
+import tomllib
+
+import pytest
+
+from planner_warp.config import (
+    Config,
+    configs_dir,
+    configuration_reference,
+    load_config,
+    load_driver_style,
+    load_weights,
+)
+from planner_warp.errors import ConfigError
+from planner_warp.features import FEATURE_NAMES, K
+
+from .conftest import ROOT
+
+
+def test_feature_names_one_source():
+    assert K == 12 and len(set(FEATURE_NAMES)) == 12
+
+
+def test_shipped_planner_toml_equals_defaults():
+    assert load_config(configs_dir() / "planner.toml") == Config()
+
+
+def test_configuration_docs_are_current():
+    assert (ROOT / "docs" / "configuration.md").read_text() == configuration_reference()
+
+
+def test_shipped_weights_and_styles_load():
+    w = load_weights(configs_dir() / "weights" / "expert.toml")
+    assert len(w.theta) == K and min(w.theta) >= 0
+    for p in (configs_dir() / "drivers").glob("*.toml"):
+        assert load_driver_style(p).name == p.stem
+
+
+def write(tmp_path, text, name="c.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("[planner]\nbudgett = 5\n", "unknown key(s) budgett"),
+    ("[planner]\nbudget = 'many'\n", "expected an integer"),
+    ("[planner]\nbudget = 0\n", "out of range"),
+    ("[planner]\ntransition_s = nan\n", "must be finite"),
+    ("[planer]\n", "unknown section"),
+    ("[planner\n", "malformed TOML"),
+    ("[vehicle]\naccel_max_mps2 = 9.0\nfriction_accel_mps2 = 5.0\n", "impossible limits"),
+])
+def test_config_errors_name_file_key_and_rule(tmp_path, text, needle):
+    p = write(tmp_path, text)
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    assert needle in str(e.value) and str(p) in str(e.value)
+
+
+def test_missing_file():
+    with pytest.raises(ConfigError, match="file not found"):
+        load_config("/nonexistent/planner.toml")
+
+
+def full_weights(**over):
+    vals = {n: 1.0 for n in FEATURE_NAMES}
+    vals.update(over)
+    return "[weights]\n" + "\n".join(f"{k} = {v}" for k, v in vals.items()) + "\n"
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("[weights]\nvelocity_deviation = 1.0\n", "missing weight(s)"),
+    (full_weights() + "speed = 1.0\n", "unknown feature(s) speed"),
+    (full_weights(curb="nan"), "finite number"),
+    (full_weights(curb=-1.0), "must be >= 0"),
+    ("[weigths]\n", "unknown section"),
+])
+def test_weights_errors(tmp_path, text, needle):
+    with pytest.raises(ConfigError) as e:
+        load_weights(write(tmp_path, text))
+    assert needle in str(e.value)
+
+
+def test_weights_roundtrip(tmp_path):
+    from planner_warp.config import Weights
+
+    w = Weights.from_array([0.1 * i for i in range(12)], scales=[1.0 + i for i in range(12)], name="x")
+    p = write(tmp_path, w.to_toml())
+    back = load_weights(p)
+    assert back.theta == w.theta and back.scales == w.scales
+    assert tomllib.loads(w.to_toml())["weights"]["curb"] == pytest.approx(0.8)
+
+
+def test_configs_are_frozen():
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        Config().planner.budget = 3  # type: ignore[misc]

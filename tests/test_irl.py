@@ -1,0 +1,192 @@
+"""IRL numerics, replay buffers and recording."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from irl.buffer import BufferWriter, CycleRecord, read_buffer
+from irl.maxent import Batch, cycle_stats, gradient, log_likelihood, segment_softmax
+from irl.record import record
+from irl.train import train
+from planner_warp.config import configs_dir, load_weights, random_weights
+from planner_warp.errors import InputError
+from planner_warp.features import K
+from planner_warp.generators import make
+
+from .conftest import ROOT, small_config
+
+
+def random_batch(rng, sizes=(30, 17, 50), demos=2):
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    feats = rng.gamma(2.0, 1.0, (sum(sizes), K))
+    rows, cyc = [], []
+    for c, (s, n) in enumerate(zip(starts, sizes, strict=True)):
+        for r in rng.choice(n, demos, replace=False):
+            rows.append(s + r)
+            cyc.append(c)
+    return Batch(feats, rng.uniform(0, 2, sum(sizes)), starts, np.array(rows), np.array(cyc))
+
+
+def test_gradient_matches_finite_differences(rng):
+    b = random_batch(rng)
+    theta = rng.uniform(0.1, 1.0, K)
+    g, _ = gradient(theta, b)
+    eps = 1e-6
+    num = np.array([(log_likelihood(theta + eps * e, b) - log_likelihood(theta - eps * e, b)) / (2 * eps)
+                    for e in np.eye(K)])
+    np.testing.assert_allclose(g, num, rtol=1e-5, atol=1e-7)
+
+
+def test_equal_sized_fast_path_matches_general_path(rng):
+    b = random_batch(rng, sizes=(40, 40, 40))
+    theta = rng.uniform(0, 1, K)
+    fast = cycle_stats(theta, b)
+    b2 = Batch(b.features, b.distance, b.starts, b.demo_rows, b.demo_cycle)
+    b2.starts = b.starts.copy()
+    general = cycle_stats(theta, Batch(np.concatenate([b.features, b.features[:1]]),
+                                       np.concatenate([b.distance, b.distance[:1]]),
+                                       np.append(b.starts, 120), np.append(b.demo_rows, 120),
+                                       np.append(b.demo_cycle, 3)))
+    for k in ("e_f", "ll", "evd", "ed"):
+        np.testing.assert_allclose(fast[k], general[k][:3], rtol=1e-9)
+
+
+def test_softmax_is_a_distribution_and_stable_for_huge_weights(rng):
+    b = random_batch(rng)
+    for scale in (1.0, 1e3, 1e8):
+        st_ = cycle_stats(rng.uniform(0, 1, K) * scale, b)
+        assert np.all(np.isfinite(st_["e_f"])) and np.all(np.isfinite(st_["ll"]))
+        p, logz = segment_softmax(-(b.features @ (np.ones(K) * scale)), b.starts)
+        np.testing.assert_allclose(np.add.reduceat(p, b.starts), 1.0, rtol=1e-12)
+        assert np.all(np.isfinite(logz))
+
+
+def test_gradient_vanishes_when_demos_match_expectation():
+    # one cycle whose demo set is every policy: E_p[f] under uniform weights 0 equals the demo mean
+    f = np.arange(5 * K, dtype=float).reshape(5, K)
+    b = Batch(f, np.zeros(5), np.array([0]), np.arange(5), np.zeros(5, dtype=int))
+    g, _ = gradient(np.zeros(K), b)
+    np.testing.assert_allclose(g, 0, atol=1e-12)
+
+
+def record_of(rng, n, m):
+    return CycleRecord(rng.random((n, K)).astype(np.float32), rng.random(n).astype(np.float32),
+                       rng.random(n).astype(np.float32), np.ones(n, bool),
+                       rng.choice(n, m, replace=False).astype(np.int32) if m else np.zeros(0, np.int32),
+                       0, np.zeros(6, np.float32), 0.1, 0, 0.5)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.tuples(st.integers(1, 40), st.integers(0, 3)), min_size=1, max_size=8), st.integers(0, 5))
+def test_buffer_roundtrip_and_append(tmp_path, cycles, split):
+    rng = np.random.default_rng(0)
+    recs = [record_of(rng, n, min(m, n)) for n, m in cycles]
+    p = tmp_path / f"b{len(cycles)}_{split}.h5"
+    p.unlink(missing_ok=True)
+    attrs = {"recording_weights": "[1]", "config": "{}"}
+    k = min(split, len(recs))
+    with BufferWriter(p, attrs) as w:
+        w.source_index("s", "d")
+        for r in recs[:k]:
+            w.append(r)
+    with BufferWriter(p, attrs, resume=True) as w:  # append to an existing file
+        for r in recs[k:]:
+            w.append(r)
+    b = read_buffer(p)
+    assert b.n_cycles == len(recs)
+    for c, r in enumerate(recs):
+        sl = slice(b.offset[c], b.offset[c] + b.count[c])
+        np.testing.assert_array_equal(b.features[sl], r.features)
+        np.testing.assert_array_equal(b.demo_index[b.demo_offset[c]: b.demo_offset[c] + b.demo_count[c]],
+                                      r.demo_index)
+
+
+def test_buffer_reader_rejects_other_files(tmp_path):
+    (tmp_path / "x.h5").write_bytes(b"\x89HDF not really")
+    with pytest.raises(InputError, match="not a readable HDF5"):
+        read_buffer(tmp_path / "x.h5")
+    with h5py.File(tmp_path / "y.h5", "w") as f:
+        f.attrs["schema"] = "drive-irl-replay-buffer"
+        f.attrs["schema_version"] = 99
+    with pytest.raises(InputError, match="schema version 99"):
+        read_buffer(tmp_path / "y.h5")
+
+
+@pytest.fixture(scope="module")
+def tiny_scenario():
+    return make("straight", 4, length_m=250.0)
+
+
+def test_record_train_roundtrip(tmp_path, tiny_scenario):
+    cfg = small_config(horizon_steps=4, substeps=5)
+    w = random_weights(3)
+    st_ = record([(tiny_scenario, None)], cfg, w, str(tmp_path / "b.h5"), max_cycles=12)
+    b = read_buffer(tmp_path / "b.h5")
+    assert b.n_cycles == 12 and st_.cycles == 12
+    assert json.loads(b.attrs["recording_weights"]) == list(w.theta)
+    assert b.has_demo.sum() >= 6
+    res = train([b], w, epochs=15, batch_size=4, lr=0.1, seed=0, out_dir=tmp_path / "t")
+    h = res.history
+    assert h[-1]["train_ll"] > h[0]["train_ll"]
+    assert res.evd_reduction > 0.2
+    back = load_weights(tmp_path / "t" / "weights.toml")
+    assert back.scales is not None and min(back.theta) >= 0
+    # same seed, same buffer -> bitwise identical weights
+    res2 = train([b], w, epochs=15, batch_size=4, lr=0.1, seed=0)
+    assert res2.weights.theta == res.weights.theta
+
+
+def test_recording_is_reproducible(tmp_path, tiny_scenario):
+    cfg = small_config()
+    w = load_weights(configs_dir() / "weights" / "expert.toml")
+    for name in ("a.h5", "b.h5"):
+        record([(tiny_scenario, None)], cfg, w, str(tmp_path / name), max_cycles=4)
+    a, b = read_buffer(tmp_path / "a.h5"), read_buffer(tmp_path / "b.h5")
+    np.testing.assert_array_equal(a.features, b.features)
+    np.testing.assert_array_equal(a.distance, b.distance)
+
+
+def test_no_valid_demonstration_is_reported(tmp_path):
+    rng = np.random.default_rng(0)
+    with BufferWriter(tmp_path / "n.h5", {"recording_weights": "[]", "config": json.dumps(
+            small_config().to_dict())}) as w:
+        w.append(record_of(rng, 10, 0))
+    with pytest.raises(InputError, match="no cycle with a valid demonstration"):
+        train([read_buffer(tmp_path / "n.h5")], random_weights(0))
+
+
+def test_killed_recording_leaves_a_readable_buffer_that_train_accepts(tmp_path):
+    sc_path = tmp_path / "s.json"
+    cfgp = tmp_path / "p.toml"
+    cfgp.write_text("[planner]\nbudget = 256\nactions_lon = 4\nactions_lat = 4\n")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    subprocess.run([sys.executable, "-m", "cli.main", "scenario", "make", "straight", "--length", "1500", "--out",
+                    sc_path], check=True, env=env, capture_output=True)
+    buf = tmp_path / "b.h5"
+    proc = subprocess.Popen([sys.executable, "-m", "cli.main", "record", "--scenario", sc_path, "--config", cfgp,
+                             "--out", buf], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while not buf.exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(3.0)  # a few cycles into the recording
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    b = read_buffer(buf)
+    assert 1 <= b.n_cycles < 300, "the recording should have been killed mid-way"
+    res = train([b], random_weights(0), epochs=2)
+    assert len(res.history) == 3
+    # --resume continues where it stopped
+    r = subprocess.run([sys.executable, "-m", "cli.main", "record", "--scenario", sc_path, "--config", cfgp,
+                        "--out", buf, "--resume", "--max-cycles", str(b.n_cycles + 2)], env=env,
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert read_buffer(buf).n_cycles == b.n_cycles + 2

@@ -1,0 +1,138 @@
+import numpy as np
+import pytest
+
+from planner_warp.config import Config, PlannerConfig, configs_dir, load_weights
+from planner_warp.errors import InputError
+from planner_warp.generators import make
+from planner_warp.maps import rasterize
+from planner_warp.planner import Planner
+from planner_warp.reference import plan_reference, prune_reference
+from planner_warp.scenario import Lane, Scenario
+
+from .conftest import DEVICES, small_config
+
+EXPERT = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
+
+
+@pytest.fixture(scope="module")
+def urban():
+    sc = make("urban", 1, length_m=500.0)
+    return sc, rasterize(sc)
+
+
+def leaf_states(ps):
+    return np.stack([ps.nodes[k][-1, : ps.n] for k in ("x", "y", "yaw", "v")], axis=1)
+
+
+def assert_same_policy_set(a, b, min_share=0.97):
+    """Same policy set up to float32 rounding: counts agree, and (nearly) every leaf of one has a twin in the
+    other with the same state, features, value and projection distance."""
+    assert abs(a.n - b.n) <= max(1, int(0.02 * b.n))
+    sa, sb = leaf_states(a), leaf_states(b)
+    d = np.abs(sa[:, None, :] - sb[None, :, :]).max(axis=2)
+    j = d.argmin(axis=1)
+    hit = d[np.arange(len(j)), j] < 2e-3
+    assert hit.mean() >= min_share, f"only {hit.mean():.3f} of the policies match"
+    np.testing.assert_allclose(a.features[hit], b.features[j[hit]], rtol=2e-3, atol=2e-4)
+    np.testing.assert_allclose(a.value[hit], b.value[j[hit]], rtol=2e-3, atol=2e-4)
+    np.testing.assert_allclose(a.distance[hit], b.distance[j[hit]], rtol=2e-3, atol=2e-4)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_warp_cycle_matches_numpy_reference(urban, device):
+    sc, fmap = urban
+    cfg = small_config()
+    demo = sc.demonstrations[0]
+    red = sc.stop_lines[0].red[0][0]
+    pl = Planner(cfg, fmap, sc.stop_lines, device)
+    for t in (3.0, red + 4.0):  # free road, then approaching the red stop line
+        s = demo.odometry.at(t)
+        start = {k: float(s[k][0]) for k in ("x", "y", "yaw", "v", "a", "delta")}
+        ps = pl.plan(start, EXPERT, t0=t, cycle=5, odometry=demo.odometry)
+        ref = plan_reference(cfg, fmap, sc.stop_lines, start, EXPERT, t0=t, cycle=5, odometry=demo.odometry)
+        assert ps.n > 10
+        np.testing.assert_array_equal(ps.valid_candidates, ref.valid_candidates)
+        assert_same_policy_set(ps, ref)
+        assert ps.selected >= 0 and not ps.fallback
+        assert np.all(ps.distance > 0)
+        # trajectories: every path starts at the start state and follows its parents
+        tr = ps.trajectory(ps.selected)
+        assert tr[0, 0] == pytest.approx(start["x"], abs=1e-4)
+        assert np.all(np.diff(tr[:, 0]) >= -1e-3)
+
+
+def test_pruning_is_deterministic_and_ties_break_by_index(small_cfg):
+    from planner_warp.planner import plan_params
+
+    fmap = rasterize(make("straight", 0, with_demo=False, length_m=100.0))
+    p = plan_params(small_cfg, fmap)
+    n = 200
+    c = {"x": np.repeat(np.arange(10, dtype=np.float32), 20), "y": np.zeros(n, np.float32),
+         "yaw": np.zeros(n, np.float32), "v": np.full(n, 5.0, np.float32), "value": np.full(n, -1.0, np.float32),
+         "label": np.zeros(n, np.int32)}
+    c["label"][0] = 1
+    keep = prune_reference(c, 1000, p)
+    # one survivor per x cell (ten cells); equal values: the lowest index wins; the labelled one never
+    assert len(keep) == 10 and 0 not in keep
+    assert sorted(keep) == [1] + list(range(20, 200, 20))
+
+
+def test_policy_set_is_diverse_on_a_multilane_road():
+    sc = make("straight", 2, with_demo=False, length_m=400.0)
+    fmap = rasterize(sc)
+    cfg = Config(PlannerConfig(budget=512, actions_lon=8, actions_lat=8, substeps=5))
+    pl = Planner(cfg, fmap, (), "cpu")
+    lane = sc.lanes[0].centerline
+    yaw = float(np.arctan2(*(lane[1] - lane[0])[::-1]))
+    start = {"x": float(lane[10, 0]), "y": float(lane[10, 1]), "yaw": yaw, "v": 15.0, "a": 0.0, "delta": 0.0}
+    ps = pl.plan(start, EXPERT)
+    leaves = leaf_states(ps)
+    d = leaves[:, :2] - np.array([start["x"], start["y"]])
+    lateral = -d[:, 0] * np.sin(yaw) + d[:, 1] * np.cos(yaw)
+    keep_lane = (np.abs(lateral) < 1.0) & (leaves[:, 3] > 13.0)
+    change = lateral > 2.5  # into the next lane to the left
+    braking = leaves[:, 3] < 15.0 - 4.0
+    assert keep_lane.sum() > 10 and change.sum() > 10 and braking.sum() > 10
+    assert ps.n >= 0.9 * cfg.planner.budget
+
+
+def one_lane():
+    c = np.stack([np.linspace(0, 300, 61), np.zeros(61)], axis=1)
+    return Scenario("one", (Lane("a", c, np.full(61, 3.5), 20.0),), (c + [0, -1.75], c + [0, 1.75]))
+
+
+def test_every_policy_invalid_gives_the_braking_fallback():
+    sc = one_lane()
+    fmap = rasterize(sc)
+    cfg = small_config(horizon_steps=8)
+    pl = Planner(cfg, fmap, (), "cpu")
+    start = {"x": 50.0, "y": 1.5, "yaw": 0.6, "v": 20.0, "a": 0.0, "delta": 0.0}  # leaving the road, fast
+    ps = pl.plan(start, EXPERT)
+    assert ps.fallback and ps.selected == -1 and ps.n == 0
+    fb = ps.fallback_states
+    assert fb.shape == (9, 6) and fb[-1, 3] < start["v"] and np.all(np.diff(fb[:, 3]) <= 1e-9)
+
+
+def test_bad_planner_inputs():
+    sc = one_lane()
+    pl = Planner(small_config(), rasterize(sc), (), "cpu")
+    ok = {"x": 50.0, "y": 0.0, "yaw": 0.0, "v": 10.0, "a": 0.0, "delta": 0.0}
+    with pytest.raises(InputError, match="off the map"):
+        pl.plan({**ok, "x": 5000.0}, EXPERT)
+    with pytest.raises(InputError, match="12 finite numbers"):
+        pl.plan(ok, np.ones(5))
+    with pytest.raises(InputError, match="not finite"):
+        pl.plan({**ok, "v": float("nan")}, EXPERT)
+    with pytest.raises(InputError, match="not available"):
+        Planner(small_config(), rasterize(sc), (), "cuda:7")
+
+
+def test_same_seed_same_policy_set_and_seed_changes_it():
+    sc = one_lane()
+    fmap = rasterize(sc)
+    start = {"x": 50.0, "y": 0.0, "yaw": 0.0, "v": 10.0, "a": 0.0, "delta": 0.0}
+    a = Planner(small_config(), fmap, (), "cpu").plan(start, EXPERT)
+    b = Planner(small_config(), fmap, (), "cpu").plan(start, EXPERT)
+    c = Planner(small_config(seed=9), fmap, (), "cpu").plan(start, EXPERT)
+    np.testing.assert_array_equal(a.features, b.features)
+    assert not np.array_equal(a.features, c.features)

@@ -1,0 +1,82 @@
+import json
+
+import numpy as np
+import pytest
+
+from planner_warp.errors import InputError
+from planner_warp.generators import make
+from planner_warp.scenario import read_scenario, scenario_to_dict, write_scenario
+
+
+@pytest.mark.parametrize("kind", ["straight", "curvy", "urban"])
+def test_generators_are_deterministic_and_long_enough(kind):
+    a = make(kind, 3)
+    b = make(kind, 3)
+    assert json.dumps(scenario_to_dict(a)) == json.dumps(scenario_to_dict(b))
+    assert json.dumps(scenario_to_dict(a)) != json.dumps(scenario_to_dict(make(kind, 4)))
+    od = a.demonstrations[0].odometry
+    # at least 300 planning cycles of 0.2 s plus the 4 s horizon
+    assert od.duration_s >= 300 * 0.2 + 4.0
+
+
+def test_curvy_reaches_tight_urban_curvature():
+    from planner_warp.maps import lane_curvature
+
+    sc = make("curvy", 1, with_demo=False)
+    k = np.abs(lane_curvature(sc.lanes[0].centerline, 2.0))
+    assert k.max() > 1 / 45 and k.max() < 1 / 15
+
+
+def test_roundtrip(tmp_path):
+    sc = make("urban", 2)
+    write_scenario(sc, tmp_path / "u.json")
+    back = read_scenario(tmp_path / "u.json")
+    assert back.id == sc.id and len(back.lanes) == 2 and len(back.stop_lines) == 1
+    assert back.stop_lines[0].red == sc.stop_lines[0].red
+    np.testing.assert_allclose(back.demonstrations[0].odometry.x, sc.demonstrations[0].odometry.x, atol=1e-4)
+
+
+def minimal(**over):
+    d = {"format": "drive-irl-scenario", "version": 1, "id": "m",
+         "lanes": [{"id": "a", "centerline": [[0, 0], [50, 0]], "width_m": 3.5, "speed_limit_mps": 10}]}
+    d.update(over)
+    return d
+
+
+def test_hand_written_scenario_with_boundaries_and_csv(tmp_path):
+    (tmp_path / "d.csv").write_text("t,x,y,yaw,v\n0,1,0,0,5\n1,6,0,0,5\n2,11,0,0,5\n")
+    d = minimal(lanes=[{"id": "a", "left": [[0, 1.75], [50, 1.75]], "right": [[0, -1.75], [50, -1.75]]}],
+                demonstrations=[{"id": "h", "odometry_csv": "d.csv"}])
+    (tmp_path / "s.json").write_text(json.dumps(d))
+    sc = read_scenario(tmp_path / "s.json")
+    np.testing.assert_allclose(sc.lanes[0].width_m, 3.5)
+    assert sc.demo("h").odometry.duration_s == 2
+
+
+@pytest.mark.parametrize("data, needle", [
+    (minimal(lanes=[]), "at least one lane"),
+    (minimal(lanez=[]), "unknown key(s) lanez"),
+    (minimal(version=7), "version 7 is not supported"),
+    (minimal(lanes=[{"id": "a", "centerline": [[0, 0]]}]), "at least 2 points"),
+    (minimal(lanes=[{"id": "a", "centerline": [[0, 0], [1, "x"]]}]), "list of [x, y] points"),
+    (minimal(lanes=[{"id": "a", "centerline": [[0, 0], [10, 0]], "speed_limit_mps": -3}]), "out of range"),
+    (minimal(lanes=[{"id": "a"}]), "needs a 'centerline'"),
+    (minimal(stop_lines=[{"points": [[0, 0], [0, 1]], "red": [[5, 1]]}]), "t_start <= t_end"),
+    (minimal(demonstrations=[{"id": "h", "odometry": {"t": [0, 1], "x": [0, 1], "y": [0, 0], "yaw": [0, 0]}}]),
+     "missing column(s) v"),
+])
+def test_reader_rejects_bad_scenarios(tmp_path, data, needle):
+    p = tmp_path / "s.json"
+    p.write_text(json.dumps(data))
+    with pytest.raises(InputError) as e:
+        read_scenario(p)
+    assert needle in str(e.value) and str(p) in str(e.value)
+
+
+def test_malformed_json_and_missing_file(tmp_path):
+    p = tmp_path / "s.json"
+    p.write_text("{ not json")
+    with pytest.raises(InputError, match="malformed JSON at line 1"):
+        read_scenario(p)
+    with pytest.raises(InputError, match="file not found"):
+        read_scenario(tmp_path / "nope.json")
