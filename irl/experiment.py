@@ -88,8 +88,8 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
             stats = record(jobs, cfg, init, str(buf_path), device, stride=st.stride, max_cycles=st.max_cycles)
             buf = read_buffer(buf_path)
 
-            def rerec(w, _p=buf_path.with_name(f"buffer_{init_name}_rerecorded.h5")):
-                record(jobs, cfg, w, str(_p), device, stride=st.stride, max_cycles=st.max_cycles)
+            def rerec(w, _p=buf_path.with_name(f"buffer_{init_name}_rerecorded.h5"), _jobs=jobs):
+                record(_jobs, cfg, w, str(_p), device, stride=st.stride, max_cycles=st.max_cycles)
                 return [read_buffer(_p)]
 
             tdir = kdir / f"irl_{init_name}"

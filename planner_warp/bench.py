@@ -97,56 +97,59 @@ def bench(device: str = "cpu", sizes: list[tuple[int, int]] | None = None, quick
                                "source": "H100, ../shared/gpu/README.md"},
     }
     for n, a in sizes:
-        lon, lat = split_actions(a)
-        cfg = Config(PlannerConfig(budget=n, actions_lon=lon, actions_lat=lat))
-        pl = Planner(cfg, fmap, sc.stop_lines, str(dev))
-        pl.set_inputs(start, theta, 10.0, 0, od)
-        pl.use_graph = False
-        pl.run_cycle()
-        wp.synchronize_device(dev)
-        counts = pl.node_count.numpy()
-        mid = min(4, cfg.planner.horizon_steps - 1)
-        n_par = int(counts[mid])
-        substeps_step = n_par * a * cfg.planner.substeps
-        r = {"states": n, "actions": a, "horizon": cfg.planner.horizon_steps, "substeps": cfg.planner.substeps,
-             "kept_per_layer": counts.tolist()}
-        r["sample_actions"] = _timeit(lambda: pl.launch_sample(mid), dev, repeats)
-        r["expand"] = _timeit(lambda: pl.launch_expand(mid), dev, repeats)
-        r["expand"]["gsubsteps_per_s"] = substeps_step / (r["expand"]["median_ms"] * 1e-3) / 1e9
-        r["prune"] = _timeit(lambda: pl.launch_prune(mid), dev, repeats)
-        r["backtrack"] = _timeit(pl.launch_backtrack, dev, repeats)
-        # restore a consistent state after timing single steps, then the full cycle
-        pl.set_inputs(start, theta, 10.0, 0, od)
-        r["cycle_eager"] = _timeit(pl.run_cycle, dev, repeats)
-        total_sub = sum(int(c) * a for c in counts[: cfg.planner.horizon_steps]) * cfg.planner.substeps
-        r["cycle_eager"]["gsubsteps_per_s"] = total_sub / (r["cycle_eager"]["median_ms"] * 1e-3) / 1e9
-        if dev.is_cuda:
-            pl.use_graph = True
-            r["cycle_graph"] = _timeit(pl.run_cycle, dev, repeats)
-            r["cycle_graph"]["gsubsteps_per_s"] = total_sub / (r["cycle_graph"]["median_ms"] * 1e-3) / 1e9
-            r["expand"]["share_of_lookup_bound"] = r["expand"]["gsubsteps_per_s"] / ROOFLINE_LOOKUP_GSUBSTEPS
-            r["expand"]["share_of_arithmetic_bound"] = (r["expand"]["gsubsteps_per_s"]
-                                                        / ROOFLINE_ARITHMETIC_GSUBSTEPS)
-            try:
-                r["device_memory_used_mib"] = wp.get_mempool_used_mem_current(dev) / 2**20
-            except Exception:  # older Warp without mempool statistics
-                pass
-        r["planner_memory_estimate_mib"] = estimate_bytes(cfg, out["map_cells"]) / 2**20
-        r["full_cycle_ms"] = r.get("cycle_graph", r["cycle_eager"])["median_ms"]
-        # NumPy reference of the same cycle (small sizes only: it is slow)
-        if n * a <= (65536 if dev.is_cuda else 65536):
-            ref = _timeit(lambda cfg=cfg: plan_reference(cfg, fmap, sc.stop_lines, start, theta, 10.0, 0, od),
-                          "cpu", max(2, repeats // 5), warmup=1)
-            r["numpy_reference"] = ref
-            r["speedup_vs_numpy"] = ref["median_ms"] / r["full_cycle_ms"]
-        log(f"{n:>6} x {a:<4} cycle {r['full_cycle_ms']:.3f} ms, expand {r['expand']['median_ms']:.3f} ms "
-            f"({r['expand']['gsubsteps_per_s']:.2f} G sub-steps/s), prune {r['prune']['median_ms']:.3f} ms"
-            + (f", {r['speedup_vs_numpy']:.1f}x NumPy" if "speedup_vs_numpy" in r else ""))
-        out["sizes"].append(r)
-        del pl
+        out["sizes"].append(_bench_size(n, a, dev, fmap, sc, theta, od, start, repeats, out["map_cells"], log))
     out["record"] = bench_record(sc, dev, quick, log)
     out["train"] = bench_train(quick, log)
     return out
+
+
+def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, map_cells: int, log) -> dict:
+    lon, lat = split_actions(a)
+    cfg = Config(PlannerConfig(budget=n, actions_lon=lon, actions_lat=lat))
+    pl = Planner(cfg, fmap, sc.stop_lines, str(dev))
+    pl.set_inputs(start, theta, 10.0, 0, od)
+    pl.use_graph = False
+    pl.run_cycle()
+    wp.synchronize_device(dev)
+    counts = pl.node_count.numpy()
+    mid = min(4, cfg.planner.horizon_steps - 1)
+    n_par = int(counts[mid])
+    substeps_step = n_par * a * cfg.planner.substeps
+    r = {"states": n, "actions": a, "horizon": cfg.planner.horizon_steps, "substeps": cfg.planner.substeps,
+         "kept_per_layer": counts.tolist()}
+    r["sample_actions"] = _timeit(lambda: pl.launch_sample(mid), dev, repeats)
+    r["expand"] = _timeit(lambda: pl.launch_expand(mid), dev, repeats)
+    r["expand"]["gsubsteps_per_s"] = substeps_step / (r["expand"]["median_ms"] * 1e-3) / 1e9
+    r["prune"] = _timeit(lambda: pl.launch_prune(mid), dev, repeats)
+    r["backtrack"] = _timeit(pl.launch_backtrack, dev, repeats)
+    # restore a consistent state after timing single steps, then the full cycle
+    pl.set_inputs(start, theta, 10.0, 0, od)
+    r["cycle_eager"] = _timeit(pl.run_cycle, dev, repeats)
+    total_sub = sum(int(c) * a for c in counts[: cfg.planner.horizon_steps]) * cfg.planner.substeps
+    r["cycle_eager"]["gsubsteps_per_s"] = total_sub / (r["cycle_eager"]["median_ms"] * 1e-3) / 1e9
+    if dev.is_cuda:
+        pl.use_graph = True
+        r["cycle_graph"] = _timeit(pl.run_cycle, dev, repeats)
+        r["cycle_graph"]["gsubsteps_per_s"] = total_sub / (r["cycle_graph"]["median_ms"] * 1e-3) / 1e9
+        r["expand"]["share_of_lookup_bound"] = r["expand"]["gsubsteps_per_s"] / ROOFLINE_LOOKUP_GSUBSTEPS
+        r["expand"]["share_of_arithmetic_bound"] = (r["expand"]["gsubsteps_per_s"]
+                                                    / ROOFLINE_ARITHMETIC_GSUBSTEPS)
+        try:
+            r["device_memory_used_mib"] = wp.get_mempool_used_mem_current(dev) / 2**20
+        except Exception:  # older Warp without mempool statistics
+            pass
+    r["planner_memory_estimate_mib"] = estimate_bytes(cfg, map_cells) / 2**20
+    r["full_cycle_ms"] = r.get("cycle_graph", r["cycle_eager"])["median_ms"]
+    # NumPy reference of the same cycle (small sizes only: it is slow)
+    if n * a <= (65536 if dev.is_cuda else 65536):
+        ref = _timeit(lambda cfg=cfg: plan_reference(cfg, fmap, sc.stop_lines, start, theta, 10.0, 0, od),
+                      "cpu", max(2, repeats // 5), warmup=1)
+        r["numpy_reference"] = ref
+        r["speedup_vs_numpy"] = ref["median_ms"] / r["full_cycle_ms"]
+    log(f"{n:>6} x {a:<4} cycle {r['full_cycle_ms']:.3f} ms, expand {r['expand']['median_ms']:.3f} ms "
+        f"({r['expand']['gsubsteps_per_s']:.2f} G sub-steps/s), prune {r['prune']['median_ms']:.3f} ms"
+        + (f", {r['speedup_vs_numpy']:.1f}x NumPy" if "speedup_vs_numpy" in r else ""))
+    return r
 
 
 def bench_record(sc, dev, quick: bool, log) -> dict:
