@@ -7,6 +7,7 @@ that is interrupted (even killed) leaves a file whose ``n_cycles`` first cycles 
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -54,9 +55,16 @@ def _open_error(path: Path, e: Exception) -> InputError:
 
 
 class BufferWriter:
-    """Appends cycles to a new buffer, or continues an existing one (``resume``)."""
+    """Appends cycles to a new buffer, or continues an existing one (``resume``).
 
-    def __init__(self, path: str | Path, attrs: dict, resume: bool = False, overwrite: bool = True):
+    Cycles are written in groups and flushed at least every ``flush_s`` seconds (and on close), so a killed
+    recording loses at most that much work; every flushed cycle stays readable."""
+
+    def __init__(self, path: str | Path, attrs: dict, resume: bool = False, overwrite: bool = True,
+                 flush_s: float = 0.5):
+        self.flush_s = flush_s
+        self.pending: list[CycleRecord] = []
+        self.last_flush = time.perf_counter()
         self.path = Path(path)
         if resume and self.path.exists():
             try:
@@ -116,40 +124,54 @@ class BufferWriter:
 
     def cycles_of(self, source: int) -> int:
         """Finished cycles of one source (to resume where it stopped)."""
+        self.flush()
         if self.n_cycles == 0:
             return 0
         return int(np.sum(self.f["cycles/source"][: self.n_cycles] == source))
 
     def append(self, rec: CycleRecord) -> None:
-        n = len(rec.value)
+        self.pending.append(rec)
+        if time.perf_counter() - self.last_flush >= self.flush_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the pending cycles, then the commit counters, then flush the file."""
+        if not self.pending:
+            return
+        recs, self.pending = self.pending, []
         p0, c0, d0 = self.n_pol, self.n_cycles, self.n_demo
+        counts = np.array([len(r.value) for r in recs])
+        dcounts = np.array([len(r.demo_index) for r in recs])
+        n, m, k = int(counts.sum()), int(dcounts.sum()), len(recs)
         g = self.f["policies"]
-        for name, arr in (("features", rec.features), ("distance", rec.distance), ("value", rec.value),
-                          ("valid", rec.valid)):
+        for name in POLICY_SETS:
             ds = g[name]
             ds.resize(p0 + n, axis=0)
-            ds[p0:p0 + n] = arr
+            ds[p0:p0 + n] = np.concatenate([getattr(r, name) for r in recs])
         di = self.f["demos/index"]
-        m = len(rec.demo_index)
         di.resize(d0 + m, axis=0)
-        di[d0:d0 + m] = rec.demo_index
-        vals = {"offset": p0, "count": n, "demo_offset": d0, "demo_count": m, "selected": rec.selected,
-                "start_state": rec.start_state, "t": rec.t, "source": rec.source,
-                "best_distance": rec.best_distance, "fallback": rec.fallback}
+        di[d0:d0 + m] = np.concatenate([r.demo_index for r in recs]).astype(np.int32)
+        vals = {"offset": p0 + np.concatenate([[0], np.cumsum(counts)[:-1]]), "count": counts,
+                "demo_offset": d0 + np.concatenate([[0], np.cumsum(dcounts)[:-1]]), "demo_count": dcounts,
+                "selected": [r.selected for r in recs], "start_state": np.stack([r.start_state for r in recs]),
+                "t": [r.t for r in recs], "source": [r.source for r in recs],
+                "best_distance": [r.best_distance for r in recs], "fallback": [r.fallback for r in recs]}
         g = self.f["cycles"]
         for name, v in vals.items():
             ds = g[name]
-            ds.resize(c0 + 1, axis=0)
-            ds[c0] = v
+            ds.resize(c0 + k, axis=0)
+            ds[c0:c0 + k] = np.asarray(v, dtype=CYCLE_SETS[name][0])
         # Commit marker last: readers trust these counts only.
-        self.n_pol, self.n_cycles, self.n_demo = p0 + n, c0 + 1, d0 + m
+        self.n_pol, self.n_cycles, self.n_demo = p0 + n, c0 + k, d0 + m
         self.f.attrs["n_policies"] = self.n_pol
         self.f.attrs["n_demos"] = self.n_demo
         self.f.attrs["n_cycles"] = self.n_cycles
         self.f.flush()
+        self.last_flush = time.perf_counter()
 
     def close(self) -> None:
         if self.f:
+            self.flush()
             self.f.flush()
             self.f.close()
             self.f = None

@@ -65,6 +65,7 @@ class PlanParams:
     inv_cv: float
     inv_div_xy: float  # 1 / diversity cell size [1/m] (0: one group, plain N best by value)
     inv_div_v: float  # 1 / diversity cell size in speed [s/m]
+    diversity_pool: int  # the round-robin picks from the best diversity_pool x budget distinct cells
     seed: int
 
 
@@ -331,42 +332,51 @@ def value_keys(c_value: wp.array(dtype=float), c_label: wp.array(dtype=int), key
 def cell_keys(order: wp.array(dtype=int), c_x: wp.array(dtype=float), c_y: wp.array(dtype=float),
               c_yaw: wp.array(dtype=float), c_v: wp.array(dtype=float), c_label: wp.array(dtype=int),
               p: PlanParams, keys: wp.array(dtype=int), order_out: wp.array(dtype=int)):
-    """In value order: the cell key of each candidate (INVALID_KEY for labelled ones)."""
+    """In value order: the cell key of each candidate (INVALID_KEY for labelled ones); payload = value rank."""
     r = wp.tid()
     i = order[r]
     if c_label[i] == 0:
         keys[r] = cell_key(c_x[i], c_y[i], c_yaw[i], c_v[i], p)
     else:
         keys[r] = INVALID_KEY
-    order_out[r] = i
+    order_out[r] = r
 
 
 @wp.kernel(enable_backward=False)
-def mark_winners(keys: wp.array(dtype=int), order: wp.array(dtype=int), c_value: wp.array(dtype=float),
-                 win_keys: wp.array(dtype=float), win_order: wp.array(dtype=int), n_win: wp.array(dtype=int)):
-    """After the stable sorts by value then cell, the first candidate of each cell is its best (ties by index)."""
-    r = wp.tid()
-    i = order[r]
-    k = keys[r]
+def mark_winners(keys: wp.array(dtype=int), value_rank: wp.array(dtype=int), flags: wp.array(dtype=int),
+                 n_win: wp.array(dtype=int)):
+    """After the stable sorts by value then cell, the first entry of each cell is its best (ties by index):
+    flags[value rank] = 1 for it, 0 for every other candidate."""
+    q = wp.tid()
+    k = keys[q]
     first = k != INVALID_KEY
-    if r > 0:
-        if keys[r - 1] == k:
+    if q > 0:
+        if keys[q - 1] == k:
             first = False
     if first:
-        win_keys[r] = 0.0 - c_value[i]
+        flags[value_rank[q]] = 1
         wp.atomic_add(n_win, 0, 1)
     else:
-        win_keys[r] = BIG
-    win_order[r] = i
+        flags[value_rank[q]] = 0
 
 
 @wp.kernel(enable_backward=False)
-def coarse_keys(win_keys: wp.array(dtype=float), win_order: wp.array(dtype=int), c_x: wp.array(dtype=float),
+def compact_winners(flags: wp.array(dtype=int), gid: wp.array(dtype=int), order: wp.array(dtype=int),
+                    win_order: wp.array(dtype=int)):
+    """Winners in value order (a stream compaction by the inclusive scan gid of flags)."""
+    r = wp.tid()
+    if flags[r] == 1:
+        win_order[gid[r] - 1] = order[r]
+
+
+@wp.kernel(enable_backward=False)
+def coarse_keys(n_win: wp.array(dtype=int), win_order: wp.array(dtype=int), c_x: wp.array(dtype=float),
                 c_y: wp.array(dtype=float), c_v: wp.array(dtype=float), p: PlanParams, keys: wp.array(dtype=int),
                 pos: wp.array(dtype=int)):
-    """For the value-sorted winners: the key of their diversity cell (coarse x, y, v); pos = value rank."""
+    """For the first `pool` value-sorted winners (launch dim): the key of their diversity cell (coarse x, y, v);
+    pos = value rank."""
     r = wp.tid()
-    if win_keys[r] < BIG:
+    if r < n_win[0]:
         i = win_order[r]
         ix = int(wp.floor(c_x[i] * p.inv_div_xy)) + 1073741824
         iy = int(wp.floor(c_y[i] * p.inv_div_xy)) + 1073741824
@@ -446,6 +456,33 @@ def gather_survivors(
     node_feat[dst] = c_feat[i]
     node_dist[dst] = c_dist[i]
     node_value[dst] = c_value[i]
+
+
+@wp.kernel(enable_backward=False)
+def load_inputs(packed: wp.array(dtype=float), n_odo: int,
+                node_x: wp.array(dtype=float), node_y: wp.array(dtype=float), node_yaw: wp.array(dtype=float),
+                node_v: wp.array(dtype=float), node_a: wp.array(dtype=float), node_delta: wp.array(dtype=float),
+                node_feat: wp.array(dtype=vec12), node_dist: wp.array(dtype=float), node_count: wp.array(dtype=int),
+                weights: wp.array(dtype=float), dyn: wp.array(dtype=float), odo: wp.array(dtype=wp.vec3)):
+    """Unpack one host upload: [start (6), weights (12), dyn (3), odometry (n_odo x 3)] (part of the graph)."""
+    i = wp.tid()
+    if i == 0:
+        node_x[0] = packed[0]
+        node_y[0] = packed[1]
+        node_yaw[0] = packed[2]
+        node_v[0] = wp.max(packed[3], 0.0)
+        node_a[0] = packed[4]
+        node_delta[0] = packed[5]
+        node_feat[0] = vec12()
+        node_dist[0] = 0.0
+        node_count[0] = 1
+        for k in range(3):
+            dyn[k] = packed[18 + k]
+    if i < 12:
+        weights[i] = packed[6 + i]
+    if i < n_odo:
+        o = 21 + 3 * i
+        odo[i] = wp.vec3(packed[o], packed[o + 1], packed[o + 2])
 
 
 @wp.kernel(enable_backward=False)

@@ -40,6 +40,7 @@ class PlannerConfig:
     diversity_cell_m: float = _f(2.0, "m", 0.0, 1000.0, "round-robin pruning over cells of this size in x and y "
                                  "(0: plain N best by value)")
     diversity_cell_v_mps: float = _f(2.0, "m/s", 0.01, 100.0, "diversity cell size in speed")
+    diversity_pool: int = _f(8, "x budget", 1, 1024, "the round-robin picks from the best pool x budget cells")
     discount: float = _f(0.9, "1/s", 0.01, 1.0, "feature discount gamma per second (gamma^t)")
     projection_discount: float = _f(1.0, "1/s", 0.01, 1.0, "projection-distance discount alpha per second")
     projection_yaw_weight_m: float = _f(2.0, "m/rad^2", 0.0, 100.0, "weight of the squared yaw error in d")

@@ -127,6 +127,7 @@ def plan_params(cfg: Config, fmap: FeatureMap) -> kp.PlanParams:
     p.inv_cv = 1.0 / pc.cell_v_mps
     p.inv_div_xy = 0.0 if pc.diversity_cell_m == 0 else 1.0 / pc.diversity_cell_m
     p.inv_div_v = 0.0 if pc.diversity_cell_m == 0 else 1.0 / pc.diversity_cell_v_mps
+    p.diversity_pool = pc.diversity_pool
     p.seed = pc.seed
     return p
 
@@ -208,6 +209,8 @@ class Planner:
         self.order2 = z(2 * self.M, int)
         self.n_win = z(1, int)
         self.pos = z(2 * self.M, int)
+        self.win_order = z(self.M, int)
+        self.pool = pc.diversity_pool * self.N
         self.flags = z(self.M, int)
         self.gid = z(self.M, int)
         self.starts = z(self.M, int)
@@ -215,9 +218,13 @@ class Planner:
         self.paths = wp.zeros((self.N, self.H + 1), dtype=int, device=dev)
         self.map = wp.array(fmap.data.reshape(fmap.data.shape[0], fmap.data.shape[1], 8), dtype=vec8, device=dev)
         self.stops = wp.array(stop_line_table(stop_lines), dtype=float, device=dev)
-        self.odo = z(self.H * pc.substeps, wp.vec3)
+        self.n_odo = self.H * pc.substeps
+        self.odo = z(self.n_odo, wp.vec3)
         self.weights = z(K)
         self.dyn = z(3)
+        # One upload per cycle: start state, weights, dyn, odometry (unpacked on the device, inside the graph).
+        self.packed_host = np.zeros(21 + 3 * self.n_odo, dtype=np.float32)
+        self.packed = wp.zeros(len(self.packed_host), dtype=float, device=dev)
         self.use_graph = dev.is_cuda if use_graph is None else (use_graph and dev.is_cuda)
         self.graph = None
         self._start_np = np.zeros(1, dtype=np.float32)
@@ -254,20 +261,21 @@ class Planner:
                           self.c_label, p, self.keys_i, self.order2])
         wp.utils.radix_sort_pairs(self.keys_i, self.order2, m_t)
         wp.launch(kp.zero_int, dim=1, inputs=[self.n_win], device=dev)
-        wp.launch(kp.mark_winners, dim=m_t, device=dev,
-                  inputs=[self.keys_i, self.order2, self.c_value, self.keys_f, self.order, self.n_win])
-        wp.utils.radix_sort_pairs(self.keys_f, self.order, m_t)
-        # Diversity: round-robin over coarse cells of the reachable set, each in value order.
-        wp.launch(kp.coarse_keys, dim=m_t, device=dev, inputs=[
-            self.keys_f, self.order, self.cand["x"], self.cand["y"], self.cand["v"], p, self.keys_i, self.pos])
-        wp.utils.radix_sort_pairs(self.keys_i, self.pos, m_t)
-        wp.launch(kp.group_flags, dim=m_t, device=dev, inputs=[self.keys_i, self.flags])
+        wp.launch(kp.mark_winners, dim=m_t, device=dev, inputs=[self.keys_i, self.order2, self.flags, self.n_win])
         wp.utils.array_scan(self.flags, self.gid, inclusive=True)
-        wp.launch(kp.group_starts, dim=m_t, device=dev, inputs=[self.flags, self.gid, self.starts])
-        wp.launch(kp.round_robin_keys, dim=m_t, device=dev, inputs=[
-            self.keys_i, self.pos, self.gid, self.starts, self.order, max_rank(m_t), m_t, self.keys_i,
+        wp.launch(kp.compact_winners, dim=m_t, device=dev, inputs=[self.flags, self.gid, self.order, self.win_order])
+        # Diversity over the best `pool` distinct cells: round-robin over coarse cells, each in value order.
+        pool = min(m_t, self.pool)
+        wp.launch(kp.coarse_keys, dim=pool, device=dev, inputs=[
+            self.n_win, self.win_order, self.cand["x"], self.cand["y"], self.cand["v"], p, self.keys_i, self.pos])
+        wp.utils.radix_sort_pairs(self.keys_i, self.pos, pool)
+        wp.launch(kp.group_flags, dim=pool, device=dev, inputs=[self.keys_i, self.flags])
+        wp.utils.array_scan(self.flags[:pool], self.gid[:pool], inclusive=True)
+        wp.launch(kp.group_starts, dim=pool, device=dev, inputs=[self.flags, self.gid, self.starts])
+        wp.launch(kp.round_robin_keys, dim=pool, device=dev, inputs=[
+            self.keys_i, self.pos, self.gid, self.starts, self.win_order, max_rank(pool), pool, self.keys_i,
             self.order2])
-        wp.utils.radix_sort_pairs(self.keys_i, self.order2, m_t)
+        wp.utils.radix_sort_pairs(self.keys_i, self.order2, pool)
         wp.launch(kp.gather_survivors, dim=self.N, device=dev, inputs=[
             self.order2, self.n_win, t, self.N,
             self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"], self.cand["a"],
@@ -281,6 +289,10 @@ class Planner:
                   inputs=[self.node_parent, self.node_count, self.H, self.N, self.paths])
 
     def _launch_cycle(self) -> None:
+        wp.launch(kp.load_inputs, dim=max(K, self.n_odo), device=self.device, inputs=[
+            self.packed, self.n_odo, self.node["x"], self.node["y"], self.node["yaw"], self.node["v"],
+            self.node["a"], self.node["delta"], self.node_feat, self.node_dist, self.node_count, self.weights,
+            self.dyn, self.odo])
         wp.launch(kp.zero_int, dim=self.H, inputs=[self.n_valid], device=self.device)
         for t in range(self.H):
             self.launch_expand(t)
@@ -312,20 +324,13 @@ class Planner:
             raise InputError(f"start position ({start['x']:.1f}, {start['y']:.1f}) is off the map "
                              f"[{x0:.1f}, {x1:.1f}] x [{y0:.1f}, {y1:.1f}]")
         # Layer 0 holds the start state in slot 0; everything else is overwritten by the cycle.
-        for k in STATE_KEYS:
-            v = float(start[k])
-            if k == "v":
-                v = max(v, 0.0)
-            self.node[k][0:1].assign(np.array([v], dtype=np.float32))
-        self.node_feat[0:1].zero_()
-        self.node_dist[0:1].zero_()
-        self.node_count[0:1].assign(np.array([1], dtype=np.int32))
-        self.weights.assign(w)
-        has = 0.0
+        h = self.packed_host
+        h[0:6] = [float(start[k]) for k in STATE_KEYS]
+        h[6:18] = w
+        h[18:21] = [t0, float(cycle), 1.0 if odometry is not None else 0.0]
         if odometry is not None:
-            self.odo.assign(odometry_samples(odometry, t0, self.cfg))
-            has = 1.0
-        self.dyn.assign(np.array([t0, float(cycle), has], dtype=np.float32))
+            h[21:] = odometry_samples(odometry, t0, self.cfg).reshape(-1)
+        self.packed.assign(h)
 
     def plan(self, start: dict, weights: np.ndarray, t0: float = 0.0, cycle: int = 0,
              odometry: Odometry | None = None, trajectories: bool = True) -> PolicySet:

@@ -185,34 +185,39 @@ def cell_keys(c: dict[str, np.ndarray], p) -> np.ndarray:
 
 
 def prune_reference(c: dict[str, np.ndarray], budget: int, p) -> np.ndarray:
-    """Indices of the kept candidates in rank order: drop labelled, best per cell (ties by index),
-    N best by value. Mirrors the three stable sorts of the Warp planner."""
+    """Indices of the kept candidates in rank order: drop labelled, best per cell (ties by index), then N of the
+    best pool x N cells by a round-robin over diversity cells. Mirrors the Warp planner's sorts and scans."""
     n = len(c["value"])
     valid = c["label"] == 0
     key_v = np.where(valid, f32(0.0) - c["value"], f32(3.0e38)).astype(f32)
     order = np.argsort(key_v, kind="stable")
     ck = np.where(valid[order], cell_keys({k: c[k][order] for k in ("x", "y", "yaw", "v")}, p), INVALID_KEY)
     o2 = np.argsort(ck, kind="stable")
-    order2 = order[o2]
     ck2 = ck[o2]
     first = ck2 != INVALID_KEY
     first[1:] &= ck2[1:] != ck2[:-1]
-    win_key = np.where(first, f32(0.0) - c["value"][order2], f32(3.0e38)).astype(f32)
-    o3 = np.argsort(win_key, kind="stable")
-    win_order = order2[o3]
-    n_win = int(first.sum())
-    # Diversity: round-robin over coarse (x, y, v) cells, each in value order.
-    is_win = first[o3]
-    ck = np.where(is_win, coarse_keys({k: c[k][win_order] for k in ("x", "y", "v")}, p), INVALID_KEY)
+    flags = np.zeros(n, dtype=bool)
+    flags[o2[first]] = True  # o2 holds value ranks
+    win_order = order[flags]  # winners in value order, ties by index
+    n_win = len(win_order)
+    # Diversity over the best `pool` winners: round-robin over coarse (x, y, v) cells, each in value order.
+    pool = min(n, p_pool(p, budget))
+    w = win_order[:pool]
+    ck = np.full(pool, INVALID_KEY, dtype=np.int64)
+    ck[: len(w)] = coarse_keys({k: c[k][w] for k in ("x", "y", "v")}, p)
     o4 = np.argsort(ck, kind="stable")  # o4[q] = value rank of the q-th element
     ck4 = ck[o4]
-    start = np.ones(n, dtype=bool)
+    start = np.ones(pool, dtype=bool)
     start[1:] = ck4[1:] != ck4[:-1]
-    start_idx = np.maximum.accumulate(np.where(start, np.arange(n), 0))
-    rank = np.minimum(np.arange(n) - start_idx, max_rank(n))
-    key = np.where(ck4 != INVALID_KEY, rank.astype(np.int64) * n + o4, INVALID_KEY)
+    start_idx = np.maximum.accumulate(np.where(start, np.arange(pool), 0))
+    rank = np.minimum(np.arange(pool) - start_idx, max_rank(pool))
+    key = np.where(ck4 != INVALID_KEY, rank.astype(np.int64) * pool + o4, INVALID_KEY)
     o5 = np.argsort(key, kind="stable")
-    return win_order[o4[o5]][:min(n_win, budget)]
+    return w[o4[o5][: min(n_win, pool, budget)]]
+
+
+def p_pool(p, budget: int) -> int:
+    return p.diversity_pool * budget
 
 
 def coarse_keys(c: dict[str, np.ndarray], p) -> np.ndarray:

@@ -29,5 +29,7 @@ def test_cpu_and_cuda_give_the_same_policy_set(budget, actions):
         start = {k: float(s[k][0]) for k in ("x", "y", "yaw", "v", "a", "delta")}
         a = cpu.plan(start, w, t0=t, cycle=c, odometry=demo.odometry)
         b = gpu.plan(start, w, t0=t, cycle=c, odometry=demo.odometry)  # graph replay after the first cycle
-        assert_same_policy_set(b, a, min_share=0.95)
+        # CUDA and CPU round transcendental functions differently: leaves are matched by end state, and their
+        # path integrals agree within 1 % (documented tolerance, docs/reliability.md).
+        assert_same_policy_set(b, a, min_share=0.95, rtol=1e-2, atol=2e-3)
         assert np.isclose(a.value[a.selected], b.value[b.selected], rtol=1e-3)

@@ -24,7 +24,7 @@ def leaf_states(ps):
     return np.stack([ps.nodes[k][-1, : ps.n] for k in ("x", "y", "yaw", "v")], axis=1)
 
 
-def assert_same_policy_set(a, b, min_share=0.97):
+def assert_same_policy_set(a, b, min_share=0.97, rtol=2e-3, atol=2e-4):
     """Same policy set up to float32 rounding: counts agree, and (nearly) every leaf of one has a twin in the
     other with the same state, features, value and projection distance."""
     assert abs(a.n - b.n) <= max(1, int(0.02 * b.n))
@@ -33,9 +33,9 @@ def assert_same_policy_set(a, b, min_share=0.97):
     j = d.argmin(axis=1)
     hit = d[np.arange(len(j)), j] < 2e-3
     assert hit.mean() >= min_share, f"only {hit.mean():.3f} of the policies match"
-    np.testing.assert_allclose(a.features[hit], b.features[j[hit]], rtol=2e-3, atol=2e-4)
-    np.testing.assert_allclose(a.value[hit], b.value[j[hit]], rtol=2e-3, atol=2e-4)
-    np.testing.assert_allclose(a.distance[hit], b.distance[j[hit]], rtol=2e-3, atol=2e-4)
+    np.testing.assert_allclose(a.features[hit], b.features[j[hit]], rtol=rtol, atol=atol)
+    np.testing.assert_allclose(a.value[hit], b.value[j[hit]], rtol=rtol, atol=atol)
+    np.testing.assert_allclose(a.distance[hit], b.distance[j[hit]], rtol=rtol, atol=atol)
 
 
 @pytest.mark.parametrize("device", DEVICES)
