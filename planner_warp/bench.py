@@ -112,7 +112,9 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, m
     pl.run_cycle()
     wp.synchronize_device(dev)
     counts = pl.node_count.numpy()
-    mid = min(4, cfg.planner.horizon_steps - 1)
+    # time single steps on the first full layer (the tree fills the budget after a few steps)
+    full = [t for t in range(cfg.planner.horizon_steps) if counts[t] == n]
+    mid = full[0] if full else cfg.planner.horizon_steps - 1
     n_par = int(counts[mid])
     substeps_step = n_par * a * cfg.planner.substeps
     r = {"states": n, "actions": a, "horizon": cfg.planner.horizon_steps, "substeps": cfg.planner.substeps,
@@ -153,24 +155,38 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, m
 
 
 def bench_record(sc, dev, quick: bool, log) -> dict:
-    """Playback cycles per second at paper scale (or smaller on the CPU), including the HDF5 append."""
-    from irl.record import record
+    """Steady-state playback cycles per second (plan from the odometry with projection, demonstration set,
+    HDF5 append including the final flush), at paper scale on CUDA, smaller on the CPU."""
+    from irl.buffer import BufferWriter, CycleRecord
+    from irl.record import Playback, cycle_times, demo_set
 
     n, a = (4096, 64) if dev.is_cuda else ((256, 16) if quick else (512, 32))
-    cfg = Config(PlannerConfig(budget=n, actions_lon=split_actions(a)[0], actions_lat=split_actions(a)[1]))
-    cycles = 20 if quick else (200 if dev.is_cuda else 30)
-    w = load_weights(configs_dir() / "weights" / "expert.toml")
+    lon, lat = split_actions(a)
+    cfg = Config(PlannerConfig(budget=n, actions_lon=lon, actions_lat=lat))
+    cycles = 20 if quick else (300 if dev.is_cuda else 30)
+    theta = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
+    demo = sc.demonstrations[0]
+    times = cycle_times(demo, cfg)
+    pb = Playback(sc, cfg, str(dev))
+    for c in range(3):  # warm-up: compilation, graph capture
+        pb.cycle(demo, float(times[c]), c, theta)
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "b.h5"
-        record([(sc, None)], cfg, w, str(p), str(dev), max_cycles=3)  # warm-up: compile, map upload
-        p.unlink()
         t0 = time.perf_counter()
-        st = record([(sc, None)], cfg, w, str(p), str(dev), max_cycles=cycles)
+        with BufferWriter(p, {"recording_weights": "[]", "config": "{}"}) as buf:
+            src = buf.source_index(sc.id, demo.id)
+            for c in range(cycles):
+                t = float(times[c % len(times)])
+                ps, start = pb.cycle(demo, t, c, theta)
+                idx, best = demo_set(ps, cfg)
+                buf.append(CycleRecord(ps.features, ps.distance, ps.value, np.ones(ps.n, dtype=bool), idx,
+                                       ps.selected, np.array([start[k] for k in ("x", "y", "yaw", "v", "a", "delta")],
+                                                             dtype=np.float32), t, src, best, ps.fallback))
         dt = time.perf_counter() - t0
         size = p.stat().st_size
-    res = {"states": n, "actions": a, "cycles": st.cycles, "seconds": dt, "cycles_per_s": st.cycles / dt,
-           "file_bytes_per_cycle": size / max(st.cycles, 1), "includes": "map rasterization, planner set-up, "
-           "playback cycles and HDF5 appends"}
+    res = {"states": n, "actions": a, "cycles": cycles, "seconds": dt, "cycles_per_s": cycles / dt,
+           "file_bytes_per_cycle": size / cycles,
+           "includes": "planning from the odometry, demonstration set, HDF5 append and final flush"}
     log(f"record {n} x {a}: {res['cycles_per_s']:.1f} cycles/s including the HDF5 write")
     return res
 

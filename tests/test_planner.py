@@ -26,16 +26,21 @@ def leaf_states(ps):
 
 def assert_same_policy_set(a, b, min_share=0.97, rtol=2e-3, atol=2e-4):
     """Same policy set up to float32 rounding: counts agree, and (nearly) every leaf of one has a twin in the
-    other with the same state, features, value and projection distance."""
+    other with the same end state, features, value and projection distance. Near-ties in pruning may swap a few
+    policies for neighbours with the same end state but another history; those count as misses."""
     assert abs(a.n - b.n) <= max(1, int(0.02 * b.n))
     sa, sb = leaf_states(a), leaf_states(b)
     d = np.abs(sa[:, None, :] - sb[None, :, :]).max(axis=2)
     j = d.argmin(axis=1)
-    hit = d[np.arange(len(j)), j] < 2e-3
-    assert hit.mean() >= min_share, f"only {hit.mean():.3f} of the policies match"
-    np.testing.assert_allclose(a.features[hit], b.features[j[hit]], rtol=rtol, atol=atol)
-    np.testing.assert_allclose(a.value[hit], b.value[j[hit]], rtol=rtol, atol=atol)
-    np.testing.assert_allclose(a.distance[hit], b.distance[j[hit]], rtol=rtol, atol=atol)
+    same_state = d[np.arange(len(j)), j] < 2e-3
+
+    def close(x, y):
+        x, y = np.atleast_2d(x.T).T, np.atleast_2d(y.T).T
+        return np.all(np.abs(x - y) <= atol + rtol * np.abs(y), axis=1)
+
+    same = (same_state & close(a.features, b.features[j]) & close(a.value, b.value[j])
+            & close(a.distance, b.distance[j]))
+    assert same.mean() >= min_share, f"only {same.mean():.4f} of the policies match"
 
 
 @pytest.mark.parametrize("device", DEVICES)
