@@ -3,13 +3,15 @@
 import warp as wp
 
 vec8 = wp.types.vector(length=8, dtype=wp.float32)
+vec8h = wp.types.vector(length=8, dtype=wp.float16)
 
 
 @wp.func
-def sample_map(fmap: wp.array2d(dtype=vec8), ox: float, oy: float, inv_res: float, x: float, y: float) -> vec8:
+def sample_map(fmap: wp.array2d(dtype=vec8h), ox: float, oy: float, inv_res: float, x: float, y: float) -> vec8:
     """All C channels at world position (x, y) [m], bilinear between cell centres, clamped at the border.
 
-    fmap: (ny, nx) vec8, cell (0, 0) centred at (ox, oy); inv_res = 1 / resolution [1/m]."""
+    fmap: (ny, nx) vec8h, cell (0, 0) centred at (ox, oy); inv_res = 1 / resolution [1/m]. Texels are stored
+    in half precision (16 bytes each, one load per texel) and interpolated in float32."""
     nx = fmap.shape[1]
     ny = fmap.shape[0]
     fx = wp.clamp((x - ox) * inv_res, 0.0, float(nx - 1))
@@ -18,12 +20,12 @@ def sample_map(fmap: wp.array2d(dtype=vec8), ox: float, oy: float, inv_res: floa
     j0 = wp.min(int(wp.floor(fy)), ny - 2)
     wx = fx - float(i0)
     wy = fy - float(j0)
-    return (fmap[j0, i0] * ((1.0 - wx) * (1.0 - wy)) + fmap[j0, i0 + 1] * (wx * (1.0 - wy))
-            + fmap[j0 + 1, i0] * ((1.0 - wx) * wy) + fmap[j0 + 1, i0 + 1] * (wx * wy))
+    return (vec8(fmap[j0, i0]) * ((1.0 - wx) * (1.0 - wy)) + vec8(fmap[j0, i0 + 1]) * (wx * (1.0 - wy))
+            + vec8(fmap[j0 + 1, i0]) * ((1.0 - wx) * wy) + vec8(fmap[j0 + 1, i0 + 1]) * (wx * wy))
 
 
 @wp.kernel(enable_backward=False)
-def sample_map_points(fmap: wp.array2d(dtype=vec8), ox: float, oy: float, inv_res: float,
+def sample_map_points(fmap: wp.array2d(dtype=vec8h), ox: float, oy: float, inv_res: float,
                       xs: wp.array(dtype=float), ys: wp.array(dtype=float), out: wp.array(dtype=vec8)):
     """out[i] = sample_map(xs[i], ys[i]); used by tests and tools."""
     i = wp.tid()

@@ -7,7 +7,7 @@ Twin: planner_warp/reference.py."""
 
 import warp as wp
 
-from kernels.maps import sample_map, vec8
+from kernels.maps import sample_map, vec8h
 from kernels.vehicle import bicycle_step, profile_speed, smoothstep, smoothstep_rate
 
 vec12 = wp.types.vector(length=12, dtype=wp.float32)
@@ -173,7 +173,7 @@ def expand(
     node_v: wp.array(dtype=float), node_a: wp.array(dtype=float), node_delta: wp.array(dtype=float),
     node_feat: wp.array(dtype=vec12), node_dist: wp.array(dtype=float), node_count: wp.array(dtype=int),
     layer: int, is_last: int,
-    fmap: wp.array2d(dtype=vec8), stops: wp.array2d(dtype=float),
+    fmap: wp.array2d(dtype=vec8h), stops: wp.array2d(dtype=float),
     odo: wp.array(dtype=wp.vec3), weights: wp.array(dtype=float), dyn: wp.array(dtype=float),
     p: PlanParams,
     # candidates, one per (parent, action)
@@ -217,6 +217,11 @@ def expand(
     d = d0
     cosd = float(1.0)
     t_layer = float(layer) * p.big_t
+    # discounts gamma^t and alpha^t, advanced by one factor per sub-step
+    disc = wp.exp(p.log_gamma * t_layer)
+    disc_step = wp.exp(p.log_gamma * p.dt)
+    pdisc = wp.exp(p.log_alpha * t_layer)
+    pdisc_step = wp.exp(p.log_alpha * p.dt)
     for k in range(p.n_sub):
         tau_m = (float(k) + 0.5) * p.dt
         v_m = float(0.0)
@@ -244,7 +249,9 @@ def expand(
         d_rate = (d1 - d0) * smoothstep_rate(u) / p.big_t
         t_rel = t_layer + tau
         t_abs = t0 + t_rel
-        w = wp.exp(p.log_gamma * t_rel) * p.dt
+        disc = disc * disc_step
+        pdisc = pdisc * pdisc_step
+        w = disc * p.dt
         m = sample_map(fmap, p.map_ox, p.map_oy, p.map_inv_res, x, y)
         vt = target_speed(m[6], x, y, t_abs, stops, p)
         tan_d = wp.tan(d)
@@ -277,9 +284,9 @@ def expand(
             ex = x - o[0]
             ey = y - o[1]
             dy = wrap(yaw - o[2])
-            dist += wp.exp(p.log_alpha * t_rel) * (wp.sqrt(ex * ex + ey * ey) + p.w_yaw * dy * dy) * p.dt
+            dist += pdisc * (wp.sqrt(ex * ex + ey * ey) + p.w_yaw * dy * dy) * p.dt
     if is_last == 1:
-        feat[5] = feat[5] + wp.exp(p.log_gamma * (t_layer + p.big_t)) * (1.0 - cosd)
+        feat[5] = feat[5] + disc * (1.0 - cosd)
     c_x[tid] = x
     c_y[tid] = y
     c_yaw[tid] = yaw

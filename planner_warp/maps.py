@@ -32,6 +32,8 @@ MAX_MAP_CELLS = 40_000_000  # 40 M cells x 8 channels x 4 B = 1.28 GB: refuse la
 
 @dataclass(frozen=True)
 class FeatureMap:
+    """Interleaved feature map; values are exactly representable in float16 (the device format)."""
+
     data: np.ndarray
     """(ny, nx, C) float32, channels MAP_CHANNELS"""
     origin: tuple[float, float]
@@ -167,6 +169,9 @@ def rasterize(sc: Scenario, feat: FeatureConfig | None = None, resolution: float
     for ob in sc.obstacles:
         m = _polygon_mask(ob.polygon, x0, y0, res, nx, ny)
         data[..., CH_DRIVABLE] = np.where(m > 0, -1.0, data[..., CH_DRIVABLE])
+    # The device stores the map in half precision (one 16-byte load per texel); round here so that the NumPy
+    # twin and every device read exactly the same values.
+    data = data.astype(np.float16).astype(np.float32)
     return FeatureMap(np.ascontiguousarray(data), (float(x0), float(y0)), res)
 
 

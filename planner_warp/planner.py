@@ -10,7 +10,7 @@ import numpy as np
 import warp as wp
 
 from kernels import planner as kp
-from kernels.maps import vec8
+from kernels.maps import vec8h
 
 from .config import Config
 from .errors import InputError, ResourceError
@@ -145,7 +145,7 @@ def estimate_bytes(cfg: Config, fmap_cells: int) -> int:
     node_bytes = n_nodes * (4 * 9 + 8 + 4 * K)
     cand_bytes = m * (4 * 10 + 8 + 4 * K)
     sort_bytes = 2 * m * 4 * 5
-    return int(node_bytes + cand_bytes + sort_bytes + fmap_cells * 32 + pc.budget * (pc.horizon_steps + 1) * 4)
+    return int(node_bytes + cand_bytes + sort_bytes + fmap_cells * 16 + pc.budget * (pc.horizon_steps + 1) * 4)
 
 
 def odometry_samples(odometry: Odometry, t0: float, cfg: Config) -> np.ndarray:
@@ -216,7 +216,7 @@ class Planner:
         self.starts = z(self.M, int)
         self.n_valid = z(self.H, int)
         self.paths = wp.zeros((self.N, self.H + 1), dtype=int, device=dev)
-        self.map = wp.array(fmap.data.reshape(fmap.data.shape[0], fmap.data.shape[1], 8), dtype=vec8, device=dev)
+        self.map = wp.array(fmap.data.astype(np.float16), dtype=vec8h, device=dev)
         self.stops = wp.array(stop_line_table(stop_lines), dtype=float, device=dev)
         self.n_odo = self.H * pc.substeps
         self.odo = z(self.n_odo, wp.vec3)

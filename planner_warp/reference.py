@@ -6,8 +6,6 @@ Warp planner against it on small configurations."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .config import Config
@@ -119,6 +117,10 @@ def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, 
     stopped = np.zeros((P, A), dtype=bool)
     T, dt, L = f32(p.big_t), f32(p.dt), f32(p.wheelbase)
     t_layer = f32(layer) * T
+    disc = np.exp(f32(p.log_gamma) * t_layer, dtype=f32)
+    disc_step = np.exp(f32(p.log_gamma) * dt, dtype=f32)
+    pdisc = np.exp(f32(p.log_alpha) * t_layer, dtype=f32)
+    pdisc_step = np.exp(f32(p.log_alpha) * dt, dtype=f32)
     cosd = np.ones((P, A), dtype=f32)
     v = v0
     a = a0
@@ -140,7 +142,9 @@ def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, 
         d_rate = (d1 - d0) * smoothstep_rate(u) / T
         t_rel = t_layer + tau
         t_abs = f32(t0) + t_rel
-        w = f32(math.exp(p.log_gamma * float(t_rel))) * dt
+        disc = f32(disc * disc_step)
+        pdisc = f32(pdisc * pdisc_step)
+        w = f32(disc * dt)
         m = bilinear(fmap, x, y)
         vt = _target_speed(m[..., 6], x, y, t_abs, stops, p)
         kappa = np.tan(d) / L
@@ -162,10 +166,9 @@ def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, 
             o = odo[layer * p.n_sub + k]
             ex, ey = x - o[0], y - o[1]
             dy = wrap(yaw - o[2])
-            dist = dist + f32(math.exp(p.log_alpha * float(t_rel))) * (
-                np.sqrt(ex * ex + ey * ey) + f32(p.w_yaw) * dy * dy) * dt
+            dist = dist + pdisc * (np.sqrt(ex * ex + ey * ey) + f32(p.w_yaw) * dy * dy) * dt
     if is_last:
-        feat[..., 5] += f32(math.exp(p.log_gamma * float(t_layer + T))) * (f32(1.0) - cosd)
+        feat[..., 5] += disc * (f32(1.0) - cosd)
     value = -(feat * weights.astype(f32)).sum(axis=-1)
     flat = lambda z: z.reshape(P * A, *z.shape[2:])  # noqa: E731
     return {"x": flat(x), "y": flat(y), "yaw": flat(yaw), "v": flat(v), "a": flat(np.where(stopped, 0, a1)),

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from kernels.maps import sample_map_points, vec8
+from kernels.maps import sample_map_points, vec8, vec8h
 from planner_warp.config import FeatureConfig
 from planner_warp.features import CH_COS, CH_CURB, CH_DRIVABLE, CH_LANE_CENTER, CH_SIN, CH_TARGET_SPEED
 from planner_warp.maps import bilinear, rasterize
@@ -28,7 +28,7 @@ def test_warp_lookup_matches_numpy(device, rng):
     fmap = rasterize(arc_scenario())
     xs = rng.uniform(fmap.extent()[0] - 3, fmap.extent()[1] + 3, 500).astype(np.float32)
     ys = rng.uniform(fmap.extent()[2] - 3, fmap.extent()[3] + 3, 500).astype(np.float32)
-    m = wp.array(fmap.data, dtype=vec8, device=device)
+    m = wp.array(fmap.data.astype(np.float16), dtype=vec8h, device=device)
     out = wp.zeros(500, dtype=vec8, device=device)
     wp.launch(sample_map_points, dim=500, device=device,
               inputs=[m, fmap.origin[0], fmap.origin[1], 1.0 / fmap.resolution,
