@@ -315,7 +315,7 @@ def train_cmd(
         res = train(bufs, w0, epochs, batch_size, lr, seed, val_fraction, not allow_negative, d, cb, rerec,
                     rerecord_every, name=f"irl_{init if init in ('random', 'expert') else Path(init).stem}")
     training_figure(res.history, d / "training.png")
-    h = res.history[-1]
+    h = res.history[res.best_epoch]
     typer.echo(f"{len(res.history) - 1} epochs{' (interrupted)' if res.interrupted else ''}: EVD "
                f"{res.history[0]['train_evd']:.4g} -> {h['train_evd']:.4g} (-{100 * res.evd_reduction:.0f} %), ED "
                f"{res.history[0]['train_ed']:.4g} -> {h['train_ed']:.4g} m (-{100 * res.ed_reduction:.0f} %); "
@@ -382,6 +382,53 @@ def demo_cmd(
         for n, r in seg["reductions"].items():
             typer.echo(f"{kind}: {n} {100 * r['optimal_distance']:.0f} % below {r['vs']}")
     typer.echo(f"wrote {d / 'summary.json'} and {d / 'report.md'} in {s['elapsed_s']} s")
+
+
+experiment_app = typer.Typer(no_args_is_help=True, help="Experiments beyond the built-in demo.")
+app.add_typer(experiment_app, name="experiment")
+
+
+@experiment_app.command("planted")
+def planted_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Output directory.")],
+    device: DeviceOpt = "cpu",
+    quick: Annotated[bool, typer.Option("--quick")] = False,
+):
+    """Demonstrations driven by the planner under hidden weights (configs/weights/planted.toml); IRL(random)
+    should find a reward that drives like them."""
+    from irl.experiment import run_planted
+
+    s = run_planted(_out_dir(out), device, quick=quick, log=typer.echo)
+    for n, r in s["test"]["reward_functions"].items():
+        typer.echo(f"{n}: optimal-policy distance {r['mean_optimal_distance']:.3f} m over {r['cycles']} cycles")
+    typer.echo(json.dumps(s["checks"]))
+
+
+@experiment_app.command("ngsim")
+def ngsim_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Output directory.")],
+    data: Annotated[Path, typer.Option("--data", help="ngsim.tar.xz, a folder of CommonRoad XML, or a folder "
+                                       "of converted scenario JSON.")] = Path("../shared/data/commonroad/ngsim.tar.xz"),
+    prefix: Annotated[str, typer.Option("--prefix", help="File-name prefix: USA_US101 or USA_Lanker.")] = "USA_US101",
+    n_train: Annotated[int, typer.Option("--n-train", min=0, help="Training files (default half).")] = 0,
+    max_files: Annotated[int, typer.Option("--max-files", min=2)] = 8,
+    max_cycles: Annotated[int, typer.Option("--max-cycles", min=1, help="Cycles per demonstration.")] = 30,
+    device: DeviceOpt = "cpu",
+):
+    """Real drivers: train on some NGSIM recordings, test on others (different files)."""
+    from irl.experiment import ngsim_scenarios, run_ngsim
+
+    d = _out_dir(out)
+    if not data.exists():
+        raise InputError("not found", data, "--data")
+    jsons = sorted(p for p in data.glob(f"{prefix}*.json")) if data.is_dir() else []
+    if not jsons:
+        jsons = ngsim_scenarios(data, prefix, d / "scenarios")
+    if len(jsons) < 2:
+        raise InputError(f"needs at least 2 files starting with {prefix!r}", data, "--data")
+    s = run_ngsim(jsons[:max_files], d, device, n_train=n_train, max_cycles=max_cycles, log=typer.echo)
+    for n, r in s["test"]["reward_functions"].items():
+        typer.echo(f"{n}: optimal-policy distance {r['mean_optimal_distance']:.3f} m over {r['cycles']} cycles")
 
 
 @app.command("bench")

@@ -10,7 +10,7 @@ from planner_warp.config import Config, Weights
 from planner_warp.scenario import Scenario
 
 from .maxent import segment_softmax
-from .record import Playback, cycle_times
+from .record import Playback, playback_plan
 
 
 def evaluate(jobs: list[tuple[Scenario, list[str] | None]], cfg: Config, weights: dict[str, Weights],
@@ -19,12 +19,7 @@ def evaluate(jobs: list[tuple[Scenario, list[str] | None]], cfg: Config, weights
     """Per reward function and cycle: distance of the optimal policy to the odometry, expected distance,
     expected value under the expert reward (all distances time-averaged over the horizon, metres)."""
     horizon = cfg.planner.horizon_s
-    plan = []
-    for sc, ids in jobs:
-        demos = list(sc.demonstrations) if not ids else [sc.demo(i) for i in ids]
-        for d in demos:
-            times = cycle_times(d, cfg, stride)
-            plan.append((sc, d, times[:max_cycles] if max_cycles else times))
+    plan, _ = playback_plan(jobs, cfg, stride, max_cycles)
     total = sum(len(t) for *_, t in plan) * len(weights)
     out = {name: {"optimal_distance": [], "expected_distance": [], "expected_expert_value": [], "t": []}
            for name in weights}

@@ -12,6 +12,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
+
 from planner_warp.config import Config, DriverStyle, configs_dir, load_config, load_driver_style, load_weights
 from planner_warp.config import random_weights as make_random
 from planner_warp.generators import make
@@ -56,7 +58,7 @@ def segments(st: DemoSettings, styles: tuple[DriverStyle, ...]) -> dict[str, tup
     }
     if st.real and REAL_SEGMENT.is_file():
         real = read_scenario(REAL_SEGMENT)
-        demos = real.demonstrations
+        demos = tuple(d for d in real.demonstrations if d.odometry.duration_s >= 6.0)
         half = len(demos) // 2
         seg["real_us101"] = (replace(real, demonstrations=demos[:half]), replace(real, demonstrations=demos[half:]))
     return seg
@@ -101,7 +103,7 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
             summary["training"][kind][f"irl_{init_name}"] = {
                 "evd_reduction": res.evd_reduction, "ed_reduction": res.ed_reduction,
                 "cycles": stats.cycles, "cycles_without_demo": stats.without_demo,
-                "epochs": len(res.history) - 1}
+                "epochs": len(res.history) - 1, "best_epoch": res.best_epoch}
             log(f"[{kind}] IRL({init_name}): {stats.cycles} cycles ({stats.without_demo} without a valid "
                 f"demonstration), EVD -{100 * res.evd_reduction:.0f} %, ED -{100 * res.ed_reduction:.0f} %")
         weights = {"random": rand, "expert": expert, **learned}
@@ -148,3 +150,126 @@ def _write(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text)
     tmp.replace(path)
+
+
+# ------------------------------------------------------------------------------------------- more experiments
+def run_transfer(train_sets: list[Scenario], test_sets: list[Scenario], out: Path, cfg: Config,
+                 inits: dict, device: str = "cpu", extra: dict | None = None, epochs: int = 60, lr: float = 0.05,
+                 batch_size: int = 8, seed: int = 7, stride: int = 1, max_cycles: int | None = None,
+                 log: Callable[[str], None] = print) -> dict:
+    """Record on the training scenarios under each initial reward, train IRL(init) per init, and test every
+    reward function (the inits, their IRL versions and ``extra``) on the held-out scenarios."""
+    from planner_warp.config import load_weights as _lw
+
+    out.mkdir(parents=True, exist_ok=True)
+    expert = _lw(configs_dir() / "weights" / "expert.toml")
+    learned, training = {}, {}
+    for name, w in inits.items():
+        p = out / f"buffer_{name}.h5"
+        stats = record([(sc, None) for sc in train_sets], cfg, w, str(p), device, stride=stride,
+                       max_cycles=max_cycles)
+        res = train([read_buffer(p)], w, epochs, batch_size, lr, seed, out_dir=out / f"irl_{name}",
+                    name=f"irl_{name}")
+        training_figure(res.history, out / f"irl_{name}" / "training.png", f"IRL({name})")
+        learned[f"irl_{name}"] = res.weights
+        training[f"irl_{name}"] = {"evd_reduction": res.evd_reduction, "ed_reduction": res.ed_reduction,
+                                   "cycles": stats.cycles, "cycles_without_demo": stats.without_demo}
+        log(f"IRL({name}): {stats.cycles} cycles ({stats.without_demo} without a valid demonstration), EVD "
+            f"-{100 * res.evd_reduction:.0f} %, ED -{100 * res.ed_reduction:.0f} %")
+    weights = {**inits, **(extra or {}), **learned}
+    results = evaluate([(sc, None) for sc in test_sets], cfg, weights, expert, device, stride=stride,
+                       max_cycles=max_cycles)
+    summary = {"test": summarize(results), "training": training,
+               "train_scenarios": [sc.id for sc in train_sets], "test_scenarios": [sc.id for sc in test_sets]}
+    evaluation_figures(results, weights, out)
+    for n, w in weights.items():
+        (out / f"weights_{n}.toml").write_text(w.to_toml())
+    _write(out / "summary.json", json.dumps(summary, indent=2))
+    return summary
+
+
+def planted_scenarios(hidden, cfg: Config, device: str, seeds=(21, 121), length_m: float = 600.0,
+                      cycles: int = 200) -> list[Scenario]:
+    """Straight segments whose demonstration the planner itself drove closed-loop under ``hidden`` weights."""
+    from planner_warp.maps import rasterize
+    from planner_warp.mpc import drive_closed_loop
+    from planner_warp.odometry import Odometry
+    from planner_warp.planner import Planner
+    from planner_warp.scenario import Demonstration
+
+    out = []
+    for s in seeds:
+        sc = make("straight", s, length_m=length_m)
+        fmap = rasterize(sc, cfg.features)
+        pl = Planner(cfg, fmap, sc.stop_lines, device)
+        res = drive_closed_loop(sc, fmap, cfg, hidden.as_array(), pl, cycles=cycles)
+        tr = res.trajectory()
+        keep = np.concatenate([[True], np.diff(tr[:, 0]) > 1e-9])
+        tr = tr[keep]
+        cols = dict(zip(("t", "x", "y", "yaw", "v", "a", "delta"), tr.T, strict=True))
+        demo = Demonstration("planted", Odometry.from_columns(cols, "planted"), "planner")
+        out.append(replace(sc, demonstrations=(demo,), id=f"planted-{s}"))
+    return out
+
+
+def run_planted(out: Path, device: str = "cpu", cfg: Config | None = None, quick: bool = False,
+                log: Callable[[str], None] = print) -> dict:
+    """Planted weights: demonstrations driven by the planner under hidden weights; IRL(random) should recover a
+    reward that drives like them (within 2x of the hidden weights' distance, below 20 % of random's)."""
+    cfg = cfg or load_config(configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml"))
+    hidden = load_weights(configs_dir() / "weights" / "planted.toml")
+    hidden = replace(hidden, name="hidden")
+    rand = replace(make_random(7), name="random")
+    n = 60 if quick else 200
+    train_sc, test_sc = planted_scenarios(hidden, cfg, device, cycles=n + 25, length_m=400 if quick else 900)
+    log(f"planted: demonstrations of {train_sc.demonstrations[0].odometry.duration_s:.0f} s driven under the "
+        "hidden weights")
+    s = run_transfer([train_sc], [test_sc], out, cfg, {"random": rand}, device, extra={"hidden": hidden},
+                     max_cycles=n, log=log)
+    rf = s["test"]["reward_functions"]
+    d_h, d_r, d_i = (rf[k]["mean_optimal_distance"] for k in ("hidden", "random", "irl_random"))
+    s["checks"] = {"irl_over_hidden": d_i / d_h, "irl_over_random": d_i / d_r,
+                   "within_2x_of_hidden": d_i <= 2 * d_h, "below_20pct_of_random": d_i <= 0.2 * d_r}
+    _write(out / "summary.json", json.dumps(s, indent=2))
+    return s
+
+
+def ngsim_scenarios(source: Path, prefix: str, workdir: Path) -> list[Path]:
+    """Convert the NGSIM CommonRoad files whose name starts with ``prefix`` (from a folder or the .tar.xz)
+    into scenario JSON under ``workdir``; returns the JSON paths, sorted."""
+    import tarfile
+
+    from planner_warp.commonroad_import import import_commonroad
+    from planner_warp.scenario import write_scenario
+
+    workdir.mkdir(parents=True, exist_ok=True)
+    xmls = []
+    if source.is_dir():
+        xmls = sorted(p for p in source.rglob("*.xml") if p.name.startswith(prefix))
+    else:
+        with tarfile.open(source) as tf:
+            members = [m for m in tf.getmembers() if m.name.endswith(".xml") and
+                       Path(m.name).name.startswith(prefix)]
+            tf.extractall(workdir / "xml", members=members, filter="data")
+        xmls = sorted((workdir / "xml").rglob("*.xml"))
+    out = []
+    for x in xmls:
+        j = workdir / (x.stem + ".json")
+        if not j.exists():
+            write_scenario(import_commonroad(x), j)
+        out.append(j)
+    return out
+
+
+def run_ngsim(jsons: list[Path], out: Path, device: str = "cpu", cfg: Config | None = None, n_train: int = 0,
+              max_cycles: int | None = 30, log: Callable[[str], None] = print) -> dict:
+    """Real drivers: train on the first files, test on the others (different recordings and maps)."""
+    cfg = cfg or load_config(configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml"))
+    scs = [read_scenario(p) for p in jsons]
+    scs = [sc for sc in scs if sc.demonstrations]
+    k = n_train or max(1, len(scs) // 2)
+    expert = load_weights(configs_dir() / "weights" / "expert.toml")
+    rand = replace(make_random(7), name="random")
+    log(f"ngsim: training on {k} files, testing on {len(scs) - k}")
+    return run_transfer(scs[:k], scs[k:], out, cfg, {"expert": expert, "random": rand}, device,
+                        max_cycles=max_cycles, log=log)

@@ -57,6 +57,31 @@ class RecordStats:
     without_demo: int = 0
     fallbacks: int = 0
     skipped_resume: int = 0
+    short_demos: int = 0  # demonstrations shorter than the horizon (no cycle fits)
+
+
+def playback_plan(jobs, cfg: Config, stride: int = 1, max_cycles: int | None = None):
+    """(scenario, demonstration, cycle times) for every job. Demonstrations shorter than the planning horizon are
+    skipped (and counted) when all of a scenario's are used, refused when asked for by id."""
+    plan, short = [], 0
+    for sc, ids in jobs:
+        demos = list(sc.demonstrations) if not ids else [sc.demo(i) for i in ids]
+        if not demos:
+            raise InputError(f"scenario {sc.id!r} has no demonstrations to play back")
+        for d in demos:
+            times = cycle_times(d, cfg, stride)
+            if max_cycles is not None:
+                times = times[:max_cycles]
+            if len(times) == 0:
+                if ids:
+                    raise InputError(f"demonstration {d.id!r} ({d.odometry.duration_s:.1f} s) is shorter than the "
+                                     f"planning horizon ({cfg.planner.horizon_s} s)")
+                short += 1
+                continue
+            plan.append((sc, d, times))
+    if not plan:
+        raise InputError(f"no demonstration is longer than the planning horizon ({cfg.planner.horizon_s} s)")
+    return plan, short
 
 
 class Playback:
@@ -80,21 +105,9 @@ def record(jobs: list[tuple[Scenario, list[str] | None]], cfg: Config, weights: 
     """Record buffers for every (scenario, demo ids or None = all) into ``out``."""
     attrs = {"recording_weights": json.dumps(list(weights.theta)), "weights_name": weights.name,
              "config": json.dumps(cfg.to_dict(), sort_keys=True)}
-    plan = []
-    for sc, ids in jobs:
-        demos = list(sc.demonstrations) if not ids else [sc.demo(i) for i in ids]
-        if not demos:
-            raise InputError(f"scenario {sc.id!r} has no demonstrations to play back")
-        for d in demos:
-            times = cycle_times(d, cfg, stride)
-            if max_cycles is not None:
-                times = times[:max_cycles]
-            if len(times) == 0:
-                raise InputError(f"demonstration {d.id!r} ({d.odometry.duration_s:.1f} s) is shorter than the "
-                                 f"planning horizon ({cfg.planner.horizon_s} s)")
-            plan.append((sc, d, times))
+    plan, short = playback_plan(jobs, cfg, stride, max_cycles)
     total = sum(len(t) for _, _, t in plan)
-    stats = RecordStats()
+    stats = RecordStats(short_demos=short)
     w = weights.as_array()
     done = 0
     with BufferWriter(out, attrs, resume=resume) as buf:

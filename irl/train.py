@@ -107,6 +107,7 @@ class TrainResult:
     evd_reduction: float = float("nan")
     ed_reduction: float = float("nan")
     rerecords: int = 0
+    best_epoch: int = 0  # the epoch whose weights are delivered (the last one finished)
 
 
 def _metrics(theta_n: np.ndarray, cs: CycleSet) -> tuple[float, float, float]:
@@ -165,7 +166,8 @@ def train(buffers: list[Buffer], init: Weights, epochs: int = 60, batch_size: in
                             "val_evd": v_evd, "val_ed": v_ed, "val_ll": v_ll, "grad_norm": gnorm,
                             "train_cycles": tr.n, "val_cycles": va.n})
         res.weights = Weights.from_array(theta / scales, scales, name)
-        if out_dir is not None:
+        res.best_epoch = epoch
+        if out_dir is not None:  # weights.toml doubles as the checkpoint: rewritten atomically every epoch
             write_weights(out_dir / "weights.toml", res.weights)
             write_history(out_dir / "history.csv", res.history)
 
@@ -192,7 +194,7 @@ def train(buffers: list[Buffer], init: Weights, epochs: int = 60, batch_size: in
                 progress(epoch, epochs)
     except KeyboardInterrupt:
         res.interrupted = True
-    h0, h1 = res.history[0], res.history[-1]
+    h0, h1 = res.history[0], res.history[res.best_epoch]
     res.evd_reduction = 1.0 - h1["train_evd"] / h0["train_evd"] if h0["train_evd"] > 0 else float("nan")
     res.ed_reduction = 1.0 - h1["train_ed"] / h0["train_ed"] if h0["train_ed"] > 0 else float("nan")
     return res
