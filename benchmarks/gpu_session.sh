@@ -7,14 +7,15 @@ set -uo pipefail
 OUT=${OUT:-out}
 mkdir -p "$OUT"
 run() { python -m cli.main "$@"; }
+DRIVE="python -m cli.main"
 if [ "${1:-1}" = 1 ]; then
   nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv | tee "$OUT/gpu.txt"
   timeout 240 python -m pytest -q tests/test_cuda.py tests/test_maps.py tests/test_vehicle.py tests/test_planner.py \
     2>&1 | tail -5 | tee "$OUT/cuda_tests.txt"
-  timeout 240 run bench --device cuda:0 --out "$OUT/bench_cuda.json" 2>&1 | tail -10
+  timeout 240 $DRIVE bench --device cuda:0 --out "$OUT/bench_cuda.json" 2>&1 | tail -10
   for k in straight curvy urban; do
     run scenario make $k --seed 1 --out "$OUT/$k.json" >/dev/null
-    timeout 100 run plan --scenario "$OUT/$k.json" --device cuda:0 --out "$OUT/plan_$k" 2>&1 | tail -1
+    timeout 100 $DRIVE plan --scenario "$OUT/$k.json" --device cuda:0 --out "$OUT/plan_$k" 2>&1 | tail -1
   done
   python - "$OUT" <<'PY'
 import json, sys
@@ -40,9 +41,9 @@ print(json.dumps({k: {kk: v[kk] for kk in ("median_valid_policies", "fallback_cy
 PY
   rm -f "$OUT"/plan_*/trajectory.csv
 else
-  timeout 280 run demo --device cuda:0 --out "$OUT/demo_cuda" 2>&1 | tail -8
-  timeout 150 run experiment planted --device cuda:0 --out "$OUT/planted_cuda" 2>&1 | tail -5
-  timeout 150 run experiment ngsim --data runs/ngsim_us101 --device cuda:0 --max-files 8 --out "$OUT/ngsim_cuda" \
+  timeout 280 $DRIVE demo --device cuda:0 --out "$OUT/demo_cuda" 2>&1 | tail -8
+  timeout 150 $DRIVE experiment planted --device cuda:0 --out "$OUT/planted_cuda" 2>&1 | tail -5
+  timeout 150 $DRIVE experiment ngsim --data runs/ngsim_us101 --device cuda:0 --max-files 8 --out "$OUT/ngsim_cuda" \
     2>&1 | tail -6
   find "$OUT" -name "*.h5" -delete
 fi

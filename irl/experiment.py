@@ -59,8 +59,8 @@ def segments(st: DemoSettings, styles: tuple[DriverStyle, ...]) -> dict[str, tup
     if st.real and REAL_SEGMENT.is_file():
         real = read_scenario(REAL_SEGMENT)
         demos = tuple(d for d in real.demonstrations if d.odometry.duration_s >= 6.0)
-        half = len(demos) // 2
-        seg["real_us101"] = (replace(real, demonstrations=demos[:half]), replace(real, demonstrations=demos[half:]))
+        # every other recorded car: the sample's ids run from free-flowing to congested traffic
+        seg["real_us101"] = (replace(real, demonstrations=demos[0::2]), replace(real, demonstrations=demos[1::2]))
     return seg
 
 
