@@ -53,6 +53,15 @@ def scenario_figure(sc: Scenario, fmap: FeatureMap, path: str | Path) -> None:
     data, ext = _crop(fmap, sc)
     w, h = ext[1] - ext[0], ext[3] - ext[2]
     aspect = h / max(w, 1e-9)
+    zoom = None
+    if aspect < 0.15:
+        # A long, thin road: the channel panels show a window around the first stop line / conflict area
+        # (or the middle), the first panel the whole road.
+        pts = [s_.points.mean(axis=0) for s_ in sc.stop_lines] + [c.polygon.mean(axis=0) for c in sc.conflict_areas]
+        cx, cy = pts[0] if pts else ((ext[0] + ext[1]) / 2, (ext[2] + ext[3]) / 2)
+        half_w = max(3.0 * h, 40.0)
+        zoom = (cx - half_w, cx + half_w, cy - h / 2 - 2, cy + h / 2 + 2)
+        aspect = (zoom[3] - zoom[2]) / (zoom[1] - zoom[0])
     ncols = 2 if aspect < 0.3 else 3
     nrows = int(np.ceil((len(MAP_CHANNELS) + 1) / ncols))
     pw = 8.0 if ncols == 2 else 5.0
@@ -68,15 +77,22 @@ def scenario_figure(sc: Scenario, fmap: FeatureMap, path: str | Path) -> None:
         layer = data[..., k]
         if name not in ("drivable", "curb", "lane_center"):
             layer = np.where(data[..., 7] > 0, layer, np.nan)  # off the road these channels mean nothing
-        im = ax.imshow(layer, origin="lower", extent=ext, cmap=cmaps.get(name, "magma"))
+        im = ax.imshow(layer, origin="lower", extent=ext, cmap=cmaps.get(name, "magma"), interpolation="nearest")
         for d in sc.demonstrations[:30]:
             ax.plot(d.odometry.x, d.odometry.y, color="red", lw=0.6, alpha=0.7)
         unit = " [m/s]" if name == "target_speed" else ""
         ax.set_title(f"{name}{unit}")
         fig.colorbar(im, ax=ax, fraction=0.03, pad=0.01)
-    for ax in axes.ravel():
+    for k, ax in enumerate(axes.ravel()):
         ax.set_aspect("equal")
         ax.tick_params(labelsize=7)
+        if zoom is not None and k > 0:
+            ax.set_xlim(zoom[0], zoom[1])
+            ax.set_ylim(zoom[2], zoom[3])
+    if zoom is not None:
+        axes[0, 0].add_patch(matplotlib.patches.Rectangle((zoom[0], zoom[2]), zoom[1] - zoom[0], zoom[3] - zoom[2],
+                                                         fill=False, ec="blue", lw=1.2))
+        axes[0, 0].set_title(axes[0, 0].get_title() + " (blue: window of the other panels)", fontsize=9)
     for k in range(len(MAP_CHANNELS) + 1, nrows * ncols):
         axes[k // ncols, k % ncols].axis("off")
     fig.tight_layout()
