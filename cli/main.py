@@ -372,12 +372,16 @@ def demo_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("demo_out"),
     quick: Annotated[bool, typer.Option("--quick", help="Short segments (under 3 minutes on 2 CPU cores).")] = False,
     device: DeviceOpt = "cpu",
+    rerecord_every: Annotated[int, typer.Option("--rerecord-every", min=0, help="Re-record the buffers under the "
+                                                "current weights every K epochs (the paper's future work).")] = 0,
 ):
     """The paper's experiment end to end on the built-in default (synthetic drivers + one real NGSIM segment)."""
-    from irl.experiment import run_demo
+    from irl.experiment import DemoSettings, run_demo
 
     d = _out_dir(out)
-    s = run_demo(d, quick, device, log=typer.echo)
+    st = DemoSettings.quick() if quick else DemoSettings()
+    st.rerecord_every = rerecord_every
+    s = run_demo(d, quick, device, settings=st, log=typer.echo)
     for kind, seg in s["segments"].items():
         for n, r in seg["reductions"].items():
             typer.echo(f"{kind}: {n} {100 * r['optimal_distance']:.0f} % below {r['vs']}")

@@ -7,6 +7,8 @@ that is interrupted (even killed) leaves a file whose ``n_cycles`` first cycles 
 from __future__ import annotations
 
 import json
+import queue
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -58,13 +60,17 @@ class BufferWriter:
     """Appends cycles to a new buffer, or continues an existing one (``resume``).
 
     Cycles are written in groups and flushed at least every ``flush_s`` seconds (and on close), so a killed
-    recording loses at most that much work; every flushed cycle stays readable."""
+    recording loses at most that much work; every flushed cycle stays readable. The writes (compression
+    included) run on a background thread, overlapping the next planning cycles on the device."""
 
     def __init__(self, path: str | Path, attrs: dict, resume: bool = False, overwrite: bool = True,
                  flush_s: float = 0.5):
         self.flush_s = flush_s
         self.pending: list[CycleRecord] = []
         self.last_flush = time.perf_counter()
+        self._queue: queue.Queue = queue.Queue()
+        self._error: BaseException | None = None
+        self._thread: threading.Thread | None = None
         self.path = Path(path)
         if resume and self.path.exists():
             try:
@@ -130,15 +136,48 @@ class BufferWriter:
         return int(np.sum(self.f["cycles/source"][: self.n_cycles] == source))
 
     def append(self, rec: CycleRecord) -> None:
+        self._raise()
         self.pending.append(rec)
         if time.perf_counter() - self.last_flush >= self.flush_s:
-            self.flush()
+            self._hand_off()
 
-    def flush(self) -> None:
-        """Write the pending cycles, then the commit counters, then flush the file."""
+    def _raise(self) -> None:
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise err
+
+    def _hand_off(self) -> None:
         if not self.pending:
             return
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._work, name="buffer-writer", daemon=True)
+            self._thread.start()
         recs, self.pending = self.pending, []
+        self._queue.put(recs)
+        self.last_flush = time.perf_counter()
+
+    def _work(self) -> None:
+        while True:
+            recs = self._queue.get()
+            try:
+                if recs is None:
+                    return
+                if self._error is None:
+                    self._write(recs)
+            except BaseException as e:  # reported to the caller on its next call
+                self._error = e
+            finally:
+                self._queue.task_done()
+
+    def flush(self) -> None:
+        """Write every pending cycle and wait until it is on disk (counters committed, file flushed)."""
+        self._hand_off()
+        if self._thread is not None:
+            self._queue.join()
+        self._raise()
+
+    def _write(self, recs: list[CycleRecord]) -> None:
+        """Write cycles, then the commit counters, then flush the file."""
         p0, c0, d0 = self.n_pol, self.n_cycles, self.n_demo
         counts = np.array([len(r.value) for r in recs])
         dcounts = np.array([len(r.demo_index) for r in recs])
@@ -167,11 +206,16 @@ class BufferWriter:
         self.f.attrs["n_demos"] = self.n_demo
         self.f.attrs["n_cycles"] = self.n_cycles
         self.f.flush()
-        self.last_flush = time.perf_counter()
 
     def close(self) -> None:
         if self.f:
-            self.flush()
+            try:
+                self.flush()
+            finally:
+                if self._thread is not None:
+                    self._queue.put(None)
+                    self._thread.join()
+                    self._thread = None
             self.f.flush()
             self.f.close()
             self.f = None

@@ -95,7 +95,8 @@ class Odometry:
     def __len__(self) -> int:
         return len(self.t)
 
-    def at(self, times: np.ndarray | float) -> dict[str, np.ndarray]:
+    def at(self, times: np.ndarray | float, keys: tuple[str, ...] = ("x", "y", "yaw", "v", "a", "delta")
+           ) -> dict[str, np.ndarray]:
         """Linear interpolation at any time(s) within the record (yaw unwrapped); raises outside it."""
         tq = np.atleast_1d(np.asarray(times, dtype=np.float64))
         eps = 1e-9
@@ -103,7 +104,7 @@ class Odometry:
             raise InputError(f"time {tq.min():.3f}..{tq.max():.3f} s is outside the record "
                              f"{self.t[0]:.3f}..{self.t[-1]:.3f} s")
         out = {"t": tq}
-        for name in ("x", "y", "yaw", "v", "a", "delta"):
+        for name in keys:
             out[name] = np.interp(tq, self.t, getattr(self, name))
         return out
 

@@ -154,7 +154,7 @@ def odometry_samples(odometry: Odometry, t0: float, cfg: Config) -> np.ndarray:
     dt = pc.transition_s / pc.substeps
     times = t0 + dt * np.arange(1, pc.horizon_steps * pc.substeps + 1)
     times = np.minimum(times, odometry.t[-1])
-    s = odometry.at(times)
+    s = odometry.at(times, ("x", "y", "yaw"))
     return np.stack([s["x"], s["y"], s["yaw"]], axis=1).astype(np.float32)
 
 

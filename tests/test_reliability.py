@@ -1,0 +1,190 @@
+"""Whatever a user feeds the readers, they return a valid object or raise the project's own error type."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from irl.buffer import BufferWriter, read_buffer
+from planner_warp.config import load_config, load_weights
+from planner_warp.errors import DriveIrlError, InputError, ResourceError
+from planner_warp.odometry import parse_odometry_csv
+from planner_warp.scenario import read_scenario, scenario_from_dict
+
+from .conftest import ROOT, small_config
+
+FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-10**6, 10**6) | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=8),
+    lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=8), children, max_size=4),
+    max_leaves=25)
+keys = st.sampled_from(["lanes", "road_edges", "conflict_areas", "stop_lines", "obstacles", "demonstrations",
+                        "id", "version", "format", "meta", "centerline", "width_m", "left", "right", "points",
+                        "red", "polygon", "odometry", "t", "x", "y", "yaw", "v", "speed_limit_mps", "cost"])
+scenario_like = st.recursive(
+    st.floats(-100, 100) | st.integers(-3, 3) | st.text(max_size=3) | st.none(),
+    lambda c: st.lists(c, max_size=5) | st.dictionaries(keys, c, max_size=6), max_leaves=40)
+
+
+@FUZZ
+@given(json_values)
+def test_fuzz_scenario_reader_any_json(data):
+    try:
+        scenario_from_dict(data, "fuzz.json")
+    except InputError:
+        pass
+
+
+@FUZZ
+@given(st.dictionaries(keys, scenario_like, max_size=7))
+def test_fuzz_scenario_reader_scenario_like(data):
+    try:
+        sc = scenario_from_dict(data, "fuzz.json")
+    except InputError:
+        return
+    assert sc.lanes and all(np.all(np.isfinite(ln.centerline)) for ln in sc.lanes)
+
+
+@FUZZ
+@given(st.binary(max_size=300))
+def test_fuzz_scenario_file_bytes(tmp_path, raw):
+    p = tmp_path / "s.json"
+    p.write_bytes(raw)
+    try:
+        read_scenario(p)
+    except InputError:
+        pass
+
+
+csv_cells = st.sampled_from(["0", "1", "-1", "0.5", "nan", "inf", "abc", "", "1e400", "t", "x", "y", "yaw", "v",
+                             "2", "3"])
+
+
+@FUZZ
+@given(st.lists(st.lists(csv_cells, min_size=1, max_size=6), max_size=8), st.booleans())
+def test_fuzz_odometry_csv(rows, with_header):
+    lines = ([["t", "x", "y", "yaw", "v"]] if with_header else []) + rows
+    text = "\n".join(",".join(r) for r in lines)
+    try:
+        od = parse_odometry_csv(text, "fuzz.csv")
+    except InputError:
+        return
+    assert np.all(np.diff(od.t) > 0) and np.all(np.isfinite(od.x)) and len(od) >= 2
+
+
+toml_lines = st.sampled_from(["[planner]", "[vehicle]", "[features]", "[weights]", "[normalization]", "budget = 5",
+                              "budget = -1", "budget = 'x'", "transition_s = nan", "curb = 1.0",
+                              "lane_center = inf", "speed = 2", "discount = 0.5", "x = [1, 2]", "= 3", "[[a]]",
+                              "wheelbase_m = 3.0", "velocity_deviation = 1"])
+
+
+@FUZZ
+@given(st.lists(toml_lines, max_size=10))
+def test_fuzz_toml_readers(tmp_path, lines):
+    p = tmp_path / "c.toml"
+    p.write_text("\n".join(lines) + "\n")
+    for reader in (load_config, load_weights):
+        try:
+            reader(p)
+        except DriveIrlError:
+            pass
+
+
+@FUZZ
+@given(st.binary(min_size=0, max_size=600))
+def test_fuzz_buffer_reader_bytes(tmp_path, raw):
+    p = tmp_path / "b.h5"
+    p.write_bytes(b"\x89HDF\r\n\x1a\n" + raw if raw[:1] == b"\x00" else raw)
+    with pytest.raises(InputError):
+        read_buffer(p)
+
+
+def test_truncated_and_foreign_hdf5(tmp_path):
+    good = tmp_path / "g.h5"
+    with BufferWriter(good, {"recording_weights": "[]", "config": "{}"}) as w:
+        w.source_index("s", "d")
+    raw = good.read_bytes()
+    (tmp_path / "t.h5").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(InputError):
+        read_buffer(tmp_path / "t.h5")
+    with h5py.File(tmp_path / "other.h5", "w") as f:
+        f["x"] = np.arange(3)
+    with pytest.raises(InputError, match="not a drive-irl replay buffer"):
+        read_buffer(tmp_path / "other.h5")
+    with h5py.File(tmp_path / "b.h5", "w") as f:  # right schema, missing datasets
+        f.attrs.update({"schema": "drive-irl-replay-buffer", "schema_version": 1,
+                        "feature_names": json.dumps(json.loads(h5py.File(good, "r").attrs["feature_names"]))})
+    with pytest.raises(InputError, match="damaged or incomplete"):
+        read_buffer(tmp_path / "b.h5")
+
+
+def test_second_writer_is_refused(tmp_path):
+    p = tmp_path / "b.h5"
+    with BufferWriter(p, {"recording_weights": "[]", "config": "{}"}):
+        code = ("import sys; sys.path.insert(0, %r)\n"
+                "from irl.buffer import BufferWriter\n"
+                "from planner_warp.errors import InputError\n"
+                "try:\n    BufferWriter(%r, {'recording_weights': '[]', 'config': '{}'}, resume=True)\n"
+                "except InputError as e:\n    print(e); sys.exit(3)\n") % (str(ROOT), str(p))
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 3, r.stderr
+    assert "another process" in r.stdout
+    assert read_buffer(p).n_cycles == 0
+
+
+def test_configuration_too_large_for_the_device_is_refused_before_allocating():
+    from planner_warp.maps import rasterize
+    from planner_warp.planner import Planner, estimate_bytes
+    from planner_warp.scenario import Lane, Scenario
+
+    c = np.stack([np.linspace(0, 50, 11), np.zeros(11)], axis=1)
+    fmap = rasterize(Scenario("s", (Lane("a", c, np.full(11, 3.5), 10.0),)))
+    cfg = small_config(budget=65536, actions_lon=8, actions_lat=8)
+    need = estimate_bytes(cfg, fmap.data.shape[0] * fmap.data.shape[1])
+    with pytest.raises(ResourceError, match="MiB of device memory"):
+        Planner(cfg, fmap, (), "cpu", memory_limit_bytes=need // 2)
+
+
+def _cli(args, env):
+    return subprocess.Popen([sys.executable, "-m", "cli.main", *map(str, args)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_sigint_during_record_and_train_keeps_whole_files(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    sc = tmp_path / "s.json"
+    cfgp = tmp_path / "p.toml"
+    cfgp.write_text("[planner]\nbudget = 256\nactions_lon = 4\nactions_lat = 4\n")
+    subprocess.run([sys.executable, "-m", "cli.main", "scenario", "make", "straight", "--length", "1500", "--out",
+                    sc], check=True, env=env, capture_output=True)
+    buf = tmp_path / "b.h5"
+    p = _cli(["record", "--scenario", sc, "--config", cfgp, "--out", buf], env)
+    while not buf.exists():
+        time.sleep(0.05)
+    time.sleep(2.5)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and "--resume" in err and "Traceback" not in err
+    n = read_buffer(buf).n_cycles
+    assert n >= 1
+    out = tmp_path / "t"
+    p = _cli(["train", buf, "--epochs", "100000", "--out", out], env)
+    while not (out / "weights.toml").exists():
+        time.sleep(0.05)
+    time.sleep(1.0)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and "Traceback" not in err
+    w = load_weights(out / "weights.toml")  # whole: the file is replaced atomically every epoch
+    assert w.scales is not None
+    hist = (out / "history.csv").read_text().splitlines()
+    assert hist[0].startswith("epoch,") and len(hist) >= 2
