@@ -130,11 +130,15 @@ def test_truncated_and_foreign_hdf5(tmp_path):
 def test_second_writer_is_refused(tmp_path):
     p = tmp_path / "b.h5"
     with BufferWriter(p, {"recording_weights": "[]", "config": "{}"}):
-        code = ("import sys; sys.path.insert(0, %r)\n"
-                "from irl.buffer import BufferWriter\n"
-                "from planner_warp.errors import InputError\n"
-                "try:\n    BufferWriter(%r, {'recording_weights': '[]', 'config': '{}'}, resume=True)\n"
-                "except InputError as e:\n    print(e); sys.exit(3)\n") % (str(ROOT), str(p))
+        code = "\n".join([
+            f"import sys; sys.path.insert(0, {str(ROOT)!r})",
+            "from irl.buffer import BufferWriter",
+            "from planner_warp.errors import InputError",
+            "try:",
+            f"    BufferWriter({str(p)!r}, {{'recording_weights': '[]', 'config': '{{}}'}}, resume=True)",
+            "except InputError as e:",
+            "    print(e); sys.exit(3)",
+        ])
         r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 3, r.stderr
     assert "another process" in r.stdout
