@@ -278,6 +278,7 @@ def train_cmd(
                                                 "the current weights every K epochs (needs --scenario).")] = 0,
     scenario: Annotated[list[Path] | None, typer.Option("--scenario", help="Scenarios of the buffers, for "
                                                         "--rerecord-every.")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue from --out's checkpoint.")] = False,
     device: DeviceOpt = "cpu",
     config: ConfigOpt = None,
 ):
@@ -313,7 +314,8 @@ def train_cmd(
 
     with progress_bar(epochs, "train") as cb:
         res = train(bufs, w0, epochs, batch_size, lr, seed, val_fraction, not allow_negative, d, cb, rerec,
-                    rerecord_every, name=f"irl_{init if init in ('random', 'expert') else Path(init).stem}")
+                    rerecord_every, name=f"irl_{init if init in ('random', 'expert') else Path(init).stem}",
+                    resume=resume)
     training_figure(res.history, d / "training.png")
     h = res.history[res.best_epoch]
     typer.echo(f"{len(res.history) - 1} epochs{' (interrupted)' if res.interrupted else ''}: EVD "

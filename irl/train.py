@@ -127,6 +127,37 @@ def write_history(path: Path, rows: list[dict]) -> None:
     tmp.replace(path)
 
 
+def read_history(path: Path) -> list[dict]:
+    with path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    out = []
+    for r in rows:
+        out.append({k: (int(float(r[k])) if k in ("epoch", "train_cycles", "val_cycles") else float(r[k]))
+                    for k in HISTORY_COLUMNS})
+    return out
+
+
+def save_checkpoint(out_dir: Path, epoch: int, theta: np.ndarray, opt: Adam, scales: np.ndarray) -> None:
+    tmp = out_dir / "checkpoint.tmp.npz"
+    zeros = np.zeros_like(theta)
+    np.savez(tmp, epoch=epoch, theta=theta, m=opt.m if opt.m is not None else zeros,
+             v=opt.v if opt.v is not None else zeros, t=opt.t, scales=scales)
+    tmp.replace(out_dir / "checkpoint.npz")
+
+
+def load_checkpoint(out_dir: Path) -> dict:
+    try:
+        with np.load(out_dir / "checkpoint.npz") as z:
+            ck = {k: z[k] for k in ("epoch", "theta", "m", "v", "t", "scales")}
+    except (OSError, ValueError, KeyError) as e:
+        raise InputError(f"unreadable checkpoint: {e}", out_dir / "checkpoint.npz") from None
+    if ck["theta"].shape != (K,) or not np.all(np.isfinite(ck["theta"])):
+        raise InputError("checkpoint holds no valid weights", out_dir / "checkpoint.npz")
+    if not (out_dir / "history.csv").is_file():
+        raise InputError("history.csv is missing beside the checkpoint", out_dir)
+    return ck
+
+
 def write_weights(path: Path, w: Weights) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(w.to_toml())
@@ -137,17 +168,24 @@ def train(buffers: list[Buffer], init: Weights, epochs: int = 60, batch_size: in
           seed: int = 0, val_fraction: float = 0.2, nonneg: bool = True, out_dir: Path | None = None,
           progress: Callable[[int, int], None] | None = None,
           rerecord: Callable[[Weights], list[Buffer]] | None = None, rerecord_every: int = 0,
-          name: str = "irl") -> TrainResult:
-    """Learn reward weights from buffers; writes weights.toml (each epoch, as a checkpoint) and history.csv."""
+          name: str = "irl", resume: bool = False) -> TrainResult:
+    """Learn reward weights from buffers; writes weights.toml, history.csv and the optimizer state
+    (checkpoint.npz) after every epoch. ``resume`` continues from out_dir's checkpoint: the same buffers and seed
+    give the same weights as an uninterrupted run (every epoch draws its mini-batches from its own seeded RNG)."""
     cycles = collect_cycles(buffers)
     if not cycles:
         raise InputError("the buffers hold no cycle with a valid demonstration (every human drive was out of the "
                          "planner's reach, or the buffers are empty); nothing to learn from")
     scales = feature_scales(cycles)
-    rng = np.random.default_rng(seed)
+    ckpt = None
+    if resume:
+        if out_dir is None or not (out_dir / "checkpoint.npz").is_file():
+            raise InputError("nothing to resume: no checkpoint.npz in the output directory", out_dir, "--resume")
+        ckpt = load_checkpoint(out_dir)
+        scales = ckpt["scales"]
 
-    def split(cyc: list) -> tuple[CycleSet, CycleSet]:
-        perm = rng.permutation(len(cyc))
+    def split(cyc: list, tag: int = 0) -> tuple[CycleSet, CycleSet]:
+        perm = np.random.default_rng([seed, 7919, tag]).permutation(len(cyc))
         n_val = int(round(val_fraction * len(cyc))) if len(cyc) >= 5 else 0
         return (make_cycle_set([cyc[i] for i in perm[n_val:]], scales),
                 make_cycle_set([cyc[i] for i in perm[:n_val]], scales))
@@ -158,6 +196,12 @@ def train(buffers: list[Buffer], init: Weights, epochs: int = 60, batch_size: in
     res = TrainResult(Weights.from_array(theta / scales, scales, name))
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
+    first = 1
+    if ckpt is not None:
+        theta = ckpt["theta"]
+        opt.m, opt.v, opt.t = ckpt["m"], ckpt["v"], int(ckpt["t"])
+        res.history = read_history(out_dir / "history.csv")[: int(ckpt["epoch"]) + 1]
+        first = int(ckpt["epoch"]) + 1
 
     def log(epoch: int, gnorm: float) -> None:
         t_evd, t_ed, t_ll = _metrics(theta, tr)
@@ -167,18 +211,21 @@ def train(buffers: list[Buffer], init: Weights, epochs: int = 60, batch_size: in
                             "train_cycles": tr.n, "val_cycles": va.n})
         res.weights = Weights.from_array(theta / scales, scales, name)
         res.best_epoch = epoch
-        if out_dir is not None:  # weights.toml doubles as the checkpoint: rewritten atomically every epoch
+        if out_dir is not None:  # every file replaced atomically: old or new, whole
             write_weights(out_dir / "weights.toml", res.weights)
             write_history(out_dir / "history.csv", res.history)
+            save_checkpoint(out_dir, epoch, theta, opt, scales)
 
-    log(0, float("nan"))
+    if ckpt is None:
+        log(0, float("nan"))
     try:
-        for epoch in range(1, epochs + 1):
+        for epoch in range(first, epochs + 1):
             if rerecord is not None and rerecord_every > 0 and epoch > 1 and (epoch - 1) % rerecord_every == 0:
                 cycles = collect_cycles(rerecord(res.weights))
                 if cycles:
-                    tr, va = split(cycles)
+                    tr, va = split(cycles, epoch)
                     res.rerecords += 1
+            rng = np.random.default_rng([seed, epoch])
             nb = max(1, math.ceil(tr.n / batch_size))
             off = int(rng.integers(0, batch_size)) if tr.n > batch_size else 0
             bounds = sorted({0, tr.n, *[min(tr.n, off + k * batch_size) for k in range(nb + 1)]})
@@ -194,7 +241,7 @@ def train(buffers: list[Buffer], init: Weights, epochs: int = 60, batch_size: in
                 progress(epoch, epochs)
     except KeyboardInterrupt:
         res.interrupted = True
-    h0, h1 = res.history[0], res.history[res.best_epoch]
+    h0, h1 = res.history[0], res.history[-1]
     res.evd_reduction = 1.0 - h1["train_evd"] / h0["train_evd"] if h0["train_evd"] > 0 else float("nan")
     res.ed_reduction = 1.0 - h1["train_ed"] / h0["train_ed"] if h0["train_ed"] > 0 else float("nan")
     return res

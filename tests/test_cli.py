@@ -65,11 +65,29 @@ def _bad_cases(tmp):
          "expected NAME=FILE"),
         (["import", "commonroad", tmp / "missing.xml", "--out", tmp / "i"], 1, ""),
         (["bench", "--sizes", "abc", "--out", tmp / "b.json"], 2, ""),
+        (["record", "--scenario", tmp / "missing.json", "--out", tmp / "r.h5"], 1, "file not found"),
+        (["record", "--scenario", tmp / "nolanes.json", "--out", tmp / "r.h5"], 1, "at least one lane"),
+        (["record", "--scenario", tmp / "bad.json", "--weights", tmp / "unknown.toml", "--out", tmp / "r.h5"], 1,
+         "unknown feature"),
+        (["record", "--scenario", tmp / "bad.json", "--stride", "0", "--out", tmp / "r.h5"], 2, ""),
+        (["train", tmp / "notbuf.h5", "--init", tmp / "missing.toml", "--out", tmp / "t2"], 1, "not a readable"),
+        (["train", tmp / "notbuf.h5", "--epochs", "0", "--out", tmp / "t2"], 2, ""),
+        (["evaluate", "--scenario", tmp / "missing.json", "--weights", f"a={tmp / 'unknown.toml'}", "--out",
+          tmp / "e"], 1, "unknown feature"),
+        (["evaluate", "--scenario", tmp / "bad.json", "--weights", f"a={tmp / 'missing.toml'}", "--out", tmp / "e"],
+         1, "file not found"),
+        (["demo", "--out", tmp / "bad.json"], 1, "not a directory"),
+        (["experiment", "planted", "--out", tmp / "bad.json"], 1, "not a directory"),
+        (["experiment", "ngsim", "--data", tmp / "nowhere", "--out", tmp / "n"], 1, "not found"),
+        (["plan", "--scenario", tmp / "bad.json", "--device", "tpu", "--out", tmp / "o"], 1, "malformed JSON"),
+        (["scenario", "make", "curvy", "--length", "5", "--out", tmp / "x.json"], 2, "out of range"),
     ]
 
 
 def test_bad_input_gives_one_line_errors(tmp_path, capsys):
-    for args, want, needle in _bad_cases(tmp_path):
+    cases = _bad_cases(tmp_path)
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()}
+    for args, want, needle in cases:
         code, out, err = run_cli(args, capsys)
         assert code == want, (args, code, err)
         assert "Traceback" not in err + out, args
@@ -77,6 +95,12 @@ def test_bad_input_gives_one_line_errors(tmp_path, capsys):
             lines = [ln for ln in err.strip().splitlines() if not ln.startswith("Warp")]
             assert len(lines) == 1 and lines[0].startswith("error: "), (args, err)
             assert needle in lines[0], (args, lines[0])
+    # no output file left (half-)written, and the inputs untouched
+    after = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()}
+    assert after == before
+    for name in ("x.json", "x.png", "r.h5", "b.json"):
+        assert not (tmp_path / name).exists()
+    assert not any(p.suffix == ".tmp" for p in tmp_path.rglob("*"))
 
 
 def test_small_config_helper_is_valid():

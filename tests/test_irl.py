@@ -145,6 +145,20 @@ def test_record_train_roundtrip(tmp_path, tiny_scenario):
     assert res2.weights.theta == res.weights.theta
 
 
+def test_resumed_training_equals_an_uninterrupted_run(tmp_path, tiny_scenario):
+    cfg = small_config()
+    w = random_weights(5)
+    record([(tiny_scenario, None)], cfg, w, str(tmp_path / "b.h5"), max_cycles=10)
+    b = read_buffer(tmp_path / "b.h5")
+    full = train([b], w, epochs=8, batch_size=3, seed=2, out_dir=tmp_path / "full")
+    train([b], w, epochs=3, batch_size=3, seed=2, out_dir=tmp_path / "part")
+    resumed = train([b], w, epochs=8, batch_size=3, seed=2, out_dir=tmp_path / "part", resume=True)
+    assert resumed.weights.theta == full.weights.theta
+    assert [h["epoch"] for h in resumed.history] == list(range(9))
+    with pytest.raises(InputError, match="nothing to resume"):
+        train([b], w, epochs=2, out_dir=tmp_path / "empty", resume=True)
+
+
 def test_recording_is_reproducible(tmp_path, tiny_scenario):
     cfg = small_config()
     w = load_weights(configs_dir() / "weights" / "expert.toml")

@@ -192,3 +192,41 @@ def test_sigint_during_record_and_train_keeps_whole_files(tmp_path):
     assert w.scales is not None
     hist = (out / "history.csv").read_text().splitlines()
     assert hist[0].startswith("epoch,") and len(hist) >= 2
+
+
+def test_sigkill_during_train_then_resume(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    from irl.record import record
+    from planner_warp.config import random_weights
+    from planner_warp.generators import make
+
+    record([(make("straight", 4, length_m=250.0), None)], small_config(), random_weights(1),
+           str(tmp_path / "b.h5"), max_cycles=12)
+    out = tmp_path / "t"
+    p = _cli(["train", tmp_path / "b.h5", "--epochs", "100000", "--out", out], env)
+    while not (out / "checkpoint.npz").exists():
+        time.sleep(0.05)
+    time.sleep(1.0)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    w = load_weights(out / "weights.toml")
+    assert w.scales is not None
+    done = len((out / "history.csv").read_text().splitlines()) - 2
+    r = subprocess.run([sys.executable, "-m", "cli.main", "train", tmp_path / "b.h5", "--epochs", str(done + 3),
+                        "--resume", "--out", out], env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert len((out / "history.csv").read_text().splitlines()) - 2 == done + 3
+
+
+@FUZZ
+@given(st.one_of(st.binary(max_size=200), st.text(max_size=200).map(lambda t: f"<commonRoad>{t}</commonRoad>")))
+def test_fuzz_commonroad_reader(tmp_path, raw):
+    pytest.importorskip("commonroad")
+    from planner_warp.commonroad_import import import_commonroad
+
+    p = tmp_path / "x.xml"
+    p.write_bytes(raw if isinstance(raw, bytes) else raw.encode())
+    try:
+        import_commonroad(p)
+    except InputError:
+        pass
