@@ -168,7 +168,6 @@ def plan_cmd(
     from planner_warp.maps import rasterize
     from planner_warp.mpc import drive_closed_loop, summarize
     from planner_warp.planner import Planner
-    from planner_warp.plots import policy_figure
     from planner_warp.scenario import read_scenario
 
     cfg = _load_cfg(config)
@@ -188,7 +187,6 @@ def plan_cmd(
                f"{s['median_cycle_ms']:.1f} ms per cycle on {s['device']}; wrote {d}")
     if res.interrupted:
         raise typer.Exit(130)
-    del policy_figure
 
 
 def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> None:
@@ -317,7 +315,7 @@ def train_cmd(
                     rerecord_every, name=f"irl_{init if init in ('random', 'expert') else Path(init).stem}",
                     resume=resume)
     training_figure(res.history, d / "training.png")
-    h = res.history[res.best_epoch]
+    h = res.history[-1]
     typer.echo(f"{len(res.history) - 1} epochs{' (interrupted)' if res.interrupted else ''}: EVD "
                f"{res.history[0]['train_evd']:.4g} -> {h['train_evd']:.4g} (-{100 * res.evd_reduction:.0f} %), ED "
                f"{res.history[0]['train_ed']:.4g} -> {h['train_ed']:.4g} m (-{100 * res.ed_reduction:.0f} %); "

@@ -103,7 +103,7 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
             summary["training"][kind][f"irl_{init_name}"] = {
                 "evd_reduction": res.evd_reduction, "ed_reduction": res.ed_reduction,
                 "cycles": stats.cycles, "cycles_without_demo": stats.without_demo,
-                "epochs": len(res.history) - 1, "best_epoch": res.best_epoch}
+                "epochs": len(res.history) - 1}
             log(f"[{kind}] IRL({init_name}): {stats.cycles} cycles ({stats.without_demo} without a valid "
                 f"demonstration), EVD -{100 * res.evd_reduction:.0f} %, ED -{100 * res.ed_reduction:.0f} %")
         weights = {"random": rand, "expert": expert, **learned}

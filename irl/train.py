@@ -107,7 +107,6 @@ class TrainResult:
     evd_reduction: float = float("nan")
     ed_reduction: float = float("nan")
     rerecords: int = 0
-    best_epoch: int = 0  # the epoch whose weights are delivered (the last one finished)
 
 
 def _metrics(theta_n: np.ndarray, cs: CycleSet) -> tuple[float, float, float]:
@@ -210,7 +209,6 @@ def train(buffers: list[Buffer], init: Weights, epochs: int = 60, batch_size: in
                             "val_evd": v_evd, "val_ed": v_ed, "val_ll": v_ll, "grad_norm": gnorm,
                             "train_cycles": tr.n, "val_cycles": va.n})
         res.weights = Weights.from_array(theta / scales, scales, name)
-        res.best_epoch = epoch
         if out_dir is not None:  # every file replaced atomically: old or new, whole
             write_weights(out_dir / "weights.toml", res.weights)
             write_history(out_dir / "history.csv", res.history)

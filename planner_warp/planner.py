@@ -227,7 +227,6 @@ class Planner:
         self.packed = wp.zeros(len(self.packed_host), dtype=float, device=dev)
         self.use_graph = dev.is_cuda if use_graph is None else (use_graph and dev.is_cuda)
         self.graph = None
-        self._start_np = np.zeros(1, dtype=np.float32)
 
     # ------------------------------------------------------------------------------------------------ cycle
     def _m(self, t: int) -> int:

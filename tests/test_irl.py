@@ -136,7 +136,7 @@ def test_record_train_roundtrip(tmp_path, tiny_scenario):
     assert b.has_demo.sum() >= 6
     res = train([b], w, epochs=15, batch_size=4, lr=0.1, seed=0, val_fraction=0.0, out_dir=tmp_path / "t")
     h = res.history
-    assert h[-1]["train_ll"] > h[0]["train_ll"] and res.best_epoch == 15
+    assert h[-1]["train_ll"] > h[0]["train_ll"] and len(h) == 16
     assert res.evd_reduction > 0.2
     back = load_weights(tmp_path / "t" / "weights.toml")
     assert back.scales is not None and min(back.theta) >= 0
