@@ -166,7 +166,7 @@ def plan_cmd(
 ):
     """Drive a scenario closed-loop (model-predictive control) with a reward function."""
     from planner_warp.maps import rasterize
-    from planner_warp.mpc import drive_closed_loop, summarize
+    from planner_warp.mpc import drive_closed_loop
     from planner_warp.planner import Planner
     from planner_warp.scenario import read_scenario
 
@@ -179,8 +179,7 @@ def plan_cmd(
     total = cycles or 5000
     with progress_bar(total, "plan") as cb:
         res = drive_closed_loop(sc, fmap, cfg, w.as_array(), planner, cycles, period, figure_cycle, cb)
-    _write_plan_outputs(d, res, cfg, str(planner.device), sc, fmap)
-    s = summarize(res, cfg, str(planner.device))
+    s = _write_plan_outputs(d, res, cfg, str(planner.device), sc, fmap)
     typer.echo(f"{s['cycles']} cycles{' (interrupted)' if res.interrupted else ''}: median "
                f"{s['median_valid_policies']:.0f} policies, {s['fallback_cycles']} fallbacks, "
                f"{s['offroad_events']} off-road, {s['limit_events']} limit events, "
@@ -189,7 +188,8 @@ def plan_cmd(
         raise typer.Exit(130)
 
 
-def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> None:
+def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> dict:
+    """trajectory.csv, metrics.json and plan.png; returns the summary."""
     import numpy as np
 
     from planner_warp.mpc import summarize
@@ -199,7 +199,8 @@ def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> None:
     tmp = d / "trajectory.csv.tmp"
     np.savetxt(tmp, traj, delimiter=",", header="t,x,y,yaw,v,a,delta", comments="", fmt="%.6f")
     tmp.replace(d / "trajectory.csv")
-    _write_json(d / "metrics.json", {"summary": summarize(res, cfg, device), "cycles": res.cycles})
+    summary = summarize(res, cfg, device)
+    _write_json(d / "metrics.json", {"summary": summary, "cycles": res.cycles})
     if res.figure_policy_set is not None:
         odo_xy = None
         if sc.demonstrations:
@@ -211,6 +212,7 @@ def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> None:
                 odo_xy = np.stack([s["x"], s["y"]], axis=1)
         policy_figure(sc, fmap, res.figure_policy_set, d / "plan.png", driven=traj[:, 1:3], odometry_xy=odo_xy,
                       title=f"cycle {res.figure_cycle}: {res.figure_policy_set.n} policies")
+    return summary
 
 
 # ----------------------------------------------------------------------------------------------- learning
@@ -317,8 +319,8 @@ def train_cmd(
     training_figure(res.history, d / "training.png")
     h = res.history[-1]
     typer.echo(f"{len(res.history) - 1} epochs{' (interrupted)' if res.interrupted else ''}: EVD "
-               f"{res.history[0]['train_evd']:.4g} -> {h['train_evd']:.4g} (-{100 * res.evd_reduction:.0f} %), ED "
-               f"{res.history[0]['train_ed']:.4g} -> {h['train_ed']:.4g} m (-{100 * res.ed_reduction:.0f} %); "
+               f"{res.history[0]['train_evd']:.4g} -> {h['train_evd']:.4g} ({-100 * res.evd_reduction:+.0f} %), ED "
+               f"{res.history[0]['train_ed']:.4g} -> {h['train_ed']:.4g} m ({-100 * res.ed_reduction:+.0f} %); "
                f"wrote {d / 'weights.toml'}")
     if res.interrupted:
         raise typer.Exit(130)
@@ -384,7 +386,9 @@ def demo_cmd(
     s = run_demo(d, quick, device, settings=st, log=typer.echo)
     for kind, seg in s["segments"].items():
         for n, r in seg["reductions"].items():
-            typer.echo(f"{kind}: {n} {100 * r['optimal_distance']:.0f} % below {r['vs']}")
+            red = 100 * r["optimal_distance"]
+            typer.echo(f"{kind}: {n} {abs(red):.0f} % {'below' if red >= 0 else 'above'} {r['vs']} "
+                       "(optimal-policy distance)")
     typer.echo(f"wrote {d / 'summary.json'} and {d / 'report.md'} in {s['elapsed_s']} s")
 
 

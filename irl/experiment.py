@@ -105,7 +105,7 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
                 "cycles": stats.cycles, "cycles_without_demo": stats.without_demo,
                 "epochs": len(res.history) - 1}
             log(f"[{kind}] IRL({init_name}): {stats.cycles} cycles ({stats.without_demo} without a valid "
-                f"demonstration), EVD -{100 * res.evd_reduction:.0f} %, ED -{100 * res.ed_reduction:.0f} %")
+                f"demonstration), EVD {-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %")
         weights = {"random": rand, "expert": expert, **learned}
         log(f"[{kind}] test drives on {test_sc.id}")
         results = evaluate([(test_sc, None)], cfg, weights, expert, device, stride=st.stride,
@@ -123,12 +123,12 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
                           f"{r['std_optimal_distance']:.3f} | {r['mean_expected_distance']:.3f} |")
         report.append("")
         for n, r in s["reductions"].items():
-            report.append(f"- {n} vs {r['vs']}: optimal-policy distance {100 * r['optimal_distance']:+.0f} % "
+            report.append(f"- {n} vs {r['vs']}: optimal-policy distance {100 * r['optimal_distance']:.0f} % "
                           f"lower" if r["optimal_distance"] >= 0 else
                           f"- {n} vs {r['vs']}: optimal-policy distance {-100 * r['optimal_distance']:.0f} % higher")
         for n, tr in summary["training"][kind].items():
-            report.append(f"- {n} training: EVD reduced by {100 * tr['evd_reduction']:.0f} %, ED by "
-                          f"{100 * tr['ed_reduction']:.0f} % ({tr['cycles']} cycles, {tr['cycles_without_demo']} "
+            report.append(f"- {n} training: EVD {-100 * tr['evd_reduction']:+.0f} %, ED "
+                          f"{-100 * tr['ed_reduction']:+.0f} % ({tr['cycles']} cycles, {tr['cycles_without_demo']} "
                           "without a valid demonstration)")
         report.append("")
         for n in ("irl_random", "irl_expert"):
@@ -175,7 +175,7 @@ def run_transfer(train_sets: list[Scenario], test_sets: list[Scenario], out: Pat
         training[f"irl_{name}"] = {"evd_reduction": res.evd_reduction, "ed_reduction": res.ed_reduction,
                                    "cycles": stats.cycles, "cycles_without_demo": stats.without_demo}
         log(f"IRL({name}): {stats.cycles} cycles ({stats.without_demo} without a valid demonstration), EVD "
-            f"-{100 * res.evd_reduction:.0f} %, ED -{100 * res.ed_reduction:.0f} %")
+            f"{-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %")
     weights = {**inits, **(extra or {}), **learned}
     results = evaluate([(sc, None) for sc in test_sets], cfg, weights, expert, device, stride=stride,
                        max_cycles=max_cycles)
