@@ -254,9 +254,10 @@ def expand(
         w = disc * p.dt
         m = sample_map(fmap, p.map_ox, p.map_oy, p.map_inv_res, x, y)
         vt = target_speed(m[6], x, y, t_abs, stops, p)
-        cos_d = wp.cos(d)
-        kappa = wp.sin(d) / cos_d / p.wheelbase
+        tan_d = wp.tan(d)
+        kappa = tan_d / p.wheelbase
         alat = v * v * kappa
+        cos_d = wp.cos(d)
         jlat = 2.0 * v * a * kappa + v * v * d_rate / (p.wheelbase * cos_d * cos_d)
         nrm = wp.max(wp.sqrt(m[3] * m[3] + m[4] * m[4]), 1.0e-6)
         cosd = (wp.cos(yaw) * m[3] + wp.sin(yaw) * m[4]) / nrm

@@ -147,9 +147,9 @@ def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, 
         w = f32(disc * dt)
         m = bilinear(fmap, x, y)
         vt = _target_speed(m[..., 6], x, y, t_abs, stops, p)
-        cos_d = np.cos(d)
-        kappa = np.sin(d) / cos_d / L
+        kappa = np.tan(d) / L
         alat = v * v * kappa
+        cos_d = np.cos(d)
         jlat = f32(2.0) * v * a * kappa + v * v * d_rate / (L * cos_d * cos_d)
         nrm = np.maximum(np.sqrt(m[..., 3] ** 2 + m[..., 4] ** 2), f32(1e-6))
         cosd = (np.cos(yaw) * m[..., 3] + np.sin(yaw) * m[..., 4]) / nrm
