@@ -260,7 +260,8 @@ def record_cmd(
             typer.echo(f"interrupted; {out} holds every finished cycle (continue with --resume)", err=True)
             raise typer.Exit(130) from None
     typer.echo(f"wrote {out}: {st.cycles} new cycles ({st.skipped_resume} already there), {st.without_demo} "
-               f"without a valid demonstration, {st.fallbacks} fallbacks")
+               f"without a valid demonstration, {st.fallbacks} fallbacks"
+               + (f", {st.short_demos} demonstration(s) shorter than the horizon skipped" if st.short_demos else ""))
 
 
 @app.command("train")

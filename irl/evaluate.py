@@ -25,8 +25,10 @@ def evaluate(jobs: list[tuple[Scenario, list[str] | None]], cfg: Config, weights
            for name in weights}
     theta_e = None if expert is None else expert.as_array().astype(np.float64)
     done = 0
+    pb = None
     for sc, d, times in plan:
-        pb = Playback(sc, cfg, device)
+        if pb is None or pb.sc is not sc:  # one map and planner per scenario, shared by its demonstrations
+            pb = Playback(sc, cfg, device)
         for name, w in weights.items():
             th = w.as_array()
             for c, t in enumerate(times):

@@ -204,3 +204,24 @@ def test_killed_recording_leaves_a_readable_buffer_that_train_accepts(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert read_buffer(buf).n_cycles == b.n_cycles + 2
+
+
+def test_evaluate_summarizes_reward_functions(tmp_path, tiny_scenario, capsys):
+    from irl.evaluate import evaluate, summarize
+
+    cfg = small_config()
+    expert = load_weights(configs_dir() / "weights" / "expert.toml")
+    ws = {"expert": expert, "random": random_weights(1), "irl_random": random_weights(2)}
+    res = evaluate([(tiny_scenario, None)], cfg, ws, expert, max_cycles=5)
+    s = summarize(res)
+    for name in ws:
+        r = s["reward_functions"][name]
+        assert r["cycles"] == 5 and r["mean_optimal_distance"] >= 0 and r["std_optimal_distance"] >= 0
+        assert r["mean_expected_distance"] > 0
+    assert s["reductions"]["irl_random"]["vs"] == "random"
+    red = s["reductions"]["irl_random"]["optimal_distance"]
+    want = 1 - s["reward_functions"]["irl_random"]["mean_optimal_distance"] / s["reward_functions"]["random"][
+        "mean_optimal_distance"]
+    assert red == pytest.approx(want)
+    ev = {n: s["reward_functions"][n]["mean_expected_expert_value"] for n in ws}
+    assert all(v < 0 for v in ev.values())  # V = -theta . f with theta, f >= 0
