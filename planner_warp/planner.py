@@ -340,23 +340,28 @@ class Planner:
         return self.read_policy_set(start, trajectories)
 
     def read_policy_set(self, start: dict, trajectories: bool = True) -> PolicySet:
-        counts = self.node_count.numpy()
+        # Copies, never views: on the CPU backend .numpy() aliases device memory, which the next cycle
+        # overwrites, and policy sets outlive their cycle (replay buffers, figures).
+        def host(a):
+            return np.array(a.numpy(), copy=True)
+
+        counts = host(self.node_count)
         n = int(counts[self.H])
         lo = self.H * self.N
-        feats = self.node_feat[lo:lo + n].numpy()
-        value = self.node_value[lo:lo + n].numpy()
-        dist = self.node_dist[lo:lo + n].numpy()
+        feats = host(self.node_feat[lo:lo + n])
+        value = host(self.node_value[lo:lo + n])
+        dist = host(self.node_dist[lo:lo + n])
         if trajectories:
-            nodes = {k: self.node[k].numpy().reshape(self.H + 1, self.N) for k in STATE_KEYS}
-            act = self.node_action.numpy().reshape(self.H + 1, self.N, 2)
+            nodes = {k: host(self.node[k]).reshape(self.H + 1, self.N) for k in STATE_KEYS}
+            act = host(self.node_action).reshape(self.H + 1, self.N, 2)
             nodes["a1"], nodes["d1"] = act[..., 0], act[..., 1]
             for k in STATE_KEYS:
                 nodes[k][0, 0] = float(start[k])
-            paths = self.paths.numpy()[:n]
+            paths = host(self.paths)[:n]
         else:
             nodes, paths = {}, np.zeros((n, 0), dtype=np.int32)
         cand = np.array([self.A] + [self.A * int(c) for c in counts[1:self.H]])
-        ps = PolicySet(feats, value, dist, -1, n == 0, paths, nodes, counts, self.n_valid.numpy(), cand)
+        ps = PolicySet(feats, value, dist, -1, n == 0, paths, nodes, counts, host(self.n_valid), cand)
         if n == 0:
             ps.fallback_states = braking_fallback(start, self.cfg)
         else:

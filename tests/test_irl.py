@@ -159,6 +159,25 @@ def test_resumed_training_equals_an_uninterrupted_run(tmp_path, tiny_scenario):
         train([b], w, epochs=2, out_dir=tmp_path / "empty", resume=True)
 
 
+def test_buffer_holds_each_cycles_own_policy_set(tmp_path, tiny_scenario):
+    """Cycles are written in groups after later cycles ran: each must still hold its own policy set."""
+    from irl.record import Playback, cycle_times
+
+    cfg = small_config()
+    w = random_weights(4)
+    record([(tiny_scenario, None)], cfg, w, str(tmp_path / "b.h5"), max_cycles=6)
+    b = read_buffer(tmp_path / "b.h5")
+    demo = tiny_scenario.demonstrations[0]
+    times = cycle_times(demo, cfg)
+    pb = Playback(tiny_scenario, cfg)
+    for c in (0, 2, 5):
+        ps, _ = pb.cycle(demo, float(times[c]), c, w.as_array())
+        sl = slice(b.offset[c], b.offset[c] + b.count[c])
+        np.testing.assert_array_equal(b.features[sl], ps.features)
+        np.testing.assert_array_equal(b.distance[sl], ps.distance)
+    assert not np.array_equal(b.features[b.offset[0]: b.offset[0] + 5], b.features[b.offset[5]: b.offset[5] + 5])
+
+
 def test_recording_is_reproducible(tmp_path, tiny_scenario):
     cfg = small_config()
     w = load_weights(configs_dir() / "weights" / "expert.toml")
