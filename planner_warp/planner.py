@@ -342,8 +342,10 @@ class Planner:
     def read_policy_set(self, start: dict, trajectories: bool = True) -> PolicySet:
         # Copies, never views: on the CPU backend .numpy() aliases device memory, which the next cycle
         # overwrites, and policy sets outlive their cycle (replay buffers, figures).
-        def host(a):
-            return np.array(a.numpy(), copy=True)
+        cpu = not self.device.is_cuda
+
+        def host(a):  # CUDA's .numpy() already copies to the host
+            return a.numpy().copy() if cpu else a.numpy()
 
         counts = host(self.node_count)
         n = int(counts[self.H])
