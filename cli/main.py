@@ -34,11 +34,23 @@ def fail(msg: str, code: int = 1) -> None:
 
 @contextmanager
 def progress_bar(total: int, label: str):
-    """A rich progress bar; yields a callback (done, total)."""
+    """A rich progress bar on a terminal; elsewhere (pipes, CI) a line at every tenth of the work.
+    Yields a callback (done, total)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+    if not sys.stderr.isatty():
+        state = {"next": 0.1}
+
+        def plain(done: int, tot: int | None = None) -> None:
+            tot = tot or total
+            if tot and done / tot >= state["next"] - 1e-9:
+                typer.echo(f"{label}: {done}/{tot}", err=True)
+                state["next"] = min(1.0, done / tot + 0.1)
+
+        yield plain
+        return
     with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                  transient=False, disable=not sys.stderr.isatty()) as prog:
+                  transient=False) as prog:
         task = prog.add_task(label, total=total)
 
         def cb(done: int, tot: int | None = None) -> None:
