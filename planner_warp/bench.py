@@ -22,6 +22,7 @@ from .generators import make
 from .maps import rasterize
 from .planner import Planner, estimate_bytes
 from .reference import plan_reference
+from .warp_init import init_warp
 
 # H100 figures of this kernel shape (../shared/gpu/README.md): interleaved float4 map lookups, and the
 # arithmetic alone without lookups.
@@ -69,7 +70,7 @@ def _start(sc):
 
 def bench(device: str = "cpu", sizes: list[tuple[int, int]] | None = None, quick: bool = False,
           log: Callable[[str], None] = print) -> dict:
-    wp.init()
+    init_warp()
     dev = wp.get_device(device) if device in [str(d) for d in wp.get_devices()] else None
     if dev is None:
         raise InputError(f"device {device!r} is not available; available: "
@@ -192,7 +193,7 @@ def bench_record(sc, dev, quick: bool, log) -> dict:
 
 
 def bench_train(quick: bool, log) -> dict:
-    wp.init()
+    init_warp()
     """Cycle-gradients per second of the IRL gradient at 4,096 policies per cycle (NumPy, CPU)."""
     from irl.maxent import Batch, gradient
 

@@ -19,6 +19,7 @@ from .maps import FeatureMap
 from .odometry import Odometry
 from .scenario import StopLine
 from .vehicle import integrate_transition
+from .warp_init import init_warp
 
 STATE_KEYS = ("x", "y", "yaw", "v", "a", "delta")
 
@@ -166,8 +167,7 @@ class Planner:
 
     def __init__(self, cfg: Config, fmap: FeatureMap, stop_lines=(), device: str = "cpu",
                  use_graph: bool | None = None, memory_limit_bytes: int | None = None):
-        wp.config.quiet = True
-        wp.init()
+        init_warp()
         try:
             self.device = wp.get_device(device)
         except (RuntimeError, ValueError):

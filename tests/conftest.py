@@ -11,12 +11,13 @@ import warp as wp
 
 import kernels  # noqa: F401  (quiet Warp)
 from planner_warp.config import Config, PlannerConfig
+from planner_warp.warp_init import init_warp
 
 ROOT = Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared"
 DATA = Path(__file__).resolve().parent / "data"
 
-wp.init()
+init_warp()
 CUDA_DEVICES = [str(d) for d in wp.get_cuda_devices()] if wp.is_cuda_available() else []
 DEVICES = ["cpu", *CUDA_DEVICES[:1]]
 
