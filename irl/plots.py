@@ -33,6 +33,13 @@ def training_figure(history: list[dict], path: str | Path, title: str = "") -> N
     save(fig, path)
 
 
+def _finish(fig, ax, path: Path, files: list[Path]) -> None:
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    files.append(path)
+    save(fig, path)
+
+
 def evaluation_figures(results: dict, weights: dict[str, Weights], out_dir: Path, prefix: str = "") -> list[Path]:
     """Fig. 4: weights per reward function, histograms with fitted Gaussians, distance over cycles (+/- 1 std),
     expected value (expert reward) against expected distance. Returns the files written."""
@@ -49,10 +56,7 @@ def evaluation_figures(results: dict, weights: dict[str, Weights], out_dir: Path
     ax.set_xticks(np.arange(len(FEATURE_NAMES)) + 0.4 - wdt / 2)
     ax.set_xticklabels(FEATURE_NAMES, rotation=35, ha="right", fontsize=8)
     ax.set_ylabel("weight (share of the sum)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    files.append(out_dir / f"{prefix}weights.png")
-    save(fig, files[-1])
+    _finish(fig, ax, out_dir / f"{prefix}weights.png", files)
     # histograms with fitted Gaussians
     fig, ax = plt.subplots(figsize=(6.5, 4))
     allv = np.concatenate([results[n]["optimal_distance"] for n in names if len(results[n]["optimal_distance"])]
@@ -68,10 +72,7 @@ def evaluation_figures(results: dict, weights: dict[str, Weights], out_dir: Path
         ax.plot(xs, np.exp(-0.5 * ((xs - mu) / sd) ** 2) / (sd * np.sqrt(2 * np.pi)), color=colors[n])
     ax.set_xlabel("distance of the optimal policy to the odometry [m]")
     ax.set_ylabel("density")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    files.append(out_dir / f"{prefix}histograms.png")
-    save(fig, files[-1])
+    _finish(fig, ax, out_dir / f"{prefix}histograms.png", files)
     # distance over cycles with a one-standard-deviation band (rolling over 15 cycles)
     fig, ax = plt.subplots(figsize=(9, 3.6))
     for n in names:
@@ -87,10 +88,7 @@ def evaluation_figures(results: dict, weights: dict[str, Weights], out_dir: Path
         ax.fill_between(x, mu - sd, mu + sd, color=colors[n], alpha=0.2)
     ax.set_xlabel("cycle")
     ax.set_ylabel("optimal-policy distance [m]")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    files.append(out_dir / f"{prefix}distance_over_cycles.png")
-    save(fig, files[-1])
+    _finish(fig, ax, out_dir / f"{prefix}distance_over_cycles.png", files)
     # expected value under the expert reward vs expected distance
     if all(len(results[n]["expected_expert_value"]) for n in names):
         fig, ax = plt.subplots(figsize=(6, 4.5))
@@ -101,8 +99,5 @@ def evaluation_figures(results: dict, weights: dict[str, Weights], out_dir: Path
                        color=colors[n], edgecolor="black", label=n)
         ax.set_xlabel("expected distance [m]")
         ax.set_ylabel("expected value under the expert reward")
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        files.append(out_dir / f"{prefix}value_vs_distance.png")
-        save(fig, files[-1])
+        _finish(fig, ax, out_dir / f"{prefix}value_vs_distance.png", files)
     return files
