@@ -89,6 +89,10 @@ class FeatureConfig:
     creep_mps: float = _f(1.5, "m/s", 0.01, 20.0, "speeds in (0, creep) are penalized by the creeping feature")
     curb_range_m: float = _f(1.5, "m", 0.05, 20.0, "curb map falls from 1 at the edge to 0 at this distance")
     curve_lat_accel_mps2: float = _f(2.0, "m/s^2", 0.1, 20.0, "target speed map: v <= sqrt(a / curvature)")
+    curve_decel_mps2: float = _f(1.0, "m/s^2", 0.0, 20.0, "target speed map: lowered before a curve so that this "
+                                 "deceleration reaches the curve's speed (0: no anticipation)")
+    curve_accel_mps2: float = _f(1.0, "m/s^2", 0.0, 20.0, "target speed map: after a curve it rises with this "
+                                 "acceleration (0: at once)")
     stop_decel_mps2: float = _f(2.0, "m/s^2", 0.1, 20.0, "target speed before a red stop line: sqrt(2 b d)")
     stop_margin_m: float = _f(1.0, "m", 0.0, 20.0, "stop this far before a red stop line")
     map_resolution_m: float = _f(0.25, "m", 0.02, 5.0, "feature map cell size")

@@ -100,6 +100,20 @@ def lane_curvature(c: np.ndarray, smooth_m: float = 6.0) -> np.ndarray:
     return k
 
 
+def speed_profile(v_max: np.ndarray, ds: float, decel: float, accel: float) -> np.ndarray:
+    """The comfortable speed profile under the pointwise limits ``v_max`` (samples ``ds`` metres apart): a backward
+    pass lowers the speed ahead of every curve so that ``decel`` reaches it (v^2 <= v_next^2 + 2 b ds), a forward
+    pass lets it rise after a curve with ``accel``; a rate of 0 skips its pass."""
+    v2 = np.asarray(v_max, dtype=np.float64) ** 2
+    if decel > 0.0:
+        for i in range(len(v2) - 2, -1, -1):
+            v2[i] = min(v2[i], v2[i + 1] + 2.0 * decel * ds)
+    if accel > 0.0:
+        for i in range(1, len(v2)):
+            v2[i] = min(v2[i], v2[i - 1] + 2.0 * accel * ds)
+    return np.sqrt(v2)
+
+
 def _lane_samples(lane: Lane, step: float, feat: FeatureConfig) -> dict[str, np.ndarray]:
     c, w = lane.centerline, lane.width_m
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(c, axis=0), axis=1))])
@@ -111,6 +125,7 @@ def _lane_samples(lane: Lane, step: float, feat: FeatureConfig) -> dict[str, np.
     tang = np.gradient(pts, axis=0)
     tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-12)
     vt = np.minimum(lane.speed_limit_mps, np.sqrt(feat.curve_lat_accel_mps2 / np.maximum(np.abs(kappa), 1e-9)))
+    vt = speed_profile(vt, float(q[1] - q[0]) if n > 1 else 0.0, feat.curve_decel_mps2, feat.curve_accel_mps2)
     end = np.zeros(n, dtype=bool)
     end[0] = end[-1] = True
     return {"p": pts, "t": tang, "w": np.interp(q, s, w), "v": vt, "cost": np.full(n, lane.cost), "end": end}

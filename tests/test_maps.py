@@ -5,7 +5,7 @@ import warp as wp
 from kernels.maps import sample_map_points, vec8, vec8h
 from planner_warp.config import FeatureConfig
 from planner_warp.features import CH_COS, CH_CURB, CH_DRIVABLE, CH_LANE_CENTER, CH_SIN, CH_TARGET_SPEED
-from planner_warp.maps import bilinear, rasterize
+from planner_warp.maps import bilinear, rasterize, speed_profile
 from planner_warp.scenario import Lane, Scenario
 
 from .conftest import DEVICES
@@ -63,3 +63,44 @@ def test_target_speed_follows_curvature():
     assert s[CH_TARGET_SPEED] == pytest.approx(np.sqrt(feat.curve_lat_accel_mps2 * r), rel=0.05)
     # direction along the lane: tangent of the circle
     assert np.arctan2(s[CH_SIN], s[CH_COS]) == pytest.approx(a + np.pi / 2, abs=0.02)
+
+
+def test_speed_profile_anticipates_curves():
+    """Backward pass: a comfortable deceleration reaches each curve's speed; forward pass: speed rises with the
+    comfortable acceleration after it; pointwise limits are never exceeded; rate 0 disables a pass."""
+    ds = 0.5
+    v_max = np.full(400, 20.0)
+    v_max[200:240] = 8.0  # a curve 100 m .. 120 m
+    v = speed_profile(v_max, ds, decel=1.0, accel=0.5)
+    assert np.all(v <= v_max + 1e-9)
+    np.testing.assert_allclose(v[200:240], 8.0)
+    s = np.arange(400) * ds
+    before = np.sqrt(8.0**2 + 2 * 1.0 * (100.0 - s[:200]))
+    np.testing.assert_allclose(v[:200], np.minimum(20.0, before), rtol=1e-9)
+    after = np.sqrt(8.0**2 + 2 * 0.5 * (s[240:] - s[239]))
+    np.testing.assert_allclose(v[240:], np.minimum(20.0, after), rtol=1e-9)
+    np.testing.assert_array_equal(speed_profile(v_max, ds, 0.0, 0.0), v_max)
+
+
+def test_target_speed_map_slows_before_a_curve():
+    """On the map, the target speed is already below the limit on the straight before the curve."""
+    r = 30.0
+    straight = np.stack([np.linspace(-80.0, 0.0, 81), np.zeros(81)], axis=1)
+    a = np.linspace(-np.pi / 2, 0.5, 120)[1:]
+    arc = np.stack([r * np.cos(a), r * np.sin(a) + r], axis=1)
+    c = np.concatenate([straight, arc])
+    lane = Lane("a", c, np.full(len(c), 3.5), 20.0)
+    sc = Scenario("bend", (lane,))
+    limit = lane.speed_limit_mps
+    flat = rasterize(sc, FeatureConfig(curve_decel_mps2=0.0, curve_accel_mps2=0.0))
+    ant = rasterize(sc, FeatureConfig())
+    p = lane.centerline
+    pv_flat = bilinear(flat, p[:, 0], p[:, 1])[:, CH_TARGET_SPEED]
+    pv_ant = bilinear(ant, p[:, 0], p[:, 1])[:, CH_TARGET_SPEED]
+    assert np.all(pv_ant <= pv_flat + 1e-2)
+    assert pv_ant.min() == pytest.approx(pv_flat.min(), rel=0.02)
+    # 10 m before the curve: the limit without anticipation, sqrt(v_curve^2 + 2 b d) with it
+    i = 70
+    assert pv_flat[i] == pytest.approx(limit, rel=1e-3)
+    v_curve = np.sqrt(FeatureConfig().curve_lat_accel_mps2 * r)
+    assert pv_ant[i] == pytest.approx(np.sqrt(v_curve**2 + 2 * FeatureConfig().curve_decel_mps2 * 10.0), rel=0.1)
