@@ -8,6 +8,7 @@ Twin: planner_warp/reference.py."""
 import warp as wp
 
 from kernels.maps import sample_map, vec8h
+from kernels.trig import sin_cos
 from kernels.vehicle import bicycle_step, profile_speed, smoothstep, smoothstep_rate
 
 vec12 = wp.types.vector(length=12, dtype=wp.float32)
@@ -254,13 +255,13 @@ def expand(
         w = disc * p.dt
         m = sample_map(fmap, p.map_ox, p.map_oy, p.map_inv_res, x, y)
         vt = target_speed(m[6], x, y, t_abs, stops, p)
-        tan_d = wp.tan(d)
-        kappa = tan_d / p.wheelbase
+        scd = sin_cos(d)
+        kappa = (scd[0] / scd[1]) / p.wheelbase
         alat = v * v * kappa
-        cos_d = wp.cos(d)
-        jlat = 2.0 * v * a * kappa + v * v * d_rate / (p.wheelbase * cos_d * cos_d)
+        jlat = 2.0 * v * a * kappa + v * v * d_rate / (p.wheelbase * scd[1] * scd[1])
         nrm = wp.max(wp.sqrt(m[3] * m[3] + m[4] * m[4]), 1.0e-6)
-        cosd = (wp.cos(yaw) * m[3] + wp.sin(yaw) * m[4]) / nrm
+        scy = sin_cos(yaw)
+        cosd = (scy[1] * m[3] + scy[0] * m[4]) / nrm
         ev = (v - vt) / p.v_scale
         ea = a / p.a_scale
         ej = j / p.j_scale

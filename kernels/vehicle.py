@@ -4,6 +4,8 @@ Twins: planner_warp.vehicle (NumPy)."""
 
 import warp as wp
 
+from kernels.trig import sin_cos
+
 
 @wp.func
 def smoothstep(u: float) -> float:
@@ -30,10 +32,13 @@ def bicycle_step(x: float, y: float, yaw: float, v_mid: float, delta_mid: float,
                  dt: float) -> wp.vec3:
     """One midpoint-rule sub-step of x' = v cos(yaw), y' = v sin(yaw), yaw' = v tan(delta) / L.
 
-    Returns (x, y, yaw) after dt [s]; v_mid, delta_mid are the speed [m/s] and wheel angle [rad] at mid-step."""
-    yaw_rate = v_mid * wp.tan(delta_mid) / wheelbase
+    Returns (x, y, yaw) after dt [s]; v_mid, delta_mid are the speed [m/s] and wheel angle [rad] at mid-step.
+    Sines and cosines come from kernels.trig (the same float32 operations on every backend)."""
+    sd = sin_cos(delta_mid)
+    yaw_rate = v_mid * (sd[0] / sd[1]) / wheelbase
     yaw_mid = yaw + 0.5 * dt * yaw_rate
-    return wp.vec3(x + v_mid * wp.cos(yaw_mid) * dt, y + v_mid * wp.sin(yaw_mid) * dt, yaw + yaw_rate * dt)
+    sy = sin_cos(yaw_mid)
+    return wp.vec3(x + v_mid * sy[1] * dt, y + v_mid * sy[0] * dt, yaw + yaw_rate * dt)
 
 
 @wp.kernel(enable_backward=False)

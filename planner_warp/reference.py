@@ -21,7 +21,8 @@ from .planner import (
     plan_params,
     stop_line_table,
 )
-from .vehicle import bicycle_step, profile_speed, smoothstep, smoothstep_rate
+from .trig import sin_cos
+from .vehicle import bicycle_step_f32, profile_speed, smoothstep, smoothstep_rate
 
 f32 = np.float32
 U32 = np.uint32
@@ -129,7 +130,7 @@ def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, 
         v_m = np.where(stopped, f32(0.0), np.maximum(profile_speed(v0, a0, a1, T, tau_m), f32(0.0)))
         d_m = d0 + (d1 - d0) * smoothstep(tau_m / T)
         xp, yp = x, y
-        x, y, yaw = bicycle_step(x, y, yaw, v_m, d_m, L, dt)
+        x, y, yaw = bicycle_step_f32(x, y, yaw, v_m, d_m, L, dt)
         tau = f32(k + 1) * dt
         u = tau / T
         v = profile_speed(v0, a0, a1, T, tau)
@@ -147,12 +148,13 @@ def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, 
         w = f32(disc * dt)
         m = bilinear(fmap, x, y)
         vt = _target_speed(m[..., 6], x, y, t_abs, stops, p)
-        kappa = np.tan(d) / L
+        sin_d, cos_d = sin_cos(d)
+        kappa = (sin_d / cos_d) / L
         alat = v * v * kappa
-        cos_d = np.cos(d)
         jlat = f32(2.0) * v * a * kappa + v * v * d_rate / (L * cos_d * cos_d)
         nrm = np.maximum(np.sqrt(m[..., 3] ** 2 + m[..., 4] ** 2), f32(1e-6))
-        cosd = (np.cos(yaw) * m[..., 3] + np.sin(yaw) * m[..., 4]) / nrm
+        sin_y, cos_y = sin_cos(yaw)
+        cosd = (cos_y * m[..., 3] + sin_y * m[..., 4]) / nrm
         creep = np.where((v > f32(1e-3)) & (v < f32(p.v_creep)), f32(1.0) - v / f32(p.v_creep), f32(0.0))
         inc = np.stack([((v - vt) / f32(p.v_scale)) ** 2, (a / f32(p.a_scale)) ** 2, (j / f32(p.j_scale)) ** 2,
                         (alat / f32(p.alat_scale)) ** 2, (jlat / f32(p.jlat_scale)) ** 2, np.zeros_like(v), creep,

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .trig import sin_cos
+
 f32 = np.float32
 
 
@@ -25,6 +27,15 @@ def bicycle_step(x, y, yaw, v_mid, delta_mid, wheelbase, dt):
     yaw_rate = v_mid * np.tan(delta_mid) / wheelbase
     yaw_mid = yaw + 0.5 * dt * yaw_rate
     return x + v_mid * np.cos(yaw_mid) * dt, y + v_mid * np.sin(yaw_mid) * dt, yaw + yaw_rate * dt
+
+
+def bicycle_step_f32(x, y, yaw, v_mid, delta_mid, wheelbase, dt):
+    """Twin of the kernel's midpoint step (float32 arrays): tangent, sine and cosine from planner_warp.trig."""
+    sd, cd = sin_cos(delta_mid)
+    yaw_rate = v_mid * (sd / cd) / wheelbase
+    yaw_mid = yaw + np.float32(0.5) * dt * yaw_rate
+    sy, cy = sin_cos(yaw_mid)
+    return x + v_mid * cy * dt, y + v_mid * sy * dt, yaw + yaw_rate * dt
 
 
 def integrate_transition(state: dict, a1: float, d1: float, big_t: float, substeps: int, wheelbase: float,
