@@ -5,6 +5,8 @@ All functions are vectorized over a batch of cycles with ``np.*.reduceat``."""
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,6 +26,9 @@ class Batch:
     """(D,) rows of demonstration policies (relative)"""
     demo_cycle: np.ndarray
     """(D,) cycle (0 .. C-1) of each demonstration row"""
+    blocks: np.ndarray | None = None
+    """optional (P * K,) the same features cycle by cycle as (K, n_c) blocks (feature-major): the fast path's
+    matrix products then run over contiguous rows (about 3x faster than over (n, K))"""
 
     @property
     def n_cycles(self) -> int:
@@ -39,27 +44,82 @@ def segment_softmax(logits: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray,
     return z / s[seg], mx + np.log(s)
 
 
-def cycle_stats(theta: np.ndarray, b: Batch) -> dict[str, np.ndarray]:
+# Cycles are independent: a batch is cut into chunks of CHUNK_CYCLES cycles, worked on by a thread pool (NumPy
+# releases the GIL in its kernels), and put back together in chunk order, so every result is the same for any
+# number of threads. DRIVE_IRL_THREADS sets the pool size (default 1 = no threads: on the 2-core CI machine the
+# pool was slower than one thread, 20.4k against 25.2k cycle-gradients/s, `drive-irl bench`).
+CHUNK_CYCLES = 8
+_POOL: ThreadPoolExecutor | None = None
+
+
+def n_threads() -> int:
+    env = os.environ.get("DRIVE_IRL_THREADS", "")
+    return max(1, int(env)) if env.isdigit() else 1
+
+
+def _pool() -> ThreadPoolExecutor:
+    global _POOL
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(max_workers=n_threads(), thread_name_prefix="drive-irl-grad")
+    return _POOL
+
+
+def cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str, np.ndarray]:
     """Per cycle: E_p[f] (C, K), demo mean features (C, K), log-likelihood, EVD, ED, m_c.
 
     p_c(pi | theta) = exp(-theta . f_pi) / Z_c;  ln p = -theta . f - ln Z;
     EVD_c = |E_p[V] - mean_{pi in D} V(pi)| with V = -theta . f;  ED_c = sum_pi p(pi) d(pi).
-    Every cycle of the batch must hold at least one demonstration (demo_cycle sorted)."""
+    Every cycle of the batch must hold at least one demonstration (demo_cycle sorted). ``metrics=False``: only
+    E_p[f] and m_c (what the gradient needs)."""
+    n_cyc = b.n_cycles
+    if n_cyc < 2 * CHUNK_CYCLES or n_threads() == 1:
+        return _cycle_stats(theta, b, metrics)
+    cuts = list(range(0, n_cyc, CHUNK_CYCLES)) + [n_cyc]
+    parts = list(_pool().map(lambda c: _cycle_stats(theta, _sub_batch(b, cuts[c], cuts[c + 1]), metrics),
+                             range(len(cuts) - 1)))
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def _sub_batch(b: Batch, c0: int, c1: int) -> Batch:
+    """Cycles c0 .. c1 - 1 of a batch (views, no copies)."""
+    n_rows = len(b.features)
+    r0 = int(b.starts[c0])
+    r1 = int(b.starts[c1]) if c1 < b.n_cycles else n_rows
+    d0, d1 = np.searchsorted(b.demo_cycle, [c0, c1])
+    k = b.features.shape[1]
+    return Batch(b.features[r0:r1], b.distance[r0:r1], b.starts[c0:c1] - r0, b.demo_rows[d0:d1] - r0,
+                 b.demo_cycle[d0:d1] - c0, None if b.blocks is None else b.blocks[r0 * k:r1 * k])
+
+
+def feature_blocks(features: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """The (P * K,) cycle-blocked, feature-major copy of ``features`` (see Batch.blocks)."""
+    ends = np.append(starts[1:], len(features)).astype(np.int64)
+    return np.concatenate([features[s:e].T.ravel() for s, e in zip(starts, ends, strict=True)]) if len(starts) \
+        else np.zeros(0, dtype=features.dtype)
+
+
+def _cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str, np.ndarray]:
     feats = b.features
     th = theta.astype(feats.dtype)
     n_rows, n_cyc = len(feats), b.n_cycles
     counts = np.diff(np.append(b.starts, n_rows))
     if n_cyc and np.all(counts == counts[0]):
-        # Fast path: equally sized cycles are a (C, n, K) view; batched matrix products, no copies.
+        # Fast path: equally sized cycles are a (C, n, K) view; batched matrix products, exponentials in place.
         f3 = feats.reshape(n_cyc, counts[0], -1)
-        logits = -(f3 @ th)
-        mx = logits.max(axis=1, keepdims=True)
-        z = np.exp(logits - mx)
-        s = z.sum(axis=1, keepdims=True)
-        p3 = z / s
-        log_z = (mx + np.log(s))[:, 0]
-        e_f = (p3[:, None, :] @ f3)[:, 0, :]
-        ed = (p3 * b.distance.reshape(n_cyc, counts[0])).sum(axis=1)
+        fb = None if b.blocks is None else b.blocks.reshape(n_cyc, feats.shape[1], counts[0])
+        logits = f3 @ -th if fb is None else -th @ fb
+        z = logits.copy() if metrics else logits
+        mx = z.max(axis=1, keepdims=True)
+        np.subtract(z, mx, out=z)
+        np.exp(z, out=z)
+        s = z.sum(axis=1)
+        e_f = (np.matmul(z[:, None, :], f3)[:, 0, :] if fb is None else np.matmul(fb, z[:, :, None])[:, :, 0]) \
+            / s[:, None]
+        if not metrics:
+            d_starts = np.searchsorted(b.demo_cycle, np.arange(n_cyc))
+            return {"e_f": e_f, "m": np.diff(np.append(d_starts, len(b.demo_cycle))).astype(np.float64)}
+        ed = np.matmul(z[:, None, :], b.distance.reshape(n_cyc, counts[0], 1))[:, 0, 0] / s
+        log_z = mx[:, 0] + np.log(s)
         logits = logits.reshape(-1)
     else:
         logits = -(feats @ th)
@@ -78,8 +138,8 @@ def cycle_stats(theta: np.ndarray, b: Batch) -> dict[str, np.ndarray]:
 def gradient(theta: np.ndarray, b: Batch) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Gradient (ascent) of the mean per-demonstration log-likelihood over the batch:
     grad L = sum_c (m_c E_{p_c}[f] - sum_{pi in D_c} f_pi) / sum_c m_c."""
-    st = cycle_stats(theta, b)
-    g = (st["m"][:, None] * (st["e_f"] - st["f_d"])).sum(axis=0) / max(st["m"].sum(), 1.0)
+    st = cycle_stats(theta, b, metrics=False)
+    g = (st["m"] @ st["e_f"] - b.features[b.demo_rows].sum(axis=0, dtype=np.float64)) / max(st["m"].sum(), 1.0)
     return g, st
 
 

@@ -16,7 +16,7 @@ from planner_warp.errors import InputError
 from planner_warp.features import K
 
 from .buffer import Buffer
-from .maxent import Adam, Batch, cycle_stats, gradient
+from .maxent import Adam, Batch, cycle_stats, feature_blocks, gradient
 
 HISTORY_COLUMNS = ("epoch", "train_evd", "train_ed", "train_ll", "val_evd", "val_ed", "val_ll", "grad_norm",
                    "train_cycles", "val_cycles")
@@ -32,6 +32,7 @@ class CycleSet:
     counts: np.ndarray  # (C,)
     demo_rows: np.ndarray  # (D,) absolute rows
     demo_cycle: np.ndarray  # (D,)
+    blocks: np.ndarray | None = None  # (P * K,) cycle-blocked feature-major copy (maxent.Batch.blocks)
 
     @property
     def n(self) -> int:
@@ -43,7 +44,8 @@ class CycleSet:
         r1 = int(self.starts[c1]) if c1 < self.n else len(self.distance)
         lo, hi = np.searchsorted(self.demo_cycle, [c0, c1])
         return Batch(self.features[r0:r1], self.distance[r0:r1], self.starts[c0:c1] - r0,
-                     self.demo_rows[lo:hi] - r0, self.demo_cycle[lo:hi] - c0)
+                     self.demo_rows[lo:hi] - r0, self.demo_cycle[lo:hi] - c0,
+                     None if self.blocks is None else self.blocks[r0 * K:r1 * K])
 
     def all(self) -> Batch:
         return self.batch(0, self.n)
@@ -85,7 +87,7 @@ def make_cycle_set(cycles: list, scales: np.ndarray) -> CycleSet:
     dist = np.concatenate([c[1] for c in cycles]).astype(np.float64)
     demo_rows = np.concatenate([starts[i] + c[2] for i, c in enumerate(cycles)]).astype(np.int64)
     demo_cycle = np.concatenate([np.full(len(c[2]), i) for i, c in enumerate(cycles)]).astype(np.int64)
-    return CycleSet(feats, dist, starts, counts, demo_rows, demo_cycle)
+    return CycleSet(feats, dist, starts, counts, demo_rows, demo_cycle, feature_blocks(feats, starts))
 
 
 def feature_scales(cycles: list) -> np.ndarray:

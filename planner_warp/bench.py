@@ -195,7 +195,7 @@ def bench_record(sc, dev, quick: bool, log) -> dict:
 def bench_train(quick: bool, log) -> dict:
     init_warp()
     """Cycle-gradients per second of the IRL gradient at 4,096 policies per cycle (NumPy, CPU)."""
-    from irl.maxent import Batch, gradient
+    from irl.maxent import Batch, feature_blocks, gradient
 
     rng = np.random.default_rng(0)
     n_pol, n_cyc = 4096, (64 if quick else 256)
@@ -205,9 +205,11 @@ def bench_train(quick: bool, log) -> dict:
     demo_rows = starts + rng.integers(0, n_pol, n_cyc)
     batch_size = 16
     theta = rng.uniform(0, 1, K)
+    blocks = feature_blocks(feats, starts)  # built once per training run, as train.make_cycle_set does
     batches = [Batch(feats[c * n_pol:(c + batch_size) * n_pol], dist[c * n_pol:(c + batch_size) * n_pol],
                      starts[c:c + batch_size] - c * n_pol, demo_rows[c:c + batch_size] - c * n_pol,
-                     np.arange(batch_size)) for c in range(0, n_cyc, batch_size)]
+                     np.arange(batch_size), blocks[c * n_pol * K:(c + batch_size) * n_pol * K])
+               for c in range(0, n_cyc, batch_size)]
 
     def epoch():
         for b in batches:

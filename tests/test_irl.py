@@ -208,9 +208,14 @@ def test_killed_recording_leaves_a_readable_buffer_that_train_accepts(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "cli.main", "record", "--scenario", sc_path, "--config", cfgp,
                              "--out", buf], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.time() + 120
-    while not buf.exists() and time.time() < deadline:
-        time.sleep(0.05)
-    time.sleep(3.0)  # a few cycles into the recording
+    while time.time() < deadline:  # until the first cycles are committed (kernel compilation comes first)
+        time.sleep(0.2)
+        try:
+            if buf.exists() and read_buffer(buf).n_cycles >= 1:
+                break
+        except Exception:  # noqa: BLE001  (the writer holds the file; try again)
+            pass
+    time.sleep(1.0)  # a few more cycles into the recording
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     b = read_buffer(buf)
@@ -244,3 +249,26 @@ def test_evaluate_summarizes_reward_functions(tmp_path, tiny_scenario, capsys):
     assert red == pytest.approx(want)
     ev = {n: s["reward_functions"][n]["mean_expected_expert_value"] for n in ws}
     assert all(v < 0 for v in ev.values())  # V = -theta . f with theta, f >= 0
+
+
+def test_feature_major_blocks_and_threads_give_the_same_statistics(rng, monkeypatch):
+    """The fast path over cycle-blocked (K, n) features equals the (n, K) one; a thread pool over chunks of cycles
+    gives bitwise the same results as one thread; the gradient equals its definition."""
+    from irl import maxent
+
+    b = random_batch(rng, sizes=(64,) * 20)
+    b.features = b.features.astype(np.float32)
+    theta = rng.uniform(0, 1, K)
+    plain = cycle_stats(theta, b)
+    fb = Batch(b.features, b.distance, b.starts, b.demo_rows, b.demo_cycle, maxent.feature_blocks(b.features, b.starts))
+    blocked = cycle_stats(theta, fb)
+    for k in ("e_f", "ll", "evd", "ed"):
+        np.testing.assert_allclose(blocked[k], plain[k], rtol=2e-5, atol=1e-6)
+    monkeypatch.setenv("DRIVE_IRL_THREADS", "4")
+    threaded = cycle_stats(theta, fb)
+    for k in blocked:
+        np.testing.assert_array_equal(threaded[k], blocked[k])
+    g, _ = gradient(theta, fb)
+    st = cycle_stats(theta, fb)
+    np.testing.assert_allclose(g, (st["m"][:, None] * (st["e_f"] - st["f_d"])).sum(axis=0) / st["m"].sum(),
+                               rtol=1e-5, atol=1e-7)
