@@ -382,6 +382,42 @@ def evaluate_cmd(
     typer.echo(f"wrote {d / 'summary.json'}")
 
 
+@app.command("diagnose")
+def diagnose_cmd(
+    buffers: Annotated[list[Path], typer.Argument(help="Replay buffers (HDF5).")],
+    weights: Annotated[list[str] | None, typer.Option("--weights", help="NAME=W.toml (repeat) to score besides "
+                                                      "the recording weights.")] = None,
+    iterations: Annotated[int, typer.Option("--iterations", min=0, max=1_000_000, help="Search steps.")] = 600,
+    seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
+    out: Annotated[Path | None, typer.Option("--out", help="Write the figures as JSON.")] = None,
+):
+    """How close can a linear reward bring the optimal policy to the human on these policy sets?"""
+    from irl.buffer import read_buffer
+    from irl.diagnose import diagnose
+    from planner_warp.config import load_weights
+
+    ws = {}
+    for item in weights or []:
+        if "=" not in item:
+            fail(f"--weights {item!r}: expected NAME=FILE.toml", 2)
+        name, path = item.split("=", 1)
+        if not name or name in ws:
+            fail(f"--weights {item!r}: names must be non-empty and unique", 2)
+        ws[name] = load_weights(Path(path))
+    bufs = [read_buffer(b) for b in buffers]
+    with progress_bar(iterations, "search") as cb:
+        r = diagnose(bufs, ws, iterations, seed, cb)
+    c = r["linear_ceiling"]
+    typer.echo(f"{r['cycles']} cycles; mean distance to the human [m]: best policy in the sets "
+               f"{r['best_policy_distance']:.3f}; best linear reward found {c['fit_distance']:.3f} on the cycles it "
+               f"was fitted to, {c['held_out_distance']:.3f} on the others")
+    for n, d in r["optimal_distance"].items():
+        typer.echo(f"  {n}: {d:.3f}")
+    if out:
+        _write_json(out, r)
+        typer.echo(f"wrote {out}")
+
+
 @app.command("demo")
 def demo_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("demo_out"),

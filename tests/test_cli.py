@@ -10,7 +10,7 @@ from .conftest import DATA, run_cli, small_config
 def test_help_lists_every_command(capsys):
     code, out, _ = run_cli(["--help"], capsys)
     assert code == 0
-    for c in ("scenario", "import", "plan", "record", "train", "evaluate", "bench", "demo"):
+    for c in ("scenario", "import", "plan", "record", "train", "evaluate", "diagnose", "bench", "demo"):
         assert c in out
 
 
@@ -61,6 +61,8 @@ def _bad_cases(tmp):
         (["plan", "--scenario", tmp / "nolanes.json", "--cycles", "0", "--out", tmp / "o"], 2, ""),
         (["train", tmp / "notbuf.h5", "--out", tmp / "t"], 1, "not a readable HDF5"),
         (["train", tmp / "missing.h5", "--out", tmp / "t"], 1, "file not found"),
+        (["diagnose", tmp / "notbuf.h5"], 1, "not a readable HDF5"),
+        (["diagnose", tmp / "notbuf.h5", "--weights", "x"], 2, "NAME=FILE.toml"),
         (["evaluate", "--scenario", tmp / "bad.json", "--weights", "noequals", "--out", tmp / "e"], 2,
          "expected NAME=FILE"),
         (["import", "commonroad", tmp / "missing.xml", "--out", tmp / "i"], 1, ""),

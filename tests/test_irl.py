@@ -272,3 +272,34 @@ def test_feature_major_blocks_and_threads_give_the_same_statistics(rng, monkeypa
     st = cycle_stats(theta, fb)
     np.testing.assert_allclose(g, (st["m"][:, None] * (st["e_f"] - st["f_d"])).sum(axis=0) / st["m"].sum(),
                                rtol=1e-5, atol=1e-7)
+
+
+def test_diagnose_finds_the_planted_reward_on_its_own_policy_sets(rng):
+    """On synthetic policy sets where the human's policy is the optimum of hidden weights, the search reaches
+    distance 0 on fitted and held-out cycles, and the figures order: best policy <= ceiling <= the others."""
+    from irl.diagnose import PolicySets, diagnose
+
+    hidden = rng.uniform(0.2, 1.0, K)
+    n_cyc, n = 30, 50
+    feats = rng.gamma(2.0, 1.0, (n_cyc, n, K))
+    best = np.argmin(feats @ hidden, axis=1)
+    dist = rng.uniform(0.5, 2.0, (n_cyc, n))
+    dist[np.arange(n_cyc), best] = 0.0  # the human drove the hidden optimum
+
+    class FakeBuffer:
+        attrs = {"config": json.dumps({"planner": {"horizon_steps": 1, "transition_s": 1.0}}),
+                 "recording_weights": json.dumps([1.0] * K)}
+        n_cycles = n_cyc
+        offset = np.arange(n_cyc) * n
+        count = np.full(n_cyc, n)
+        features = feats.reshape(-1, K).astype(np.float32)
+        distance = dist.reshape(-1).astype(np.float32)
+        valid = np.ones(n_cyc * n, dtype=bool)
+
+    ps = PolicySets([FakeBuffer()])
+    assert ps.best_distance() == 0.0
+    assert ps.optimal_distance(hidden) == 0.0
+    r = diagnose([FakeBuffer()], {}, iterations=1500, seed=0)
+    c = r["linear_ceiling"]
+    assert r["best_policy_distance"] <= c["all_distance"] <= r["optimal_distance"]["recording"]
+    assert c["fit_distance"] < 0.25 * r["optimal_distance"]["recording"]

@@ -1,0 +1,107 @@
+"""``drive-irl diagnose``: how far a linear reward can bring the planner's choice to the human on recorded
+policy sets, before any learning.
+
+For every cycle of the buffers the policy set is fixed (as recorded), so the distance of the optimal policy under
+any weights theta is cheap to compute: argmin_pi theta . f(pi). Three figures per buffer set:
+- the best policy in the sets (what a perfect reward function could reach: the demonstration's distance);
+- the optimal policy under given weights (the recording weights, and any others);
+- the best linear reward found by a direct, derivative-free search of theta (seeded hill climbing in log space)
+  on half of the cycles, and its distance on the other half. Where this ceiling stays far above the best policy,
+  the 12 features cannot express what the human does on these roads; no IRL objective will close that gap.
+The policy set itself depends on the weights that pruned it, so this is an estimate for nearby weights."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+
+import numpy as np
+
+from planner_warp.config import Weights
+from planner_warp.errors import InputError
+from planner_warp.features import FEATURE_NAMES, K
+
+from .buffer import Buffer
+
+
+class PolicySets:
+    """Every cycle's policies of some buffers, padded to one (C, n_max) array; padding never wins."""
+
+    def __init__(self, buffers: list[Buffer]):
+        feats, dists = [], []
+        for b in buffers:
+            planner = json.loads(b.attrs["config"])["planner"]
+            horizon_s = planner["horizon_steps"] * planner["transition_s"]
+            for c in range(b.n_cycles):
+                sl = slice(int(b.offset[c]), int(b.offset[c] + b.count[c]))
+                keep = np.flatnonzero(b.valid[sl])
+                if len(keep):
+                    feats.append(b.features[sl][keep].astype(np.float64))
+                    dists.append(b.distance[sl][keep].astype(np.float64) / horizon_s)
+        if not feats:
+            raise InputError("the buffers hold no cycle with a valid policy")
+        n_max = max(len(d) for d in dists)
+        self.f = np.zeros((len(feats), n_max, K))
+        self.d = np.zeros((len(feats), n_max))
+        self.pad = np.ones((len(feats), n_max), dtype=bool)
+        for i, (f, d) in enumerate(zip(feats, dists, strict=True)):
+            self.f[i, :len(d)], self.d[i, :len(d)], self.pad[i, :len(d)] = f, d, False
+
+    @property
+    def n(self) -> int:
+        return len(self.f)
+
+    def optimal_distance(self, theta: np.ndarray, rows: np.ndarray | slice = slice(None)) -> float:
+        """Mean distance [m] of each cycle's best-valued policy (ties: the first) under theta."""
+        cost = self.f[rows] @ theta
+        cost[self.pad[rows]] = np.inf
+        best = np.argmin(cost, axis=1)
+        return float(self.d[rows][np.arange(len(best)), best].mean())
+
+    def best_distance(self) -> float:
+        return float(np.where(self.pad, np.inf, self.d).min(axis=1).mean())
+
+
+def search(ps: PolicySets, starts: list[np.ndarray], rows: np.ndarray, iterations: int, seed: int,
+           progress: Callable[[int, int], None] | None = None) -> np.ndarray:
+    """Derivative-free hill climbing on theta >= 0: each step scales a random third of the weights by
+    exp(N(0, 0.7)) (and sometimes sets one to 0); kept when the optimal-policy distance on ``rows`` falls."""
+    rng = np.random.default_rng(seed)
+    best = min(starts, key=lambda t: ps.optimal_distance(t, rows)).astype(np.float64)
+    best = np.where(best > 0, best, 1e-3 * max(float(best.max()), 1e-3))
+    bd = ps.optimal_distance(best, rows)
+    for it in range(iterations):
+        cand = best * np.exp(rng.normal(0.0, 0.7, K) * (rng.random(K) < 0.3))
+        if rng.random() < 0.1:
+            cand[rng.integers(K)] = 0.0
+        dd = ps.optimal_distance(cand, rows)
+        if dd < bd:
+            best, bd = cand, dd
+        if progress:
+            progress(it + 1, iterations)
+    return best / max(float(best.max()), 1e-12)
+
+
+def diagnose(buffers: list[Buffer], weights: dict[str, Weights], iterations: int = 600, seed: int = 0,
+             progress: Callable[[int, int], None] | None = None) -> dict:
+    ps = PolicySets(buffers)
+    ws = dict(weights)
+    for i, b in enumerate(buffers):
+        rec = np.asarray(json.loads(b.attrs["recording_weights"]), dtype=np.float64)
+        if rec.shape == (K,) and not any(np.allclose(rec, w.as_array()) for w in ws.values()):
+            ws[f"recording_{i}" if len(buffers) > 1 else "recording"] = Weights.from_array(rec)
+    fit, hold = np.arange(0, ps.n, 2), np.arange(1, ps.n, 2)
+    if len(hold) == 0:
+        hold = fit
+    theta = search(ps, [w.as_array().astype(np.float64) for w in ws.values()] or [np.ones(K)], fit, iterations,
+                   seed, progress)
+    return {
+        "cycles": ps.n,
+        "best_policy_distance": ps.best_distance(),
+        "optimal_distance": {n: ps.optimal_distance(w.as_array().astype(np.float64)) for n, w in ws.items()},
+        "linear_ceiling": {"fit_cycles": int(len(fit)), "fit_distance": ps.optimal_distance(theta, fit),
+                           "held_out_distance": ps.optimal_distance(theta, hold),
+                           "all_distance": ps.optimal_distance(theta),
+                           "weights": dict(zip(FEATURE_NAMES, (float(x) for x in theta), strict=True)),
+                           "iterations": iterations, "seed": seed},
+    }
