@@ -54,15 +54,18 @@ def profile(n: int, a: int, dev) -> dict:
         "empty_kernel": lambda: wp.launch(kp.zero_int, dim=1, inputs=[pl.n_win], device=dev),
         "expand": lambda: pl.launch_expand(mid),
         "prune_total": lambda: pl.launch_prune(mid),
-        "sort_float_candidates": lambda: wp.utils.radix_sort_pairs(pl.keys_f, pl.order, m),
+        "sort_float_candidates": lambda: wp.utils.radix_sort_pairs(pl.keys_f, pl.win_order, m),
         "sort_int_candidates": lambda: wp.utils.radix_sort_pairs(pl.keys_i, pl.order2, m),
         "sort_int_candidates_16bit": lambda: wp.utils.radix_sort_pairs(pl.keys_i, pl.order2, m, 0, 16),
         "sort_int_pool": lambda: wp.utils.radix_sort_pairs(pl.keys_i, pl.order2, pool),
         "sort_int_pool_16bit": lambda: wp.utils.radix_sort_pairs(pl.keys_i, pl.order2, pool, 0, 16),
         "scan_candidates": lambda: wp.utils.array_scan(pl.flags, pl.gid, inclusive=True),
         "scan_pool": lambda: wp.utils.array_scan(pl.flags[:pool], pl.gid[:pool], inclusive=True),
-        "value_keys": lambda: wp.launch(kp.value_keys, dim=m, device=dev, inputs=[
-            pl.c_value, pl.c_label, pl.keys_f, pl.order, pl.n_valid, mid]),
+        "insert_cells": lambda: (wp.launch(kp.insert_cells, dim=m, device=dev, inputs=[
+            pl.cand["x"], pl.cand["y"], pl.cand["yaw"], pl.cand["v"], pl.c_value, pl.c_label, pl.params,
+            pl.table_keys, pl.table_best, pl.c_slot, pl.n_valid, mid, pl.n_win]),
+            wp.launch(kp.clear_cells, dim=m, device=dev, inputs=[pl.c_label, pl.c_slot, pl.table_keys,
+                                                                 pl.table_best])),
     }
     for k, fn in ops.items():
         r[k + "_us"] = graph_time(fn, dev)

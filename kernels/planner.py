@@ -322,59 +322,71 @@ def cell_key(x: float, y: float, yaw: float, v: float, p: PlanParams) -> int:
     return k
 
 
+EMPTY_CELL = wp.constant(-1)
+
+
+@wp.func
+def ranked_value(v: float, i: int) -> wp.uint64:
+    """(value, -index) as one unsigned 64-bit number whose order is the value's, ties to the lower index:
+    the float's bits made monotone (flip all bits of negatives, set the sign bit of the others) in the high
+    word, 0xFFFFFFFF - index in the low word."""
+    b = wp.cast(v, wp.uint32)
+    if (b & wp.uint32(0x80000000)) != wp.uint32(0):
+        b = wp.uint32(0xFFFFFFFF) ^ b
+    else:
+        b = b | wp.uint32(0x80000000)
+    return (wp.uint64(b) << wp.uint64(32)) | (wp.uint64(0xFFFFFFFF) - wp.uint64(i))
+
+
 @wp.kernel(enable_backward=False)
-def value_keys(c_value: wp.array(dtype=float), c_label: wp.array(dtype=int), keys: wp.array(dtype=float),
-               order: wp.array(dtype=int), n_valid: wp.array(dtype=int), layer: int):
-    """keys = -value of valid candidates (+BIG for labelled ones), order = identity: sort ascending.
-    n_valid[layer] counts the unlabelled candidates."""
+def insert_cells(c_x: wp.array(dtype=float), c_y: wp.array(dtype=float), c_yaw: wp.array(dtype=float),
+                 c_v: wp.array(dtype=float), c_value: wp.array(dtype=float), c_label: wp.array(dtype=int),
+                 p: PlanParams, table_keys: wp.array(dtype=int), table_best: wp.array(dtype=wp.uint64),
+                 c_slot: wp.array(dtype=int), n_valid: wp.array(dtype=int), layer: int, n_win: wp.array(dtype=int)):
+    """Best candidate per (x, y, yaw, v) cell without sorting: an open-addressing hash table (linear probing,
+    slots claimed by compare-and-swap) keeps per cell the atomic maximum of ranked_value, which is the same
+    winner for any order of the threads. n_valid[layer] counts the unlabelled candidates; n_win is reset."""
+    i = wp.tid()
+    if i == 0:
+        n_win[0] = 0
+    if c_label[i] != 0:
+        return
+    wp.atomic_add(n_valid, layer, 1)
+    k = cell_key(c_x[i], c_y[i], c_yaw[i], c_v[i], p)
+    mask = table_keys.shape[0] - 1
+    s = k & mask
+    for _probe in range(table_keys.shape[0]):
+        prev = wp.atomic_cas(table_keys, s, EMPTY_CELL, k)
+        if prev == EMPTY_CELL or prev == k:
+            wp.atomic_max(table_best, s, ranked_value(c_value[i], i))
+            c_slot[i] = s
+            return
+        s = (s + 1) & mask
+
+
+@wp.kernel(enable_backward=False)
+def winner_keys(c_value: wp.array(dtype=float), c_label: wp.array(dtype=int), c_slot: wp.array(dtype=int),
+                table_best: wp.array(dtype=wp.uint64), keys: wp.array(dtype=float), order: wp.array(dtype=int),
+                n_win: wp.array(dtype=int)):
+    """keys = -value for the best candidate of each cell, +BIG for every other; order = identity. A stable sort
+    then lists the winners in value order (ties by index) in order[0 : n_win]."""
+    i = wp.tid()
+    order[i] = i
+    keys[i] = BIG
+    if c_label[i] == 0:
+        if table_best[c_slot[i]] == ranked_value(c_value[i], i):
+            keys[i] = 0.0 - c_value[i]
+            wp.atomic_add(n_win, 0, 1)
+
+
+@wp.kernel(enable_backward=False)
+def clear_cells(c_label: wp.array(dtype=int), c_slot: wp.array(dtype=int), table_keys: wp.array(dtype=int),
+                table_best: wp.array(dtype=wp.uint64)):
+    """Empty the slots this step used (the table starts empty at every step)."""
     i = wp.tid()
     if c_label[i] == 0:
-        keys[i] = 0.0 - c_value[i]
-        wp.atomic_add(n_valid, layer, 1)
-    else:
-        keys[i] = BIG
-    order[i] = i
-
-
-@wp.kernel(enable_backward=False)
-def cell_keys(order: wp.array(dtype=int), c_x: wp.array(dtype=float), c_y: wp.array(dtype=float),
-              c_yaw: wp.array(dtype=float), c_v: wp.array(dtype=float), c_label: wp.array(dtype=int),
-              p: PlanParams, keys: wp.array(dtype=int), order_out: wp.array(dtype=int)):
-    """In value order: the cell key of each candidate (INVALID_KEY for labelled ones); payload = value rank."""
-    r = wp.tid()
-    i = order[r]
-    if c_label[i] == 0:
-        keys[r] = cell_key(c_x[i], c_y[i], c_yaw[i], c_v[i], p)
-    else:
-        keys[r] = INVALID_KEY
-    order_out[r] = r
-
-
-@wp.kernel(enable_backward=False)
-def mark_winners(keys: wp.array(dtype=int), value_rank: wp.array(dtype=int), flags: wp.array(dtype=int),
-                 n_win: wp.array(dtype=int)):
-    """After the stable sorts by value then cell, the first entry of each cell is its best (ties by index):
-    flags[value rank] = 1 for it, 0 for every other candidate."""
-    q = wp.tid()
-    k = keys[q]
-    first = k != INVALID_KEY
-    if q > 0:
-        if keys[q - 1] == k:
-            first = False
-    if first:
-        flags[value_rank[q]] = 1
-        wp.atomic_add(n_win, 0, 1)
-    else:
-        flags[value_rank[q]] = 0
-
-
-@wp.kernel(enable_backward=False)
-def compact_winners(flags: wp.array(dtype=int), gid: wp.array(dtype=int), order: wp.array(dtype=int),
-                    win_order: wp.array(dtype=int)):
-    """Winners in value order (a stream compaction by the inclusive scan gid of flags)."""
-    r = wp.tid()
-    if flags[r] == 1:
-        win_order[gid[r] - 1] = order[r]
+        table_keys[c_slot[i]] = EMPTY_CELL
+        table_best[c_slot[i]] = wp.uint64(0)
 
 
 @wp.kernel(enable_backward=False)

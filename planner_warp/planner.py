@@ -138,6 +138,11 @@ def max_rank(m: int) -> int:
     return max(0, (2**31 - 2) // m - 1)
 
 
+def table_slots(m: int) -> int:
+    """Slots of the cell hash table for m candidates: the power of two >= 2 m (load factor <= 1/2)."""
+    return 1 << max(1, int(np.ceil(np.log2(2 * max(m, 1)))))
+
+
 def estimate_bytes(cfg: Config, fmap_cells: int) -> int:
     """Device memory the planner allocates [bytes] (checked before anything is allocated)."""
     pc = cfg.planner
@@ -145,8 +150,10 @@ def estimate_bytes(cfg: Config, fmap_cells: int) -> int:
     m = pc.budget * pc.actions
     node_bytes = n_nodes * (4 * 9 + 8 + 4 * K)
     cand_bytes = m * (4 * 10 + 8 + 4 * K)
-    sort_bytes = 2 * m * 4 * 5
-    return int(node_bytes + cand_bytes + sort_bytes + fmap_cells * 16 + pc.budget * (pc.horizon_steps + 1) * 4)
+    sort_bytes = 2 * m * 4 * 5 + m * 4 * 4
+    table_bytes = table_slots(m) * 12
+    path_bytes = pc.budget * (pc.horizon_steps + 1) * 4
+    return int(node_bytes + cand_bytes + sort_bytes + table_bytes + fmap_cells * 16 + path_bytes)
 
 
 def odometry_samples(odometry: Odometry, t0: float, cfg: Config) -> np.ndarray:
@@ -205,11 +212,15 @@ class Planner:
         self.c_label = z(self.M, int)
         self.keys_f = z(2 * self.M)
         self.keys_i = z(2 * self.M, int)
-        self.order = z(2 * self.M, int)
         self.order2 = z(2 * self.M, int)
         self.n_win = z(1, int)
         self.pos = z(2 * self.M, int)
-        self.win_order = z(self.M, int)
+        self.win_order = z(2 * self.M, int)
+        # cell hash table (insert_cells): a power of two >= 2 M slots, empty between steps
+        n_slots = table_slots(self.M)
+        self.table_keys = wp.full(n_slots, -1, dtype=int, device=dev)
+        self.table_best = wp.zeros(n_slots, dtype=wp.uint64, device=dev)
+        self.c_slot = z(self.M, int)
         self.pool = pc.diversity_pool * self.N
         self.flags = z(self.M, int)
         self.gid = z(self.M, int)
@@ -252,17 +263,15 @@ class Planner:
     def launch_prune(self, t: int) -> None:
         """Candidates of step t -> layer t + 1: drop labelled, best per cell, N best with round-robin diversity."""
         dev, p, m_t = self.device, self.params, self._m(t)
-        wp.launch(kp.value_keys, dim=m_t, device=dev,
-                  inputs=[self.c_value, self.c_label, self.keys_f, self.order, self.n_valid, t])
-        wp.utils.radix_sort_pairs(self.keys_f, self.order, m_t)
-        wp.launch(kp.cell_keys, dim=m_t, device=dev,
-                  inputs=[self.order, self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"],
-                          self.c_label, p, self.keys_i, self.order2])
-        wp.utils.radix_sort_pairs(self.keys_i, self.order2, m_t)
-        wp.launch(kp.zero_int, dim=1, inputs=[self.n_win], device=dev)
-        wp.launch(kp.mark_winners, dim=m_t, device=dev, inputs=[self.keys_i, self.order2, self.flags, self.n_win])
-        wp.utils.array_scan(self.flags, self.gid, inclusive=True)
-        wp.launch(kp.compact_winners, dim=m_t, device=dev, inputs=[self.flags, self.gid, self.order, self.win_order])
+        # Best per cell through a hash table, then one stable sort by value: win_order = winners in value order.
+        wp.launch(kp.insert_cells, dim=m_t, device=dev, inputs=[
+            self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"], self.c_value, self.c_label, p,
+            self.table_keys, self.table_best, self.c_slot, self.n_valid, t, self.n_win])
+        wp.launch(kp.winner_keys, dim=m_t, device=dev, inputs=[
+            self.c_value, self.c_label, self.c_slot, self.table_best, self.keys_f, self.win_order, self.n_win])
+        wp.launch(kp.clear_cells, dim=m_t, device=dev, inputs=[self.c_label, self.c_slot, self.table_keys,
+                                                               self.table_best])
+        wp.utils.radix_sort_pairs(self.keys_f, self.win_order, m_t)
         # Diversity over the best `pool` distinct cells: round-robin over coarse cells, each in value order.
         pool = min(m_t, self.pool)
         wp.launch(kp.coarse_keys, dim=pool, device=dev, inputs=[

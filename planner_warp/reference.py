@@ -191,7 +191,8 @@ def cell_keys(c: dict[str, np.ndarray], p) -> np.ndarray:
 
 def prune_reference(c: dict[str, np.ndarray], budget: int, p) -> np.ndarray:
     """Indices of the kept candidates in rank order: drop labelled, best per cell (ties by index), then N of the
-    best pool x N cells by a round-robin over diversity cells. Mirrors the Warp planner's sorts and scans."""
+    best pool x N cells by a round-robin over diversity cells. The same result as the Warp planner (which finds
+    the best per cell with a hash table and atomics, then sorts), written with stable sorts."""
     n = len(c["value"])
     valid = c["label"] == 0
     key_v = np.where(valid, f32(0.0) - c["value"], f32(3.0e38)).astype(f32)

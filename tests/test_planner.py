@@ -141,3 +141,30 @@ def test_same_seed_same_policy_set_and_seed_changes_it():
     c = Planner(small_config(seed=9), fmap, (), "cpu").plan(start, EXPERT)
     np.testing.assert_array_equal(a.features, b.features)
     assert not np.array_equal(a.features, c.features)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(small_cfg, device, rng):
+    """The kernels' pruning (hash table of cells, atomics, sorts) keeps exactly the reference's candidates in
+    the same order, with many equal values and many candidates per cell; the table is empty afterwards."""
+
+    from planner_warp.planner import plan_params
+
+    fmap = rasterize(make("straight", 0, with_demo=False, length_m=100.0))
+    pl = Planner(small_cfg, fmap, (), device)
+    m = pl.M
+    c = {"x": rng.integers(0, 6, m).astype(np.float32) * 0.5 + 0.1, "y": rng.integers(0, 4, m).astype(np.float32),
+         "yaw": np.zeros(m, np.float32), "v": rng.integers(0, 3, m).astype(np.float32) + 0.2,
+         "value": -rng.integers(0, 5, m).astype(np.float32), "label": (rng.random(m) < 0.1).astype(np.int32)}
+    for k in ("x", "y", "yaw", "v"):
+        pl.cand[k].assign(c[k])
+    pl.c_value.assign(c["value"])
+    pl.c_label.assign(c["label"])
+    pl.c_parent.assign(np.arange(m, dtype=np.int32))
+    pl.launch_prune(1)
+    n = int(pl.node_count.numpy()[2])
+    got = pl.node_parent.numpy()[2 * pl.N: 2 * pl.N + n]
+    want = prune_reference(c, pl.N, plan_params(small_cfg, fmap))
+    assert 20 <= len(want) <= pl.N
+    np.testing.assert_array_equal(got, want)
+    assert np.all(pl.table_keys.numpy() == -1) and np.all(pl.table_best.numpy() == 0)
