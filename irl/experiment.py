@@ -20,6 +20,7 @@ from planner_warp.generators import make
 from planner_warp.scenario import Scenario, read_scenario
 
 from .buffer import read_buffer
+from .diagnose import diagnose
 from .evaluate import evaluate, summarize
 from .plots import evaluation_figures, training_figure
 from .record import record
@@ -75,7 +76,7 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
     rand = replace(rand, name="random")
     style = load_driver_style(configs_dir() / "drivers" / "calm.toml")
     t_start = time.perf_counter()
-    summary: dict = {"segments": {}, "training": {}, "settings": st.__dict__, "device": device,
+    summary: dict = {"segments": {}, "training": {}, "feature_ceiling": {}, "settings": st.__dict__, "device": device,
                      "planner": cfg.to_dict()["planner"]}
     report = ["# drive-irl demo report", ""]
     for kind, (train_sc, test_sc) in segments(st, (style,)).items():
@@ -84,11 +85,13 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
         kdir.mkdir(exist_ok=True)
         jobs = [(train_sc, None)]
         learned = {}
+        bufs = []
         summary["training"][kind] = {}
         for init_name, init in (("random", rand), ("expert", expert)):
             buf_path = kdir / f"buffer_{init_name}.h5"
             stats = record(jobs, cfg, init, str(buf_path), device, stride=st.stride, max_cycles=st.max_cycles)
             buf = read_buffer(buf_path)
+            bufs.append(buf)
 
             def rerec(w, _p=buf_path.with_name(f"buffer_{init_name}_rerecorded.h5"), _jobs=jobs):
                 record(_jobs, cfg, w, str(_p), device, stride=st.stride, max_cycles=st.max_cycles)
@@ -106,6 +109,9 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
                 "epochs": len(res.history) - 1}
             log(f"[{kind}] IRL({init_name}): {stats.cycles} cycles ({stats.without_demo} without a valid "
                 f"demonstration), EVD {-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %")
+        # What a linear reward could reach at best on these policy sets (irl/diagnose.py)
+        dg = diagnose(bufs, {"random": rand, "expert": expert, **learned}, iterations=300, seed=st.seed)
+        summary["feature_ceiling"][kind] = dg
         weights = {"random": rand, "expert": expert, **learned}
         log(f"[{kind}] test drives on {test_sc.id}")
         results = evaluate([(test_sc, None)], cfg, weights, expert, device, stride=st.stride,
@@ -126,6 +132,12 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
             report.append(f"- {n} vs {r['vs']}: optimal-policy distance {100 * r['optimal_distance']:.0f} % "
                           f"lower" if r["optimal_distance"] >= 0 else
                           f"- {n} vs {r['vs']}: optimal-policy distance {-100 * r['optimal_distance']:.0f} % higher")
+        c = dg["linear_ceiling"]
+        report.append(f"- Training buffers, mean distance of a cycle's optimal policy to the human: best policy in the "
+                      f"sets {dg['best_policy_distance']:.3f} m; best linear reward found by direct search "
+                      f"{c['held_out_distance']:.3f} m (held-out cycles); "
+                      + ", ".join(f"{n} {d:.3f} m" for n, d in dg["optimal_distance"].items()
+                                  if not n.startswith("recording")) + " (`drive-irl diagnose`)")
         for n, tr in summary["training"][kind].items():
             report.append(f"- {n} training: EVD {-100 * tr['evd_reduction']:+.0f} %, ED "
                           f"{-100 * tr['ed_reduction']:+.0f} % ({tr['cycles']} cycles, {tr['cycles_without_demo']} "

@@ -303,3 +303,29 @@ def test_diagnose_finds_the_planted_reward_on_its_own_policy_sets(rng):
     c = r["linear_ceiling"]
     assert r["best_policy_distance"] <= c["all_distance"] <= r["optimal_distance"]["recording"]
     assert c["fit_distance"] < 0.25 * r["optimal_distance"]["recording"]
+
+
+def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
+    """A tiny demo: both segment types, the four reward functions, the training figures, the feature ceiling, and
+    a report whose every picture exists."""
+    from irl.experiment import DemoSettings, run_demo
+
+    st = DemoSettings(straight_m=150.0, curvy_m=150.0, max_cycles=6, eval_cycles=6, stride=3, epochs=3,
+                      real=False)
+    s = run_demo(tmp_path, cfg=small_config(), settings=st, log=lambda _m: None)
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert set(saved["segments"]) == {"straight", "curvy"}
+    for kind in ("straight", "curvy"):
+        rf = saved["segments"][kind]["reward_functions"]
+        assert set(rf) == {"random", "expert", "irl_random", "irl_expert"}
+        assert all(r["cycles"] > 0 and r["mean_optimal_distance"] >= 0 for r in rf.values())
+        assert set(saved["segments"][kind]["reductions"]) == {"irl_random", "irl_expert"}
+        assert set(saved["training"][kind]) == {"irl_random", "irl_expert"}
+        fc = saved["feature_ceiling"][kind]
+        assert fc["best_policy_distance"] <= fc["linear_ceiling"]["all_distance"] + 1e-9
+    assert s["elapsed_s"] > 0
+    report = (tmp_path / "report.md").read_text()
+    import re
+
+    pics = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
+    assert len(pics) >= 8 and all((tmp_path / p).is_file() for p in pics)
