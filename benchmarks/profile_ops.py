@@ -59,8 +59,7 @@ def profile(n: int, a: int, dev) -> dict:
         "sort_int_candidates_16bit": lambda: wp.utils.radix_sort_pairs(pl.keys_i, pl.order2, m, 0, 16),
         "sort_int_pool": lambda: wp.utils.radix_sort_pairs(pl.keys_i, pl.order2, pool),
         "sort_int_pool_16bit": lambda: wp.utils.radix_sort_pairs(pl.keys_i, pl.order2, pool, 0, 16),
-        "scan_candidates": lambda: wp.utils.array_scan(pl.flags, pl.gid, inclusive=True),
-        "scan_pool": lambda: wp.utils.array_scan(pl.flags[:pool], pl.gid[:pool], inclusive=True),
+        "scan_candidates": lambda: wp.utils.array_scan(pl.c_label, pl.c_slot, inclusive=True),
         "insert_cells": lambda: (wp.launch(kp.insert_cells, dim=m, device=dev, inputs=[
             pl.cand["x"], pl.cand["y"], pl.cand["yaw"], pl.cand["v"], pl.c_value, pl.c_label, pl.params,
             pl.table_keys, pl.table_best, pl.c_slot, pl.n_valid, mid, pl.n_win]),

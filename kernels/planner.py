@@ -389,59 +389,76 @@ def clear_cells(c_label: wp.array(dtype=int), c_slot: wp.array(dtype=int), table
         table_best[c_slot[i]] = wp.uint64(0)
 
 
+@wp.func
+def diversity_key(x: float, y: float, v: float, p: PlanParams) -> int:
+    """Hash of the diversity cell (coarse x, y, v) as a non-negative int32 (twin: reference.coarse_keys)."""
+    ix = int(wp.floor(x * p.inv_div_xy)) + 1073741824
+    iy = int(wp.floor(y * p.inv_div_xy)) + 1073741824
+    iv = int(wp.floor(v * p.inv_div_v)) + 1073741824
+    h = pcg_hash(wp.uint32(ix) ^ pcg_hash(wp.uint32(iy) ^ pcg_hash(wp.uint32(iv) ^ GOLDEN)))
+    k = int(h >> wp.uint32(1))
+    if k == INVALID_KEY:
+        k = INVALID_KEY - 1
+    return k
+
+
 @wp.kernel(enable_backward=False)
-def coarse_keys(n_win: wp.array(dtype=int), win_order: wp.array(dtype=int), c_x: wp.array(dtype=float),
-                c_y: wp.array(dtype=float), c_v: wp.array(dtype=float), p: PlanParams, keys: wp.array(dtype=int),
-                pos: wp.array(dtype=int)):
-    """For the first `pool` value-sorted winners (launch dim): the key of their diversity cell (coarse x, y, v);
-    pos = value rank."""
+def diversity_slots(n_win: wp.array(dtype=int), win_order: wp.array(dtype=int), c_x: wp.array(dtype=float),
+                    c_y: wp.array(dtype=float), c_v: wp.array(dtype=float), p: PlanParams,
+                    table: wp.array(dtype=int), keys: wp.array(dtype=int), pos: wp.array(dtype=int)):
+    """For the first `pool` value-sorted winners (launch dim): a slot of the diversity-cell hash table, one per
+    distinct cell (slots claimed by compare-and-swap; the last slot is never used and marks "no winner"), as a
+    short sort key; pos = value rank. Which slot a cell gets depends on thread order, but only the grouping
+    matters: ranks within a cell come from the stable sort, in value order."""
     r = wp.tid()
-    if r < n_win[0]:
-        i = win_order[r]
-        ix = int(wp.floor(c_x[i] * p.inv_div_xy)) + 1073741824
-        iy = int(wp.floor(c_y[i] * p.inv_div_xy)) + 1073741824
-        iv = int(wp.floor(c_v[i] * p.inv_div_v)) + 1073741824
-        h = pcg_hash(wp.uint32(ix) ^ pcg_hash(wp.uint32(iy) ^ pcg_hash(wp.uint32(iv) ^ GOLDEN)))
-        k = int(h >> wp.uint32(1))
-        if k == INVALID_KEY:
-            k = INVALID_KEY - 1
-        keys[r] = k
-    else:
-        keys[r] = INVALID_KEY
     pos[r] = r
+    last = table.shape[0] - 1
+    if r >= n_win[0]:
+        keys[r] = last
+        return
+    i = win_order[r]
+    k = diversity_key(c_x[i], c_y[i], c_v[i], p)
+    s = k & last
+    if s == last:
+        s = 0
+    for _probe in range(last):
+        prev = wp.atomic_cas(table, s, EMPTY_CELL, k)
+        if prev == EMPTY_CELL or prev == k:
+            keys[r] = s
+            return
+        s = s + 1
+        if s == last:
+            s = 0
 
 
 @wp.kernel(enable_backward=False)
-def group_flags(keys: wp.array(dtype=int), flags: wp.array(dtype=int)):
+def diversity_heads(keys: wp.array(dtype=int), run_start: wp.array(dtype=int), last: int):
+    """After the stable sort by slot: the first position of every cell's run, by slot."""
     q = wp.tid()
-    f = 0
-    if keys[q] != INVALID_KEY:
-        f = 1
-        if q > 0:
-            if keys[q - 1] == keys[q]:
-                f = 0
-    flags[q] = f
+    k = keys[q]
+    if k != last:
+        if q == 0:
+            run_start[k] = q
+        elif keys[q - 1] != k:
+            run_start[k] = q
 
 
 @wp.kernel(enable_backward=False)
-def group_starts(flags: wp.array(dtype=int), gid: wp.array(dtype=int), starts: wp.array(dtype=int)):
+def round_robin_ranks(keys: wp.array(dtype=int), pos: wp.array(dtype=int), run_start: wp.array(dtype=int),
+                      win_order: wp.array(dtype=int), table: wp.array(dtype=int), last: int, no_rank: int,
+                      rr_keys: wp.array(dtype=int), rr_order: wp.array(dtype=int)):
+    """Rank of each winner within its diversity cell (0 = the cell's best), written in value order, so that one
+    stable sort by rank gives every cell's best first, then every second best, ..., each round in value order.
+    Frees the table slots for the next step."""
     q = wp.tid()
-    if flags[q] == 1:
-        starts[gid[q] - 1] = q
-
-
-@wp.kernel(enable_backward=False)
-def round_robin_keys(keys: wp.array(dtype=int), pos: wp.array(dtype=int), gid: wp.array(dtype=int),
-                     starts: wp.array(dtype=int), win_order: wp.array(dtype=int), max_rank: int, m: int,
-                     out_keys: wp.array(dtype=int), out_order: wp.array(dtype=int)):
-    """Key = (rank within the diversity cell, value rank): every cell's best first, then every second best..."""
-    q = wp.tid()
-    if keys[q] != INVALID_KEY:
-        rank = wp.min(q - starts[gid[q] - 1], max_rank)
-        out_keys[q] = rank * m + pos[q]
+    k = keys[q]
+    r = pos[q]
+    rr_order[r] = win_order[r]
+    if k != last:
+        rr_keys[r] = q - run_start[k]
+        table[k] = EMPTY_CELL
     else:
-        out_keys[q] = INVALID_KEY
-    out_order[q] = win_order[pos[q]]
+        rr_keys[r] = no_rank
 
 
 @wp.kernel(enable_backward=False)

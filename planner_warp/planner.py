@@ -133,9 +133,9 @@ def plan_params(cfg: Config, fmap: FeatureMap) -> kp.PlanParams:
     return p
 
 
-def max_rank(m: int) -> int:
-    """Ranks within a diversity cell are capped so that rank * m + value rank fits an int32 key."""
-    return max(0, (2**31 - 2) // m - 1)
+def bit_length(n: int) -> int:
+    """Bits that hold every integer 0 .. n (at least 1): the radix-sort key width."""
+    return max(1, int(n).bit_length())
 
 
 def table_slots(m: int) -> int:
@@ -150,8 +150,9 @@ def estimate_bytes(cfg: Config, fmap_cells: int) -> int:
     m = pc.budget * pc.actions
     node_bytes = n_nodes * (4 * 9 + 8 + 4 * K)
     cand_bytes = m * (4 * 10 + 8 + 4 * K)
-    sort_bytes = 2 * m * 4 * 5 + m * 4 * 4
-    table_bytes = table_slots(m) * 12
+    sort_bytes = 2 * m * 4 * 6 + m * 4
+    pool = min(m, pc.diversity_pool * pc.budget)
+    table_bytes = table_slots(m) * 12 + table_slots(pool) * 8
     path_bytes = pc.budget * (pc.horizon_steps + 1) * 4
     return int(node_bytes + cand_bytes + sort_bytes + table_bytes + fmap_cells * 16 + path_bytes)
 
@@ -222,9 +223,11 @@ class Planner:
         self.table_best = wp.zeros(n_slots, dtype=wp.uint64, device=dev)
         self.c_slot = z(self.M, int)
         self.pool = pc.diversity_pool * self.N
-        self.flags = z(self.M, int)
-        self.gid = z(self.M, int)
-        self.starts = z(self.M, int)
+        # diversity-cell hash table (diversity_slots), empty between steps; run_start and rr_keys by slot / rank
+        n_div = table_slots(min(self.M, self.pool))
+        self.div_table = wp.full(n_div, -1, dtype=int, device=dev)
+        self.run_start = z(n_div, int)
+        self.rr_keys = z(2 * self.M, int)
         self.n_valid = z(self.H, int)
         self.paths = wp.zeros((self.N, self.H + 1), dtype=int, device=dev)
         self.map = wp.array(fmap.data.astype(np.float16), dtype=vec8h, device=dev)
@@ -272,18 +275,20 @@ class Planner:
         wp.launch(kp.clear_cells, dim=m_t, device=dev, inputs=[self.c_label, self.c_slot, self.table_keys,
                                                                self.table_best])
         wp.utils.radix_sort_pairs(self.keys_f, self.win_order, m_t)
-        # Diversity over the best `pool` distinct cells: round-robin over coarse cells, each in value order.
+        # Diversity over the best `pool` winners: round-robin over coarse cells, each in value order. Both sorts
+        # run over short keys (hash-table slots, then ranks), so CUB needs two radix passes instead of four.
         pool = min(m_t, self.pool)
-        wp.launch(kp.coarse_keys, dim=pool, device=dev, inputs=[
-            self.n_win, self.win_order, self.cand["x"], self.cand["y"], self.cand["v"], p, self.keys_i, self.pos])
-        wp.utils.radix_sort_pairs(self.keys_i, self.pos, pool)
-        wp.launch(kp.group_flags, dim=pool, device=dev, inputs=[self.keys_i, self.flags])
-        wp.utils.array_scan(self.flags[:pool], self.gid[:pool], inclusive=True)
-        wp.launch(kp.group_starts, dim=pool, device=dev, inputs=[self.flags, self.gid, self.starts])
-        wp.launch(kp.round_robin_keys, dim=pool, device=dev, inputs=[
-            self.keys_i, self.pos, self.gid, self.starts, self.win_order, max_rank(pool), pool, self.keys_i,
-            self.order2])
-        wp.utils.radix_sort_pairs(self.keys_i, self.order2, pool)
+        last = self.div_table.shape[0] - 1
+        wp.launch(kp.diversity_slots, dim=pool, device=dev, inputs=[
+            self.n_win, self.win_order, self.cand["x"], self.cand["y"], self.cand["v"], p, self.div_table,
+            self.keys_i, self.pos])
+        wp.utils.radix_sort_pairs(self.keys_i, self.pos, pool, 0, bit_length(last))
+        wp.launch(kp.diversity_heads, dim=pool, device=dev, inputs=[self.keys_i, self.run_start, last])
+        rank_bits = bit_length(pool)
+        wp.launch(kp.round_robin_ranks, dim=pool, device=dev, inputs=[
+            self.keys_i, self.pos, self.run_start, self.win_order, self.div_table, last, (1 << rank_bits) - 1,
+            self.rr_keys, self.order2])
+        wp.utils.radix_sort_pairs(self.rr_keys, self.order2, pool, 0, rank_bits)
         wp.launch(kp.gather_survivors, dim=self.N, device=dev, inputs=[
             self.order2, self.n_win, t, self.N,
             self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"], self.cand["a"],

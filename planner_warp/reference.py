@@ -16,7 +16,6 @@ from .planner import (
     STATE_KEYS,
     PolicySet,
     braking_fallback,
-    max_rank,
     odometry_samples,
     plan_params,
     stop_line_table,
@@ -216,7 +215,7 @@ def prune_reference(c: dict[str, np.ndarray], budget: int, p) -> np.ndarray:
     start = np.ones(pool, dtype=bool)
     start[1:] = ck4[1:] != ck4[:-1]
     start_idx = np.maximum.accumulate(np.where(start, np.arange(pool), 0))
-    rank = np.minimum(np.arange(pool) - start_idx, max_rank(pool))
+    rank = np.arange(pool) - start_idx
     key = np.where(ck4 != INVALID_KEY, rank.astype(np.int64) * pool + o4, INVALID_KEY)
     o5 = np.argsort(key, kind="stable")
     return w[o4[o5][: min(n_win, pool, budget)]]
