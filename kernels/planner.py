@@ -31,6 +31,7 @@ class PlanParams:
     """Scalars of one planner configuration (units as in planner_warp.config)."""
 
     big_t: float  # [s] transition length T
+    inv_big_t: float  # 1 / T (the sub-step loop multiplies by reciprocals: IEEE division is slow on CUDA)
     n_sub: int  # sub-steps per transition
     dt: float  # [s] T / n_sub
     budget: int  # N
@@ -52,6 +53,13 @@ class PlanParams:
     alat_scale: float
     jlat_scale: float
     v_creep: float
+    inv_v_scale: float
+    inv_a_scale: float
+    inv_j_scale: float
+    inv_alat_scale: float
+    inv_jlat_scale: float
+    inv_v_creep: float
+    inv_wheelbase: float
     log_gamma: float  # ln(discount) per second
     log_alpha: float  # ln(projection discount) per second
     w_yaw: float  # [m / rad^2]
@@ -225,10 +233,11 @@ def expand(
     pdisc_step = wp.exp(p.log_alpha * p.dt)
     for k in range(p.n_sub):
         tau_m = (float(k) + 0.5) * p.dt
+        u_m = tau_m * p.inv_big_t
         v_m = float(0.0)
         if stopped == 0:
-            v_m = wp.max(profile_speed(v0, a0, a1, p.big_t, tau_m), 0.0)
-        d_m = d0 + (d1 - d0) * smoothstep(tau_m / p.big_t)
+            v_m = wp.max(profile_speed(v0, a0, a1, p.big_t, tau_m, u_m), 0.0)
+        d_m = d0 + (d1 - d0) * smoothstep(u_m)
         xp = x
         yp = y
         q = bicycle_step(x, y, yaw, v_m, d_m, p.wheelbase, p.dt)
@@ -236,9 +245,9 @@ def expand(
         y = q[1]
         yaw = q[2]
         tau = float(k + 1) * p.dt
-        u = tau / p.big_t
-        v = profile_speed(v0, a0, a1, p.big_t, tau)
-        j = (a1 - a0) * smoothstep_rate(u) / p.big_t
+        u = tau * p.inv_big_t
+        v = profile_speed(v0, a0, a1, p.big_t, tau, u)
+        j = (a1 - a0) * smoothstep_rate(u) * p.inv_big_t
         if stopped == 1 or v <= 0.0:
             stopped = 1
             v = 0.0
@@ -247,7 +256,7 @@ def expand(
         else:
             a = a0 + (a1 - a0) * smoothstep(u)
         d = d0 + (d1 - d0) * smoothstep(u)
-        d_rate = (d1 - d0) * smoothstep_rate(u) / p.big_t
+        d_rate = (d1 - d0) * smoothstep_rate(u) * p.inv_big_t
         t_rel = t_layer + tau
         t_abs = t0 + t_rel
         disc = disc * disc_step
@@ -256,22 +265,23 @@ def expand(
         m = sample_map(fmap, p.map_ox, p.map_oy, p.map_inv_res, x, y)
         vt = target_speed(m[6], x, y, t_abs, stops, p)
         scd = sin_cos(d)
-        kappa = (scd[0] / scd[1]) / p.wheelbase
+        rc = 1.0 / scd[1]
+        kappa = scd[0] * rc * p.inv_wheelbase
         alat = v * v * kappa
-        jlat = 2.0 * v * a * kappa + v * v * d_rate / (p.wheelbase * scd[1] * scd[1])
+        jlat = 2.0 * v * a * kappa + v * v * d_rate * (rc * rc * p.inv_wheelbase)
         nrm = wp.max(wp.sqrt(m[3] * m[3] + m[4] * m[4]), 1.0e-6)
         scy = sin_cos(yaw)
         cosd = (scy[1] * m[3] + scy[0] * m[4]) / nrm
-        ev = (v - vt) / p.v_scale
-        ea = a / p.a_scale
-        ej = j / p.j_scale
-        el = alat / p.alat_scale
-        ejl = jlat / p.jlat_scale
+        ev = (v - vt) * p.inv_v_scale
+        ea = a * p.inv_a_scale
+        ej = j * p.inv_j_scale
+        el = alat * p.inv_alat_scale
+        ejl = jlat * p.inv_jlat_scale
         creep = float(0.0)
         if v > 1.0e-3 and v < p.v_creep:
-            creep = 1.0 - v / p.v_creep
+            creep = 1.0 - v * p.inv_v_creep
         feat = feat + w * vec12(ev * ev, ea * ea, ej * ej, el * el, ejl * ejl, 0.0, creep,
-                                m[0], m[1], m[2], 1.0 - cosd, m[5] * v / p.v_scale)
+                                m[0], m[1], m[2], 1.0 - cosd, m[5] * v * p.inv_v_scale)
         if m[7] < 0.5:
             label = label | LABEL_OFF_ROAD
         if m[7] < -0.25:

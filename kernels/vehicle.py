@@ -20,10 +20,10 @@ def smoothstep_rate(u: float) -> float:
 
 
 @wp.func
-def profile_speed(v0: float, a0: float, a1: float, big_t: float, tau: float) -> float:
-    """v(tau) = v0 + a0 tau + (a1 - a0) T (u^3 - u^4 / 2), u = tau / T: the integral of
-    a(tau) = a0 + (a1 - a0) S(u) (a quartic velocity profile, jerk 0 at both ends)."""
-    u = tau / big_t
+def profile_speed(v0: float, a0: float, a1: float, big_t: float, tau: float, u: float) -> float:
+    """v(tau) = v0 + a0 tau + (a1 - a0) T (u^3 - u^4 / 2), u = tau / T (passed in, computed by the caller with a
+    multiplication): the integral of a(tau) = a0 + (a1 - a0) S(u) (a quartic velocity profile, jerk 0 at both
+    ends)."""
     return v0 + a0 * tau + (a1 - a0) * big_t * (u * u * u - 0.5 * u * u * u * u)
 
 
@@ -35,7 +35,7 @@ def bicycle_step(x: float, y: float, yaw: float, v_mid: float, delta_mid: float,
     Returns (x, y, yaw) after dt [s]; v_mid, delta_mid are the speed [m/s] and wheel angle [rad] at mid-step.
     Sines and cosines come from kernels.trig (the same float32 operations on every backend)."""
     sd = sin_cos(delta_mid)
-    yaw_rate = v_mid * (sd[0] / sd[1]) / wheelbase
+    yaw_rate = v_mid * sd[0] / (sd[1] * wheelbase)
     yaw_mid = yaw + 0.5 * dt * yaw_rate
     sy = sin_cos(yaw_mid)
     return wp.vec3(x + v_mid * sy[1] * dt, y + v_mid * sy[0] * dt, yaw + yaw_rate * dt)

@@ -92,6 +92,7 @@ def plan_params(cfg: Config, fmap: FeatureMap) -> kp.PlanParams:
     pc, vc, fc = cfg.planner, cfg.vehicle, cfg.features
     p = kp.PlanParams()
     p.big_t = pc.transition_s
+    p.inv_big_t = 1.0 / pc.transition_s
     p.n_sub = pc.substeps
     p.dt = pc.transition_s / pc.substeps
     p.budget = pc.budget
@@ -114,6 +115,13 @@ def plan_params(cfg: Config, fmap: FeatureMap) -> kp.PlanParams:
     p.alat_scale = fc.a_lat_scale_mps2
     p.jlat_scale = fc.j_lat_scale_mps3
     p.v_creep = fc.creep_mps
+    p.inv_v_scale = 1.0 / fc.v_scale_mps
+    p.inv_a_scale = 1.0 / fc.a_scale_mps2
+    p.inv_j_scale = 1.0 / fc.j_scale_mps3
+    p.inv_alat_scale = 1.0 / fc.a_lat_scale_mps2
+    p.inv_jlat_scale = 1.0 / fc.j_lat_scale_mps3
+    p.inv_v_creep = 1.0 / fc.creep_mps
+    p.inv_wheelbase = 1.0 / vc.wheelbase_m
     p.log_gamma = math.log(pc.discount)
     p.log_alpha = math.log(pc.projection_discount)
     p.w_yaw = pc.projection_yaw_weight_m

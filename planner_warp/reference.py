@@ -116,6 +116,7 @@ def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, 
     label = np.zeros((P, A), dtype=np.int32)
     stopped = np.zeros((P, A), dtype=bool)
     T, dt, L = f32(p.big_t), f32(p.dt), f32(p.wheelbase)
+    inv_t, inv_l = f32(p.inv_big_t), f32(p.inv_wheelbase)
     t_layer = f32(layer) * T
     disc = np.exp(f32(p.log_gamma) * t_layer, dtype=f32)
     disc_step = np.exp(f32(p.log_gamma) * dt, dtype=f32)
@@ -126,20 +127,21 @@ def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, 
     a = a0
     for k in range(p.n_sub):
         tau_m = (f32(k) + f32(0.5)) * dt
-        v_m = np.where(stopped, f32(0.0), np.maximum(profile_speed(v0, a0, a1, T, tau_m), f32(0.0)))
-        d_m = d0 + (d1 - d0) * smoothstep(tau_m / T)
+        u_m = tau_m * inv_t
+        v_m = np.where(stopped, f32(0.0), np.maximum(profile_speed(v0, a0, a1, T, tau_m, u_m), f32(0.0)))
+        d_m = d0 + (d1 - d0) * smoothstep(u_m)
         xp, yp = x, y
         x, y, yaw = bicycle_step_f32(x, y, yaw, v_m, d_m, L, dt)
         tau = f32(k + 1) * dt
-        u = tau / T
-        v = profile_speed(v0, a0, a1, T, tau)
-        j = (a1 - a0) * smoothstep_rate(u) / T
+        u = tau * inv_t
+        v = profile_speed(v0, a0, a1, T, tau, u)
+        j = (a1 - a0) * smoothstep_rate(u) * inv_t
         stopped = stopped | (v <= 0)
         v = np.where(stopped, f32(0.0), v)
         a = np.where(stopped, f32(0.0), a0 + (a1 - a0) * smoothstep(u))
         j = np.where(stopped, f32(0.0), j)
         d = d0 + (d1 - d0) * smoothstep(u)
-        d_rate = (d1 - d0) * smoothstep_rate(u) / T
+        d_rate = (d1 - d0) * smoothstep_rate(u) * inv_t
         t_rel = t_layer + tau
         t_abs = f32(t0) + t_rel
         disc = f32(disc * disc_step)
@@ -148,16 +150,19 @@ def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, 
         m = bilinear(fmap, x, y)
         vt = _target_speed(m[..., 6], x, y, t_abs, stops, p)
         sin_d, cos_d = sin_cos(d)
-        kappa = (sin_d / cos_d) / L
+        rc = f32(1.0) / cos_d
+        kappa = sin_d * rc * inv_l
         alat = v * v * kappa
-        jlat = f32(2.0) * v * a * kappa + v * v * d_rate / (L * cos_d * cos_d)
+        jlat = f32(2.0) * v * a * kappa + v * v * d_rate * (rc * rc * inv_l)
         nrm = np.maximum(np.sqrt(m[..., 3] ** 2 + m[..., 4] ** 2), f32(1e-6))
         sin_y, cos_y = sin_cos(yaw)
         cosd = (cos_y * m[..., 3] + sin_y * m[..., 4]) / nrm
-        creep = np.where((v > f32(1e-3)) & (v < f32(p.v_creep)), f32(1.0) - v / f32(p.v_creep), f32(0.0))
-        inc = np.stack([((v - vt) / f32(p.v_scale)) ** 2, (a / f32(p.a_scale)) ** 2, (j / f32(p.j_scale)) ** 2,
-                        (alat / f32(p.alat_scale)) ** 2, (jlat / f32(p.jlat_scale)) ** 2, np.zeros_like(v), creep,
-                        m[..., 0], m[..., 1], m[..., 2], f32(1.0) - cosd, m[..., 5] * v / f32(p.v_scale)], axis=-1)
+        creep = np.where((v > f32(1e-3)) & (v < f32(p.v_creep)), f32(1.0) - v * f32(p.inv_v_creep), f32(0.0))
+        sq = lambda z: z * z  # noqa: E731
+        inc = np.stack([sq((v - vt) * f32(p.inv_v_scale)), sq(a * f32(p.inv_a_scale)), sq(j * f32(p.inv_j_scale)),
+                        sq(alat * f32(p.inv_alat_scale)), sq(jlat * f32(p.inv_jlat_scale)), np.zeros_like(v), creep,
+                        m[..., 0], m[..., 1], m[..., 2], f32(1.0) - cosd, m[..., 5] * v * f32(p.inv_v_scale)],
+                       axis=-1)
         feat = feat + w * inc
         label |= np.where(m[..., 7] < 0.5, LABEL_OFF_ROAD, 0)
         label |= np.where(m[..., 7] < -0.25, LABEL_COLLISION, 0)

@@ -17,8 +17,8 @@ def smoothstep_rate(u):
     return 6.0 * u * (1.0 - u)
 
 
-def profile_speed(v0, a0, a1, big_t, tau):
-    u = tau / big_t
+def profile_speed(v0, a0, a1, big_t, tau, u=None):
+    u = tau / big_t if u is None else u
     return v0 + a0 * tau + (a1 - a0) * big_t * (u * u * u - 0.5 * u * u * u * u)
 
 
@@ -32,7 +32,7 @@ def bicycle_step(x, y, yaw, v_mid, delta_mid, wheelbase, dt):
 def bicycle_step_f32(x, y, yaw, v_mid, delta_mid, wheelbase, dt):
     """Twin of the kernel's midpoint step (float32 arrays): tangent, sine and cosine from planner_warp.trig."""
     sd, cd = sin_cos(delta_mid)
-    yaw_rate = v_mid * (sd / cd) / wheelbase
+    yaw_rate = v_mid * sd / (cd * wheelbase)
     yaw_mid = yaw + np.float32(0.5) * dt * yaw_rate
     sy, cy = sin_cos(yaw_mid)
     return x + v_mid * cy * dt, y + v_mid * sy * dt, yaw + yaw_rate * dt
