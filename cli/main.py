@@ -78,6 +78,21 @@ def _out_dir(out: Path) -> Path:
     return out
 
 
+def _named_weights(items: list[str]) -> dict:
+    """--weights NAME=FILE.toml (repeated) -> {NAME: Weights}; names non-empty and unique."""
+    from planner_warp.config import load_weights
+
+    ws = {}
+    for item in items:
+        if "=" not in item:
+            fail(f"--weights {item!r}: expected NAME=FILE.toml", 2)
+        name, path = item.split("=", 1)
+        if not name or name in ws:
+            fail(f"--weights {item!r}: names must be non-empty and unique", 2)
+        ws[name] = load_weights(Path(path))
+    return ws
+
+
 def _write_json(path: Path, obj) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(obj, indent=2))
@@ -355,16 +370,8 @@ def evaluate_cmd(
     """Compare reward functions in playback on held-out segments (the paper's Fig. 4)."""
     from irl.evaluate import evaluate, summarize
     from irl.plots import evaluation_figures
-    from planner_warp.config import load_weights
 
-    ws = {}
-    for item in weights:
-        if "=" not in item:
-            fail(f"--weights {item!r}: expected NAME=FILE.toml", 2)
-        name, path = item.split("=", 1)
-        if not name or name in ws:
-            fail(f"--weights {item!r}: names must be non-empty and unique", 2)
-        ws[name] = load_weights(Path(path))
+    ws = _named_weights(weights)
     cfg = _load_cfg(config)
     ex = _load_weights(expert)
     jobs = _jobs(scenario, demo)
@@ -394,16 +401,8 @@ def diagnose_cmd(
     """How close can a linear reward bring the optimal policy to the human on these policy sets?"""
     from irl.buffer import read_buffer
     from irl.diagnose import diagnose
-    from planner_warp.config import load_weights
 
-    ws = {}
-    for item in weights or []:
-        if "=" not in item:
-            fail(f"--weights {item!r}: expected NAME=FILE.toml", 2)
-        name, path = item.split("=", 1)
-        if not name or name in ws:
-            fail(f"--weights {item!r}: names must be non-empty and unique", 2)
-        ws[name] = load_weights(Path(path))
+    ws = _named_weights(weights or [])
     bufs = [read_buffer(b) for b in buffers]
     with progress_bar(iterations, "search") as cb:
         r = diagnose(bufs, ws, iterations, seed, cb)
