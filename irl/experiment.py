@@ -109,10 +109,10 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
                 "epochs": len(res.history) - 1}
             log(f"[{kind}] IRL({init_name}): {stats.cycles} cycles ({stats.without_demo} without a valid "
                 f"demonstration), EVD {-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %")
-        # What a linear reward could reach at best on these policy sets (irl/diagnose.py)
-        dg = diagnose(bufs, {"random": rand, "expert": expert, **learned}, iterations=300, seed=st.seed)
-        summary["feature_ceiling"][kind] = dg
         weights = {"random": rand, "expert": expert, **learned}
+        # What a linear reward could reach at best on these policy sets (irl/diagnose.py)
+        dg = diagnose(bufs, weights, iterations=300, seed=st.seed)
+        summary["feature_ceiling"][kind] = dg
         log(f"[{kind}] test drives on {test_sc.id}")
         results = evaluate([(test_sc, None)], cfg, weights, expert, device, stride=st.stride,
                            max_cycles=st.eval_cycles)

@@ -148,7 +148,7 @@ def bit_length(n: int) -> int:
 
 def table_slots(m: int) -> int:
     """Slots of the cell hash table for m candidates: the power of two >= 2 m (load factor <= 1/2)."""
-    return 1 << max(1, int(np.ceil(np.log2(2 * max(m, 1)))))
+    return 1 << bit_length(2 * max(m, 1) - 1)
 
 
 def estimate_bytes(cfg: Config, fmap_cells: int) -> int:
