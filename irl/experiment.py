@@ -105,7 +105,8 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
             learned[f"irl_{init_name}"] = res.weights
             summary["training"][kind][f"irl_{init_name}"] = {
                 "evd_reduction": res.evd_reduction, "ed_reduction": res.ed_reduction,
-                "cycles": stats.cycles, "cycles_without_demo": stats.without_demo,
+                "evd_abs_reduction": res.evd_abs_reduction, "cycles": stats.cycles,
+                "cycles_without_demo": stats.without_demo,
                 "epochs": len(res.history) - 1}
             log(f"[{kind}] IRL({init_name}): {stats.cycles} cycles ({stats.without_demo} without a valid "
                 f"demonstration), EVD {-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %")
@@ -139,7 +140,8 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
                       + ", ".join(f"{n} {d:.3f} m" for n, d in dg["optimal_distance"].items()
                                   if not n.startswith("recording")) + " (`drive-irl diagnose`)")
         for n, tr in summary["training"][kind].items():
-            report.append(f"- {n} training: EVD {-100 * tr['evd_reduction']:+.0f} %, ED "
+            report.append(f"- {n} training: EVD {-100 * tr['evd_reduction']:+.0f} % (mean |EVD| "
+                          f"{-100 * tr['evd_abs_reduction']:+.0f} %), ED "
                           f"{-100 * tr['ed_reduction']:+.0f} % ({tr['cycles']} cycles, {tr['cycles_without_demo']} "
                           "without a valid demonstration)")
         report.append("")
@@ -185,6 +187,7 @@ def run_transfer(train_sets: list[Scenario], test_sets: list[Scenario], out: Pat
         training_figure(res.history, out / f"irl_{name}" / "training.png", f"IRL({name})")
         learned[f"irl_{name}"] = res.weights
         training[f"irl_{name}"] = {"evd_reduction": res.evd_reduction, "ed_reduction": res.ed_reduction,
+                                   "evd_abs_reduction": res.evd_abs_reduction,
                                    "cycles": stats.cycles, "cycles_without_demo": stats.without_demo}
         log(f"IRL({name}): {stats.cycles} cycles ({stats.without_demo} without a valid demonstration), EVD "
             f"{-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %")

@@ -68,7 +68,8 @@ def cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str, 
     """Per cycle: E_p[f] (C, K), demo mean features (C, K), log-likelihood, EVD, ED, m_c.
 
     p_c(pi | theta) = exp(-theta . f_pi) / Z_c;  ln p = -theta . f - ln Z;
-    EVD_c = |E_p[V] - mean_{pi in D} V(pi)| with V = -theta . f;  ED_c = sum_pi p(pi) d(pi).
+    EVD_c = E_p[V] - mean_{pi in D} V(pi) with V = -theta . f (signed, method.md section 7; ``evd_abs`` is its
+    magnitude);  ED_c = sum_pi p(pi) d(pi).
     Every cycle of the batch must hold at least one demonstration (demo_cycle sorted). ``metrics=False``: only
     E_p[f] and m_c (what the gradient needs)."""
     n_cyc = b.n_cycles
@@ -132,7 +133,7 @@ def _cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str,
     ll = np.add.reduceat(logits[b.demo_rows], d_starts) - m * log_z
     ev = -(e_f @ th)
     v_d = -(f_d @ th)
-    return {"e_f": e_f, "f_d": f_d, "m": m, "ll": ll, "evd": np.abs(ev - v_d), "ed": ed}
+    return {"e_f": e_f, "f_d": f_d, "m": m, "ll": ll, "evd": ev - v_d, "evd_abs": np.abs(ev - v_d), "ed": ed}
 
 
 def gradient(theta: np.ndarray, b: Batch) -> tuple[np.ndarray, dict[str, np.ndarray]]:

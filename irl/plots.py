@@ -23,6 +23,9 @@ def training_figure(history: list[dict], path: str | Path, title: str = "") -> N
         ax.plot(ep, [h[f"train_{key}"] for h in history], label="train", color="tab:blue")
         if any(np.isfinite(h[f"val_{key}"]) for h in history):
             ax.plot(ep, [h[f"val_{key}"] for h in history], label="validation", color="tab:orange", ls="--")
+        if key == "evd" and any(np.isfinite(h.get("train_evd_abs", np.nan)) for h in history):
+            ax.plot(ep, [h["train_evd_abs"] for h in history], label="train, mean |EVD|", color="tab:gray", ls=":")
+            ax.axhline(0.0, color="black", lw=0.6)
         ax.set_xlabel("epoch")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)

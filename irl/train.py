@@ -19,7 +19,10 @@ from .buffer import Buffer
 from .maxent import Adam, Batch, cycle_stats, feature_blocks, gradient
 
 HISTORY_COLUMNS = ("epoch", "train_evd", "train_ed", "train_ll", "val_evd", "val_ed", "val_ll", "grad_norm",
-                   "train_cycles", "val_cycles")
+                   "train_cycles", "val_cycles", "train_evd_abs", "val_evd_abs")
+"""train_evd / val_evd: the mean over cycles of the signed EVD (method.md section 7, the paper's Eq. EVD); at the
+likelihood optimum its mean weighted by the demonstrations per cycle is zero (the gradient's condition, also with
+the non-negativity projection). *_evd_abs: the mean of its per-cycle magnitude, which need not go to zero."""
 
 
 @dataclass
@@ -107,15 +110,24 @@ class TrainResult:
     history: list[dict] = field(default_factory=list)
     interrupted: bool = False
     evd_reduction: float = float("nan")
+    """1 - |mean signed EVD| at the end / at epoch 0"""
     ed_reduction: float = float("nan")
+    evd_abs_reduction: float = float("nan")
+    """1 - mean |EVD| at the end / at epoch 0"""
     rerecords: int = 0
 
 
-def _metrics(theta_n: np.ndarray, cs: CycleSet) -> tuple[float, float, float]:
+def _metrics(theta_n: np.ndarray, cs: CycleSet) -> tuple[float, float, float, float]:
+    """Mean signed EVD, mean ED, log-likelihood per demonstration, mean |EVD|."""
     if cs.n == 0:
-        return float("nan"), float("nan"), float("nan")
+        return float("nan"), float("nan"), float("nan"), float("nan")
     st = cycle_stats(theta_n, cs.all())
-    return float(st["evd"].mean()), float(st["ed"].mean()), float(st["ll"].sum() / max(st["m"].sum(), 1))
+    return (float(st["evd"].mean()), float(st["ed"].mean()), float(st["ll"].sum() / max(st["m"].sum(), 1)),
+            float(st["evd_abs"].mean()))
+
+
+def _reduction(first: float, last: float) -> float:
+    return 1.0 - last / first if first > 0 else float("nan")
 
 
 def write_history(path: Path, rows: list[dict]) -> None:
@@ -133,8 +145,9 @@ def read_history(path: Path) -> list[dict]:
         rows = list(csv.DictReader(fh))
     out = []
     for r in rows:
-        out.append({k: (int(float(r[k])) if k in ("epoch", "train_cycles", "val_cycles") else float(r[k]))
-                    for k in HISTORY_COLUMNS})
+        # files of older versions lack the *_evd_abs columns: nan
+        out.append({k: (int(float(r[k])) if k in ("epoch", "train_cycles", "val_cycles") else
+                        float(r.get(k) or "nan")) for k in HISTORY_COLUMNS})
     return out
 
 
@@ -205,11 +218,12 @@ def train(buffers: list[Buffer], init: Weights, epochs: int = 60, batch_size: in
         first = int(ckpt["epoch"]) + 1
 
     def log(epoch: int, gnorm: float) -> None:
-        t_evd, t_ed, t_ll = _metrics(theta, tr)
-        v_evd, v_ed, v_ll = _metrics(theta, va)
+        t_evd, t_ed, t_ll, t_abs = _metrics(theta, tr)
+        v_evd, v_ed, v_ll, v_abs = _metrics(theta, va)
         res.history.append({"epoch": epoch, "train_evd": t_evd, "train_ed": t_ed, "train_ll": t_ll,
                             "val_evd": v_evd, "val_ed": v_ed, "val_ll": v_ll, "grad_norm": gnorm,
-                            "train_cycles": tr.n, "val_cycles": va.n})
+                            "train_cycles": tr.n, "val_cycles": va.n, "train_evd_abs": t_abs,
+                            "val_evd_abs": v_abs})
         res.weights = Weights.from_array(theta / scales, scales, name)
         if out_dir is not None:  # every file replaced atomically: old or new, whole
             write_weights(out_dir / "weights.toml", res.weights)
@@ -242,6 +256,7 @@ def train(buffers: list[Buffer], init: Weights, epochs: int = 60, batch_size: in
     except KeyboardInterrupt:
         res.interrupted = True
     h0, h1 = res.history[0], res.history[-1]
-    res.evd_reduction = 1.0 - h1["train_evd"] / h0["train_evd"] if h0["train_evd"] > 0 else float("nan")
-    res.ed_reduction = 1.0 - h1["train_ed"] / h0["train_ed"] if h0["train_ed"] > 0 else float("nan")
+    res.evd_reduction = _reduction(abs(h0["train_evd"]), abs(h1["train_evd"]))
+    res.evd_abs_reduction = _reduction(h0["train_evd_abs"], h1["train_evd_abs"])
+    res.ed_reduction = _reduction(h0["train_ed"], h1["train_ed"])
     return res

@@ -38,6 +38,8 @@ class PlanParams:
     n_lon: int
     n_lat: int
     n_actions: int  # n_lon * n_lat
+    warp_lon: int  # stratum warp exponent (1: uniform strata; >1: strata dense near the anchor)
+    warp_lat: int
     wheelbase: float  # [m]
     a_min: float  # [m/s^2] (negative)
     a_max: float
@@ -138,11 +140,30 @@ def crosses_red(x0: float, y0: float, x1: float, y1: float, t_abs: float, stops:
 
 
 @wp.func
+def warped_stratum(lo: float, hi: float, anchor: float, q: float, power: int) -> float:
+    """Point q in [0, 1] of the strata mapped onto [lo, hi]: uniformly for power 1, else through
+    s = 2q - 1 -> sign(s) |s|^power around the anchor (clipped into the range), so that the inner strata are
+    fine near the anchor and the outer ones still reach the bounds (method.md section 2)."""
+    if power <= 1:
+        return lo + q * (hi - lo)
+    c = wp.clamp(anchor, lo, hi)
+    s = q * 2.0 - 1.0
+    m = wp.abs(s)
+    w = s
+    for _k in range(power - 1):
+        w = w * m
+    if w >= 0.0:
+        return c + w * (hi - c)
+    return c + w * (c - lo)
+
+
+@wp.func
 def sample_action(v0: float, a0: float, d0: float, parent: int, action: int, layer: int, cycle: int,
                   p: PlanParams) -> wp.vec2:
     """End acceleration a1 [m/s^2] and wheel angle delta1 [rad] of action `action` of a state (v0, a0, d0):
     stratum (action / n_lat, action % n_lat) of the feasible box, with counter-based jitter
-    (seed, cycle, layer, parent, action) inside the stratum (method.md section 2)."""
+    (seed, cycle, layer, parent, action) inside the stratum (method.md section 2). Warped strata gather around
+    a1 = 0 (steady speed) and delta1 = delta0 (steady curvature)."""
     h = pcg_hash(wp.uint32(p.seed) ^ pcg_hash(wp.uint32(cycle) ^ pcg_hash(
         wp.uint32(layer) ^ pcg_hash(wp.uint32(parent * p.n_actions + action)))))
     u_lon = unit_float(pcg_hash(h))
@@ -154,10 +175,10 @@ def sample_action(v0: float, a0: float, d0: float, parent: int, action: int, lay
     alat0 = v0 * v0 * wp.tan(d0) / p.wheelbase
     fr = wp.sqrt(wp.max(p.a_fric * p.a_fric - alat0 * alat0, 0.0))
     ar = ordered_range(wp.max(wp.max(p.a_min, a0 - p.dj), -fr), wp.min(wp.min(p.a_max, a0 + p.dj), fr))
-    a1 = ar[0] + (float(i_lon) + u_lon) / float(p.n_lon) * (ar[1] - ar[0])
+    a1 = warped_stratum(ar[0], ar[1], 0.0, (float(i_lon) + u_lon) / float(p.n_lon), p.warp_lon)
     bound = wp.min(p.delta_max, wp.atan(p.wheelbase * p.a_lat_max / wp.max(v0 * v0, 1.0e-3)))
     dr = ordered_range(wp.max(-bound, d0 - p.dd), wp.min(bound, d0 + p.dd))
-    d1 = dr[0] + (float(i_lat) + u_lat) / float(p.n_lat) * (dr[1] - dr[0])
+    d1 = warped_stratum(dr[0], dr[1], d0, (float(i_lat) + u_lat) / float(p.n_lat), p.warp_lat)
     return wp.vec2(a1, d1)
 
 

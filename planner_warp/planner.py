@@ -99,6 +99,8 @@ def plan_params(cfg: Config, fmap: FeatureMap) -> kp.PlanParams:
     p.n_lon = pc.actions_lon
     p.n_lat = pc.actions_lat
     p.n_actions = pc.actions
+    p.warp_lon = pc.action_warp_lon
+    p.warp_lat = pc.action_warp_lat
     p.wheelbase = vc.wheelbase_m
     p.a_min = -vc.decel_max_mps2
     p.a_max = vc.accel_max_mps2

@@ -53,6 +53,19 @@ def ordered_range(lo, hi):
     return np.where(bad, m, lo), np.where(bad, m, hi)
 
 
+def warped_stratum(lo, hi, anchor, q, power: int):
+    """NumPy twin of kernels.planner.warped_stratum (the same float32 operations)."""
+    if power <= 1:
+        return lo + q * (hi - lo)
+    c = np.clip(anchor, lo, hi)
+    s = q * f32(2.0) - f32(1.0)
+    m = np.abs(s)
+    w = s
+    for _ in range(power - 1):
+        w = w * m
+    return np.where(w >= 0, c + w * (hi - c), c + w * (c - lo))
+
+
 def sample_actions(v0, a0, d0, parent, layer, cycle, p) -> tuple[np.ndarray, np.ndarray]:
     """(P,) parent states -> (P, A) end accelerations and wheel angles (method.md section 2)."""
     A = p.n_actions
@@ -69,10 +82,10 @@ def sample_actions(v0, a0, d0, parent, layer, cycle, p) -> tuple[np.ndarray, np.
     fr = np.sqrt(np.maximum(f32(p.a_fric) * f32(p.a_fric) - alat0 * alat0, f32(0.0)))
     lo, hi = ordered_range(np.maximum(np.maximum(f32(p.a_min), a0 - f32(p.dj)), -fr),
                            np.minimum(np.minimum(f32(p.a_max), a0 + f32(p.dj)), fr))
-    a1 = lo + (i_lon + u_lon) / f32(p.n_lon) * (hi - lo)
+    a1 = warped_stratum(lo, hi, f32(0.0), (i_lon + u_lon) / f32(p.n_lon), p.warp_lon)
     bound = np.minimum(f32(p.delta_max), np.arctan(L * f32(p.a_lat_max) / np.maximum(v0 * v0, f32(1e-3))))
     lo, hi = ordered_range(np.maximum(-bound, d0 - f32(p.dd)), np.minimum(bound, d0 + f32(p.dd)))
-    d1 = lo + (i_lat + u_lat) / f32(p.n_lat) * (hi - lo)
+    d1 = warped_stratum(lo, hi, d0, (i_lat + u_lat) / f32(p.n_lat), p.warp_lat)
     return a1.astype(f32), d1.astype(f32)
 
 

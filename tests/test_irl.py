@@ -137,7 +137,7 @@ def test_record_train_roundtrip(tmp_path, tiny_scenario):
     res = train([b], w, epochs=15, batch_size=4, lr=0.1, seed=0, val_fraction=0.0, out_dir=tmp_path / "t")
     h = res.history
     assert h[-1]["train_ll"] > h[0]["train_ll"] and len(h) == 16
-    assert res.evd_reduction > 0.2
+    assert res.evd_abs_reduction > 0.2 and np.isfinite(res.evd_reduction)
     back = load_weights(tmp_path / "t" / "weights.toml")
     assert back.scales is not None and min(back.theta) >= 0
     # same seed, same buffer -> bitwise identical weights
@@ -329,3 +329,14 @@ def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
 
     pics = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
     assert len(pics) >= 8 and all((tmp_path / p).is_file() for p in pics)
+
+
+def test_signed_evd_is_the_gradient_along_theta(rng):
+    """sum_c m_c EVD_c / sum_c m_c = -theta . grad L: at the likelihood optimum (or a projected one) the
+    demonstration-weighted signed EVD is zero, while its per-cycle magnitude need not be."""
+    b = random_batch(rng)
+    theta = rng.uniform(0.1, 1.0, K)
+    st = cycle_stats(theta, b)
+    g, _ = gradient(theta, b)
+    np.testing.assert_allclose((st["m"] @ st["evd"]) / st["m"].sum(), -theta @ g, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(st["evd_abs"], np.abs(st["evd"]))

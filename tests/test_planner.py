@@ -43,10 +43,11 @@ def assert_same_policy_set(a, b, min_share=0.97, rtol=2e-3, atol=2e-4):
     assert same.mean() >= min_share, f"only {same.mean():.4f} of the policies match"
 
 
+@pytest.mark.parametrize("warp", [(1, 1), (3, 2)])
 @pytest.mark.parametrize("device", DEVICES)
-def test_warp_cycle_matches_numpy_reference(urban, device):
+def test_warp_cycle_matches_numpy_reference(urban, device, warp):
     sc, fmap = urban
-    cfg = small_config()
+    cfg = small_config(action_warp_lon=warp[0], action_warp_lat=warp[1])
     demo = sc.demonstrations[0]
     red = sc.stop_lines[0].red[0][0]
     pl = Planner(cfg, fmap, sc.stop_lines, device)
@@ -168,3 +169,38 @@ def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(small_cfg, dev
     assert 20 <= len(want) <= pl.N
     np.testing.assert_array_equal(got, want)
     assert np.all(pl.table_keys.numpy() == -1) and np.all(pl.table_best.numpy() == 0)
+
+
+def test_warped_strata_cover_the_range_and_gather_at_the_anchor():
+    from planner_warp.reference import warped_stratum
+
+    f32 = np.float32
+    q = np.linspace(0, 1, 1001, dtype=f32)
+    lo, hi, anchor = f32(-4.0), f32(3.0), f32(0.5)
+    for power in (1, 2, 3, 4):
+        x = warped_stratum(lo, hi, anchor, q, power)
+        assert x[0] == lo and x[-1] == hi and np.all(np.diff(x) >= 0)
+        if power > 1:
+            assert x[500] == anchor  # the middle of the strata is the anchor
+            # the two inner strata of 8 hold a (1/4)^power share of the range around the anchor
+            inner = (x >= warped_stratum(lo, hi, anchor, f32(3 / 8), power)) & \
+                (x <= warped_stratum(lo, hi, anchor, f32(5 / 8), power))
+            assert abs(x[inner].max() - x[inner].min() - 0.25 ** power * (hi - lo)) < 1e-3
+    # an anchor outside the feasible range is clipped into it
+    assert warped_stratum(lo, hi, f32(9.0), f32(0.5), 3) == hi
+
+
+def test_warped_actions_resolve_steady_driving(urban):
+    """At speed the feasible wheel-angle range is narrow; uniform strata leave no action near the steady one,
+    warped strata do (the reason for the default warp)."""
+    from planner_warp.planner import plan_params
+    from planner_warp.reference import sample_actions
+
+    _, fmap = urban
+    near = {}
+    for w in (1, 3):
+        p = plan_params(small_config(action_warp_lon=w, action_warp_lat=w), fmap)
+        one = np.ones(1, dtype=np.float32)
+        a1, d1 = sample_actions(22.0 * one, 0.0 * one, 0.0 * one, np.zeros(1, np.int64), 1, 3, p)
+        near[w] = (np.abs(a1).min(), np.abs(d1).min())
+    assert near[3][0] < near[1][0] and near[3][1] < near[1][1]
