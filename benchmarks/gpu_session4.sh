@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# GPU visit of the fourth session (PYTHONPATH holding warp and the repository): CUDA tests, the benchmark,
+# the demo on CUDA (paper scale), then the learning experiments. Results under $OUT, most important first.
+set -uo pipefail
+OUT=${OUT:-out}
+mkdir -p "$OUT"
+D="python -m cli.main"
+part=${1:-all}
+if [ "$part" = all ] || [ "$part" = a ]; then
+  nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv | tee "$OUT/gpu.txt"
+  timeout 150 python -m pytest -q -x tests/test_cuda.py tests/test_trig.py tests/test_planner.py 2>&1 | tail -4 \
+    | tee "$OUT/cuda_tests.txt"
+  timeout 120 $D demo --device cuda:0 --out "$OUT/demo" 2>&1 | grep -E "IRL|below|above|wrote" | tee "$OUT/demo.txt"
+  timeout 200 $D bench --device cuda:0 --out "$OUT/bench_cuda.json" 2>&1 | tail -9
+fi
+if [ "$part" = all ] || [ "$part" = b ]; then
+  timeout 150 $D experiment ngsim --data runs/ngsim_us101 --device cuda:0 --max-files 8 --out "$OUT/ngsim_us101" \
+    2>&1 | tail -6 | tee "$OUT/ngsim_us101.txt"
+  timeout 150 $D experiment planted --device cuda:0 --out "$OUT/planted" 2>&1 | tail -5 | tee "$OUT/planted.txt"
+  [ -d runs/ngsim_lanker ] && timeout 150 $D experiment ngsim --data runs/ngsim_lanker --prefix USA_Lanker \
+    --device cuda:0 --max-files 10 --out "$OUT/ngsim_lanker" 2>&1 | tail -6 | tee "$OUT/ngsim_lanker.txt"
+fi
+find "$OUT" -name "*.h5" -delete
+find "$OUT" -name "checkpoint.npz" -delete
