@@ -15,10 +15,10 @@ import typer
 
 from planner_warp.errors import DriveIrlError, InputError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None, pretty_exceptions_enable=False,
                   help="drive-irl: learn a driving style from human demonstrations (Driving with Style, IROS 2019).")
-scenario_app = typer.Typer(no_args_is_help=True, help="Make and look at scenarios.")
-import_app = typer.Typer(no_args_is_help=True, help="Import scenarios from other formats.")
+scenario_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Make and look at scenarios.")
+import_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Import scenarios from other formats.")
 app.add_typer(scenario_app, name="scenario")
 app.add_typer(import_app, name="import")
 
@@ -440,7 +440,7 @@ def demo_cmd(
     typer.echo(f"wrote {d / 'summary.json'} and {d / 'report.md'} in {s['elapsed_s']} s")
 
 
-experiment_app = typer.Typer(no_args_is_help=True, help="Experiments beyond the built-in demo.")
+experiment_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Experiments beyond the built-in demo.")
 app.add_typer(experiment_app, name="experiment")
 
 

@@ -158,6 +158,19 @@ def warped_stratum(lo: float, hi: float, anchor: float, q: float, power: int) ->
 
 
 @wp.func
+def stratum_value(lo: float, hi: float, anchor: float, i: int, n: int, u: float, power: int) -> float:
+    """Value of stratum i of n with jitter u. Power 1: n uniform strata over [lo, hi]. Power > 1: the even strata
+    stay a uniform grid over the whole range (coverage), the odd ones a warped grid that gathers at the anchor
+    (resolution near steady driving)."""
+    if power <= 1 or n < 2:
+        return lo + (float(i) + u) / float(n) * (hi - lo)
+    j = i / 2
+    if i - 2 * j == 0:
+        return lo + (float(j) + u) / float((n + 1) / 2) * (hi - lo)
+    return warped_stratum(lo, hi, anchor, (float(j) + u) / float(n / 2), power)
+
+
+@wp.func
 def sample_action(v0: float, a0: float, d0: float, parent: int, action: int, layer: int, cycle: int,
                   p: PlanParams) -> wp.vec2:
     """End acceleration a1 [m/s^2] and wheel angle delta1 [rad] of action `action` of a state (v0, a0, d0):
@@ -175,10 +188,10 @@ def sample_action(v0: float, a0: float, d0: float, parent: int, action: int, lay
     alat0 = v0 * v0 * wp.tan(d0) / p.wheelbase
     fr = wp.sqrt(wp.max(p.a_fric * p.a_fric - alat0 * alat0, 0.0))
     ar = ordered_range(wp.max(wp.max(p.a_min, a0 - p.dj), -fr), wp.min(wp.min(p.a_max, a0 + p.dj), fr))
-    a1 = warped_stratum(ar[0], ar[1], 0.0, (float(i_lon) + u_lon) / float(p.n_lon), p.warp_lon)
+    a1 = stratum_value(ar[0], ar[1], 0.0, i_lon, p.n_lon, u_lon, p.warp_lon)
     bound = wp.min(p.delta_max, wp.atan(p.wheelbase * p.a_lat_max / wp.max(v0 * v0, 1.0e-3)))
     dr = ordered_range(wp.max(-bound, d0 - p.dd), wp.min(bound, d0 + p.dd))
-    d1 = warped_stratum(dr[0], dr[1], d0, (float(i_lat) + u_lat) / float(p.n_lat), p.warp_lat)
+    d1 = stratum_value(dr[0], dr[1], d0, i_lat, p.n_lat, u_lat, p.warp_lat)
     return wp.vec2(a1, d1)
 
 

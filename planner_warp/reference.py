@@ -66,6 +66,16 @@ def warped_stratum(lo, hi, anchor, q, power: int):
     return np.where(w >= 0, c + w * (hi - c), c + w * (c - lo))
 
 
+def stratum_value(lo, hi, anchor, i, n: int, u, power: int):
+    """NumPy twin of kernels.planner.stratum_value; i: integer stratum indices (broadcast with u)."""
+    if power <= 1 or n < 2:
+        return lo + (i.astype(f32) + u) / f32(n) * (hi - lo)
+    j = (i // 2).astype(f32)
+    even = lo + (j + u) / f32((n + 1) // 2) * (hi - lo)
+    odd = warped_stratum(lo, hi, anchor, (j + u) / f32(n // 2), power)
+    return np.where(i % 2 == 0, even, odd)
+
+
 def sample_actions(v0, a0, d0, parent, layer, cycle, p) -> tuple[np.ndarray, np.ndarray]:
     """(P,) parent states -> (P, A) end accelerations and wheel angles (method.md section 2)."""
     A = p.n_actions
@@ -74,18 +84,18 @@ def sample_actions(v0, a0, d0, parent, layer, cycle, p) -> tuple[np.ndarray, np.
     h = pcg_hash(U32(p.seed) ^ pcg_hash(U32(cycle) ^ pcg_hash(U32(layer) ^ pcg_hash(pid))))
     u_lon = unit_float(pcg_hash(h))
     u_lat = unit_float(pcg_hash(h ^ U32(2654435769)))
-    i_lon = (action // p.n_lat).astype(f32)
-    i_lat = (action % p.n_lat).astype(f32)
+    i_lon = action // p.n_lat
+    i_lat = action % p.n_lat
     v0, a0, d0 = v0[:, None], a0[:, None], d0[:, None]
     L = f32(p.wheelbase)
     alat0 = v0 * v0 * np.tan(d0) / L
     fr = np.sqrt(np.maximum(f32(p.a_fric) * f32(p.a_fric) - alat0 * alat0, f32(0.0)))
     lo, hi = ordered_range(np.maximum(np.maximum(f32(p.a_min), a0 - f32(p.dj)), -fr),
                            np.minimum(np.minimum(f32(p.a_max), a0 + f32(p.dj)), fr))
-    a1 = warped_stratum(lo, hi, f32(0.0), (i_lon + u_lon) / f32(p.n_lon), p.warp_lon)
+    a1 = stratum_value(lo, hi, f32(0.0), i_lon, p.n_lon, u_lon, p.warp_lon)
     bound = np.minimum(f32(p.delta_max), np.arctan(L * f32(p.a_lat_max) / np.maximum(v0 * v0, f32(1e-3))))
     lo, hi = ordered_range(np.maximum(-bound, d0 - f32(p.dd)), np.minimum(bound, d0 + f32(p.dd)))
-    d1 = warped_stratum(lo, hi, d0, (i_lat + u_lat) / f32(p.n_lat), p.warp_lat)
+    d1 = stratum_value(lo, hi, d0, i_lat, p.n_lat, u_lat, p.warp_lat)
     return a1.astype(f32), d1.astype(f32)
 
 

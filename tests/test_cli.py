@@ -113,3 +113,9 @@ def test_small_config_helper_is_valid():
 def test_make_every_kind(tmp_path, capsys, kind):
     code, _, err = run_cli(["scenario", "make", kind, "--length", "150", "--out", tmp_path / "k.json"], capsys)
     assert code == 0, err
+
+
+def test_help_shows_units_and_table_names(capsys):
+    """Square brackets in option help (units, TOML tables) are printed, not taken for markup."""
+    code, out, _ = run_cli(["plan", "--help"], capsys)
+    assert code == 0 and "MPC period [s]" in out and "[planner], [vehicle], [features]" in out

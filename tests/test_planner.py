@@ -191,16 +191,19 @@ def test_warped_strata_cover_the_range_and_gather_at_the_anchor():
 
 
 def test_warped_actions_resolve_steady_driving(urban):
-    """At speed the feasible wheel-angle range is narrow; uniform strata leave no action near the steady one,
-    warped strata do (the reason for the default warp)."""
+    """At speed the feasible wheel-angle range is narrow; uniform strata leave few actions near the steady one,
+    warped strata put half of them there while the other half still spans the whole range."""
     from planner_warp.planner import plan_params
     from planner_warp.reference import sample_actions
 
     _, fmap = urban
-    near = {}
+    n = 256
+    v0, a0, d0 = np.full(n, 22.0, np.float32), np.zeros(n, np.float32), np.zeros(n, np.float32)
+    near, span = {}, {}
     for w in (1, 3):
         p = plan_params(small_config(action_warp_lon=w, action_warp_lat=w), fmap)
-        one = np.ones(1, dtype=np.float32)
-        a1, d1 = sample_actions(22.0 * one, 0.0 * one, 0.0 * one, np.zeros(1, np.int64), 1, 3, p)
-        near[w] = (np.abs(a1).min(), np.abs(d1).min())
-    assert near[3][0] < near[1][0] and near[3][1] < near[1][1]
+        a1, d1 = sample_actions(v0, a0, d0, np.arange(n), 1, 3, p)
+        near[w] = (np.median(np.abs(a1).min(axis=1)), np.median(np.abs(d1).min(axis=1)))
+        span[w] = (np.ptp(a1, axis=1).mean(), np.ptp(d1, axis=1).mean())
+    assert near[3][0] < 0.5 * near[1][0] and near[3][1] < 0.5 * near[1][1]
+    assert span[3][0] > 0.6 * span[1][0] and span[3][1] > 0.6 * span[1][1]
