@@ -20,5 +20,15 @@ if [ "$part" = all ] || [ "$part" = b ]; then
   [ -d runs/ngsim_lanker ] && timeout 150 $D experiment ngsim --data runs/ngsim_lanker --prefix USA_Lanker \
     --device cuda:0 --max-files 10 --out "$OUT/ngsim_lanker" 2>&1 | tail -6 | tee "$OUT/ngsim_lanker.txt"
 fi
+if [ "$part" = all ] || [ "$part" = c ]; then  # closed-loop plan checks with the expert at paper scale
+  mkdir -p "$OUT/plan"
+  for k in straight curvy urban; do
+    $D scenario make $k --out "$OUT/plan/$k.json" >/dev/null 2>&1
+    timeout 100 $D plan --scenario "$OUT/plan/$k.json" --device cuda:0 --out "$OUT/plan/$k" 2>&1 | tail -1
+  done | tee "$OUT/plan_checks.txt"
+  python -c "import json,sys; json.dump({k: json.load(open(f'$OUT/plan/{k}/metrics.json'))['summary'] for k in \
+    ('straight', 'curvy', 'urban')}, open('$OUT/plan_checks.json', 'w'), indent=1)"
+  rm -rf "$OUT/plan"
+fi
 find "$OUT" -name "*.h5" -delete
 find "$OUT" -name "checkpoint.npz" -delete
