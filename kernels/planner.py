@@ -140,34 +140,32 @@ def crosses_red(x0: float, y0: float, x1: float, y1: float, t_abs: float, stops:
 
 
 @wp.func
-def warped_stratum(lo: float, hi: float, anchor: float, q: float, power: int) -> float:
-    """Point q in [0, 1] of the strata mapped onto [lo, hi]: uniformly for power 1, else through
-    s = 2q - 1 -> sign(s) |s|^power around the anchor (clipped into the range), so that the inner strata are
-    fine near the anchor and the outer ones still reach the bounds (method.md section 2)."""
-    if power <= 1:
-        return lo + q * (hi - lo)
-    c = wp.clamp(anchor, lo, hi)
-    s = q * 2.0 - 1.0
-    m = wp.abs(s)
-    w = s
-    for _k in range(power - 1):
-        w = w * m
-    if w >= 0.0:
-        return c + w * (hi - c)
-    return c + w * (c - lo)
-
-
-@wp.func
 def stratum_value(lo: float, hi: float, anchor: float, i: int, n: int, u: float, power: int) -> float:
-    """Value of stratum i of n with jitter u. Power 1: n uniform strata over [lo, hi]. Power > 1: the even strata
-    stay a uniform grid over the whole range (coverage), the odd ones a warped grid that gathers at the anchor
-    (resolution near steady driving)."""
-    if power <= 1 or n < 2:
+    """Value of stratum i of n uniform strata over [lo, hi] with jitter u in [0, 1). Power > 1: a stratum that
+    holds the anchor (its edges included) draws its value towards it: it picks the side of the anchor with a
+    probability proportional to that side's length (as a uniform draw would), then lies t^power of that side
+    away from the anchor (t uniform). Every stratum keeps its sample inside itself, so the coverage of the
+    range is that of uniform strata (method.md section 2)."""
+    if power <= 1:
         return lo + (float(i) + u) / float(n) * (hi - lo)
-    j = i / 2
-    if i - 2 * j == 0:
-        return lo + (float(j) + u) / float((n + 1) / 2) * (hi - lo)
-    return warped_stratum(lo, hi, anchor, (float(j) + u) / float(n / 2), power)
+    w = (hi - lo) / float(n)
+    a = lo + float(i) * w
+    b = a + w
+    if w <= 0.0 or anchor < a or anchor > b:
+        return a + u * w
+    left = anchor - a
+    pl = left / w
+    t = float(0.0)
+    if u < pl:
+        t = (pl - u) / pl
+    else:
+        t = (u - pl) / (1.0 - pl)
+    tp = t
+    for _k in range(power - 1):
+        tp = tp * t
+    if u < pl:
+        return anchor - tp * left
+    return anchor + tp * (b - anchor)
 
 
 @wp.func

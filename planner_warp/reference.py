@@ -53,27 +53,25 @@ def ordered_range(lo, hi):
     return np.where(bad, m, lo), np.where(bad, m, hi)
 
 
-def warped_stratum(lo, hi, anchor, q, power: int):
-    """NumPy twin of kernels.planner.warped_stratum (the same float32 operations)."""
-    if power <= 1:
-        return lo + q * (hi - lo)
-    c = np.clip(anchor, lo, hi)
-    s = q * f32(2.0) - f32(1.0)
-    m = np.abs(s)
-    w = s
-    for _ in range(power - 1):
-        w = w * m
-    return np.where(w >= 0, c + w * (hi - c), c + w * (c - lo))
-
-
 def stratum_value(lo, hi, anchor, i, n: int, u, power: int):
-    """NumPy twin of kernels.planner.stratum_value; i: integer stratum indices (broadcast with u)."""
-    if power <= 1 or n < 2:
+    """NumPy twin of kernels.planner.stratum_value (the same float32 operations); i: integer stratum indices."""
+    if power <= 1:
         return lo + (i.astype(f32) + u) / f32(n) * (hi - lo)
-    j = (i // 2).astype(f32)
-    even = lo + (j + u) / f32((n + 1) // 2) * (hi - lo)
-    odd = warped_stratum(lo, hi, anchor, (j + u) / f32(n // 2), power)
-    return np.where(i % 2 == 0, even, odd)
+    lo, hi, anchor, u = np.broadcast_arrays(*(np.asarray(x, dtype=f32) for x in (lo, hi, anchor, u)))
+    w = (hi - lo) / f32(n)
+    a = lo + i.astype(f32) * w
+    b = a + w
+    plain = a + u * w
+    left = anchor - a
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pl = left / w
+        on_left = u < pl
+        t = np.where(on_left, (pl - u) / pl, (u - pl) / (f32(1.0) - pl)).astype(f32)
+    tp = t
+    for _ in range(power - 1):
+        tp = tp * t
+    warped = np.where(on_left, anchor - tp * left, anchor + tp * (b - anchor))
+    return np.where((w <= 0) | (anchor < a) | (anchor > b), plain, warped).astype(f32)
 
 
 def sample_actions(v0, a0, d0, parent, layer, cycle, p) -> tuple[np.ndarray, np.ndarray]:

@@ -171,23 +171,27 @@ def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(small_cfg, dev
     assert np.all(pl.table_keys.numpy() == -1) and np.all(pl.table_best.numpy() == 0)
 
 
-def test_warped_strata_cover_the_range_and_gather_at_the_anchor():
-    from planner_warp.reference import warped_stratum
+def test_warped_strata_keep_their_stratum_and_gather_at_the_anchor():
+    from planner_warp.reference import stratum_value
 
     f32 = np.float32
-    q = np.linspace(0, 1, 1001, dtype=f32)
-    lo, hi, anchor = f32(-4.0), f32(3.0), f32(0.5)
-    for power in (1, 2, 3, 4):
-        x = warped_stratum(lo, hi, anchor, q, power)
-        assert x[0] == lo and x[-1] == hi and np.all(np.diff(x) >= 0)
-        if power > 1:
-            assert x[500] == anchor  # the middle of the strata is the anchor
-            # the two inner strata of 8 hold a (1/4)^power share of the range around the anchor
-            inner = (x >= warped_stratum(lo, hi, anchor, f32(3 / 8), power)) & \
-                (x <= warped_stratum(lo, hi, anchor, f32(5 / 8), power))
-            assert abs(x[inner].max() - x[inner].min() - 0.25 ** power * (hi - lo)) < 1e-3
-    # an anchor outside the feasible range is clipped into it
-    assert warped_stratum(lo, hi, f32(9.0), f32(0.5), 3) == hi
+    u = np.linspace(0, 1, 2000, endpoint=False, dtype=f32)
+    lo, hi, n = f32(-4.0), f32(3.0), 8
+    width = (hi - lo) / n
+    for anchor in (f32(0.3), f32(lo + 3 * width)):  # inside stratum 4; on the edge of strata 2 and 3
+        for power in (1, 2, 3, 4):
+            for i in range(n):
+                x = stratum_value(lo, hi, anchor, np.full(len(u), i), n, u, power)
+                a0 = lo + i * width
+                assert np.all(x >= a0 - 1e-5) and np.all(x <= a0 + width + 1e-5)  # coverage as uniform strata
+                holds = a0 - 1e-6 <= anchor <= a0 + width + 1e-6
+                uniform = stratum_value(lo, hi, anchor, np.full(len(u), i), n, u, 1)
+                if power == 1 or not holds:
+                    np.testing.assert_allclose(x, uniform, atol=1e-5)
+                else:
+                    # drawn towards the anchor; each side chosen as often as a uniform draw would land there
+                    assert np.median(np.abs(x - anchor)) < 0.6 * np.median(np.abs(uniform - anchor))
+                    assert abs(np.mean(x < anchor) - np.mean(uniform < anchor)) < 0.02
 
 
 def test_warped_actions_resolve_steady_driving(urban):
