@@ -32,9 +32,9 @@ class PlannerConfig:
     substeps: int = _f(10, "", 1, 100, "integration sub-steps per transition")
     actions_lon: int = _f(8, "", 1, 64, "longitudinal strata per state (end accelerations)")
     actions_lat: int = _f(8, "", 1, 64, "lateral strata per state (end wheel angles)")
-    action_warp_lon: int = _f(3, "", 1, 8, "strata of a1: 1 uniform draws; p > 1: the stratum that holds a1 = 0 "
+    action_warp_lon: int = _f(1, "", 1, 8, "strata of a1: 1 uniform draws; p > 1: the stratum that holds a1 = 0 "
                               "(steady speed) draws towards it (distance t^p of its side), the others stay uniform")
-    action_warp_lat: int = _f(3, "", 1, 8, "strata of delta1: as action_warp_lon, towards delta1 = delta0 (steady "
+    action_warp_lat: int = _f(1, "", 1, 8, "strata of delta1: as action_warp_lon, towards delta1 = delta0 (steady "
                               "curvature)")
     budget: int = _f(4096, "states", 1, 1_048_576, "states kept per horizon step after pruning (N)")
     cell_x_m: float = _f(0.5, "m", 0.01, 100.0, "pruning cell size in x")
