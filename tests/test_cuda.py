@@ -30,9 +30,10 @@ def test_cpu_and_cuda_give_the_same_policy_set(budget, actions, min_share):
         a = cpu.plan(start, w, t0=t, cycle=c, odometry=demo.odometry)
         b = gpu.plan(start, w, t0=t, cycle=c, odometry=demo.odometry)  # graph replay after the first cycle
         # CUDA and CPU round transcendental functions differently: leaves are matched by end state, and their
-        # path integrals agree within 1 % (documented tolerance, docs/reliability.md). The warped strata crowd
-        # candidates near steady driving, so near-ties in pruning swap more leaves at 4,096 x 64 (shares of
-        # 0.947 to 1.000 on an H100, benchmarks/cuda_match_check.py); the value distribution still agrees.
+        # path integrals agree within 1 % (documented tolerance, docs/reliability.md). Warped strata crowd
+        # candidates near steady driving, so near-ties in pruning swap more leaves at 4,096 x 64 (shares down
+        # to 0.947 on an H100 with an intermediate warp, benchmarks/cuda_match_check.py); the value
+        # distribution still agrees.
         assert_same_policy_set(b, a, min_share=min_share, rtol=1e-2, atol=2e-3)
         assert np.isclose(a.value[a.selected], b.value[b.selected], rtol=1e-3)
         q = np.linspace(0.0, 1.0, 11)
