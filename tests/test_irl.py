@@ -340,3 +340,14 @@ def test_signed_evd_is_the_gradient_along_theta(rng):
     g, _ = gradient(theta, b)
     np.testing.assert_allclose((st["m"] @ st["evd"]) / st["m"].sum(), -theta @ g, rtol=1e-9, atol=1e-12)
     np.testing.assert_array_equal(st["evd_abs"], np.abs(st["evd"]))
+
+
+def test_history_of_an_older_build_reads_with_nan_for_the_new_columns(tmp_path):
+    from irl.train import read_history
+
+    old = ("epoch,train_evd,train_ed,train_ll,val_evd,val_ed,val_ll,grad_norm,train_cycles,val_cycles\n"
+           "0,1.5,1.2,-5.0,1.4,1.1,-4.9,nan,10,2\n")
+    (tmp_path / "history.csv").write_text(old)
+    rows = read_history(tmp_path / "history.csv")
+    assert rows[0]["train_evd"] == 1.5 and rows[0]["train_cycles"] == 10
+    assert np.isnan(rows[0]["train_evd_abs"]) and np.isnan(rows[0]["val_evd_abs"])
