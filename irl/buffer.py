@@ -269,6 +269,31 @@ class Buffer:
     def has_demo(self) -> np.ndarray:
         return self.demo_count > 0
 
+    @property
+    def horizon_s(self) -> float:
+        """The recording planner's horizon [s] (projection distances / horizon = time-averaged distance)."""
+        planner = json.loads(self.attrs["config"])["planner"]
+        return planner["horizon_steps"] * planner["transition_s"]
+
+    def valid_cycles(self):
+        """Per cycle with a valid policy: (features, projection distance, demonstration indices), all over the
+        valid policies only (demonstrations renumbered, invalid ones dropped); views where all are valid."""
+        for c in range(self.n_cycles):
+            sl = slice(int(self.offset[c]), int(self.offset[c] + self.count[c]))
+            di = self.demo_index[self.demo_offset[c]: self.demo_offset[c] + self.demo_count[c]]
+            valid = self.valid[sl]
+            if np.all(valid):
+                if len(valid):
+                    yield self.features[sl], self.distance[sl], di
+                continue
+            keep = np.flatnonzero(valid)
+            if not len(keep):
+                continue
+            remap = -np.ones(len(valid), dtype=np.int64)
+            remap[keep] = np.arange(len(keep))
+            di = remap[di]
+            yield self.features[sl][keep], self.distance[sl][keep], di[di >= 0]
+
 
 def read_buffer(path: str | Path) -> Buffer:
     """Load a buffer; any problem is an InputError naming the file."""

@@ -30,14 +30,10 @@ class PolicySets:
     def __init__(self, buffers: list[Buffer]):
         feats, dists = [], []
         for b in buffers:
-            planner = json.loads(b.attrs["config"])["planner"]
-            horizon_s = planner["horizon_steps"] * planner["transition_s"]
-            for c in range(b.n_cycles):
-                sl = slice(int(b.offset[c]), int(b.offset[c] + b.count[c]))
-                keep = np.flatnonzero(b.valid[sl])
-                if len(keep):
-                    feats.append(b.features[sl][keep].astype(np.float64))
-                    dists.append(b.distance[sl][keep].astype(np.float64) / horizon_s)
+            h = b.horizon_s
+            for f, d, _ in b.valid_cycles():
+                feats.append(f.astype(np.float64))
+                dists.append(d.astype(np.float64) / h)
         if not feats:
             raise InputError("the buffers hold no cycle with a valid policy")
         n_max = max(len(d) for d in dists)

@@ -76,12 +76,12 @@ def cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str, 
     if n_cyc < 2 * CHUNK_CYCLES or n_threads() == 1:
         return _cycle_stats(theta, b, metrics)
     cuts = list(range(0, n_cyc, CHUNK_CYCLES)) + [n_cyc]
-    parts = list(_pool().map(lambda c: _cycle_stats(theta, _sub_batch(b, cuts[c], cuts[c + 1]), metrics),
+    parts = list(_pool().map(lambda c: _cycle_stats(theta, sub_batch(b, cuts[c], cuts[c + 1]), metrics),
                              range(len(cuts) - 1)))
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def _sub_batch(b: Batch, c0: int, c1: int) -> Batch:
+def sub_batch(b: Batch, c0: int, c1: int) -> Batch:
     """Cycles c0 .. c1 - 1 of a batch (views, no copies)."""
     n_rows = len(b.features)
     r0 = int(b.starts[c0])
@@ -104,6 +104,8 @@ def _cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str,
     th = theta.astype(feats.dtype)
     n_rows, n_cyc = len(feats), b.n_cycles
     counts = np.diff(np.append(b.starts, n_rows))
+    d_starts = np.searchsorted(b.demo_cycle, np.arange(n_cyc))
+    m = np.diff(np.append(d_starts, len(b.demo_cycle))).astype(np.float64)
     if n_cyc and np.all(counts == counts[0]):
         # Fast path: equally sized cycles are a (C, n, K) view; batched matrix products, exponentials in place.
         f3 = feats.reshape(n_cyc, counts[0], -1)
@@ -117,8 +119,7 @@ def _cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str,
         e_f = (np.matmul(z[:, None, :], f3)[:, 0, :] if fb is None else np.matmul(fb, z[:, :, None])[:, :, 0]) \
             / s[:, None]
         if not metrics:
-            d_starts = np.searchsorted(b.demo_cycle, np.arange(n_cyc))
-            return {"e_f": e_f, "m": np.diff(np.append(d_starts, len(b.demo_cycle))).astype(np.float64)}
+            return {"e_f": e_f, "m": m}
         ed = np.matmul(z[:, None, :], b.distance.reshape(n_cyc, counts[0], 1))[:, 0, 0] / s
         log_z = mx[:, 0] + np.log(s)
         logits = logits.reshape(-1)
@@ -127,13 +128,10 @@ def _cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str,
         p, log_z = segment_softmax(logits, b.starts)
         e_f = np.add.reduceat(p[:, None] * feats, b.starts, axis=0)
         ed = np.add.reduceat(p * b.distance, b.starts)
-    d_starts = np.searchsorted(b.demo_cycle, np.arange(n_cyc))
-    m = np.diff(np.append(d_starts, len(b.demo_cycle))).astype(np.float64)
     f_d = np.add.reduceat(feats[b.demo_rows], d_starts, axis=0) / m[:, None]
     ll = np.add.reduceat(logits[b.demo_rows], d_starts) - m * log_z
-    ev = -(e_f @ th)
-    v_d = -(f_d @ th)
-    return {"e_f": e_f, "f_d": f_d, "m": m, "ll": ll, "evd": ev - v_d, "evd_abs": np.abs(ev - v_d), "ed": ed}
+    evd = -(e_f @ th) + f_d @ th  # E_p[V] - mean V(demonstrations), V = -theta . f
+    return {"e_f": e_f, "f_d": f_d, "m": m, "ll": ll, "evd": evd, "evd_abs": np.abs(evd), "ed": ed}
 
 
 def gradient(theta: np.ndarray, b: Batch) -> tuple[np.ndarray, dict[str, np.ndarray]]:

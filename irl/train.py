@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -16,7 +15,7 @@ from planner_warp.errors import InputError
 from planner_warp.features import K
 
 from .buffer import Buffer
-from .maxent import Adam, Batch, cycle_stats, feature_blocks, gradient
+from .maxent import Adam, Batch, cycle_stats, feature_blocks, gradient, sub_batch
 
 HISTORY_COLUMNS = ("epoch", "train_evd", "train_ed", "train_ll", "val_evd", "val_ed", "val_ll", "grad_norm",
                    "train_cycles", "val_cycles", "train_evd_abs", "val_evd_abs")
@@ -41,42 +40,20 @@ class CycleSet:
     def n(self) -> int:
         return len(self.starts)
 
+    def all(self) -> Batch:
+        return Batch(self.features, self.distance, self.starts, self.demo_rows, self.demo_cycle, self.blocks)
+
     def batch(self, c0: int, c1: int) -> Batch:
         """Cycles c0 .. c1-1 as a Batch (views, no copies of the features)."""
-        r0 = int(self.starts[c0])
-        r1 = int(self.starts[c1]) if c1 < self.n else len(self.distance)
-        lo, hi = np.searchsorted(self.demo_cycle, [c0, c1])
-        return Batch(self.features[r0:r1], self.distance[r0:r1], self.starts[c0:c1] - r0,
-                     self.demo_rows[lo:hi] - r0, self.demo_cycle[lo:hi] - c0,
-                     None if self.blocks is None else self.blocks[r0 * K:r1 * K])
-
-    def all(self) -> Batch:
-        return self.batch(0, self.n)
+        return sub_batch(self.all(), c0, c1)
 
 
 def collect_cycles(buffers: list[Buffer]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """(features, time-averaged distance, demo indices) of every cycle with a valid demonstration."""
     out = []
     for b in buffers:
-        horizon = json.loads(b.attrs["config"])["planner"]
-        horizon_s = horizon["horizon_steps"] * horizon["transition_s"]
-        for c in range(b.n_cycles):
-            if b.demo_count[c] == 0 or b.count[c] == 0:
-                continue
-            sl = slice(int(b.offset[c]), int(b.offset[c] + b.count[c]))
-            valid = b.valid[sl]
-            di = b.demo_index[b.demo_offset[c]: b.demo_offset[c] + b.demo_count[c]]
-            if not np.all(valid):
-                keep = np.flatnonzero(valid)
-                remap = -np.ones(len(valid), dtype=np.int64)
-                remap[keep] = np.arange(len(keep))
-                di = remap[di]
-                di = di[di >= 0]
-                if len(di) == 0:
-                    continue
-                out.append((b.features[sl][keep], b.distance[sl][keep] / horizon_s, di))
-            else:
-                out.append((b.features[sl], b.distance[sl] / horizon_s, di))
+        h = b.horizon_s
+        out += [(f, d / h, di) for f, d, di in b.valid_cycles() if len(di)]
     return out
 
 

@@ -155,17 +155,16 @@ def stratum_value(lo: float, hi: float, anchor: float, i: int, n: int, u: float,
         return a + u * w
     left = anchor - a
     pl = left / w
-    t = float(0.0)
+    # the side of the anchor: (position t in it, signed length)
+    t = (u - pl) / (1.0 - pl)
+    side = b - anchor
     if u < pl:
         t = (pl - u) / pl
-    else:
-        t = (u - pl) / (1.0 - pl)
+        side = -left
     tp = t
     for _k in range(power - 1):
         tp = tp * t
-    if u < pl:
-        return anchor - tp * left
-    return anchor + tp * (b - anchor)
+    return anchor + tp * side
 
 
 @wp.func

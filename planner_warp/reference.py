@@ -70,7 +70,7 @@ def stratum_value(lo, hi, anchor, i, n: int, u, power: int):
     tp = t
     for _ in range(power - 1):
         tp = tp * t
-    warped = np.where(on_left, anchor - tp * left, anchor + tp * (b - anchor))
+    warped = anchor + tp * np.where(on_left, -left, b - anchor)
     return np.where((w <= 0) | (anchor < a) | (anchor > b), plain, warped).astype(f32)
 
 

@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -286,20 +287,23 @@ def test_diagnose_finds_the_planted_reward_on_its_own_policy_sets(rng):
     dist = rng.uniform(0.5, 2.0, (n_cyc, n))
     dist[np.arange(n_cyc), best] = 0.0  # the human drove the hidden optimum
 
-    class FakeBuffer:
-        attrs = {"config": json.dumps({"planner": {"horizon_steps": 1, "transition_s": 1.0}}),
-                 "recording_weights": json.dumps([1.0] * K)}
-        n_cycles = n_cyc
-        offset = np.arange(n_cyc) * n
-        count = np.full(n_cyc, n)
-        features = feats.reshape(-1, K).astype(np.float32)
-        distance = dist.reshape(-1).astype(np.float32)
-        valid = np.ones(n_cyc * n, dtype=bool)
+    from irl.buffer import Buffer
 
-    ps = PolicySets([FakeBuffer()])
+    def fake_buffer() -> Buffer:
+        z = np.zeros(n_cyc)
+        return Buffer(path=Path("fake.h5"), features=feats.reshape(-1, K).astype(np.float32),
+                      distance=dist.reshape(-1).astype(np.float32), value=np.zeros(n_cyc * n, np.float32),
+                      valid=np.ones(n_cyc * n, dtype=bool), offset=np.arange(n_cyc) * n, count=np.full(n_cyc, n),
+                      demo_offset=np.zeros(n_cyc, np.int64), demo_count=np.zeros(n_cyc, np.int64),
+                      demo_index=np.zeros(0, np.int32), selected=z, start_state=np.zeros((n_cyc, 6)), t=z,
+                      source=z, best_distance=z, fallback=z,
+                      attrs={"config": json.dumps({"planner": {"horizon_steps": 1, "transition_s": 1.0}}),
+                             "recording_weights": json.dumps([1.0] * K)}, sources=[])
+
+    ps = PolicySets([fake_buffer()])
     assert ps.best_distance() == 0.0
     assert ps.optimal_distance(hidden) == 0.0
-    r = diagnose([FakeBuffer()], {}, iterations=1500, seed=0)
+    r = diagnose([fake_buffer()], {}, iterations=1500, seed=0)
     c = r["linear_ceiling"]
     assert r["best_policy_distance"] <= c["all_distance"] <= r["optimal_distance"]["recording"]
     assert c["fit_distance"] < 0.25 * r["optimal_distance"]["recording"]
