@@ -203,9 +203,13 @@ def plan_cmd(
     d = _out_dir(out)
     fmap = rasterize(sc, cfg.features)
     planner = Planner(cfg, fmap, sc.stop_lines, device)
-    total = cycles or 5000
-    with progress_bar(total, "plan") as cb:
+    total = cycles or _expected_cycles(sc, period or cfg.planner.period_s)
+    with progress_bar(total, "plan") as bar:
+        def cb(done: int, _limit: int) -> None:  # the loop's own limit (5000 cycles) would stall the bar
+            bar(min(done, total), total)
+
         res = drive_closed_loop(sc, fmap, cfg, w.as_array(), planner, cycles, period, figure_cycle, cb)
+        bar(total, total)
     s = _write_plan_outputs(d, res, cfg, str(planner.device), sc, fmap)
     typer.echo(f"{s['cycles']} cycles{' (interrupted)' if res.interrupted else ''}: median "
                f"{s['median_valid_policies']:.0f} policies, {s['fallback_cycles']} fallbacks, "
@@ -213,6 +217,19 @@ def plan_cmd(
                f"{s['median_cycle_ms']:.1f} ms per cycle on {s['device']}; wrote {d}")
     if res.interrupted:
         raise typer.Exit(130)
+
+
+def _expected_cycles(sc, period_s: float) -> int:
+    """Cycles a drive to the end of the road is likely to take (for the progress bar only): the first
+    demonstration's duration, else the preferred lane's length at its speed limit."""
+    import numpy as np
+
+    if sc.demonstrations:
+        t = sc.demonstrations[0].odometry.t
+        return max(1, int(round((float(t[-1]) - float(t[0])) / period_s)))
+    lane = min(sc.lanes, key=lambda ln: ln.cost)
+    length = float(np.sum(np.hypot(*np.diff(lane.centerline, axis=0).T)))
+    return max(1, int(round(length / max(lane.speed_limit_mps, 1.0) / period_s)))
 
 
 def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> dict:

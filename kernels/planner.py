@@ -67,6 +67,7 @@ class PlanParams:
     w_yaw: float  # [m / rad^2]
     stop_decel: float  # [m/s^2]
     stop_margin: float  # [m]
+    j_max: float  # [m/s^3] largest longitudinal jerk (the sampler's S-curve peaks at it)
     map_ox: float
     map_oy: float
     map_inv_res: float
@@ -135,6 +136,41 @@ def crosses_red(x0: float, y0: float, x1: float, y1: float, t_abs: float, stops:
             a1 = (x1 - stops[s, 0]) * stops[s, 2] + (y1 - stops[s, 1]) * stops[s, 3]
             lat = wp.abs(-(x1 - stops[s, 0]) * stops[s, 3] + (y1 - stops[s, 1]) * stops[s, 2])
             if a0 < 0.0 and a1 >= 0.0 and lat < stops[s, 4]:
+                return 1
+    return 0
+
+
+@wp.func
+def stop_bound(v: float, a: float, b: float, j: float) -> wp.vec2:
+    """Shortest distance [m] and its time [s] to a standstill from speed v and acceleration a when the
+    deceleration is at most b and the jerk at most j: a lower bound for every profile the sampler can draw."""
+    if v <= 0.0:
+        return wp.vec2(0.0, 0.0)
+    tr = wp.max((a + b) / j, 0.0)
+    t1 = (a + wp.sqrt(a * a + 2.0 * j * v)) / j
+    if t1 <= tr:
+        return wp.vec2(v * t1 + 0.5 * a * t1 * t1 - j * t1 * t1 * t1 / 6.0, t1)
+    vr = v + a * tr - 0.5 * j * tr * tr
+    sr = v * tr + 0.5 * a * tr * tr - j * tr * tr * tr / 6.0
+    return wp.vec2(sr + vr * vr / (2.0 * b), tr + vr / b)
+
+
+@wp.func
+def cannot_stop_at_red(x: float, y: float, yaw: float, v: float, a: float, t_abs: float,
+                       stops: wp.array2d(dtype=float), p: PlanParams) -> int:
+    """1 when a red stop line lies ahead within the lower bound of the stopping distance (heading kept) and is
+    still red when that stop would end: every continuation crosses it, so the state is pruned before it can
+    win its cell over one that still stops."""
+    sb = stop_bound(v, a, -p.a_min, p.j_max)
+    scy = sin_cos(yaw)
+    for s in range(stops.shape[0]):
+        if t_abs >= stops[s, 5] and t_abs + sb[1] <= stops[s, 6]:
+            rx = x - stops[s, 0]
+            ry = y - stops[s, 1]
+            along = rx * stops[s, 2] + ry * stops[s, 3]
+            lat = wp.abs(-rx * stops[s, 3] + ry * stops[s, 2])
+            ahead = scy[1] * stops[s, 2] + scy[0] * stops[s, 3]
+            if along < 0.0 and lat < stops[s, 4] and ahead > 0.0 and sb[0] * ahead > -along:
                 return 1
     return 0
 
@@ -252,6 +288,7 @@ def expand(
     # --- integrate through the environment model ---------------------------------------------------------
     label = int(0)
     stopped = int(0)
+    moved = int(0)
     v = v0
     a = a0
     d = d0
@@ -268,6 +305,8 @@ def expand(
         v_m = float(0.0)
         if stopped == 0:
             v_m = wp.max(profile_speed(v0, a0, a1, p.big_t, tau_m, u_m), 0.0)
+        if v_m > 0.0:
+            moved = 1
         d_m = d0 + (d1 - d0) * smoothstep(u_m)
         xp = x
         yp = y
@@ -329,14 +368,20 @@ def expand(
             dist += pdisc * (wp.sqrt(ex * ex + ey * ey) + p.w_yaw * dy * dy) * p.dt
     if is_last == 1:
         feat[5] = feat[5] + disc * (1.0 - cosd)
+    a_end = a1
+    if stopped == 1:
+        a_end = 0.0
+    if moved == 0:
+        # No steering at standstill: no feature sees it (every lateral term scales with v), so the wheel would
+        # wander while the car waits and turn it off its lane when it starts again.
+        d1 = d0
+    if cannot_stop_at_red(x, y, yaw, v, a_end, t0 + t_layer + p.big_t, stops, p) == 1:
+        label = label | LABEL_RED_LIGHT
     c_x[tid] = x
     c_y[tid] = y
     c_yaw[tid] = yaw
     c_v[tid] = v
-    if stopped == 1:
-        c_a[tid] = 0.0
-    else:
-        c_a[tid] = a1
+    c_a[tid] = a_end
     c_delta[tid] = d1
     c_parent[tid] = parent
     c_action[tid] = wp.vec2(a1, d1)

@@ -129,6 +129,7 @@ def plan_params(cfg: Config, fmap: FeatureMap) -> kp.PlanParams:
     p.w_yaw = pc.projection_yaw_weight_m
     p.stop_decel = fc.stop_decel_mps2
     p.stop_margin = fc.stop_margin_m
+    p.j_max = vc.jerk_max_mps3
     p.map_ox = fmap.origin[0]
     p.map_oy = fmap.origin[1]
     p.map_inv_res = 1.0 / fmap.resolution

@@ -121,6 +121,36 @@ def _crosses_red(x0, y0, x1, y1, t_abs, stops):
     return out
 
 
+def _stop_bound(v, a, b, j):
+    """Twin of kernels.planner.stop_bound (float32): shortest stopping distance and its time."""
+    b, j = f32(b), f32(j)
+    tr = np.maximum((a + b) / j, f32(0.0))
+    t1 = (a + np.sqrt(a * a + f32(2.0) * j * np.maximum(v, f32(0.0)))) / j
+    s1 = v * t1 + f32(0.5) * a * t1 * t1 - j * t1 * t1 * t1 / f32(6.0)
+    vr = v + a * tr - f32(0.5) * j * tr * tr
+    sr = v * tr + f32(0.5) * a * tr * tr - j * tr * tr * tr / f32(6.0)
+    first = t1 <= tr
+    dist = np.where(first, s1, sr + vr * vr / (f32(2.0) * b))
+    time = np.where(first, t1, tr + vr / b)
+    still = v <= 0
+    return np.where(still, f32(0.0), dist), np.where(still, f32(0.0), time)
+
+
+def _cannot_stop_at_red(x, y, yaw, v, a, t_abs, stops, p):
+    """Twin of kernels.planner.cannot_stop_at_red."""
+    sd, st = _stop_bound(v, a, -f32(p.a_min), p.j_max)
+    sin_y, cos_y = sin_cos(yaw)
+    out = np.zeros(x.shape, dtype=bool)
+    for s in stops:
+        rx, ry = x - s[0], y - s[1]
+        along = rx * s[2] + ry * s[3]
+        lat = np.abs(-rx * s[3] + ry * s[2])
+        ahead = cos_y * s[2] + sin_y * s[3]
+        out |= ((t_abs >= s[5]) & (t_abs + st <= s[6]) & (along < 0) & (lat < s[4]) & (ahead > 0)
+                & (sd * ahead > -along))
+    return out
+
+
 def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, fmap: FeatureMap,
                      stops: np.ndarray, odo: np.ndarray | None, weights: np.ndarray, t0: float, cycle: int,
                      p) -> dict[str, np.ndarray]:
@@ -136,6 +166,7 @@ def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, 
     dist = rep(parents["dist"])
     label = np.zeros((P, A), dtype=np.int32)
     stopped = np.zeros((P, A), dtype=bool)
+    moved = np.zeros((P, A), dtype=bool)
     T, dt, L = f32(p.big_t), f32(p.dt), f32(p.wheelbase)
     inv_t, inv_l = f32(p.inv_big_t), f32(p.inv_wheelbase)
     t_layer = f32(layer) * T
@@ -150,6 +181,7 @@ def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, 
         tau_m = (f32(k) + f32(0.5)) * dt
         u_m = tau_m * inv_t
         v_m = np.where(stopped, f32(0.0), np.maximum(profile_speed(v0, a0, a1, T, tau_m, u_m), f32(0.0)))
+        moved |= v_m > 0
         d_m = d0 + (d1 - d0) * smoothstep(u_m)
         xp, yp = x, y
         x, y, yaw = bicycle_step_f32(x, y, yaw, v_m, d_m, L, dt)
@@ -196,9 +228,13 @@ def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, 
             dist = dist + pdisc * (np.sqrt(ex * ex + ey * ey) + f32(p.w_yaw) * dy * dy) * dt
     if is_last:
         feat[..., 5] += disc * (f32(1.0) - cosd)
+    a_end = np.where(stopped, f32(0.0), a1)
+    d1 = np.where(moved, d1, d0)  # no steering at standstill (kernels.planner.expand)
+    label |= np.where(_cannot_stop_at_red(x, y, yaw, v, a_end, f32(f32(t0) + t_layer) + T, stops, p),
+                      LABEL_RED_LIGHT, 0)
     value = -(feat * weights.astype(f32)).sum(axis=-1)
     flat = lambda z: z.reshape(P * A, *z.shape[2:])  # noqa: E731
-    return {"x": flat(x), "y": flat(y), "yaw": flat(yaw), "v": flat(v), "a": flat(np.where(stopped, 0, a1)),
+    return {"x": flat(x), "y": flat(y), "yaw": flat(yaw), "v": flat(v), "a": flat(a_end),
             "delta": flat(d1), "parent": flat(np.repeat(np.arange(P)[:, None], A, axis=1)),
             "a1": flat(a1), "d1": flat(d1), "feat": flat(feat), "dist": flat(dist), "value": flat(value),
             "label": flat(label)}

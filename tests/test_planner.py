@@ -211,3 +211,115 @@ def test_warped_actions_resolve_steady_driving(urban):
         span[w] = (np.ptp(a1, axis=1).mean(), np.ptp(d1, axis=1).mean())
     assert near[3][0] < 0.5 * near[1][0] and near[3][1] < 0.5 * near[1][1]
     assert span[3][0] > 0.6 * span[1][0] and span[3][1] > 0.6 * span[1][1]
+
+
+def _ideal_stop(v, a, b, j, dt=1e-5):
+    """Distance to a standstill braking as hard as deceleration b and jerk j allow (fine Euler steps)."""
+    s = 0.0
+    while v > 0:
+        a = max(a - j * dt, -b)
+        s += v * dt + 0.5 * a * dt * dt
+        v += a * dt
+    return s
+
+
+def test_stop_bound_is_the_jerk_limited_stop_and_below_every_sampled_brake():
+    from planner_warp.reference import _stop_bound
+    from planner_warp.vehicle import profile_speed, smoothstep
+
+    cfg = Config()
+    b, j, T = cfg.vehicle.decel_max_mps2, cfg.vehicle.jerk_max_mps3, cfg.planner.transition_s
+    dj = j * T / 1.5
+    for v, a in [(0.48, -2.39), (1.42, -1.38), (10.0, 0.0), (10.5, 2.67), (25.0, -5.9), (3.0, 1.0)]:
+        d, t = _stop_bound(np.float32(v), np.float32(a), b, j)
+        assert float(d) == pytest.approx(_ideal_stop(v, a, b, j), rel=1e-3, abs=1e-4)
+        # the sampler's hardest braking: every transition lowers the end acceleration by its jerk reach
+        s, vv, a0, tau = 0.0, v, a, np.linspace(0, T, 2001)
+        while vv > 0:
+            a1 = max(-b, a0 - dj)
+            vp = np.array([profile_speed(vv, a0, a1, T, x, x / T) for x in tau])
+            stop = np.argmax(vp <= 0) if np.any(vp <= 0) else len(tau)
+            s += np.trapezoid(np.maximum(vp[:stop], 0), tau[:stop]) if stop > 1 else 0.0
+            if stop < len(tau):
+                break
+            vv, a0 = vp[-1], a1
+        assert s >= float(d) - 1e-3
+        assert float(t) > 0
+    assert _stop_bound(np.float32(0.0), np.float32(-1.0), b, j) == (0.0, 0.0)
+    assert smoothstep(1.0) == pytest.approx(1.0)
+
+
+def red_line_road(red=((0.0, 1e6),)):
+    from planner_warp.scenario import StopLine
+
+    sc = one_lane()
+    stop = StopLine("s", np.array([[100.0, -1.75], [100.0, 1.75]]), red=red, approach_yaw=0.0)
+    return Scenario("red", sc.lanes, sc.road_edges, stop_lines=(stop,))
+
+
+def one_transition(sc, start, device, t0=1.0, **cfg_kw):
+    """The candidates of a single expansion from ``start``: Warp's labels and deltas, and the NumPy reference."""
+    from planner_warp.planner import plan_params
+    from planner_warp.reference import expand_reference
+
+    fmap = rasterize(sc)
+    cfg = small_config(horizon_steps=1, **cfg_kw)
+    pl = Planner(cfg, fmap, sc.stop_lines, device)
+    pl.plan(start, EXPERT, t0=t0)
+    n = cfg.planner.actions
+    got = {"label": pl.c_label.numpy()[:n].copy(), "delta": pl.cand["delta"].numpy()[:n].copy()}
+    parents = {k: np.array([start[k]], np.float32) for k in start}
+    parents["feat"], parents["dist"] = np.zeros((1, 12), np.float32), np.zeros(1, np.float32)
+    ref = expand_reference(parents, 0, True, fmap, pl.stops.numpy(), None, EXPERT, t0, 0, plan_params(cfg, fmap))
+    np.testing.assert_array_equal(got["label"], ref["label"])
+    np.testing.assert_allclose(got["delta"], ref["delta"], atol=1e-6)
+    return got, ref, cfg
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_states_that_cannot_stop_before_a_red_line_are_labelled(device):
+    """One transition from 20 m before a red line at 10 m/s: the fast candidates can no longer stop before it
+    (jerk-limited full braking) and get the red-light label without having crossed; Warp and NumPy agree."""
+    from planner_warp.reference import LABEL_RED_LIGHT, _stop_bound
+
+    start = {"x": 80.0, "y": 0.0, "yaw": 0.0, "v": 10.0, "a": 0.0, "delta": 0.0}
+    _, ref, cfg = one_transition(red_line_road(), start, device, actions_lon=8, actions_lat=2)
+    n = cfg.planner.actions
+    red = (ref["label"] & LABEL_RED_LIGHT) != 0
+    assert np.all(ref["x"] < 100.0)  # nobody crossed within the transition
+    assert 0 < red.sum() < n
+    dist, _ = _stop_bound(ref["v"], ref["a"], cfg.vehicle.decel_max_mps2, cfg.vehicle.jerk_max_mps3)
+    np.testing.assert_array_equal(red, dist > 100.0 - ref["x"])
+    # the same states once the light has turned green are not labelled
+    got, _, _ = one_transition(red_line_road(red=((0.0, 0.5),)), start, device, actions_lon=8, actions_lat=2)
+    assert not np.any(got["label"] & LABEL_RED_LIGHT)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_the_wheel_holds_while_the_car_stands(device):
+    """Waiting at a red line: actions that keep the car at rest keep its wheel angle (no feature sees steering
+    at standstill, so it would wander); actions that pull away steer as sampled."""
+    start = {"x": 95.0, "y": 0.0, "yaw": 0.0, "v": 0.0, "a": 0.0, "delta": 0.05}
+    got, ref, _ = one_transition(red_line_road(), start, device, actions_lon=4, actions_lat=4)
+    rest = ref["v"] == 0
+    assert 0 < rest.sum() < len(rest)
+    np.testing.assert_array_equal(got["delta"][rest], np.float32(0.05))
+    assert np.ptp(got["delta"][~rest]) > 0.05
+
+
+def test_no_fallback_where_a_cell_winner_could_not_stop_before_the_red_line():
+    """Regression: cycle 153 of the closed-loop urban drive at paper scale (H100, expert weights, seed 0) fell
+    back to braking: 2.2 m/s at 1.4 m before the red line, the best state of every cell two steps on could no
+    longer stop before it, while a slower state of the same cell could."""
+    from planner_warp.config import load_config
+
+    cfg = load_config(configs_dir() / "planner.toml")
+    sc = make("urban", 0)
+    pl = Planner(cfg, rasterize(sc, cfg.features), sc.stop_lines, "cpu")
+    start = {"x": 362.5564484163836, "y": -1.508884014860217, "yaw": -0.012276220165276628, "v": 2.216309118512804,
+             "a": -1.819978750609457, "delta": 0.038746710501610195}
+    ps = pl.plan(start, EXPERT, t0=30.6, cycle=153)
+    assert not ps.fallback and ps.n >= 1
+    row = pl.stops.numpy()[0]  # the line's middle and approach direction
+    along = (ps.nodes["x"][-1, : ps.n] - row[0]) * row[2] + (ps.nodes["y"][-1, : ps.n] - row[1]) * row[3]
+    assert np.all(along < 0)  # every policy stops before the line
