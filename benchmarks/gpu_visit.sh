@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# GPU visit of the fourth session (PYTHONPATH holding warp and the repository): CUDA tests, the benchmark,
-# the demo on CUDA (paper scale), then the learning experiments. Results under $OUT, most important first.
+# One GPU visit (PYTHONPATH holding warp and the repository): a: CUDA tests, the demo on CUDA (paper scale),
+# the benchmark; b: NGSIM US-101 and Lankershim, planted weights; c: closed-loop plan checks with the expert and
+# the fallback probe of the urban drive. Results under $OUT.
 set -uo pipefail
 OUT=${OUT:-out}
 mkdir -p "$OUT"
@@ -26,6 +27,8 @@ if [ "$part" = all ] || [ "$part" = c ]; then  # closed-loop plan checks with th
     $D scenario make $k --out "$OUT/plan/$k.json" >/dev/null 2>&1
     timeout 100 $D plan --scenario "$OUT/plan/$k.json" --device cuda:0 --out "$OUT/plan/$k" 2>&1 | tail -1
   done | tee "$OUT/plan_checks.txt"
+  timeout 100 python benchmarks/fallback_probe.py "$OUT/plan/urban.json" cuda:0 "$OUT/fallback_probe_urban.json" \
+    2>&1 | tail -1
   python -c "import json,sys; json.dump({k: json.load(open(f'$OUT/plan/{k}/metrics.json'))['summary'] for k in \
     ('straight', 'curvy', 'urban')}, open('$OUT/plan_checks.json', 'w'), indent=1)"
   rm -rf "$OUT/plan"
