@@ -40,6 +40,22 @@ def test_plan_drives_closed_loop(tmp_path, capsys):
     assert head == "t,x,y,yaw,v,a,delta"
 
 
+def test_plan_to_the_end_reports_progress_against_the_drive_length(tmp_path, capsys):
+    """Without --cycles the progress total is the demonstration's length in cycles, and the last line is 100 %."""
+    f = tmp_path / "s.json"
+    run_cli(["scenario", "make", "straight", "--length", "120", "--out", f], capsys)
+    demo_s = json.loads(f.read_text())["demonstrations"][0]["odometry"]["t"]
+    expect = round((demo_s[-1] - demo_s[0]) / 0.2)
+    cfgp = tmp_path / "p.toml"
+    cfgp.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    code, out, err = run_cli(["plan", "--scenario", f, "--config", cfgp, "--out", tmp_path / "o"], capsys)
+    assert code == 0, err
+    lines = [ln for ln in err.splitlines() if ln.startswith("plan: ")]
+    assert len(lines) >= 2 and all(ln.endswith(f"/{expect}") for ln in lines)
+    assert lines[-1] == f"plan: {expect}/{expect}"
+    assert json.loads((tmp_path / "o" / "metrics.json").read_text())["summary"]["reached_end"]
+
+
 def _bad_cases(tmp):
     (tmp / "bad.json").write_text("{oops")
     (tmp / "nolanes.json").write_text(json.dumps({"lanes": []}))
