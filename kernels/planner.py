@@ -161,17 +161,18 @@ def cannot_stop_at_red(x: float, y: float, yaw: float, v: float, a: float, t_abs
     """1 when a red stop line lies ahead within the lower bound of the stopping distance (heading kept) and is
     still red when that stop would end: every continuation crosses it, so the state is pruned before it can
     win its cell over one that still stops."""
-    sb = stop_bound(v, a, -p.a_min, p.j_max)
-    scy = sin_cos(yaw)
     for s in range(stops.shape[0]):
-        if t_abs >= stops[s, 5] and t_abs + sb[1] <= stops[s, 6]:
+        if t_abs >= stops[s, 5] and t_abs <= stops[s, 6]:  # red now (the bound is only worked out then)
             rx = x - stops[s, 0]
             ry = y - stops[s, 1]
             along = rx * stops[s, 2] + ry * stops[s, 3]
             lat = wp.abs(-rx * stops[s, 3] + ry * stops[s, 2])
-            ahead = scy[1] * stops[s, 2] + scy[0] * stops[s, 3]
-            if along < 0.0 and lat < stops[s, 4] and ahead > 0.0 and sb[0] * ahead > -along:
-                return 1
+            if along < 0.0 and lat < stops[s, 4]:
+                scy = sin_cos(yaw)
+                ahead = scy[1] * stops[s, 2] + scy[0] * stops[s, 3]
+                sb = stop_bound(v, a, -p.a_min, p.j_max)
+                if ahead > 0.0 and sb[0] * ahead > -along and t_abs + sb[1] <= stops[s, 6]:
+                    return 1
     return 0
 
 
