@@ -4,7 +4,7 @@
 # NGSIM scenarios in runs/ngsim_us101 and runs/ngsim_lanker (drive-irl experiment ngsim converts them).
 set -uo pipefail
 OUT=${OUT:-out}
-D="python -m cli.main"
+D="python -m drive_irl.cli.main"
 timeout 120 $D demo --device cuda:0 --out "$OUT/demo" 2>&1 | grep -E "below|wrote"
 timeout 150 $D demo --device cuda:0 --rerecord-every 10 --out "$OUT/demo_rerecord" 2>&1 | grep -E "below|wrote"
 timeout 150 $D experiment planted --device cuda:0 --out "$OUT/planted" 2>&1 | tail -5

@@ -6,8 +6,8 @@
 set -uo pipefail
 OUT=${OUT:-out}
 mkdir -p "$OUT"
-run() { python -m cli.main "$@"; }
-DRIVE="python -m cli.main"
+run() { python -m drive_irl.cli.main "$@"; }
+DRIVE="python -m drive_irl.cli.main"
 if [ "${1:-1}" = 1 ]; then
   nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv | tee "$OUT/gpu.txt"
   timeout 240 python -m pytest -q tests/test_cuda.py tests/test_maps.py tests/test_vehicle.py tests/test_planner.py \
@@ -20,7 +20,7 @@ if [ "${1:-1}" = 1 ]; then
   python - "$OUT" <<'PY'
 import json, sys
 import numpy as np
-from planner_warp.scenario import read_scenario
+from drive_irl.world.scenario import read_scenario
 out = sys.argv[1]
 res = {}
 for k in ("straight", "curvy", "urban"):

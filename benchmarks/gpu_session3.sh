@@ -5,7 +5,7 @@
 set -uo pipefail
 OUT=${OUT:-out}
 mkdir -p "$OUT"
-D="python -m cli.main"
+D="python -m drive_irl.cli.main"
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv | tee "$OUT/gpu.txt"
 timeout 150 python -m pytest -q -x tests/test_cuda.py tests/test_trig.py tests/test_planner.py 2>&1 | tail -4 \
   | tee "$OUT/cuda_tests.txt"
@@ -15,7 +15,7 @@ timeout 120 $D demo --device cuda:0 --out "$OUT/demo" 2>&1 | grep -E "IRL|lower|
 find "$OUT" -name "*.h5" -delete
 [ -d "$OUT/demo" ] && (cd "$OUT" && tar czf demo.tgz demo && rm -rf demo)
 for t in 1 8; do DRIVE_IRL_THREADS=$t timeout 30 python -c \
-  "from planner_warp.bench import bench_train; bench_train(False, print)"; done 2>&1 | tee "$OUT/train_threads.txt"
+  "from drive_irl.benchmarks.bench import bench_train; bench_train(False, print)"; done 2>&1 | tee "$OUT/train_threads.txt"
 if command -v nsys >/dev/null; then
   timeout 60 nsys profile -o "$OUT/ops" --force-overwrite true python benchmarks/profile_ops.py --sizes 4096x64 \
     --out /tmp/o.json >/dev/null 2>&1

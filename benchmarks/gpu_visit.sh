@@ -5,7 +5,7 @@
 set -uo pipefail
 OUT=${OUT:-out}
 mkdir -p "$OUT"
-D="python -m cli.main"
+D="python -m drive_irl.cli.main"
 part=${1:-all}
 if [ "$part" = all ] || [ "$part" = a ]; then
   nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv | tee "$OUT/gpu.txt"

@@ -13,7 +13,7 @@ from typing import Annotated
 
 import typer
 
-from planner_warp.errors import DriveIrlError, InputError
+from drive_irl.errors import DriveIrlError, InputError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None, pretty_exceptions_enable=False,
                   help="drive-irl: learn a driving style from human demonstrations (Driving with Style, IROS 2019).")
@@ -60,13 +60,13 @@ def progress_bar(total: int, label: str):
 
 
 def _load_cfg(config: Path | None):
-    from planner_warp.config import configs_dir, load_config
+    from drive_irl.config import configs_dir, load_config
 
     return load_config(config if config is not None else configs_dir() / "planner.toml")
 
 
 def _load_weights(path: Path | None):
-    from planner_warp.config import configs_dir, load_weights
+    from drive_irl.config import configs_dir, load_weights
 
     return load_weights(path if path is not None else configs_dir() / "weights" / "expert.toml")
 
@@ -80,7 +80,7 @@ def _out_dir(out: Path) -> Path:
 
 def _named_weights(items: list[str]) -> dict:
     """--weights NAME=FILE.toml (repeated) -> {NAME: Weights}; names non-empty and unique."""
-    from planner_warp.config import load_weights
+    from drive_irl.config import load_weights
 
     ws = {}
     for item in items:
@@ -110,8 +110,8 @@ def scenario_make(
     length: Annotated[float | None, typer.Option("--length", help="Road length [m] (default per kind).")] = None,
 ):
     """Generate a built-in scenario with a synthetic human drive on it."""
-    from planner_warp.generators import KINDS, make
-    from planner_warp.scenario import write_scenario
+    from drive_irl.world.generators import KINDS, make
+    from drive_irl.world.scenario import write_scenario
 
     if kind not in KINDS:
         fail(f"unknown scenario kind {kind!r}; choose one of {', '.join(KINDS)}", 2)
@@ -127,7 +127,7 @@ def scenario_make(
 
 
 def _driver_style(name: str):
-    from planner_warp.config import configs_dir, load_driver_style
+    from drive_irl.config import configs_dir, load_driver_style
 
     p = Path(name)
     if p.suffix == ".toml":
@@ -146,9 +146,9 @@ def scenario_show(
     config: ConfigOpt = None,
 ):
     """Draw lanes, edges, conflict areas, every feature map as a panel, and the demonstrations."""
-    from planner_warp.maps import rasterize
-    from planner_warp.plots import scenario_figure
-    from planner_warp.scenario import read_scenario
+    from drive_irl.world.maps import rasterize
+    from drive_irl.world.plots import scenario_figure
+    from drive_irl.world.scenario import read_scenario
 
     cfg = _load_cfg(config)
     sc = read_scenario(scenario)
@@ -166,8 +166,8 @@ def import_commonroad_cmd(
                                                       "percentile of recorded speeds).")] = None,
 ):
     """Import a CommonRoad scenario: lanelets become lanes and edges, recorded vehicles demonstrations."""
-    from planner_warp.commonroad_import import import_commonroad
-    from planner_warp.scenario import write_scenario
+    from drive_irl.world.commonroad_import import import_commonroad
+    from drive_irl.world.scenario import write_scenario
 
     sc = import_commonroad(file, min_duration, speed_limit)
     d = _out_dir(out)
@@ -192,10 +192,10 @@ def plan_cmd(
     config: ConfigOpt = None,
 ):
     """Drive a scenario closed-loop (model-predictive control) with a reward function."""
-    from planner_warp.maps import rasterize
-    from planner_warp.mpc import drive_closed_loop
-    from planner_warp.planner import Planner
-    from planner_warp.scenario import read_scenario
+    from drive_irl.world.maps import rasterize
+    from drive_irl.planner_warp.mpc import drive_closed_loop
+    from drive_irl.planner_warp.planner import Planner
+    from drive_irl.world.scenario import read_scenario
 
     cfg = _load_cfg(config)
     w = _load_weights(weights)
@@ -236,8 +236,8 @@ def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> dict:
     """trajectory.csv, metrics.json and plan.png; returns the summary."""
     import numpy as np
 
-    from planner_warp.mpc import summarize
-    from planner_warp.plots import policy_figure
+    from drive_irl.planner_warp.mpc import summarize
+    from drive_irl.world.plots import policy_figure
 
     traj = res.trajectory()
     tmp = d / "trajectory.csv.tmp"
@@ -261,7 +261,7 @@ def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> dict:
 
 # ----------------------------------------------------------------------------------------------- learning
 def _jobs(scenarios: list[Path], demo: list[str] | None):
-    from planner_warp.scenario import read_scenario
+    from drive_irl.world.scenario import read_scenario
 
     jobs = []
     for p in scenarios:
@@ -290,7 +290,7 @@ def record_cmd(
     config: ConfigOpt = None,
 ):
     """Play back demonstrations and write a replay buffer (HDF5), cycle by cycle."""
-    from irl.record import record
+    from drive_irl.irl.record import record
 
     cfg = _load_cfg(config)
     w = _load_weights(weights)
@@ -330,11 +330,11 @@ def train_cmd(
     """Learn reward weights with path-integral maximum-entropy IRL."""
     from dataclasses import replace
 
-    from irl.buffer import read_buffer
-    from irl.plots import training_figure
-    from irl.record import record
-    from irl.train import train
-    from planner_warp.config import configs_dir, load_weights, random_weights
+    from drive_irl.irl.buffer import read_buffer
+    from drive_irl.irl.plots import training_figure
+    from drive_irl.irl.record import record
+    from drive_irl.irl.train import train
+    from drive_irl.config import configs_dir, load_weights, random_weights
 
     bufs = [read_buffer(b) for b in buffers]
     if init == "random":
@@ -386,8 +386,8 @@ def evaluate_cmd(
     config: ConfigOpt = None,
 ):
     """Compare reward functions in playback on held-out segments (the paper's Fig. 4)."""
-    from irl.evaluate import evaluate, summarize
-    from irl.plots import evaluation_figures
+    from drive_irl.irl.evaluate import evaluate, summarize
+    from drive_irl.irl.plots import evaluation_figures
 
     ws = _named_weights(weights)
     cfg = _load_cfg(config)
@@ -417,8 +417,8 @@ def diagnose_cmd(
     out: Annotated[Path | None, typer.Option("--out", help="Write the figures as JSON.")] = None,
 ):
     """How close can a linear reward bring the optimal policy to the human on these policy sets?"""
-    from irl.buffer import read_buffer
-    from irl.diagnose import diagnose
+    from drive_irl.irl.buffer import read_buffer
+    from drive_irl.irl.diagnose import diagnose
 
     ws = _named_weights(weights or [])
     bufs = [read_buffer(b) for b in buffers]
@@ -444,7 +444,7 @@ def demo_cmd(
                                                 "current weights every K epochs (the paper's future work).")] = 0,
 ):
     """The paper's experiment end to end on the built-in default (synthetic drivers + one real NGSIM segment)."""
-    from irl.experiment import DemoSettings, run_demo
+    from drive_irl.experiments.runs import DemoSettings, run_demo
 
     d = _out_dir(out)
     st = DemoSettings.quick() if quick else DemoSettings()
@@ -470,7 +470,7 @@ def planted_cmd(
 ):
     """Demonstrations driven by the planner under hidden weights (configs/weights/planted.toml); IRL(random)
     should find a reward that drives like them."""
-    from irl.experiment import run_planted
+    from drive_irl.experiments.runs import run_planted
 
     s = run_planted(_out_dir(out), device, quick=quick, log=typer.echo)
     for n, r in s["test"]["reward_functions"].items():
@@ -490,7 +490,7 @@ def ngsim_cmd(
     device: DeviceOpt = "cpu",
 ):
     """Real drivers: train on some NGSIM recordings, test on others (different files)."""
-    from irl.experiment import ngsim_scenarios, run_ngsim
+    from drive_irl.experiments.runs import ngsim_scenarios, run_ngsim
 
     d = _out_dir(out)
     if not data.exists():
@@ -514,7 +514,7 @@ def bench_cmd(
     quick: Annotated[bool, typer.Option("--quick", help="Fewer sizes and repeats (CI-sized).")] = False,
 ):
     """Time the kernels, the full cycle (eager and CUDA graph), record and train; write JSON."""
-    from planner_warp.bench import bench, parse_sizes
+    from drive_irl.benchmarks.bench import bench, parse_sizes
 
     try:
         sz = parse_sizes(sizes) if sizes else None

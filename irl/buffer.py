@@ -16,9 +16,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from planner_warp import __version__
-from planner_warp.errors import InputError
-from planner_warp.features import FEATURE_NAMES, K
+from drive_irl import __version__
+from drive_irl.errors import InputError
+from drive_irl.layout import FEATURE_NAMES, K
 
 SCHEMA = "drive-irl-replay-buffer"
 SCHEMA_VERSION = 1

@@ -17,9 +17,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from planner_warp.config import Weights
-from planner_warp.errors import InputError
-from planner_warp.features import FEATURE_NAMES, K
+from drive_irl.config import Weights
+from drive_irl.errors import InputError
+from drive_irl.layout import FEATURE_NAMES, K
 
 from .buffer import Buffer
 

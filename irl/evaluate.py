@@ -6,8 +6,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from planner_warp.config import Config, Weights
-from planner_warp.scenario import Scenario
+from drive_irl.config import Config, Weights
+from drive_irl.world.scenario import Scenario
 
 from .maxent import segment_softmax
 from .record import Playback, playback_plan

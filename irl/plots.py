@@ -10,9 +10,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from planner_warp.config import Weights  # noqa: E402
-from planner_warp.features import FEATURE_NAMES  # noqa: E402
-from planner_warp.plots import save  # noqa: E402
+from drive_irl.config import Weights  # noqa: E402
+from drive_irl.layout import FEATURE_NAMES  # noqa: E402
+from drive_irl.world.plots import save  # noqa: E402
 
 
 def training_figure(history: list[dict], path: str | Path, title: str = "") -> None:

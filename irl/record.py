@@ -12,11 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner_warp.config import Config, Weights
-from planner_warp.errors import InputError
-from planner_warp.maps import rasterize
-from planner_warp.planner import STATE_KEYS, Planner, PolicySet
-from planner_warp.scenario import Demonstration, Scenario
+from drive_irl.config import Config, Weights
+from drive_irl.errors import InputError
+from drive_irl.world.maps import rasterize
+from drive_irl.planner_warp.planner import STATE_KEYS, Planner, PolicySet
+from drive_irl.world.scenario import Demonstration, Scenario
 
 from .buffer import BufferWriter, CycleRecord
 

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from planner_warp.config import Weights
-from planner_warp.errors import InputError
-from planner_warp.features import K
+from drive_irl.config import Weights
+from drive_irl.errors import InputError
+from drive_irl.layout import K
 
 from .buffer import Buffer
 from .maxent import Adam, Batch, cycle_stats, feature_blocks, gradient, sub_batch

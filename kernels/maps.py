@@ -1,4 +1,4 @@
-"""Bilinear lookup of the interleaved feature map (twin: planner_warp.maps.bilinear)."""
+"""Bilinear lookup of the interleaved feature map (twin: drive_irl.world.maps.bilinear)."""
 
 import warp as wp
 

@@ -7,9 +7,9 @@ Twin: planner_warp/reference.py."""
 
 import warp as wp
 
-from kernels.maps import sample_map, vec8h
-from kernels.trig import sin_cos
-from kernels.vehicle import bicycle_step, profile_speed, smoothstep, smoothstep_rate
+from drive_irl.kernels.maps import sample_map, vec8h
+from drive_irl.kernels.trig import sin_cos
+from drive_irl.kernels.vehicle import bicycle_step, profile_speed, smoothstep, smoothstep_rate
 
 vec12 = wp.types.vector(length=12, dtype=wp.float32)
 
@@ -28,7 +28,7 @@ GOLDEN = wp.constant(wp.uint32(2654435769))
 
 @wp.struct
 class PlanParams:
-    """Scalars of one planner configuration (units as in planner_warp.config)."""
+    """Scalars of one planner configuration (units as in drive_irl.config)."""
 
     big_t: float  # [s] transition length T
     inv_big_t: float  # 1 / T (the sub-step loop multiplies by reciprocals: IEEE division is slow on CUDA)

@@ -1,10 +1,10 @@
 """Kinematic single-track vehicle and the polynomial action profiles (method.md section 2).
 
-Twins: planner_warp.vehicle (NumPy)."""
+Twins: drive_irl.world.vehicle (NumPy)."""
 
 import warp as wp
 
-from kernels.trig import sin_cos
+from drive_irl.kernels.trig import sin_cos
 
 
 @wp.func
@@ -33,7 +33,7 @@ def bicycle_step(x: float, y: float, yaw: float, v_mid: float, delta_mid: float,
     """One midpoint-rule sub-step of x' = v cos(yaw), y' = v sin(yaw), yaw' = v tan(delta) / L.
 
     Returns (x, y, yaw) after dt [s]; v_mid, delta_mid are the speed [m/s] and wheel angle [rad] at mid-step.
-    Sines and cosines come from kernels.trig (the same float32 operations on every backend)."""
+    Sines and cosines come from drive_irl.kernels.trig (the same float32 operations on every backend)."""
     sd = sin_cos(delta_mid)
     yaw_rate = v_mid * sd[0] / (sd[1] * wheelbase)
     yaw_mid = yaw + 0.5 * dt * yaw_rate

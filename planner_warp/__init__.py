@@ -1,6 +1,2 @@
-"""drive-irl planner: scenarios, feature maps, the vehicle model, demonstrations and the Warp planner.
-
-Importing this package does not import Warp; the modules that launch kernels do.
-"""
-
-__version__ = "0.1.0"
+"""The Warp planner: buffers allocated once, the planning cycle as launches (a CUDA graph on CUDA), its NumPy
+reference and closed-loop MPC. Kernels live in ``drive_irl.kernels``; the road world in ``drive_irl.world``."""

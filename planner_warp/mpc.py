@@ -9,12 +9,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import Config
-from .features import CH_DRIVABLE
-from .maps import FeatureMap, bilinear
+from drive_irl.config import Config
+from drive_irl.layout import CH_DRIVABLE
+from drive_irl.world.maps import FeatureMap, bilinear
 from .planner import STATE_KEYS, Planner, PolicySet
-from .scenario import Scenario
-from .vehicle import integrate_transition
+from drive_irl.world.scenario import Scenario
+from drive_irl.world.vehicle import integrate_transition
 
 
 @dataclass

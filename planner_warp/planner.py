@@ -9,16 +9,16 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from kernels import planner as kp
-from kernels.maps import vec8h
+from drive_irl.kernels import planner as kp
+from drive_irl.kernels.maps import vec8h
 
-from .config import Config
-from .errors import InputError, ResourceError
-from .features import K
-from .maps import FeatureMap
-from .odometry import Odometry
-from .scenario import StopLine
-from .vehicle import integrate_transition
+from drive_irl.config import Config
+from drive_irl.errors import InputError, ResourceError
+from drive_irl.layout import K
+from drive_irl.world.maps import FeatureMap
+from drive_irl.world.odometry import Odometry
+from drive_irl.world.scenario import StopLine
+from drive_irl.world.vehicle import integrate_transition
 from .warp_init import init_warp
 
 STATE_KEYS = ("x", "y", "yaw", "v", "a", "delta")

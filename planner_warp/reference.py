@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import Config
-from .features import K
-from .maps import FeatureMap, bilinear
-from .odometry import Odometry
+from drive_irl.config import Config
+from drive_irl.layout import K
+from drive_irl.world.maps import FeatureMap, bilinear
+from drive_irl.world.odometry import Odometry
 from .planner import (
     STATE_KEYS,
     PolicySet,
@@ -20,8 +20,8 @@ from .planner import (
     plan_params,
     stop_line_table,
 )
-from .trig import sin_cos
-from .vehicle import bicycle_step_f32, profile_speed, smoothstep, smoothstep_rate
+from drive_irl.world.trig import sin_cos
+from drive_irl.world.vehicle import bicycle_step_f32, profile_speed, smoothstep, smoothstep_rate
 
 f32 = np.float32
 U32 = np.uint32
@@ -30,7 +30,7 @@ LABEL_OFF_ROAD, LABEL_DYNAMICS, LABEL_COLLISION, LABEL_RED_LIGHT = 1, 2, 4, 8
 
 
 def pcg_hash(x: np.ndarray) -> np.ndarray:
-    """Twin of kernels.planner.pcg_hash on uint32 arrays (wrapping arithmetic)."""
+    """Twin of drive_irl.kernels.planner.pcg_hash on uint32 arrays (wrapping arithmetic)."""
     x = np.asarray(x, dtype=U32)
     with np.errstate(over="ignore"):
         state = x * U32(747796405) + U32(2891336453)
@@ -54,7 +54,7 @@ def ordered_range(lo, hi):
 
 
 def stratum_value(lo, hi, anchor, i, n: int, u, power: int):
-    """NumPy twin of kernels.planner.stratum_value (the same float32 operations); i: integer stratum indices."""
+    """NumPy twin of drive_irl.kernels.planner.stratum_value (the same float32 operations); i: integer stratum indices."""
     if power <= 1:
         return lo + (i.astype(f32) + u) / f32(n) * (hi - lo)
     lo, hi, anchor, u = np.broadcast_arrays(*(np.asarray(x, dtype=f32) for x in (lo, hi, anchor, u)))
@@ -122,7 +122,7 @@ def _crosses_red(x0, y0, x1, y1, t_abs, stops):
 
 
 def _stop_bound(v, a, b, j):
-    """Twin of kernels.planner.stop_bound (float32): shortest stopping distance and its time."""
+    """Twin of drive_irl.kernels.planner.stop_bound (float32): shortest stopping distance and its time."""
     b, j = f32(b), f32(j)
     tr = np.maximum((a + b) / j, f32(0.0))
     t1 = (a + np.sqrt(a * a + f32(2.0) * j * np.maximum(v, f32(0.0)))) / j
@@ -137,7 +137,7 @@ def _stop_bound(v, a, b, j):
 
 
 def _cannot_stop_at_red(x, y, yaw, v, a, t_abs, stops, p):
-    """Twin of kernels.planner.cannot_stop_at_red."""
+    """Twin of drive_irl.kernels.planner.cannot_stop_at_red."""
     sd, st = _stop_bound(v, a, -f32(p.a_min), p.j_max)
     sin_y, cos_y = sin_cos(yaw)
     out = np.zeros(x.shape, dtype=bool)
@@ -229,7 +229,7 @@ def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, 
     if is_last:
         feat[..., 5] += disc * (f32(1.0) - cosd)
     a_end = np.where(stopped, f32(0.0), a1)
-    d1 = np.where(moved, d1, d0)  # no steering at standstill (kernels.planner.expand)
+    d1 = np.where(moved, d1, d0)  # no steering at standstill (drive_irl.kernels.planner.expand)
     label |= np.where(_cannot_stop_at_red(x, y, yaw, v, a_end, f32(f32(t0) + t_layer) + T, stops, p),
                       LABEL_RED_LIGHT, 0)
     value = -(feat * weights.astype(f32)).sum(axis=-1)
@@ -241,7 +241,7 @@ def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, 
 
 
 def cell_keys(c: dict[str, np.ndarray], p) -> np.ndarray:
-    """Twin of kernels.planner.cell_key: int64 keys in [0, INVALID_KEY)."""
+    """Twin of drive_irl.kernels.planner.cell_key: int64 keys in [0, INVALID_KEY)."""
     off = 1073741824
     q = lambda z, inv: (np.floor(z * f32(inv)).astype(np.int64) + off).astype(U32)  # noqa: E731
     h = pcg_hash(q(c["x"], p.inv_cx) ^ pcg_hash(q(c["y"], p.inv_cy) ^ pcg_hash(
@@ -288,7 +288,7 @@ def p_pool(p, budget: int) -> int:
 
 
 def coarse_keys(c: dict[str, np.ndarray], p) -> np.ndarray:
-    """Twin of the diversity-cell key of kernels.planner.coarse_keys."""
+    """Twin of the diversity-cell key of drive_irl.kernels.planner.coarse_keys."""
     off = 1073741824
     q = lambda z, inv: (np.floor(z * f32(inv)).astype(np.int64) + off).astype(U32)  # noqa: E731
     h = pcg_hash(q(c["x"], p.inv_div_xy) ^ pcg_hash(q(c["y"], p.inv_div_xy) ^ pcg_hash(

@@ -11,7 +11,7 @@ import tempfile
 
 import warp as wp
 
-import kernels  # noqa: F401  (sets Warp's log level)
+import drive_irl.kernels  # noqa: F401  (sets Warp's log level)
 
 _NOISE = "Could not find or load the NVIDIA CUDA driver"
 _done = False

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import warp as wp
 
-import kernels  # noqa: F401  (quiet Warp)
-from planner_warp.config import Config, PlannerConfig
-from planner_warp.warp_init import init_warp
+import drive_irl.kernels  # noqa: F401  (quiet Warp)
+from drive_irl.config import Config, PlannerConfig
+from drive_irl.planner_warp.warp_init import init_warp
 
 ROOT = Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared"
@@ -40,7 +40,7 @@ def small_cfg() -> Config:
 
 def run_cli(args: list[str], capsys) -> tuple[int, str, str]:
     """Run the drive-irl entry point in-process; returns (exit code, stdout, stderr)."""
-    from cli.main import main
+    from drive_irl.cli.main import main
 
     old = sys.argv
     sys.argv = ["drive-irl", *map(str, args)]

@@ -7,9 +7,9 @@ from .conftest import DATA, SHARED
 
 pytest.importorskip("commonroad")
 
-from planner_warp.commonroad_import import import_commonroad  # noqa: E402
-from planner_warp.errors import InputError  # noqa: E402
-from planner_warp.maps import rasterize  # noqa: E402
+from drive_irl.world.commonroad_import import import_commonroad  # noqa: E402
+from drive_irl.errors import InputError  # noqa: E402
+from drive_irl.world.maps import rasterize  # noqa: E402
 
 
 def test_bsd_us101_sample_becomes_a_scenario_with_demonstrations():
@@ -17,7 +17,7 @@ def test_bsd_us101_sample_becomes_a_scenario_with_demonstrations():
     assert len(sc.demonstrations) >= 15
     assert len(sc.lanes) > 1 and len(sc.road_edges) >= 2
     fmap = rasterize(sc)
-    from planner_warp.maps import bilinear
+    from drive_irl.world.maps import bilinear
 
     # the recorded cars drive on the drivable area of the imported map
     inside = 0

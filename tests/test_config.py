@@ -3,7 +3,7 @@ import tomllib
 
 import pytest
 
-from planner_warp.config import (
+from drive_irl.config import (
     Config,
     configs_dir,
     configuration_reference,
@@ -11,8 +11,8 @@ from planner_warp.config import (
     load_driver_style,
     load_weights,
 )
-from planner_warp.errors import ConfigError
-from planner_warp.features import FEATURE_NAMES, K
+from drive_irl.errors import ConfigError
+from drive_irl.layout import FEATURE_NAMES, K
 
 from .conftest import ROOT
 
@@ -83,7 +83,7 @@ def test_weights_errors(tmp_path, text, needle):
 
 
 def test_weights_roundtrip(tmp_path):
-    from planner_warp.config import Weights
+    from drive_irl.config import Weights
 
     w = Weights.from_array([0.1 * i for i in range(12)], scales=[1.0 + i for i in range(12)], name="x")
     p = write(tmp_path, w.to_toml())

@@ -1,8 +1,8 @@
 import numpy as np
 
-from planner_warp.config import DriverStyle
-from planner_warp.driver import drive
-from planner_warp.generators import make
+from drive_irl.config import DriverStyle
+from drive_irl.world.driver import drive
+from drive_irl.world.generators import make
 
 
 def test_urban_driver_stops_at_red_and_yields_at_crosswalk():

@@ -14,14 +14,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from irl.buffer import BufferWriter, CycleRecord, read_buffer
-from irl.maxent import Batch, cycle_stats, gradient, log_likelihood, segment_softmax
-from irl.record import record
-from irl.train import train
-from planner_warp.config import configs_dir, load_weights, random_weights
-from planner_warp.errors import InputError
-from planner_warp.features import K
-from planner_warp.generators import make
+from drive_irl.irl.buffer import BufferWriter, CycleRecord, read_buffer
+from drive_irl.irl.maxent import Batch, cycle_stats, gradient, log_likelihood, segment_softmax
+from drive_irl.irl.record import record
+from drive_irl.irl.train import train
+from drive_irl.config import configs_dir, load_weights, random_weights
+from drive_irl.errors import InputError
+from drive_irl.layout import K
+from drive_irl.world.generators import make
 
 from .conftest import ROOT, small_config
 
@@ -162,7 +162,7 @@ def test_resumed_training_equals_an_uninterrupted_run(tmp_path, tiny_scenario):
 
 def test_buffer_holds_each_cycles_own_policy_set(tmp_path, tiny_scenario):
     """Cycles are written in groups after later cycles ran: each must still hold its own policy set."""
-    from irl.record import Playback, cycle_times
+    from drive_irl.irl.record import Playback, cycle_times
 
     cfg = small_config()
     w = random_weights(4)
@@ -203,10 +203,10 @@ def test_killed_recording_leaves_a_readable_buffer_that_train_accepts(tmp_path):
     cfgp = tmp_path / "p.toml"
     cfgp.write_text("[planner]\nbudget = 256\nactions_lon = 4\nactions_lat = 4\n")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    subprocess.run([sys.executable, "-m", "cli.main", "scenario", "make", "straight", "--length", "1500", "--out",
+    subprocess.run([sys.executable, "-m", "drive_irl.cli.main", "scenario", "make", "straight", "--length", "1500", "--out",
                     sc_path], check=True, env=env, capture_output=True)
     buf = tmp_path / "b.h5"
-    proc = subprocess.Popen([sys.executable, "-m", "cli.main", "record", "--scenario", sc_path, "--config", cfgp,
+    proc = subprocess.Popen([sys.executable, "-m", "drive_irl.cli.main", "record", "--scenario", sc_path, "--config", cfgp,
                              "--out", buf], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.time() + 120
     while time.time() < deadline:  # until the first cycles are committed (kernel compilation comes first)
@@ -224,7 +224,7 @@ def test_killed_recording_leaves_a_readable_buffer_that_train_accepts(tmp_path):
     res = train([b], random_weights(0), epochs=2)
     assert len(res.history) == 3
     # --resume continues where it stopped
-    r = subprocess.run([sys.executable, "-m", "cli.main", "record", "--scenario", sc_path, "--config", cfgp,
+    r = subprocess.run([sys.executable, "-m", "drive_irl.cli.main", "record", "--scenario", sc_path, "--config", cfgp,
                         "--out", buf, "--resume", "--max-cycles", str(b.n_cycles + 2)], env=env,
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
@@ -232,7 +232,7 @@ def test_killed_recording_leaves_a_readable_buffer_that_train_accepts(tmp_path):
 
 
 def test_evaluate_summarizes_reward_functions(tmp_path, tiny_scenario, capsys):
-    from irl.evaluate import evaluate, summarize
+    from drive_irl.irl.evaluate import evaluate, summarize
 
     cfg = small_config()
     expert = load_weights(configs_dir() / "weights" / "expert.toml")
@@ -278,7 +278,7 @@ def test_feature_major_blocks_and_threads_give_the_same_statistics(rng, monkeypa
 def test_diagnose_finds_the_planted_reward_on_its_own_policy_sets(rng):
     """On synthetic policy sets where the human's policy is the optimum of hidden weights, the search reaches
     distance 0 on fitted and held-out cycles, and the figures order: best policy <= ceiling <= the others."""
-    from irl.diagnose import PolicySets, diagnose
+    from drive_irl.irl.diagnose import PolicySets, diagnose
 
     hidden = rng.uniform(0.2, 1.0, K)
     n_cyc, n = 30, 50
@@ -287,7 +287,7 @@ def test_diagnose_finds_the_planted_reward_on_its_own_policy_sets(rng):
     dist = rng.uniform(0.5, 2.0, (n_cyc, n))
     dist[np.arange(n_cyc), best] = 0.0  # the human drove the hidden optimum
 
-    from irl.buffer import Buffer
+    from drive_irl.irl.buffer import Buffer
 
     def fake_buffer() -> Buffer:
         z = np.zeros(n_cyc)
@@ -312,7 +312,7 @@ def test_diagnose_finds_the_planted_reward_on_its_own_policy_sets(rng):
 def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
     """A tiny demo: both segment types, the four reward functions, the training figures, the feature ceiling, and
     a report whose every picture exists."""
-    from irl.experiment import DemoSettings, run_demo
+    from drive_irl.experiments.runs import DemoSettings, run_demo
 
     st = DemoSettings(straight_m=150.0, curvy_m=150.0, max_cycles=6, eval_cycles=6, stride=3, epochs=3,
                       real=False)
@@ -347,7 +347,7 @@ def test_signed_evd_is_the_gradient_along_theta(rng):
 
 
 def test_history_of_an_older_build_reads_with_nan_for_the_new_columns(tmp_path):
-    from irl.train import read_history
+    from drive_irl.irl.train import read_history
 
     old = ("epoch,train_evd,train_ed,train_ll,val_evd,val_ed,val_ll,grad_norm,train_cycles,val_cycles\n"
            "0,1.5,1.2,-5.0,1.4,1.1,-4.9,nan,10,2\n")

@@ -2,11 +2,11 @@ import numpy as np
 import pytest
 import warp as wp
 
-from kernels.maps import sample_map_points, vec8, vec8h
-from planner_warp.config import FeatureConfig
-from planner_warp.features import CH_COS, CH_CURB, CH_DRIVABLE, CH_LANE_CENTER, CH_SIN, CH_TARGET_SPEED
-from planner_warp.maps import bilinear, rasterize, speed_profile
-from planner_warp.scenario import Lane, Scenario
+from drive_irl.kernels.maps import sample_map_points, vec8, vec8h
+from drive_irl.config import FeatureConfig
+from drive_irl.layout import CH_COS, CH_CURB, CH_DRIVABLE, CH_LANE_CENTER, CH_SIN, CH_TARGET_SPEED
+from drive_irl.world.maps import bilinear, rasterize, speed_profile
+from drive_irl.world.scenario import Lane, Scenario
 
 from .conftest import DEVICES
 

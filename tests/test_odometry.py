@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from planner_warp.errors import InputError
-from planner_warp.odometry import Odometry, parse_odometry_csv, read_odometry_csv
+from drive_irl.errors import InputError
+from drive_irl.world.odometry import Odometry, parse_odometry_csv, read_odometry_csv
 
 
 def csv(rows, header="t,x,y,yaw,v"):

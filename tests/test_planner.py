@@ -1,13 +1,13 @@
 import numpy as np
 import pytest
 
-from planner_warp.config import Config, PlannerConfig, configs_dir, load_weights
-from planner_warp.errors import InputError
-from planner_warp.generators import make
-from planner_warp.maps import rasterize
-from planner_warp.planner import Planner
-from planner_warp.reference import plan_reference, prune_reference
-from planner_warp.scenario import Lane, Scenario
+from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
+from drive_irl.errors import InputError
+from drive_irl.world.generators import make
+from drive_irl.world.maps import rasterize
+from drive_irl.planner_warp.planner import Planner
+from drive_irl.planner_warp.reference import plan_reference, prune_reference
+from drive_irl.world.scenario import Lane, Scenario
 
 from .conftest import DEVICES, small_config
 
@@ -68,7 +68,7 @@ def test_warp_cycle_matches_numpy_reference(urban, device, warp):
 
 
 def test_pruning_is_deterministic_and_ties_break_by_index(small_cfg):
-    from planner_warp.planner import plan_params
+    from drive_irl.planner_warp.planner import plan_params
 
     fmap = rasterize(make("straight", 0, with_demo=False, length_m=100.0))
     p = plan_params(small_cfg, fmap)
@@ -149,7 +149,7 @@ def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(small_cfg, dev
     """The kernels' pruning (hash table of cells, atomics, sorts) keeps exactly the reference's candidates in
     the same order, with many equal values and many candidates per cell; the table is empty afterwards."""
 
-    from planner_warp.planner import plan_params
+    from drive_irl.planner_warp.planner import plan_params
 
     fmap = rasterize(make("straight", 0, with_demo=False, length_m=100.0))
     pl = Planner(small_cfg, fmap, (), device)
@@ -172,7 +172,7 @@ def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(small_cfg, dev
 
 
 def test_warped_strata_keep_their_stratum_and_gather_at_the_anchor():
-    from planner_warp.reference import stratum_value
+    from drive_irl.planner_warp.reference import stratum_value
 
     f32 = np.float32
     u = np.linspace(0, 1, 2000, endpoint=False, dtype=f32)
@@ -197,8 +197,8 @@ def test_warped_strata_keep_their_stratum_and_gather_at_the_anchor():
 def test_warped_actions_resolve_steady_driving(urban):
     """At speed the feasible wheel-angle range is narrow; uniform strata leave few actions near the steady one,
     warped strata put half of them there while the other half still spans the whole range."""
-    from planner_warp.planner import plan_params
-    from planner_warp.reference import sample_actions
+    from drive_irl.planner_warp.planner import plan_params
+    from drive_irl.planner_warp.reference import sample_actions
 
     _, fmap = urban
     n = 256
@@ -224,8 +224,8 @@ def _ideal_stop(v, a, b, j, dt=1e-5):
 
 
 def test_stop_bound_is_the_jerk_limited_stop_and_below_every_sampled_brake():
-    from planner_warp.reference import _stop_bound
-    from planner_warp.vehicle import profile_speed, smoothstep
+    from drive_irl.planner_warp.reference import _stop_bound
+    from drive_irl.world.vehicle import profile_speed, smoothstep
 
     cfg = Config()
     b, j, T = cfg.vehicle.decel_max_mps2, cfg.vehicle.jerk_max_mps3, cfg.planner.transition_s
@@ -250,7 +250,7 @@ def test_stop_bound_is_the_jerk_limited_stop_and_below_every_sampled_brake():
 
 
 def red_line_road(red=((0.0, 1e6),)):
-    from planner_warp.scenario import StopLine
+    from drive_irl.world.scenario import StopLine
 
     sc = one_lane()
     stop = StopLine("s", np.array([[100.0, -1.75], [100.0, 1.75]]), red=red, approach_yaw=0.0)
@@ -259,8 +259,8 @@ def red_line_road(red=((0.0, 1e6),)):
 
 def one_transition(sc, start, device, t0=1.0, **cfg_kw):
     """The candidates of a single expansion from ``start``: Warp's labels and deltas, and the NumPy reference."""
-    from planner_warp.planner import plan_params
-    from planner_warp.reference import expand_reference
+    from drive_irl.planner_warp.planner import plan_params
+    from drive_irl.planner_warp.reference import expand_reference
 
     fmap = rasterize(sc)
     cfg = small_config(horizon_steps=1, **cfg_kw)
@@ -280,7 +280,7 @@ def one_transition(sc, start, device, t0=1.0, **cfg_kw):
 def test_states_that_cannot_stop_before_a_red_line_are_labelled(device):
     """One transition from 20 m before a red line at 10 m/s: the fast candidates can no longer stop before it
     (jerk-limited full braking) and get the red-light label without having crossed; Warp and NumPy agree."""
-    from planner_warp.reference import LABEL_RED_LIGHT, _stop_bound
+    from drive_irl.planner_warp.reference import LABEL_RED_LIGHT, _stop_bound
 
     start = {"x": 80.0, "y": 0.0, "yaw": 0.0, "v": 10.0, "a": 0.0, "delta": 0.0}
     _, ref, cfg = one_transition(red_line_road(), start, device, actions_lon=8, actions_lat=2)
@@ -311,7 +311,7 @@ def test_no_fallback_where_a_cell_winner_could_not_stop_before_the_red_line():
     """Regression: cycle 153 of the closed-loop urban drive at paper scale (H100, expert weights, seed 0) fell
     back to braking: 2.2 m/s at 1.4 m before the red line, the best state of every cell two steps on could no
     longer stop before it, while a slower state of the same cell could."""
-    from planner_warp.config import load_config
+    from drive_irl.config import load_config
 
     cfg = load_config(configs_dir() / "planner.toml")
     sc = make("urban", 0)

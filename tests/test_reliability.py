@@ -13,11 +13,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from irl.buffer import BufferWriter, read_buffer
-from planner_warp.config import load_config, load_weights
-from planner_warp.errors import DriveIrlError, InputError, ResourceError
-from planner_warp.odometry import parse_odometry_csv
-from planner_warp.scenario import read_scenario, scenario_from_dict
+from drive_irl.irl.buffer import BufferWriter, read_buffer
+from drive_irl.config import load_config, load_weights
+from drive_irl.errors import DriveIrlError, InputError, ResourceError
+from drive_irl.world.odometry import parse_odometry_csv
+from drive_irl.world.scenario import read_scenario, scenario_from_dict
 
 from .conftest import ROOT, small_config
 
@@ -132,8 +132,8 @@ def test_second_writer_is_refused(tmp_path):
     with BufferWriter(p, {"recording_weights": "[]", "config": "{}"}):
         code = "\n".join([
             f"import sys; sys.path.insert(0, {str(ROOT)!r})",
-            "from irl.buffer import BufferWriter",
-            "from planner_warp.errors import InputError",
+            "from drive_irl.irl.buffer import BufferWriter",
+            "from drive_irl.errors import InputError",
             "try:",
             f"    BufferWriter({str(p)!r}, {{'recording_weights': '[]', 'config': '{{}}'}}, resume=True)",
             "except InputError as e:",
@@ -146,9 +146,9 @@ def test_second_writer_is_refused(tmp_path):
 
 
 def test_configuration_too_large_for_the_device_is_refused_before_allocating():
-    from planner_warp.maps import rasterize
-    from planner_warp.planner import Planner, estimate_bytes
-    from planner_warp.scenario import Lane, Scenario
+    from drive_irl.world.maps import rasterize
+    from drive_irl.planner_warp.planner import Planner, estimate_bytes
+    from drive_irl.world.scenario import Lane, Scenario
 
     c = np.stack([np.linspace(0, 50, 11), np.zeros(11)], axis=1)
     fmap = rasterize(Scenario("s", (Lane("a", c, np.full(11, 3.5), 10.0),)))
@@ -159,7 +159,7 @@ def test_configuration_too_large_for_the_device_is_refused_before_allocating():
 
 
 def _cli(args, env):
-    return subprocess.Popen([sys.executable, "-m", "cli.main", *map(str, args)], env=env,
+    return subprocess.Popen([sys.executable, "-m", "drive_irl.cli.main", *map(str, args)], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -168,7 +168,7 @@ def test_sigint_during_record_and_train_keeps_whole_files(tmp_path):
     sc = tmp_path / "s.json"
     cfgp = tmp_path / "p.toml"
     cfgp.write_text("[planner]\nbudget = 256\nactions_lon = 4\nactions_lat = 4\n")
-    subprocess.run([sys.executable, "-m", "cli.main", "scenario", "make", "straight", "--length", "1500", "--out",
+    subprocess.run([sys.executable, "-m", "drive_irl.cli.main", "scenario", "make", "straight", "--length", "1500", "--out",
                     sc], check=True, env=env, capture_output=True)
     buf = tmp_path / "b.h5"
     p = _cli(["record", "--scenario", sc, "--config", cfgp, "--out", buf], env)
@@ -196,9 +196,9 @@ def test_sigint_during_record_and_train_keeps_whole_files(tmp_path):
 
 def test_sigkill_during_train_then_resume(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    from irl.record import record
-    from planner_warp.config import random_weights
-    from planner_warp.generators import make
+    from drive_irl.irl.record import record
+    from drive_irl.config import random_weights
+    from drive_irl.world.generators import make
 
     record([(make("straight", 4, length_m=250.0), None)], small_config(), random_weights(1),
            str(tmp_path / "b.h5"), max_cycles=12)
@@ -212,7 +212,7 @@ def test_sigkill_during_train_then_resume(tmp_path):
     w = load_weights(out / "weights.toml")
     assert w.scales is not None
     done = len((out / "history.csv").read_text().splitlines()) - 2
-    r = subprocess.run([sys.executable, "-m", "cli.main", "train", tmp_path / "b.h5", "--epochs", str(done + 3),
+    r = subprocess.run([sys.executable, "-m", "drive_irl.cli.main", "train", tmp_path / "b.h5", "--epochs", str(done + 3),
                         "--resume", "--out", out], env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert len((out / "history.csv").read_text().splitlines()) - 2 == done + 3
@@ -222,7 +222,7 @@ def test_sigkill_during_train_then_resume(tmp_path):
 @given(st.one_of(st.binary(max_size=200), st.text(max_size=200).map(lambda t: f"<commonRoad>{t}</commonRoad>")))
 def test_fuzz_commonroad_reader(tmp_path, raw):
     pytest.importorskip("commonroad")
-    from planner_warp.commonroad_import import import_commonroad
+    from drive_irl.world.commonroad_import import import_commonroad
 
     p = tmp_path / "x.xml"
     p.write_bytes(raw if isinstance(raw, bytes) else raw.encode())

@@ -3,9 +3,9 @@ import json
 import numpy as np
 import pytest
 
-from planner_warp.errors import InputError
-from planner_warp.generators import make
-from planner_warp.scenario import read_scenario, scenario_to_dict, write_scenario
+from drive_irl.errors import InputError
+from drive_irl.world.generators import make
+from drive_irl.world.scenario import read_scenario, scenario_to_dict, write_scenario
 
 
 @pytest.mark.parametrize("kind", ["straight", "curvy", "urban"])
@@ -20,7 +20,7 @@ def test_generators_are_deterministic_and_long_enough(kind):
 
 
 def test_curvy_reaches_tight_urban_curvature():
-    from planner_warp.maps import lane_curvature
+    from drive_irl.world.maps import lane_curvature
 
     sc = make("curvy", 1, with_demo=False)
     k = np.abs(lane_curvature(sc.lanes[0].centerline, 2.0))

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 import warp as wp
 
-from kernels.trig import sin_cos_points
-from planner_warp.trig import sin_cos
+from drive_irl.kernels.trig import sin_cos_points
+from drive_irl.world.trig import sin_cos
 
 from .conftest import DEVICES
 

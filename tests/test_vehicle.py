@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 import warp as wp
 
-from kernels.vehicle import drive_constant
-from planner_warp.vehicle import bicycle_step, integrate_transition
+from drive_irl.kernels.vehicle import drive_constant
+from drive_irl.world.vehicle import bicycle_step, integrate_transition
 
 from .conftest import DEVICES
 

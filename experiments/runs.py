@@ -6,6 +6,7 @@ IRL(expert) trained; test drives for random, expert, IRL(random), IRL(expert); s
 
 from __future__ import annotations
 
+import importlib.resources
 import json
 import time
 from collections.abc import Callable
@@ -14,19 +15,19 @@ from pathlib import Path
 
 import numpy as np
 
-from planner_warp.config import Config, DriverStyle, configs_dir, load_config, load_driver_style, load_weights
-from planner_warp.config import random_weights as make_random
-from planner_warp.generators import make
-from planner_warp.scenario import Scenario, read_scenario
+from drive_irl.config import Config, DriverStyle, configs_dir, load_config, load_driver_style, load_weights
+from drive_irl.config import random_weights as make_random
+from drive_irl.world.generators import make
+from drive_irl.world.scenario import Scenario, read_scenario
 
-from .buffer import read_buffer
-from .diagnose import diagnose
-from .evaluate import evaluate, summarize
-from .plots import evaluation_figures, training_figure
-from .record import record
-from .train import train
+from drive_irl.irl.buffer import read_buffer
+from drive_irl.irl.diagnose import diagnose
+from drive_irl.irl.evaluate import evaluate, summarize
+from drive_irl.irl.plots import evaluation_figures, training_figure
+from drive_irl.irl.record import record
+from drive_irl.irl.train import train
 
-REAL_SEGMENT = Path(__file__).resolve().parent.parent / "planner_warp" / "data" / "USA_US101-4_1_T-1.json"
+REAL_SEGMENT = Path(str(importlib.resources.files("drive_irl.world"))) / "data" / "USA_US101-4_1_T-1.json"
 
 
 @dataclass
@@ -173,7 +174,7 @@ def run_transfer(train_sets: list[Scenario], test_sets: list[Scenario], out: Pat
                  log: Callable[[str], None] = print) -> dict:
     """Record on the training scenarios under each initial reward, train IRL(init) per init, and test every
     reward function (the inits, their IRL versions and ``extra``) on the held-out scenarios."""
-    from planner_warp.config import load_weights as _lw
+    from drive_irl.config import load_weights as _lw
 
     out.mkdir(parents=True, exist_ok=True)
     expert = _lw(configs_dir() / "weights" / "expert.toml")
@@ -206,11 +207,11 @@ def run_transfer(train_sets: list[Scenario], test_sets: list[Scenario], out: Pat
 def planted_scenarios(hidden, cfg: Config, device: str, seeds=(21, 121), length_m: float = 600.0,
                       cycles: int = 200) -> list[Scenario]:
     """Straight segments whose demonstration the planner itself drove closed-loop under ``hidden`` weights."""
-    from planner_warp.maps import rasterize
-    from planner_warp.mpc import drive_closed_loop
-    from planner_warp.odometry import Odometry
-    from planner_warp.planner import Planner
-    from planner_warp.scenario import Demonstration
+    from drive_irl.world.maps import rasterize
+    from drive_irl.planner_warp.mpc import drive_closed_loop
+    from drive_irl.world.odometry import Odometry
+    from drive_irl.planner_warp.planner import Planner
+    from drive_irl.world.scenario import Demonstration
 
     out = []
     for s in seeds:
@@ -254,8 +255,8 @@ def ngsim_scenarios(source: Path, prefix: str, workdir: Path) -> list[Path]:
     into scenario JSON under ``workdir``; returns the JSON paths, sorted."""
     import tarfile
 
-    from planner_warp.commonroad_import import import_commonroad
-    from planner_warp.scenario import write_scenario
+    from drive_irl.world.commonroad_import import import_commonroad
+    from drive_irl.world.scenario import write_scenario
 
     workdir.mkdir(parents=True, exist_ok=True)
     xmls = []

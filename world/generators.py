@@ -9,8 +9,8 @@ import math
 
 import numpy as np
 
-from .config import DriverStyle
-from .errors import InputError
+from drive_irl.config import DriverStyle
+from drive_irl.errors import InputError
 from .scenario import ConflictArea, Lane, Scenario, StopLine
 
 KINDS = ("straight", "curvy", "urban")

@@ -7,6 +7,7 @@ generates ``docs/configuration.md`` (see :func:`configuration_reference`), so th
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -16,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigError
-from .features import FEATURE_NAMES, K
+from .layout import FEATURE_NAMES, K
 
 
 def _f(default: Any, unit: str, lo: float | None, hi: float | None, doc: str, **kw: Any) -> Any:
@@ -309,16 +310,9 @@ def random_weights(seed: int, low: float = 0.0, high: float = 1.0) -> Weights:
     return Weights.from_array(rng.uniform(low, high, K), name=f"random(seed={seed})")
 
 
-def repo_root() -> Path:
-    return Path(__file__).resolve().parent.parent
-
-
 def configs_dir() -> Path:
-    """The shipped ``configs/`` folder (the package is installed editable from the repository)."""
-    d = repo_root() / "configs"
-    if not d.is_dir():
-        raise ConfigError("the default configs/ folder was not found; install drive-irl with `pip install -e .`", d)
-    return d
+    """The shipped configurations (package data of ``drive_irl.configs``; the repository's ``configs/``)."""
+    return Path(str(importlib.resources.files("drive_irl.configs")))
 
 
 def configuration_reference() -> str:
@@ -326,7 +320,7 @@ def configuration_reference() -> str:
     out = [
         "# Configuration reference",
         "",
-        "Generated from the dataclasses in `planner_warp/config.py` (`python -m planner_warp.config > "
+        "Generated from the dataclasses in `drive_irl/config.py` (`python -m drive_irl.config > "
         "docs/configuration.md`); a test checks that this page is current.",
         "",
         "A planner configuration is one TOML file with the tables `[planner]`, `[vehicle]` and `[features]` "

@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from irl.experiment import DemoSettings, segments
-from irl.record import Playback, playback_plan
-from planner_warp.config import configs_dir, load_config, load_driver_style, load_weights
-from planner_warp.features import FEATURE_NAMES
+from drive_irl.experiments.runs import DemoSettings, segments
+from drive_irl.irl.record import Playback, playback_plan
+from drive_irl.config import configs_dir, load_config, load_driver_style, load_weights
+from drive_irl.layout import FEATURE_NAMES
 
 
 def drive(pb_plan, cfg, theta: np.ndarray) -> float:

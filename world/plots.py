@@ -12,7 +12,7 @@ import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
-from .features import MAP_CHANNELS  # noqa: E402
+from drive_irl.layout import MAP_CHANNELS  # noqa: E402
 from .maps import FeatureMap  # noqa: E402
 from .scenario import Scenario  # noqa: E402
 

@@ -30,7 +30,7 @@ def bicycle_step(x, y, yaw, v_mid, delta_mid, wheelbase, dt):
 
 
 def bicycle_step_f32(x, y, yaw, v_mid, delta_mid, wheelbase, dt):
-    """Twin of the kernel's midpoint step (float32 arrays): tangent, sine and cosine from planner_warp.trig."""
+    """Twin of the kernel's midpoint step (float32 arrays): tangent, sine and cosine from drive_irl.world.trig."""
     sd, cd = sin_cos(delta_mid)
     yaw_rate = v_mid * sd / (cd * wheelbase)
     yaw_mid = yaw + np.float32(0.5) * dt * yaw_rate

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from scipy.signal import savgol_filter
 
-from .errors import InputError
+from drive_irl.errors import InputError
 from .odometry import Odometry
 from .scenario import Demonstration, Lane, Scenario
 

@@ -12,13 +12,13 @@ import time
 import numpy as np
 import warp as wp
 
-from kernels import planner as kp
-from planner_warp.bench import _start, split_actions
-from planner_warp.config import Config, PlannerConfig, configs_dir, load_weights
-from planner_warp.generators import make
-from planner_warp.maps import rasterize
-from planner_warp.planner import Planner
-from planner_warp.warp_init import init_warp
+from drive_irl.kernels import planner as kp
+from drive_irl.benchmarks.bench import _start, split_actions
+from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
+from drive_irl.world.generators import make
+from drive_irl.world.maps import rasterize
+from drive_irl.planner_warp.planner import Planner
+from drive_irl.planner_warp.warp_init import init_warp
 
 
 def graph_time(fn, dev, reps: int = 20, replays: int = 30) -> float:

@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from .config import DriverStyle, VehicleConfig
+from drive_irl.config import DriverStyle, VehicleConfig
 from .maps import lane_curvature
 from .odometry import Odometry
 from .scenario import Demonstration, Lane, Scenario

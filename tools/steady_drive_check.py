@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from irl.experiment import DemoSettings, segments
-from irl.record import Playback
-from planner_warp.config import configs_dir, load_config, load_driver_style, load_weights
-from planner_warp.features import FEATURE_NAMES
-from planner_warp.mpc import execute
+from drive_irl.experiments.runs import DemoSettings, segments
+from drive_irl.irl.record import Playback
+from drive_irl.config import configs_dir, load_config, load_driver_style, load_weights
+from drive_irl.layout import FEATURE_NAMES
+from drive_irl.planner_warp.mpc import execute
 
 
 def parse_weights(arg: str) -> np.ndarray:

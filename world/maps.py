@@ -1,7 +1,7 @@
 """Rasterization of a scenario into one interleaved float32 feature map, and its NumPy bilinear lookup.
 
-Channel order and meaning: :data:`planner_warp.features.MAP_CHANNELS`. The map stores values at cell
-centres ``origin + (ix, iy) * resolution``; the Warp twin of :func:`bilinear` is ``kernels.maps.sample_map``.
+Channel order and meaning: :data:`drive_irl.layout.MAP_CHANNELS`. The map stores values at cell
+centres ``origin + (ix, iy) * resolution``; the Warp twin of :func:`bilinear` is ``drive_irl.kernels.maps.sample_map``.
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ import numpy as np
 from matplotlib.path import Path as MplPath
 from scipy import ndimage
 
-from .config import FeatureConfig
-from .errors import InputError
-from .features import (
+from drive_irl.config import FeatureConfig
+from drive_irl.errors import InputError
+from drive_irl.layout import (
     CH_CONFLICT,
     CH_COS,
     CH_CURB,
@@ -59,7 +59,7 @@ class FeatureMap:
 
 
 def bilinear(fmap: FeatureMap, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """NumPy twin of ``kernels.maps.sample_map``: (...,) positions -> (..., C) float32, clamped at the border."""
+    """NumPy twin of ``drive_irl.kernels.maps.sample_map``: (...,) positions -> (..., C) float32, clamped at the border."""
     f32 = np.float32
     data = fmap.data
     ny, nx = data.shape[:2]

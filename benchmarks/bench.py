@@ -15,14 +15,14 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from .config import Config, PlannerConfig, configs_dir, load_weights
-from .errors import InputError
-from .features import K
-from .generators import make
-from .maps import rasterize
-from .planner import Planner, estimate_bytes
-from .reference import plan_reference
-from .warp_init import init_warp
+from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
+from drive_irl.errors import InputError
+from drive_irl.layout import K
+from drive_irl.world.generators import make
+from drive_irl.world.maps import rasterize
+from drive_irl.planner_warp.planner import Planner, estimate_bytes
+from drive_irl.planner_warp.reference import plan_reference
+from drive_irl.planner_warp.warp_init import init_warp
 
 # H100 figures of this kernel shape (../shared/gpu/README.md): interleaved float4 map lookups, and the
 # arithmetic alone without lookups.
@@ -158,8 +158,8 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, m
 def bench_record(sc, dev, quick: bool, log) -> dict:
     """Steady-state playback cycles per second (plan from the odometry with projection, demonstration set,
     HDF5 append including the final flush), at paper scale on CUDA, smaller on the CPU."""
-    from irl.buffer import BufferWriter, CycleRecord
-    from irl.record import Playback, cycle_times, demo_set
+    from drive_irl.irl.buffer import BufferWriter, CycleRecord
+    from drive_irl.irl.record import Playback, cycle_times, demo_set
 
     n, a = (4096, 64) if dev.is_cuda else ((256, 16) if quick else (512, 32))
     lon, lat = split_actions(a)
@@ -195,7 +195,7 @@ def bench_record(sc, dev, quick: bool, log) -> dict:
 def bench_train(quick: bool, log) -> dict:
     init_warp()
     """Cycle-gradients per second of the IRL gradient at 4,096 policies per cycle (NumPy, CPU)."""
-    from irl.maxent import Batch, feature_blocks, gradient
+    from drive_irl.irl.maxent import Batch, feature_blocks, gradient
 
     rng = np.random.default_rng(0)
     n_pol, n_cyc = 4096, (64 if quick else 256)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from drive_irl.errors import InputError
 
 REQUIRED_COLUMNS = ("t", "x", "y", "yaw", "v")
 OPTIONAL_COLUMNS = ("a", "delta")

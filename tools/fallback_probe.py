@@ -12,11 +12,11 @@ import json
 import sys
 from pathlib import Path
 
-from planner_warp.config import configs_dir, load_config, load_weights
-from planner_warp.maps import rasterize
-from planner_warp.mpc import drive_closed_loop
-from planner_warp.planner import Planner
-from planner_warp.scenario import read_scenario
+from drive_irl.config import configs_dir, load_config, load_weights
+from drive_irl.world.maps import rasterize
+from drive_irl.planner_warp.mpc import drive_closed_loop
+from drive_irl.planner_warp.planner import Planner
+from drive_irl.world.scenario import read_scenario
 
 
 def main() -> None:

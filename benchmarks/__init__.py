@@ -1,0 +1,1 @@
+"""``drive-irl bench``: kernel and pipeline timings, written as JSON."""

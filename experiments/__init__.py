@@ -1,0 +1,1 @@
+"""Experiments built from the library: the built-in demo, planted weights and NGSIM train / test."""
