@@ -17,12 +17,12 @@ import warp as wp
 
 from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
 from drive_irl.errors import InputError
-from drive_irl.layout import K
-from drive_irl.world.generators import make
-from drive_irl.world.maps import rasterize
+from drive_irl.layout import STATE_KEYS, K
 from drive_irl.planner_warp.planner import Planner, estimate_bytes
 from drive_irl.planner_warp.reference import plan_reference
 from drive_irl.planner_warp.warp_init import init_warp
+from drive_irl.world.generators import make
+from drive_irl.world.maps import rasterize
 
 # H100 figures of this kernel shape (../shared/gpu/README.md): interleaved float4 map lookups, and the
 # arithmetic alone without lookups.
@@ -112,7 +112,7 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, m
     pl.use_graph = False
     pl.run_cycle()
     wp.synchronize_device(dev)
-    counts = pl.node_count.numpy()
+    counts = pl.nodes.count.numpy()
     # time single steps on the first full layer (the tree fills the budget after a few steps)
     full = [t for t in range(cfg.planner.horizon_steps) if counts[t] == n]
     mid = full[0] if full else cfg.planner.horizon_steps - 1
@@ -180,9 +180,9 @@ def bench_record(sc, dev, quick: bool, log) -> dict:
                 t = float(times[c % len(times)])
                 ps, start = pb.cycle(demo, t, c, theta)
                 idx, best = demo_set(ps, cfg)
-                buf.append(CycleRecord(ps.features, ps.distance, ps.value, np.ones(ps.n, dtype=bool), idx,
-                                       ps.selected, np.array([start[k] for k in ("x", "y", "yaw", "v", "a", "delta")],
-                                                             dtype=np.float32), t, src, best, ps.fallback))
+                buf.append(CycleRecord(ps.features, ps.distance, ps.value, idx, ps.selected,
+                                       np.array([start[k] for k in STATE_KEYS], dtype=np.float32), t, src, best,
+                                       ps.fallback))
         dt = time.perf_counter() - t0
         size = p.stat().st_size
     res = {"states": n, "actions": a, "cycles": cycles, "seconds": dt, "cycles_per_s": cycles / dt,

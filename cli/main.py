@@ -192,9 +192,9 @@ def plan_cmd(
     config: ConfigOpt = None,
 ):
     """Drive a scenario closed-loop (model-predictive control) with a reward function."""
-    from drive_irl.world.maps import rasterize
     from drive_irl.planner_warp.mpc import drive_closed_loop
     from drive_irl.planner_warp.planner import Planner
+    from drive_irl.world.maps import rasterize
     from drive_irl.world.scenario import read_scenario
 
     cfg = _load_cfg(config)
@@ -313,14 +313,24 @@ def train_cmd(
     buffers: Annotated[list[Path], typer.Argument(help="Replay buffers (HDF5).")],
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
     init: Annotated[str, typer.Option("--init", help="random, expert or a weights TOML.")] = "random",
-    epochs: Annotated[int, typer.Option("--epochs", min=1, max=100000)] = 60,
-    batch_size: Annotated[int, typer.Option("--batch-size", min=1, max=100000)] = 8,
-    lr: Annotated[float, typer.Option("--lr", min=1e-6, max=10.0, help="Adam step size (normalized space).")] = 0.05,
-    seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
-    val_fraction: Annotated[float, typer.Option("--val-fraction", min=0.0, max=0.9)] = 0.2,
+    train_config: Annotated[Path | None, typer.Option("--train-config", help="TOML with a [train] table "
+                                                      "(defaults: docs/configuration.md).")] = None,
+    epochs: Annotated[int | None, typer.Option("--epochs", min=1, max=100000, help="Largest number of epochs "
+                                               "[train] epochs: 60.")] = None,
+    batch_size: Annotated[int | None, typer.Option("--batch-size", min=1, max=100000, help="Cycles per "
+                                                   "mini-batch [train] batch_size: 8.")] = None,
+    lr: Annotated[float | None, typer.Option("--lr", min=1e-6, max=10.0, help="Adam step size, normalized space "
+                                             "[train] learning_rate: 0.05.")] = None,
+    seed: Annotated[int | None, typer.Option("--seed", min=0, help="Seed of the validation split, the "
+                                             "mini-batches and --init random [train] seed: 0.")] = None,
+    val_fraction: Annotated[float | None, typer.Option("--val-fraction", min=0.0, max=0.9, help="Share of the "
+                                                       "cycles held out [train] val_fraction: 0.2.")] = None,
+    patience: Annotated[int | None, typer.Option("--patience", min=0, help="Stop after this many epochs without "
+                                                 "progress, 0: never [train] patience: 10.")] = None,
     allow_negative: Annotated[bool, typer.Option("--allow-negative", help="Do not project weights onto >= 0.")] = False,
-    rerecord_every: Annotated[int, typer.Option("--rerecord-every", min=0, help="Re-play the demonstrations under "
-                                                "the current weights every K epochs (needs --scenario).")] = 0,
+    rerecord_every: Annotated[int | None, typer.Option("--rerecord-every", min=0, help="Re-play the demonstrations "
+                                                       "under the current weights every K epochs (needs "
+                                                       "--scenario).")] = None,
     scenario: Annotated[list[Path] | None, typer.Option("--scenario", help="Scenarios of the buffers, for "
                                                         "--rerecord-every.")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from --out's checkpoint.")] = False,
@@ -330,22 +340,25 @@ def train_cmd(
     """Learn reward weights with path-integral maximum-entropy IRL."""
     from dataclasses import replace
 
+    from drive_irl.config import configs_dir, load_train_config, load_weights, random_weights
     from drive_irl.irl.buffer import read_buffer
     from drive_irl.irl.plots import training_figure
     from drive_irl.irl.record import record
     from drive_irl.irl.train import train
-    from drive_irl.config import configs_dir, load_weights, random_weights
 
+    tc = load_train_config(train_config, epochs=epochs, batch_size=batch_size, learning_rate=lr, seed=seed,
+                           val_fraction=val_fraction, patience=patience, rerecord_every=rerecord_every,
+                           nonnegative=False if allow_negative else None)
     bufs = [read_buffer(b) for b in buffers]
     if init == "random":
-        w0 = replace(random_weights(seed), name="random")
+        w0 = replace(random_weights(tc.seed), name="random")
     elif init == "expert":
         w0 = load_weights(configs_dir() / "weights" / "expert.toml")
     else:
         w0 = load_weights(Path(init))
     rerec = None
     d = _out_dir(out)
-    if rerecord_every:
+    if tc.rerecord_every:
         if not scenario:
             fail("--rerecord-every needs --scenario (the scenarios the buffers were recorded on)", 2)
         cfg = _load_cfg(config)
@@ -357,13 +370,12 @@ def train_cmd(
             record(jobs, cfg, w, str(p), device)
             return [read_buffer(p)]
 
-    with progress_bar(epochs, "train") as cb:
-        res = train(bufs, w0, epochs, batch_size, lr, seed, val_fraction, not allow_negative, d, cb, rerec,
-                    rerecord_every, name=f"irl_{init if init in ('random', 'expert') else Path(init).stem}",
+    with progress_bar(tc.epochs, "train") as cb:
+        res = train(bufs, w0, tc, d, cb, rerec, name=f"irl_{init if init in ('random', 'expert') else Path(init).stem}",
                     resume=resume)
     training_figure(res.history, d / "training.png")
     h = res.history[-1]
-    typer.echo(f"{len(res.history) - 1} epochs{' (interrupted)' if res.interrupted else ''}: EVD "
+    typer.echo(f"{len(res.history) - 1} epochs ({res.stop_reason}): EVD "
                f"{res.history[0]['train_evd']:.4g} -> {h['train_evd']:.4g} ({-100 * res.evd_reduction:+.0f} %; mean "
                f"|EVD| {-100 * res.evd_abs_reduction:+.0f} %), ED "
                f"{res.history[0]['train_ed']:.4g} -> {h['train_ed']:.4g} m ({-100 * res.ed_reduction:+.0f} %); "
@@ -444,11 +456,13 @@ def demo_cmd(
                                                 "current weights every K epochs (the paper's future work).")] = 0,
 ):
     """The paper's experiment end to end on the built-in default (synthetic drivers + one real NGSIM segment)."""
+    from dataclasses import replace
+
     from drive_irl.experiments.runs import DemoSettings, run_demo
 
     d = _out_dir(out)
     st = DemoSettings.quick() if quick else DemoSettings()
-    st.rerecord_every = rerecord_every
+    st = replace(st, train=replace(st.train, rerecord_every=rerecord_every))
     s = run_demo(d, quick, device, settings=st, log=typer.echo)
     for kind, seg in s["segments"].items():
         for n, r in seg["reductions"].items():

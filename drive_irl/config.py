@@ -33,10 +33,6 @@ class PlannerConfig:
     substeps: int = _f(10, "", 1, 100, "integration sub-steps per transition")
     actions_lon: int = _f(8, "", 1, 64, "longitudinal strata per state (end accelerations)")
     actions_lat: int = _f(8, "", 1, 64, "lateral strata per state (end wheel angles)")
-    action_warp_lon: int = _f(1, "", 1, 8, "strata of a1: 1 uniform draws; p > 1: the stratum that holds a1 = 0 "
-                              "(steady speed) draws towards it (distance t^p of its side), the others stay uniform")
-    action_warp_lat: int = _f(1, "", 1, 8, "strata of delta1: as action_warp_lon, towards delta1 = delta0 (steady "
-                              "curvature)")
     budget: int = _f(4096, "states", 1, 1_048_576, "states kept per horizon step after pruning (N)")
     cell_x_m: float = _f(0.5, "m", 0.01, 100.0, "pruning cell size in x")
     cell_y_m: float = _f(0.5, "m", 0.01, 100.0, "pruning cell size in y")
@@ -124,6 +120,41 @@ class DriverStyle:
 
 
 @dataclass(frozen=True)
+class TrainConfig:
+    """Path-integral MaxEnt IRL with experience replay (method.md section 6) and its stopping rule; the one set of
+    defaults of ``drive-irl train``, the demo and the experiments (``[train]`` of a TOML file)."""
+
+    epochs: int = _f(60, "", 1, 100_000, "largest number of epochs (passes over the training cycles)")
+    batch_size: int = _f(8, "cycles", 1, 100_000, "cycles per mini-batch (experience replay)")
+    learning_rate: float = _f(0.05, "", 1e-6, 10.0, "Adam step size in the normalized weight space")
+    seed: int = _f(0, "", 0, 2**31 - 1, "seed of the validation split and the mini-batch order")
+    val_fraction: float = _f(0.2, "", 0.0, 0.9, "share of the cycles held out for validation (none below 5 cycles)")
+    nonnegative: bool = _f(True, "", None, None, "project the weights onto >= 0 after every step (weights are costs)")
+    patience: int = _f(10, "epochs", 0, 100_000, "stop once the training log-likelihood has not risen by min_ll_gain "
+                       "for this many epochs (0: run every epoch)")
+    min_ll_gain: float = _f(1e-3, "1/demonstration", 0.0, 10.0, "the rise of the log-likelihood per demonstration "
+                            "that counts as progress")
+    grad_tol: float = _f(1e-3, "", 0.0, 100.0, "stop once the epoch's mean gradient norm (normalized space) is below "
+                         "this")
+    rerecord_every: int = _f(0, "epochs", 0, 100_000, "re-play the demonstrations under the current weights every K "
+                             "epochs (the paper's future work; needs the scenarios; 0: never)")
+
+
+def load_train_config(path: str | Path | None = None, **overrides: Any) -> TrainConfig:
+    """``[train]`` of a TOML file (missing keys take their defaults), then ``overrides`` (None: not given)."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        raw = read_toml(path)
+        unknown = sorted(set(raw) - {"train"})
+        if unknown or "train" not in raw:
+            raise ConfigError("expected exactly one table [train]", path)
+        data = dict(raw["train"]) if isinstance(raw["train"], dict) else raw["train"]
+    if isinstance(data, dict):
+        data.update({k: v for k, v in overrides.items() if v is not None})
+    return _build(TrainConfig, data, path or "<options>", "train")
+
+
+@dataclass(frozen=True)
 class Config:
     """Everything a planner needs: ``[planner]``, ``[vehicle]`` and ``[features]`` of one TOML file."""
 
@@ -149,7 +180,11 @@ SECTIONS: dict[str, type] = {"planner": PlannerConfig, "vehicle": VehicleConfig,
 
 def _check_value(cls: type, f: dataclasses.Field, value: Any, path: object, section: str) -> Any:
     key = f"[{section}] {f.name}"
-    want = f.type if isinstance(f.type, type) else {"int": int, "float": float, "str": str}[str(f.type)]
+    want = f.type if isinstance(f.type, type) else {"int": int, "float": float, "str": str, "bool": bool}[str(f.type)]
+    if want is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"expected true or false, got {type(value).__name__} {value!r}", path, key)
+        return value
     if want is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"expected a number, got {type(value).__name__} {value!r}", path, key)
@@ -329,10 +364,14 @@ def configuration_reference() -> str:
         "",
     ]
     tables = [("planner", PlannerConfig), ("vehicle", VehicleConfig), ("features", FeatureConfig),
-              ("driver", DriverStyle)]
+              ("train", TrainConfig), ("driver", DriverStyle)]
     for name, cls in tables:
         out.append(f"## `[{name}]`")
         out.append("")
+        if name == "train":
+            out.append("Training (`drive-irl train --train-config FILE`, the demo and the experiments); the "
+                       "command's options override single keys.")
+            out.append("")
         if name == "driver":
             out.append("Driver styles (`configs/drivers/*.toml`) of the synthetic human driver.")
             out.append("")
@@ -342,6 +381,8 @@ def configuration_reference() -> str:
             m = f.metadata
             lo, hi = m.get("min"), m.get("max")
             allowed = "any" if lo is None and hi is None else f"[{lo}, {hi}]"
+            if isinstance(f.default, bool):
+                allowed = "true, false"
             out.append(f"| `{f.name}` | {m.get('unit') or '-'} | {f.default!r} | {allowed} | {m.get('doc', '')} |")
         out.append("")
     out += [

@@ -1,43 +1,65 @@
-"""The one source of truth for the feature vector (method.md section 3) and the label bits.
+"""Every array layout of drive-irl, named once (house style, practice 2).
 
-Kernels, the HDF5 schema, the TOML weights and the plots all use these names and indices.
+The feature vector (method.md section 3), the channels of the interleaved feature map, the label bits of a
+transition, the columns of the stop-line table, the state keys of a node and the packed per-cycle upload are
+defined here and nowhere else. The kernels (``drive_irl.kernels.layout`` turns these into ``wp.constant``s and
+vector types), the NumPy reference, the HDF5 buffers, the TOML weights and the plots all import them.
+
+Adding a feature is one line in ``FEATURES`` plus its integrand in ``kernels/expansion.py`` and its NumPy twin in
+``planner_warp/reference/expansion.py``; a test builds the planner with one more feature to prove it.
 """
 
 from __future__ import annotations
 
-FEATURE_NAMES: tuple[str, ...] = (
-    "velocity_deviation",  # ((v - v_target) / v_scale)^2
-    "acceleration_lon",  # (a / a_scale)^2
-    "jerk_lon",  # (j / j_scale)^2
-    "acceleration_lat",  # (v^2 kappa / a_lat_scale)^2
-    "jerk_lat",  # (d/dt(v^2 kappa) / j_lat_scale)^2
-    "end_direction",  # 1 - cos(yaw - lane_yaw), once, at the end of the policy
-    "creeping",  # 1 - v / v_creep for 0 < v < v_creep, 0 at standstill
-    "lane_center",  # lane-center distance map
-    "curb",  # curb proximity map
-    "lane_cost",  # lane cost potential map
-    "direction",  # 1 - cos(yaw - lane_yaw) at every sub-step
-    "conflict",  # conflict-area map times v / v_scale
-)
-K: int = len(FEATURE_NAMES)
-assert K == 12
+from dataclasses import dataclass
 
+
+@dataclass(frozen=True)
+class Feature:
+    """One reward feature: its name (part of the file formats), where it is integrated and what it measures."""
+
+    name: str
+    once: bool
+    """True: counted once, at the end of the policy; False: integrated over every sub-step (discounted)."""
+    scale: str
+    """the ``[features]`` config key its integrand is normalized by ('' for a map value in [0, 1])"""
+    doc: str
+
+
+FEATURES: tuple[Feature, ...] = (
+    Feature("velocity_deviation", False, "v_scale_mps", "((v - v_target) / v_scale)^2"),
+    Feature("acceleration_lon", False, "a_scale_mps2", "(a / a_scale)^2"),
+    Feature("jerk_lon", False, "j_scale_mps3", "(j / j_scale)^2"),
+    Feature("acceleration_lat", False, "a_lat_scale_mps2", "(v^2 kappa / a_lat_scale)^2"),
+    Feature("jerk_lat", False, "j_lat_scale_mps3", "(d/dt(v^2 kappa) / j_lat_scale)^2"),
+    Feature("end_direction", True, "", "1 - cos(yaw - lane_yaw), once, at the end of the policy"),
+    Feature("creeping", False, "creep_mps", "1 - v / v_creep for 0 < v < v_creep, 0 at standstill"),
+    Feature("lane_center", False, "", "lane-center distance map"),
+    Feature("curb", False, "", "curb proximity map"),
+    Feature("lane_cost", False, "", "lane cost potential map"),
+    Feature("direction", False, "", "1 - cos(yaw - lane_yaw) at every sub-step"),
+    Feature("conflict", False, "v_scale_mps", "conflict-area map times v / v_scale"),
+)  # end of FEATURES
+
+FEATURE_NAMES: tuple[str, ...] = tuple(f.name for f in FEATURES)
+K: int = len(FEATURES)
+"""number of features (the paper's base set: 12)"""
 FEATURE_INDEX: dict[str, int] = {name: i for i, name in enumerate(FEATURE_NAMES)}
 
-F_VELOCITY_DEVIATION = 0
-F_ACCELERATION_LON = 1
-F_JERK_LON = 2
-F_ACCELERATION_LAT = 3
-F_JERK_LAT = 4
-F_END_DIRECTION = 5
-F_CREEPING = 6
-F_LANE_CENTER = 7
-F_CURB = 8
-F_LANE_COST = 9
-F_DIRECTION = 10
-F_CONFLICT = 11
+F_VELOCITY_DEVIATION = FEATURE_INDEX["velocity_deviation"]
+F_ACCELERATION_LON = FEATURE_INDEX["acceleration_lon"]
+F_JERK_LON = FEATURE_INDEX["jerk_lon"]
+F_ACCELERATION_LAT = FEATURE_INDEX["acceleration_lat"]
+F_JERK_LAT = FEATURE_INDEX["jerk_lat"]
+F_END_DIRECTION = FEATURE_INDEX["end_direction"]
+F_CREEPING = FEATURE_INDEX["creeping"]
+F_LANE_CENTER = FEATURE_INDEX["lane_center"]
+F_CURB = FEATURE_INDEX["curb"]
+F_LANE_COST = FEATURE_INDEX["lane_cost"]
+F_DIRECTION = FEATURE_INDEX["direction"]
+F_CONFLICT = FEATURE_INDEX["conflict"]
 
-# Channels of the interleaved feature map (one bilinear lookup reads all of them).
+# Channels of the interleaved feature map: one bilinear lookup reads all of them (float16 texels, 16 bytes).
 MAP_CHANNELS: tuple[str, ...] = (
     "lane_center",  # 0 on a centerline, 1 at half a lane width and beyond
     "curb",  # 1 at a road edge, falling to 0 at curb_range_m
@@ -49,17 +71,55 @@ MAP_CHANNELS: tuple[str, ...] = (
     "drivable",  # 1 drivable, 0 off road, -1 static obstacle
 )
 C: int = len(MAP_CHANNELS)
-assert C == 8
-CH_LANE_CENTER, CH_CURB, CH_LANE_COST, CH_COS, CH_SIN, CH_CONFLICT, CH_TARGET_SPEED, CH_DRIVABLE = range(8)
+CH_LANE_CENTER, CH_CURB, CH_LANE_COST, CH_COS, CH_SIN, CH_CONFLICT, CH_TARGET_SPEED, CH_DRIVABLE = (
+    MAP_CHANNELS.index(n)
+    for n in ("lane_center", "curb", "lane_cost", "direction_cos", "direction_sin", "conflict", "target_speed",
+              "drivable")
+)
 
 # Label bits of a transition; a labelled transition is pruned and never selected.
-LABEL_OFF_ROAD = 1
-LABEL_DYNAMICS = 2
-LABEL_COLLISION = 4
-LABEL_RED_LIGHT = 8
+LABEL_OFF_ROAD = 1  # outside the drivable area or across a curb
+LABEL_DYNAMICS = 2  # a vehicle limit broken
+LABEL_COLLISION = 4  # a static obstacle
+LABEL_RED_LIGHT = 8  # crosses a red stop line, or can no longer stop before one
+LABEL_EMPTY = 16  # no parent behind this thread (fewer states than the budget); never a real transition
 LABEL_NAMES: dict[int, str] = {
     LABEL_OFF_ROAD: "off_road",
     LABEL_DYNAMICS: "dynamics",
     LABEL_COLLISION: "collision",
     LABEL_RED_LIGHT: "red_light",
 }
+
+# The stop-line table: one float32 row per red window of a stop line.
+STOP_COLUMNS: tuple[str, ...] = (
+    "x",  # [m] middle of the line
+    "y",  # [m]
+    "cos",  # cos(approach yaw): unit vector of the direction of travel towards the line
+    "sin",  # sin(approach yaw)
+    "half_length",  # [m] half the line's length
+    "red_start",  # [s] scenario time the window starts
+    "red_end",  # [s] scenario time the window ends
+    "pad",  # 0 (rows of 8 floats)
+)
+S_X, S_Y, S_COS, S_SIN, S_HALF, S_RED_START, S_RED_END, S_PAD = range(len(STOP_COLUMNS))
+
+# A node's state; also the start state of a cycle, in this order.
+STATE_KEYS: tuple[str, ...] = ("x", "y", "yaw", "v", "a", "delta")
+"""[m], [m], [rad], [m/s], [m/s^2], [rad]"""
+N_STATE: int = len(STATE_KEYS)
+
+# Per-cycle scalars (the `dyn` array): scenario time of the cycle start [s], cycle index, has odometry (0 / 1).
+DYN_T0, DYN_CYCLE, DYN_HAS_ODOMETRY = range(3)
+N_DYN = 3
+
+# The packed host upload of one cycle (one copy, unpacked on the device inside the CUDA graph):
+# [start state (N_STATE), weights (K), dyn (N_DYN), odometry (n_odo x 3: x, y, yaw at every sub-step time)].
+UP_START = 0
+UP_WEIGHTS = UP_START + N_STATE
+UP_DYN = UP_WEIGHTS + K
+UP_ODOMETRY = UP_DYN + N_DYN
+
+
+def upload_size(n_odometry: int) -> int:
+    """Floats in the packed upload of a cycle with ``n_odometry`` odometry samples."""
+    return UP_ODOMETRY + 3 * n_odometry

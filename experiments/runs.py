@@ -10,22 +10,29 @@ import importlib.resources
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from drive_irl.config import Config, DriverStyle, configs_dir, load_config, load_driver_style, load_weights
+from drive_irl.config import (
+    Config,
+    DriverStyle,
+    TrainConfig,
+    configs_dir,
+    load_config,
+    load_driver_style,
+    load_weights,
+)
 from drive_irl.config import random_weights as make_random
-from drive_irl.world.generators import make
-from drive_irl.world.scenario import Scenario, read_scenario
-
 from drive_irl.irl.buffer import read_buffer
 from drive_irl.irl.diagnose import diagnose
 from drive_irl.irl.evaluate import evaluate, summarize
 from drive_irl.irl.plots import evaluation_figures, training_figure
 from drive_irl.irl.record import record
 from drive_irl.irl.train import train
+from drive_irl.world.generators import make
+from drive_irl.world.scenario import Scenario, read_scenario
 
 REAL_SEGMENT = Path(str(importlib.resources.files("drive_irl.world"))) / "data" / "USA_US101-4_1_T-1.json"
 
@@ -37,17 +44,15 @@ class DemoSettings:
     max_cycles: int | None = 150
     eval_cycles: int | None = 150
     stride: int = 1
-    epochs: int = 60
-    batch_size: int = 8
-    lr: float = 0.05
     seed: int = 7
+    """seed of the segments' roads and drivers and of the random weights"""
     real: bool = True
-    rerecord_every: int = 0
+    train: TrainConfig = field(default_factory=TrainConfig)
 
     @staticmethod
     def quick() -> DemoSettings:
-        return DemoSettings(straight_m=300.0, curvy_m=250.0, max_cycles=40, eval_cycles=40, stride=2, epochs=40,
-                            real=True)
+        return DemoSettings(straight_m=300.0, curvy_m=250.0, max_cycles=40, eval_cycles=40, stride=2,
+                            train=replace(TrainConfig(), epochs=40))
 
 
 def segments(st: DemoSettings, styles: tuple[DriverStyle, ...]) -> dict[str, tuple[Scenario, Scenario]]:
@@ -77,7 +82,7 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
     rand = replace(rand, name="random")
     style = load_driver_style(configs_dir() / "drivers" / "calm.toml")
     t_start = time.perf_counter()
-    summary: dict = {"segments": {}, "training": {}, "feature_ceiling": {}, "settings": st.__dict__, "device": device,
+    summary: dict = {"segments": {}, "training": {}, "feature_ceiling": {}, "settings": asdict(st), "device": device,
                      "planner": cfg.to_dict()["planner"]}
     report = ["# drive-irl demo report", ""]
     for kind, (train_sc, test_sc) in segments(st, (style,)).items():
@@ -99,8 +104,7 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
                 return [read_buffer(_p)]
 
             tdir = kdir / f"irl_{init_name}"
-            res = train([buf], init, st.epochs, st.batch_size, st.lr, st.seed, out_dir=tdir,
-                        rerecord=rerec if st.rerecord_every else None, rerecord_every=st.rerecord_every,
+            res = train([buf], init, st.train, out_dir=tdir, rerecord=rerec if st.train.rerecord_every else None,
                         name=f"irl_{init_name}")
             training_figure(res.history, tdir / "training.png", f"{kind}: IRL({init_name})")
             learned[f"irl_{init_name}"] = res.weights
@@ -108,7 +112,7 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
                 "evd_reduction": res.evd_reduction, "ed_reduction": res.ed_reduction,
                 "evd_abs_reduction": res.evd_abs_reduction, "cycles": stats.cycles,
                 "cycles_without_demo": stats.without_demo,
-                "epochs": len(res.history) - 1}
+                "epochs": len(res.history) - 1, "stop": res.stop_reason}
             log(f"[{kind}] IRL({init_name}): {stats.cycles} cycles ({stats.without_demo} without a valid "
                 f"demonstration), EVD {-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %")
         weights = {"random": rand, "expert": expert, **learned}
@@ -169,8 +173,8 @@ def _write(path: Path, text: str) -> None:
 
 # ------------------------------------------------------------------------------------------- more experiments
 def run_transfer(train_sets: list[Scenario], test_sets: list[Scenario], out: Path, cfg: Config,
-                 inits: dict, device: str = "cpu", extra: dict | None = None, epochs: int = 60, lr: float = 0.05,
-                 batch_size: int = 8, seed: int = 7, stride: int = 1, max_cycles: int | None = None,
+                 inits: dict, device: str = "cpu", extra: dict | None = None, train_cfg: TrainConfig | None = None,
+                 stride: int = 1, max_cycles: int | None = None,
                  log: Callable[[str], None] = print) -> dict:
     """Record on the training scenarios under each initial reward, train IRL(init) per init, and test every
     reward function (the inits, their IRL versions and ``extra``) on the held-out scenarios."""
@@ -183,13 +187,13 @@ def run_transfer(train_sets: list[Scenario], test_sets: list[Scenario], out: Pat
         p = out / f"buffer_{name}.h5"
         stats = record([(sc, None) for sc in train_sets], cfg, w, str(p), device, stride=stride,
                        max_cycles=max_cycles)
-        res = train([read_buffer(p)], w, epochs, batch_size, lr, seed, out_dir=out / f"irl_{name}",
-                    name=f"irl_{name}")
+        res = train([read_buffer(p)], w, train_cfg, out_dir=out / f"irl_{name}", name=f"irl_{name}")
         training_figure(res.history, out / f"irl_{name}" / "training.png", f"IRL({name})")
         learned[f"irl_{name}"] = res.weights
         training[f"irl_{name}"] = {"evd_reduction": res.evd_reduction, "ed_reduction": res.ed_reduction,
                                    "evd_abs_reduction": res.evd_abs_reduction,
-                                   "cycles": stats.cycles, "cycles_without_demo": stats.without_demo}
+                                   "cycles": stats.cycles, "cycles_without_demo": stats.without_demo,
+                                   "epochs": len(res.history) - 1, "stop": res.stop_reason}
         log(f"IRL({name}): {stats.cycles} cycles ({stats.without_demo} without a valid demonstration), EVD "
             f"{-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %")
     weights = {**inits, **(extra or {}), **learned}
@@ -207,10 +211,10 @@ def run_transfer(train_sets: list[Scenario], test_sets: list[Scenario], out: Pat
 def planted_scenarios(hidden, cfg: Config, device: str, seeds=(21, 121), length_m: float = 600.0,
                       cycles: int = 200) -> list[Scenario]:
     """Straight segments whose demonstration the planner itself drove closed-loop under ``hidden`` weights."""
-    from drive_irl.world.maps import rasterize
     from drive_irl.planner_warp.mpc import drive_closed_loop
-    from drive_irl.world.odometry import Odometry
     from drive_irl.planner_warp.planner import Planner
+    from drive_irl.world.maps import rasterize
+    from drive_irl.world.odometry import Odometry
     from drive_irl.world.scenario import Demonstration
 
     out = []

@@ -18,17 +18,17 @@ import numpy as np
 
 from drive_irl import __version__
 from drive_irl.errors import InputError
-from drive_irl.layout import FEATURE_NAMES, K
+from drive_irl.layout import FEATURE_NAMES, N_STATE, K
 
 SCHEMA = "drive-irl-replay-buffer"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+READABLE_VERSIONS = (1, 2)  # version 1 also held an always-true policies/valid column, which readers skip
 CHUNK_POLICIES = 16384
 CHUNK_CYCLES = 256
 
-POLICY_SETS = {"features": (np.float32, (K,)), "distance": (np.float32, ()), "value": (np.float32, ()),
-               "valid": (np.bool_, ())}
+POLICY_SETS = {"features": (np.float32, (K,)), "distance": (np.float32, ()), "value": (np.float32, ())}
 CYCLE_SETS = {"offset": (np.int64, ()), "count": (np.int32, ()), "demo_offset": (np.int64, ()),
-              "demo_count": (np.int32, ()), "selected": (np.int32, ()), "start_state": (np.float32, (6,)),
+              "demo_count": (np.int32, ()), "selected": (np.int32, ()), "start_state": (np.float32, (N_STATE,)),
               "t": (np.float64, ()), "source": (np.int32, ()), "best_distance": (np.float32, ()),
               "fallback": (np.bool_, ())}
 
@@ -38,7 +38,6 @@ class CycleRecord:
     features: np.ndarray  # (n, K) float32
     distance: np.ndarray  # (n,) float32 [m s]
     value: np.ndarray  # (n,) float32 under the recording weights
-    valid: np.ndarray  # (n,) bool
     demo_index: np.ndarray  # (m,) int32 indices into this cycle's policies (empty: no valid demonstration)
     selected: int
     start_state: np.ndarray  # (6,) x, y, yaw, v, a, delta
@@ -77,7 +76,7 @@ class BufferWriter:
                 self.f = h5py.File(self.path, "a")
             except (OSError, BlockingIOError) as e:
                 raise _open_error(self.path, e) from None
-            check_schema(self.f, self.path)
+            check_schema(self.f, self.path, writing=True)
             for key in ("recording_weights", "config"):
                 if key in attrs and str(self.f.attrs.get(key)) != str(attrs[key]):
                     self.f.close()
@@ -227,12 +226,16 @@ class BufferWriter:
         self.close()
 
 
-def check_schema(f: h5py.File, path: Path) -> None:
+def check_schema(f: h5py.File, path: Path, writing: bool = False) -> None:
     if f.attrs.get("schema") != SCHEMA:
         raise InputError(f"not a drive-irl replay buffer (schema attribute {f.attrs.get('schema')!r})", path)
     v = int(f.attrs.get("schema_version", -1))
-    if v != SCHEMA_VERSION:
-        raise InputError(f"schema version {v} is not supported; this tool reads version {SCHEMA_VERSION}", path)
+    if writing and v != SCHEMA_VERSION:
+        raise InputError(f"schema version {v} was written by an older drive-irl; it can be read but not continued "
+                         "(record a new buffer)", path)
+    if v not in READABLE_VERSIONS:
+        raise InputError(f"schema version {v} is not supported; this tool reads versions "
+                         f"{', '.join(map(str, READABLE_VERSIONS))}", path)
     names = json.loads(f.attrs.get("feature_names", "[]"))
     if list(names) != list(FEATURE_NAMES):
         raise InputError(f"its feature names {names} differ from this tool's {list(FEATURE_NAMES)}", path)
@@ -246,7 +249,6 @@ class Buffer:
     features: np.ndarray  # (P, K) float32
     distance: np.ndarray  # (P,)
     value: np.ndarray  # (P,)
-    valid: np.ndarray  # (P,) bool
     offset: np.ndarray  # (C,) int64
     count: np.ndarray  # (C,)
     demo_offset: np.ndarray
@@ -276,23 +278,13 @@ class Buffer:
         return planner["horizon_steps"] * planner["transition_s"]
 
     def valid_cycles(self):
-        """Per cycle with a valid policy: (features, projection distance, demonstration indices), all over the
-        valid policies only (demonstrations renumbered, invalid ones dropped); views where all are valid."""
+        """Per cycle with at least one policy: (features, projection distance, demonstration indices)."""
         for c in range(self.n_cycles):
+            if self.count[c] == 0:
+                continue
             sl = slice(int(self.offset[c]), int(self.offset[c] + self.count[c]))
-            di = self.demo_index[self.demo_offset[c]: self.demo_offset[c] + self.demo_count[c]]
-            valid = self.valid[sl]
-            if np.all(valid):
-                if len(valid):
-                    yield self.features[sl], self.distance[sl], di
-                continue
-            keep = np.flatnonzero(valid)
-            if not len(keep):
-                continue
-            remap = -np.ones(len(valid), dtype=np.int64)
-            remap[keep] = np.arange(len(keep))
-            di = remap[di]
-            yield self.features[sl][keep], self.distance[sl][keep], di[di >= 0]
+            yield self.features[sl], self.distance[sl], self.demo_index[self.demo_offset[c]: self.demo_offset[c]
+                                                                        + self.demo_count[c]]
 
 
 def read_buffer(path: str | Path) -> Buffer:

@@ -5,8 +5,6 @@ All functions are vectorized over a batch of cycles with ``np.*.reduceat``."""
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,26 +42,6 @@ def segment_softmax(logits: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray,
     return z / s[seg], mx + np.log(s)
 
 
-# Cycles are independent: a batch is cut into chunks of CHUNK_CYCLES cycles, worked on by a thread pool (NumPy
-# releases the GIL in its kernels), and put back together in chunk order, so every result is the same for any
-# number of threads. DRIVE_IRL_THREADS sets the pool size (default 1 = no threads: on the 2-core CI machine the
-# pool was slower than one thread, 20.4k against 25.2k cycle-gradients/s, `drive-irl bench`).
-CHUNK_CYCLES = 8
-_POOL: ThreadPoolExecutor | None = None
-
-
-def n_threads() -> int:
-    env = os.environ.get("DRIVE_IRL_THREADS", "")
-    return max(1, int(env)) if env.isdigit() else 1
-
-
-def _pool() -> ThreadPoolExecutor:
-    global _POOL
-    if _POOL is None:
-        _POOL = ThreadPoolExecutor(max_workers=n_threads(), thread_name_prefix="drive-irl-grad")
-    return _POOL
-
-
 def cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str, np.ndarray]:
     """Per cycle: E_p[f] (C, K), demo mean features (C, K), log-likelihood, EVD, ED, m_c.
 
@@ -72,13 +50,7 @@ def cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str, 
     magnitude);  ED_c = sum_pi p(pi) d(pi).
     Every cycle of the batch must hold at least one demonstration (demo_cycle sorted). ``metrics=False``: only
     E_p[f] and m_c (what the gradient needs)."""
-    n_cyc = b.n_cycles
-    if n_cyc < 2 * CHUNK_CYCLES or n_threads() == 1:
-        return _cycle_stats(theta, b, metrics)
-    cuts = list(range(0, n_cyc, CHUNK_CYCLES)) + [n_cyc]
-    parts = list(_pool().map(lambda c: _cycle_stats(theta, sub_batch(b, cuts[c], cuts[c + 1]), metrics),
-                             range(len(cuts) - 1)))
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    return _cycle_stats(theta, b, metrics)
 
 
 def sub_batch(b: Batch, c0: int, c1: int) -> Batch:

@@ -14,8 +14,8 @@ import numpy as np
 
 from drive_irl.config import Config, Weights
 from drive_irl.errors import InputError
-from drive_irl.world.maps import rasterize
 from drive_irl.planner_warp.planner import STATE_KEYS, Planner, PolicySet
+from drive_irl.world.maps import rasterize
 from drive_irl.world.scenario import Demonstration, Scenario
 
 from .buffer import BufferWriter, CycleRecord
@@ -128,7 +128,7 @@ def record(jobs: list[tuple[Scenario, list[str] | None]], cfg: Config, weights: 
                 idx, best = demo_set(ps, cfg)
                 buf.append(CycleRecord(
                     features=ps.features, distance=ps.distance, value=ps.value,
-                    valid=np.ones(ps.n, dtype=bool), demo_index=idx, selected=ps.selected,
+                    demo_index=idx, selected=ps.selected,
                     start_state=np.array([start[k] for k in STATE_KEYS], dtype=np.float32), t=t, source=src,
                     best_distance=best if np.isfinite(best) else -1.0, fallback=ps.fallback))
                 stats.cycles += 1

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drive_irl.config import Weights
+from drive_irl.config import TrainConfig, Weights
 from drive_irl.errors import InputError
 from drive_irl.layout import K
 
@@ -18,10 +18,12 @@ from .buffer import Buffer
 from .maxent import Adam, Batch, cycle_stats, feature_blocks, gradient, sub_batch
 
 HISTORY_COLUMNS = ("epoch", "train_evd", "train_ed", "train_ll", "val_evd", "val_ed", "val_ll", "grad_norm",
-                   "train_cycles", "val_cycles", "train_evd_abs", "val_evd_abs")
+                   "train_cycles", "val_cycles", "train_evd_abs", "val_evd_abs", "evd_abs_change", "stale_epochs")
 """train_evd / val_evd: the mean over cycles of the signed EVD (method.md section 7, the paper's Eq. EVD); at the
 likelihood optimum its mean weighted by the demonstrations per cycle is zero (the gradient's condition, also with
-the non-negativity projection). *_evd_abs: the mean of its per-cycle magnitude, which need not go to zero."""
+the non-negativity projection). *_evd_abs: the mean of its per-cycle magnitude, which need not go to zero.
+evd_abs_change: train_evd_abs minus the previous epoch's; stale_epochs: epochs since the training log-likelihood last
+rose by TrainConfig.min_ll_gain (the patience counter of the stopping rule)."""
 
 
 @dataclass
@@ -92,6 +94,8 @@ class TrainResult:
     evd_abs_reduction: float = float("nan")
     """1 - mean |EVD| at the end / at epoch 0"""
     rerecords: int = 0
+    stop_reason: str = ""
+    """why training ended: the stopping rule that fired, the epoch limit, or an interruption"""
 
 
 def _metrics(theta_n: np.ndarray, cs: CycleSet) -> tuple[float, float, float, float]:
@@ -124,7 +128,7 @@ def read_history(path: Path) -> list[dict]:
     for r in rows:
         # files of older versions lack the *_evd_abs columns: nan
         out.append({k: (int(float(r[k])) if k in ("epoch", "train_cycles", "val_cycles") else
-                        float(r.get(k) or "nan")) for k in HISTORY_COLUMNS})
+                        float(r.get(k) or "nan")) for k in HISTORY_COLUMNS})  # older files: new columns nan
     return out
 
 
@@ -155,14 +159,45 @@ def write_weights(path: Path, w: Weights) -> None:
     tmp.replace(path)
 
 
-def train(buffers: list[Buffer], init: Weights, epochs: int = 60, batch_size: int = 16, lr: float = 0.05,
-          seed: int = 0, val_fraction: float = 0.2, nonneg: bool = True, out_dir: Path | None = None,
+def stale_epochs(history: list[dict], min_gain: float) -> int:
+    """Epochs since the training log-likelihood last rose by more than ``min_gain`` above its best so far."""
+    best, stale = -math.inf, 0
+    for r in history:
+        if r["train_ll"] > best + min_gain:
+            best, stale = r["train_ll"], 0
+        else:
+            stale += 1
+    return stale
+
+
+def stop_reason(history: list[dict], cfg: TrainConfig) -> str:
+    """The stopping rule after the last epoch of ``history`` ('' to go on): the epoch's mean gradient norm below
+    grad_tol, or no rise of the log-likelihood by min_ll_gain for ``patience`` epochs (cf. imitation's
+    ``grad_l2_eps`` and ``linf_eps`` in mce_irl)."""
+    h = history[-1]
+    if h["epoch"] == 0:
+        return ""
+    if h["grad_norm"] < cfg.grad_tol:
+        return f"converged: gradient norm {h['grad_norm']:.3g} < grad_tol {cfg.grad_tol:g}"
+    if cfg.patience and h["stale_epochs"] >= cfg.patience:
+        return (f"converged: log-likelihood rose by less than {cfg.min_ll_gain:g} per demonstration in "
+                f"{cfg.patience} epochs")
+    if h["epoch"] >= cfg.epochs:
+        return f"epoch limit ({cfg.epochs})"
+    return ""
+
+
+def train(buffers: list[Buffer], init: Weights, cfg: TrainConfig | None = None, out_dir: Path | None = None,
           progress: Callable[[int, int], None] | None = None,
-          rerecord: Callable[[Weights], list[Buffer]] | None = None, rerecord_every: int = 0,
-          name: str = "irl", resume: bool = False) -> TrainResult:
+          rerecord: Callable[[Weights], list[Buffer]] | None = None, name: str = "irl",
+          resume: bool = False) -> TrainResult:
     """Learn reward weights from buffers; writes weights.toml, history.csv and the optimizer state
-    (checkpoint.npz) after every epoch. ``resume`` continues from out_dir's checkpoint: the same buffers and seed
-    give the same weights as an uninterrupted run (every epoch draws its mini-batches from its own seeded RNG)."""
+    (checkpoint.npz) after every epoch, and stops by ``cfg``'s rule (:func:`stop_reason`). ``resume`` continues
+    from out_dir's checkpoint: the same buffers and seed give the same weights as an uninterrupted run (every
+    epoch draws its mini-batches from its own seeded RNG; the stopping rule reads only the history).
+    ``rerecord`` re-plays the demonstrations under given weights (every cfg.rerecord_every epochs)."""
+    cfg = cfg or TrainConfig()
+    epochs, batch_size, seed, val_fraction = cfg.epochs, cfg.batch_size, cfg.seed, cfg.val_fraction
     cycles = collect_cycles(buffers)
     if not cycles:
         raise InputError("the buffers hold no cycle with a valid demonstration (every human drive was out of the "
@@ -183,7 +218,7 @@ def train(buffers: list[Buffer], init: Weights, epochs: int = 60, batch_size: in
 
     tr, va = split(cycles)
     theta = np.asarray(init.theta, dtype=np.float64) * scales  # the same reward function, normalized space
-    opt = Adam(lr)
+    opt = Adam(cfg.learning_rate)
     res = TrainResult(Weights.from_array(theta / scales, scales, name))
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -200,7 +235,10 @@ def train(buffers: list[Buffer], init: Weights, epochs: int = 60, batch_size: in
         res.history.append({"epoch": epoch, "train_evd": t_evd, "train_ed": t_ed, "train_ll": t_ll,
                             "val_evd": v_evd, "val_ed": v_ed, "val_ll": v_ll, "grad_norm": gnorm,
                             "train_cycles": tr.n, "val_cycles": va.n, "train_evd_abs": t_abs,
-                            "val_evd_abs": v_abs})
+                            "val_evd_abs": v_abs, "evd_abs_change": float("nan"), "stale_epochs": 0.0})
+        if len(res.history) > 1:
+            res.history[-1]["evd_abs_change"] = t_abs - res.history[-2]["train_evd_abs"]
+        res.history[-1]["stale_epochs"] = float(stale_epochs(res.history, cfg.min_ll_gain))
         res.weights = Weights.from_array(theta / scales, scales, name)
         if out_dir is not None:  # every file replaced atomically: old or new, whole
             write_weights(out_dir / "weights.toml", res.weights)
@@ -211,7 +249,10 @@ def train(buffers: list[Buffer], init: Weights, epochs: int = 60, batch_size: in
         log(0, float("nan"))
     try:
         for epoch in range(first, epochs + 1):
-            if rerecord is not None and rerecord_every > 0 and epoch > 1 and (epoch - 1) % rerecord_every == 0:
+            if ckpt is not None and stop_reason(res.history, cfg):
+                break  # a resumed run whose rule had already fired
+            every = cfg.rerecord_every
+            if rerecord is not None and every > 0 and epoch > 1 and (epoch - 1) % every == 0:
                 cycles = collect_cycles(rerecord(res.weights))
                 if cycles:
                     tr, va = split(cycles, epoch)
@@ -226,12 +267,18 @@ def train(buffers: list[Buffer], init: Weights, epochs: int = 60, batch_size: in
                 c0, c1 = pairs[j]
                 g, _ = gradient(theta, tr.batch(c0, c1))
                 gsum += g * (c1 - c0)
-                theta = opt.step(theta, g, nonneg)
+                theta = opt.step(theta, g, cfg.nonnegative)
             log(epoch, float(np.linalg.norm(gsum / max(tr.n, 1))))
             if progress:
                 progress(epoch, epochs)
+            res.stop_reason = stop_reason(res.history, cfg)
+            if res.stop_reason:
+                break
     except KeyboardInterrupt:
         res.interrupted = True
+        res.stop_reason = "interrupted"
+    if not res.stop_reason:
+        res.stop_reason = stop_reason(res.history, cfg) or f"epoch limit ({epochs})"
     h0, h1 = res.history[0], res.history[-1]
     res.evd_reduction = _reduction(abs(h0["train_evd"]), abs(h1["train_evd"]))
     res.evd_abs_reduction = _reduction(h0["train_evd_abs"], h1["train_evd_abs"])

@@ -2,15 +2,14 @@
 
 import warp as wp
 
-vec8 = wp.types.vector(length=8, dtype=wp.float32)
-vec8h = wp.types.vector(length=8, dtype=wp.float16)
+from .layout import vecC, vecCh
 
 
 @wp.func
-def sample_map(fmap: wp.array2d(dtype=vec8h), ox: float, oy: float, inv_res: float, x: float, y: float) -> vec8:
+def sample_map(fmap: wp.array2d(dtype=vecCh), ox: float, oy: float, inv_res: float, x: float, y: float) -> vecC:
     """All C channels at world position (x, y) [m], bilinear between cell centres, clamped at the border.
 
-    fmap: (ny, nx) vec8h, cell (0, 0) centred at (ox, oy); inv_res = 1 / resolution [1/m]. Texels are stored
+    fmap: (ny, nx) vecCh, cell (0, 0) centred at (ox, oy); inv_res = 1 / resolution [1/m]. Texels are stored
     in half precision (16 bytes each, one load per texel) and interpolated in float32."""
     nx = fmap.shape[1]
     ny = fmap.shape[0]
@@ -20,13 +19,13 @@ def sample_map(fmap: wp.array2d(dtype=vec8h), ox: float, oy: float, inv_res: flo
     j0 = wp.min(int(wp.floor(fy)), ny - 2)
     wx = fx - float(i0)
     wy = fy - float(j0)
-    return (vec8(fmap[j0, i0]) * ((1.0 - wx) * (1.0 - wy)) + vec8(fmap[j0, i0 + 1]) * (wx * (1.0 - wy))
-            + vec8(fmap[j0 + 1, i0]) * ((1.0 - wx) * wy) + vec8(fmap[j0 + 1, i0 + 1]) * (wx * wy))
+    return (vecC(fmap[j0, i0]) * ((1.0 - wx) * (1.0 - wy)) + vecC(fmap[j0, i0 + 1]) * (wx * (1.0 - wy))
+            + vecC(fmap[j0 + 1, i0]) * ((1.0 - wx) * wy) + vecC(fmap[j0 + 1, i0 + 1]) * (wx * wy))
 
 
 @wp.kernel(enable_backward=False)
-def sample_map_points(fmap: wp.array2d(dtype=vec8h), ox: float, oy: float, inv_res: float,
-                      xs: wp.array(dtype=float), ys: wp.array(dtype=float), out: wp.array(dtype=vec8)):
+def sample_map_points(fmap: wp.array2d(dtype=vecCh), ox: float, oy: float, inv_res: float,
+                      xs: wp.array(dtype=float), ys: wp.array(dtype=float), out: wp.array(dtype=vecC)):
     """out[i] = sample_map(xs[i], ys[i]); used by tests and tools."""
     i = wp.tid()
     out[i] = sample_map(fmap, ox, oy, inv_res, xs[i], ys[i])

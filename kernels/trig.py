@@ -42,3 +42,10 @@ def sin_cos_points(xs: wp.array(dtype=float), out: wp.array(dtype=wp.vec2)):
     """out[i] = sin_cos(xs[i]); used by tests."""
     i = wp.tid()
     out[i] = sin_cos(xs[i])
+
+
+@wp.func
+def wrap(a: float) -> float:
+    """Wrap an angle [rad] to [-pi, pi)."""
+    two_pi = 6.2831853
+    return a - two_pi * wp.floor((a + 3.14159265) / two_pi)

@@ -4,7 +4,7 @@ Twins: drive_irl.world.vehicle (NumPy)."""
 
 import warp as wp
 
-from drive_irl.kernels.trig import sin_cos
+from .trig import sin_cos
 
 
 @wp.func

@@ -12,9 +12,10 @@ import numpy as np
 from drive_irl.config import Config
 from drive_irl.layout import CH_DRIVABLE
 from drive_irl.world.maps import FeatureMap, bilinear
-from .planner import STATE_KEYS, Planner, PolicySet
 from drive_irl.world.scenario import Scenario
 from drive_irl.world.vehicle import integrate_transition
+
+from .planner import STATE_KEYS, Planner, PolicySet
 
 
 @dataclass

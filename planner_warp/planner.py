@@ -9,19 +9,18 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from drive_irl.kernels import planner as kp
-from drive_irl.kernels.maps import vec8h
-
+from drive_irl import layout as L
 from drive_irl.config import Config
 from drive_irl.errors import InputError, ResourceError
-from drive_irl.layout import K
+from drive_irl.kernels import expansion, pruning, sampling, upload
+from drive_irl.kernels.layout import Candidates, CycleInputs, Nodes, PlanParams, vecCh, vecK
+from drive_irl.layout import STATE_KEYS, K
 from drive_irl.world.maps import FeatureMap
 from drive_irl.world.odometry import Odometry
 from drive_irl.world.scenario import StopLine
 from drive_irl.world.vehicle import integrate_transition
-from .warp_init import init_warp
 
-STATE_KEYS = ("x", "y", "yaw", "v", "a", "delta")
+from .warp_init import init_warp
 
 
 @dataclass
@@ -74,33 +73,38 @@ class PolicySet:
 
 
 def stop_line_table(stop_lines: tuple[StopLine, ...] | list[StopLine]) -> np.ndarray:
-    """(S, 8) float32 rows (x, y, cos, sin, half length, red start, red end, 0), one per red window; at least
-    one row (an inactive one when there are no stop lines)."""
+    """(S, 8) float32 rows (columns: drive_irl.layout.STOP_COLUMNS), one per red window; at least one row (an
+    inactive one when there are no stop lines)."""
     rows = []
     for s in stop_lines:
         mid = s.points.mean(axis=0)
         half = 0.5 * float(np.linalg.norm(s.points[1] - s.points[0]))
-        wins = s.red or ((-1e9, 1e9),)
-        for a, b in wins:
-            rows.append([mid[0], mid[1], math.cos(s.approach_yaw), math.sin(s.approach_yaw), half, a, b, 0.0])
+        for a, b in s.red or ((-1e9, 1e9),):
+            rows.append(_stop_row(mid[0], mid[1], math.cos(s.approach_yaw), math.sin(s.approach_yaw), half, a, b))
     if not rows:
-        rows.append([0.0, 0.0, 1.0, 0.0, 0.0, 1.0, -1.0, 0.0])
+        rows.append(_stop_row(0.0, 0.0, 1.0, 0.0, 0.0, 1.0, -1.0))  # red from 1 s to -1 s: never
     return np.asarray(rows, dtype=np.float32)
 
 
-def plan_params(cfg: Config, fmap: FeatureMap) -> kp.PlanParams:
+def _stop_row(x, y, c, s, half, red_start, red_end) -> list[float]:
+    row = [0.0] * len(L.STOP_COLUMNS)
+    row[L.S_X], row[L.S_Y], row[L.S_COS], row[L.S_SIN], row[L.S_HALF] = x, y, c, s, half
+    row[L.S_RED_START], row[L.S_RED_END] = red_start, red_end
+    return row
+
+
+def plan_params(cfg: Config, fmap: FeatureMap) -> PlanParams:
     pc, vc, fc = cfg.planner, cfg.vehicle, cfg.features
-    p = kp.PlanParams()
+    p = PlanParams()
     p.big_t = pc.transition_s
     p.inv_big_t = 1.0 / pc.transition_s
     p.n_sub = pc.substeps
     p.dt = pc.transition_s / pc.substeps
+    p.horizon = pc.horizon_steps
     p.budget = pc.budget
     p.n_lon = pc.actions_lon
     p.n_lat = pc.actions_lat
     p.n_actions = pc.actions
-    p.warp_lon = pc.action_warp_lon
-    p.warp_lat = pc.action_warp_lat
     p.wheelbase = vc.wheelbase_m
     p.a_min = -vc.decel_max_mps2
     p.a_max = vc.accel_max_mps2
@@ -111,11 +115,6 @@ def plan_params(cfg: Config, fmap: FeatureMap) -> kp.PlanParams:
     p.a_lat_max = vc.lat_accel_max_mps2
     p.a_fric = vc.friction_accel_mps2
     p.v_max = vc.speed_max_mps
-    p.v_scale = fc.v_scale_mps
-    p.a_scale = fc.a_scale_mps2
-    p.j_scale = fc.j_scale_mps3
-    p.alat_scale = fc.a_lat_scale_mps2
-    p.jlat_scale = fc.j_lat_scale_mps3
     p.v_creep = fc.creep_mps
     p.inv_v_scale = 1.0 / fc.v_scale_mps
     p.inv_a_scale = 1.0 / fc.a_scale_mps2
@@ -208,20 +207,22 @@ class Planner:
         dev = self.device
         n_nodes = (self.H + 1) * self.N
         z = lambda n, dt=float: wp.zeros(n, dtype=dt, device=dev)  # noqa: E731
-        self.node = {k: z(n_nodes) for k in STATE_KEYS}
-        self.node_parent = z(n_nodes, int)
-        self.node_action = z(n_nodes, wp.vec2)
-        self.node_feat = z(n_nodes, kp.vec12)
-        self.node_dist = z(n_nodes)
-        self.node_value = z(n_nodes)
-        self.node_count = z(self.H + 1, int)
-        self.cand = {k: z(self.M) for k in STATE_KEYS}
-        self.c_parent = z(self.M, int)
-        self.c_action = z(self.M, wp.vec2)
-        self.c_feat = z(self.M, kp.vec12)
-        self.c_dist = z(self.M)
-        self.c_value = z(self.M)
-        self.c_label = z(self.M, int)
+        self.nodes = Nodes()
+        """the kept states of every layer (kernels.layout.Nodes)"""
+        self.cand = Candidates()
+        """the successors of one expansion step (kernels.layout.Candidates)"""
+        for k in STATE_KEYS:
+            setattr(self.nodes, k, z(n_nodes))
+            setattr(self.cand, k, z(self.M))
+        for arrays, n, extra in ((self.nodes, n_nodes, ("count",)), (self.cand, self.M, ("label", "slot"))):
+            arrays.parent = z(n, int)
+            arrays.action = z(n, wp.vec2)
+            arrays.feat = z(n, vecK)
+            arrays.dist = z(n)
+            arrays.value = z(n)
+            for k in extra:
+                setattr(arrays, k, z(self.H + 1 if k == "count" else n, int))
+        # sort buffers: radix_sort_pairs needs twice the sorted length
         self.keys_f = z(2 * self.M)
         self.keys_i = z(2 * self.M, int)
         self.order2 = z(2 * self.M, int)
@@ -232,7 +233,6 @@ class Planner:
         n_slots = table_slots(self.M)
         self.table_keys = wp.full(n_slots, -1, dtype=int, device=dev)
         self.table_best = wp.zeros(n_slots, dtype=wp.uint64, device=dev)
-        self.c_slot = z(self.M, int)
         self.pool = pc.diversity_pool * self.N
         # diversity-cell hash table (diversity_slots), empty between steps; run_start and rr_keys by slot / rank
         n_div = table_slots(min(self.M, self.pool))
@@ -241,14 +241,16 @@ class Planner:
         self.rr_keys = z(2 * self.M, int)
         self.n_valid = z(self.H, int)
         self.paths = wp.zeros((self.N, self.H + 1), dtype=int, device=dev)
-        self.map = wp.array(fmap.data.astype(np.float16), dtype=vec8h, device=dev)
-        self.stops = wp.array(stop_line_table(stop_lines), dtype=float, device=dev)
         self.n_odo = self.H * pc.substeps
-        self.odo = z(self.n_odo, wp.vec3)
-        self.weights = z(K)
-        self.dyn = z(3)
-        # One upload per cycle: start state, weights, dyn, odometry (unpacked on the device, inside the graph).
-        self.packed_host = np.zeros(21 + 3 * self.n_odo, dtype=np.float32)
+        self.inp = CycleInputs()
+        """map, stop lines, odometry, weights and per-cycle scalars (kernels.layout.CycleInputs)"""
+        self.inp.fmap = wp.array(fmap.data.astype(np.float16), dtype=vecCh, device=dev)
+        self.inp.stops = wp.array(stop_line_table(stop_lines), dtype=float, device=dev)
+        self.inp.odo = z(self.n_odo, wp.vec3)
+        self.inp.weights = z(K)
+        self.inp.dyn = z(L.N_DYN)
+        # One upload per cycle (layout: drive_irl.layout UP_*), unpacked on the device inside the graph.
+        self.packed_host = np.zeros(L.upload_size(self.n_odo), dtype=np.float32)
         self.packed = wp.zeros(len(self.packed_host), dtype=float, device=dev)
         self.use_graph = dev.is_cuda if use_graph is None else (use_graph and dev.is_cuda)
         self.graph = None
@@ -260,64 +262,48 @@ class Planner:
 
     def launch_expand(self, t: int) -> None:
         """Sample and integrate every (state, action) of layer t into the candidate buffers."""
-        wp.launch(kp.expand, dim=self._m(t), device=self.device, inputs=[
-            self.node["x"], self.node["y"], self.node["yaw"], self.node["v"], self.node["a"],
-            self.node["delta"], self.node_feat, self.node_dist, self.node_count, t, int(t == self.H - 1),
-            self.map, self.stops, self.odo, self.weights, self.dyn, self.params,
-            self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"], self.cand["a"],
-            self.cand["delta"], self.c_parent, self.c_action, self.c_feat, self.c_dist, self.c_value,
-            self.c_label])
+        wp.launch(expansion.expand, dim=self._m(t), device=self.device,
+                  inputs=[self.nodes, t, int(t == self.H - 1), self.inp, self.params], outputs=[self.cand])
 
     def launch_sample(self, t: int) -> None:
         """Action sampling alone (fused into launch_expand in a cycle; for benchmarks and tests)."""
-        wp.launch(kp.sample_actions, dim=self._m(t), device=self.device, inputs=[
-            self.node["v"], self.node["a"], self.node["delta"], self.node_count, t, self.dyn, self.params,
-            self.c_action])
+        wp.launch(sampling.sample_actions, dim=self._m(t), device=self.device,
+                  inputs=[self.nodes, t, self.inp, self.params], outputs=[self.cand])
 
     def launch_prune(self, t: int) -> None:
         """Candidates of step t -> layer t + 1: drop labelled, best per cell, N best with round-robin diversity."""
-        dev, p, m_t = self.device, self.params, self._m(t)
+        dev, p, m_t, c = self.device, self.params, self._m(t), self.cand
         # Best per cell through a hash table, then one stable sort by value: win_order = winners in value order.
-        wp.launch(kp.insert_cells, dim=m_t, device=dev, inputs=[
-            self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"], self.c_value, self.c_label, p,
-            self.table_keys, self.table_best, self.c_slot, self.n_valid, t, self.n_win])
-        wp.launch(kp.winner_keys, dim=m_t, device=dev, inputs=[
-            self.c_value, self.c_label, self.c_slot, self.table_best, self.keys_f, self.win_order, self.n_win])
-        wp.launch(kp.clear_cells, dim=m_t, device=dev, inputs=[self.c_label, self.c_slot, self.table_keys,
-                                                               self.table_best])
+        wp.launch(pruning.insert_cells, dim=m_t, device=dev, inputs=[c, p, self.table_keys, self.table_best],
+                  outputs=[self.n_valid, t, self.n_win])
+        wp.launch(pruning.winner_keys, dim=m_t, device=dev, inputs=[c, self.table_best],
+                  outputs=[self.keys_f, self.win_order, self.n_win])
+        wp.launch(pruning.clear_cells, dim=m_t, device=dev, inputs=[c], outputs=[self.table_keys, self.table_best])
         wp.utils.radix_sort_pairs(self.keys_f, self.win_order, m_t)
         # Diversity over the best `pool` winners: round-robin over coarse cells, each in value order. Both sorts
         # run over short keys (hash-table slots, then ranks), so CUB needs two radix passes instead of four.
         pool = min(m_t, self.pool)
         last = self.div_table.shape[0] - 1
-        wp.launch(kp.diversity_slots, dim=pool, device=dev, inputs=[
-            self.n_win, self.win_order, self.cand["x"], self.cand["y"], self.cand["v"], p, self.div_table,
-            self.keys_i, self.pos])
+        wp.launch(pruning.diversity_slots, dim=pool, device=dev, inputs=[self.n_win, self.win_order, c, p],
+                  outputs=[self.div_table, self.keys_i, self.pos])
         wp.utils.radix_sort_pairs(self.keys_i, self.pos, pool, 0, bit_length(last))
-        wp.launch(kp.diversity_heads, dim=pool, device=dev, inputs=[self.keys_i, self.run_start, last])
+        wp.launch(pruning.diversity_heads, dim=pool, device=dev, inputs=[self.keys_i], outputs=[self.run_start, last])
         rank_bits = bit_length(pool)
-        wp.launch(kp.round_robin_ranks, dim=pool, device=dev, inputs=[
-            self.keys_i, self.pos, self.run_start, self.win_order, self.div_table, last, (1 << rank_bits) - 1,
-            self.rr_keys, self.order2])
+        wp.launch(pruning.round_robin_ranks, dim=pool, device=dev,
+                  inputs=[self.keys_i, self.pos, self.run_start, self.win_order, self.div_table, last,
+                          (1 << rank_bits) - 1], outputs=[self.rr_keys, self.order2])
         wp.utils.radix_sort_pairs(self.rr_keys, self.order2, pool, 0, rank_bits)
-        wp.launch(kp.gather_survivors, dim=self.N, device=dev, inputs=[
-            self.order2, self.n_win, t, self.N,
-            self.cand["x"], self.cand["y"], self.cand["yaw"], self.cand["v"], self.cand["a"],
-            self.cand["delta"], self.c_parent, self.c_action, self.c_feat, self.c_dist, self.c_value,
-            self.node["x"], self.node["y"], self.node["yaw"], self.node["v"], self.node["a"],
-            self.node["delta"], self.node_parent, self.node_action, self.node_feat, self.node_dist,
-            self.node_value, self.node_count])
+        wp.launch(pruning.gather_survivors, dim=self.N, device=dev, inputs=[self.order2, self.n_win, t, p, c],
+                  outputs=[self.nodes])
 
     def launch_backtrack(self) -> None:
-        wp.launch(kp.backtrack, dim=self.N, device=self.device,
-                  inputs=[self.node_parent, self.node_count, self.H, self.N, self.paths])
+        wp.launch(pruning.backtrack, dim=self.N, device=self.device, inputs=[self.nodes, self.params],
+                  outputs=[self.paths])
 
     def _launch_cycle(self) -> None:
-        wp.launch(kp.load_inputs, dim=max(K, self.n_odo), device=self.device, inputs=[
-            self.packed, self.n_odo, self.node["x"], self.node["y"], self.node["yaw"], self.node["v"],
-            self.node["a"], self.node["delta"], self.node_feat, self.node_dist, self.node_count, self.weights,
-            self.dyn, self.odo])
-        wp.launch(kp.zero_int, dim=self.H, inputs=[self.n_valid], device=self.device)
+        wp.launch(upload.load_inputs, dim=max(K, self.n_odo), device=self.device,
+                  inputs=[self.packed, self.n_odo], outputs=[self.nodes, self.inp])
+        wp.launch(upload.zero_int, dim=self.H, inputs=[self.n_valid], device=self.device)
         for t in range(self.H):
             self.launch_expand(t)
             self.launch_prune(t)
@@ -349,11 +335,13 @@ class Planner:
                              f"[{x0:.1f}, {x1:.1f}] x [{y0:.1f}, {y1:.1f}]")
         # Layer 0 holds the start state in slot 0; everything else is overwritten by the cycle.
         h = self.packed_host
-        h[0:6] = [float(start[k]) for k in STATE_KEYS]
-        h[6:18] = w
-        h[18:21] = [t0, float(cycle), 1.0 if odometry is not None else 0.0]
+        h[L.UP_START : L.UP_START + L.N_STATE] = [float(start[k]) for k in STATE_KEYS]
+        h[L.UP_WEIGHTS : L.UP_WEIGHTS + K] = w
+        dyn = [0.0] * L.N_DYN
+        dyn[L.DYN_T0], dyn[L.DYN_CYCLE], dyn[L.DYN_HAS_ODOMETRY] = t0, float(cycle), float(odometry is not None)
+        h[L.UP_DYN : L.UP_DYN + L.N_DYN] = dyn
         if odometry is not None:
-            h[21:] = odometry_samples(odometry, t0, self.cfg).reshape(-1)
+            h[L.UP_ODOMETRY :] = odometry_samples(odometry, t0, self.cfg).reshape(-1)
         self.packed.assign(h)
 
     def plan(self, start: dict, weights: np.ndarray, t0: float = 0.0, cycle: int = 0,
@@ -372,15 +360,15 @@ class Planner:
         def host(a):  # CUDA's .numpy() already copies to the host
             return a.numpy().copy() if cpu else a.numpy()
 
-        counts = host(self.node_count)
+        counts = host(self.nodes.count)
         n = int(counts[self.H])
         lo = self.H * self.N
-        feats = host(self.node_feat[lo:lo + n])
-        value = host(self.node_value[lo:lo + n])
-        dist = host(self.node_dist[lo:lo + n])
+        feats = host(self.nodes.feat[lo:lo + n])
+        value = host(self.nodes.value[lo:lo + n])
+        dist = host(self.nodes.dist[lo:lo + n])
         if trajectories:
-            nodes = {k: host(self.node[k]).reshape(self.H + 1, self.N) for k in STATE_KEYS}
-            act = host(self.node_action).reshape(self.H + 1, self.N, 2)
+            nodes = {k: host(getattr(self.nodes, k)).reshape(self.H + 1, self.N) for k in STATE_KEYS}
+            act = host(self.nodes.action).reshape(self.H + 1, self.N, 2)
             nodes["a1"], nodes["d1"] = act[..., 0], act[..., 1]
             for k in STATE_KEYS:
                 nodes[k][0, 0] = float(start[k])

@@ -7,8 +7,8 @@ from .conftest import DATA, SHARED
 
 pytest.importorskip("commonroad")
 
-from drive_irl.world.commonroad_import import import_commonroad  # noqa: E402
 from drive_irl.errors import InputError  # noqa: E402
+from drive_irl.world.commonroad_import import import_commonroad  # noqa: E402
 from drive_irl.world.maps import rasterize  # noqa: E402
 
 

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
+from drive_irl.planner_warp.planner import Planner
 from drive_irl.world.generators import make
 from drive_irl.world.maps import rasterize
-from drive_irl.planner_warp.planner import Planner
 
 from .conftest import CUDA_DEVICES
 from .test_planner import assert_same_policy_set

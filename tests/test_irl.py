@@ -14,12 +14,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from drive_irl.config import TrainConfig, configs_dir, load_weights, random_weights
+from drive_irl.errors import InputError
 from drive_irl.irl.buffer import BufferWriter, CycleRecord, read_buffer
 from drive_irl.irl.maxent import Batch, cycle_stats, gradient, log_likelihood, segment_softmax
 from drive_irl.irl.record import record
 from drive_irl.irl.train import train
-from drive_irl.config import configs_dir, load_weights, random_weights
-from drive_irl.errors import InputError
 from drive_irl.layout import K
 from drive_irl.world.generators import make
 
@@ -81,7 +81,7 @@ def test_gradient_vanishes_when_demos_match_expectation():
 
 def record_of(rng, n, m):
     return CycleRecord(rng.random((n, K)).astype(np.float32), rng.random(n).astype(np.float32),
-                       rng.random(n).astype(np.float32), np.ones(n, bool),
+                       rng.random(n).astype(np.float32),
                        rng.choice(n, m, replace=False).astype(np.int32) if m else np.zeros(0, np.int32),
                        0, np.zeros(6, np.float32), 0.1, 0, 0.5)
 
@@ -135,14 +135,14 @@ def test_record_train_roundtrip(tmp_path, tiny_scenario):
     assert b.n_cycles == 12 and st_.cycles == 12
     assert json.loads(b.attrs["recording_weights"]) == list(w.theta)
     assert b.has_demo.sum() >= 6
-    res = train([b], w, epochs=15, batch_size=4, lr=0.1, seed=0, val_fraction=0.0, out_dir=tmp_path / "t")
+    res = train([b], w, TrainConfig(epochs=15, batch_size=4, learning_rate=0.1, val_fraction=0.0, patience=0), out_dir=tmp_path / "t")
     h = res.history
     assert h[-1]["train_ll"] > h[0]["train_ll"] and len(h) == 16
     assert res.evd_abs_reduction > 0.2 and np.isfinite(res.evd_reduction)
     back = load_weights(tmp_path / "t" / "weights.toml")
     assert back.scales is not None and min(back.theta) >= 0
     # same seed, same buffer -> bitwise identical weights
-    res2 = train([b], w, epochs=15, batch_size=4, lr=0.1, seed=0, val_fraction=0.0)
+    res2 = train([b], w, TrainConfig(epochs=15, batch_size=4, learning_rate=0.1, val_fraction=0.0, patience=0))
     assert res2.weights.theta == res.weights.theta
 
 
@@ -151,13 +151,13 @@ def test_resumed_training_equals_an_uninterrupted_run(tmp_path, tiny_scenario):
     w = random_weights(5)
     record([(tiny_scenario, None)], cfg, w, str(tmp_path / "b.h5"), max_cycles=10)
     b = read_buffer(tmp_path / "b.h5")
-    full = train([b], w, epochs=8, batch_size=3, seed=2, out_dir=tmp_path / "full")
-    train([b], w, epochs=3, batch_size=3, seed=2, out_dir=tmp_path / "part")
-    resumed = train([b], w, epochs=8, batch_size=3, seed=2, out_dir=tmp_path / "part", resume=True)
+    full = train([b], w, TrainConfig(epochs=8, batch_size=3, seed=2), out_dir=tmp_path / "full")
+    train([b], w, TrainConfig(epochs=3, batch_size=3, seed=2), out_dir=tmp_path / "part")
+    resumed = train([b], w, TrainConfig(epochs=8, batch_size=3, seed=2), out_dir=tmp_path / "part", resume=True)
     assert resumed.weights.theta == full.weights.theta
     assert [h["epoch"] for h in resumed.history] == list(range(9))
     with pytest.raises(InputError, match="nothing to resume"):
-        train([b], w, epochs=2, out_dir=tmp_path / "empty", resume=True)
+        train([b], w, TrainConfig(epochs=2), out_dir=tmp_path / "empty", resume=True)
 
 
 def test_buffer_holds_each_cycles_own_policy_set(tmp_path, tiny_scenario):
@@ -221,7 +221,7 @@ def test_killed_recording_leaves_a_readable_buffer_that_train_accepts(tmp_path):
     proc.wait()
     b = read_buffer(buf)
     assert 1 <= b.n_cycles < 300, "the recording should have been killed mid-way"
-    res = train([b], random_weights(0), epochs=2)
+    res = train([b], random_weights(0), TrainConfig(epochs=2))
     assert len(res.history) == 3
     # --resume continues where it stopped
     r = subprocess.run([sys.executable, "-m", "drive_irl.cli.main", "record", "--scenario", sc_path, "--config", cfgp,
@@ -252,10 +252,10 @@ def test_evaluate_summarizes_reward_functions(tmp_path, tiny_scenario, capsys):
     assert all(v < 0 for v in ev.values())  # V = -theta . f with theta, f >= 0
 
 
-def test_feature_major_blocks_and_threads_give_the_same_statistics(rng, monkeypatch):
-    """The fast path over cycle-blocked (K, n) features equals the (n, K) one; a thread pool over chunks of cycles
-    gives bitwise the same results as one thread; the gradient equals its definition."""
-    from irl import maxent
+def test_feature_major_blocks_give_the_same_statistics(rng):
+    """The fast path over cycle-blocked (K, n) features equals the (n, K) one; the gradient equals its
+    definition."""
+    from drive_irl.irl import maxent
 
     b = random_batch(rng, sizes=(64,) * 20)
     b.features = b.features.astype(np.float32)
@@ -265,10 +265,6 @@ def test_feature_major_blocks_and_threads_give_the_same_statistics(rng, monkeypa
     blocked = cycle_stats(theta, fb)
     for k in ("e_f", "ll", "evd", "ed"):
         np.testing.assert_allclose(blocked[k], plain[k], rtol=2e-5, atol=1e-6)
-    monkeypatch.setenv("DRIVE_IRL_THREADS", "4")
-    threaded = cycle_stats(theta, fb)
-    for k in blocked:
-        np.testing.assert_array_equal(threaded[k], blocked[k])
     g, _ = gradient(theta, fb)
     st = cycle_stats(theta, fb)
     np.testing.assert_allclose(g, (st["m"][:, None] * (st["e_f"] - st["f_d"])).sum(axis=0) / st["m"].sum(),
@@ -293,7 +289,7 @@ def test_diagnose_finds_the_planted_reward_on_its_own_policy_sets(rng):
         z = np.zeros(n_cyc)
         return Buffer(path=Path("fake.h5"), features=feats.reshape(-1, K).astype(np.float32),
                       distance=dist.reshape(-1).astype(np.float32), value=np.zeros(n_cyc * n, np.float32),
-                      valid=np.ones(n_cyc * n, dtype=bool), offset=np.arange(n_cyc) * n, count=np.full(n_cyc, n),
+                      offset=np.arange(n_cyc) * n, count=np.full(n_cyc, n),
                       demo_offset=np.zeros(n_cyc, np.int64), demo_count=np.zeros(n_cyc, np.int64),
                       demo_index=np.zeros(0, np.int32), selected=z, start_state=np.zeros((n_cyc, 6)), t=z,
                       source=z, best_distance=z, fallback=z,
@@ -314,7 +310,7 @@ def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
     a report whose every picture exists."""
     from drive_irl.experiments.runs import DemoSettings, run_demo
 
-    st = DemoSettings(straight_m=150.0, curvy_m=150.0, max_cycles=6, eval_cycles=6, stride=3, epochs=3,
+    st = DemoSettings(straight_m=150.0, curvy_m=150.0, max_cycles=6, eval_cycles=6, stride=3, train=TrainConfig(epochs=3),
                       real=False)
     s = run_demo(tmp_path, cfg=small_config(), settings=st, log=lambda _m: None)
     saved = json.loads((tmp_path / "summary.json").read_text())

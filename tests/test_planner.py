@@ -3,10 +3,11 @@ import pytest
 
 from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
 from drive_irl.errors import InputError
-from drive_irl.world.generators import make
-from drive_irl.world.maps import rasterize
+from drive_irl.layout import K
 from drive_irl.planner_warp.planner import Planner
 from drive_irl.planner_warp.reference import plan_reference, prune_reference
+from drive_irl.world.generators import make
+from drive_irl.world.maps import rasterize
 from drive_irl.world.scenario import Lane, Scenario
 
 from .conftest import DEVICES, small_config
@@ -43,11 +44,10 @@ def assert_same_policy_set(a, b, min_share=0.97, rtol=2e-3, atol=2e-4):
     assert same.mean() >= min_share, f"only {same.mean():.4f} of the policies match"
 
 
-@pytest.mark.parametrize("warp", [(1, 1), (3, 2)])
 @pytest.mark.parametrize("device", DEVICES)
-def test_warp_cycle_matches_numpy_reference(urban, device, warp):
+def test_warp_cycle_matches_numpy_reference(urban, device):
     sc, fmap = urban
-    cfg = small_config(action_warp_lon=warp[0], action_warp_lat=warp[1])
+    cfg = small_config()
     demo = sc.demonstrations[0]
     red = sc.stop_lines[0].red[0][0]
     pl = Planner(cfg, fmap, sc.stop_lines, device)
@@ -157,60 +157,35 @@ def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(small_cfg, dev
     c = {"x": rng.integers(0, 6, m).astype(np.float32) * 0.5 + 0.1, "y": rng.integers(0, 4, m).astype(np.float32),
          "yaw": np.zeros(m, np.float32), "v": rng.integers(0, 3, m).astype(np.float32) + 0.2,
          "value": -rng.integers(0, 5, m).astype(np.float32), "label": (rng.random(m) < 0.1).astype(np.int32)}
-    for k in ("x", "y", "yaw", "v"):
-        pl.cand[k].assign(c[k])
-    pl.c_value.assign(c["value"])
-    pl.c_label.assign(c["label"])
-    pl.c_parent.assign(np.arange(m, dtype=np.int32))
+    for k in ("x", "y", "yaw", "v", "value", "label"):
+        getattr(pl.cand, k).assign(c[k])
+    pl.cand.parent.assign(np.arange(m, dtype=np.int32))
     pl.launch_prune(1)
-    n = int(pl.node_count.numpy()[2])
-    got = pl.node_parent.numpy()[2 * pl.N: 2 * pl.N + n]
+    n = int(pl.nodes.count.numpy()[2])
+    got = pl.nodes.parent.numpy()[2 * pl.N: 2 * pl.N + n]
     want = prune_reference(c, pl.N, plan_params(small_cfg, fmap))
     assert 20 <= len(want) <= pl.N
     np.testing.assert_array_equal(got, want)
     assert np.all(pl.table_keys.numpy() == -1) and np.all(pl.table_best.numpy() == 0)
 
 
-def test_warped_strata_keep_their_stratum_and_gather_at_the_anchor():
-    from drive_irl.planner_warp.reference import stratum_value
-
-    f32 = np.float32
-    u = np.linspace(0, 1, 2000, endpoint=False, dtype=f32)
-    lo, hi, n = f32(-4.0), f32(3.0), 8
-    width = (hi - lo) / n
-    for anchor in (f32(0.3), f32(lo + 3 * width)):  # inside stratum 4; on the edge of strata 2 and 3
-        for power in (1, 2, 3, 4):
-            for i in range(n):
-                x = stratum_value(lo, hi, anchor, np.full(len(u), i), n, u, power)
-                a0 = lo + i * width
-                assert np.all(x >= a0 - 1e-5) and np.all(x <= a0 + width + 1e-5)  # coverage as uniform strata
-                holds = a0 - 1e-6 <= anchor <= a0 + width + 1e-6
-                uniform = stratum_value(lo, hi, anchor, np.full(len(u), i), n, u, 1)
-                if power == 1 or not holds:
-                    np.testing.assert_allclose(x, uniform, atol=1e-5)
-                else:
-                    # drawn towards the anchor; each side chosen as often as a uniform draw would land there
-                    assert np.median(np.abs(x - anchor)) < 0.6 * np.median(np.abs(uniform - anchor))
-                    assert abs(np.mean(x < anchor) - np.mean(uniform < anchor)) < 0.02
-
-
-def test_warped_actions_resolve_steady_driving(urban):
-    """At speed the feasible wheel-angle range is narrow; uniform strata leave few actions near the steady one,
-    warped strata put half of them there while the other half still spans the whole range."""
+def test_strata_cover_the_feasible_box_with_one_sample_each(urban):
+    """Every stratum of the (a1, delta1) box holds its sample, and the samples span the whole box."""
     from drive_irl.planner_warp.planner import plan_params
     from drive_irl.planner_warp.reference import sample_actions
 
     _, fmap = urban
-    n = 256
-    v0, a0, d0 = np.full(n, 22.0, np.float32), np.zeros(n, np.float32), np.zeros(n, np.float32)
-    near, span = {}, {}
-    for w in (1, 3):
-        p = plan_params(small_config(action_warp_lon=w, action_warp_lat=w), fmap)
-        a1, d1 = sample_actions(v0, a0, d0, np.arange(n), 1, 3, p)
-        near[w] = (np.median(np.abs(a1).min(axis=1)), np.median(np.abs(d1).min(axis=1)))
-        span[w] = (np.ptp(a1, axis=1).mean(), np.ptp(d1, axis=1).mean())
-    assert near[3][0] < 0.5 * near[1][0] and near[3][1] < 0.5 * near[1][1]
-    assert span[3][0] > 0.6 * span[1][0] and span[3][1] > 0.6 * span[1][1]
+    cfg = small_config(actions_lon=4, actions_lat=4)
+    p = plan_params(cfg, fmap)
+    n = 64
+    v0, a0, d0 = np.full(n, 10.0, np.float32), np.zeros(n, np.float32), np.zeros(n, np.float32)
+    a1, d1 = sample_actions(v0, a0, d0, np.arange(n), 1, 3, p)
+    lo, hi = max(p.a_min, -p.dj), min(p.a_max, p.dj)
+    w = (hi - lo) / p.n_lon
+    i_lon = np.arange(p.n_actions) // p.n_lat
+    assert np.all(a1 >= lo + i_lon * w - 1e-5) and np.all(a1 <= lo + (i_lon + 1) * w + 1e-5)
+    assert np.ptp(a1, axis=1).min() > 0.5 * (hi - lo)
+    assert np.all(np.abs(d1) <= p.dd + 1e-6) and np.ptp(d1, axis=1).min() > 0.5 * p.dd
 
 
 def _ideal_stop(v, a, b, j, dt=1e-5):
@@ -224,14 +199,14 @@ def _ideal_stop(v, a, b, j, dt=1e-5):
 
 
 def test_stop_bound_is_the_jerk_limited_stop_and_below_every_sampled_brake():
-    from drive_irl.planner_warp.reference import _stop_bound
+    from drive_irl.planner_warp.reference import stop_bound
     from drive_irl.world.vehicle import profile_speed, smoothstep
 
     cfg = Config()
     b, j, T = cfg.vehicle.decel_max_mps2, cfg.vehicle.jerk_max_mps3, cfg.planner.transition_s
     dj = j * T / 1.5
     for v, a in [(0.48, -2.39), (1.42, -1.38), (10.0, 0.0), (10.5, 2.67), (25.0, -5.9), (3.0, 1.0)]:
-        d, t = _stop_bound(np.float32(v), np.float32(a), b, j)
+        d, t = stop_bound(np.float32(v), np.float32(a), b, j)
         assert float(d) == pytest.approx(_ideal_stop(v, a, b, j), rel=1e-3, abs=1e-4)
         # the sampler's hardest braking: every transition lowers the end acceleration by its jerk reach
         s, vv, a0, tau = 0.0, v, a, np.linspace(0, T, 2001)
@@ -245,7 +220,7 @@ def test_stop_bound_is_the_jerk_limited_stop_and_below_every_sampled_brake():
             vv, a0 = vp[-1], a1
         assert s >= float(d) - 1e-3
         assert float(t) > 0
-    assert _stop_bound(np.float32(0.0), np.float32(-1.0), b, j) == (0.0, 0.0)
+    assert stop_bound(np.float32(0.0), np.float32(-1.0), b, j) == (0.0, 0.0)
     assert smoothstep(1.0) == pytest.approx(1.0)
 
 
@@ -267,10 +242,10 @@ def one_transition(sc, start, device, t0=1.0, **cfg_kw):
     pl = Planner(cfg, fmap, sc.stop_lines, device)
     pl.plan(start, EXPERT, t0=t0)
     n = cfg.planner.actions
-    got = {"label": pl.c_label.numpy()[:n].copy(), "delta": pl.cand["delta"].numpy()[:n].copy()}
+    got = {"label": pl.cand.label.numpy()[:n].copy(), "delta": pl.cand.delta.numpy()[:n].copy()}
     parents = {k: np.array([start[k]], np.float32) for k in start}
-    parents["feat"], parents["dist"] = np.zeros((1, 12), np.float32), np.zeros(1, np.float32)
-    ref = expand_reference(parents, 0, True, fmap, pl.stops.numpy(), None, EXPERT, t0, 0, plan_params(cfg, fmap))
+    parents["feat"], parents["dist"] = np.zeros((1, K), np.float32), np.zeros(1, np.float32)
+    ref = expand_reference(parents, 0, True, fmap, pl.inp.stops.numpy(), None, EXPERT, t0, 0, plan_params(cfg, fmap))
     np.testing.assert_array_equal(got["label"], ref["label"])
     np.testing.assert_allclose(got["delta"], ref["delta"], atol=1e-6)
     return got, ref, cfg
@@ -280,7 +255,8 @@ def one_transition(sc, start, device, t0=1.0, **cfg_kw):
 def test_states_that_cannot_stop_before_a_red_line_are_labelled(device):
     """One transition from 20 m before a red line at 10 m/s: the fast candidates can no longer stop before it
     (jerk-limited full braking) and get the red-light label without having crossed; Warp and NumPy agree."""
-    from drive_irl.planner_warp.reference import LABEL_RED_LIGHT, _stop_bound
+    from drive_irl.layout import LABEL_RED_LIGHT
+    from drive_irl.planner_warp.reference import stop_bound
 
     start = {"x": 80.0, "y": 0.0, "yaw": 0.0, "v": 10.0, "a": 0.0, "delta": 0.0}
     _, ref, cfg = one_transition(red_line_road(), start, device, actions_lon=8, actions_lat=2)
@@ -288,7 +264,7 @@ def test_states_that_cannot_stop_before_a_red_line_are_labelled(device):
     red = (ref["label"] & LABEL_RED_LIGHT) != 0
     assert np.all(ref["x"] < 100.0)  # nobody crossed within the transition
     assert 0 < red.sum() < n
-    dist, _ = _stop_bound(ref["v"], ref["a"], cfg.vehicle.decel_max_mps2, cfg.vehicle.jerk_max_mps3)
+    dist, _ = stop_bound(ref["v"], ref["a"], cfg.vehicle.decel_max_mps2, cfg.vehicle.jerk_max_mps3)
     np.testing.assert_array_equal(red, dist > 100.0 - ref["x"])
     # the same states once the light has turned green are not labelled
     got, _, _ = one_transition(red_line_road(red=((0.0, 0.5),)), start, device, actions_lon=8, actions_lat=2)
@@ -320,6 +296,6 @@ def test_no_fallback_where_a_cell_winner_could_not_stop_before_the_red_line():
              "a": -1.819978750609457, "delta": 0.038746710501610195}
     ps = pl.plan(start, EXPERT, t0=30.6, cycle=153)
     assert not ps.fallback and ps.n >= 1
-    row = pl.stops.numpy()[0]  # the line's middle and approach direction
+    row = pl.inp.stops.numpy()[0]  # the line's middle and approach direction
     along = (ps.nodes["x"][-1, : ps.n] - row[0]) * row[2] + (ps.nodes["y"][-1, : ps.n] - row[1]) * row[3]
     assert np.all(along < 0)  # every policy stops before the line

@@ -13,9 +13,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from drive_irl.irl.buffer import BufferWriter, read_buffer
 from drive_irl.config import load_config, load_weights
 from drive_irl.errors import DriveIrlError, InputError, ResourceError
+from drive_irl.irl.buffer import BufferWriter, read_buffer
 from drive_irl.world.odometry import parse_odometry_csv
 from drive_irl.world.scenario import read_scenario, scenario_from_dict
 
@@ -146,8 +146,8 @@ def test_second_writer_is_refused(tmp_path):
 
 
 def test_configuration_too_large_for_the_device_is_refused_before_allocating():
-    from drive_irl.world.maps import rasterize
     from drive_irl.planner_warp.planner import Planner, estimate_bytes
+    from drive_irl.world.maps import rasterize
     from drive_irl.world.scenario import Lane, Scenario
 
     c = np.stack([np.linspace(0, 50, 11), np.zeros(11)], axis=1)
@@ -181,7 +181,7 @@ def test_sigint_during_record_and_train_keeps_whole_files(tmp_path):
     n = read_buffer(buf).n_cycles
     assert n >= 1
     out = tmp_path / "t"
-    p = _cli(["train", buf, "--epochs", "100000", "--out", out], env)
+    p = _cli(["train", buf, "--epochs", "100000", "--patience", "0", "--out", out], env)
     while not (out / "weights.toml").exists():
         time.sleep(0.05)
     time.sleep(1.0)
@@ -196,14 +196,14 @@ def test_sigint_during_record_and_train_keeps_whole_files(tmp_path):
 
 def test_sigkill_during_train_then_resume(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    from drive_irl.irl.record import record
     from drive_irl.config import random_weights
+    from drive_irl.irl.record import record
     from drive_irl.world.generators import make
 
     record([(make("straight", 4, length_m=250.0), None)], small_config(), random_weights(1),
            str(tmp_path / "b.h5"), max_cycles=12)
     out = tmp_path / "t"
-    p = _cli(["train", tmp_path / "b.h5", "--epochs", "100000", "--out", out], env)
+    p = _cli(["train", tmp_path / "b.h5", "--epochs", "100000", "--patience", "0", "--out", out], env)
     while not (out / "checkpoint.npz").exists():
         time.sleep(0.05)
     time.sleep(1.0)
@@ -212,7 +212,7 @@ def test_sigkill_during_train_then_resume(tmp_path):
     w = load_weights(out / "weights.toml")
     assert w.scales is not None
     done = len((out / "history.csv").read_text().splitlines()) - 2
-    r = subprocess.run([sys.executable, "-m", "drive_irl.cli.main", "train", tmp_path / "b.h5", "--epochs", str(done + 3),
+    r = subprocess.run([sys.executable, "-m", "drive_irl.cli.main", "train", tmp_path / "b.h5", "--epochs", str(done + 3), "--patience", "0",
                         "--resume", "--out", out], env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert len((out / "history.csv").read_text().splitlines()) - 2 == done + 3

@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 
 from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
+from drive_irl.planner_warp.planner import Planner
 from drive_irl.world.generators import make
 from drive_irl.world.maps import rasterize
-from drive_irl.planner_warp.planner import Planner
 
 
 def share(a, b, rtol=1e-2, atol=2e-3) -> float:

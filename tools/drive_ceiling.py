@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from drive_irl.config import configs_dir, load_config, load_driver_style, load_weights
 from drive_irl.experiments.runs import DemoSettings, segments
 from drive_irl.irl.record import Playback, playback_plan
-from drive_irl.config import configs_dir, load_config, load_driver_style, load_weights
 from drive_irl.layout import FEATURE_NAMES
 
 

@@ -13,9 +13,9 @@ import sys
 from pathlib import Path
 
 from drive_irl.config import configs_dir, load_config, load_weights
-from drive_irl.world.maps import rasterize
 from drive_irl.planner_warp.mpc import drive_closed_loop
 from drive_irl.planner_warp.planner import Planner
+from drive_irl.world.maps import rasterize
 from drive_irl.world.scenario import read_scenario
 
 

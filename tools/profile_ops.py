@@ -12,13 +12,13 @@ import time
 import numpy as np
 import warp as wp
 
-from drive_irl.kernels import planner as kp
 from drive_irl.benchmarks.bench import _start, split_actions
 from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
-from drive_irl.world.generators import make
-from drive_irl.world.maps import rasterize
+from drive_irl.kernels import planner as kp
 from drive_irl.planner_warp.planner import Planner
 from drive_irl.planner_warp.warp_init import init_warp
+from drive_irl.world.generators import make
+from drive_irl.world.maps import rasterize
 
 
 def graph_time(fn, dev, reps: int = 20, replays: int = 30) -> float:
@@ -46,7 +46,7 @@ def profile(n: int, a: int, dev) -> dict:
     pl.set_inputs(_start(sc), theta, 10.0, 0, sc.demonstrations[0].odometry)
     pl.use_graph = False
     pl.run_cycle()
-    counts = pl.node_count.numpy()
+    counts = pl.nodes.count.numpy()
     mid = next((t for t in range(cfg.planner.horizon_steps) if counts[t] == n), cfg.planner.horizon_steps - 1)
     m, pool = pl.M, min(pl.M, pl.pool)
     r = {"states": n, "actions": a, "candidates": m, "pool": pool}

@@ -12,6 +12,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from drive_irl.errors import InputError
+
 from .odometry import Odometry
 from .scenario import Demonstration, Lane, Scenario
 

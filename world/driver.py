@@ -10,6 +10,7 @@ import math
 import numpy as np
 
 from drive_irl.config import DriverStyle, VehicleConfig
+
 from .maps import lane_curvature
 from .odometry import Odometry
 from .scenario import Demonstration, Lane, Scenario

@@ -11,6 +11,7 @@ import numpy as np
 
 from drive_irl.config import DriverStyle
 from drive_irl.errors import InputError
+
 from .scenario import ConflictArea, Lane, Scenario, StopLine
 
 KINDS = ("straight", "curvy", "urban")

@@ -25,6 +25,7 @@ from drive_irl.layout import (
     CH_TARGET_SPEED,
     C,
 )
+
 from .scenario import Lane, Scenario
 
 MAX_MAP_CELLS = 40_000_000  # 40 M cells x 8 channels x 4 B = 1.28 GB: refuse larger maps up front

@@ -13,6 +13,7 @@ from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
 from drive_irl.layout import MAP_CHANNELS  # noqa: E402
+
 from .maps import FeatureMap  # noqa: E402
 from .scenario import Scenario  # noqa: E402
 

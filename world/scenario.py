@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from drive_irl.errors import InputError
+
 from .odometry import Odometry, read_odometry_csv
 
 FORMAT = "drive-irl-scenario"

@@ -23,3 +23,9 @@ def sin_cos(x) -> tuple[np.ndarray, np.ndarray]:
     sin = np.select([q == 0, q == 1, q == 2], [s, c, -s], -c).astype(f32)
     cos = np.select([q == 0, q == 1, q == 2], [c, -s, -c], s).astype(f32)
     return sin, cos
+
+
+def wrap(a):
+    """Twin of kernels.trig.wrap: an angle [rad] to [-pi, pi), float32."""
+    two_pi = f32(6.2831853)
+    return a - two_pi * np.floor((a + f32(3.14159265)) / two_pi)

@@ -1,0 +1,267 @@
+"""Expansion (method.md sections 1, 3 and 5): one thread per (state, action) samples the action, integrates it
+through the environment model and accumulates features, labels and the projection distance in registers; one
+record per transition is written. Twin: planner_warp/reference/expansion.py."""
+
+import warp as wp
+
+from .layout import (
+    BIG,
+    CH_CONFLICT,
+    CH_COS,
+    CH_CURB,
+    CH_DRIVABLE,
+    CH_LANE_CENTER,
+    CH_LANE_COST,
+    CH_SIN,
+    CH_TARGET_SPEED,
+    DYN_CYCLE,
+    DYN_HAS_ODOMETRY,
+    DYN_T0,
+    F_ACCELERATION_LAT,
+    F_ACCELERATION_LON,
+    F_CONFLICT,
+    F_CREEPING,
+    F_CURB,
+    F_DIRECTION,
+    F_END_DIRECTION,
+    F_JERK_LAT,
+    F_JERK_LON,
+    F_LANE_CENTER,
+    F_LANE_COST,
+    F_VELOCITY_DEVIATION,
+    LABEL_COLLISION,
+    LABEL_DYNAMICS,
+    LABEL_EMPTY,
+    LABEL_OFF_ROAD,
+    LABEL_RED_LIGHT,
+    S_COS,
+    S_HALF,
+    S_RED_END,
+    S_RED_START,
+    S_SIN,
+    S_X,
+    S_Y,
+    Candidates,
+    CycleInputs,
+    K,
+    Nodes,
+    PlanParams,
+    vecK,
+)
+from .maps import sample_map
+from .sampling import sample_action
+from .trig import sin_cos, wrap
+from .vehicle import bicycle_step, profile_speed, smoothstep, smoothstep_rate
+
+
+@wp.func
+def target_speed(v_map: float, x: float, y: float, t_abs: float, stops: wp.array2d(dtype=float),
+                 p: PlanParams) -> float:
+    """Map target speed [m/s] lowered before a red stop line to sqrt(2 b (d - margin)) (0 at the line)."""
+    vt = v_map
+    for s in range(stops.shape[0]):
+        if t_abs >= stops[s, S_RED_START] and t_abs <= stops[s, S_RED_END]:
+            rx = x - stops[s, S_X]
+            ry = y - stops[s, S_Y]
+            along = rx * stops[s, S_COS] + ry * stops[s, S_SIN]
+            lat = wp.abs(-rx * stops[s, S_SIN] + ry * stops[s, S_COS])
+            if along < 0.0 and along > -100.0 and lat < stops[s, S_HALF]:
+                d = wp.max(-along - p.stop_margin, 0.0)
+                vt = wp.min(vt, wp.sqrt(2.0 * p.stop_decel * d))
+    return vt
+
+
+@wp.func
+def crosses_red(x0: float, y0: float, x1: float, y1: float, t_abs: float, stops: wp.array2d(dtype=float)) -> int:
+    """1 when the step (x0, y0) -> (x1, y1) [m] crosses a stop line that is red at t_abs [s]."""
+    for s in range(stops.shape[0]):
+        if t_abs >= stops[s, S_RED_START] and t_abs <= stops[s, S_RED_END]:
+            a0 = (x0 - stops[s, S_X]) * stops[s, S_COS] + (y0 - stops[s, S_Y]) * stops[s, S_SIN]
+            a1 = (x1 - stops[s, S_X]) * stops[s, S_COS] + (y1 - stops[s, S_Y]) * stops[s, S_SIN]
+            lat = wp.abs(-(x1 - stops[s, S_X]) * stops[s, S_SIN] + (y1 - stops[s, S_Y]) * stops[s, S_COS])
+            if a0 < 0.0 and a1 >= 0.0 and lat < stops[s, S_HALF]:
+                return 1
+    return 0
+
+
+@wp.func
+def stop_bound(v: float, a: float, b: float, j: float) -> wp.vec2:
+    """Shortest distance [m] and its time [s] to a standstill from speed v and acceleration a when the
+    deceleration is at most b and the jerk at most j: a lower bound for every profile the sampler can draw."""
+    if v <= 0.0:
+        return wp.vec2(0.0, 0.0)
+    tr = wp.max((a + b) / j, 0.0)
+    t1 = (a + wp.sqrt(a * a + 2.0 * j * v)) / j
+    if t1 <= tr:
+        return wp.vec2(v * t1 + 0.5 * a * t1 * t1 - j * t1 * t1 * t1 / 6.0, t1)
+    vr = v + a * tr - 0.5 * j * tr * tr
+    sr = v * tr + 0.5 * a * tr * tr - j * tr * tr * tr / 6.0
+    return wp.vec2(sr + vr * vr / (2.0 * b), tr + vr / b)
+
+
+@wp.func
+def cannot_stop_at_red(x: float, y: float, yaw: float, v: float, a: float, t_abs: float,
+                       stops: wp.array2d(dtype=float), p: PlanParams) -> int:
+    """1 when a red stop line lies ahead within the lower bound of the stopping distance (heading kept) and is
+    still red when that stop would end: every continuation crosses it, so the state is pruned before it can
+    win its cell over one that still stops."""
+    for s in range(stops.shape[0]):
+        if t_abs >= stops[s, S_RED_START] and t_abs <= stops[s, S_RED_END]:  # red now (only then the bound)
+            rx = x - stops[s, S_X]
+            ry = y - stops[s, S_Y]
+            along = rx * stops[s, S_COS] + ry * stops[s, S_SIN]
+            lat = wp.abs(-rx * stops[s, S_SIN] + ry * stops[s, S_COS])
+            if along < 0.0 and lat < stops[s, S_HALF]:
+                scy = sin_cos(yaw)
+                ahead = scy[1] * stops[s, S_COS] + scy[0] * stops[s, S_SIN]
+                sb = stop_bound(v, a, -p.a_min, p.j_max)
+                if ahead > 0.0 and sb[0] * ahead > -along and t_abs + sb[1] <= stops[s, S_RED_END]:
+                    return 1
+    return 0
+
+
+@wp.kernel(enable_backward=False)
+def expand(nodes: Nodes, layer: int, is_last: int, inp: CycleInputs, p: PlanParams, cand: Candidates):
+    """Sample action (tid % A) of parent (tid / A) of layer `layer` within its feasible bounds, integrate it
+    over n_sub sub-steps and write candidate tid. is_last: 1 in the last step (adds the end-of-policy terms)."""
+    tid = wp.tid()
+    parent = tid / p.n_actions
+    action = tid - parent * p.n_actions
+    if parent >= nodes.count[layer]:
+        cand.label[tid] = LABEL_EMPTY
+        cand.value[tid] = -BIG
+        return
+    src = layer * p.budget + parent
+    x = nodes.x[src]
+    y = nodes.y[src]
+    yaw = nodes.yaw[src]
+    v0 = nodes.v[src]
+    a0 = nodes.a[src]
+    d0 = nodes.delta[src]
+    feat = nodes.feat[src]
+    dist = nodes.dist[src]
+    t0 = inp.dyn[DYN_T0]
+    cycle = int(inp.dyn[DYN_CYCLE])
+    has_odo = inp.dyn[DYN_HAS_ODOMETRY] > 0.5
+
+    act = sample_action(v0, a0, d0, parent, action, layer, cycle, p)
+    a1 = act[0]
+    d1 = act[1]
+
+    label = int(0)
+    stopped = int(0)
+    moved = int(0)
+    v = v0
+    a = a0
+    d = d0
+    cosd = float(1.0)
+    t_layer = float(layer) * p.big_t
+    # discounts gamma^t and alpha^t, advanced by one factor per sub-step
+    disc = wp.exp(p.log_gamma * t_layer)
+    disc_step = wp.exp(p.log_gamma * p.dt)
+    pdisc = wp.exp(p.log_alpha * t_layer)
+    pdisc_step = wp.exp(p.log_alpha * p.dt)
+    for k in range(p.n_sub):
+        tau_m = (float(k) + 0.5) * p.dt
+        u_m = tau_m * p.inv_big_t
+        v_m = float(0.0)
+        if stopped == 0:
+            v_m = wp.max(profile_speed(v0, a0, a1, p.big_t, tau_m, u_m), 0.0)
+        if v_m > 0.0:
+            moved = 1
+        d_m = d0 + (d1 - d0) * smoothstep(u_m)
+        xp = x
+        yp = y
+        q = bicycle_step(x, y, yaw, v_m, d_m, p.wheelbase, p.dt)
+        x = q[0]
+        y = q[1]
+        yaw = q[2]
+        tau = float(k + 1) * p.dt
+        u = tau * p.inv_big_t
+        v = profile_speed(v0, a0, a1, p.big_t, tau, u)
+        j = (a1 - a0) * smoothstep_rate(u) * p.inv_big_t
+        if stopped == 1 or v <= 0.0:
+            stopped = 1
+            v = 0.0
+            a = 0.0
+            j = 0.0
+        else:
+            a = a0 + (a1 - a0) * smoothstep(u)
+        d = d0 + (d1 - d0) * smoothstep(u)
+        d_rate = (d1 - d0) * smoothstep_rate(u) * p.inv_big_t
+        t_abs = t0 + (t_layer + tau)
+        disc = disc * disc_step
+        pdisc = pdisc * pdisc_step
+        w = disc * p.dt
+        m = sample_map(inp.fmap, p.map_ox, p.map_oy, p.map_inv_res, x, y)
+        vt = target_speed(m[CH_TARGET_SPEED], x, y, t_abs, inp.stops, p)
+        scd = sin_cos(d)
+        rc = 1.0 / scd[1]
+        kappa = scd[0] * rc * p.inv_wheelbase
+        alat = v * v * kappa
+        jlat = 2.0 * v * a * kappa + v * v * d_rate * (rc * rc * p.inv_wheelbase)
+        nrm = wp.max(wp.sqrt(m[CH_COS] * m[CH_COS] + m[CH_SIN] * m[CH_SIN]), 1.0e-6)
+        scy = sin_cos(yaw)
+        cosd = (scy[1] * m[CH_COS] + scy[0] * m[CH_SIN]) / nrm
+        ev = (v - vt) * p.inv_v_scale
+        ea = a * p.inv_a_scale
+        ej = j * p.inv_j_scale
+        el = alat * p.inv_alat_scale
+        ejl = jlat * p.inv_jlat_scale
+        creep = float(0.0)
+        if v > 1.0e-3 and v < p.v_creep:
+            creep = 1.0 - v * p.inv_v_creep
+        # the per-sub-step integrands, by feature (drive_irl.layout.FEATURES); end-of-policy ones stay 0 here
+        inc = vecK()
+        inc[F_VELOCITY_DEVIATION] = ev * ev
+        inc[F_ACCELERATION_LON] = ea * ea
+        inc[F_JERK_LON] = ej * ej
+        inc[F_ACCELERATION_LAT] = el * el
+        inc[F_JERK_LAT] = ejl * ejl
+        inc[F_CREEPING] = creep
+        inc[F_LANE_CENTER] = m[CH_LANE_CENTER]
+        inc[F_CURB] = m[CH_CURB]
+        inc[F_LANE_COST] = m[CH_LANE_COST]
+        inc[F_DIRECTION] = 1.0 - cosd
+        inc[F_CONFLICT] = m[CH_CONFLICT] * v * p.inv_v_scale
+        feat = feat + w * inc
+        if m[CH_DRIVABLE] < 0.5:
+            label = label | LABEL_OFF_ROAD
+        if m[CH_DRIVABLE] < -0.25:
+            label = label | LABEL_COLLISION
+        if wp.abs(alat) > p.a_lat_max * 1.05 or v > p.v_max:
+            label = label | LABEL_DYNAMICS
+        if crosses_red(xp, yp, x, y, t_abs, inp.stops) == 1:
+            label = label | LABEL_RED_LIGHT
+        if has_odo:
+            o = inp.odo[layer * p.n_sub + k]
+            ex = x - o[0]
+            ey = y - o[1]
+            dy = wrap(yaw - o[2])
+            dist += pdisc * (wp.sqrt(ex * ex + ey * ey) + p.w_yaw * dy * dy) * p.dt
+    if is_last == 1:
+        feat[F_END_DIRECTION] = feat[F_END_DIRECTION] + disc * (1.0 - cosd)
+    a_end = a1
+    if stopped == 1:
+        a_end = 0.0
+    if moved == 0:
+        # No steering at standstill: no feature sees it (every lateral term scales with v), so the wheel would
+        # wander while the car waits and turn it off its lane when it starts again.
+        d1 = d0
+    if cannot_stop_at_red(x, y, yaw, v, a_end, t0 + t_layer + p.big_t, inp.stops, p) == 1:
+        label = label | LABEL_RED_LIGHT
+    cand.x[tid] = x
+    cand.y[tid] = y
+    cand.yaw[tid] = yaw
+    cand.v[tid] = v
+    cand.a[tid] = a_end
+    cand.delta[tid] = d1
+    cand.parent[tid] = parent
+    cand.action[tid] = wp.vec2(a1, d1)
+    cand.feat[tid] = feat
+    cand.dist[tid] = dist
+    val = float(0.0)
+    for i in range(K):
+        val -= inp.weights[i] * feat[i]
+    cand.value[tid] = val
+    cand.label[tid] = label

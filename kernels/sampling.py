@@ -1,0 +1,59 @@
+"""Action sampling (method.md section 2): a stratified grid over the feasible (a1, delta1) box of each state with
+counter-based jitter inside each stratum. Twin: planner_warp/reference/sampling.py."""
+
+import warp as wp
+
+from .layout import DYN_CYCLE, Candidates, CycleInputs, Nodes, PlanParams
+from .rng import GOLDEN, pcg_hash, unit_float
+
+
+@wp.func
+def ordered_range(lo: float, hi: float) -> wp.vec2:
+    """An empty range (lo > hi, when limits conflict) collapses to its midpoint."""
+    if lo > hi:
+        m = 0.5 * (lo + hi)
+        return wp.vec2(m, m)
+    return wp.vec2(lo, hi)
+
+
+@wp.func
+def stratum_value(lo: float, hi: float, i: int, n: int, u: float) -> float:
+    """Value of stratum i of n uniform strata over [lo, hi] with jitter u in [0, 1)."""
+    return lo + (float(i) + u) / float(n) * (hi - lo)
+
+
+@wp.func
+def sample_action(v0: float, a0: float, d0: float, parent: int, action: int, layer: int, cycle: int,
+                  p: PlanParams) -> wp.vec2:
+    """End acceleration a1 [m/s^2] and wheel angle delta1 [rad] of action `action` of a state (v0, a0, d0):
+    stratum (action / n_lat, action % n_lat) of the feasible box, with counter-based jitter
+    (seed, cycle, layer, parent, action) inside the stratum."""
+    h = pcg_hash(wp.uint32(p.seed) ^ pcg_hash(wp.uint32(cycle) ^ pcg_hash(
+        wp.uint32(layer) ^ pcg_hash(wp.uint32(parent * p.n_actions + action)))))
+    u_lon = unit_float(pcg_hash(h))
+    u_lat = unit_float(pcg_hash(h ^ GOLDEN))
+    i_lon = action / p.n_lat
+    i_lat = action - i_lon * p.n_lat
+    # jerk reach and the friction circle bound a1; wheel-angle, steering-rate and lateral-acceleration
+    # limits bound delta1
+    alat0 = v0 * v0 * wp.tan(d0) / p.wheelbase
+    fr = wp.sqrt(wp.max(p.a_fric * p.a_fric - alat0 * alat0, 0.0))
+    ar = ordered_range(wp.max(wp.max(p.a_min, a0 - p.dj), -fr), wp.min(wp.min(p.a_max, a0 + p.dj), fr))
+    a1 = stratum_value(ar[0], ar[1], i_lon, p.n_lon, u_lon)
+    bound = wp.min(p.delta_max, wp.atan(p.wheelbase * p.a_lat_max / wp.max(v0 * v0, 1.0e-3)))
+    dr = ordered_range(wp.max(-bound, d0 - p.dd), wp.min(bound, d0 + p.dd))
+    d1 = stratum_value(dr[0], dr[1], i_lat, p.n_lat, u_lat)
+    return wp.vec2(a1, d1)
+
+
+@wp.kernel(enable_backward=False)
+def sample_actions(nodes: Nodes, layer: int, inp: CycleInputs, p: PlanParams, cand: Candidates):
+    """cand.action of every (parent, action) of layer `layer` on its own (the expansion kernel fuses the
+    sampling; this one serves tests and benchmarks)."""
+    tid = wp.tid()
+    parent = tid / p.n_actions
+    if parent >= nodes.count[layer]:
+        return
+    src = layer * p.budget + parent
+    cand.action[tid] = sample_action(nodes.v[src], nodes.a[src], nodes.delta[src], parent,
+                                     tid - parent * p.n_actions, layer, int(inp.dyn[DYN_CYCLE]), p)
