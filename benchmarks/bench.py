@@ -68,13 +68,19 @@ def _start(sc):
     return {k: float(s[k][0]) for k in ("x", "y", "yaw", "v", "a", "delta")}
 
 
-def bench(device: str = "cpu", sizes: list[tuple[int, int]] | None = None, quick: bool = False,
-          log: Callable[[str], None] = print) -> dict:
+def bench(
+    device: str = "cpu",
+    sizes: list[tuple[int, int]] | None = None,
+    quick: bool = False,
+    log: Callable[[str], None] = print,
+) -> dict:
     init_warp()
     dev = wp.get_device(device) if device in [str(d) for d in wp.get_devices()] else None
     if dev is None:
-        raise InputError(f"device {device!r} is not available; available: "
-                         f"{', '.join(str(d) for d in wp.get_devices())}", key="--device")
+        raise InputError(
+            f"device {device!r} is not available; available: {', '.join(str(d) for d in wp.get_devices())}",
+            key="--device",
+        )
     if sizes is None:
         if dev.is_cuda:
             sizes = [(1024, 16), (4096, 16), (4096, 64), (4096, 128), (16384, 64), (65536, 64)]
@@ -89,13 +95,20 @@ def bench(device: str = "cpu", sizes: list[tuple[int, int]] | None = None, quick
     od = sc.demonstrations[0].odometry
     start = _start(sc)
     out: dict = {
-        "device": str(dev), "device_name": dev.name, "warp_version": wp.config.version,
-        "python": platform.python_version(), "machine": platform.machine(),
-        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"), "quick": quick,
-        "map_cells": int(fmap.data.shape[0] * fmap.data.shape[1]), "sizes": [],
-        "roofline_reference": {"lookup_bound_gsubsteps": ROOFLINE_LOOKUP_GSUBSTEPS,
-                               "arithmetic_bound_gsubsteps": ROOFLINE_ARITHMETIC_GSUBSTEPS,
-                               "source": "H100, ../shared/gpu/README.md"},
+        "device": str(dev),
+        "device_name": dev.name,
+        "warp_version": wp.config.version,
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "quick": quick,
+        "map_cells": int(fmap.data.shape[0] * fmap.data.shape[1]),
+        "sizes": [],
+        "roofline_reference": {
+            "lookup_bound_gsubsteps": ROOFLINE_LOOKUP_GSUBSTEPS,
+            "arithmetic_bound_gsubsteps": ROOFLINE_ARITHMETIC_GSUBSTEPS,
+            "source": "H100, ../shared/gpu/README.md",
+        },
     }
     for n, a in sizes:
         out["sizes"].append(_bench_size(n, a, dev, fmap, sc, theta, od, start, repeats, out["map_cells"], log))
@@ -118,8 +131,13 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, m
     mid = full[0] if full else cfg.planner.horizon_steps - 1
     n_par = int(counts[mid])
     substeps_step = n_par * a * cfg.planner.substeps
-    r = {"states": n, "actions": a, "horizon": cfg.planner.horizon_steps, "substeps": cfg.planner.substeps,
-         "kept_per_layer": counts.tolist()}
+    r = {
+        "states": n,
+        "actions": a,
+        "horizon": cfg.planner.horizon_steps,
+        "substeps": cfg.planner.substeps,
+        "kept_per_layer": counts.tolist(),
+    }
     r["sample_actions"] = _timeit(lambda: pl.launch_sample(mid), dev, repeats)
     r["expand"] = _timeit(lambda: pl.launch_expand(mid), dev, repeats)
     r["expand"]["gsubsteps_per_s"] = substeps_step / (r["expand"]["median_ms"] * 1e-3) / 1e9
@@ -135,8 +153,7 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, m
         r["cycle_graph"] = _timeit(pl.run_cycle, dev, repeats)
         r["cycle_graph"]["gsubsteps_per_s"] = total_sub / (r["cycle_graph"]["median_ms"] * 1e-3) / 1e9
         r["expand"]["share_of_lookup_bound"] = r["expand"]["gsubsteps_per_s"] / ROOFLINE_LOOKUP_GSUBSTEPS
-        r["expand"]["share_of_arithmetic_bound"] = (r["expand"]["gsubsteps_per_s"]
-                                                    / ROOFLINE_ARITHMETIC_GSUBSTEPS)
+        r["expand"]["share_of_arithmetic_bound"] = r["expand"]["gsubsteps_per_s"] / ROOFLINE_ARITHMETIC_GSUBSTEPS
         try:
             r["device_memory_used_mib"] = wp.get_mempool_used_mem_current(dev) / 2**20
         except Exception:  # older Warp without mempool statistics
@@ -145,13 +162,19 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, m
     r["full_cycle_ms"] = r.get("cycle_graph", r["cycle_eager"])["median_ms"]
     # NumPy reference of the same cycle (small sizes only: it is slow)
     if n * a <= (65536 if dev.is_cuda else 65536):
-        ref = _timeit(lambda cfg=cfg: plan_reference(cfg, fmap, sc.stop_lines, start, theta, 10.0, 0, od),
-                      "cpu", max(2, repeats // 5), warmup=1)
+        ref = _timeit(
+            lambda cfg=cfg: plan_reference(cfg, fmap, sc.stop_lines, start, theta, 10.0, 0, od),
+            "cpu",
+            max(2, repeats // 5),
+            warmup=1,
+        )
         r["numpy_reference"] = ref
         r["speedup_vs_numpy"] = ref["median_ms"] / r["full_cycle_ms"]
-    log(f"{n:>6} x {a:<4} cycle {r['full_cycle_ms']:.3f} ms, expand {r['expand']['median_ms']:.3f} ms "
+    log(
+        f"{n:>6} x {a:<4} cycle {r['full_cycle_ms']:.3f} ms, expand {r['expand']['median_ms']:.3f} ms "
         f"({r['expand']['gsubsteps_per_s']:.2f} G sub-steps/s), prune {r['prune']['median_ms']:.3f} ms"
-        + (f", {r['speedup_vs_numpy']:.1f}x NumPy" if "speedup_vs_numpy" in r else ""))
+        + (f", {r['speedup_vs_numpy']:.1f}x NumPy" if "speedup_vs_numpy" in r else "")
+    )
     return r
 
 
@@ -180,14 +203,31 @@ def bench_record(sc, dev, quick: bool, log) -> dict:
                 t = float(times[c % len(times)])
                 ps, start = pb.cycle(demo, t, c, theta)
                 idx, best = demo_set(ps, cfg)
-                buf.append(CycleRecord(ps.features, ps.distance, ps.value, idx, ps.selected,
-                                       np.array([start[k] for k in STATE_KEYS], dtype=np.float32), t, src, best,
-                                       ps.fallback))
+                buf.append(
+                    CycleRecord(
+                        ps.features,
+                        ps.distance,
+                        ps.value,
+                        idx,
+                        ps.selected,
+                        np.array([start[k] for k in STATE_KEYS], dtype=np.float32),
+                        t,
+                        src,
+                        best,
+                        ps.fallback,
+                    )
+                )
         dt = time.perf_counter() - t0
         size = p.stat().st_size
-    res = {"states": n, "actions": a, "cycles": cycles, "seconds": dt, "cycles_per_s": cycles / dt,
-           "file_bytes_per_cycle": size / cycles,
-           "includes": "planning from the odometry, demonstration set, HDF5 append and final flush"}
+    res = {
+        "states": n,
+        "actions": a,
+        "cycles": cycles,
+        "seconds": dt,
+        "cycles_per_s": cycles / dt,
+        "file_bytes_per_cycle": size / cycles,
+        "includes": "planning from the odometry, demonstration set, HDF5 append and final flush",
+    }
     log(f"record {n} x {a}: {res['cycles_per_s']:.1f} cycles/s including the HDF5 write")
     return res
 
@@ -206,17 +246,29 @@ def bench_train(quick: bool, log) -> dict:
     batch_size = 16
     theta = rng.uniform(0, 1, K)
     blocks = feature_blocks(feats, starts)  # built once per training run, as train.make_cycle_set does
-    batches = [Batch(feats[c * n_pol:(c + batch_size) * n_pol], dist[c * n_pol:(c + batch_size) * n_pol],
-                     starts[c:c + batch_size] - c * n_pol, demo_rows[c:c + batch_size] - c * n_pol,
-                     np.arange(batch_size), blocks[c * n_pol * K:(c + batch_size) * n_pol * K])
-               for c in range(0, n_cyc, batch_size)]
+    batches = [
+        Batch(
+            feats[c * n_pol : (c + batch_size) * n_pol],
+            dist[c * n_pol : (c + batch_size) * n_pol],
+            starts[c : c + batch_size] - c * n_pol,
+            demo_rows[c : c + batch_size] - c * n_pol,
+            np.arange(batch_size),
+            blocks[c * n_pol * K : (c + batch_size) * n_pol * K],
+        )
+        for c in range(0, n_cyc, batch_size)
+    ]
 
     def epoch():
         for b in batches:
             gradient(theta, b)
 
     t = _timeit(epoch, "cpu", 3 if quick else 5, warmup=1)
-    res = {"policies_per_cycle": n_pol, "cycles_per_epoch": n_cyc, "batch_size": batch_size, "epoch": t,
-           "cycle_gradients_per_s": n_cyc / (t["median_ms"] * 1e-3)}
+    res = {
+        "policies_per_cycle": n_pol,
+        "cycles_per_epoch": n_cyc,
+        "batch_size": batch_size,
+        "epoch": t,
+        "cycle_gradients_per_s": n_cyc / (t["median_ms"] * 1e-3),
+    }
     log(f"train: {res['cycle_gradients_per_s']:.0f} cycle-gradients/s at {n_pol} policies per cycle")
     return res

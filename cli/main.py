@@ -15,16 +15,23 @@ import typer
 
 from drive_irl.errors import DriveIrlError, InputError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None, pretty_exceptions_enable=False,
-                  help="drive-irl: learn a driving style from human demonstrations (Driving with Style, IROS 2019).")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    rich_markup_mode=None,
+    pretty_exceptions_enable=False,
+    help="drive-irl: learn a driving style from human demonstrations (Driving with Style, IROS 2019).",
+)
 scenario_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Make and look at scenarios.")
 import_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Import scenarios from other formats.")
 app.add_typer(scenario_app, name="scenario")
 app.add_typer(import_app, name="import")
 
 DeviceOpt = Annotated[str, typer.Option("--device", help="Warp device: cpu or cuda:0.")]
-ConfigOpt = Annotated[Path | None, typer.Option("--config", help="Planner TOML ([planner], [vehicle], [features]); "
-                                                "default configs/planner.toml.")]
+ConfigOpt = Annotated[
+    Path | None,
+    typer.Option("--config", help="Planner TOML ([planner], [vehicle], [features]); default configs/planner.toml."),
+]
 
 
 def fail(msg: str, code: int = 1) -> None:
@@ -49,8 +56,7 @@ def progress_bar(total: int, label: str):
 
         yield plain
         return
-    with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                  transient=False) as prog:
+    with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), transient=False) as prog:
         task = prog.add_task(label, total=total)
 
         def cb(done: int, tot: int | None = None) -> None:
@@ -105,8 +111,10 @@ def scenario_make(
     kind: Annotated[str, typer.Argument(help="straight, curvy or urban")],
     out: Annotated[Path, typer.Option("--out", help="Scenario JSON to write.")],
     seed: Annotated[int, typer.Option("--seed", help="Seed of the road and the driver.")] = 0,
-    driver: Annotated[list[str] | None, typer.Option("--driver", help="Driver style name (configs/drivers) or "
-                                                     "TOML file; repeat for several drives.")] = None,
+    driver: Annotated[
+        list[str] | None,
+        typer.Option("--driver", help="Driver style name (configs/drivers) or TOML file; repeat for several drives."),
+    ] = None,
     length: Annotated[float | None, typer.Option("--length", help="Road length [m] (default per kind).")] = None,
 ):
     """Generate a built-in scenario with a synthetic human drive on it."""
@@ -122,8 +130,9 @@ def scenario_make(
     sc = make(kind, seed, styles=styles, **kw)
     write_scenario(sc, out)
     d = sc.demonstrations[0].odometry
-    typer.echo(f"wrote {out}: {kind}, {len(sc.lanes)} lanes, {len(sc.demonstrations)} demonstration(s) of "
-               f"{d.duration_s:.0f} s")
+    typer.echo(
+        f"wrote {out}: {kind}, {len(sc.lanes)} lanes, {len(sc.demonstrations)} demonstration(s) of {d.duration_s:.0f} s"
+    )
 
 
 def _driver_style(name: str):
@@ -162,8 +171,10 @@ def import_commonroad_cmd(
     file: Annotated[Path, typer.Argument(help="CommonRoad XML scenario.")],
     out: Annotated[Path, typer.Option("--out", help="Directory for the scenario JSON.")],
     min_duration: Annotated[float, typer.Option("--min-duration", help="Shortest track kept [s].")] = 3.0,
-    speed_limit: Annotated[float | None, typer.Option("--speed-limit", help="Speed limit [m/s] (default: 90th "
-                                                      "percentile of recorded speeds).")] = None,
+    speed_limit: Annotated[
+        float | None,
+        typer.Option("--speed-limit", help="Speed limit [m/s] (default: 90th percentile of recorded speeds)."),
+    ] = None,
 ):
     """Import a CommonRoad scenario: lanelets become lanes and edges, recorded vehicles demonstrations."""
     from drive_irl.world.commonroad_import import import_commonroad
@@ -173,8 +184,10 @@ def import_commonroad_cmd(
     d = _out_dir(out)
     target = d / (file.stem + ".json")
     write_scenario(sc, target)
-    typer.echo(f"wrote {target}: {len(sc.lanes)} lanes, {len(sc.road_edges)} road edges, "
-               f"{len(sc.demonstrations)} demonstrations")
+    typer.echo(
+        f"wrote {target}: {len(sc.lanes)} lanes, {len(sc.road_edges)} road edges, "
+        f"{len(sc.demonstrations)} demonstrations"
+    )
 
 
 # ----------------------------------------------------------------------------------------------- plan
@@ -184,11 +197,11 @@ def plan_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
     weights: Annotated[Path | None, typer.Option("--weights", help="Weights TOML (default expert).")] = None,
     device: DeviceOpt = "cpu",
-    cycles: Annotated[int | None, typer.Option("--cycles", min=1, help="Planning cycles (default: to the end "
-                                               "of the road).")] = None,
+    cycles: Annotated[
+        int | None, typer.Option("--cycles", min=1, help="Planning cycles (default: to the end of the road).")
+    ] = None,
     period: Annotated[float | None, typer.Option("--period", min=0.01, max=5.0, help="MPC period [s].")] = None,
-    figure_cycle: Annotated[int | None, typer.Option("--figure-cycle", min=0, help="Cycle drawn in "
-                                                     "plan.png.")] = None,
+    figure_cycle: Annotated[int | None, typer.Option("--figure-cycle", min=0, help="Cycle drawn in plan.png.")] = None,
     config: ConfigOpt = None,
 ):
     """Drive a scenario closed-loop (model-predictive control) with a reward function."""
@@ -205,16 +218,19 @@ def plan_cmd(
     planner = Planner(cfg, fmap, sc.stop_lines, device)
     total = cycles or _expected_cycles(sc, period or cfg.planner.period_s)
     with progress_bar(total, "plan") as bar:
+
         def cb(done: int, _limit: int) -> None:  # the loop's own limit (5000 cycles) would stall the bar
             bar(min(done, total), total)
 
         res = drive_closed_loop(sc, fmap, cfg, w.as_array(), planner, cycles, period, figure_cycle, cb)
         bar(total, total)
     s = _write_plan_outputs(d, res, cfg, str(planner.device), sc, fmap)
-    typer.echo(f"{s['cycles']} cycles{' (interrupted)' if res.interrupted else ''}: median "
-               f"{s['median_valid_policies']:.0f} policies, {s['fallback_cycles']} fallbacks, "
-               f"{s['offroad_events']} off-road, {s['limit_events']} limit events, "
-               f"{s['median_cycle_ms']:.1f} ms per cycle on {s['device']}; wrote {d}")
+    typer.echo(
+        f"{s['cycles']} cycles{' (interrupted)' if res.interrupted else ''}: median "
+        f"{s['median_valid_policies']:.0f} policies, {s['fallback_cycles']} fallbacks, "
+        f"{s['offroad_events']} off-road, {s['limit_events']} limit events, "
+        f"{s['median_cycle_ms']:.1f} ms per cycle on {s['device']}; wrote {d}"
+    )
     if res.interrupted:
         raise typer.Exit(130)
 
@@ -254,8 +270,15 @@ def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> dict:
             if tt[-1] <= od.t[-1]:
                 s = od.at(tt)
                 odo_xy = np.stack([s["x"], s["y"]], axis=1)
-        policy_figure(sc, fmap, res.figure_policy_set, d / "plan.png", driven=traj[:, 1:3], odometry_xy=odo_xy,
-                      title=f"cycle {res.figure_cycle}: {res.figure_policy_set.n} policies")
+        policy_figure(
+            sc,
+            fmap,
+            res.figure_policy_set,
+            d / "plan.png",
+            driven=traj[:, 1:3],
+            odometry_xy=odo_xy,
+            title=f"cycle {res.figure_cycle}: {res.figure_policy_set.n} policies",
+        )
     return summary
 
 
@@ -285,8 +308,9 @@ def record_cmd(
     device: DeviceOpt = "cpu",
     resume: Annotated[bool, typer.Option("--resume", help="Continue an interrupted recording.")] = False,
     stride: Annotated[int, typer.Option("--stride", min=1, max=100, help="Record every n-th cycle.")] = 1,
-    max_cycles: Annotated[int | None, typer.Option("--max-cycles", min=1, help="At most this many cycles per "
-                                                   "demonstration.")] = None,
+    max_cycles: Annotated[
+        int | None, typer.Option("--max-cycles", min=1, help="At most this many cycles per demonstration.")
+    ] = None,
     config: ConfigOpt = None,
 ):
     """Play back demonstrations and write a replay buffer (HDF5), cycle by cycle."""
@@ -303,9 +327,11 @@ def record_cmd(
         except KeyboardInterrupt:
             typer.echo(f"interrupted; {out} holds every finished cycle (continue with --resume)", err=True)
             raise typer.Exit(130) from None
-    typer.echo(f"wrote {out}: {st.cycles} new cycles ({st.skipped_resume} already there), {st.without_demo} "
-               f"without a valid demonstration, {st.fallbacks} fallbacks"
-               + (f", {st.short_demos} demonstration(s) shorter than the horizon skipped" if st.short_demos else ""))
+    typer.echo(
+        f"wrote {out}: {st.cycles} new cycles ({st.skipped_resume} already there), {st.without_demo} "
+        f"without a valid demonstration, {st.fallbacks} fallbacks"
+        + (f", {st.short_demos} demonstration(s) shorter than the horizon skipped" if st.short_demos else "")
+    )
 
 
 @app.command("train")
@@ -313,26 +339,49 @@ def train_cmd(
     buffers: Annotated[list[Path], typer.Argument(help="Replay buffers (HDF5).")],
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
     init: Annotated[str, typer.Option("--init", help="random, expert or a weights TOML.")] = "random",
-    train_config: Annotated[Path | None, typer.Option("--train-config", help="TOML with a [train] table "
-                                                      "(defaults: docs/configuration.md).")] = None,
-    epochs: Annotated[int | None, typer.Option("--epochs", min=1, max=100000, help="Largest number of epochs "
-                                               "[train] epochs: 60.")] = None,
-    batch_size: Annotated[int | None, typer.Option("--batch-size", min=1, max=100000, help="Cycles per "
-                                                   "mini-batch [train] batch_size: 8.")] = None,
-    lr: Annotated[float | None, typer.Option("--lr", min=1e-6, max=10.0, help="Adam step size, normalized space "
-                                             "[train] learning_rate: 0.05.")] = None,
-    seed: Annotated[int | None, typer.Option("--seed", min=0, help="Seed of the validation split, the "
-                                             "mini-batches and --init random [train] seed: 0.")] = None,
-    val_fraction: Annotated[float | None, typer.Option("--val-fraction", min=0.0, max=0.9, help="Share of the "
-                                                       "cycles held out [train] val_fraction: 0.2.")] = None,
-    patience: Annotated[int | None, typer.Option("--patience", min=0, help="Stop after this many epochs without "
-                                                 "progress, 0: never [train] patience: 10.")] = None,
+    train_config: Annotated[
+        Path | None, typer.Option("--train-config", help="TOML with a [train] table (defaults: docs/configuration.md).")
+    ] = None,
+    epochs: Annotated[
+        int | None, typer.Option("--epochs", min=1, max=100000, help="Largest number of epochs [train] epochs: 60.")
+    ] = None,
+    batch_size: Annotated[
+        int | None, typer.Option("--batch-size", min=1, max=100000, help="Cycles per mini-batch [train] batch_size: 8.")
+    ] = None,
+    lr: Annotated[
+        float | None,
+        typer.Option("--lr", min=1e-6, max=10.0, help="Adam step size, normalized space [train] learning_rate: 0.05."),
+    ] = None,
+    seed: Annotated[
+        int | None,
+        typer.Option(
+            "--seed", min=0, help="Seed of the validation split, the mini-batches and --init random [train] seed: 0."
+        ),
+    ] = None,
+    val_fraction: Annotated[
+        float | None,
+        typer.Option(
+            "--val-fraction", min=0.0, max=0.9, help="Share of the cycles held out [train] val_fraction: 0.2."
+        ),
+    ] = None,
+    patience: Annotated[
+        int | None,
+        typer.Option(
+            "--patience", min=0, help="Stop after this many epochs without progress, 0: never [train] patience: 10."
+        ),
+    ] = None,
     allow_negative: Annotated[bool, typer.Option("--allow-negative", help="Do not project weights onto >= 0.")] = False,
-    rerecord_every: Annotated[int | None, typer.Option("--rerecord-every", min=0, help="Re-play the demonstrations "
-                                                       "under the current weights every K epochs (needs "
-                                                       "--scenario).")] = None,
-    scenario: Annotated[list[Path] | None, typer.Option("--scenario", help="Scenarios of the buffers, for "
-                                                        "--rerecord-every.")] = None,
+    rerecord_every: Annotated[
+        int | None,
+        typer.Option(
+            "--rerecord-every",
+            min=0,
+            help="Re-play the demonstrations under the current weights every K epochs (needs --scenario).",
+        ),
+    ] = None,
+    scenario: Annotated[
+        list[Path] | None, typer.Option("--scenario", help="Scenarios of the buffers, for --rerecord-every.")
+    ] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from --out's checkpoint.")] = False,
     device: DeviceOpt = "cpu",
     config: ConfigOpt = None,
@@ -346,9 +395,17 @@ def train_cmd(
     from drive_irl.irl.record import record
     from drive_irl.irl.train import train
 
-    tc = load_train_config(train_config, epochs=epochs, batch_size=batch_size, learning_rate=lr, seed=seed,
-                           val_fraction=val_fraction, patience=patience, rerecord_every=rerecord_every,
-                           nonnegative=False if allow_negative else None)
+    tc = load_train_config(
+        train_config,
+        epochs=epochs,
+        batch_size=batch_size,
+        learning_rate=lr,
+        seed=seed,
+        val_fraction=val_fraction,
+        patience=patience,
+        rerecord_every=rerecord_every,
+        nonnegative=False if allow_negative else None,
+    )
     bufs = [read_buffer(b) for b in buffers]
     if init == "random":
         w0 = replace(random_weights(tc.seed), name="random")
@@ -371,15 +428,25 @@ def train_cmd(
             return [read_buffer(p)]
 
     with progress_bar(tc.epochs, "train") as cb:
-        res = train(bufs, w0, tc, d, cb, rerec, name=f"irl_{init if init in ('random', 'expert') else Path(init).stem}",
-                    resume=resume)
+        res = train(
+            bufs,
+            w0,
+            tc,
+            d,
+            cb,
+            rerec,
+            name=f"irl_{init if init in ('random', 'expert') else Path(init).stem}",
+            resume=resume,
+        )
     training_figure(res.history, d / "training.png")
     h = res.history[-1]
-    typer.echo(f"{len(res.history) - 1} epochs ({res.stop_reason}): EVD "
-               f"{res.history[0]['train_evd']:.4g} -> {h['train_evd']:.4g} ({-100 * res.evd_reduction:+.0f} %; mean "
-               f"|EVD| {-100 * res.evd_abs_reduction:+.0f} %), ED "
-               f"{res.history[0]['train_ed']:.4g} -> {h['train_ed']:.4g} m ({-100 * res.ed_reduction:+.0f} %); "
-               f"wrote {d / 'weights.toml'}")
+    typer.echo(
+        f"{len(res.history) - 1} epochs ({res.stop_reason}): EVD "
+        f"{res.history[0]['train_evd']:.4g} -> {h['train_evd']:.4g} ({-100 * res.evd_reduction:+.0f} %; mean "
+        f"|EVD| {-100 * res.evd_abs_reduction:+.0f} %), ED "
+        f"{res.history[0]['train_ed']:.4g} -> {h['train_ed']:.4g} m ({-100 * res.ed_reduction:+.0f} %); "
+        f"wrote {d / 'weights.toml'}"
+    )
     if res.interrupted:
         raise typer.Exit(130)
 
@@ -390,8 +457,10 @@ def evaluate_cmd(
     weights: Annotated[list[str], typer.Option("--weights", help="NAME=W.toml (repeat; one test drive each).")],
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
     demo: Annotated[list[str] | None, typer.Option("--demo", help="Demonstration id (repeat; default all).")] = None,
-    expert: Annotated[Path | None, typer.Option("--expert", help="Expert weights for the expected value "
-                                                "(default configs/weights/expert.toml).")] = None,
+    expert: Annotated[
+        Path | None,
+        typer.Option("--expert", help="Expert weights for the expected value (default configs/weights/expert.toml)."),
+    ] = None,
     device: DeviceOpt = "cpu",
     stride: Annotated[int, typer.Option("--stride", min=1, max=100)] = 1,
     max_cycles: Annotated[int | None, typer.Option("--max-cycles", min=1)] = None,
@@ -412,8 +481,10 @@ def evaluate_cmd(
     _write_json(d / "summary.json", summary)
     evaluation_figures(res, ws, d)
     for n, r in summary["reward_functions"].items():
-        typer.echo(f"{n}: {r['cycles']} cycles, optimal-policy distance {r['mean_optimal_distance']:.3f} "
-                   f"+/- {r['std_optimal_distance']:.3f} m, expected {r['mean_expected_distance']:.3f} m")
+        typer.echo(
+            f"{n}: {r['cycles']} cycles, optimal-policy distance {r['mean_optimal_distance']:.3f} "
+            f"+/- {r['std_optimal_distance']:.3f} m, expected {r['mean_expected_distance']:.3f} m"
+        )
     for n, r in summary["reductions"].items():
         typer.echo(f"{n} vs {r['vs']}: {100 * r['optimal_distance']:.0f} % lower optimal-policy distance")
     typer.echo(f"wrote {d / 'summary.json'}")
@@ -422,8 +493,9 @@ def evaluate_cmd(
 @app.command("diagnose")
 def diagnose_cmd(
     buffers: Annotated[list[Path], typer.Argument(help="Replay buffers (HDF5).")],
-    weights: Annotated[list[str] | None, typer.Option("--weights", help="NAME=W.toml (repeat) to score besides "
-                                                      "the recording weights.")] = None,
+    weights: Annotated[
+        list[str] | None, typer.Option("--weights", help="NAME=W.toml (repeat) to score besides the recording weights.")
+    ] = None,
     iterations: Annotated[int, typer.Option("--iterations", min=0, max=1_000_000, help="Search steps.")] = 600,
     seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
     out: Annotated[Path | None, typer.Option("--out", help="Write the figures as JSON.")] = None,
@@ -437,9 +509,11 @@ def diagnose_cmd(
     with progress_bar(iterations, "search") as cb:
         r = diagnose(bufs, ws, iterations, seed, cb)
     c = r["linear_ceiling"]
-    typer.echo(f"{r['cycles']} cycles; mean distance to the human [m]: best policy in the sets "
-               f"{r['best_policy_distance']:.3f}; best linear reward found {c['fit_distance']:.3f} on the cycles it "
-               f"was fitted to, {c['held_out_distance']:.3f} on the others")
+    typer.echo(
+        f"{r['cycles']} cycles; mean distance to the human [m]: best policy in the sets "
+        f"{r['best_policy_distance']:.3f}; best linear reward found {c['fit_distance']:.3f} on the cycles it "
+        f"was fitted to, {c['held_out_distance']:.3f} on the others"
+    )
     for n, d in r["optimal_distance"].items():
         typer.echo(f"  {n}: {d:.3f}")
     if out:
@@ -452,8 +526,14 @@ def demo_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("demo_out"),
     quick: Annotated[bool, typer.Option("--quick", help="Short segments (under 3 minutes on 2 CPU cores).")] = False,
     device: DeviceOpt = "cpu",
-    rerecord_every: Annotated[int, typer.Option("--rerecord-every", min=0, help="Re-record the buffers under the "
-                                                "current weights every K epochs (the paper's future work).")] = 0,
+    rerecord_every: Annotated[
+        int,
+        typer.Option(
+            "--rerecord-every",
+            min=0,
+            help="Re-record the buffers under the current weights every K epochs (the paper's future work).",
+        ),
+    ] = 0,
 ):
     """The paper's experiment end to end on the built-in default (synthetic drivers + one real NGSIM segment)."""
     from dataclasses import replace
@@ -467,8 +547,9 @@ def demo_cmd(
     for kind, seg in s["segments"].items():
         for n, r in seg["reductions"].items():
             red = 100 * r["optimal_distance"]
-            typer.echo(f"{kind}: {n} {abs(red):.0f} % {'below' if red >= 0 else 'above'} {r['vs']} "
-                       "(optimal-policy distance)")
+            typer.echo(
+                f"{kind}: {n} {abs(red):.0f} % {'below' if red >= 0 else 'above'} {r['vs']} (optimal-policy distance)"
+            )
     typer.echo(f"wrote {d / 'summary.json'} and {d / 'report.md'} in {s['elapsed_s']} s")
 
 
@@ -495,8 +576,12 @@ def planted_cmd(
 @experiment_app.command("ngsim")
 def ngsim_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
-    data: Annotated[Path, typer.Option("--data", help="ngsim.tar.xz, a folder of CommonRoad XML, or a folder "
-                                       "of converted scenario JSON.")] = Path("../shared/data/commonroad/ngsim.tar.xz"),
+    data: Annotated[
+        Path,
+        typer.Option(
+            "--data", help="ngsim.tar.xz, a folder of CommonRoad XML, or a folder of converted scenario JSON."
+        ),
+    ] = Path("../shared/data/commonroad/ngsim.tar.xz"),
     prefix: Annotated[str, typer.Option("--prefix", help="File-name prefix: USA_US101 or USA_Lanker.")] = "USA_US101",
     n_train: Annotated[int, typer.Option("--n-train", min=0, help="Training files (default half).")] = 0,
     max_files: Annotated[int, typer.Option("--max-files", min=2)] = 8,
@@ -523,8 +608,9 @@ def ngsim_cmd(
 def bench_cmd(
     out: Annotated[Path, typer.Option("--out", help="JSON file to write.")],
     device: DeviceOpt = "cpu",
-    sizes: Annotated[str | None, typer.Option("--sizes", help="STATESxACTIONS,... (default: a sweep per "
-                                              "device).")] = None,
+    sizes: Annotated[
+        str | None, typer.Option("--sizes", help="STATESxACTIONS,... (default: a sweep per device).")
+    ] = None,
     quick: Annotated[bool, typer.Option("--quick", help="Fewer sizes and repeats (CI-sized).")] = False,
 ):
     """Time the kernels, the full cycle (eager and CUDA graph), record and train; write JSON."""

@@ -38,8 +38,9 @@ class PlannerConfig:
     cell_y_m: float = _f(0.5, "m", 0.01, 100.0, "pruning cell size in y")
     cell_yaw_deg: float = _f(5.0, "deg", 0.1, 360.0, "pruning cell size in yaw")
     cell_v_mps: float = _f(0.5, "m/s", 0.01, 50.0, "pruning cell size in speed")
-    diversity_cell_m: float = _f(2.0, "m", 0.0, 1000.0, "round-robin pruning over cells of this size in x and y "
-                                 "(0: plain N best by value)")
+    diversity_cell_m: float = _f(
+        2.0, "m", 0.0, 1000.0, "round-robin pruning over cells of this size in x and y (0: plain N best by value)"
+    )
     diversity_cell_v_mps: float = _f(2.0, "m/s", 0.01, 100.0, "diversity cell size in speed")
     diversity_pool: int = _f(8, "x budget", 1, 1024, "the round-robin picks from the best pool x budget cells")
     discount: float = _f(0.9, "1/s", 0.01, 1.0, "feature discount gamma per second (gamma^t)")
@@ -90,10 +91,17 @@ class FeatureConfig:
     creep_mps: float = _f(1.5, "m/s", 0.01, 20.0, "speeds in (0, creep) are penalized by the creeping feature")
     curb_range_m: float = _f(1.5, "m", 0.05, 20.0, "curb map falls from 1 at the edge to 0 at this distance")
     curve_lat_accel_mps2: float = _f(2.0, "m/s^2", 0.1, 20.0, "target speed map: v <= sqrt(a / curvature)")
-    curve_decel_mps2: float = _f(1.0, "m/s^2", 0.0, 20.0, "target speed map: lowered before a curve so that this "
-                                 "deceleration reaches the curve's speed (0: no anticipation)")
-    curve_accel_mps2: float = _f(1.0, "m/s^2", 0.0, 20.0, "target speed map: after a curve it rises with this "
-                                 "acceleration (0: at once)")
+    curve_decel_mps2: float = _f(
+        1.0,
+        "m/s^2",
+        0.0,
+        20.0,
+        "target speed map: lowered before a curve so that this "
+        "deceleration reaches the curve's speed (0: no anticipation)",
+    )
+    curve_accel_mps2: float = _f(
+        1.0, "m/s^2", 0.0, 20.0, "target speed map: after a curve it rises with this acceleration (0: at once)"
+    )
     stop_decel_mps2: float = _f(2.0, "m/s^2", 0.1, 20.0, "target speed before a red stop line: sqrt(2 b d)")
     stop_margin_m: float = _f(1.0, "m", 0.0, 20.0, "stop this far before a red stop line")
     map_resolution_m: float = _f(0.25, "m", 0.02, 5.0, "feature map cell size")
@@ -130,14 +138,27 @@ class TrainConfig:
     seed: int = _f(0, "", 0, 2**31 - 1, "seed of the validation split and the mini-batch order")
     val_fraction: float = _f(0.2, "", 0.0, 0.9, "share of the cycles held out for validation (none below 5 cycles)")
     nonnegative: bool = _f(True, "", None, None, "project the weights onto >= 0 after every step (weights are costs)")
-    patience: int = _f(10, "epochs", 0, 100_000, "stop once the training log-likelihood has not risen by min_ll_gain "
-                       "for this many epochs (0: run every epoch)")
-    min_ll_gain: float = _f(1e-3, "1/demonstration", 0.0, 10.0, "the rise of the log-likelihood per demonstration "
-                            "that counts as progress")
-    grad_tol: float = _f(1e-3, "", 0.0, 100.0, "stop once the epoch's mean gradient norm (normalized space) is below "
-                         "this")
-    rerecord_every: int = _f(0, "epochs", 0, 100_000, "re-play the demonstrations under the current weights every K "
-                             "epochs (the paper's future work; needs the scenarios; 0: never)")
+    patience: int = _f(
+        10,
+        "epochs",
+        0,
+        100_000,
+        "stop once the training log-likelihood has not risen by min_ll_gain for this many epochs (0: run every epoch)",
+    )
+    min_ll_gain: float = _f(
+        1e-3, "1/demonstration", 0.0, 10.0, "the rise of the log-likelihood per demonstration that counts as progress"
+    )
+    grad_tol: float = _f(
+        1e-3, "", 0.0, 100.0, "stop once the epoch's mean gradient norm (normalized space) is below this"
+    )
+    rerecord_every: int = _f(
+        0,
+        "epochs",
+        0,
+        100_000,
+        "re-play the demonstrations under the current weights every K "
+        "epochs (the paper's future work; needs the scenarios; 0: never)",
+    )
 
 
 def load_train_config(path: str | Path | None = None, **overrides: Any) -> TrainConfig:
@@ -200,8 +221,9 @@ def _check_value(cls: type, f: dataclasses.Field, value: Any, path: object, sect
         return value
     lo, hi = f.metadata.get("min"), f.metadata.get("max")
     if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise ConfigError(f"{value} is out of range; allowed [{lo}, {hi}] {f.metadata.get('unit', '')}".rstrip(),
-                          path, key)
+        raise ConfigError(
+            f"{value} is out of range; allowed [{lo}, {hi}] {f.metadata.get('unit', '')}".rstrip(), path, key
+        )
     return value
 
 
@@ -211,8 +233,7 @@ def _build(cls: type, data: dict[str, Any], path: object, section: str) -> Any:
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise ConfigError(f"unknown key(s) {', '.join(unknown)}; allowed: {', '.join(fields)}", path,
-                          f"[{section}]")
+        raise ConfigError(f"unknown key(s) {', '.join(unknown)}; allowed: {', '.join(fields)}", path, f"[{section}]")
     kwargs = {name: _check_value(cls, fields[name], v, path, section) for name, v in data.items()}
     return cls(**kwargs)
 
@@ -255,7 +276,10 @@ def validate_limits(cfg: Config, path: object = None) -> None:
     if v.accel_max_mps2 > v.friction_accel_mps2 or v.decel_max_mps2 > v.friction_accel_mps2 * 1.5:
         raise ConfigError(
             "impossible limits: accel_max_mps2 must not exceed friction_accel_mps2 and decel_max_mps2 must not "
-            "exceed 1.5 x friction_accel_mps2", path, "[vehicle]")
+            "exceed 1.5 x friction_accel_mps2",
+            path,
+            "[vehicle]",
+        )
     if v.lat_accel_max_mps2 > v.friction_accel_mps2:
         raise ConfigError("impossible limits: lat_accel_max_mps2 exceeds friction_accel_mps2", path, "[vehicle]")
 
@@ -305,12 +329,14 @@ def _weights_table(table: Any, path: object, section: str, allow_negative: bool 
         raise ConfigError(f"[{section}] must be a table of feature = number", path)
     unknown = sorted(set(table) - set(FEATURE_NAMES))
     if unknown:
-        raise ConfigError(f"unknown feature(s) {', '.join(unknown)}; known: {', '.join(FEATURE_NAMES)}", path,
-                          f"[{section}]")
+        raise ConfigError(
+            f"unknown feature(s) {', '.join(unknown)}; known: {', '.join(FEATURE_NAMES)}", path, f"[{section}]"
+        )
     missing = [n for n in FEATURE_NAMES if n not in table]
     if missing:
-        raise ConfigError(f"missing weight(s) for {', '.join(missing)}; every one of the {K} features needs one",
-                          path, f"[{section}]")
+        raise ConfigError(
+            f"missing weight(s) for {', '.join(missing)}; every one of the {K} features needs one", path, f"[{section}]"
+        )
     out = []
     for n in FEATURE_NAMES:
         v = table[n]
@@ -363,14 +389,21 @@ def configuration_reference() -> str:
         "type or a value out of range is an error naming the file, the key and what is allowed.",
         "",
     ]
-    tables = [("planner", PlannerConfig), ("vehicle", VehicleConfig), ("features", FeatureConfig),
-              ("train", TrainConfig), ("driver", DriverStyle)]
+    tables = [
+        ("planner", PlannerConfig),
+        ("vehicle", VehicleConfig),
+        ("features", FeatureConfig),
+        ("train", TrainConfig),
+        ("driver", DriverStyle),
+    ]
     for name, cls in tables:
         out.append(f"## `[{name}]`")
         out.append("")
         if name == "train":
-            out.append("Training (`drive-irl train --train-config FILE`, the demo and the experiments); the "
-                       "command's options override single keys.")
+            out.append(
+                "Training (`drive-irl train --train-config FILE`, the demo and the experiments); the "
+                "command's options override single keys."
+            )
             out.append("")
         if name == "driver":
             out.append("Driver styles (`configs/drivers/*.toml`) of the synthetic human driver.")

@@ -73,8 +73,16 @@ MAP_CHANNELS: tuple[str, ...] = (
 C: int = len(MAP_CHANNELS)
 CH_LANE_CENTER, CH_CURB, CH_LANE_COST, CH_COS, CH_SIN, CH_CONFLICT, CH_TARGET_SPEED, CH_DRIVABLE = (
     MAP_CHANNELS.index(n)
-    for n in ("lane_center", "curb", "lane_cost", "direction_cos", "direction_sin", "conflict", "target_speed",
-              "drivable")
+    for n in (
+        "lane_center",
+        "curb",
+        "lane_cost",
+        "direction_cos",
+        "direction_sin",
+        "conflict",
+        "target_speed",
+        "drivable",
+    )
 )
 
 # Label bits of a transition; a labelled transition is pruned and never selected.

@@ -51,17 +51,27 @@ class DemoSettings:
 
     @staticmethod
     def quick() -> DemoSettings:
-        return DemoSettings(straight_m=300.0, curvy_m=250.0, max_cycles=40, eval_cycles=40, stride=2,
-                            train=replace(TrainConfig(), epochs=40))
+        return DemoSettings(
+            straight_m=300.0,
+            curvy_m=250.0,
+            max_cycles=40,
+            eval_cycles=40,
+            stride=2,
+            train=replace(TrainConfig(), epochs=40),
+        )
 
 
 def segments(st: DemoSettings, styles: tuple[DriverStyle, ...]) -> dict[str, tuple[Scenario, Scenario]]:
     """Training and test segments (different seeds: different roads and driver noise)."""
     seg = {
-        "straight": (make("straight", st.seed, styles=styles, length_m=st.straight_m),
-                     make("straight", st.seed + 100, styles=styles, length_m=st.straight_m)),
-        "curvy": (make("curvy", st.seed, styles=styles, length_m=st.curvy_m),
-                  make("curvy", st.seed + 100, styles=styles, length_m=st.curvy_m)),
+        "straight": (
+            make("straight", st.seed, styles=styles, length_m=st.straight_m),
+            make("straight", st.seed + 100, styles=styles, length_m=st.straight_m),
+        ),
+        "curvy": (
+            make("curvy", st.seed, styles=styles, length_m=st.curvy_m),
+            make("curvy", st.seed + 100, styles=styles, length_m=st.curvy_m),
+        ),
     }
     if st.real and REAL_SEGMENT.is_file():
         real = read_scenario(REAL_SEGMENT)
@@ -71,8 +81,14 @@ def segments(st: DemoSettings, styles: tuple[DriverStyle, ...]) -> dict[str, tup
     return seg
 
 
-def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | None = None,
-             settings: DemoSettings | None = None, log: Callable[[str], None] = print) -> dict:
+def run_demo(
+    out: Path,
+    quick: bool = False,
+    device: str = "cpu",
+    cfg: Config | None = None,
+    settings: DemoSettings | None = None,
+    log: Callable[[str], None] = print,
+) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     st = settings or (DemoSettings.quick() if quick else DemoSettings())
     if cfg is None:
@@ -82,8 +98,14 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
     rand = replace(rand, name="random")
     style = load_driver_style(configs_dir() / "drivers" / "calm.toml")
     t_start = time.perf_counter()
-    summary: dict = {"segments": {}, "training": {}, "feature_ceiling": {}, "settings": asdict(st), "device": device,
-                     "planner": cfg.to_dict()["planner"]}
+    summary: dict = {
+        "segments": {},
+        "training": {},
+        "feature_ceiling": {},
+        "settings": asdict(st),
+        "device": device,
+        "planner": cfg.to_dict()["planner"],
+    }
     report = ["# drive-irl demo report", ""]
     for kind, (train_sc, test_sc) in segments(st, (style,)).items():
         log(f"[{kind}] recording buffers on {train_sc.id} ({len(train_sc.demonstrations)} demonstration(s))")
@@ -104,51 +126,75 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
                 return [read_buffer(_p)]
 
             tdir = kdir / f"irl_{init_name}"
-            res = train([buf], init, st.train, out_dir=tdir, rerecord=rerec if st.train.rerecord_every else None,
-                        name=f"irl_{init_name}")
+            res = train(
+                [buf],
+                init,
+                st.train,
+                out_dir=tdir,
+                rerecord=rerec if st.train.rerecord_every else None,
+                name=f"irl_{init_name}",
+            )
             training_figure(res.history, tdir / "training.png", f"{kind}: IRL({init_name})")
             learned[f"irl_{init_name}"] = res.weights
             summary["training"][kind][f"irl_{init_name}"] = {
-                "evd_reduction": res.evd_reduction, "ed_reduction": res.ed_reduction,
-                "evd_abs_reduction": res.evd_abs_reduction, "cycles": stats.cycles,
+                "evd_reduction": res.evd_reduction,
+                "ed_reduction": res.ed_reduction,
+                "evd_abs_reduction": res.evd_abs_reduction,
+                "cycles": stats.cycles,
                 "cycles_without_demo": stats.without_demo,
-                "epochs": len(res.history) - 1, "stop": res.stop_reason}
-            log(f"[{kind}] IRL({init_name}): {stats.cycles} cycles ({stats.without_demo} without a valid "
-                f"demonstration), EVD {-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %")
+                "epochs": len(res.history) - 1,
+                "stop": res.stop_reason,
+            }
+            log(
+                f"[{kind}] IRL({init_name}): {stats.cycles} cycles ({stats.without_demo} without a valid "
+                f"demonstration), EVD {-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %"
+            )
         weights = {"random": rand, "expert": expert, **learned}
         # What a linear reward could reach at best on these policy sets (irl/diagnose.py)
         dg = diagnose(bufs, weights, iterations=300, seed=st.seed)
         summary["feature_ceiling"][kind] = dg
         log(f"[{kind}] test drives on {test_sc.id}")
-        results = evaluate([(test_sc, None)], cfg, weights, expert, device, stride=st.stride,
-                           max_cycles=st.eval_cycles)
+        results = evaluate([(test_sc, None)], cfg, weights, expert, device, stride=st.stride, max_cycles=st.eval_cycles)
         summary["segments"][kind] = summarize(results)
         figs = evaluation_figures(results, weights, kdir)
         for n, w in weights.items():
             (kdir / f"weights_{n}.toml").write_text(w.to_toml())
         s = summary["segments"][kind]
-        report += [f"## {kind}", "", f"Training segment `{train_sc.id}`, test segment `{test_sc.id}`.", "",
-                   "| reward function | cycles | mean optimal distance [m] | std [m] | mean expected distance [m] |",
-                   "|---|---|---|---|---|"]
+        report += [
+            f"## {kind}",
+            "",
+            f"Training segment `{train_sc.id}`, test segment `{test_sc.id}`.",
+            "",
+            "| reward function | cycles | mean optimal distance [m] | std [m] | mean expected distance [m] |",
+            "|---|---|---|---|---|",
+        ]
         for n, r in s["reward_functions"].items():
-            report.append(f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | "
-                          f"{r['std_optimal_distance']:.3f} | {r['mean_expected_distance']:.3f} |")
+            report.append(
+                f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | "
+                f"{r['std_optimal_distance']:.3f} | {r['mean_expected_distance']:.3f} |"
+            )
         report.append("")
         for n, r in s["reductions"].items():
-            report.append(f"- {n} vs {r['vs']}: optimal-policy distance {100 * r['optimal_distance']:.0f} % "
-                          f"lower" if r["optimal_distance"] >= 0 else
-                          f"- {n} vs {r['vs']}: optimal-policy distance {-100 * r['optimal_distance']:.0f} % higher")
+            report.append(
+                f"- {n} vs {r['vs']}: optimal-policy distance {100 * r['optimal_distance']:.0f} % lower"
+                if r["optimal_distance"] >= 0
+                else f"- {n} vs {r['vs']}: optimal-policy distance {-100 * r['optimal_distance']:.0f} % higher"
+            )
         c = dg["linear_ceiling"]
-        report.append(f"- Training buffers, mean distance of a cycle's optimal policy to the human: best policy in the "
-                      f"sets {dg['best_policy_distance']:.3f} m; best linear reward found by direct search "
-                      f"{c['held_out_distance']:.3f} m (held-out cycles); "
-                      + ", ".join(f"{n} {d:.3f} m" for n, d in dg["optimal_distance"].items()
-                                  if not n.startswith("recording")) + " (`drive-irl diagnose`)")
+        report.append(
+            f"- Training buffers, mean distance of a cycle's optimal policy to the human: best policy in the "
+            f"sets {dg['best_policy_distance']:.3f} m; best linear reward found by direct search "
+            f"{c['held_out_distance']:.3f} m (held-out cycles); "
+            + ", ".join(f"{n} {d:.3f} m" for n, d in dg["optimal_distance"].items() if not n.startswith("recording"))
+            + " (`drive-irl diagnose`)"
+        )
         for n, tr in summary["training"][kind].items():
-            report.append(f"- {n} training: EVD {-100 * tr['evd_reduction']:+.0f} % (mean |EVD| "
-                          f"{-100 * tr['evd_abs_reduction']:+.0f} %), ED "
-                          f"{-100 * tr['ed_reduction']:+.0f} % ({tr['cycles']} cycles, {tr['cycles_without_demo']} "
-                          "without a valid demonstration)")
+            report.append(
+                f"- {n} training: EVD {-100 * tr['evd_reduction']:+.0f} % (mean |EVD| "
+                f"{-100 * tr['evd_abs_reduction']:+.0f} %), ED "
+                f"{-100 * tr['ed_reduction']:+.0f} % ({tr['cycles']} cycles, {tr['cycles_without_demo']} "
+                "without a valid demonstration)"
+            )
         report.append("")
         for n in ("irl_random", "irl_expert"):
             report.append(f"![{kind} {n} training]({kind}/{n}/training.png)")
@@ -158,8 +204,11 @@ def run_demo(out: Path, quick: bool = False, device: str = "cpu", cfg: Config | 
         _write(out / "summary.json", json.dumps(summary, indent=2))
         _write(out / "report.md", "\n".join(report) + "\n")
     summary["elapsed_s"] = round(time.perf_counter() - t_start, 1)
-    report.insert(2, f"Device `{device}`, {summary['elapsed_s']} s, planner budget {cfg.planner.budget} x "
-                     f"{cfg.planner.actions} actions, command `drive-irl demo{' --quick' if quick else ''}`.\n")
+    report.insert(
+        2,
+        f"Device `{device}`, {summary['elapsed_s']} s, planner budget {cfg.planner.budget} x "
+        f"{cfg.planner.actions} actions, command `drive-irl demo{' --quick' if quick else ''}`.\n",
+    )
     _write(out / "summary.json", json.dumps(summary, indent=2))
     _write(out / "report.md", "\n".join(report) + "\n")
     return summary
@@ -172,10 +221,19 @@ def _write(path: Path, text: str) -> None:
 
 
 # ------------------------------------------------------------------------------------------- more experiments
-def run_transfer(train_sets: list[Scenario], test_sets: list[Scenario], out: Path, cfg: Config,
-                 inits: dict, device: str = "cpu", extra: dict | None = None, train_cfg: TrainConfig | None = None,
-                 stride: int = 1, max_cycles: int | None = None,
-                 log: Callable[[str], None] = print) -> dict:
+def run_transfer(
+    train_sets: list[Scenario],
+    test_sets: list[Scenario],
+    out: Path,
+    cfg: Config,
+    inits: dict,
+    device: str = "cpu",
+    extra: dict | None = None,
+    train_cfg: TrainConfig | None = None,
+    stride: int = 1,
+    max_cycles: int | None = None,
+    log: Callable[[str], None] = print,
+) -> dict:
     """Record on the training scenarios under each initial reward, train IRL(init) per init, and test every
     reward function (the inits, their IRL versions and ``extra``) on the held-out scenarios."""
     from drive_irl.config import load_weights as _lw
@@ -185,22 +243,33 @@ def run_transfer(train_sets: list[Scenario], test_sets: list[Scenario], out: Pat
     learned, training = {}, {}
     for name, w in inits.items():
         p = out / f"buffer_{name}.h5"
-        stats = record([(sc, None) for sc in train_sets], cfg, w, str(p), device, stride=stride,
-                       max_cycles=max_cycles)
+        stats = record([(sc, None) for sc in train_sets], cfg, w, str(p), device, stride=stride, max_cycles=max_cycles)
         res = train([read_buffer(p)], w, train_cfg, out_dir=out / f"irl_{name}", name=f"irl_{name}")
         training_figure(res.history, out / f"irl_{name}" / "training.png", f"IRL({name})")
         learned[f"irl_{name}"] = res.weights
-        training[f"irl_{name}"] = {"evd_reduction": res.evd_reduction, "ed_reduction": res.ed_reduction,
-                                   "evd_abs_reduction": res.evd_abs_reduction,
-                                   "cycles": stats.cycles, "cycles_without_demo": stats.without_demo,
-                                   "epochs": len(res.history) - 1, "stop": res.stop_reason}
-        log(f"IRL({name}): {stats.cycles} cycles ({stats.without_demo} without a valid demonstration), EVD "
-            f"{-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %")
+        training[f"irl_{name}"] = {
+            "evd_reduction": res.evd_reduction,
+            "ed_reduction": res.ed_reduction,
+            "evd_abs_reduction": res.evd_abs_reduction,
+            "cycles": stats.cycles,
+            "cycles_without_demo": stats.without_demo,
+            "epochs": len(res.history) - 1,
+            "stop": res.stop_reason,
+        }
+        log(
+            f"IRL({name}): {stats.cycles} cycles ({stats.without_demo} without a valid demonstration), EVD "
+            f"{-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %"
+        )
     weights = {**inits, **(extra or {}), **learned}
-    results = evaluate([(sc, None) for sc in test_sets], cfg, weights, expert, device, stride=stride,
-                       max_cycles=max_cycles)
-    summary = {"test": summarize(results), "training": training,
-               "train_scenarios": [sc.id for sc in train_sets], "test_scenarios": [sc.id for sc in test_sets]}
+    results = evaluate(
+        [(sc, None) for sc in test_sets], cfg, weights, expert, device, stride=stride, max_cycles=max_cycles
+    )
+    summary = {
+        "test": summarize(results),
+        "training": training,
+        "train_scenarios": [sc.id for sc in train_sets],
+        "test_scenarios": [sc.id for sc in test_sets],
+    }
     evaluation_figures(results, weights, out)
     for n, w in weights.items():
         (out / f"weights_{n}.toml").write_text(w.to_toml())
@@ -208,8 +277,9 @@ def run_transfer(train_sets: list[Scenario], test_sets: list[Scenario], out: Pat
     return summary
 
 
-def planted_scenarios(hidden, cfg: Config, device: str, seeds=(21, 121), length_m: float = 600.0,
-                      cycles: int = 200) -> list[Scenario]:
+def planted_scenarios(
+    hidden, cfg: Config, device: str, seeds=(21, 121), length_m: float = 600.0, cycles: int = 200
+) -> list[Scenario]:
     """Straight segments whose demonstration the planner itself drove closed-loop under ``hidden`` weights."""
     from drive_irl.planner_warp.mpc import drive_closed_loop
     from drive_irl.planner_warp.planner import Planner
@@ -232,8 +302,9 @@ def planted_scenarios(hidden, cfg: Config, device: str, seeds=(21, 121), length_
     return out
 
 
-def run_planted(out: Path, device: str = "cpu", cfg: Config | None = None, quick: bool = False,
-                log: Callable[[str], None] = print) -> dict:
+def run_planted(
+    out: Path, device: str = "cpu", cfg: Config | None = None, quick: bool = False, log: Callable[[str], None] = print
+) -> dict:
     """Planted weights: demonstrations driven by the planner under hidden weights; IRL(random) should recover a
     reward that drives like them (within 2x of the hidden weights' distance, below 20 % of random's)."""
     cfg = cfg or load_config(configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml"))
@@ -242,14 +313,21 @@ def run_planted(out: Path, device: str = "cpu", cfg: Config | None = None, quick
     rand = replace(make_random(7), name="random")
     n = 60 if quick else 200
     train_sc, test_sc = planted_scenarios(hidden, cfg, device, cycles=n + 25, length_m=400 if quick else 900)
-    log(f"planted: demonstrations of {train_sc.demonstrations[0].odometry.duration_s:.0f} s driven under the "
-        "hidden weights")
-    s = run_transfer([train_sc], [test_sc], out, cfg, {"random": rand}, device, extra={"hidden": hidden},
-                     max_cycles=n, log=log)
+    log(
+        f"planted: demonstrations of {train_sc.demonstrations[0].odometry.duration_s:.0f} s driven under the "
+        "hidden weights"
+    )
+    s = run_transfer(
+        [train_sc], [test_sc], out, cfg, {"random": rand}, device, extra={"hidden": hidden}, max_cycles=n, log=log
+    )
     rf = s["test"]["reward_functions"]
     d_h, d_r, d_i = (rf[k]["mean_optimal_distance"] for k in ("hidden", "random", "irl_random"))
-    s["checks"] = {"irl_over_hidden": d_i / d_h, "irl_over_random": d_i / d_r,
-                   "within_2x_of_hidden": d_i <= 2 * d_h, "below_20pct_of_random": d_i <= 0.2 * d_r}
+    s["checks"] = {
+        "irl_over_hidden": d_i / d_h,
+        "irl_over_random": d_i / d_r,
+        "within_2x_of_hidden": d_i <= 2 * d_h,
+        "below_20pct_of_random": d_i <= 0.2 * d_r,
+    }
     _write(out / "summary.json", json.dumps(s, indent=2))
     return s
 
@@ -268,8 +346,7 @@ def ngsim_scenarios(source: Path, prefix: str, workdir: Path) -> list[Path]:
         xmls = sorted(p for p in source.rglob("*.xml") if p.name.startswith(prefix))
     else:
         with tarfile.open(source) as tf:
-            members = [m for m in tf.getmembers() if m.name.endswith(".xml") and
-                       Path(m.name).name.startswith(prefix)]
+            members = [m for m in tf.getmembers() if m.name.endswith(".xml") and Path(m.name).name.startswith(prefix)]
             tf.extractall(workdir / "xml", members=members, filter="data")
         xmls = sorted((workdir / "xml").rglob("*.xml"))
     out = []
@@ -281,8 +358,15 @@ def ngsim_scenarios(source: Path, prefix: str, workdir: Path) -> list[Path]:
     return out
 
 
-def run_ngsim(jsons: list[Path], out: Path, device: str = "cpu", cfg: Config | None = None, n_train: int = 0,
-              max_cycles: int | None = 30, log: Callable[[str], None] = print) -> dict:
+def run_ngsim(
+    jsons: list[Path],
+    out: Path,
+    device: str = "cpu",
+    cfg: Config | None = None,
+    n_train: int = 0,
+    max_cycles: int | None = 30,
+    log: Callable[[str], None] = print,
+) -> dict:
     """Real drivers: train on the first files, test on the others (different recordings and maps)."""
     cfg = cfg or load_config(configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml"))
     scs = [read_scenario(p) for p in jsons]
@@ -291,5 +375,6 @@ def run_ngsim(jsons: list[Path], out: Path, device: str = "cpu", cfg: Config | N
     expert = load_weights(configs_dir() / "weights" / "expert.toml")
     rand = replace(make_random(7), name="random")
     log(f"ngsim: training on {k} files, testing on {len(scs) - k}")
-    return run_transfer(scs[:k], scs[k:], out, cfg, {"expert": expert, "random": rand}, device,
-                        max_cycles=max_cycles, log=log)
+    return run_transfer(
+        scs[:k], scs[k:], out, cfg, {"expert": expert, "random": rand}, device, max_cycles=max_cycles, log=log
+    )

@@ -27,10 +27,18 @@ CHUNK_POLICIES = 16384
 CHUNK_CYCLES = 256
 
 POLICY_SETS = {"features": (np.float32, (K,)), "distance": (np.float32, ()), "value": (np.float32, ())}
-CYCLE_SETS = {"offset": (np.int64, ()), "count": (np.int32, ()), "demo_offset": (np.int64, ()),
-              "demo_count": (np.int32, ()), "selected": (np.int32, ()), "start_state": (np.float32, (N_STATE,)),
-              "t": (np.float64, ()), "source": (np.int32, ()), "best_distance": (np.float32, ()),
-              "fallback": (np.bool_, ())}
+CYCLE_SETS = {
+    "offset": (np.int64, ()),
+    "count": (np.int32, ()),
+    "demo_offset": (np.int64, ()),
+    "demo_count": (np.int32, ()),
+    "selected": (np.int32, ()),
+    "start_state": (np.float32, (N_STATE,)),
+    "t": (np.float64, ()),
+    "source": (np.int32, ()),
+    "best_distance": (np.float32, ()),
+    "fallback": (np.bool_, ()),
+}
 
 
 @dataclass
@@ -50,8 +58,7 @@ class CycleRecord:
 def _open_error(path: Path, e: Exception) -> InputError:
     msg = str(e)
     if "lock" in msg.lower():
-        return InputError("is open in another process (HDF5 file lock); two writers on one buffer are refused",
-                          path)
+        return InputError("is open in another process (HDF5 file lock); two writers on one buffer are refused", path)
     return InputError(f"not a readable HDF5 file ({msg.splitlines()[0] if msg else type(e).__name__})", path)
 
 
@@ -62,8 +69,9 @@ class BufferWriter:
     recording loses at most that much work; every flushed cycle stays readable. The writes (compression
     included) run on a background thread, overlapping the next planning cycles on the device."""
 
-    def __init__(self, path: str | Path, attrs: dict, resume: bool = False, overwrite: bool = True,
-                 flush_s: float = 0.5):
+    def __init__(
+        self, path: str | Path, attrs: dict, resume: bool = False, overwrite: bool = True, flush_s: float = 0.5
+    ):
         self.flush_s = flush_s
         self.pending: list[CycleRecord] = []
         self.last_flush = time.perf_counter()
@@ -103,14 +111,35 @@ class BufferWriter:
             g = self.f.create_group("policies")
             for name, (dt, shape) in POLICY_SETS.items():
                 # lzf: fast enough for hundreds of cycles per second (gzip costs milliseconds per cycle)
-                g.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dt,
-                                 chunks=(CHUNK_POLICIES, *shape), compression="lzf", shuffle=True)
+                g.create_dataset(
+                    name,
+                    shape=(0, *shape),
+                    maxshape=(None, *shape),
+                    dtype=dt,
+                    chunks=(CHUNK_POLICIES, *shape),
+                    compression="lzf",
+                    shuffle=True,
+                )
             g = self.f.create_group("cycles")
             for name, (dt, shape) in CYCLE_SETS.items():
-                g.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dt,
-                                 chunks=(CHUNK_CYCLES, *shape), compression="gzip", compression_opts=4)
-            self.f.create_dataset("demos/index", shape=(0,), maxshape=(None,), dtype=np.int32, chunks=(4096,),
-                                  compression="gzip", compression_opts=4)
+                g.create_dataset(
+                    name,
+                    shape=(0, *shape),
+                    maxshape=(None, *shape),
+                    dtype=dt,
+                    chunks=(CHUNK_CYCLES, *shape),
+                    compression="gzip",
+                    compression_opts=4,
+                )
+            self.f.create_dataset(
+                "demos/index",
+                shape=(0,),
+                maxshape=(None,),
+                dtype=np.int32,
+                chunks=(4096,),
+                compression="gzip",
+                compression_opts=4,
+            )
             self.f.flush()
             self.f.close()
             tmp.replace(self.path)
@@ -185,20 +214,27 @@ class BufferWriter:
         for name in POLICY_SETS:
             ds = g[name]
             ds.resize(p0 + n, axis=0)
-            ds[p0:p0 + n] = np.concatenate([getattr(r, name) for r in recs])
+            ds[p0 : p0 + n] = np.concatenate([getattr(r, name) for r in recs])
         di = self.f["demos/index"]
         di.resize(d0 + m, axis=0)
-        di[d0:d0 + m] = np.concatenate([r.demo_index for r in recs]).astype(np.int32)
-        vals = {"offset": p0 + np.concatenate([[0], np.cumsum(counts)[:-1]]), "count": counts,
-                "demo_offset": d0 + np.concatenate([[0], np.cumsum(dcounts)[:-1]]), "demo_count": dcounts,
-                "selected": [r.selected for r in recs], "start_state": np.stack([r.start_state for r in recs]),
-                "t": [r.t for r in recs], "source": [r.source for r in recs],
-                "best_distance": [r.best_distance for r in recs], "fallback": [r.fallback for r in recs]}
+        di[d0 : d0 + m] = np.concatenate([r.demo_index for r in recs]).astype(np.int32)
+        vals = {
+            "offset": p0 + np.concatenate([[0], np.cumsum(counts)[:-1]]),
+            "count": counts,
+            "demo_offset": d0 + np.concatenate([[0], np.cumsum(dcounts)[:-1]]),
+            "demo_count": dcounts,
+            "selected": [r.selected for r in recs],
+            "start_state": np.stack([r.start_state for r in recs]),
+            "t": [r.t for r in recs],
+            "source": [r.source for r in recs],
+            "best_distance": [r.best_distance for r in recs],
+            "fallback": [r.fallback for r in recs],
+        }
         g = self.f["cycles"]
         for name, v in vals.items():
             ds = g[name]
             ds.resize(c0 + k, axis=0)
-            ds[c0:c0 + k] = np.asarray(v, dtype=CYCLE_SETS[name][0])
+            ds[c0 : c0 + k] = np.asarray(v, dtype=CYCLE_SETS[name][0])
         # Commit marker last: readers trust these counts only.
         self.n_pol, self.n_cycles, self.n_demo = p0 + n, c0 + k, d0 + m
         self.f.attrs["n_policies"] = self.n_pol
@@ -231,11 +267,16 @@ def check_schema(f: h5py.File, path: Path, writing: bool = False) -> None:
         raise InputError(f"not a drive-irl replay buffer (schema attribute {f.attrs.get('schema')!r})", path)
     v = int(f.attrs.get("schema_version", -1))
     if writing and v != SCHEMA_VERSION:
-        raise InputError(f"schema version {v} was written by an older drive-irl; it can be read but not continued "
-                         "(record a new buffer)", path)
+        raise InputError(
+            f"schema version {v} was written by an older drive-irl; it can be read but not continued "
+            "(record a new buffer)",
+            path,
+        )
     if v not in READABLE_VERSIONS:
-        raise InputError(f"schema version {v} is not supported; this tool reads versions "
-                         f"{', '.join(map(str, READABLE_VERSIONS))}", path)
+        raise InputError(
+            f"schema version {v} is not supported; this tool reads versions {', '.join(map(str, READABLE_VERSIONS))}",
+            path,
+        )
     names = json.loads(f.attrs.get("feature_names", "[]"))
     if list(names) != list(FEATURE_NAMES):
         raise InputError(f"its feature names {names} differ from this tool's {list(FEATURE_NAMES)}", path)
@@ -283,8 +324,11 @@ class Buffer:
             if self.count[c] == 0:
                 continue
             sl = slice(int(self.offset[c]), int(self.offset[c] + self.count[c]))
-            yield self.features[sl], self.distance[sl], self.demo_index[self.demo_offset[c]: self.demo_offset[c]
-                                                                        + self.demo_count[c]]
+            yield (
+                self.features[sl],
+                self.distance[sl],
+                self.demo_index[self.demo_offset[c] : self.demo_offset[c] + self.demo_count[c]],
+            )
 
 
 def read_buffer(path: str | Path) -> Buffer:
@@ -323,6 +367,6 @@ def _validate(b: Buffer, p: Path) -> None:
     if not np.all(np.isfinite(b.features)):
         raise InputError("non-finite feature values", p)
     for c in range(b.n_cycles):
-        di = b.demo_index[b.demo_offset[c]: b.demo_offset[c] + b.demo_count[c]]
+        di = b.demo_index[b.demo_offset[c] : b.demo_offset[c] + b.demo_count[c]]
         if len(di) and (di.min() < 0 or di.max() >= b.count[c]):
             raise InputError(f"cycle {c}: demonstration index out of range", p)

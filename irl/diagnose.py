@@ -41,7 +41,7 @@ class PolicySets:
         self.d = np.zeros((len(feats), n_max))
         self.pad = np.ones((len(feats), n_max), dtype=bool)
         for i, (f, d) in enumerate(zip(feats, dists, strict=True)):
-            self.f[i, :len(d)], self.d[i, :len(d)], self.pad[i, :len(d)] = f, d, False
+            self.f[i, : len(d)], self.d[i, : len(d)], self.pad[i, : len(d)] = f, d, False
 
     @property
     def n(self) -> int:
@@ -58,8 +58,14 @@ class PolicySets:
         return float(np.where(self.pad, np.inf, self.d).min(axis=1).mean())
 
 
-def search(ps: PolicySets, starts: list[np.ndarray], rows: np.ndarray, iterations: int, seed: int,
-           progress: Callable[[int, int], None] | None = None) -> np.ndarray:
+def search(
+    ps: PolicySets,
+    starts: list[np.ndarray],
+    rows: np.ndarray,
+    iterations: int,
+    seed: int,
+    progress: Callable[[int, int], None] | None = None,
+) -> np.ndarray:
     """Derivative-free hill climbing on theta >= 0: each step scales a random third of the weights by
     exp(N(0, 0.7)) (and sometimes sets one to 0); kept when the optimal-policy distance on ``rows`` falls."""
     rng = np.random.default_rng(seed)
@@ -78,8 +84,13 @@ def search(ps: PolicySets, starts: list[np.ndarray], rows: np.ndarray, iteration
     return best / max(float(best.max()), 1e-12)
 
 
-def diagnose(buffers: list[Buffer], weights: dict[str, Weights], iterations: int = 600, seed: int = 0,
-             progress: Callable[[int, int], None] | None = None) -> dict:
+def diagnose(
+    buffers: list[Buffer],
+    weights: dict[str, Weights],
+    iterations: int = 600,
+    seed: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict:
     ps = PolicySets(buffers)
     ws = dict(weights)
     for i, b in enumerate(buffers):
@@ -89,15 +100,20 @@ def diagnose(buffers: list[Buffer], weights: dict[str, Weights], iterations: int
     fit, hold = np.arange(0, ps.n, 2), np.arange(1, ps.n, 2)
     if len(hold) == 0:
         hold = fit
-    theta = search(ps, [w.as_array().astype(np.float64) for w in ws.values()] or [np.ones(K)], fit, iterations,
-                   seed, progress)
+    theta = search(
+        ps, [w.as_array().astype(np.float64) for w in ws.values()] or [np.ones(K)], fit, iterations, seed, progress
+    )
     return {
         "cycles": ps.n,
         "best_policy_distance": ps.best_distance(),
         "optimal_distance": {n: ps.optimal_distance(w.as_array().astype(np.float64)) for n, w in ws.items()},
-        "linear_ceiling": {"fit_cycles": int(len(fit)), "fit_distance": ps.optimal_distance(theta, fit),
-                           "held_out_distance": ps.optimal_distance(theta, hold),
-                           "all_distance": ps.optimal_distance(theta),
-                           "weights": dict(zip(FEATURE_NAMES, (float(x) for x in theta), strict=True)),
-                           "iterations": iterations, "seed": seed},
+        "linear_ceiling": {
+            "fit_cycles": int(len(fit)),
+            "fit_distance": ps.optimal_distance(theta, fit),
+            "held_out_distance": ps.optimal_distance(theta, hold),
+            "all_distance": ps.optimal_distance(theta),
+            "weights": dict(zip(FEATURE_NAMES, (float(x) for x in theta), strict=True)),
+            "iterations": iterations,
+            "seed": seed,
+        },
     }

@@ -13,16 +13,25 @@ from .maxent import segment_softmax
 from .record import Playback, playback_plan
 
 
-def evaluate(jobs: list[tuple[Scenario, list[str] | None]], cfg: Config, weights: dict[str, Weights],
-             expert: Weights | None, device: str = "cpu", stride: int = 1, max_cycles: int | None = None,
-             progress: Callable[[int, int], None] | None = None) -> dict[str, dict[str, np.ndarray]]:
+def evaluate(
+    jobs: list[tuple[Scenario, list[str] | None]],
+    cfg: Config,
+    weights: dict[str, Weights],
+    expert: Weights | None,
+    device: str = "cpu",
+    stride: int = 1,
+    max_cycles: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, dict[str, np.ndarray]]:
     """Per reward function and cycle: distance of the optimal policy to the odometry, expected distance,
     expected value under the expert reward (all distances time-averaged over the horizon, metres)."""
     horizon = cfg.planner.horizon_s
     plan, _ = playback_plan(jobs, cfg, stride, max_cycles)
     total = sum(len(t) for *_, t in plan) * len(weights)
-    out = {name: {"optimal_distance": [], "expected_distance": [], "expected_expert_value": [], "t": []}
-           for name in weights}
+    out = {
+        name: {"optimal_distance": [], "expected_distance": [], "expected_expert_value": [], "t": []}
+        for name in weights
+    }
     theta_e = None if expert is None else expert.as_array().astype(np.float64)
     done = 0
     pb = None
@@ -54,10 +63,12 @@ def summarize(results: dict[str, dict[str, np.ndarray]], pairs: dict[str, str] |
     rf = {}
     for name, r in results.items():
         od = r["optimal_distance"]
-        rf[name] = {"cycles": int(len(od)),
-                    "mean_optimal_distance": float(od.mean()) if len(od) else None,
-                    "std_optimal_distance": float(od.std()) if len(od) else None,
-                    "mean_expected_distance": float(r["expected_distance"].mean()) if len(od) else None}
+        rf[name] = {
+            "cycles": int(len(od)),
+            "mean_optimal_distance": float(od.mean()) if len(od) else None,
+            "std_optimal_distance": float(od.std()) if len(od) else None,
+            "mean_expected_distance": float(r["expected_distance"].mean()) if len(od) else None,
+        }
         if len(r["expected_expert_value"]):
             rf[name]["mean_expected_expert_value"] = float(r["expected_expert_value"].mean())
     if pairs is None:
@@ -66,6 +77,9 @@ def summarize(results: dict[str, dict[str, np.ndarray]], pairs: dict[str, str] |
     for a, b in pairs.items():
         ma, mb = rf[a]["mean_optimal_distance"], rf[b]["mean_optimal_distance"]
         if ma is not None and mb:
-            red[a] = {"vs": b, "optimal_distance": 1.0 - ma / mb,
-                      "expected_distance": 1.0 - rf[a]["mean_expected_distance"] / rf[b]["mean_expected_distance"]}
+            red[a] = {
+                "vs": b,
+                "optimal_distance": 1.0 - ma / mb,
+                "expected_distance": 1.0 - rf[a]["mean_expected_distance"] / rf[b]["mean_expected_distance"],
+            }
     return {"reward_functions": rf, "reductions": red}

@@ -60,15 +60,24 @@ def sub_batch(b: Batch, c0: int, c1: int) -> Batch:
     r1 = int(b.starts[c1]) if c1 < b.n_cycles else n_rows
     d0, d1 = np.searchsorted(b.demo_cycle, [c0, c1])
     k = b.features.shape[1]
-    return Batch(b.features[r0:r1], b.distance[r0:r1], b.starts[c0:c1] - r0, b.demo_rows[d0:d1] - r0,
-                 b.demo_cycle[d0:d1] - c0, None if b.blocks is None else b.blocks[r0 * k:r1 * k])
+    return Batch(
+        b.features[r0:r1],
+        b.distance[r0:r1],
+        b.starts[c0:c1] - r0,
+        b.demo_rows[d0:d1] - r0,
+        b.demo_cycle[d0:d1] - c0,
+        None if b.blocks is None else b.blocks[r0 * k : r1 * k],
+    )
 
 
 def feature_blocks(features: np.ndarray, starts: np.ndarray) -> np.ndarray:
     """The (P * K,) cycle-blocked, feature-major copy of ``features`` (see Batch.blocks)."""
     ends = np.append(starts[1:], len(features)).astype(np.int64)
-    return np.concatenate([features[s:e].T.ravel() for s, e in zip(starts, ends, strict=True)]) if len(starts) \
+    return (
+        np.concatenate([features[s:e].T.ravel() for s, e in zip(starts, ends, strict=True)])
+        if len(starts)
         else np.zeros(0, dtype=features.dtype)
+    )
 
 
 def _cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str, np.ndarray]:
@@ -88,8 +97,9 @@ def _cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str,
         np.subtract(z, mx, out=z)
         np.exp(z, out=z)
         s = z.sum(axis=1)
-        e_f = (np.matmul(z[:, None, :], f3)[:, 0, :] if fb is None else np.matmul(fb, z[:, :, None])[:, :, 0]) \
-            / s[:, None]
+        e_f = (np.matmul(z[:, None, :], f3)[:, 0, :] if fb is None else np.matmul(fb, z[:, :, None])[:, :, 0]) / s[
+            :, None
+        ]
         if not metrics:
             return {"e_f": e_f, "m": m}
         ed = np.matmul(z[:, None, :], b.distance.reshape(n_cyc, counts[0], 1))[:, 0, 0] / s
@@ -134,7 +144,7 @@ class Adam:
         self.t += 1
         self.m = self.b1 * self.m + (1 - self.b1) * grad
         self.v = self.b2 * self.v + (1 - self.b2) * grad * grad
-        mh = self.m / (1 - self.b1 ** self.t)
-        vh = self.v / (1 - self.b2 ** self.t)
+        mh = self.m / (1 - self.b1**self.t)
+        vh = self.v / (1 - self.b2**self.t)
         out = theta + self.lr * mh / (np.sqrt(vh) + self.eps)
         return np.maximum(out, 0.0) if nonneg else out

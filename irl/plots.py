@@ -62,8 +62,9 @@ def evaluation_figures(results: dict, weights: dict[str, Weights], out_dir: Path
     _finish(fig, ax, out_dir / f"{prefix}weights.png", files)
     # histograms with fitted Gaussians
     fig, ax = plt.subplots(figsize=(6.5, 4))
-    allv = np.concatenate([results[n]["optimal_distance"] for n in names if len(results[n]["optimal_distance"])]
-                          or [np.zeros(1)])
+    allv = np.concatenate(
+        [results[n]["optimal_distance"] for n in names if len(results[n]["optimal_distance"])] or [np.zeros(1)]
+    )
     bins = np.linspace(0, np.percentile(allv, 99) + 1e-6, 40)
     xs = np.linspace(bins[0], bins[-1], 200)
     for n in names:
@@ -98,8 +99,14 @@ def evaluation_figures(results: dict, weights: dict[str, Weights], out_dir: Path
         for n in names:
             r = results[n]
             ax.scatter(r["expected_distance"], r["expected_expert_value"], s=4, alpha=0.25, color=colors[n])
-            ax.scatter([r["expected_distance"].mean()], [r["expected_expert_value"].mean()], s=90,
-                       color=colors[n], edgecolor="black", label=n)
+            ax.scatter(
+                [r["expected_distance"].mean()],
+                [r["expected_expert_value"].mean()],
+                s=90,
+                color=colors[n],
+                edgecolor="black",
+                label=n,
+            )
         ax.set_xlabel("expected distance [m]")
         ax.set_ylabel("expected value under the expert reward")
         _finish(fig, ax, out_dir / f"{prefix}value_vs_distance.png", files)

@@ -74,8 +74,10 @@ def playback_plan(jobs, cfg: Config, stride: int = 1, max_cycles: int | None = N
                 times = times[:max_cycles]
             if len(times) == 0:
                 if ids:
-                    raise InputError(f"demonstration {d.id!r} ({d.odometry.duration_s:.1f} s) is shorter than the "
-                                     f"planning horizon ({cfg.planner.horizon_s} s)")
+                    raise InputError(
+                        f"demonstration {d.id!r} ({d.odometry.duration_s:.1f} s) is shorter than the "
+                        f"planning horizon ({cfg.planner.horizon_s} s)"
+                    )
                 short += 1
                 continue
             plan.append((sc, d, times))
@@ -92,19 +94,31 @@ class Playback:
         self.fmap = rasterize(sc, cfg.features)
         self.planner = Planner(cfg, self.fmap, sc.stop_lines, device)
 
-    def cycle(self, demo: Demonstration, t: float, c: int, weights: np.ndarray,
-              trajectories: bool = False) -> tuple[PolicySet, dict]:
+    def cycle(
+        self, demo: Demonstration, t: float, c: int, weights: np.ndarray, trajectories: bool = False
+    ) -> tuple[PolicySet, dict]:
         start = start_from_odometry(demo, t)
         ps = self.planner.plan(start, weights, t0=t, cycle=c, odometry=demo.odometry, trajectories=trajectories)
         return ps, start
 
 
-def record(jobs: list[tuple[Scenario, list[str] | None]], cfg: Config, weights: Weights, out: str, device: str = "cpu",
-           resume: bool = False, stride: int = 1, max_cycles: int | None = None,
-           progress: Callable[[int, int], None] | None = None) -> RecordStats:
+def record(
+    jobs: list[tuple[Scenario, list[str] | None]],
+    cfg: Config,
+    weights: Weights,
+    out: str,
+    device: str = "cpu",
+    resume: bool = False,
+    stride: int = 1,
+    max_cycles: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> RecordStats:
     """Record buffers for every (scenario, demo ids or None = all) into ``out``."""
-    attrs = {"recording_weights": json.dumps(list(weights.theta)), "weights_name": weights.name,
-             "config": json.dumps(cfg.to_dict(), sort_keys=True)}
+    attrs = {
+        "recording_weights": json.dumps(list(weights.theta)),
+        "weights_name": weights.name,
+        "config": json.dumps(cfg.to_dict(), sort_keys=True),
+    }
     plan, short = playback_plan(jobs, cfg, stride, max_cycles)
     total = sum(len(t) for _, _, t in plan)
     stats = RecordStats(short_demos=short)
@@ -126,11 +140,20 @@ def record(jobs: list[tuple[Scenario, list[str] | None]], cfg: Config, weights: 
                 t = float(times[c])
                 ps, start = pb.cycle(d, t, c, w)
                 idx, best = demo_set(ps, cfg)
-                buf.append(CycleRecord(
-                    features=ps.features, distance=ps.distance, value=ps.value,
-                    demo_index=idx, selected=ps.selected,
-                    start_state=np.array([start[k] for k in STATE_KEYS], dtype=np.float32), t=t, source=src,
-                    best_distance=best if np.isfinite(best) else -1.0, fallback=ps.fallback))
+                buf.append(
+                    CycleRecord(
+                        features=ps.features,
+                        distance=ps.distance,
+                        value=ps.value,
+                        demo_index=idx,
+                        selected=ps.selected,
+                        start_state=np.array([start[k] for k in STATE_KEYS], dtype=np.float32),
+                        t=t,
+                        source=src,
+                        best_distance=best if np.isfinite(best) else -1.0,
+                        fallback=ps.fallback,
+                    )
+                )
                 stats.cycles += 1
                 stats.without_demo += int(len(idx) == 0)
                 stats.fallbacks += int(ps.fallback)

@@ -17,8 +17,22 @@ from drive_irl.layout import K
 from .buffer import Buffer
 from .maxent import Adam, Batch, cycle_stats, feature_blocks, gradient, sub_batch
 
-HISTORY_COLUMNS = ("epoch", "train_evd", "train_ed", "train_ll", "val_evd", "val_ed", "val_ll", "grad_norm",
-                   "train_cycles", "val_cycles", "train_evd_abs", "val_evd_abs", "evd_abs_change", "stale_epochs")
+HISTORY_COLUMNS = (
+    "epoch",
+    "train_evd",
+    "train_ed",
+    "train_ll",
+    "val_evd",
+    "val_ed",
+    "val_ll",
+    "grad_norm",
+    "train_cycles",
+    "val_cycles",
+    "train_evd_abs",
+    "val_evd_abs",
+    "evd_abs_change",
+    "stale_epochs",
+)
 """train_evd / val_evd: the mean over cycles of the signed EVD (method.md section 7, the paper's Eq. EVD); at the
 likelihood optimum its mean weighted by the demonstrations per cycle is zero (the gradient's condition, also with
 the non-negativity projection). *_evd_abs: the mean of its per-cycle magnitude, which need not go to zero.
@@ -61,8 +75,14 @@ def collect_cycles(buffers: list[Buffer]) -> list[tuple[np.ndarray, np.ndarray, 
 
 def make_cycle_set(cycles: list, scales: np.ndarray) -> CycleSet:
     if not cycles:
-        return CycleSet(np.zeros((0, K)), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64),
-                        np.zeros(0, np.int64), np.zeros(0, np.int64))
+        return CycleSet(
+            np.zeros((0, K)),
+            np.zeros(0),
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+        )
     counts = np.array([len(c[1]) for c in cycles], dtype=np.int64)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     feats = (np.concatenate([c[0] for c in cycles]) / scales).astype(np.float32)
@@ -103,8 +123,12 @@ def _metrics(theta_n: np.ndarray, cs: CycleSet) -> tuple[float, float, float, fl
     if cs.n == 0:
         return float("nan"), float("nan"), float("nan"), float("nan")
     st = cycle_stats(theta_n, cs.all())
-    return (float(st["evd"].mean()), float(st["ed"].mean()), float(st["ll"].sum() / max(st["m"].sum(), 1)),
-            float(st["evd_abs"].mean()))
+    return (
+        float(st["evd"].mean()),
+        float(st["ed"].mean()),
+        float(st["ll"].sum() / max(st["m"].sum(), 1)),
+        float(st["evd_abs"].mean()),
+    )
 
 
 def _reduction(first: float, last: float) -> float:
@@ -127,16 +151,27 @@ def read_history(path: Path) -> list[dict]:
     out = []
     for r in rows:
         # files of older versions lack the *_evd_abs columns: nan
-        out.append({k: (int(float(r[k])) if k in ("epoch", "train_cycles", "val_cycles") else
-                        float(r.get(k) or "nan")) for k in HISTORY_COLUMNS})  # older files: new columns nan
+        out.append(
+            {
+                k: (int(float(r[k])) if k in ("epoch", "train_cycles", "val_cycles") else float(r.get(k) or "nan"))
+                for k in HISTORY_COLUMNS
+            }
+        )  # older files: new columns nan
     return out
 
 
 def save_checkpoint(out_dir: Path, epoch: int, theta: np.ndarray, opt: Adam, scales: np.ndarray) -> None:
     tmp = out_dir / "checkpoint.tmp.npz"
     zeros = np.zeros_like(theta)
-    np.savez(tmp, epoch=epoch, theta=theta, m=opt.m if opt.m is not None else zeros,
-             v=opt.v if opt.v is not None else zeros, t=opt.t, scales=scales)
+    np.savez(
+        tmp,
+        epoch=epoch,
+        theta=theta,
+        m=opt.m if opt.m is not None else zeros,
+        v=opt.v if opt.v is not None else zeros,
+        t=opt.t,
+        scales=scales,
+    )
     tmp.replace(out_dir / "checkpoint.npz")
 
 
@@ -180,17 +215,25 @@ def stop_reason(history: list[dict], cfg: TrainConfig) -> str:
     if h["grad_norm"] < cfg.grad_tol:
         return f"converged: gradient norm {h['grad_norm']:.3g} < grad_tol {cfg.grad_tol:g}"
     if cfg.patience and h["stale_epochs"] >= cfg.patience:
-        return (f"converged: log-likelihood rose by less than {cfg.min_ll_gain:g} per demonstration in "
-                f"{cfg.patience} epochs")
+        return (
+            f"converged: log-likelihood rose by less than {cfg.min_ll_gain:g} per demonstration in "
+            f"{cfg.patience} epochs"
+        )
     if h["epoch"] >= cfg.epochs:
         return f"epoch limit ({cfg.epochs})"
     return ""
 
 
-def train(buffers: list[Buffer], init: Weights, cfg: TrainConfig | None = None, out_dir: Path | None = None,
-          progress: Callable[[int, int], None] | None = None,
-          rerecord: Callable[[Weights], list[Buffer]] | None = None, name: str = "irl",
-          resume: bool = False) -> TrainResult:
+def train(
+    buffers: list[Buffer],
+    init: Weights,
+    cfg: TrainConfig | None = None,
+    out_dir: Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    rerecord: Callable[[Weights], list[Buffer]] | None = None,
+    name: str = "irl",
+    resume: bool = False,
+) -> TrainResult:
     """Learn reward weights from buffers; writes weights.toml, history.csv and the optimizer state
     (checkpoint.npz) after every epoch, and stops by ``cfg``'s rule (:func:`stop_reason`). ``resume`` continues
     from out_dir's checkpoint: the same buffers and seed give the same weights as an uninterrupted run (every
@@ -200,8 +243,10 @@ def train(buffers: list[Buffer], init: Weights, cfg: TrainConfig | None = None, 
     epochs, batch_size, seed, val_fraction = cfg.epochs, cfg.batch_size, cfg.seed, cfg.val_fraction
     cycles = collect_cycles(buffers)
     if not cycles:
-        raise InputError("the buffers hold no cycle with a valid demonstration (every human drive was out of the "
-                         "planner's reach, or the buffers are empty); nothing to learn from")
+        raise InputError(
+            "the buffers hold no cycle with a valid demonstration (every human drive was out of the "
+            "planner's reach, or the buffers are empty); nothing to learn from"
+        )
     scales = feature_scales(cycles)
     ckpt = None
     if resume:
@@ -213,8 +258,10 @@ def train(buffers: list[Buffer], init: Weights, cfg: TrainConfig | None = None, 
     def split(cyc: list, tag: int = 0) -> tuple[CycleSet, CycleSet]:
         perm = np.random.default_rng([seed, 7919, tag]).permutation(len(cyc))
         n_val = int(round(val_fraction * len(cyc))) if len(cyc) >= 5 else 0
-        return (make_cycle_set([cyc[i] for i in perm[n_val:]], scales),
-                make_cycle_set([cyc[i] for i in perm[:n_val]], scales))
+        return (
+            make_cycle_set([cyc[i] for i in perm[n_val:]], scales),
+            make_cycle_set([cyc[i] for i in perm[:n_val]], scales),
+        )
 
     tr, va = split(cycles)
     theta = np.asarray(init.theta, dtype=np.float64) * scales  # the same reward function, normalized space
@@ -232,10 +279,24 @@ def train(buffers: list[Buffer], init: Weights, cfg: TrainConfig | None = None, 
     def log(epoch: int, gnorm: float) -> None:
         t_evd, t_ed, t_ll, t_abs = _metrics(theta, tr)
         v_evd, v_ed, v_ll, v_abs = _metrics(theta, va)
-        res.history.append({"epoch": epoch, "train_evd": t_evd, "train_ed": t_ed, "train_ll": t_ll,
-                            "val_evd": v_evd, "val_ed": v_ed, "val_ll": v_ll, "grad_norm": gnorm,
-                            "train_cycles": tr.n, "val_cycles": va.n, "train_evd_abs": t_abs,
-                            "val_evd_abs": v_abs, "evd_abs_change": float("nan"), "stale_epochs": 0.0})
+        res.history.append(
+            {
+                "epoch": epoch,
+                "train_evd": t_evd,
+                "train_ed": t_ed,
+                "train_ll": t_ll,
+                "val_evd": v_evd,
+                "val_ed": v_ed,
+                "val_ll": v_ll,
+                "grad_norm": gnorm,
+                "train_cycles": tr.n,
+                "val_cycles": va.n,
+                "train_evd_abs": t_abs,
+                "val_evd_abs": v_abs,
+                "evd_abs_change": float("nan"),
+                "stale_epochs": 0.0,
+            }
+        )
         if len(res.history) > 1:
             res.history[-1]["evd_abs_change"] = t_abs - res.history[-2]["train_evd_abs"]
         res.history[-1]["stale_epochs"] = float(stale_epochs(res.history, cfg.min_ll_gain))

@@ -55,8 +55,9 @@ from .vehicle import bicycle_step, profile_speed, smoothstep, smoothstep_rate
 
 
 @wp.func
-def target_speed(v_map: float, x: float, y: float, t_abs: float, stops: wp.array2d(dtype=float),
-                 p: PlanParams) -> float:
+def target_speed(
+    v_map: float, x: float, y: float, t_abs: float, stops: wp.array2d(dtype=float), p: PlanParams
+) -> float:
     """Map target speed [m/s] lowered before a red stop line to sqrt(2 b (d - margin)) (0 at the line)."""
     vt = v_map
     for s in range(stops.shape[0]):
@@ -100,8 +101,9 @@ def stop_bound(v: float, a: float, b: float, j: float) -> wp.vec2:
 
 
 @wp.func
-def cannot_stop_at_red(x: float, y: float, yaw: float, v: float, a: float, t_abs: float,
-                       stops: wp.array2d(dtype=float), p: PlanParams) -> int:
+def cannot_stop_at_red(
+    x: float, y: float, yaw: float, v: float, a: float, t_abs: float, stops: wp.array2d(dtype=float), p: PlanParams
+) -> int:
     """1 when a red stop line lies ahead within the lower bound of the stopping distance (heading kept) and is
     still red when that stop would end: every continuation crosses it, so the state is pruned before it can
     win its cell over one that still stops."""

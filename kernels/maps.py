@@ -19,13 +19,24 @@ def sample_map(fmap: wp.array2d(dtype=vecCh), ox: float, oy: float, inv_res: flo
     j0 = wp.min(int(wp.floor(fy)), ny - 2)
     wx = fx - float(i0)
     wy = fy - float(j0)
-    return (vecC(fmap[j0, i0]) * ((1.0 - wx) * (1.0 - wy)) + vecC(fmap[j0, i0 + 1]) * (wx * (1.0 - wy))
-            + vecC(fmap[j0 + 1, i0]) * ((1.0 - wx) * wy) + vecC(fmap[j0 + 1, i0 + 1]) * (wx * wy))
+    return (
+        vecC(fmap[j0, i0]) * ((1.0 - wx) * (1.0 - wy))
+        + vecC(fmap[j0, i0 + 1]) * (wx * (1.0 - wy))
+        + vecC(fmap[j0 + 1, i0]) * ((1.0 - wx) * wy)
+        + vecC(fmap[j0 + 1, i0 + 1]) * (wx * wy)
+    )
 
 
 @wp.kernel(enable_backward=False)
-def sample_map_points(fmap: wp.array2d(dtype=vecCh), ox: float, oy: float, inv_res: float,
-                      xs: wp.array(dtype=float), ys: wp.array(dtype=float), out: wp.array(dtype=vecC)):
+def sample_map_points(
+    fmap: wp.array2d(dtype=vecCh),
+    ox: float,
+    oy: float,
+    inv_res: float,
+    xs: wp.array(dtype=float),
+    ys: wp.array(dtype=float),
+    out: wp.array(dtype=vecC),
+):
     """out[i] = sample_map(xs[i], ys[i]); used by tests and tools."""
     i = wp.tid()
     out[i] = sample_map(fmap, ox, oy, inv_res, xs[i], ys[i])

@@ -44,9 +44,15 @@ def ranked_value(v: float, i: int) -> wp.uint64:
 
 
 @wp.kernel(enable_backward=False)
-def insert_cells(cand: Candidates, p: PlanParams, table_keys: wp.array(dtype=int),
-                 table_best: wp.array(dtype=wp.uint64), n_valid: wp.array(dtype=int), layer: int,
-                 n_win: wp.array(dtype=int)):
+def insert_cells(
+    cand: Candidates,
+    p: PlanParams,
+    table_keys: wp.array(dtype=int),
+    table_best: wp.array(dtype=wp.uint64),
+    n_valid: wp.array(dtype=int),
+    layer: int,
+    n_win: wp.array(dtype=int),
+):
     """Best candidate per (x, y, yaw, v) cell without sorting: an open-addressing hash table (linear probing,
     slots claimed by compare-and-swap) keeps per cell the atomic maximum of ranked_value, which is the same
     winner for any order of the threads. n_valid[layer] counts the unlabelled candidates; n_win is reset.
@@ -71,8 +77,13 @@ def insert_cells(cand: Candidates, p: PlanParams, table_keys: wp.array(dtype=int
 
 
 @wp.kernel(enable_backward=False)
-def winner_keys(cand: Candidates, table_best: wp.array(dtype=wp.uint64), keys: wp.array(dtype=float),
-                order: wp.array(dtype=int), n_win: wp.array(dtype=int)):
+def winner_keys(
+    cand: Candidates,
+    table_best: wp.array(dtype=wp.uint64),
+    keys: wp.array(dtype=float),
+    order: wp.array(dtype=int),
+    n_win: wp.array(dtype=int),
+):
     """keys = -value for the best candidate of each cell, +BIG for every other; order = identity. A stable sort
     then lists the winners in value order (ties by index) in order[0 : n_win]."""
     i = wp.tid()
@@ -107,8 +118,15 @@ def diversity_key(x: float, y: float, v: float, p: PlanParams) -> int:
 
 
 @wp.kernel(enable_backward=False)
-def diversity_slots(n_win: wp.array(dtype=int), win_order: wp.array(dtype=int), cand: Candidates, p: PlanParams,
-                    table: wp.array(dtype=int), keys: wp.array(dtype=int), pos: wp.array(dtype=int)):
+def diversity_slots(
+    n_win: wp.array(dtype=int),
+    win_order: wp.array(dtype=int),
+    cand: Candidates,
+    p: PlanParams,
+    table: wp.array(dtype=int),
+    keys: wp.array(dtype=int),
+    pos: wp.array(dtype=int),
+):
     """For the first `pool` value-sorted winners (launch dim): a slot of the diversity-cell hash table, one per
     distinct cell (slots claimed by compare-and-swap; the last slot is never used and marks "no winner"), as a
     short sort key; pos = value rank. Which slot a cell gets depends on thread order, but only the grouping
@@ -147,9 +165,17 @@ def diversity_heads(keys: wp.array(dtype=int), run_start: wp.array(dtype=int), l
 
 
 @wp.kernel(enable_backward=False)
-def round_robin_ranks(keys: wp.array(dtype=int), pos: wp.array(dtype=int), run_start: wp.array(dtype=int),
-                      win_order: wp.array(dtype=int), table: wp.array(dtype=int), last: int, no_rank: int,
-                      rr_keys: wp.array(dtype=int), rr_order: wp.array(dtype=int)):
+def round_robin_ranks(
+    keys: wp.array(dtype=int),
+    pos: wp.array(dtype=int),
+    run_start: wp.array(dtype=int),
+    win_order: wp.array(dtype=int),
+    table: wp.array(dtype=int),
+    last: int,
+    no_rank: int,
+    rr_keys: wp.array(dtype=int),
+    rr_order: wp.array(dtype=int),
+):
     """Rank of each winner within its diversity cell (0 = the cell's best), written in value order, so that one
     stable sort by rank gives every cell's best first, then every second best, ..., each round in value order.
     Frees the table slots for the next step."""
@@ -165,8 +191,9 @@ def round_robin_ranks(keys: wp.array(dtype=int), pos: wp.array(dtype=int), run_s
 
 
 @wp.kernel(enable_backward=False)
-def gather_survivors(order: wp.array(dtype=int), n_win: wp.array(dtype=int), layer: int, p: PlanParams,
-                     cand: Candidates, nodes: Nodes):
+def gather_survivors(
+    order: wp.array(dtype=int), n_win: wp.array(dtype=int), layer: int, p: PlanParams, cand: Candidates, nodes: Nodes
+):
     """Keep the N best: candidate order[r] becomes slot r of layer + 1 (r < min(n_win, N))."""
     r = wp.tid()
     n = wp.min(n_win[0], p.budget)

@@ -23,13 +23,16 @@ def stratum_value(lo: float, hi: float, i: int, n: int, u: float) -> float:
 
 
 @wp.func
-def sample_action(v0: float, a0: float, d0: float, parent: int, action: int, layer: int, cycle: int,
-                  p: PlanParams) -> wp.vec2:
+def sample_action(
+    v0: float, a0: float, d0: float, parent: int, action: int, layer: int, cycle: int, p: PlanParams
+) -> wp.vec2:
     """End acceleration a1 [m/s^2] and wheel angle delta1 [rad] of action `action` of a state (v0, a0, d0):
     stratum (action / n_lat, action % n_lat) of the feasible box, with counter-based jitter
     (seed, cycle, layer, parent, action) inside the stratum."""
-    h = pcg_hash(wp.uint32(p.seed) ^ pcg_hash(wp.uint32(cycle) ^ pcg_hash(
-        wp.uint32(layer) ^ pcg_hash(wp.uint32(parent * p.n_actions + action)))))
+    h = pcg_hash(
+        wp.uint32(p.seed)
+        ^ pcg_hash(wp.uint32(cycle) ^ pcg_hash(wp.uint32(layer) ^ pcg_hash(wp.uint32(parent * p.n_actions + action))))
+    )
     u_lon = unit_float(pcg_hash(h))
     u_lat = unit_float(pcg_hash(h ^ GOLDEN))
     i_lon = action / p.n_lat
@@ -55,5 +58,13 @@ def sample_actions(nodes: Nodes, layer: int, inp: CycleInputs, p: PlanParams, ca
     if parent >= nodes.count[layer]:
         return
     src = layer * p.budget + parent
-    cand.action[tid] = sample_action(nodes.v[src], nodes.a[src], nodes.delta[src], parent,
-                                     tid - parent * p.n_actions, layer, int(inp.dyn[DYN_CYCLE]), p)
+    cand.action[tid] = sample_action(
+        nodes.v[src],
+        nodes.a[src],
+        nodes.delta[src],
+        parent,
+        tid - parent * p.n_actions,
+        layer,
+        int(inp.dyn[DYN_CYCLE]),
+        p,
+    )

@@ -28,8 +28,9 @@ def profile_speed(v0: float, a0: float, a1: float, big_t: float, tau: float, u: 
 
 
 @wp.func
-def bicycle_step(x: float, y: float, yaw: float, v_mid: float, delta_mid: float, wheelbase: float,
-                 dt: float) -> wp.vec3:
+def bicycle_step(
+    x: float, y: float, yaw: float, v_mid: float, delta_mid: float, wheelbase: float, dt: float
+) -> wp.vec3:
     """One midpoint-rule sub-step of x' = v cos(yaw), y' = v sin(yaw), yaw' = v tan(delta) / L.
 
     Returns (x, y, yaw) after dt [s]; v_mid, delta_mid are the speed [m/s] and wheel angle [rad] at mid-step.
@@ -42,8 +43,17 @@ def bicycle_step(x: float, y: float, yaw: float, v_mid: float, delta_mid: float,
 
 
 @wp.kernel(enable_backward=False)
-def drive_constant(x0: float, y0: float, yaw0: float, v: float, delta: float, wheelbase: float, dt: float,
-                   steps: int, out: wp.array(dtype=wp.vec3)):
+def drive_constant(
+    x0: float,
+    y0: float,
+    yaw0: float,
+    v: float,
+    delta: float,
+    wheelbase: float,
+    dt: float,
+    steps: int,
+    out: wp.array(dtype=wp.vec3),
+):
     """Drive `steps` sub-steps at constant speed and wheel angle (tests of the vehicle model)."""
     p = wp.vec3(x0, y0, yaw0)
     for k in range(steps):

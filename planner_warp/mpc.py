@@ -40,8 +40,14 @@ def start_state(sc: Scenario, t0: float = 0.0) -> dict:
     lane = min(sc.lanes, key=lambda ln: ln.cost)
     c = lane.centerline
     d = c[1] - c[0]
-    return {"x": float(c[0, 0]), "y": float(c[0, 1]), "yaw": float(np.arctan2(d[1], d[0])),
-            "v": 0.8 * lane.speed_limit_mps, "a": 0.0, "delta": 0.0}
+    return {
+        "x": float(c[0, 0]),
+        "y": float(c[0, 1]),
+        "yaw": float(np.arctan2(d[1], d[0])),
+        "v": 0.8 * lane.speed_limit_mps,
+        "a": 0.0,
+        "delta": 0.0,
+    }
 
 
 def execute(ps: PolicySet, state: dict, duration: float, cfg: Config) -> dict[str, np.ndarray]:
@@ -59,8 +65,15 @@ def execute(ps: PolicySet, state: dict, duration: float, cfg: Config) -> dict[st
     for a1, d1 in acts:
         if left <= 1e-9:
             break
-        seg = integrate_transition(s, a1, d1, pc.transition_s, pc.substeps, cfg.vehicle.wheelbase_m,
-                                   until=min(left, pc.transition_s) if left < pc.transition_s else None)
+        seg = integrate_transition(
+            s,
+            a1,
+            d1,
+            pc.transition_s,
+            pc.substeps,
+            cfg.vehicle.wheelbase_m,
+            until=min(left, pc.transition_s) if left < pc.transition_s else None,
+        )
         for k in STATE_KEYS:
             out[k].append(seg[k][1:])
         out["t"].append(t_base + seg["t"][1:])
@@ -70,9 +83,18 @@ def execute(ps: PolicySet, state: dict, duration: float, cfg: Config) -> dict[st
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
-def drive_closed_loop(sc: Scenario, fmap: FeatureMap, cfg: Config, weights: np.ndarray, planner: Planner,
-                      cycles: int | None = None, period_s: float | None = None, figure_cycle: int | None = None,
-                      progress: Callable[[int, int], None] | None = None, t_start: float = 0.0) -> ClosedLoopResult:
+def drive_closed_loop(
+    sc: Scenario,
+    fmap: FeatureMap,
+    cfg: Config,
+    weights: np.ndarray,
+    planner: Planner,
+    cycles: int | None = None,
+    period_s: float | None = None,
+    figure_cycle: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    t_start: float = 0.0,
+) -> ClosedLoopResult:
     period = period_s or cfg.planner.period_s
     lane = min(sc.lanes, key=lambda ln: ln.cost)
     end = lane.centerline[-1]
@@ -92,16 +114,24 @@ def drive_closed_loop(sc: Scenario, fmap: FeatureMap, cfg: Config, weights: np.n
             drv = bilinear(fmap, seg["x"][1:], seg["y"][1:])[..., CH_DRIVABLE]
             kappa = np.tan(seg["delta"]) / cfg.vehicle.wheelbase_m
             alat = seg["v"] ** 2 * kappa
-            limit = bool(np.any(np.abs(alat) > cfg.vehicle.lat_accel_max_mps2 * 1.05)
-                         or np.any(seg["a"] > cfg.vehicle.accel_max_mps2 + 1e-3)
-                         or np.any(seg["a"] < -cfg.vehicle.decel_max_mps2 - 1e-3))
-            res.cycles.append({
-                "cycle": c, "t": round(t, 4), "policies": ps.n,
-                "valid_share": float(ps.valid_candidates[-1] / max(ps.candidates[-1], 1)),
-                "selected_value": float(ps.value[ps.selected]) if not ps.fallback else None,
-                "fallback": bool(ps.fallback), "offroad": bool(np.any(drv < 0.5)), "limit": limit,
-                "plan_ms": round(ms, 3),
-            })
+            limit = bool(
+                np.any(np.abs(alat) > cfg.vehicle.lat_accel_max_mps2 * 1.05)
+                or np.any(seg["a"] > cfg.vehicle.accel_max_mps2 + 1e-3)
+                or np.any(seg["a"] < -cfg.vehicle.decel_max_mps2 - 1e-3)
+            )
+            res.cycles.append(
+                {
+                    "cycle": c,
+                    "t": round(t, 4),
+                    "policies": ps.n,
+                    "valid_share": float(ps.valid_candidates[-1] / max(ps.candidates[-1], 1)),
+                    "selected_value": float(ps.value[ps.selected]) if not ps.fallback else None,
+                    "fallback": bool(ps.fallback),
+                    "offroad": bool(np.any(drv < 0.5)),
+                    "limit": limit,
+                    "plan_ms": round(ms, 3),
+                }
+            )
             if c == fig_c:
                 res.figure_cycle, res.figure_policy_set = c, ps
             for i in range(1, len(seg["t"])):
@@ -111,7 +141,8 @@ def drive_closed_loop(sc: Scenario, fmap: FeatureMap, cfg: Config, weights: np.n
             if progress:
                 progress(c + 1, max_cycles)
             if np.hypot(state["x"] - end[0], state["y"] - end[1]) < horizon_m or not fmap.contains(
-                    state["x"], state["y"]):
+                state["x"], state["y"]
+            ):
                 res.reached_end = True
                 break
     except KeyboardInterrupt:
@@ -140,12 +171,17 @@ def summarize(res: ClosedLoopResult, cfg: Config, device: str) -> dict:
         t, v, a, d = traj[:, 0], traj[:, 4], traj[:, 5], traj[:, 6]
         dt = np.maximum(np.diff(t), 1e-9)
         jerk = np.diff(a) / dt
-        alat = v ** 2 * np.tan(d) / cfg.vehicle.wheelbase_m
-        out.update({
-            "distance_m": float(np.sum(np.hypot(np.diff(traj[:, 1]), np.diff(traj[:, 2])))),
-            "duration_s": float(t[-1] - t[0]),
-            "mean_speed_mps": float(v.mean()), "min_speed_mps": float(v.min()),
-            "max_abs_accel_mps2": float(np.abs(a).max()), "rms_jerk_mps3": float(np.sqrt(np.mean(jerk ** 2))),
-            "max_abs_jerk_mps3": float(np.abs(jerk).max()), "max_abs_lat_accel_mps2": float(np.abs(alat).max()),
-        })
+        alat = v**2 * np.tan(d) / cfg.vehicle.wheelbase_m
+        out.update(
+            {
+                "distance_m": float(np.sum(np.hypot(np.diff(traj[:, 1]), np.diff(traj[:, 2])))),
+                "duration_s": float(t[-1] - t[0]),
+                "mean_speed_mps": float(v.mean()),
+                "min_speed_mps": float(v.min()),
+                "max_abs_accel_mps2": float(np.abs(a).max()),
+                "rms_jerk_mps3": float(np.sqrt(np.mean(jerk**2))),
+                "max_abs_jerk_mps3": float(np.abs(jerk).max()),
+                "max_abs_lat_accel_mps2": float(np.abs(alat).max()),
+            }
+        )
     return out

@@ -68,8 +68,9 @@ class PolicySet:
         return float(self.nodes["a1"][1, s]), float(self.nodes["d1"][1, s])
 
     def actions(self, i: int) -> list[tuple[float, float]]:
-        return [(float(self.nodes["a1"][t, s]), float(self.nodes["d1"][t, s]))
-                for t, s in enumerate(self.paths[i]) if t > 0]
+        return [
+            (float(self.nodes["a1"][t, s]), float(self.nodes["d1"][t, s])) for t, s in enumerate(self.paths[i]) if t > 0
+        ]
 
 
 def stop_line_table(stop_lines: tuple[StopLine, ...] | list[StopLine]) -> np.ndarray:
@@ -183,8 +184,15 @@ class Planner:
     Every buffer is allocated in ``__init__`` for the configured budget and actions; :meth:`plan` allocates
     nothing on the device and on CUDA replays one CUDA graph of the whole cycle."""
 
-    def __init__(self, cfg: Config, fmap: FeatureMap, stop_lines=(), device: str = "cpu",
-                 use_graph: bool | None = None, memory_limit_bytes: int | None = None):
+    def __init__(
+        self,
+        cfg: Config,
+        fmap: FeatureMap,
+        stop_lines=(),
+        device: str = "cpu",
+        use_graph: bool | None = None,
+        memory_limit_bytes: int | None = None,
+    ):
         init_warp()
         try:
             self.device = wp.get_device(device)
@@ -201,8 +209,10 @@ class Planner:
         if limit is None and self.device.is_cuda:
             limit = int(self.device.free_memory * 0.9)
         if limit is not None and need > limit:
-            raise ResourceError(f"this configuration needs about {need / 2**20:.0f} MiB of device memory on "
-                                f"{self.device}, {limit / 2**20:.0f} MiB are available; lower budget or actions")
+            raise ResourceError(
+                f"this configuration needs about {need / 2**20:.0f} MiB of device memory on "
+                f"{self.device}, {limit / 2**20:.0f} MiB are available; lower budget or actions"
+            )
         self.params = plan_params(cfg, fmap)
         dev = self.device
         n_nodes = (self.H + 1) * self.N
@@ -262,47 +272,87 @@ class Planner:
 
     def launch_expand(self, t: int) -> None:
         """Sample and integrate every (state, action) of layer t into the candidate buffers."""
-        wp.launch(expansion.expand, dim=self._m(t), device=self.device,
-                  inputs=[self.nodes, t, int(t == self.H - 1), self.inp, self.params], outputs=[self.cand])
+        wp.launch(
+            expansion.expand,
+            dim=self._m(t),
+            device=self.device,
+            inputs=[self.nodes, t, int(t == self.H - 1), self.inp, self.params],
+            outputs=[self.cand],
+        )
 
     def launch_sample(self, t: int) -> None:
         """Action sampling alone (fused into launch_expand in a cycle; for benchmarks and tests)."""
-        wp.launch(sampling.sample_actions, dim=self._m(t), device=self.device,
-                  inputs=[self.nodes, t, self.inp, self.params], outputs=[self.cand])
+        wp.launch(
+            sampling.sample_actions,
+            dim=self._m(t),
+            device=self.device,
+            inputs=[self.nodes, t, self.inp, self.params],
+            outputs=[self.cand],
+        )
 
     def launch_prune(self, t: int) -> None:
         """Candidates of step t -> layer t + 1: drop labelled, best per cell, N best with round-robin diversity."""
         dev, p, m_t, c = self.device, self.params, self._m(t), self.cand
         # Best per cell through a hash table, then one stable sort by value: win_order = winners in value order.
-        wp.launch(pruning.insert_cells, dim=m_t, device=dev, inputs=[c, p, self.table_keys, self.table_best],
-                  outputs=[self.n_valid, t, self.n_win])
-        wp.launch(pruning.winner_keys, dim=m_t, device=dev, inputs=[c, self.table_best],
-                  outputs=[self.keys_f, self.win_order, self.n_win])
+        wp.launch(
+            pruning.insert_cells,
+            dim=m_t,
+            device=dev,
+            inputs=[c, p, self.table_keys, self.table_best],
+            outputs=[self.n_valid, t, self.n_win],
+        )
+        wp.launch(
+            pruning.winner_keys,
+            dim=m_t,
+            device=dev,
+            inputs=[c, self.table_best],
+            outputs=[self.keys_f, self.win_order, self.n_win],
+        )
         wp.launch(pruning.clear_cells, dim=m_t, device=dev, inputs=[c], outputs=[self.table_keys, self.table_best])
         wp.utils.radix_sort_pairs(self.keys_f, self.win_order, m_t)
         # Diversity over the best `pool` winners: round-robin over coarse cells, each in value order. Both sorts
         # run over short keys (hash-table slots, then ranks), so CUB needs two radix passes instead of four.
         pool = min(m_t, self.pool)
         last = self.div_table.shape[0] - 1
-        wp.launch(pruning.diversity_slots, dim=pool, device=dev, inputs=[self.n_win, self.win_order, c, p],
-                  outputs=[self.div_table, self.keys_i, self.pos])
+        wp.launch(
+            pruning.diversity_slots,
+            dim=pool,
+            device=dev,
+            inputs=[self.n_win, self.win_order, c, p],
+            outputs=[self.div_table, self.keys_i, self.pos],
+        )
         wp.utils.radix_sort_pairs(self.keys_i, self.pos, pool, 0, bit_length(last))
         wp.launch(pruning.diversity_heads, dim=pool, device=dev, inputs=[self.keys_i], outputs=[self.run_start, last])
         rank_bits = bit_length(pool)
-        wp.launch(pruning.round_robin_ranks, dim=pool, device=dev,
-                  inputs=[self.keys_i, self.pos, self.run_start, self.win_order, self.div_table, last,
-                          (1 << rank_bits) - 1], outputs=[self.rr_keys, self.order2])
+        wp.launch(
+            pruning.round_robin_ranks,
+            dim=pool,
+            device=dev,
+            inputs=[self.keys_i, self.pos, self.run_start, self.win_order, self.div_table, last, (1 << rank_bits) - 1],
+            outputs=[self.rr_keys, self.order2],
+        )
         wp.utils.radix_sort_pairs(self.rr_keys, self.order2, pool, 0, rank_bits)
-        wp.launch(pruning.gather_survivors, dim=self.N, device=dev, inputs=[self.order2, self.n_win, t, p, c],
-                  outputs=[self.nodes])
+        wp.launch(
+            pruning.gather_survivors,
+            dim=self.N,
+            device=dev,
+            inputs=[self.order2, self.n_win, t, p, c],
+            outputs=[self.nodes],
+        )
 
     def launch_backtrack(self) -> None:
-        wp.launch(pruning.backtrack, dim=self.N, device=self.device, inputs=[self.nodes, self.params],
-                  outputs=[self.paths])
+        wp.launch(
+            pruning.backtrack, dim=self.N, device=self.device, inputs=[self.nodes, self.params], outputs=[self.paths]
+        )
 
     def _launch_cycle(self) -> None:
-        wp.launch(upload.load_inputs, dim=max(K, self.n_odo), device=self.device,
-                  inputs=[self.packed, self.n_odo], outputs=[self.nodes, self.inp])
+        wp.launch(
+            upload.load_inputs,
+            dim=max(K, self.n_odo),
+            device=self.device,
+            inputs=[self.packed, self.n_odo],
+            outputs=[self.nodes, self.inp],
+        )
         wp.launch(upload.zero_int, dim=self.H, inputs=[self.n_valid], device=self.device)
         for t in range(self.H):
             self.launch_expand(t)
@@ -320,8 +370,9 @@ class Planner:
         else:
             self._launch_cycle()
 
-    def set_inputs(self, start: dict, weights: np.ndarray, t0: float = 0.0, cycle: int = 0,
-                   odometry: Odometry | None = None) -> None:
+    def set_inputs(
+        self, start: dict, weights: np.ndarray, t0: float = 0.0, cycle: int = 0, odometry: Odometry | None = None
+    ) -> None:
         w = np.asarray(weights, dtype=np.float32).reshape(-1)
         if w.shape != (K,) or not np.all(np.isfinite(w)):
             raise InputError(f"weights must be {K} finite numbers")
@@ -331,8 +382,10 @@ class Planner:
                 raise InputError(f"start state {k} is not finite")
         if not self.fmap.contains(float(start["x"]), float(start["y"])):
             x0, x1, y0, y1 = self.fmap.extent()
-            raise InputError(f"start position ({start['x']:.1f}, {start['y']:.1f}) is off the map "
-                             f"[{x0:.1f}, {x1:.1f}] x [{y0:.1f}, {y1:.1f}]")
+            raise InputError(
+                f"start position ({start['x']:.1f}, {start['y']:.1f}) is off the map "
+                f"[{x0:.1f}, {x1:.1f}] x [{y0:.1f}, {y1:.1f}]"
+            )
         # Layer 0 holds the start state in slot 0; everything else is overwritten by the cycle.
         h = self.packed_host
         h[L.UP_START : L.UP_START + L.N_STATE] = [float(start[k]) for k in STATE_KEYS]
@@ -344,8 +397,15 @@ class Planner:
             h[L.UP_ODOMETRY :] = odometry_samples(odometry, t0, self.cfg).reshape(-1)
         self.packed.assign(h)
 
-    def plan(self, start: dict, weights: np.ndarray, t0: float = 0.0, cycle: int = 0,
-             odometry: Odometry | None = None, trajectories: bool = True) -> PolicySet:
+    def plan(
+        self,
+        start: dict,
+        weights: np.ndarray,
+        t0: float = 0.0,
+        cycle: int = 0,
+        odometry: Odometry | None = None,
+        trajectories: bool = True,
+    ) -> PolicySet:
         """Plan from ``start`` (x, y, yaw, v, a, delta) at scenario time t0 with weights theta (K,).
         ``trajectories=False`` copies back only what learning needs (features, values, distances)."""
         self.set_inputs(start, weights, t0, cycle, odometry)
@@ -363,9 +423,9 @@ class Planner:
         counts = host(self.nodes.count)
         n = int(counts[self.H])
         lo = self.H * self.N
-        feats = host(self.nodes.feat[lo:lo + n])
-        value = host(self.nodes.value[lo:lo + n])
-        dist = host(self.nodes.dist[lo:lo + n])
+        feats = host(self.nodes.feat[lo : lo + n])
+        value = host(self.nodes.value[lo : lo + n])
+        dist = host(self.nodes.dist[lo : lo + n])
         if trajectories:
             nodes = {k: host(getattr(self.nodes, k)).reshape(self.H + 1, self.N) for k in STATE_KEYS}
             act = host(self.nodes.action).reshape(self.H + 1, self.N, 2)
@@ -375,7 +435,7 @@ class Planner:
             paths = host(self.paths)[:n]
         else:
             nodes, paths = {}, np.zeros((n, 0), dtype=np.int32)
-        cand = np.array([self.A] + [self.A * int(c) for c in counts[1:self.H]])
+        cand = np.array([self.A] + [self.A * int(c) for c in counts[1 : self.H]])
         ps = PolicySet(feats, value, dist, -1, n == 0, paths, nodes, counts, host(self.n_valid), cand)
         if n == 0:
             ps.fallback_states = braking_fallback(start, self.cfg)

@@ -28,12 +28,19 @@ def test_plan_drives_closed_loop(tmp_path, capsys):
     run_cli(["scenario", "make", "straight", "--length", "200", "--out", f], capsys)
     cfgp = tmp_path / "p.toml"
     cfgp.write_text("[planner]\nbudget = 64\nactions_lon = 4\nactions_lat = 4\n")
-    code, out, err = run_cli(["plan", "--scenario", f, "--cycles", "5", "--config", cfgp, "--out",
-                              tmp_path / "o"], capsys)
+    code, out, err = run_cli(
+        ["plan", "--scenario", f, "--cycles", "5", "--config", cfgp, "--out", tmp_path / "o"], capsys
+    )
     assert code == 0, err
     m = json.loads((tmp_path / "o" / "metrics.json").read_text())
-    for k in ("median_valid_policies", "fallback_cycles", "offroad_events", "limit_events", "median_cycle_ms",
-              "device"):
+    for k in (
+        "median_valid_policies",
+        "fallback_cycles",
+        "offroad_events",
+        "limit_events",
+        "median_cycle_ms",
+        "device",
+    ):
         assert k in m["summary"]
     assert m["summary"]["cycles"] == 5 and (tmp_path / "o" / "plan.png").is_file()
     head = (tmp_path / "o" / "trajectory.csv").read_text().splitlines()[0]
@@ -68,32 +75,61 @@ def _bad_cases(tmp):
         (["scenario", "show", tmp / "missing.json", "--out", tmp / "x.png"], 1, "file not found"),
         (["scenario", "show", tmp / "bad.json", "--out", tmp / "x.png"], 1, "malformed JSON"),
         (["plan", "--scenario", tmp / "nolanes.json", "--out", tmp / "o"], 1, "at least one lane"),
-        (["plan", "--scenario", DATA / "none.json", "--weights", tmp / "bad.toml", "--out", tmp / "o"], 1,
-         "malformed TOML"),
-        (["plan", "--scenario", tmp / "nolanes.json", "--weights", tmp / "unknown.toml", "--out", tmp / "o"], 1,
-         "unknown feature"),
-        (["plan", "--scenario", tmp / "nolanes.json", "--config", tmp / "cfg.toml", "--out", tmp / "o"], 1,
-         "out of range"),
+        (
+            ["plan", "--scenario", DATA / "none.json", "--weights", tmp / "bad.toml", "--out", tmp / "o"],
+            1,
+            "malformed TOML",
+        ),
+        (
+            ["plan", "--scenario", tmp / "nolanes.json", "--weights", tmp / "unknown.toml", "--out", tmp / "o"],
+            1,
+            "unknown feature",
+        ),
+        (
+            ["plan", "--scenario", tmp / "nolanes.json", "--config", tmp / "cfg.toml", "--out", tmp / "o"],
+            1,
+            "out of range",
+        ),
         (["plan", "--scenario", tmp / "nolanes.json", "--cycles", "0", "--out", tmp / "o"], 2, ""),
         (["train", tmp / "notbuf.h5", "--out", tmp / "t"], 1, "not a readable HDF5"),
         (["train", tmp / "missing.h5", "--out", tmp / "t"], 1, "file not found"),
         (["diagnose", tmp / "notbuf.h5"], 1, "not a readable HDF5"),
         (["diagnose", tmp / "notbuf.h5", "--weights", "x"], 2, "NAME=FILE.toml"),
-        (["evaluate", "--scenario", tmp / "bad.json", "--weights", "noequals", "--out", tmp / "e"], 2,
-         "expected NAME=FILE"),
+        (
+            ["evaluate", "--scenario", tmp / "bad.json", "--weights", "noequals", "--out", tmp / "e"],
+            2,
+            "expected NAME=FILE",
+        ),
         (["import", "commonroad", tmp / "missing.xml", "--out", tmp / "i"], 1, ""),
         (["bench", "--sizes", "abc", "--out", tmp / "b.json"], 2, ""),
         (["record", "--scenario", tmp / "missing.json", "--out", tmp / "r.h5"], 1, "file not found"),
         (["record", "--scenario", tmp / "nolanes.json", "--out", tmp / "r.h5"], 1, "at least one lane"),
-        (["record", "--scenario", tmp / "bad.json", "--weights", tmp / "unknown.toml", "--out", tmp / "r.h5"], 1,
-         "unknown feature"),
+        (
+            ["record", "--scenario", tmp / "bad.json", "--weights", tmp / "unknown.toml", "--out", tmp / "r.h5"],
+            1,
+            "unknown feature",
+        ),
         (["record", "--scenario", tmp / "bad.json", "--stride", "0", "--out", tmp / "r.h5"], 2, ""),
         (["train", tmp / "notbuf.h5", "--init", tmp / "missing.toml", "--out", tmp / "t2"], 1, "not a readable"),
         (["train", tmp / "notbuf.h5", "--epochs", "0", "--out", tmp / "t2"], 2, ""),
-        (["evaluate", "--scenario", tmp / "missing.json", "--weights", f"a={tmp / 'unknown.toml'}", "--out",
-          tmp / "e"], 1, "unknown feature"),
-        (["evaluate", "--scenario", tmp / "bad.json", "--weights", f"a={tmp / 'missing.toml'}", "--out", tmp / "e"],
-         1, "file not found"),
+        (
+            [
+                "evaluate",
+                "--scenario",
+                tmp / "missing.json",
+                "--weights",
+                f"a={tmp / 'unknown.toml'}",
+                "--out",
+                tmp / "e",
+            ],
+            1,
+            "unknown feature",
+        ),
+        (
+            ["evaluate", "--scenario", tmp / "bad.json", "--weights", f"a={tmp / 'missing.toml'}", "--out", tmp / "e"],
+            1,
+            "file not found",
+        ),
         (["demo", "--out", tmp / "bad.json"], 1, "not a directory"),
         (["experiment", "planted", "--out", tmp / "bad.json"], 1, "not a directory"),
         (["experiment", "ngsim", "--data", tmp / "nowhere", "--out", tmp / "n"], 1, "not found"),

@@ -42,15 +42,18 @@ def write(tmp_path, text, name="c.toml"):
     return p
 
 
-@pytest.mark.parametrize("text, needle", [
-    ("[planner]\nbudgett = 5\n", "unknown key(s) budgett"),
-    ("[planner]\nbudget = 'many'\n", "expected an integer"),
-    ("[planner]\nbudget = 0\n", "out of range"),
-    ("[planner]\ntransition_s = nan\n", "must be finite"),
-    ("[planer]\n", "unknown section"),
-    ("[planner\n", "malformed TOML"),
-    ("[vehicle]\naccel_max_mps2 = 9.0\nfriction_accel_mps2 = 5.0\n", "impossible limits"),
-])
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("[planner]\nbudgett = 5\n", "unknown key(s) budgett"),
+        ("[planner]\nbudget = 'many'\n", "expected an integer"),
+        ("[planner]\nbudget = 0\n", "out of range"),
+        ("[planner]\ntransition_s = nan\n", "must be finite"),
+        ("[planer]\n", "unknown section"),
+        ("[planner\n", "malformed TOML"),
+        ("[vehicle]\naccel_max_mps2 = 9.0\nfriction_accel_mps2 = 5.0\n", "impossible limits"),
+    ],
+)
 def test_config_errors_name_file_key_and_rule(tmp_path, text, needle):
     p = write(tmp_path, text)
     with pytest.raises(ConfigError) as e:
@@ -69,13 +72,16 @@ def full_weights(**over):
     return "[weights]\n" + "\n".join(f"{k} = {v}" for k, v in vals.items()) + "\n"
 
 
-@pytest.mark.parametrize("text, needle", [
-    ("[weights]\nvelocity_deviation = 1.0\n", "missing weight(s)"),
-    (full_weights() + "speed = 1.0\n", "unknown feature(s) speed"),
-    (full_weights(curb="nan"), "finite number"),
-    (full_weights(curb=-1.0), "must be >= 0"),
-    ("[weigths]\n", "unknown section"),
-])
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("[weights]\nvelocity_deviation = 1.0\n", "missing weight(s)"),
+        (full_weights() + "speed = 1.0\n", "unknown feature(s) speed"),
+        (full_weights(curb="nan"), "finite number"),
+        (full_weights(curb=-1.0), "must be >= 0"),
+        ("[weigths]\n", "unknown section"),
+    ],
+)
 def test_weights_errors(tmp_path, text, needle):
     with pytest.raises(ConfigError) as e:
         load_weights(write(tmp_path, text))

@@ -42,8 +42,9 @@ def test_gradient_matches_finite_differences(rng):
     theta = rng.uniform(0.1, 1.0, K)
     g, _ = gradient(theta, b)
     eps = 1e-6
-    num = np.array([(log_likelihood(theta + eps * e, b) - log_likelihood(theta - eps * e, b)) / (2 * eps)
-                    for e in np.eye(K)])
+    num = np.array(
+        [(log_likelihood(theta + eps * e, b) - log_likelihood(theta - eps * e, b)) / (2 * eps) for e in np.eye(K)]
+    )
     np.testing.assert_allclose(g, num, rtol=1e-5, atol=1e-7)
 
 
@@ -53,10 +54,16 @@ def test_equal_sized_fast_path_matches_general_path(rng):
     fast = cycle_stats(theta, b)
     b2 = Batch(b.features, b.distance, b.starts, b.demo_rows, b.demo_cycle)
     b2.starts = b.starts.copy()
-    general = cycle_stats(theta, Batch(np.concatenate([b.features, b.features[:1]]),
-                                       np.concatenate([b.distance, b.distance[:1]]),
-                                       np.append(b.starts, 120), np.append(b.demo_rows, 120),
-                                       np.append(b.demo_cycle, 3)))
+    general = cycle_stats(
+        theta,
+        Batch(
+            np.concatenate([b.features, b.features[:1]]),
+            np.concatenate([b.distance, b.distance[:1]]),
+            np.append(b.starts, 120),
+            np.append(b.demo_rows, 120),
+            np.append(b.demo_cycle, 3),
+        ),
+    )
     for k in ("e_f", "ll", "evd", "ed"):
         np.testing.assert_allclose(fast[k], general[k][:3], rtol=1e-9)
 
@@ -80,10 +87,17 @@ def test_gradient_vanishes_when_demos_match_expectation():
 
 
 def record_of(rng, n, m):
-    return CycleRecord(rng.random((n, K)).astype(np.float32), rng.random(n).astype(np.float32),
-                       rng.random(n).astype(np.float32),
-                       rng.choice(n, m, replace=False).astype(np.int32) if m else np.zeros(0, np.int32),
-                       0, np.zeros(6, np.float32), 0.1, 0, 0.5)
+    return CycleRecord(
+        rng.random((n, K)).astype(np.float32),
+        rng.random(n).astype(np.float32),
+        rng.random(n).astype(np.float32),
+        rng.choice(n, m, replace=False).astype(np.int32) if m else np.zeros(0, np.int32),
+        0,
+        np.zeros(6, np.float32),
+        0.1,
+        0,
+        0.5,
+    )
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -107,8 +121,7 @@ def test_buffer_roundtrip_and_append(tmp_path, cycles, split):
     for c, r in enumerate(recs):
         sl = slice(b.offset[c], b.offset[c] + b.count[c])
         np.testing.assert_array_equal(b.features[sl], r.features)
-        np.testing.assert_array_equal(b.demo_index[b.demo_offset[c]: b.demo_offset[c] + b.demo_count[c]],
-                                      r.demo_index)
+        np.testing.assert_array_equal(b.demo_index[b.demo_offset[c] : b.demo_offset[c] + b.demo_count[c]], r.demo_index)
 
 
 def test_buffer_reader_rejects_other_files(tmp_path):
@@ -135,7 +148,12 @@ def test_record_train_roundtrip(tmp_path, tiny_scenario):
     assert b.n_cycles == 12 and st_.cycles == 12
     assert json.loads(b.attrs["recording_weights"]) == list(w.theta)
     assert b.has_demo.sum() >= 6
-    res = train([b], w, TrainConfig(epochs=15, batch_size=4, learning_rate=0.1, val_fraction=0.0, patience=0), out_dir=tmp_path / "t")
+    res = train(
+        [b],
+        w,
+        TrainConfig(epochs=15, batch_size=4, learning_rate=0.1, val_fraction=0.0, patience=0),
+        out_dir=tmp_path / "t",
+    )
     h = res.history
     assert h[-1]["train_ll"] > h[0]["train_ll"] and len(h) == 16
     assert res.evd_abs_reduction > 0.2 and np.isfinite(res.evd_reduction)
@@ -176,7 +194,7 @@ def test_buffer_holds_each_cycles_own_policy_set(tmp_path, tiny_scenario):
         sl = slice(b.offset[c], b.offset[c] + b.count[c])
         np.testing.assert_array_equal(b.features[sl], ps.features)
         np.testing.assert_array_equal(b.distance[sl], ps.distance)
-    assert not np.array_equal(b.features[b.offset[0]: b.offset[0] + 5], b.features[b.offset[5]: b.offset[5] + 5])
+    assert not np.array_equal(b.features[b.offset[0] : b.offset[0] + 5], b.features[b.offset[5] : b.offset[5] + 5])
 
 
 def test_recording_is_reproducible(tmp_path, tiny_scenario):
@@ -191,8 +209,9 @@ def test_recording_is_reproducible(tmp_path, tiny_scenario):
 
 def test_no_valid_demonstration_is_reported(tmp_path):
     rng = np.random.default_rng(0)
-    with BufferWriter(tmp_path / "n.h5", {"recording_weights": "[]", "config": json.dumps(
-            small_config().to_dict())}) as w:
+    with BufferWriter(
+        tmp_path / "n.h5", {"recording_weights": "[]", "config": json.dumps(small_config().to_dict())}
+    ) as w:
         w.append(record_of(rng, 10, 0))
     with pytest.raises(InputError, match="no cycle with a valid demonstration"):
         train([read_buffer(tmp_path / "n.h5")], random_weights(0))
@@ -203,11 +222,30 @@ def test_killed_recording_leaves_a_readable_buffer_that_train_accepts(tmp_path):
     cfgp = tmp_path / "p.toml"
     cfgp.write_text("[planner]\nbudget = 256\nactions_lon = 4\nactions_lat = 4\n")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    subprocess.run([sys.executable, "-m", "drive_irl.cli.main", "scenario", "make", "straight", "--length", "1500", "--out",
-                    sc_path], check=True, env=env, capture_output=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "drive_irl.cli.main",
+            "scenario",
+            "make",
+            "straight",
+            "--length",
+            "1500",
+            "--out",
+            sc_path,
+        ],
+        check=True,
+        env=env,
+        capture_output=True,
+    )
     buf = tmp_path / "b.h5"
-    proc = subprocess.Popen([sys.executable, "-m", "drive_irl.cli.main", "record", "--scenario", sc_path, "--config", cfgp,
-                             "--out", buf], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "drive_irl.cli.main", "record", "--scenario", sc_path, "--config", cfgp, "--out", buf],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     deadline = time.time() + 120
     while time.time() < deadline:  # until the first cycles are committed (kernel compilation comes first)
         time.sleep(0.2)
@@ -224,9 +262,26 @@ def test_killed_recording_leaves_a_readable_buffer_that_train_accepts(tmp_path):
     res = train([b], random_weights(0), TrainConfig(epochs=2))
     assert len(res.history) == 3
     # --resume continues where it stopped
-    r = subprocess.run([sys.executable, "-m", "drive_irl.cli.main", "record", "--scenario", sc_path, "--config", cfgp,
-                        "--out", buf, "--resume", "--max-cycles", str(b.n_cycles + 2)], env=env,
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "drive_irl.cli.main",
+            "record",
+            "--scenario",
+            sc_path,
+            "--config",
+            cfgp,
+            "--out",
+            buf,
+            "--resume",
+            "--max-cycles",
+            str(b.n_cycles + 2),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     assert read_buffer(buf).n_cycles == b.n_cycles + 2
 
@@ -245,8 +300,11 @@ def test_evaluate_summarizes_reward_functions(tmp_path, tiny_scenario, capsys):
         assert r["mean_expected_distance"] > 0
     assert s["reductions"]["irl_random"]["vs"] == "random"
     red = s["reductions"]["irl_random"]["optimal_distance"]
-    want = 1 - s["reward_functions"]["irl_random"]["mean_optimal_distance"] / s["reward_functions"]["random"][
-        "mean_optimal_distance"]
+    want = (
+        1
+        - s["reward_functions"]["irl_random"]["mean_optimal_distance"]
+        / s["reward_functions"]["random"]["mean_optimal_distance"]
+    )
     assert red == pytest.approx(want)
     ev = {n: s["reward_functions"][n]["mean_expected_expert_value"] for n in ws}
     assert all(v < 0 for v in ev.values())  # V = -theta . f with theta, f >= 0
@@ -267,8 +325,9 @@ def test_feature_major_blocks_give_the_same_statistics(rng):
         np.testing.assert_allclose(blocked[k], plain[k], rtol=2e-5, atol=1e-6)
     g, _ = gradient(theta, fb)
     st = cycle_stats(theta, fb)
-    np.testing.assert_allclose(g, (st["m"][:, None] * (st["e_f"] - st["f_d"])).sum(axis=0) / st["m"].sum(),
-                               rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(
+        g, (st["m"][:, None] * (st["e_f"] - st["f_d"])).sum(axis=0) / st["m"].sum(), rtol=1e-5, atol=1e-7
+    )
 
 
 def test_diagnose_finds_the_planted_reward_on_its_own_policy_sets(rng):
@@ -287,14 +346,28 @@ def test_diagnose_finds_the_planted_reward_on_its_own_policy_sets(rng):
 
     def fake_buffer() -> Buffer:
         z = np.zeros(n_cyc)
-        return Buffer(path=Path("fake.h5"), features=feats.reshape(-1, K).astype(np.float32),
-                      distance=dist.reshape(-1).astype(np.float32), value=np.zeros(n_cyc * n, np.float32),
-                      offset=np.arange(n_cyc) * n, count=np.full(n_cyc, n),
-                      demo_offset=np.zeros(n_cyc, np.int64), demo_count=np.zeros(n_cyc, np.int64),
-                      demo_index=np.zeros(0, np.int32), selected=z, start_state=np.zeros((n_cyc, 6)), t=z,
-                      source=z, best_distance=z, fallback=z,
-                      attrs={"config": json.dumps({"planner": {"horizon_steps": 1, "transition_s": 1.0}}),
-                             "recording_weights": json.dumps([1.0] * K)}, sources=[])
+        return Buffer(
+            path=Path("fake.h5"),
+            features=feats.reshape(-1, K).astype(np.float32),
+            distance=dist.reshape(-1).astype(np.float32),
+            value=np.zeros(n_cyc * n, np.float32),
+            offset=np.arange(n_cyc) * n,
+            count=np.full(n_cyc, n),
+            demo_offset=np.zeros(n_cyc, np.int64),
+            demo_count=np.zeros(n_cyc, np.int64),
+            demo_index=np.zeros(0, np.int32),
+            selected=z,
+            start_state=np.zeros((n_cyc, 6)),
+            t=z,
+            source=z,
+            best_distance=z,
+            fallback=z,
+            attrs={
+                "config": json.dumps({"planner": {"horizon_steps": 1, "transition_s": 1.0}}),
+                "recording_weights": json.dumps([1.0] * K),
+            },
+            sources=[],
+        )
 
     ps = PolicySets([fake_buffer()])
     assert ps.best_distance() == 0.0
@@ -310,8 +383,9 @@ def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
     a report whose every picture exists."""
     from drive_irl.experiments.runs import DemoSettings, run_demo
 
-    st = DemoSettings(straight_m=150.0, curvy_m=150.0, max_cycles=6, eval_cycles=6, stride=3, train=TrainConfig(epochs=3),
-                      real=False)
+    st = DemoSettings(
+        straight_m=150.0, curvy_m=150.0, max_cycles=6, eval_cycles=6, stride=3, train=TrainConfig(epochs=3), real=False
+    )
     s = run_demo(tmp_path, cfg=small_config(), settings=st, log=lambda _m: None)
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert set(saved["segments"]) == {"straight", "curvy"}
@@ -345,8 +419,10 @@ def test_signed_evd_is_the_gradient_along_theta(rng):
 def test_history_of_an_older_build_reads_with_nan_for_the_new_columns(tmp_path):
     from drive_irl.irl.train import read_history
 
-    old = ("epoch,train_evd,train_ed,train_ll,val_evd,val_ed,val_ll,grad_norm,train_cycles,val_cycles\n"
-           "0,1.5,1.2,-5.0,1.4,1.1,-4.9,nan,10,2\n")
+    old = (
+        "epoch,train_evd,train_ed,train_ll,val_evd,val_ed,val_ll,grad_norm,train_cycles,val_cycles\n"
+        "0,1.5,1.2,-5.0,1.4,1.1,-4.9,nan,10,2\n"
+    )
     (tmp_path / "history.csv").write_text(old)
     rows = read_history(tmp_path / "history.csv")
     assert rows[0]["train_evd"] == 1.5 and rows[0]["train_cycles"] == 10

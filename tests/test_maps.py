@@ -31,9 +31,20 @@ def test_warp_lookup_matches_numpy(device, rng):
     ys = rng.uniform(fmap.extent()[2] - 3, fmap.extent()[3] + 3, 500).astype(np.float32)
     m = wp.array(fmap.data.astype(np.float16), dtype=vecCh, device=device)
     out = wp.zeros(500, dtype=vecC, device=device)
-    wp.launch(sample_map_points, dim=500, device=device,
-              inputs=[m, fmap.origin[0], fmap.origin[1], 1.0 / fmap.resolution,
-                      wp.array(xs, device=device), wp.array(ys, device=device), out])
+    wp.launch(
+        sample_map_points,
+        dim=500,
+        device=device,
+        inputs=[
+            m,
+            fmap.origin[0],
+            fmap.origin[1],
+            1.0 / fmap.resolution,
+            wp.array(xs, device=device),
+            wp.array(ys, device=device),
+            out,
+        ],
+    )
     np.testing.assert_allclose(out.numpy(), bilinear(fmap, xs, ys), rtol=1e-5, atol=1e-5)
 
 

@@ -21,16 +21,19 @@ def test_reads_and_interpolates(tmp_path):
     assert od.a is not None and od.delta is not None
 
 
-@pytest.mark.parametrize("text, needle", [
-    (csv([(0.0, 0, 0, 0, 1), (0.2, 0, 0, 0, 1), (0.1, 0, 0, 0, 1)]), "not sorted"),
-    (csv([(0.0, 0, 0, 0, 1), (0.0, 0, 0, 0, 1), (0.1, 0, 0, 0, 1)]), "duplicate time"),
-    (csv([(0.0, 0, 0, 0, 1), (0.1, "nan", 0, 0, 1), (0.2, 0, 0, 0, 1)]), "NaN"),
-    (csv([(0.0, 0, 0, 0, 1)]), "too few rows"),
-    (csv(GOOD, header="t,x,y,v,yaw_rate"), "missing column 'yaw'"),
-    (csv([(0.0, 0, 0, 0, 1), (0.1, "abc", 0, 0, 1)]), "not a number"),
-    (csv([(0.0, 0, 0, 0, -1), (0.1, 0, 0, 0, 1)]), "speed must be >= 0"),
-    ("", "empty file"),
-])
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        (csv([(0.0, 0, 0, 0, 1), (0.2, 0, 0, 0, 1), (0.1, 0, 0, 0, 1)]), "not sorted"),
+        (csv([(0.0, 0, 0, 0, 1), (0.0, 0, 0, 0, 1), (0.1, 0, 0, 0, 1)]), "duplicate time"),
+        (csv([(0.0, 0, 0, 0, 1), (0.1, "nan", 0, 0, 1), (0.2, 0, 0, 0, 1)]), "NaN"),
+        (csv([(0.0, 0, 0, 0, 1)]), "too few rows"),
+        (csv(GOOD, header="t,x,y,v,yaw_rate"), "missing column 'yaw'"),
+        (csv([(0.0, 0, 0, 0, 1), (0.1, "abc", 0, 0, 1)]), "not a number"),
+        (csv([(0.0, 0, 0, 0, -1), (0.1, 0, 0, 0, 1)]), "speed must be >= 0"),
+        ("", "empty file"),
+    ],
+)
 def test_rejects_bad_csv(text, needle):
     with pytest.raises(InputError) as e:
         parse_odometry_csv(text, "o.csv")
@@ -44,8 +47,7 @@ def test_interpolation_outside_record_is_an_error():
 
 
 def test_csv_roundtrip(tmp_path):
-    od = Odometry.from_columns({"t": [0, 1, 2], "x": [0, 1, 2], "y": [0, 0, 1], "yaw": [0, 0.1, 0.2],
-                                "v": [1, 1, 1.5]})
+    od = Odometry.from_columns({"t": [0, 1, 2], "x": [0, 1, 2], "y": [0, 0, 1], "yaw": [0, 0.1, 0.2], "v": [1, 1, 1.5]})
     od.write_csv(tmp_path / "o.csv")
     back = read_odometry_csv(tmp_path / "o.csv")
     np.testing.assert_allclose(back.x, od.x, atol=1e-6)

@@ -39,8 +39,7 @@ def assert_same_policy_set(a, b, min_share=0.97, rtol=2e-3, atol=2e-4):
         x, y = np.atleast_2d(x.T).T, np.atleast_2d(y.T).T
         return np.all(np.abs(x - y) <= atol + rtol * np.abs(y), axis=1)
 
-    same = (same_state & close(a.features, b.features[j]) & close(a.value, b.value[j])
-            & close(a.distance, b.distance[j]))
+    same = same_state & close(a.features, b.features[j]) & close(a.value, b.value[j]) & close(a.distance, b.distance[j])
     assert same.mean() >= min_share, f"only {same.mean():.4f} of the policies match"
 
 
@@ -73,9 +72,14 @@ def test_pruning_is_deterministic_and_ties_break_by_index(small_cfg):
     fmap = rasterize(make("straight", 0, with_demo=False, length_m=100.0))
     p = plan_params(small_cfg, fmap)
     n = 200
-    c = {"x": np.repeat(np.arange(10, dtype=np.float32), 20), "y": np.zeros(n, np.float32),
-         "yaw": np.zeros(n, np.float32), "v": np.full(n, 5.0, np.float32), "value": np.full(n, -1.0, np.float32),
-         "label": np.zeros(n, np.int32)}
+    c = {
+        "x": np.repeat(np.arange(10, dtype=np.float32), 20),
+        "y": np.zeros(n, np.float32),
+        "yaw": np.zeros(n, np.float32),
+        "v": np.full(n, 5.0, np.float32),
+        "value": np.full(n, -1.0, np.float32),
+        "label": np.zeros(n, np.int32),
+    }
     c["label"][0] = 1
     keep = prune_reference(c, 1000, p)
     # one survivor per x cell (ten cells); equal values: the lowest index wins; the labelled one never
@@ -154,15 +158,20 @@ def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(small_cfg, dev
     fmap = rasterize(make("straight", 0, with_demo=False, length_m=100.0))
     pl = Planner(small_cfg, fmap, (), device)
     m = pl.M
-    c = {"x": rng.integers(0, 6, m).astype(np.float32) * 0.5 + 0.1, "y": rng.integers(0, 4, m).astype(np.float32),
-         "yaw": np.zeros(m, np.float32), "v": rng.integers(0, 3, m).astype(np.float32) + 0.2,
-         "value": -rng.integers(0, 5, m).astype(np.float32), "label": (rng.random(m) < 0.1).astype(np.int32)}
+    c = {
+        "x": rng.integers(0, 6, m).astype(np.float32) * 0.5 + 0.1,
+        "y": rng.integers(0, 4, m).astype(np.float32),
+        "yaw": np.zeros(m, np.float32),
+        "v": rng.integers(0, 3, m).astype(np.float32) + 0.2,
+        "value": -rng.integers(0, 5, m).astype(np.float32),
+        "label": (rng.random(m) < 0.1).astype(np.int32),
+    }
     for k in ("x", "y", "yaw", "v", "value", "label"):
         getattr(pl.cand, k).assign(c[k])
     pl.cand.parent.assign(np.arange(m, dtype=np.int32))
     pl.launch_prune(1)
     n = int(pl.nodes.count.numpy()[2])
-    got = pl.nodes.parent.numpy()[2 * pl.N: 2 * pl.N + n]
+    got = pl.nodes.parent.numpy()[2 * pl.N : 2 * pl.N + n]
     want = prune_reference(c, pl.N, plan_params(small_cfg, fmap))
     assert 20 <= len(want) <= pl.N
     np.testing.assert_array_equal(got, want)
@@ -292,8 +301,14 @@ def test_no_fallback_where_a_cell_winner_could_not_stop_before_the_red_line():
     cfg = load_config(configs_dir() / "planner.toml")
     sc = make("urban", 0)
     pl = Planner(cfg, rasterize(sc, cfg.features), sc.stop_lines, "cpu")
-    start = {"x": 362.5564484163836, "y": -1.508884014860217, "yaw": -0.012276220165276628, "v": 2.216309118512804,
-             "a": -1.819978750609457, "delta": 0.038746710501610195}
+    start = {
+        "x": 362.5564484163836,
+        "y": -1.508884014860217,
+        "yaw": -0.012276220165276628,
+        "v": 2.216309118512804,
+        "a": -1.819978750609457,
+        "delta": 0.038746710501610195,
+    }
     ps = pl.plan(start, EXPERT, t0=30.6, cycle=153)
     assert not ps.fallback and ps.n >= 1
     row = pl.inp.stops.numpy()[0]  # the line's middle and approach direction

@@ -23,16 +23,48 @@ from .conftest import ROOT, small_config
 
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 json_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-10**6, 10**6) | st.floats(allow_nan=True, allow_infinity=True)
+    st.none()
+    | st.booleans()
+    | st.integers(-(10**6), 10**6)
+    | st.floats(allow_nan=True, allow_infinity=True)
     | st.text(max_size=8),
     lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=8), children, max_size=4),
-    max_leaves=25)
-keys = st.sampled_from(["lanes", "road_edges", "conflict_areas", "stop_lines", "obstacles", "demonstrations",
-                        "id", "version", "format", "meta", "centerline", "width_m", "left", "right", "points",
-                        "red", "polygon", "odometry", "t", "x", "y", "yaw", "v", "speed_limit_mps", "cost"])
+    max_leaves=25,
+)
+keys = st.sampled_from(
+    [
+        "lanes",
+        "road_edges",
+        "conflict_areas",
+        "stop_lines",
+        "obstacles",
+        "demonstrations",
+        "id",
+        "version",
+        "format",
+        "meta",
+        "centerline",
+        "width_m",
+        "left",
+        "right",
+        "points",
+        "red",
+        "polygon",
+        "odometry",
+        "t",
+        "x",
+        "y",
+        "yaw",
+        "v",
+        "speed_limit_mps",
+        "cost",
+    ]
+)
 scenario_like = st.recursive(
     st.floats(-100, 100) | st.integers(-3, 3) | st.text(max_size=3) | st.none(),
-    lambda c: st.lists(c, max_size=5) | st.dictionaries(keys, c, max_size=6), max_leaves=40)
+    lambda c: st.lists(c, max_size=5) | st.dictionaries(keys, c, max_size=6),
+    max_leaves=40,
+)
 
 
 @FUZZ
@@ -65,8 +97,9 @@ def test_fuzz_scenario_file_bytes(tmp_path, raw):
         pass
 
 
-csv_cells = st.sampled_from(["0", "1", "-1", "0.5", "nan", "inf", "abc", "", "1e400", "t", "x", "y", "yaw", "v",
-                             "2", "3"])
+csv_cells = st.sampled_from(
+    ["0", "1", "-1", "0.5", "nan", "inf", "abc", "", "1e400", "t", "x", "y", "yaw", "v", "2", "3"]
+)
 
 
 @FUZZ
@@ -81,10 +114,28 @@ def test_fuzz_odometry_csv(rows, with_header):
     assert np.all(np.diff(od.t) > 0) and np.all(np.isfinite(od.x)) and len(od) >= 2
 
 
-toml_lines = st.sampled_from(["[planner]", "[vehicle]", "[features]", "[weights]", "[normalization]", "budget = 5",
-                              "budget = -1", "budget = 'x'", "transition_s = nan", "curb = 1.0",
-                              "lane_center = inf", "speed = 2", "discount = 0.5", "x = [1, 2]", "= 3", "[[a]]",
-                              "wheelbase_m = 3.0", "velocity_deviation = 1"])
+toml_lines = st.sampled_from(
+    [
+        "[planner]",
+        "[vehicle]",
+        "[features]",
+        "[weights]",
+        "[normalization]",
+        "budget = 5",
+        "budget = -1",
+        "budget = 'x'",
+        "transition_s = nan",
+        "curb = 1.0",
+        "lane_center = inf",
+        "speed = 2",
+        "discount = 0.5",
+        "x = [1, 2]",
+        "= 3",
+        "[[a]]",
+        "wheelbase_m = 3.0",
+        "velocity_deviation = 1",
+    ]
+)
 
 
 @FUZZ
@@ -121,8 +172,13 @@ def test_truncated_and_foreign_hdf5(tmp_path):
     with pytest.raises(InputError, match="not a drive-irl replay buffer"):
         read_buffer(tmp_path / "other.h5")
     with h5py.File(tmp_path / "b.h5", "w") as f:  # right schema, missing datasets
-        f.attrs.update({"schema": "drive-irl-replay-buffer", "schema_version": 1,
-                        "feature_names": json.dumps(json.loads(h5py.File(good, "r").attrs["feature_names"]))})
+        f.attrs.update(
+            {
+                "schema": "drive-irl-replay-buffer",
+                "schema_version": 1,
+                "feature_names": json.dumps(json.loads(h5py.File(good, "r").attrs["feature_names"])),
+            }
+        )
     with pytest.raises(InputError, match="damaged or incomplete"):
         read_buffer(tmp_path / "b.h5")
 
@@ -130,15 +186,17 @@ def test_truncated_and_foreign_hdf5(tmp_path):
 def test_second_writer_is_refused(tmp_path):
     p = tmp_path / "b.h5"
     with BufferWriter(p, {"recording_weights": "[]", "config": "{}"}):
-        code = "\n".join([
-            f"import sys; sys.path.insert(0, {str(ROOT)!r})",
-            "from drive_irl.irl.buffer import BufferWriter",
-            "from drive_irl.errors import InputError",
-            "try:",
-            f"    BufferWriter({str(p)!r}, {{'recording_weights': '[]', 'config': '{{}}'}}, resume=True)",
-            "except InputError as e:",
-            "    print(e); sys.exit(3)",
-        ])
+        code = "\n".join(
+            [
+                f"import sys; sys.path.insert(0, {str(ROOT)!r})",
+                "from drive_irl.irl.buffer import BufferWriter",
+                "from drive_irl.errors import InputError",
+                "try:",
+                f"    BufferWriter({str(p)!r}, {{'recording_weights': '[]', 'config': '{{}}'}}, resume=True)",
+                "except InputError as e:",
+                "    print(e); sys.exit(3)",
+            ]
+        )
         r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 3, r.stderr
     assert "another process" in r.stdout
@@ -159,8 +217,13 @@ def test_configuration_too_large_for_the_device_is_refused_before_allocating():
 
 
 def _cli(args, env):
-    return subprocess.Popen([sys.executable, "-m", "drive_irl.cli.main", *map(str, args)], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "drive_irl.cli.main", *map(str, args)],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def test_sigint_during_record_and_train_keeps_whole_files(tmp_path):
@@ -168,8 +231,12 @@ def test_sigint_during_record_and_train_keeps_whole_files(tmp_path):
     sc = tmp_path / "s.json"
     cfgp = tmp_path / "p.toml"
     cfgp.write_text("[planner]\nbudget = 256\nactions_lon = 4\nactions_lat = 4\n")
-    subprocess.run([sys.executable, "-m", "drive_irl.cli.main", "scenario", "make", "straight", "--length", "1500", "--out",
-                    sc], check=True, env=env, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "drive_irl.cli.main", "scenario", "make", "straight", "--length", "1500", "--out", sc],
+        check=True,
+        env=env,
+        capture_output=True,
+    )
     buf = tmp_path / "b.h5"
     p = _cli(["record", "--scenario", sc, "--config", cfgp, "--out", buf], env)
     while not buf.exists():
@@ -200,8 +267,13 @@ def test_sigkill_during_train_then_resume(tmp_path):
     from drive_irl.irl.record import record
     from drive_irl.world.generators import make
 
-    record([(make("straight", 4, length_m=250.0), None)], small_config(), random_weights(1),
-           str(tmp_path / "b.h5"), max_cycles=12)
+    record(
+        [(make("straight", 4, length_m=250.0), None)],
+        small_config(),
+        random_weights(1),
+        str(tmp_path / "b.h5"),
+        max_cycles=12,
+    )
     out = tmp_path / "t"
     p = _cli(["train", tmp_path / "b.h5", "--epochs", "100000", "--patience", "0", "--out", out], env)
     while not (out / "checkpoint.npz").exists():
@@ -212,8 +284,25 @@ def test_sigkill_during_train_then_resume(tmp_path):
     w = load_weights(out / "weights.toml")
     assert w.scales is not None
     done = len((out / "history.csv").read_text().splitlines()) - 2
-    r = subprocess.run([sys.executable, "-m", "drive_irl.cli.main", "train", tmp_path / "b.h5", "--epochs", str(done + 3), "--patience", "0",
-                        "--resume", "--out", out], env=env, capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "drive_irl.cli.main",
+            "train",
+            tmp_path / "b.h5",
+            "--epochs",
+            str(done + 3),
+            "--patience",
+            "0",
+            "--resume",
+            "--out",
+            out,
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     assert len((out / "history.csv").read_text().splitlines()) - 2 == done + 3
 

@@ -37,34 +37,45 @@ def test_roundtrip(tmp_path):
 
 
 def minimal(**over):
-    d = {"format": "drive-irl-scenario", "version": 1, "id": "m",
-         "lanes": [{"id": "a", "centerline": [[0, 0], [50, 0]], "width_m": 3.5, "speed_limit_mps": 10}]}
+    d = {
+        "format": "drive-irl-scenario",
+        "version": 1,
+        "id": "m",
+        "lanes": [{"id": "a", "centerline": [[0, 0], [50, 0]], "width_m": 3.5, "speed_limit_mps": 10}],
+    }
     d.update(over)
     return d
 
 
 def test_hand_written_scenario_with_boundaries_and_csv(tmp_path):
     (tmp_path / "d.csv").write_text("t,x,y,yaw,v\n0,1,0,0,5\n1,6,0,0,5\n2,11,0,0,5\n")
-    d = minimal(lanes=[{"id": "a", "left": [[0, 1.75], [50, 1.75]], "right": [[0, -1.75], [50, -1.75]]}],
-                demonstrations=[{"id": "h", "odometry_csv": "d.csv"}])
+    d = minimal(
+        lanes=[{"id": "a", "left": [[0, 1.75], [50, 1.75]], "right": [[0, -1.75], [50, -1.75]]}],
+        demonstrations=[{"id": "h", "odometry_csv": "d.csv"}],
+    )
     (tmp_path / "s.json").write_text(json.dumps(d))
     sc = read_scenario(tmp_path / "s.json")
     np.testing.assert_allclose(sc.lanes[0].width_m, 3.5)
     assert sc.demo("h").odometry.duration_s == 2
 
 
-@pytest.mark.parametrize("data, needle", [
-    (minimal(lanes=[]), "at least one lane"),
-    (minimal(lanez=[]), "unknown key(s) lanez"),
-    (minimal(version=7), "version 7 is not supported"),
-    (minimal(lanes=[{"id": "a", "centerline": [[0, 0]]}]), "at least 2 points"),
-    (minimal(lanes=[{"id": "a", "centerline": [[0, 0], [1, "x"]]}]), "list of [x, y] points"),
-    (minimal(lanes=[{"id": "a", "centerline": [[0, 0], [10, 0]], "speed_limit_mps": -3}]), "out of range"),
-    (minimal(lanes=[{"id": "a"}]), "needs a 'centerline'"),
-    (minimal(stop_lines=[{"points": [[0, 0], [0, 1]], "red": [[5, 1]]}]), "t_start <= t_end"),
-    (minimal(demonstrations=[{"id": "h", "odometry": {"t": [0, 1], "x": [0, 1], "y": [0, 0], "yaw": [0, 0]}}]),
-     "missing column(s) v"),
-])
+@pytest.mark.parametrize(
+    "data, needle",
+    [
+        (minimal(lanes=[]), "at least one lane"),
+        (minimal(lanez=[]), "unknown key(s) lanez"),
+        (minimal(version=7), "version 7 is not supported"),
+        (minimal(lanes=[{"id": "a", "centerline": [[0, 0]]}]), "at least 2 points"),
+        (minimal(lanes=[{"id": "a", "centerline": [[0, 0], [1, "x"]]}]), "list of [x, y] points"),
+        (minimal(lanes=[{"id": "a", "centerline": [[0, 0], [10, 0]], "speed_limit_mps": -3}]), "out of range"),
+        (minimal(lanes=[{"id": "a"}]), "needs a 'centerline'"),
+        (minimal(stop_lines=[{"points": [[0, 0], [0, 1]], "red": [[5, 1]]}]), "t_start <= t_end"),
+        (
+            minimal(demonstrations=[{"id": "h", "odometry": {"t": [0, 1], "x": [0, 1], "y": [0, 0], "yaw": [0, 0]}}]),
+            "missing column(s) v",
+        ),
+    ],
+)
 def test_reader_rejects_bad_scenarios(tmp_path, data, needle):
     p = tmp_path / "s.json"
     p.write_text(json.dumps(data))

@@ -10,8 +10,16 @@ from .conftest import DEVICES
 
 def _points(rng):
     quarter = np.pi / 4 * np.arange(-64, 65)
-    return np.concatenate([rng.uniform(-50, 50, 4000), rng.uniform(-1, 1, 1000), quarter, quarter + 1e-6,
-                           quarter - 1e-6, [0.0, -0.0, 1e-30]]).astype(np.float32)
+    return np.concatenate(
+        [
+            rng.uniform(-50, 50, 4000),
+            rng.uniform(-1, 1, 1000),
+            quarter,
+            quarter + 1e-6,
+            quarter - 1e-6,
+            [0.0, -0.0, 1e-30],
+        ]
+    ).astype(np.float32)
 
 
 def test_numpy_twin_is_accurate(rng):

@@ -29,17 +29,23 @@ def main() -> None:
     demo = sc.demonstrations[0]
     for warp in (1, 3):
         for budget, act in ((256, (4, 4)), (4096, (8, 8))):
-            cfg = Config(PlannerConfig(budget=budget, actions_lon=act[0], actions_lat=act[1], action_warp_lon=warp,
-                                       action_warp_lat=warp))
+            cfg = Config(
+                PlannerConfig(
+                    budget=budget, actions_lon=act[0], actions_lat=act[1], action_warp_lon=warp, action_warp_lat=warp
+                )
+            )
             cpu, gpu = Planner(cfg, fmap, sc.stop_lines, "cpu"), Planner(cfg, fmap, sc.stop_lines, "cuda:0")
             for c, t in enumerate((2.0, 10.0, 20.0)):
                 s = demo.odometry.at(t)
                 st = {k: float(s[k][0]) for k in ("x", "y", "yaw", "v", "a", "delta")}
                 a = cpu.plan(st, w, t0=t, cycle=c, odometry=demo.odometry)
                 b = gpu.plan(st, w, t0=t, cycle=c, odometry=demo.odometry)
-                print(f"warp {warp} {budget}x{act[0] * act[1]} t={t}: n {a.n}/{b.n}, share {share(b, a):.3f}, "
-                      f"selected value {a.value[a.selected]:.5f} / {b.value[b.selected]:.5f}, "
-                      f"counts equal {bool(np.array_equal(a.counts, b.counts))}", flush=True)
+                print(
+                    f"warp {warp} {budget}x{act[0] * act[1]} t={t}: n {a.n}/{b.n}, share {share(b, a):.3f}, "
+                    f"selected value {a.value[a.selected]:.5f} / {b.value[b.selected]:.5f}, "
+                    f"counts equal {bool(np.array_equal(a.counts, b.counts))}",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

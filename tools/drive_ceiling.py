@@ -70,11 +70,16 @@ def main() -> None:
                 if stall >= 15:
                     sigma, stall = max(sigma * 0.5, 0.05), 0
             if (i + 1) % 10 == 0:
-                print(f"{kind} {name}: {i + 1}/{evals} evaluations, training-segment distance {f0:.3f} -> "
-                      f"{f_best:.3f} m (sigma {sigma:.2f}, {time.perf_counter() - t_wall:.0f} s)", flush=True)
+                print(
+                    f"{kind} {name}: {i + 1}/{evals} evaluations, training-segment distance {f0:.3f} -> "
+                    f"{f_best:.3f} m (sigma {sigma:.2f}, {time.perf_counter() - t_wall:.0f} s)",
+                    flush=True,
+                )
         res["starts"][name] = {
-            "train_distance_start": f0, "train_distance_best": f_best,
-            "test_distance_start": drive(test, cfg, th0), "test_distance_best": drive(test, cfg, best),
+            "train_distance_start": f0,
+            "train_distance_best": f_best,
+            "test_distance_start": drive(test, cfg, th0),
+            "test_distance_best": drive(test, cfg, best),
             "best_weights": dict(zip(FEATURE_NAMES, map(float, best), strict=True)),
         }
         print(json.dumps({k: v for k, v in res["starts"][name].items() if k != "best_weights"}), flush=True)

@@ -32,16 +32,33 @@ def main() -> None:
     def probe(start, weights, t0=0.0, cycle=0, **kw):
         ps = plan(start, weights, t0=t0, cycle=cycle, **kw)
         if ps.fallback:
-            found.append({"cycle": cycle, "t0": t0, "start": {k: float(v) for k, v in start.items()},
-                          "counts": ps.counts.tolist(), "valid_candidates": ps.valid_candidates.tolist(),
-                          "candidates": ps.candidates.tolist()})
+            found.append(
+                {
+                    "cycle": cycle,
+                    "t0": t0,
+                    "start": {k: float(v) for k, v in start.items()},
+                    "counts": ps.counts.tolist(),
+                    "valid_candidates": ps.valid_candidates.tolist(),
+                    "candidates": ps.candidates.tolist(),
+                }
+            )
             print(json.dumps(found[-1]), flush=True)
         return ps
 
     planner.plan = probe
     res = drive_closed_loop(sc, fmap, cfg, w, planner)
-    out.write_text(json.dumps({"scenario": str(path), "device": device, "cycles": len(res.cycles), "fallbacks": found,
-                               "per_cycle": res.cycles}, indent=1))
+    out.write_text(
+        json.dumps(
+            {
+                "scenario": str(path),
+                "device": device,
+                "cycles": len(res.cycles),
+                "fallbacks": found,
+                "per_cycle": res.cycles,
+            },
+            indent=1,
+        )
+    )
     print(f"{path} on {device}: {len(res.cycles)} cycles, {len(found)} fallbacks; wrote {out}")
 
 

@@ -44,8 +44,15 @@ def main() -> None:
         t[FEATURE_NAMES.index("acceleration_lon")] *= al
         t[FEATURE_NAMES.index("velocity_deviation")] *= vd
         ws[f"acceleration_lon x{al:g}, velocity_deviation x{vd:g}"] = Weights.from_array(t)
-    res = evaluate([(segs["straight"][1], None)], load_config(configs_dir() / "demo.toml"), ws, None, "cpu",
-                   stride=2, max_cycles=60)
+    res = evaluate(
+        [(segs["straight"][1], None)],
+        load_config(configs_dir() / "demo.toml"),
+        ws,
+        None,
+        "cpu",
+        stride=2,
+        max_cycles=60,
+    )
     for k, r in summarize(res, {})["reward_functions"].items():
         print(f"straight test drive, {k}: {r['mean_optimal_distance']:.3f} m over {r['cycles']} cycles")
 

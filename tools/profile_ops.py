@@ -60,11 +60,29 @@ def profile(n: int, a: int, dev) -> dict:
         "sort_int_pool": lambda: wp.utils.radix_sort_pairs(pl.keys_i, pl.order2, pool),
         "sort_int_pool_16bit": lambda: wp.utils.radix_sort_pairs(pl.keys_i, pl.order2, pool, 0, 16),
         "scan_candidates": lambda: wp.utils.array_scan(pl.c_label, pl.c_slot, inclusive=True),
-        "insert_cells": lambda: (wp.launch(kp.insert_cells, dim=m, device=dev, inputs=[
-            pl.cand["x"], pl.cand["y"], pl.cand["yaw"], pl.cand["v"], pl.c_value, pl.c_label, pl.params,
-            pl.table_keys, pl.table_best, pl.c_slot, pl.n_valid, mid, pl.n_win]),
-            wp.launch(kp.clear_cells, dim=m, device=dev, inputs=[pl.c_label, pl.c_slot, pl.table_keys,
-                                                                 pl.table_best])),
+        "insert_cells": lambda: (
+            wp.launch(
+                kp.insert_cells,
+                dim=m,
+                device=dev,
+                inputs=[
+                    pl.cand["x"],
+                    pl.cand["y"],
+                    pl.cand["yaw"],
+                    pl.cand["v"],
+                    pl.c_value,
+                    pl.c_label,
+                    pl.params,
+                    pl.table_keys,
+                    pl.table_best,
+                    pl.c_slot,
+                    pl.n_valid,
+                    mid,
+                    pl.n_win,
+                ],
+            ),
+            wp.launch(kp.clear_cells, dim=m, device=dev, inputs=[pl.c_label, pl.c_slot, pl.table_keys, pl.table_best]),
+        ),
     }
     for k, fn in ops.items():
         r[k + "_us"] = graph_time(fn, dev)
@@ -82,8 +100,11 @@ def main() -> None:
     args = ap.parse_args()
     init_warp()
     dev = wp.get_device("cuda:0")
-    res = {"device_name": dev.name, "warp_version": wp.config.version,
-           "sizes": [profile(*(int(v) for v in s.split("x")), dev) for s in args.sizes.split(",")]}
+    res = {
+        "device_name": dev.name,
+        "warp_version": wp.config.version,
+        "sizes": [profile(*(int(v) for v in s.split("x")), dev) for s in args.sizes.split(",")],
+    }
     with open(args.out, "w") as f:
         json.dump(res, f, indent=1)
 

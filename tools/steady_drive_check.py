@@ -51,8 +51,10 @@ def main() -> None:
         sel.append(ps.distance[ps.selected] / horizon)
         best.append(ps.distance.min() / horizon)
     lon, lat = np.abs(np.array(lon)), np.abs(np.array(lat))
-    print(f"{kind}: optimal policy {np.mean(sel):.3f} m from the human (closest policy in the set "
-          f"{np.mean(best):.3f} m), {len(sel)} cycles")
+    print(
+        f"{kind}: optimal policy {np.mean(sel):.3f} m from the human (closest policy in the set "
+        f"{np.mean(best):.3f} m), {len(sel)} cycles"
+    )
     for k in range(0, lon.shape[1], lon.shape[1] // 4):
         print(f"  tau {tr['t'][k]:.2f} s: |along| {lon[:, k].mean():.3f} m, |across| {lat[:, k].mean():.3f} m")
 

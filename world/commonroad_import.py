@@ -24,8 +24,17 @@ def _smooth(z: np.ndarray, window: int) -> np.ndarray:
     return savgol_filter(z, w, 2, mode="interp")
 
 
-def track_to_odometry(t: np.ndarray, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, v: np.ndarray,
-                      dt: float, source: str, wheelbase_m: float = 2.8, smooth_s: float = 1.5) -> Odometry:
+def track_to_odometry(
+    t: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    yaw: np.ndarray,
+    v: np.ndarray,
+    dt: float,
+    source: str,
+    wheelbase_m: float = 2.8,
+    smooth_s: float = 1.5,
+) -> Odometry:
     """Smooth a recorded track (positions, speed) and derive heading, acceleration and wheel angle."""
     win = max(5, int(round(smooth_s / dt)) | 1)
     xs, ys = _smooth(x, win), _smooth(y, win)
@@ -40,12 +49,12 @@ def track_to_odometry(t: np.ndarray, x: np.ndarray, y: np.ndarray, yaw: np.ndarr
     a = _smooth(np.gradient(vs, t), win)
     yaw_rate = _smooth(np.gradient(yaw_s, t), win)
     delta = np.arctan(wheelbase_m * yaw_rate / np.maximum(vs, 1.0))
-    return Odometry.from_columns({"t": t, "x": xs, "y": ys, "yaw": yaw_s, "v": vs, "a": a, "delta": delta},
-                                 source)
+    return Odometry.from_columns({"t": t, "x": xs, "y": ys, "yaw": yaw_s, "v": vs, "a": a, "delta": delta}, source)
 
 
-def import_commonroad(path: str | Path, min_duration_s: float = 3.0, speed_limit_mps: float | None = None,
-                      max_demos: int | None = None) -> Scenario:
+def import_commonroad(
+    path: str | Path, min_duration_s: float = 3.0, speed_limit_mps: float | None = None, max_demos: int | None = None
+) -> Scenario:
     """Read a CommonRoad scenario into the project's format (needs ``pip install drive-irl[commonroad]``)."""
     p = Path(path)
     try:
@@ -101,19 +110,38 @@ def import_commonroad(path: str | Path, min_duration_s: float = 3.0, speed_limit
             c = 0.5 * (left + right) if len(left) == len(right) else c
             w = np.full(len(c), float(np.median(np.linalg.norm(left[:1] - right[:1], axis=1))))
         w = np.maximum(w, 0.5)
-        lanes.append(Lane(f"lanelet-{ll.lanelet_id}", c, w, speed_limit_mps, 0.0,
-                          f"lanelet-{ll.adj_left}" if ll.adj_left is not None and ll.adj_left_same_direction
-                          else None,
-                          f"lanelet-{ll.adj_right}" if ll.adj_right is not None and ll.adj_right_same_direction
-                          else None))
+        lanes.append(
+            Lane(
+                f"lanelet-{ll.lanelet_id}",
+                c,
+                w,
+                speed_limit_mps,
+                0.0,
+                f"lanelet-{ll.adj_left}" if ll.adj_left is not None and ll.adj_left_same_direction else None,
+                f"lanelet-{ll.adj_right}" if ll.adj_right is not None and ll.adj_right_same_direction else None,
+            )
+        )
         if ll.adj_left is None:
             edges.append(left)
         if ll.adj_right is None:
             edges.append(right)
     ids = {ln.id for ln in lanes}
-    lanes = [Lane(ln.id, ln.centerline, ln.width_m, ln.speed_limit_mps, ln.cost,
-                  ln.left_neighbor if ln.left_neighbor in ids else None,
-                  ln.right_neighbor if ln.right_neighbor in ids else None) for ln in lanes]
-    return Scenario(str(cr.scenario_id), tuple(lanes), tuple(edges), demonstrations=tuple(demos),
-                    meta={"source": p.name, "importer": "commonroad", "dt_s": dt,
-                          "speed_limit_mps": speed_limit_mps})
+    lanes = [
+        Lane(
+            ln.id,
+            ln.centerline,
+            ln.width_m,
+            ln.speed_limit_mps,
+            ln.cost,
+            ln.left_neighbor if ln.left_neighbor in ids else None,
+            ln.right_neighbor if ln.right_neighbor in ids else None,
+        )
+        for ln in lanes
+    ]
+    return Scenario(
+        str(cr.scenario_id),
+        tuple(lanes),
+        tuple(edges),
+        demonstrations=tuple(demos),
+        meta={"source": p.name, "importer": "commonroad", "dt_s": dt, "speed_limit_mps": speed_limit_mps},
+    )

@@ -41,13 +41,21 @@ class _Path:
         return float(self.s[int(np.argmin(np.sum((self.p - xy) ** 2, axis=1)))])
 
 
-def drive(sc: Scenario, style: DriverStyle, seed: int = 0, demo_id: str = "human", lane_id: str | None = None,
-          vehicle: VehicleConfig | None = None, dt: float = 0.05, record_dt: float = 0.1,
-          max_time_s: float = 120.0, end_margin_m: float = 25.0) -> Demonstration:
+def drive(
+    sc: Scenario,
+    style: DriverStyle,
+    seed: int = 0,
+    demo_id: str = "human",
+    lane_id: str | None = None,
+    vehicle: VehicleConfig | None = None,
+    dt: float = 0.05,
+    record_dt: float = 0.1,
+    max_time_s: float = 120.0,
+    end_margin_m: float = 25.0,
+) -> Demonstration:
     """Drive the preferred lane (lowest cost, or ``lane_id``) of ``sc`` from its start to near its end."""
     veh = vehicle or VehicleConfig()
-    lane = next((ln for ln in sc.lanes if ln.id == lane_id), None) if lane_id else min(sc.lanes,
-                                                                                        key=lambda ln: ln.cost)
+    lane = next((ln for ln in sc.lanes if ln.id == lane_id), None) if lane_id else min(sc.lanes, key=lambda ln: ln.cost)
     path = _Path(lane)
     rng = np.random.default_rng(seed)
     L = veh.wheelbase_m
@@ -59,8 +67,9 @@ def drive(sc: Scenario, style: DriverStyle, seed: int = 0, demo_id: str = "human
     i = path.index(5.0)
     x, y = path.p[i] + style.lateral_offset_m * path.n[i]
     yaw = math.atan2(path.t[i, 1], path.t[i, 0])
-    v = min(style.speed_factor * lane.speed_limit_mps, math.sqrt(style.lat_accel_pref_mps2 /
-                                                                 max(abs(path.kappa[i]), 1e-6)))
+    v = min(
+        style.speed_factor * lane.speed_limit_mps, math.sqrt(style.lat_accel_pref_mps2 / max(abs(path.kappa[i]), 1e-6))
+    )
     a, delta = 0.0, 0.0
     n_off = n_v = 0.0
     rows = []
@@ -129,6 +138,13 @@ def drive(sc: Scenario, style: DriverStyle, seed: int = 0, demo_id: str = "human
         v, delta = v_new, d_new
         t += dt
     arr = np.asarray(rows)
-    cols = {"t": arr[:, 0], "x": arr[:, 1], "y": arr[:, 2], "yaw": arr[:, 3], "v": arr[:, 4], "a": arr[:, 5],
-            "delta": arr[:, 6]}
+    cols = {
+        "t": arr[:, 0],
+        "x": arr[:, 1],
+        "y": arr[:, 2],
+        "yaw": arr[:, 3],
+        "v": arr[:, 4],
+        "a": arr[:, 5],
+        "delta": arr[:, 6],
+    }
     return Demonstration(demo_id, Odometry.from_columns(cols, demo_id), style.name)

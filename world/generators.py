@@ -25,8 +25,9 @@ def _offset(c: np.ndarray, d: float) -> np.ndarray:
     return c + d * n
 
 
-def straight(seed: int = 0, length_m: float = 1500.0, lanes: int = 3, width_m: float = 3.5,
-             speed_limit_mps: float = 22.0) -> Scenario:
+def straight(
+    seed: int = 0, length_m: float = 1500.0, lanes: int = 3, width_m: float = 3.5, speed_limit_mps: float = 22.0
+) -> Scenario:
     """A multi-lane straight segment, all lanes in one direction; the rightmost is preferred."""
     rng = np.random.default_rng(seed)
     yaw = float(rng.uniform(-0.2, 0.2))
@@ -37,8 +38,17 @@ def straight(seed: int = 0, length_m: float = 1500.0, lanes: int = 3, width_m: f
         c = _offset(base, i * width_m)
         left = f"lane{i + 1}" if i + 1 < lanes else None
         right = f"lane{i - 1}" if i > 0 else None
-        ls.append(Lane(f"lane{i}", c, np.full(len(c), width_m), speed_limit_mps, cost=0.0 if i == 0 else 0.25,
-                       left_neighbor=left, right_neighbor=right))
+        ls.append(
+            Lane(
+                f"lane{i}",
+                c,
+                np.full(len(c), width_m),
+                speed_limit_mps,
+                cost=0.0 if i == 0 else 0.25,
+                left_neighbor=left,
+                right_neighbor=right,
+            )
+        )
     edges = (_offset(base, -width_m / 2), _offset(base, (lanes - 0.5) * width_m))
     return Scenario(f"straight-{seed}", tuple(ls), edges, meta={"generator": "straight", "seed": seed})
 
@@ -64,8 +74,13 @@ def _curvy_centerline(rng: np.random.Generator, length_m: float, kappa_max: floa
     return np.stack([x, y], axis=1)
 
 
-def curvy(seed: int = 0, length_m: float = 900.0, width_m: float = 3.5, speed_limit_mps: float = 16.0,
-          kappa_max: float = 1.0 / 25.0) -> Scenario:
+def curvy(
+    seed: int = 0,
+    length_m: float = 900.0,
+    width_m: float = 3.5,
+    speed_limit_mps: float = 16.0,
+    kappa_max: float = 1.0 / 25.0,
+) -> Scenario:
     """A two-way rural road of arcs and clothoid-like transitions, curvature up to 1/25 m (a tight urban curve)."""
     rng = np.random.default_rng(seed)
     c = _curvy_centerline(rng, length_m, kappa_max)
@@ -102,19 +117,32 @@ def urban(seed: int = 0, length_m: float = 800.0, width_m: float = 3.25, speed_l
     s_cw = float(rng.uniform(0.25, 0.35)) * length_m
     p, n = at(s_cw)
     t = np.array([n[1], -n[0]])
-    cw = np.array([p - 2 * t - (width_m + 0.5) * n, p + 2 * t - (width_m + 0.5) * n,
-                   p + 2 * t + (width_m + 0.5) * n, p - 2 * t + (width_m + 0.5) * n])
+    cw = np.array(
+        [
+            p - 2 * t - (width_m + 0.5) * n,
+            p + 2 * t - (width_m + 0.5) * n,
+            p + 2 * t + (width_m + 0.5) * n,
+            p - 2 * t + (width_m + 0.5) * n,
+        ]
+    )
     s_stop = float(rng.uniform(0.45, 0.55)) * length_m
     p, n = at(s_stop)
     line = np.array([p - width_m * n, p])
     red_start = float(rng.uniform(20.0, 24.0))
     stop = StopLine("stop0", line, ((red_start, red_start + 30.0),), math.atan2(-n[0], n[1]))
-    return Scenario(f"urban-{seed}", lanes, edges, (ConflictArea("crosswalk0", cw),), (stop,),
-                    meta={"generator": "urban", "seed": seed})
+    return Scenario(
+        f"urban-{seed}",
+        lanes,
+        edges,
+        (ConflictArea("crosswalk0", cw),),
+        (stop,),
+        meta={"generator": "urban", "seed": seed},
+    )
 
 
-def make(kind: str, seed: int = 0, with_demo: bool = True, styles: tuple[DriverStyle, ...] | None = None,
-         **kw) -> Scenario:
+def make(
+    kind: str, seed: int = 0, with_demo: bool = True, styles: tuple[DriverStyle, ...] | None = None, **kw
+) -> Scenario:
     """Generate a built-in scenario; ``with_demo`` adds one drive per driver style."""
     gens = {"straight": straight, "curvy": curvy, "urban": urban}
     if kind not in gens:

@@ -55,12 +55,16 @@ class FeatureMap:
     def extent(self) -> tuple[float, float, float, float]:
         ny, nx = self.shape
         r = self.resolution
-        return (self.origin[0] - r / 2, self.origin[0] + (nx - 0.5) * r,
-                self.origin[1] - r / 2, self.origin[1] + (ny - 0.5) * r)
+        return (
+            self.origin[0] - r / 2,
+            self.origin[0] + (nx - 0.5) * r,
+            self.origin[1] - r / 2,
+            self.origin[1] + (ny - 0.5) * r,
+        )
 
 
 def bilinear(fmap: FeatureMap, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """NumPy twin of ``drive_irl.kernels.maps.sample_map``: (...,) positions -> (..., C) float32, clamped at the border."""
+    """NumPy twin of ``kernels.maps.sample_map``: (...,) positions -> (..., C) float32, clamped at the border."""
     f32 = np.float32
     data = fmap.data
     ny, nx = data.shape[:2]
@@ -74,8 +78,12 @@ def bilinear(fmap: FeatureMap, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     wx = (fx - i0.astype(f32))[..., None]
     wy = (fy - j0.astype(f32))[..., None]
     one = f32(1.0)
-    return (data[j0, i0] * ((one - wx) * (one - wy)) + data[j0, i0 + 1] * (wx * (one - wy))
-            + data[j0 + 1, i0] * ((one - wx) * wy) + data[j0 + 1, i0 + 1] * (wx * wy)).astype(f32)
+    return (
+        data[j0, i0] * ((one - wx) * (one - wy))
+        + data[j0, i0 + 1] * (wx * (one - wy))
+        + data[j0 + 1, i0] * ((one - wx) * wy)
+        + data[j0 + 1, i0 + 1] * (wx * wy)
+    ).astype(f32)
 
 
 def lane_curvature(c: np.ndarray, smooth_m: float = 6.0) -> np.ndarray:
@@ -140,8 +148,10 @@ def rasterize(sc: Scenario, feat: FeatureConfig | None = None, resolution: float
     nx = int(np.ceil((x1 - x0) / res)) + 1
     ny = int(np.ceil((y1 - y0) / res)) + 1
     if nx * ny > MAX_MAP_CELLS:
-        raise InputError(f"the feature map would have {nx} x {ny} cells ({nx * ny * C * 4 / 2**30:.1f} GiB) at "
-                         f"{res} m; use a coarser map_resolution_m or a smaller scenario")
+        raise InputError(
+            f"the feature map would have {nx} x {ny} cells ({nx * ny * C * 4 / 2**30:.1f} GiB) at "
+            f"{res} m; use a coarser map_resolution_m or a smaller scenario"
+        )
     samples = [_lane_samples(ln, res / 2, feat) for ln in sc.lanes]
     cat = {k: np.concatenate([s[k] for s in samples]) for k in samples[0]}
     ix = np.clip(np.round((cat["p"][:, 0] - x0) / res).astype(np.int64), 0, nx - 1)
@@ -173,8 +183,10 @@ def rasterize(sc: Scenario, feat: FeatureConfig | None = None, resolution: float
         edge_mask = np.zeros((ny, nx), dtype=bool)
         for e in sc.road_edges:
             q = _densify(e, res / 2)
-            edge_mask[np.clip(np.round((q[:, 1] - y0) / res).astype(int), 0, ny - 1),
-                      np.clip(np.round((q[:, 0] - x0) / res).astype(int), 0, nx - 1)] = True
+            edge_mask[
+                np.clip(np.round((q[:, 1] - y0) / res).astype(int), 0, ny - 1),
+                np.clip(np.round((q[:, 0] - x0) / res).astype(int), 0, nx - 1),
+            ] = True
         d_edge = np.minimum(d_edge, ndimage.distance_transform_edt(~edge_mask) * res)
     curb = np.clip(1.0 - d_edge / feat.curb_range_m, 0.0, 1.0)
     data[..., CH_CURB] = np.where(drivable, curb, 1.0)
@@ -210,5 +222,5 @@ def _polygon_mask(poly: np.ndarray, x0: float, y0: float, res: float, nx: int, n
         return m
     gx, gy = np.meshgrid(x0 + np.arange(i0, i1 + 1) * res, y0 + np.arange(j0, j1 + 1) * res)
     inside = MplPath(poly).contains_points(np.stack([gx.ravel(), gy.ravel()], axis=1))
-    m[j0:j1 + 1, i0:i1 + 1] = inside.reshape(gx.shape)
+    m[j0 : j1 + 1, i0 : i1 + 1] = inside.reshape(gx.shape)
     return m

@@ -46,8 +46,7 @@ class Odometry:
         """Validate columns (lists or arrays) and build an Odometry; derive a and delta when absent."""
         missing = [c for c in REQUIRED_COLUMNS if c not in cols]
         if missing:
-            raise InputError(f"missing column(s) {', '.join(missing)}; required: {', '.join(REQUIRED_COLUMNS)}",
-                             source)
+            raise InputError(f"missing column(s) {', '.join(missing)}; required: {', '.join(REQUIRED_COLUMNS)}", source)
         arrs: dict[str, np.ndarray] = {}
         for name in REQUIRED_COLUMNS + OPTIONAL_COLUMNS:
             if name not in cols or cols[name] is None:
@@ -74,8 +73,7 @@ class Odometry:
             raise InputError(f"duplicate time {arrs['t'][i]} at rows {i + 1} and {i + 2}", source, "t")
         if np.any(dt < 0):
             i = int(np.flatnonzero(dt < 0)[0])
-            raise InputError(f"times are not sorted: {arrs['t'][i]} then {arrs['t'][i + 1]} (row {i + 2})",
-                             source, "t")
+            raise InputError(f"times are not sorted: {arrs['t'][i]} then {arrs['t'][i + 1]} (row {i + 2})", source, "t")
         if np.any(arrs["v"] < 0):
             raise InputError("speed must be >= 0", source, "v")
         yaw = np.unwrap(arrs["yaw"])
@@ -95,14 +93,16 @@ class Odometry:
     def __len__(self) -> int:
         return len(self.t)
 
-    def at(self, times: np.ndarray | float, keys: tuple[str, ...] = ("x", "y", "yaw", "v", "a", "delta")
-           ) -> dict[str, np.ndarray]:
+    def at(
+        self, times: np.ndarray | float, keys: tuple[str, ...] = ("x", "y", "yaw", "v", "a", "delta")
+    ) -> dict[str, np.ndarray]:
         """Linear interpolation at any time(s) within the record (yaw unwrapped); raises outside it."""
         tq = np.atleast_1d(np.asarray(times, dtype=np.float64))
         eps = 1e-9
         if tq.min() < self.t[0] - eps or tq.max() > self.t[-1] + eps:
-            raise InputError(f"time {tq.min():.3f}..{tq.max():.3f} s is outside the record "
-                             f"{self.t[0]:.3f}..{self.t[-1]:.3f} s")
+            raise InputError(
+                f"time {tq.min():.3f}..{tq.max():.3f} s is outside the record {self.t[0]:.3f}..{self.t[-1]:.3f} s"
+            )
         out = {"t": tq}
         for name in keys:
             out[name] = np.interp(tq, self.t, getattr(self, name))

@@ -40,8 +40,9 @@ def draw_scenario(ax, sc: Scenario, demos: bool = True) -> None:
         ax.add_patch(Polygon(o.polygon, closed=True, fc="dimgray", ec="black"))
     if demos:
         for i, d in enumerate(sc.demonstrations[:30]):
-            ax.plot(d.odometry.x, d.odometry.y, color="red", lw=1.0, alpha=0.9,
-                    label="demonstrations" if i == 0 else None)
+            ax.plot(
+                d.odometry.x, d.odometry.y, color="red", lw=1.0, alpha=0.9, label="demonstrations" if i == 0 else None
+            )
 
 
 def _crop(fmap: FeatureMap, sc: Scenario, max_cells: int = 1_500_000):
@@ -66,8 +67,7 @@ def scenario_figure(sc: Scenario, fmap: FeatureMap, path: str | Path) -> None:
     ncols = 2 if aspect < 0.3 else 3
     nrows = int(np.ceil((len(MAP_CHANNELS) + 1) / ncols))
     pw = 8.0 if ncols == 2 else 5.0
-    fig, axes = plt.subplots(nrows, ncols, figsize=(pw * ncols, max(1.6, pw * aspect + 0.9) * nrows),
-                             squeeze=False)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(pw * ncols, max(1.6, pw * aspect + 0.9) * nrows), squeeze=False)
     ax0 = axes[0, 0]
     ax0.imshow(data[..., 7], origin="lower", extent=ext, cmap="Greys_r", vmin=-1, vmax=1)
     draw_scenario(ax0, sc)
@@ -91,8 +91,11 @@ def scenario_figure(sc: Scenario, fmap: FeatureMap, path: str | Path) -> None:
             ax.set_xlim(zoom[0], zoom[1])
             ax.set_ylim(zoom[2], zoom[3])
     if zoom is not None:
-        axes[0, 0].add_patch(matplotlib.patches.Rectangle((zoom[0], zoom[2]), zoom[1] - zoom[0], zoom[3] - zoom[2],
-                                                         fill=False, ec="blue", lw=1.2))
+        axes[0, 0].add_patch(
+            matplotlib.patches.Rectangle(
+                (zoom[0], zoom[2]), zoom[1] - zoom[0], zoom[3] - zoom[2], fill=False, ec="blue", lw=1.2
+            )
+        )
         axes[0, 0].set_title(axes[0, 0].get_title() + " (blue: window of the other panels)", fontsize=9)
     for k in range(len(MAP_CHANNELS) + 1, nrows * ncols):
         axes[k // ncols, k % ncols].axis("off")
@@ -100,8 +103,16 @@ def scenario_figure(sc: Scenario, fmap: FeatureMap, path: str | Path) -> None:
     save(fig, path)
 
 
-def policy_figure(sc: Scenario, fmap: FeatureMap, ps, path: str | Path, driven: np.ndarray | None = None,
-                  odometry_xy: np.ndarray | None = None, channel: int = 0, title: str = "") -> None:
+def policy_figure(
+    sc: Scenario,
+    fmap: FeatureMap,
+    ps,
+    path: str | Path,
+    driven: np.ndarray | None = None,
+    odometry_xy: np.ndarray | None = None,
+    channel: int = 0,
+    title: str = "",
+) -> None:
     """The paper's Fig. 1: a feature map as ground plane, the policy set coloured by value, the selected policy
     in black, the human odometry in red and its projection (closest policy) in green; with the driven path."""
     xy = ps.xy() if ps.n else np.zeros((0, 2, 2))

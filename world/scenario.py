@@ -93,8 +93,12 @@ class Scenario:
         allp = np.concatenate(pts, axis=0)
         wmax = max(float(ln.width_m.max()) for ln in self.lanes)
         m = margin + wmax
-        return (float(allp[:, 0].min() - m), float(allp[:, 1].min() - m),
-                float(allp[:, 0].max() + m), float(allp[:, 1].max() + m))
+        return (
+            float(allp[:, 0].min() - m),
+            float(allp[:, 1].min() - m),
+            float(allp[:, 0].max() + m),
+            float(allp[:, 1].max() + m),
+        )
 
 
 # ----------------------------------------------------------------------------------------------- reading
@@ -112,8 +116,9 @@ def _points(value: Any, src: object, key: str, min_len: int = 2) -> np.ndarray:
     return arr
 
 
-def _num(d: dict, name: str, src: object, key: str, default: Any = None, lo: float | None = None,
-         hi: float | None = None) -> float:
+def _num(
+    d: dict, name: str, src: object, key: str, default: Any = None, lo: float | None = None, hi: float | None = None
+) -> float:
     if name not in d:
         if default is None:
             raise InputError(f"missing {name!r}", src, key)
@@ -136,8 +141,23 @@ def _check_keys(d: Any, allowed: set[str], src: object, key: str) -> dict:
 
 
 def _lane(d: Any, src: object, key: str) -> Lane:
-    _check_keys(d, {"id", "centerline", "width_m", "left", "right", "speed_limit_mps", "cost", "direction",
-                    "left_neighbor", "right_neighbor"}, src, key)
+    _check_keys(
+        d,
+        {
+            "id",
+            "centerline",
+            "width_m",
+            "left",
+            "right",
+            "speed_limit_mps",
+            "cost",
+            "direction",
+            "left_neighbor",
+            "right_neighbor",
+        },
+        src,
+        key,
+    )
     lid = str(d.get("id", key))
     if "centerline" in d:
         c = _points(d["centerline"], src, f"{key}.centerline")
@@ -173,10 +193,13 @@ def _lane(d: Any, src: object, key: str) -> Lane:
         if len(c) < 2:
             raise InputError("centerline has fewer than 2 distinct points", src, key)
     return Lane(
-        id=lid, centerline=c, width_m=w,
+        id=lid,
+        centerline=c,
+        width_m=w,
         speed_limit_mps=_num(d, "speed_limit_mps", src, key, 13.9, 0.1, 100.0),
         cost=_num(d, "cost", src, key, 0.0, 0.0, 1.0),
-        left_neighbor=d.get("left_neighbor"), right_neighbor=d.get("right_neighbor"),
+        left_neighbor=d.get("left_neighbor"),
+        right_neighbor=d.get("right_neighbor"),
     )
 
 
@@ -210,13 +233,29 @@ def _demo(d: Any, src: object, key: str, base: Path | None) -> Demonstration:
 
 
 def scenario_from_dict(data: Any, src: object = "<scenario>", base: Path | None = None) -> Scenario:
-    _check_keys(data, {"format", "version", "id", "lanes", "road_edges", "conflict_areas", "stop_lines",
-                       "obstacles", "demonstrations", "meta"}, src, "scenario")
+    _check_keys(
+        data,
+        {
+            "format",
+            "version",
+            "id",
+            "lanes",
+            "road_edges",
+            "conflict_areas",
+            "stop_lines",
+            "obstacles",
+            "demonstrations",
+            "meta",
+        },
+        src,
+        "scenario",
+    )
     if data.get("format", FORMAT) != FORMAT:
         raise InputError(f"format is {data.get('format')!r}, expected {FORMAT!r}", src, "format")
     if data.get("version", VERSION) != VERSION:
-        raise InputError(f"version {data.get('version')!r} is not supported; this tool reads version {VERSION}",
-                         src, "version")
+        raise InputError(
+            f"version {data.get('version')!r} is not supported; this tool reads version {VERSION}", src, "version"
+        )
     lanes_raw = data.get("lanes")
     if not isinstance(lanes_raw, list) or not lanes_raw:
         raise InputError("a scenario needs at least one lane", src, "lanes")
@@ -232,9 +271,13 @@ def scenario_from_dict(data: Any, src: object = "<scenario>", base: Path | None 
     conflicts = []
     for i, c in enumerate(_list(data, "conflict_areas", src)):
         _check_keys(c, {"id", "kind", "polygon"}, src, f"conflict_areas[{i}]")
-        conflicts.append(ConflictArea(str(c.get("id", i)), _points(c.get("polygon"), src,
-                                                                   f"conflict_areas[{i}].polygon", 3),
-                                      str(c.get("kind", "crosswalk"))))
+        conflicts.append(
+            ConflictArea(
+                str(c.get("id", i)),
+                _points(c.get("polygon"), src, f"conflict_areas[{i}].polygon", 3),
+                str(c.get("kind", "crosswalk")),
+            )
+        )
     stops = []
     for i, s in enumerate(_list(data, "stop_lines", src)):
         k = f"stop_lines[{i}]"
@@ -244,26 +287,29 @@ def scenario_from_dict(data: Any, src: object = "<scenario>", base: Path | None 
             raise InputError("a stop line has exactly 2 points", src, f"{k}.points")
         red = []
         for j, win in enumerate(s.get("red", [])):
-            if (not isinstance(win, list) or len(win) != 2
-                    or not all(isinstance(v, int | float) and math.isfinite(v) for v in win) or win[0] > win[1]):
+            if (
+                not isinstance(win, list)
+                or len(win) != 2
+                or not all(isinstance(v, int | float) and math.isfinite(v) for v in win)
+                or win[0] > win[1]
+            ):
                 raise InputError("each red window is [t_start, t_end] with t_start <= t_end", src, f"{k}.red[{j}]")
             red.append((float(win[0]), float(win[1])))
         stops.append(StopLine(str(s.get("id", i)), pts, tuple(red), _approach_yaw(pts, lanes)))
     obstacles = []
     for i, o in enumerate(_list(data, "obstacles", src)):
         _check_keys(o, {"id", "polygon"}, src, f"obstacles[{i}]")
-        obstacles.append(Obstacle(str(o.get("id", i)), _points(o.get("polygon"), src, f"obstacles[{i}].polygon",
-                                                                 3)))
-    demos = tuple(_demo(d, src, f"demonstrations[{i}]", base)
-                  for i, d in enumerate(_list(data, "demonstrations", src)))
+        obstacles.append(Obstacle(str(o.get("id", i)), _points(o.get("polygon"), src, f"obstacles[{i}].polygon", 3)))
+    demos = tuple(_demo(d, src, f"demonstrations[{i}]", base) for i, d in enumerate(_list(data, "demonstrations", src)))
     dids = [d.id for d in demos]
     if len(set(dids)) != len(dids):
         raise InputError("demonstration ids must be unique", src, "demonstrations")
     meta = data.get("meta", {})
     if not isinstance(meta, dict):
         raise InputError("meta must be an object", src, "meta")
-    return Scenario(str(data.get("id", "scenario")), lanes, edges, tuple(conflicts), tuple(stops),
-                    tuple(obstacles), demos, meta)
+    return Scenario(
+        str(data.get("id", "scenario")), lanes, edges, tuple(conflicts), tuple(stops), tuple(obstacles), demos, meta
+    )
 
 
 def _list(data: dict, name: str, src: object) -> list:
@@ -320,9 +366,15 @@ def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
         "version": VERSION,
         "id": sc.id,
         "lanes": [
-            {"id": ln.id, "centerline": _r(ln.centerline), "width_m": _r(ln.width_m, 3),
-             "speed_limit_mps": ln.speed_limit_mps, "cost": ln.cost, "left_neighbor": ln.left_neighbor,
-             "right_neighbor": ln.right_neighbor}
+            {
+                "id": ln.id,
+                "centerline": _r(ln.centerline),
+                "width_m": _r(ln.width_m, 3),
+                "speed_limit_mps": ln.speed_limit_mps,
+                "cost": ln.cost,
+                "left_neighbor": ln.left_neighbor,
+                "right_neighbor": ln.right_neighbor,
+            }
             for ln in sc.lanes
         ],
         "road_edges": [_r(e) for e in sc.road_edges],

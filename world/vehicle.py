@@ -38,8 +38,9 @@ def bicycle_step_f32(x, y, yaw, v_mid, delta_mid, wheelbase, dt):
     return x + v_mid * cy * dt, y + v_mid * sy * dt, yaw + yaw_rate * dt
 
 
-def integrate_transition(state: dict, a1: float, d1: float, big_t: float, substeps: int, wheelbase: float,
-                         until: float | None = None) -> dict[str, np.ndarray]:
+def integrate_transition(
+    state: dict, a1: float, d1: float, big_t: float, substeps: int, wheelbase: float, until: float | None = None
+) -> dict[str, np.ndarray]:
     """Sub-step states of one transition from ``state`` (x, y, yaw, v, a, delta) with end values (a1, d1).
 
     Same rules as the expansion kernel: speed never below 0, stop and hold (a = 0 once stopped).
@@ -64,7 +65,14 @@ def integrate_transition(state: dict, a1: float, d1: float, big_t: float, subste
             v, a = 0.0, 0.0
         else:
             a = a0 + (a1 - a0) * smoothstep(u)
-        for key, val in (("x", x), ("y", y), ("yaw", yaw), ("v", v), ("a", a),
-                         ("delta", d0 + (d1 - d0) * smoothstep(u)), ("t", tau)):
+        for key, val in (
+            ("x", x),
+            ("y", y),
+            ("yaw", yaw),
+            ("v", v),
+            ("a", a),
+            ("delta", d0 + (d1 - d0) * smoothstep(u)),
+            ("t", tau),
+        ):
             out[key].append(val)
     return {k: np.asarray(v) for k, v in out.items()}

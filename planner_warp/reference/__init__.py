@@ -17,14 +17,21 @@ from .expansion import expand_reference, stop_bound
 from .pruning import prune_reference
 from .sampling import sample_actions, stratum_value
 
-__all__ = ["expand_reference", "plan_reference", "prune_reference", "sample_actions", "stop_bound",
-           "stratum_value"]
+__all__ = ["expand_reference", "plan_reference", "prune_reference", "sample_actions", "stop_bound", "stratum_value"]
 
 f32 = np.float32
 
 
-def plan_reference(cfg: Config, fmap: FeatureMap, stop_lines, start: dict, weights: np.ndarray, t0: float = 0.0,
-                   cycle: int = 0, odometry: Odometry | None = None) -> PolicySet:
+def plan_reference(
+    cfg: Config,
+    fmap: FeatureMap,
+    stop_lines,
+    start: dict,
+    weights: np.ndarray,
+    t0: float = 0.0,
+    cycle: int = 0,
+    odometry: Odometry | None = None,
+) -> PolicySet:
     """One cycle of the planner in NumPy; returns the same PolicySet layout as Planner.plan."""
     p = plan_params(cfg, fmap)
     H, N = cfg.planner.horizon_steps, cfg.planner.budget
@@ -62,9 +69,18 @@ def plan_reference(cfg: Config, fmap: FeatureMap, stop_lines, start: dict, weigh
             paths[r, t] = s
             s = parent_slots[t, s]
         paths[r, 0] = s
-    ps = PolicySet(feats if n else np.zeros((0, K), f32), value if n else np.zeros(0, f32),
-                   dist if n else np.zeros(0, f32), -1, n == 0, paths, nodes, counts, np.array(n_valid),
-                   np.array(n_cand))
+    ps = PolicySet(
+        feats if n else np.zeros((0, K), f32),
+        value if n else np.zeros(0, f32),
+        dist if n else np.zeros(0, f32),
+        -1,
+        n == 0,
+        paths,
+        nodes,
+        counts,
+        np.array(n_valid),
+        np.array(n_cand),
+    )
     if n == 0:
         ps.fallback_states = braking_fallback(start, cfg)
     else:

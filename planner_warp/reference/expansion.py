@@ -65,14 +65,29 @@ def cannot_stop_at_red(x, y, yaw, v, a, t_abs, stops, p):
         along = rx * s[L.S_COS] + ry * s[L.S_SIN]
         lat = np.abs(-rx * s[L.S_SIN] + ry * s[L.S_COS])
         ahead = cos_y * s[L.S_COS] + sin_y * s[L.S_SIN]
-        out |= ((t_abs >= s[L.S_RED_START]) & (t_abs + st <= s[L.S_RED_END]) & (along < 0) & (lat < s[L.S_HALF]) & (ahead > 0)
-                & (sd * ahead > -along))
+        out |= (
+            (t_abs >= s[L.S_RED_START])
+            & (t_abs + st <= s[L.S_RED_END])
+            & (along < 0)
+            & (lat < s[L.S_HALF])
+            & (ahead > 0)
+            & (sd * ahead > -along)
+        )
     return out
 
 
-def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, fmap: FeatureMap,
-                     stops: np.ndarray, odo: np.ndarray | None, weights: np.ndarray, t0: float, cycle: int,
-                     p) -> dict[str, np.ndarray]:
+def expand_reference(
+    parents: dict[str, np.ndarray],
+    layer: int,
+    is_last: bool,
+    fmap: FeatureMap,
+    stops: np.ndarray,
+    odo: np.ndarray | None,
+    weights: np.ndarray,
+    t0: float,
+    cycle: int,
+    p,
+) -> dict[str, np.ndarray]:
     """Expand P parents (arrays (P,) per state key, 'feat' (P, K), 'dist' (P,)) into (P * A,) candidates."""
     P = len(parents["x"])
     A = p.n_actions
@@ -157,13 +172,23 @@ def expand_reference(parents: dict[str, np.ndarray], layer: int, is_last: bool, 
         feat[..., L.F_END_DIRECTION] += disc * (f32(1.0) - cosd)
     a_end = np.where(stopped, f32(0.0), a1)
     d1 = np.where(moved, d1, d0)  # no steering at standstill (kernels.expansion.expand)
-    label |= np.where(cannot_stop_at_red(x, y, yaw, v, a_end, f32(f32(t0) + t_layer) + T, stops, p),
-                      L.LABEL_RED_LIGHT, 0)
+    label |= np.where(
+        cannot_stop_at_red(x, y, yaw, v, a_end, f32(f32(t0) + t_layer) + T, stops, p), L.LABEL_RED_LIGHT, 0
+    )
     value = -(feat * weights.astype(f32)).sum(axis=-1)
     flat = lambda z: z.reshape(P * A, *z.shape[2:])  # noqa: E731
-    return {"x": flat(x), "y": flat(y), "yaw": flat(yaw), "v": flat(v), "a": flat(a_end),
-            "delta": flat(d1), "parent": flat(np.repeat(np.arange(P)[:, None], A, axis=1)),
-            "a1": flat(a1), "d1": flat(d1), "feat": flat(feat), "dist": flat(dist), "value": flat(value),
-            "label": flat(label)}
-
-
+    return {
+        "x": flat(x),
+        "y": flat(y),
+        "yaw": flat(yaw),
+        "v": flat(v),
+        "a": flat(a_end),
+        "delta": flat(d1),
+        "parent": flat(np.repeat(np.arange(P)[:, None], A, axis=1)),
+        "a1": flat(a1),
+        "d1": flat(d1),
+        "feat": flat(feat),
+        "dist": flat(dist),
+        "value": flat(value),
+        "label": flat(label),
+    }

@@ -17,8 +17,10 @@ def cell_keys(c: dict[str, np.ndarray], p) -> np.ndarray:
     """Twin of kernels.pruning.cell_key: int64 keys in [0, INVALID_KEY)."""
     off = KEY_OFFSET
     q = lambda z, inv: (np.floor(z * f32(inv)).astype(np.int64) + off).astype(U32)  # noqa: E731
-    h = pcg_hash(q(c["x"], p.inv_cx) ^ pcg_hash(q(c["y"], p.inv_cy) ^ pcg_hash(
-        q(wrap(c["yaw"]), p.inv_cyaw) ^ pcg_hash(q(c["v"], p.inv_cv)))))
+    h = pcg_hash(
+        q(c["x"], p.inv_cx)
+        ^ pcg_hash(q(c["y"], p.inv_cy) ^ pcg_hash(q(wrap(c["yaw"]), p.inv_cyaw) ^ pcg_hash(q(c["v"], p.inv_cv))))
+    )
     k = (h >> U32(1)).astype(np.int64)
     return np.where(k == INVALID_KEY, INVALID_KEY - 1, k)
 
@@ -64,9 +66,8 @@ def coarse_keys(c: dict[str, np.ndarray], p) -> np.ndarray:
     """Twin of the diversity-cell key of kernels.pruning.diversity_key."""
     off = KEY_OFFSET
     q = lambda z, inv: (np.floor(z * f32(inv)).astype(np.int64) + off).astype(U32)  # noqa: E731
-    h = pcg_hash(q(c["x"], p.inv_div_xy) ^ pcg_hash(q(c["y"], p.inv_div_xy) ^ pcg_hash(
-        q(c["v"], p.inv_div_v) ^ GOLDEN)))
+    h = pcg_hash(
+        q(c["x"], p.inv_div_xy) ^ pcg_hash(q(c["y"], p.inv_div_xy) ^ pcg_hash(q(c["v"], p.inv_div_v) ^ GOLDEN))
+    )
     k = (h >> U32(1)).astype(np.int64)
     return np.where(k == INVALID_KEY, INVALID_KEY - 1, k)
-
-

@@ -20,5 +20,3 @@ def pcg_hash(x: np.ndarray) -> np.ndarray:
 
 def unit_float(h: np.ndarray) -> np.ndarray:
     return (h >> U32(8)).astype(f32) * f32(5.9604645e-08)
-
-

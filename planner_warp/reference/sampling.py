@@ -34,12 +34,12 @@ def sample_actions(v0, a0, d0, parent, layer, cycle, p) -> tuple[np.ndarray, np.
     L = f32(p.wheelbase)
     alat0 = v0 * v0 * np.tan(d0) / L
     fr = np.sqrt(np.maximum(f32(p.a_fric) * f32(p.a_fric) - alat0 * alat0, f32(0.0)))
-    lo, hi = ordered_range(np.maximum(np.maximum(f32(p.a_min), a0 - f32(p.dj)), -fr),
-                           np.minimum(np.minimum(f32(p.a_max), a0 + f32(p.dj)), fr))
+    lo, hi = ordered_range(
+        np.maximum(np.maximum(f32(p.a_min), a0 - f32(p.dj)), -fr),
+        np.minimum(np.minimum(f32(p.a_max), a0 + f32(p.dj)), fr),
+    )
     a1 = stratum_value(lo, hi, i_lon, p.n_lon, u_lon)
     bound = np.minimum(f32(p.delta_max), np.arctan(L * f32(p.a_lat_max) / np.maximum(v0 * v0, f32(1e-3))))
     lo, hi = ordered_range(np.maximum(-bound, d0 - f32(p.dd)), np.minimum(bound, d0 + f32(p.dd)))
     d1 = stratum_value(lo, hi, i_lat, p.n_lat, u_lat)
     return a1.astype(f32), d1.astype(f32)
-
-

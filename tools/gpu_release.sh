@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# Everything a release measures on a GPU, in parts (each fits one 10-minute command), results under $OUT:
+#   tests  CUDA tests (planner, kernels, CPU/CUDA agreement)
+#   bench  drive-irl bench (full sweep); with BASE=<older checkout> also an A/B of the paper-scale cycle
+#   demo   drive-irl demo on CUDA (paper scale)
+#   real   NGSIM US-101 and Lankershim train / test (scenario JSON in $NGSIM/ngsim_us101, $NGSIM/ngsim_lanker)
+#   checks planted weights and closed-loop plan checks (straight, curvy, urban) with the expert
+# Needs PYTHONPATH holding warp and this checkout. Usage: bash tools/gpu_release.sh PART... (default: all)
+set -uo pipefail
+OUT=${OUT:-out}
+NGSIM=${NGSIM:-runs}
+mkdir -p "$OUT"
+D="python -m drive_irl.cli.main"
+parts=${*:-tests bench demo real checks}
+log() { tee -a "$OUT/log.txt"; }
+for part in $parts; do
+  echo "== $part $(date -u +%FT%TZ)" | log
+  case $part in
+    tests)
+      nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | log
+      timeout 240 python -m pytest -q tests/test_cuda.py tests/test_planner.py tests/test_trig.py tests/test_maps.py \
+        tests/test_vehicle.py 2>&1 | tail -3 | log ;;
+    bench)
+      if [ -n "${BASE:-}" ]; then  # the paper-scale cycle, this checkout against BASE, alternating, same GPU
+        for i in 1 2; do
+          (cd "$BASE" && PYTHONPATH="$PYTHONPATH:$BASE" timeout 120 python -m cli.main bench --device cuda:0 \
+            --sizes 4096x64 --out "$OLDPWD/$OUT/ab_base_$i.json" >/dev/null 2>&1)
+          timeout 120 $D bench --device cuda:0 --sizes 4096x64 --out "$OUT/ab_this_$i.json" >/dev/null 2>&1
+        done
+        python - "$OUT" <<'EOF' | log
+import json, sys
+out = sys.argv[1]
+cyc = lambda f: next(v for k, v in json.load(open(f))["sizes"][0].items() if k.startswith("cycle_graph"))["median_ms"]
+b = [cyc(f"{out}/ab_base_{i}.json") for i in (1, 2)]
+t = [cyc(f"{out}/ab_this_{i}.json") for i in (1, 2)]
+json.dump({"base_ms": b, "this_ms": t, "ratio": min(t) / min(b)}, open(f"{out}/ab_cycle.json", "w"), indent=1)
+print(f"paper-scale cycle (graph) base {b} ms, this {t} ms, best-of ratio {min(t) / min(b):.3f}")
+EOF
+        rm -f "$OUT"/ab_base_*.json "$OUT"/ab_this_*.json
+      fi
+      timeout 300 $D bench --device cuda:0 --out "$OUT/bench_cuda.json" 2>&1 | tail -3 | log ;;
+    demo)
+      timeout 200 $D demo --device cuda:0 --out "$OUT/demo" 2>&1 | grep -E "IRL|below|above|wrote" | log ;;
+    real)
+      timeout 280 $D experiment ngsim --data "$NGSIM/ngsim_us101" --device cuda:0 --max-files 8 \
+        --out "$OUT/ngsim_us101" 2>&1 | tail -6 | log
+      timeout 280 $D experiment ngsim --data "$NGSIM/ngsim_lanker" --prefix USA_Lanker --device cuda:0 \
+        --max-files 10 --out "$OUT/ngsim_lanker" 2>&1 | tail -6 | log ;;
+    checks)
+      timeout 200 $D experiment planted --device cuda:0 --out "$OUT/planted" 2>&1 | tail -4 | log
+      mkdir -p "$OUT/plan"
+      for k in straight curvy urban; do
+        $D scenario make $k --out "$OUT/plan/$k.json" >/dev/null 2>&1
+        timeout 100 $D plan --scenario "$OUT/plan/$k.json" --device cuda:0 --out "$OUT/plan/$k" 2>&1 | tail -1 | log
+      done
+      python -c "import json; json.dump({k: json.load(open(f'$OUT/plan/{k}/metrics.json'))['summary'] for k in \
+        ('straight', 'curvy', 'urban')}, open('$OUT/plan_checks.json', 'w'), indent=1)" ;;
+    *) echo "unknown part $part (tests bench demo real checks)" >&2; exit 2 ;;
+  esac
+done
+# What comes back: the log, the JSON results (summaries, bench) in one archive; no buffers or checkpoints.
+(cd "$OUT" && find . -name "summary.json" -o -name "metrics.json" -o -name "*.csv" -o -name "report.md" \
+  -o -name "bench_cuda.json" -o -name "ab_cycle.json" -o -name "plan_checks.json" -o -name "weights*.toml" \
+  | tar czf results.tar.gz -T - 2>/dev/null)
+find "$OUT" -mindepth 1 -maxdepth 1 -type d -exec rm -rf {} +
