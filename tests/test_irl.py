@@ -427,3 +427,44 @@ def test_history_of_an_older_build_reads_with_nan_for_the_new_columns(tmp_path):
     rows = read_history(tmp_path / "history.csv")
     assert rows[0]["train_evd"] == 1.5 and rows[0]["train_cycles"] == 10
     assert np.isnan(rows[0]["train_evd_abs"]) and np.isnan(rows[0]["val_evd_abs"])
+
+
+def test_training_stops_by_its_logged_rule(tmp_path, tiny_scenario):
+    """The stopping rule reads only the history: no progress for `patience` epochs, or a small gradient, ends
+    training early and says why; history.csv logs the patience counter and the |EVD| change of every epoch."""
+    from drive_irl.irl.train import read_history
+
+    record([(tiny_scenario, None)], small_config(), random_weights(3), str(tmp_path / "b.h5"), max_cycles=10)
+    b = read_buffer(tmp_path / "b.h5")
+    w = random_weights(0)
+    slow = train([b], w, TrainConfig(epochs=50, patience=3, min_ll_gain=10.0), out_dir=tmp_path / "p")
+    assert len(slow.history) - 1 == 3 and "log-likelihood rose by less than 10" in slow.stop_reason
+    rows = read_history(tmp_path / "p" / "history.csv")
+    assert [r["stale_epochs"] for r in rows] == [0.0, 1.0, 2.0, 3.0]
+    assert np.isnan(rows[0]["evd_abs_change"])
+    np.testing.assert_allclose(
+        rows[2]["evd_abs_change"], rows[2]["train_evd_abs"] - rows[1]["train_evd_abs"], rtol=1e-4, atol=1e-6
+    )
+    flat = train([b], w, TrainConfig(epochs=50, grad_tol=100.0))
+    assert len(flat.history) - 1 == 1 and flat.stop_reason.startswith("converged: gradient norm")
+    full = train([b], w, TrainConfig(epochs=4, patience=0, grad_tol=0.0))
+    assert len(full.history) - 1 == 4 and full.stop_reason == "epoch limit (4)"
+
+
+def test_train_config_is_validated_like_the_planner_config(tmp_path):
+    from drive_irl.config import load_train_config
+    from drive_irl.errors import ConfigError
+
+    p = tmp_path / "t.toml"
+    p.write_text("[train]\nepochs = 5\nnonnegative = false\n")
+    tc = load_train_config(p, batch_size=4, seed=None)
+    assert (tc.epochs, tc.batch_size, tc.nonnegative, tc.patience) == (5, 4, False, TrainConfig().patience)
+    for text, match in (
+        ("[train]\nepochs = 0\n", r"\[train\] epochs: 0 is out of range"),
+        ("[train]\nlr = 1\n", "unknown key"),
+        ("[train]\nnonnegative = 1\n", "true or false"),
+        ("[planner]\n", r"exactly one table \[train\]"),
+    ):
+        p.write_text(text)
+        with pytest.raises(ConfigError, match=match):
+            load_train_config(p)

@@ -1,12 +1,12 @@
 """How far can any linear reward go in test drives? A direct search over the 12 weights with closed-loop
-playback as the objective (the quantity the issue's targets are about), not the buffers' in-set ceiling.
+playback as the objective (the quantity the published test-drive figures are about), not the buffers' in-set ceiling.
 
 A (1+1) evolution strategy in log-weight space starts from each given weights file, perturbs a random half of
 the weights by a log-normal factor (sigma 1, shrinking when it stalls) and keeps a candidate when its mean
 optimal-policy distance on the demo's *training* segment (every second cycle) is lower. The best weights of
 every start are then driven on the *test* segment with every cycle, next to the starts themselves.
 
-Usage: python benchmarks/drive_ceiling.py KIND DEVICE OUT.json EVALS WEIGHTS.toml...
+Usage: python tools/drive_ceiling.py KIND DEVICE OUT.json EVALS WEIGHTS.toml...
 (KIND: straight or curvy; the demo's segments and planner: configs/planner.toml on CUDA, configs/demo.toml on the
 CPU.)"""
 

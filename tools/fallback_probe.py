@@ -4,7 +4,7 @@ Drives a scenario (`drive-irl scenario make urban --out urban.json`) with the ex
 does, and writes for every fallback cycle its start state, scenario time, the states kept per layer and the
 unlabelled successors per step, so the cycle can be replayed alone (`Planner.plan(start, weights, t0, cycle)`).
 
-Usage: python benchmarks/fallback_probe.py SCENARIO.json DEVICE OUT.json [PLANNER.toml]"""
+Usage: python tools/fallback_probe.py SCENARIO.json DEVICE OUT.json [PLANNER.toml]"""
 
 from __future__ import annotations
 

@@ -1,11 +1,11 @@
-"""Two checks of how far the demo's IRL figures could go (quoted in the session notes and the README).
+"""Two checks of how far the demo's IRL figures could go (figures in docs/results.md).
 
 1. The constant-velocity floor: on each demo test segment, the time-averaged distance over the 4 s horizon
    between the human odometry and a straight-line extrapolation at the current speed and heading.
 2. A hand search around learned weights in real test drives: scale acceleration_lon and velocity_deviation of a
    weights file and evaluate on the straight test segment (CPU planner of the demo, every second cycle).
 
-Usage: python benchmarks/irl_floor.py [WEIGHTS.toml]   (e.g. demo_out/straight/weights_irl_random.toml)"""
+Usage: python tools/irl_floor.py [WEIGHTS.toml]   (e.g. demo_out/straight/weights_irl_random.toml)"""
 
 from __future__ import annotations
 

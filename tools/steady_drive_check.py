@@ -1,9 +1,9 @@
-"""Error profile of one reward's test drive on a demo test segment (the figures behind the action-sampling
-notes in README.md): at every second of the first 60 playback cycles the optimal policy is integrated over the
+"""Error profile of one reward's test drive on a demo test segment (how far its plans part from the human
+along and across the road): at every second of the first 60 playback cycles the optimal policy is integrated over the
 horizon and compared with the human odometry along and across the road.
 
-Usage: python benchmarks/steady_drive_check.py straight|curvy WEIGHTS.toml|name=value,... [PLANNER.toml]
-e.g. python benchmarks/steady_drive_check.py straight \\
+Usage: python tools/steady_drive_check.py straight|curvy WEIGHTS.toml|name=value,... [PLANNER.toml]
+e.g. python tools/steady_drive_check.py straight \\
   acceleration_lon=1,jerk_lon=0.3,acceleration_lat=0.3,jerk_lat=0.1,direction=30,end_direction=10 cfg.toml"""
 
 from __future__ import annotations

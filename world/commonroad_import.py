@@ -13,7 +13,7 @@ from scipy.signal import savgol_filter
 
 from drive_irl.errors import InputError
 
-from .odometry import Odometry
+from .odometry import WHEELBASE_M, Odometry
 from .scenario import Demonstration, Lane, Scenario
 
 
@@ -32,7 +32,7 @@ def track_to_odometry(
     v: np.ndarray,
     dt: float,
     source: str,
-    wheelbase_m: float = 2.8,
+    wheelbase_m: float = WHEELBASE_M,
     smooth_s: float = 1.5,
 ) -> Odometry:
     """Smooth a recorded track (positions, speed) and derive heading, acceleration and wheel angle."""

@@ -10,7 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
+from drive_irl.config import VehicleConfig
 from drive_irl.errors import InputError
+
+WHEELBASE_M = VehicleConfig().wheelbase_m  # [m] wheel angles derived from odometry use the vehicle's default
 
 REQUIRED_COLUMNS = ("t", "x", "y", "yaw", "v")
 OPTIONAL_COLUMNS = ("a", "delta")
@@ -42,7 +45,9 @@ class Odometry:
     """[rad] wheel angle, where known"""
 
     @staticmethod
-    def from_columns(cols: dict[str, object], source: object = "<odometry>", wheelbase_m: float = 2.8) -> Odometry:
+    def from_columns(
+        cols: dict[str, object], source: object = "<odometry>", wheelbase_m: float = WHEELBASE_M
+    ) -> Odometry:
         """Validate columns (lists or arrays) and build an Odometry; derive a and delta when absent."""
         missing = [c for c in REQUIRED_COLUMNS if c not in cols]
         if missing:
@@ -125,7 +130,7 @@ class Odometry:
         tmp.replace(p)
 
 
-def read_odometry_csv(path: str | Path, wheelbase_m: float = 2.8) -> Odometry:
+def read_odometry_csv(path: str | Path, wheelbase_m: float = WHEELBASE_M) -> Odometry:
     """Read a CSV with a header naming at least ``t,x,y,yaw,v`` (optionally ``a,delta``)."""
     p = Path(path)
     try:
@@ -139,7 +144,7 @@ def read_odometry_csv(path: str | Path, wheelbase_m: float = 2.8) -> Odometry:
     return parse_odometry_csv(text, p, wheelbase_m)
 
 
-def parse_odometry_csv(text: str, source: object = "<csv>", wheelbase_m: float = 2.8) -> Odometry:
+def parse_odometry_csv(text: str, source: object = "<csv>", wheelbase_m: float = WHEELBASE_M) -> Odometry:
     rows = list(csv.reader(io.StringIO(text)))
     rows = [r for r in rows if r and any(c.strip() for c in r)]
     if not rows:
