@@ -61,6 +61,27 @@ class DemoSettings:
         )
 
 
+def training_summary(res, stats) -> dict:
+    """What summary.json keeps of one training (res: irl.train.TrainResult, stats: irl.record.RecordStats)."""
+    return {
+        "evd_reduction": res.evd_reduction,
+        "ed_reduction": res.ed_reduction,
+        "evd_abs_reduction": res.evd_abs_reduction,
+        "cycles": stats.cycles,
+        "cycles_without_demo": stats.without_demo,
+        "epochs": len(res.history) - 1,
+        "stop": res.stop_reason,
+    }
+
+
+def training_line(res, stats) -> str:
+    return (
+        f"{stats.cycles} cycles ({stats.without_demo} without a valid demonstration), EVD "
+        f"{-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %, {len(res.history) - 1} epochs "
+        f"({res.stop_reason})"
+    )
+
+
 def segments(st: DemoSettings, styles: tuple[DriverStyle, ...]) -> dict[str, tuple[Scenario, Scenario]]:
     """Training and test segments (different seeds: different roads and driver noise)."""
     seg = {
@@ -136,19 +157,8 @@ def run_demo(
             )
             training_figure(res.history, tdir / "training.png", f"{kind}: IRL({init_name})")
             learned[f"irl_{init_name}"] = res.weights
-            summary["training"][kind][f"irl_{init_name}"] = {
-                "evd_reduction": res.evd_reduction,
-                "ed_reduction": res.ed_reduction,
-                "evd_abs_reduction": res.evd_abs_reduction,
-                "cycles": stats.cycles,
-                "cycles_without_demo": stats.without_demo,
-                "epochs": len(res.history) - 1,
-                "stop": res.stop_reason,
-            }
-            log(
-                f"[{kind}] IRL({init_name}): {stats.cycles} cycles ({stats.without_demo} without a valid "
-                f"demonstration), EVD {-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %"
-            )
+            summary["training"][kind][f"irl_{init_name}"] = training_summary(res, stats)
+            log(f"[{kind}] IRL({init_name}): {training_line(res, stats)}")
         weights = {"random": rand, "expert": expert, **learned}
         # What a linear reward could reach at best on these policy sets (irl/diagnose.py)
         dg = diagnose(bufs, weights, iterations=300, seed=st.seed)
@@ -247,19 +257,8 @@ def run_transfer(
         res = train([read_buffer(p)], w, train_cfg, out_dir=out / f"irl_{name}", name=f"irl_{name}")
         training_figure(res.history, out / f"irl_{name}" / "training.png", f"IRL({name})")
         learned[f"irl_{name}"] = res.weights
-        training[f"irl_{name}"] = {
-            "evd_reduction": res.evd_reduction,
-            "ed_reduction": res.ed_reduction,
-            "evd_abs_reduction": res.evd_abs_reduction,
-            "cycles": stats.cycles,
-            "cycles_without_demo": stats.without_demo,
-            "epochs": len(res.history) - 1,
-            "stop": res.stop_reason,
-        }
-        log(
-            f"IRL({name}): {stats.cycles} cycles ({stats.without_demo} without a valid demonstration), EVD "
-            f"{-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %"
-        )
+        training[f"irl_{name}"] = training_summary(res, stats)
+        log(f"IRL({name}): {training_line(res, stats)}")
     weights = {**inits, **(extra or {}), **learned}
     results = evaluate(
         [(sc, None) for sc in test_sets], cfg, weights, expert, device, stride=stride, max_cycles=max_cycles
