@@ -159,13 +159,13 @@ def estimate_bytes(cfg: Config, fmap_cells: int) -> int:
     pc = cfg.planner
     n_nodes = (pc.horizon_steps + 1) * pc.budget
     m = pc.budget * pc.actions
-    node_bytes = n_nodes * (4 * 9 + 8 + 4 * K)
-    cand_bytes = m * (4 * 10 + 8 + 4 * K)
+    node_bytes = n_nodes * (4 * 9 + 8 + 4 * K)  # 9 scalars (Nodes), the action (vec2), the features
+    cand_bytes = m * (4 * 11 + 8 + 4 * K)  # 11 scalars (Candidates), the action (vec2), the features
     sort_bytes = 2 * m * 4 * 6 + m * 4
     pool = min(m, pc.diversity_pool * pc.budget)
     table_bytes = table_slots(m) * 12 + table_slots(pool) * 8
     path_bytes = pc.budget * (pc.horizon_steps + 1) * 4
-    return int(node_bytes + cand_bytes + sort_bytes + table_bytes + fmap_cells * 16 + path_bytes)
+    return int(node_bytes + cand_bytes + sort_bytes + table_bytes + fmap_cells * 2 * L.C + path_bytes)
 
 
 def odometry_samples(odometry: Odometry, t0: float, cfg: Config) -> np.ndarray:

@@ -10,6 +10,7 @@ set -uo pipefail
 OUT=${OUT:-out}
 NGSIM=${NGSIM:-runs}
 mkdir -p "$OUT"
+OUT=$(cd "$OUT" && pwd)
 D="python -m drive_irl.cli.main"
 parts=${*:-tests bench demo real checks}
 log() { tee -a "$OUT/log.txt"; }
@@ -24,7 +25,7 @@ for part in $parts; do
       if [ -n "${BASE:-}" ]; then  # the paper-scale cycle, this checkout against BASE, alternating, same GPU
         for i in 1 2; do
           (cd "$BASE" && PYTHONPATH="$PYTHONPATH:$BASE" timeout 120 python -m cli.main bench --device cuda:0 \
-            --sizes 4096x64 --out "$OLDPWD/$OUT/ab_base_$i.json" >/dev/null 2>&1)
+            --sizes 4096x64 --out "$OUT/ab_base_$i.json" >/dev/null 2>&1)
           timeout 120 $D bench --device cuda:0 --sizes 4096x64 --out "$OUT/ab_this_$i.json" >/dev/null 2>&1
         done
         python - "$OUT" <<'EOF' | log
