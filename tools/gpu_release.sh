@@ -5,7 +5,7 @@
 #   demo   drive-irl demo on CUDA (paper scale)
 #   real   NGSIM US-101 and Lankershim train / test (scenario JSON in $NGSIM/ngsim_us101, $NGSIM/ngsim_lanker)
 #   checks planted weights and closed-loop plan checks (straight, curvy, urban) with the expert
-# Needs PYTHONPATH holding warp and this checkout. Usage: bash tools/gpu_release.sh PART... (default: all)
+# Needs PYTHONPATH holding warp (WARP_SITE, default /tmp/site) and this checkout. Usage: bash tools/gpu_release.sh PART... (default: all)
 set -uo pipefail
 OUT=${OUT:-out}
 NGSIM=${NGSIM:-runs}
@@ -24,7 +24,7 @@ for part in $parts; do
     bench)
       if [ -n "${BASE:-}" ]; then  # the paper-scale cycle, this checkout against BASE, alternating, same GPU
         for i in 1 2; do
-          (cd "$BASE" && PYTHONPATH="$PYTHONPATH:$BASE" timeout 120 python -m cli.main bench --device cuda:0 \
+          (cd "$BASE" && PYTHONPATH="${WARP_SITE:-/tmp/site}:$BASE" timeout 120 python -m cli.main bench --device cuda:0 \
             --sizes 4096x64 --out "$OUT/ab_base_$i.json" >/dev/null 2>&1)
           timeout 120 $D bench --device cuda:0 --sizes 4096x64 --out "$OUT/ab_this_$i.json" >/dev/null 2>&1
         done
