@@ -32,6 +32,9 @@ ConfigOpt = Annotated[
     Path | None,
     typer.Option("--config", help="Planner TOML ([planner], [vehicle], [features]); default configs/planner.toml."),
 ]
+TrainConfigOpt = Annotated[
+    Path | None, typer.Option("--train-config", help="TOML with a [train] table (defaults: docs/configuration.md).")
+]
 
 
 def fail(msg: str, code: int = 1) -> None:
@@ -339,9 +342,7 @@ def train_cmd(
     buffers: Annotated[list[Path], typer.Argument(help="Replay buffers (HDF5).")],
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
     init: Annotated[str, typer.Option("--init", help="random, expert or a weights TOML.")] = "random",
-    train_config: Annotated[
-        Path | None, typer.Option("--train-config", help="TOML with a [train] table (defaults: docs/configuration.md).")
-    ] = None,
+    train_config: TrainConfigOpt = None,
     epochs: Annotated[
         int | None, typer.Option("--epochs", min=1, max=100000, help="Largest number of epochs [train] epochs: 60.")
     ] = None,
@@ -561,13 +562,18 @@ app.add_typer(experiment_app, name="experiment")
 def planted_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
     device: DeviceOpt = "cpu",
-    quick: Annotated[bool, typer.Option("--quick")] = False,
+    quick: Annotated[
+        bool, typer.Option("--quick", help="A shorter drive (60 training cycles instead of 200).")
+    ] = False,
+    train_config: TrainConfigOpt = None,
 ):
     """Demonstrations driven by the planner under hidden weights (configs/weights/planted.toml); IRL(random)
     should find a reward that drives like them."""
+    from drive_irl.config import load_train_config
     from drive_irl.experiments.runs import run_planted
 
-    s = run_planted(_out_dir(out), device, quick=quick, log=typer.echo)
+    tc = load_train_config(train_config)
+    s = run_planted(_out_dir(out), device, quick=quick, log=typer.echo, train_cfg=tc)
     for n, r in s["test"]["reward_functions"].items():
         typer.echo(f"{n}: optimal-policy distance {r['mean_optimal_distance']:.3f} m over {r['cycles']} cycles")
     typer.echo(json.dumps(s["checks"]))
@@ -587,8 +593,10 @@ def ngsim_cmd(
     max_files: Annotated[int, typer.Option("--max-files", min=2)] = 8,
     max_cycles: Annotated[int, typer.Option("--max-cycles", min=1, help="Cycles per demonstration.")] = 30,
     device: DeviceOpt = "cpu",
+    train_config: TrainConfigOpt = None,
 ):
     """Real drivers: train on some NGSIM recordings, test on others (different files)."""
+    from drive_irl.config import load_train_config
     from drive_irl.experiments.runs import ngsim_scenarios, run_ngsim
 
     d = _out_dir(out)
@@ -599,7 +607,15 @@ def ngsim_cmd(
         jsons = ngsim_scenarios(data, prefix, d / "scenarios")
     if len(jsons) < 2:
         raise InputError(f"needs at least 2 files starting with {prefix!r}", data, "--data")
-    s = run_ngsim(jsons[:max_files], d, device, n_train=n_train, max_cycles=max_cycles, log=typer.echo)
+    s = run_ngsim(
+        jsons[:max_files],
+        d,
+        device,
+        n_train=n_train,
+        max_cycles=max_cycles,
+        log=typer.echo,
+        train_cfg=load_train_config(train_config),
+    )
     for n, r in s["test"]["reward_functions"].items():
         typer.echo(f"{n}: optimal-policy distance {r['mean_optimal_distance']:.3f} m over {r['cycles']} cycles")
 

@@ -302,7 +302,12 @@ def planted_scenarios(
 
 
 def run_planted(
-    out: Path, device: str = "cpu", cfg: Config | None = None, quick: bool = False, log: Callable[[str], None] = print
+    out: Path,
+    device: str = "cpu",
+    cfg: Config | None = None,
+    quick: bool = False,
+    log: Callable[[str], None] = print,
+    train_cfg: TrainConfig | None = None,
 ) -> dict:
     """Planted weights: demonstrations driven by the planner under hidden weights; IRL(random) should recover a
     reward that drives like them (within 2x of the hidden weights' distance, below 20 % of random's)."""
@@ -317,7 +322,16 @@ def run_planted(
         "hidden weights"
     )
     s = run_transfer(
-        [train_sc], [test_sc], out, cfg, {"random": rand}, device, extra={"hidden": hidden}, max_cycles=n, log=log
+        [train_sc],
+        [test_sc],
+        out,
+        cfg,
+        {"random": rand},
+        device,
+        extra={"hidden": hidden},
+        train_cfg=train_cfg,
+        max_cycles=n,
+        log=log,
     )
     rf = s["test"]["reward_functions"]
     d_h, d_r, d_i = (rf[k]["mean_optimal_distance"] for k in ("hidden", "random", "irl_random"))
@@ -365,6 +379,7 @@ def run_ngsim(
     n_train: int = 0,
     max_cycles: int | None = 30,
     log: Callable[[str], None] = print,
+    train_cfg: TrainConfig | None = None,
 ) -> dict:
     """Real drivers: train on the first files, test on the others (different recordings and maps)."""
     cfg = cfg or load_config(configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml"))
@@ -375,5 +390,13 @@ def run_ngsim(
     rand = replace(make_random(7), name="random")
     log(f"ngsim: training on {k} files, testing on {len(scs) - k}")
     return run_transfer(
-        scs[:k], scs[k:], out, cfg, {"expert": expert, "random": rand}, device, max_cycles=max_cycles, log=log
+        scs[:k],
+        scs[k:],
+        out,
+        cfg,
+        {"expert": expert, "random": rand},
+        device,
+        train_cfg=train_cfg,
+        max_cycles=max_cycles,
+        log=log,
     )
