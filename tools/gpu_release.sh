@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Everything a release measures on a GPU, in parts (each fits one 10-minute command), results under $OUT:
 #   tests  CUDA tests (planner, kernels, CPU/CUDA agreement)
-#   bench  drive-irl bench (full sweep); with BASE=<older checkout> also an A/B of the paper-scale cycle
+#   bench  drive-irl bench (full sweep; SWEEP=0 skips it); with BASE=<older checkout> first an A/B of the
+#          paper-scale cycle, this checkout against BASE, alternating on the same GPU
 #   demo   drive-irl demo on CUDA (paper scale)
 #   real   NGSIM US-101 and Lankershim train / test (scenario JSON in $NGSIM/ngsim_us101, $NGSIM/ngsim_lanker)
 #   checks planted weights and closed-loop plan checks (straight, curvy, urban) with the expert
@@ -37,9 +38,11 @@ t = [cyc(f"{out}/ab_this_{i}.json") for i in (1, 2)]
 json.dump({"base_ms": b, "this_ms": t, "ratio": min(t) / min(b)}, open(f"{out}/ab_cycle.json", "w"), indent=1)
 print(f"paper-scale cycle (graph) base {b} ms, this {t} ms, best-of ratio {min(t) / min(b):.3f}")
 EOF
+        mv "$OUT/ab_this_2.json" "$OUT/bench_cuda_paper_scale.json"
         rm -f "$OUT"/ab_base_*.json "$OUT"/ab_this_*.json
       fi
-      timeout 300 $D bench --device cuda:0 --out "$OUT/bench_cuda.json" 2>&1 | tail -3 | log ;;
+      [ "${SWEEP:-1}" = 1 ] && timeout 300 $D bench --device cuda:0 --out "$OUT/bench_cuda.json" 2>&1 | tail -3 | log
+      ;;
     demo)
       timeout 200 $D demo --device cuda:0 --out "$OUT/demo" 2>&1 | grep -E "IRL|below|above|wrote" | log ;;
     real)
@@ -61,6 +64,6 @@ EOF
 done
 # What comes back: the log, the JSON results (summaries, bench) in one archive; no buffers or checkpoints.
 (cd "$OUT" && find . -name "summary.json" -o -name "metrics.json" -o -name "*.csv" -o -name "report.md" \
-  -o -name "bench_cuda.json" -o -name "ab_cycle.json" -o -name "plan_checks.json" -o -name "weights*.toml" \
+  -o -name "bench_cuda*.json" -o -name "ab_cycle.json" -o -name "plan_checks.json" -o -name "weights*.toml" \
   | tar czf results.tar.gz -T - 2>/dev/null)
 find "$OUT" -mindepth 1 -maxdepth 1 -type d -exec rm -rf {} +
