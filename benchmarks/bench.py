@@ -210,7 +210,7 @@ def bench_record(sc, dev, quick: bool, log) -> dict:
                         ps.value,
                         idx,
                         ps.selected,
-                        np.array([start[k] for k in STATE_KEYS], dtype=np.float32),
+                        np.array([start[k] for k in STATE_KEYS], dtype=np.float64),
                         t,
                         src,
                         best,

@@ -33,7 +33,7 @@ CYCLE_SETS = {
     "demo_offset": (np.int64, ()),
     "demo_count": (np.int32, ()),
     "selected": (np.int32, ()),
-    "start_state": (np.float32, (N_STATE,)),
+    "start_state": (np.float64, (N_STATE,)),
     "t": (np.float64, ()),
     "source": (np.int32, ()),
     "best_distance": (np.float32, ()),

@@ -147,7 +147,7 @@ def record(
                         value=ps.value,
                         demo_index=idx,
                         selected=ps.selected,
-                        start_state=np.array([start[k] for k in STATE_KEYS], dtype=np.float32),
+                        start_state=np.array([start[k] for k in STATE_KEYS], dtype=np.float64),
                         t=t,
                         source=src,
                         best_distance=best if np.isfinite(best) else -1.0,

@@ -39,7 +39,7 @@ class PolicySet:
     paths: np.ndarray
     """(n, H+1) int32 slot of each path node in its layer"""
     nodes: dict[str, np.ndarray]
-    """per state key (x, y, yaw, v, a, delta, a1, d1): (H+1, N) node values"""
+    """per state key (x, y, yaw, v, a, delta, a1, d1): (H+1, N) node values; x, y in world coordinates (float64)"""
     counts: np.ndarray
     """(H+1,) states kept per layer"""
     valid_candidates: np.ndarray
@@ -73,12 +73,21 @@ class PolicySet:
         ]
 
 
-def stop_line_table(stop_lines: tuple[StopLine, ...] | list[StopLine]) -> np.ndarray:
-    """(S, 8) float32 rows (columns: drive_irl.layout.STOP_COLUMNS), one per red window; at least one row (an
-    inactive one when there are no stop lines)."""
+def local_origin(fmap: FeatureMap) -> np.ndarray:
+    """(2,) float64 [m] the world position of the planner's local frame: the centre of the map's cell (0, 0).
+
+    Scenarios keep float64 world coordinates; the kernels compute in float32 relative to this origin, so a map
+    anywhere on Earth (UTM-sized coordinates) is resolved as finely as one at (0, 0), and a shifted scenario
+    plans the same policies."""
+    return np.asarray(fmap.origin, dtype=np.float64)
+
+
+def stop_line_table(stop_lines: tuple[StopLine, ...] | list[StopLine], origin=(0.0, 0.0)) -> np.ndarray:
+    """(S, 8) float32 rows (columns: drive_irl.layout.STOP_COLUMNS) in the local frame at ``origin`` [m], one
+    per red window; at least one row (an inactive one when there are no stop lines)."""
     rows = []
     for s in stop_lines:
-        mid = s.points.mean(axis=0)
+        mid = s.points.mean(axis=0) - np.asarray(origin, dtype=np.float64)
         half = 0.5 * float(np.linalg.norm(s.points[1] - s.points[0]))
         for a, b in s.red or ((-1e9, 1e9),):
             rows.append(_stop_row(mid[0], mid[1], math.cos(s.approach_yaw), math.sin(s.approach_yaw), half, a, b))
@@ -130,8 +139,8 @@ def plan_params(cfg: Config, fmap: FeatureMap) -> PlanParams:
     p.stop_decel = fc.stop_decel_mps2
     p.stop_margin = fc.stop_margin_m
     p.j_max = vc.jerk_max_mps3
-    p.map_ox = fmap.origin[0]
-    p.map_oy = fmap.origin[1]
+    p.map_ox = 0.0  # the local frame's origin is the centre of map cell (0, 0): local_origin(fmap)
+    p.map_oy = 0.0
     p.map_inv_res = 1.0 / fmap.resolution
     p.inv_cx = 1.0 / pc.cell_x_m
     p.inv_cy = 1.0 / pc.cell_y_m
@@ -168,14 +177,28 @@ def estimate_bytes(cfg: Config, fmap_cells: int) -> int:
     return int(node_bytes + cand_bytes + sort_bytes + table_bytes + fmap_cells * 2 * L.C + path_bytes)
 
 
-def odometry_samples(odometry: Odometry, t0: float, cfg: Config) -> np.ndarray:
-    """(H * n_sub, 3) float32 odometry (x, y, yaw) at every sub-step time of a cycle starting at t0."""
+def odometry_samples(odometry: Odometry, t0: float, cfg: Config, origin=(0.0, 0.0)) -> np.ndarray:
+    """(H * n_sub, 3) float32 odometry (x, y, yaw) at every sub-step time of a cycle starting at t0, in the
+    local frame at ``origin`` [m] (subtracted in float64)."""
     pc = cfg.planner
     dt = pc.transition_s / pc.substeps
     times = t0 + dt * np.arange(1, pc.horizon_steps * pc.substeps + 1)
     times = np.minimum(times, odometry.t[-1])
     s = odometry.at(times, ("x", "y", "yaw"))
-    return np.stack([s["x"], s["y"], s["yaw"]], axis=1).astype(np.float32)
+    o = np.asarray(origin, dtype=np.float64)
+    return np.stack([s["x"] - o[0], s["y"] - o[1], s["yaw"]], axis=1).astype(np.float32)
+
+
+def to_local(start: dict, origin: np.ndarray) -> list[float]:
+    """A start state (world) as the planner's STATE_KEYS values in the local frame."""
+    loc = {**start, "x": float(start["x"]) - origin[0], "y": float(start["y"]) - origin[1]}
+    return [float(loc[k]) for k in STATE_KEYS]
+
+
+def nodes_to_world(nodes: dict[str, np.ndarray], origin: np.ndarray) -> None:
+    """Node positions of a policy set from the local frame back to world coordinates (float64), in place."""
+    nodes["x"] = nodes["x"].astype(np.float64) + origin[0]
+    nodes["y"] = nodes["y"].astype(np.float64) + origin[1]
 
 
 class Planner:
@@ -213,6 +236,8 @@ class Planner:
                 f"this configuration needs about {need / 2**20:.0f} MiB of device memory on "
                 f"{self.device}, {limit / 2**20:.0f} MiB are available; lower budget or actions"
             )
+        self.origin = local_origin(fmap)
+        """(2,) float64 [m] world position of the local frame the kernels compute in"""
         self.params = plan_params(cfg, fmap)
         dev = self.device
         n_nodes = (self.H + 1) * self.N
@@ -255,7 +280,7 @@ class Planner:
         self.inp = CycleInputs()
         """map, stop lines, odometry, weights and per-cycle scalars (kernels.layout.CycleInputs)"""
         self.inp.fmap = wp.array(fmap.data.astype(np.float16), dtype=vecCh, device=dev)
-        self.inp.stops = wp.array(stop_line_table(stop_lines), dtype=float, device=dev)
+        self.inp.stops = wp.array(stop_line_table(stop_lines, self.origin), dtype=float, device=dev)
         self.inp.odo = z(self.n_odo, wp.vec3)
         self.inp.weights = z(K)
         self.inp.dyn = z(L.N_DYN)
@@ -388,13 +413,13 @@ class Planner:
             )
         # Layer 0 holds the start state in slot 0; everything else is overwritten by the cycle.
         h = self.packed_host
-        h[L.UP_START : L.UP_START + L.N_STATE] = [float(start[k]) for k in STATE_KEYS]
+        h[L.UP_START : L.UP_START + L.N_STATE] = to_local(start, self.origin)
         h[L.UP_WEIGHTS : L.UP_WEIGHTS + K] = w
         dyn = [0.0] * L.N_DYN
         dyn[L.DYN_T0], dyn[L.DYN_CYCLE], dyn[L.DYN_HAS_ODOMETRY] = t0, float(cycle), float(odometry is not None)
         h[L.UP_DYN : L.UP_DYN + L.N_DYN] = dyn
         if odometry is not None:
-            h[L.UP_ODOMETRY :] = odometry_samples(odometry, t0, self.cfg).reshape(-1)
+            h[L.UP_ODOMETRY :] = odometry_samples(odometry, t0, self.cfg, self.origin).reshape(-1)
         self.packed.assign(h)
 
     def plan(
@@ -430,6 +455,7 @@ class Planner:
             nodes = {k: host(getattr(self.nodes, k)).reshape(self.H + 1, self.N) for k in STATE_KEYS}
             act = host(self.nodes.action).reshape(self.H + 1, self.N, 2)
             nodes["a1"], nodes["d1"] = act[..., 0], act[..., 1]
+            nodes_to_world(nodes, self.origin)
             for k in STATE_KEYS:
                 nodes[k][0, 0] = float(start[k])
             paths = host(self.paths)[:n]

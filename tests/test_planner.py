@@ -3,7 +3,7 @@ import pytest
 
 from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
 from drive_irl.errors import InputError
-from drive_irl.layout import K
+from drive_irl.layout import STATE_KEYS, K
 from drive_irl.planner_warp.planner import Planner
 from drive_irl.planner_warp.reference import plan_reference, prune_reference
 from drive_irl.world.generators import make
@@ -242,8 +242,11 @@ def red_line_road(red=((0.0, 1e6),)):
 
 
 def one_transition(sc, start, device, t0=1.0, **cfg_kw):
-    """The candidates of a single expansion from ``start``: Warp's labels and deltas, and the NumPy reference."""
-    from drive_irl.planner_warp.planner import plan_params
+    """The candidates of a single expansion from ``start``: Warp's labels and deltas, and the NumPy reference
+    (whose positions are in the planner's local frame; ``ref["x0"]`` is the frame's world x)."""
+    from dataclasses import replace
+
+    from drive_irl.planner_warp.planner import plan_params, to_local
     from drive_irl.planner_warp.reference import expand_reference
 
     fmap = rasterize(sc)
@@ -252,9 +255,12 @@ def one_transition(sc, start, device, t0=1.0, **cfg_kw):
     pl.plan(start, EXPERT, t0=t0)
     n = cfg.planner.actions
     got = {"label": pl.cand.label.numpy()[:n].copy(), "delta": pl.cand.delta.numpy()[:n].copy()}
-    parents = {k: np.array([start[k]], np.float32) for k in start}
+    parents = {k: np.array([v], np.float32) for k, v in zip(STATE_KEYS, to_local(start, pl.origin), strict=True)}
     parents["feat"], parents["dist"] = np.zeros((1, K), np.float32), np.zeros(1, np.float32)
-    ref = expand_reference(parents, 0, True, fmap, pl.inp.stops.numpy(), None, EXPERT, t0, 0, plan_params(cfg, fmap))
+    local_map = replace(fmap, origin=(0.0, 0.0))
+    p = plan_params(cfg, fmap)
+    ref = expand_reference(parents, 0, True, local_map, pl.inp.stops.numpy(), None, EXPERT, t0, 0, p)
+    ref["x0"] = pl.origin[0]
     np.testing.assert_array_equal(got["label"], ref["label"])
     np.testing.assert_allclose(got["delta"], ref["delta"], atol=1e-6)
     return got, ref, cfg
@@ -271,10 +277,11 @@ def test_states_that_cannot_stop_before_a_red_line_are_labelled(device):
     _, ref, cfg = one_transition(red_line_road(), start, device, actions_lon=8, actions_lat=2)
     n = cfg.planner.actions
     red = (ref["label"] & LABEL_RED_LIGHT) != 0
-    assert np.all(ref["x"] < 100.0)  # nobody crossed within the transition
+    line = 100.0 - ref["x0"]  # the stop line's x in the local frame
+    assert np.all(ref["x"] < line)  # nobody crossed within the transition
     assert 0 < red.sum() < n
     dist, _ = stop_bound(ref["v"], ref["a"], cfg.vehicle.decel_max_mps2, cfg.vehicle.jerk_max_mps3)
-    np.testing.assert_array_equal(red, dist > 100.0 - ref["x"])
+    np.testing.assert_array_equal(red, dist > line - ref["x"])
     # the same states once the light has turned green are not labelled
     got, _, _ = one_transition(red_line_road(red=((0.0, 0.5),)), start, device, actions_lon=8, actions_lat=2)
     assert not np.any(got["label"] & LABEL_RED_LIGHT)

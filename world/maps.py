@@ -69,8 +69,10 @@ def bilinear(fmap: FeatureMap, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     data = fmap.data
     ny, nx = data.shape[:2]
     inv = f32(1.0) / f32(fmap.resolution)
-    fx = (np.asarray(x, dtype=f32) - f32(fmap.origin[0])) * inv
-    fy = (np.asarray(y, dtype=f32) - f32(fmap.origin[1])) * inv
+    # relative to the map in float64 first: world coordinates may be UTM-sized (the planner's kernels look up in
+    # a local frame whose origin is the map's, where both orders give the same float32 numbers)
+    fx = (np.asarray(x, dtype=np.float64) - fmap.origin[0]).astype(f32) * inv
+    fy = (np.asarray(y, dtype=np.float64) - fmap.origin[1]).astype(f32) * inv
     fx = np.clip(fx, f32(0.0), f32(nx - 1))
     fy = np.clip(fy, f32(0.0), f32(ny - 1))
     i0 = np.minimum(np.floor(fx).astype(np.int32), nx - 2)

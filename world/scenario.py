@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -87,6 +87,24 @@ class Scenario:
                 return d
         known = ", ".join(d.id for d in self.demonstrations) or "none"
         raise InputError(f"no demonstration {demo_id!r} in scenario {self.id!r}; known: {known}")
+
+    def shifted(self, dx: float, dy: float) -> Scenario:
+        """The same scenario moved by (dx, dy) [m]: every lane, edge, area, line, obstacle and demonstration."""
+        d = np.array([dx, dy], dtype=np.float64)
+        mv = lambda a: np.asarray(a, dtype=np.float64) + d  # noqa: E731
+
+        def odo(o: Odometry) -> Odometry:
+            return replace(o, x=o.x + dx, y=o.y + dy)
+
+        return replace(
+            self,
+            lanes=tuple(replace(ln, centerline=mv(ln.centerline)) for ln in self.lanes),
+            road_edges=tuple(mv(e) for e in self.road_edges),
+            conflict_areas=tuple(replace(c, polygon=mv(c.polygon)) for c in self.conflict_areas),
+            stop_lines=tuple(replace(sl, points=mv(sl.points)) for sl in self.stop_lines),
+            obstacles=tuple(replace(ob, polygon=mv(ob.polygon)) for ob in self.obstacles),
+            demonstrations=tuple(replace(dm, odometry=odo(dm.odometry)) for dm in self.demonstrations),
+        )
 
     def bounds(self, margin: float = 0.0) -> tuple[float, float, float, float]:
         pts = [ln.centerline for ln in self.lanes] + list(self.road_edges)

@@ -5,6 +5,8 @@ the Warp planner against it on small configurations."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from drive_irl.config import Config
@@ -12,7 +14,16 @@ from drive_irl.layout import STATE_KEYS, K
 from drive_irl.world.maps import FeatureMap
 from drive_irl.world.odometry import Odometry
 
-from ..planner import PolicySet, braking_fallback, odometry_samples, plan_params, stop_line_table
+from ..planner import (
+    PolicySet,
+    braking_fallback,
+    local_origin,
+    nodes_to_world,
+    odometry_samples,
+    plan_params,
+    stop_line_table,
+    to_local,
+)
 from .expansion import expand_reference, stop_bound
 from .pruning import prune_reference
 from .sampling import sample_actions, stratum_value
@@ -35,14 +46,16 @@ def plan_reference(
     """One cycle of the planner in NumPy; returns the same PolicySet layout as Planner.plan."""
     p = plan_params(cfg, fmap)
     H, N = cfg.planner.horizon_steps, cfg.planner.budget
-    stops = stop_line_table(stop_lines)
-    odo = None if odometry is None else odometry_samples(odometry, t0, cfg)
+    origin = local_origin(fmap)  # the same local frame as the Warp planner
+    local_map = replace(fmap, origin=(0.0, 0.0))
+    stops = stop_line_table(stop_lines, origin)
+    odo = None if odometry is None else odometry_samples(odometry, t0, cfg, origin)
     w = np.asarray(weights, dtype=f32)
     nodes = {k: np.zeros((H + 1, N), dtype=f32) for k in (*STATE_KEYS, "a1", "d1")}
     parent_slots = np.zeros((H + 1, N), dtype=np.int64)
     counts = np.zeros(H + 1, dtype=np.int64)
-    for k in STATE_KEYS:
-        nodes[k][0, 0] = max(float(start[k]), 0.0) if k == "v" else float(start[k])
+    for k, val in zip(STATE_KEYS, to_local(start, origin), strict=True):
+        nodes[k][0, 0] = max(val, 0.0) if k == "v" else val
     counts[0] = 1
     layer = {k: nodes[k][0, :1].copy() for k in STATE_KEYS}
     layer["feat"] = np.zeros((1, K), dtype=f32)
@@ -50,7 +63,7 @@ def plan_reference(
     n_valid, n_cand = [], []
     feats = value = dist = None
     for t in range(H):
-        c = expand_reference(layer, t, t == H - 1, fmap, stops, odo, w, t0, cycle, p)
+        c = expand_reference(layer, t, t == H - 1, local_map, stops, odo, w, t0, cycle, p)
         n_cand.append(len(c["value"]))
         n_valid.append(int((c["label"] == 0).sum()))
         keep = prune_reference(c, N, p)
@@ -69,6 +82,8 @@ def plan_reference(
             paths[r, t] = s
             s = parent_slots[t, s]
         paths[r, 0] = s
+    nodes_to_world(nodes, origin)
+    nodes["x"][0, 0], nodes["y"][0, 0] = float(start["x"]), float(start["y"])
     ps = PolicySet(
         feats if n else np.zeros((0, K), f32),
         value if n else np.zeros(0, f32),
