@@ -43,6 +43,17 @@ def fail(msg: str, code: int = 1) -> None:
 
 
 @contextmanager
+def stop_on_ctrl_c(out: Path):
+    """Ctrl-C in a long experiment: a one-line message, exit status 130; the experiment writes its summary only
+    once complete, so nothing in ``out`` looks finished."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        typer.echo(f"interrupted; {out} holds partial results and no summary.json of this run", err=True)
+        raise typer.Exit(130) from None
+
+
+@contextmanager
 def progress_bar(total: int, label: str):
     """A rich progress bar on a terminal; elsewhere (pipes, CI) a line at every tenth of the work.
     Yields a callback (done, total)."""
@@ -544,7 +555,8 @@ def demo_cmd(
     d = _out_dir(out)
     st = DemoSettings.quick() if quick else DemoSettings()
     st = replace(st, train=replace(st.train, rerecord_every=rerecord_every))
-    s = run_demo(d, quick, device, settings=st, log=typer.echo)
+    with stop_on_ctrl_c(d):
+        s = run_demo(d, quick, device, settings=st, log=typer.echo)
     for kind, seg in s["segments"].items():
         for n, r in seg["reductions"].items():
             red = 100 * r["optimal_distance"]
@@ -573,7 +585,9 @@ def planted_cmd(
     from drive_irl.experiments.runs import run_planted
 
     tc = load_train_config(train_config)
-    s = run_planted(_out_dir(out), device, quick=quick, log=typer.echo, train_cfg=tc)
+    d = _out_dir(out)
+    with stop_on_ctrl_c(d):
+        s = run_planted(d, device, quick=quick, log=typer.echo, train_cfg=tc)
     for n, r in s["test"]["reward_functions"].items():
         typer.echo(f"{n}: optimal-policy distance {r['mean_optimal_distance']:.3f} m over {r['cycles']} cycles")
     typer.echo(json.dumps(s["checks"]))
@@ -607,15 +621,16 @@ def ngsim_cmd(
         jsons = ngsim_scenarios(data, prefix, d / "scenarios")
     if len(jsons) < 2:
         raise InputError(f"needs at least 2 files starting with {prefix!r}", data, "--data")
-    s = run_ngsim(
-        jsons[:max_files],
-        d,
-        device,
-        n_train=n_train,
-        max_cycles=max_cycles,
-        log=typer.echo,
-        train_cfg=load_train_config(train_config),
-    )
+    with stop_on_ctrl_c(d):
+        s = run_ngsim(
+            jsons[:max_files],
+            d,
+            device,
+            n_train=n_train,
+            max_cycles=max_cycles,
+            log=typer.echo,
+            train_cfg=load_train_config(train_config),
+        )
     for n, r in s["test"]["reward_functions"].items():
         typer.echo(f"{n}: optimal-policy distance {r['mean_optimal_distance']:.3f} m over {r['cycles']} cycles")
 

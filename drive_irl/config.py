@@ -324,6 +324,11 @@ class Weights:
         return Weights(t, s, name)
 
 
+WEIGHT_MAX = 1.0e6
+"""largest |weight| and normalization scale accepted: V = -theta . f must stay far inside float32 on the device
+(feature integrals are O(1) to O(100) per policy)"""
+
+
 def _weights_table(table: Any, path: object, section: str, allow_negative: bool = False) -> tuple[float, ...]:
     if not isinstance(table, dict):
         raise ConfigError(f"[{section}] must be a table of feature = number", path)
@@ -344,6 +349,8 @@ def _weights_table(table: Any, path: object, section: str, allow_negative: bool 
             raise ConfigError(f"expected a finite number, got {v!r}", path, f"[{section}] {n}")
         if float(v) < 0 and not allow_negative:
             raise ConfigError(f"weights are costs and must be >= 0, got {v}", path, f"[{section}] {n}")
+        if abs(float(v)) > WEIGHT_MAX:
+            raise ConfigError(f"{v} is out of range; allowed magnitude <= {WEIGHT_MAX:g}", path, f"[{section}] {n}")
         out.append(float(v))
     return tuple(out)
 

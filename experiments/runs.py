@@ -155,6 +155,8 @@ def run_demo(
                 rerecord=rerec if st.train.rerecord_every else None,
                 name=f"irl_{init_name}",
             )
+            if res.interrupted:  # Ctrl-C inside training: the experiment stops too, and writes no summary
+                raise KeyboardInterrupt
             training_figure(res.history, tdir / "training.png", f"{kind}: IRL({init_name})")
             learned[f"irl_{init_name}"] = res.weights
             summary["training"][kind][f"irl_{init_name}"] = training_summary(res, stats)
@@ -255,6 +257,8 @@ def run_transfer(
         p = out / f"buffer_{name}.h5"
         stats = record([(sc, None) for sc in train_sets], cfg, w, str(p), device, stride=stride, max_cycles=max_cycles)
         res = train([read_buffer(p)], w, train_cfg, out_dir=out / f"irl_{name}", name=f"irl_{name}")
+        if res.interrupted:
+            raise KeyboardInterrupt
         training_figure(res.history, out / f"irl_{name}" / "training.png", f"IRL({name})")
         learned[f"irl_{name}"] = res.weights
         training[f"irl_{name}"] = training_summary(res, stats)

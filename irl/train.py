@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drive_irl.config import TrainConfig, Weights
+from drive_irl.config import WEIGHT_MAX, TrainConfig, Weights
 from drive_irl.errors import InputError
 from drive_irl.layout import K
 
@@ -277,6 +277,17 @@ def train(
         first = int(ckpt["epoch"]) + 1
 
     def log(epoch: int, gnorm: float) -> None:
+        learned = theta / scales
+        if not (
+            np.all(np.isfinite(learned))
+            and np.all(np.abs(learned) <= WEIGHT_MAX)
+            and (epoch == 0 or np.isfinite(gnorm))
+        ):
+            where = f"; {out_dir} keeps epoch {epoch - 1}" if out_dir is not None else ""
+            raise InputError(
+                f"training diverged at epoch {epoch} (weights beyond {WEIGHT_MAX:g} or not finite){where}; "
+                "lower the learning rate"
+            )
         t_evd, t_ed, t_ll, t_abs = _metrics(theta, tr)
         v_evd, v_ed, v_ll, v_abs = _metrics(theta, va)
         res.history.append(

@@ -10,7 +10,7 @@ import numpy as np
 import warp as wp
 
 from drive_irl import layout as L
-from drive_irl.config import Config
+from drive_irl.config import WEIGHT_MAX, Config
 from drive_irl.errors import InputError, ResourceError
 from drive_irl.kernels import expansion, pruning, sampling, upload
 from drive_irl.kernels.layout import Candidates, CycleInputs, Nodes, PlanParams, vecCh, vecK
@@ -399,8 +399,8 @@ class Planner:
         self, start: dict, weights: np.ndarray, t0: float = 0.0, cycle: int = 0, odometry: Odometry | None = None
     ) -> None:
         w = np.asarray(weights, dtype=np.float32).reshape(-1)
-        if w.shape != (K,) or not np.all(np.isfinite(w)):
-            raise InputError(f"weights must be {K} finite numbers")
+        if w.shape != (K,) or not np.all(np.isfinite(w)) or np.any(np.abs(w) > WEIGHT_MAX):
+            raise InputError(f"weights must be {K} finite numbers of magnitude <= {WEIGHT_MAX:g}")
         for k in STATE_KEYS:
             val = float(start[k])
             if not math.isfinite(val):

@@ -468,3 +468,31 @@ def test_train_config_is_validated_like_the_planner_config(tmp_path):
         p.write_text(text)
         with pytest.raises(ConfigError, match=match):
             load_train_config(p)
+
+
+def test_weights_out_of_range_are_refused_and_divergence_stops_training(tmp_path, tiny_scenario, monkeypatch):
+    """A weight of 1e39 is refused where weights are read; training whose weights leave the range stops with an
+    error and leaves the last good epoch's files."""
+    from drive_irl.config import WEIGHT_MAX
+    from drive_irl.errors import ConfigError
+
+    p = tmp_path / "w.toml"
+    big = random_weights(0).to_toml().replace("velocity_deviation = ", "velocity_deviation = 1e39  # ", 1)
+    p.write_text(big)
+    with pytest.raises(ConfigError, match=r"velocity_deviation: 1e\+39 is out of range"):
+        load_weights(p)
+    record([(tiny_scenario, None)], small_config(), random_weights(3), str(tmp_path / "b.h5"), max_cycles=8)
+    b = read_buffer(tmp_path / "b.h5")
+    from drive_irl.irl import train as train_module
+
+    monkeypatch.setattr(train_module.Adam, "step", lambda self, theta, g, nonneg=True: theta * 1e40)  # a blow-up
+    with pytest.raises(InputError, match="training diverged at epoch 1"):
+        train([b], random_weights(0), TrainConfig(epochs=5, patience=0), out_dir=tmp_path / "t")
+    assert len(read_history_rows(tmp_path / "t" / "history.csv")) == 1  # epoch 0, whole
+    assert max(load_weights(tmp_path / "t" / "weights.toml").theta) <= WEIGHT_MAX
+
+
+def read_history_rows(path):
+    from drive_irl.irl.train import read_history
+
+    return read_history(path)

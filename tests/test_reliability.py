@@ -319,3 +319,19 @@ def test_fuzz_commonroad_reader(tmp_path, raw):
         import_commonroad(p)
     except InputError:
         pass
+
+
+def test_sigint_during_the_demo_exits_130_without_a_summary(tmp_path):
+    """Ctrl-C while the demo trains (inside `train`, which keeps its own files whole): the demo stops with exit
+    status 130 and one line, and writes no summary.json or report.md that would look complete."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out = tmp_path / "d"
+    p = _cli(["demo", "--quick", "--out", out], env)
+    deadline = time.time() + 300
+    while not (out / "straight" / "irl_random" / "history.csv").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and "interrupted" in err.strip().splitlines()[-1]
+    assert not (out / "summary.json").exists() and not (out / "report.md").exists()
