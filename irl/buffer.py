@@ -119,6 +119,7 @@ class BufferWriter:
                     chunks=(CHUNK_POLICIES, *shape),
                     compression="lzf",
                     shuffle=True,
+                    fletcher32=True,  # a checksum per chunk, verified on every read
                 )
             g = self.f.create_group("cycles")
             for name, (dt, shape) in CYCLE_SETS.items():
@@ -130,6 +131,7 @@ class BufferWriter:
                     chunks=(CHUNK_CYCLES, *shape),
                     compression="gzip",
                     compression_opts=4,
+                    fletcher32=True,
                 )
             self.f.create_dataset(
                 "demos/index",
@@ -139,6 +141,7 @@ class BufferWriter:
                 chunks=(4096,),
                 compression="gzip",
                 compression_opts=4,
+                fletcher32=True,
             )
             self.f.flush()
             self.f.close()
@@ -344,18 +347,35 @@ def read_buffer(path: str | Path) -> Buffer:
         with f:
             check_schema(f, p)
             nc, npol, nd = (int(f.attrs[k]) for k in ("n_cycles", "n_policies", "n_demos"))
-            out = {name: f[f"policies/{name}"][:npol] for name in POLICY_SETS}
-            out.update({name: f[f"cycles/{name}"][:nc] for name in CYCLE_SETS})
-            out["demo_index"] = f["demos/index"][:nd]
+            out = {name: _read(f, f"policies/{name}", npol, p) for name in POLICY_SETS}
+            out.update({name: _read(f, f"cycles/{name}", nc, p) for name in CYCLE_SETS})
+            out["demo_index"] = _read(f, "demos/index", nd, p)
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
             sources = json.loads(attrs.get("sources", "[]"))
     except InputError:
         raise
-    except (KeyError, OSError, ValueError, TypeError) as e:
+    except Exception as e:  # noqa: BLE001 (a damaged file makes h5py raise many kinds of error)
         raise InputError(f"damaged or incomplete buffer: {e}", p) from None
     b = Buffer(p, attrs=attrs, sources=sources, **out)
     _validate(b, p)
     return b
+
+
+def _read(f: h5py.File, name: str, n: int, p: Path) -> np.ndarray:
+    """The first n rows of a dataset; a failed checksum (or any unreadable chunk) names the dataset."""
+    try:
+        ds = f[name]
+    except KeyError:
+        raise InputError(f"damaged or incomplete buffer: dataset {name} is missing", p) from None
+    if not isinstance(ds, h5py.Dataset) or not ds.shape:
+        raise InputError(f"damaged buffer: {name} is not a dataset", p)
+    if ds.shape[0] < n:
+        raise InputError(f"damaged or incomplete buffer: {name} holds {ds.shape[0]} rows, the header says {n}", p)
+    try:
+        return ds[:n]
+    except Exception as e:  # noqa: BLE001 (h5py raises many kinds on a damaged file)
+        what = "checksum mismatch" if "fletcher" in str(e).lower() or "checksum" in str(e).lower() else str(e)
+        raise InputError(f"damaged buffer: {name}: {what} (the file was changed after it was written)", p) from None
 
 
 def _validate(b: Buffer, p: Path) -> None:

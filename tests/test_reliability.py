@@ -335,3 +335,35 @@ def test_sigint_during_the_demo_exits_130_without_a_summary(tmp_path):
     assert p.returncode == 130, err
     assert "Traceback" not in err and "interrupted" in err.strip().splitlines()[-1]
     assert not (out / "summary.json").exists() and not (out / "report.md").exists()
+
+
+def test_flipped_bytes_in_a_buffer_are_detected_or_harmless(tmp_path):
+    """Every dataset carries a checksum per chunk: flipping bytes anywhere in a buffer either leaves what is read
+    unchanged or gives a one-line InputError; never different data read silently."""
+    from drive_irl.config import random_weights
+    from drive_irl.irl.buffer import read_buffer
+    from drive_irl.irl.record import record
+    from drive_irl.world.generators import make
+
+    src = tmp_path / "b.h5"
+    record([(make("straight", 4, length_m=250.0), None)], small_config(), random_weights(1), str(src), max_cycles=6)
+    good = read_buffer(src)
+    raw = src.read_bytes()
+    rng = np.random.default_rng(5)
+    detected = same = 0
+    for trial, pos in enumerate(rng.integers(0, len(raw), 120)):
+        bad = bytearray(raw)
+        for k in range(3):  # a few neighbouring bytes
+            if pos + k < len(bad):
+                bad[pos + k] ^= 0xFF
+        path = tmp_path / f"c{trial}.h5"
+        path.write_bytes(bytes(bad))
+        try:
+            b = read_buffer(path)
+        except InputError:
+            detected += 1
+            continue
+        for name in ("features", "distance", "value", "offset", "count", "demo_index", "start_state", "t"):
+            np.testing.assert_array_equal(getattr(b, name), getattr(good, name), err_msg=f"byte {pos}: {name}")
+        same += 1
+    assert detected > 20 and detected + same == 120
