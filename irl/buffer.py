@@ -23,6 +23,8 @@ from drive_irl.layout import FEATURE_NAMES, N_STATE, K
 SCHEMA = "drive-irl-replay-buffer"
 SCHEMA_VERSION = 2
 READABLE_VERSIONS = (1, 2)  # version 1 also held an always-true policies/valid column, which readers skip
+RESUME_KEYS = ("recording_weights", "config", "stride", "max_cycles")
+"""attributes a resumed recording must share with the first run"""
 CHUNK_POLICIES = 16384
 CHUNK_CYCLES = 256
 
@@ -85,10 +87,12 @@ class BufferWriter:
             except (OSError, BlockingIOError) as e:
                 raise _open_error(self.path, e) from None
             check_schema(self.f, self.path, writing=True)
-            for key in ("recording_weights", "config"):
+            for key in RESUME_KEYS:
                 if key in attrs and str(self.f.attrs.get(key)) != str(attrs[key]):
+                    was, now = self.f.attrs.get(key), attrs[key]
                     self.f.close()
-                    raise InputError(f"cannot resume: its {key} differ from this run's", self.path)
+                    detail = f" (recorded {was}, now {now})" if len(f"{was}{now}") < 60 else ""
+                    raise InputError(f"cannot resume: its {key} differs from this run's{detail}", self.path)
             self.sources = json.loads(self.f.attrs["sources"])
         else:
             if self.path.exists() and not overwrite:
@@ -152,12 +156,21 @@ class BufferWriter:
         self.n_pol = int(self.f.attrs["n_policies"])
         self.n_demo = int(self.f.attrs["n_demos"])
 
-    def source_index(self, scenario_id: str, demo_id: str) -> int:
-        key = {"scenario": scenario_id, "demo": demo_id}
-        if key not in self.sources:
-            self.sources.append(key)
-            self.f.attrs["sources"] = json.dumps(self.sources)
-        return self.sources.index(key)
+    def source_index(self, scenario_id: str, demo_id: str, digest: str = "") -> int:
+        """The index of (scenario, demonstration) in ``sources``, added when new; a source recorded from a
+        scenario of the same id but other content (``digest``) is refused."""
+        for i, s in enumerate(self.sources):
+            if s["scenario"] == scenario_id and s["demo"] == demo_id:
+                if digest and s.get("digest", digest) != digest:
+                    raise InputError(
+                        f"cannot resume: scenario {scenario_id!r} differs from the one recorded (content digest "
+                        f"{s['digest']}, now {digest})",
+                        self.path,
+                    )
+                return i
+        self.sources.append({"scenario": scenario_id, "demo": demo_id, "digest": digest})
+        self.f.attrs["sources"] = json.dumps(self.sources)
+        return len(self.sources) - 1
 
     def cycles_of(self, source: int) -> int:
         """Finished cycles of one source (to resume where it stopped)."""

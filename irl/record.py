@@ -16,7 +16,7 @@ from drive_irl.config import Config, Weights
 from drive_irl.errors import InputError
 from drive_irl.planner_warp.planner import STATE_KEYS, Planner, PolicySet
 from drive_irl.world.maps import rasterize
-from drive_irl.world.scenario import Demonstration, Scenario
+from drive_irl.world.scenario import Demonstration, Scenario, scenario_digest
 
 from .buffer import BufferWriter, CycleRecord
 
@@ -118,16 +118,19 @@ def record(
         "recording_weights": json.dumps(list(weights.theta)),
         "weights_name": weights.name,
         "config": json.dumps(cfg.to_dict(), sort_keys=True),
+        "stride": int(stride),
+        "max_cycles": -1 if max_cycles is None else int(max_cycles),
     }
     plan, short = playback_plan(jobs, cfg, stride, max_cycles)
     total = sum(len(t) for _, _, t in plan)
     stats = RecordStats(short_demos=short)
     w = weights.as_array()
     done = 0
+    digests: dict[int, str] = {}
     with BufferWriter(out, attrs, resume=resume) as buf:
         playback = {}
         for sc, d, times in plan:
-            src = buf.source_index(sc.id, d.id)
+            src = buf.source_index(sc.id, d.id, digests.setdefault(id(sc), scenario_digest(sc)))
             skip = buf.cycles_of(src) if resume else 0
             stats.skipped_resume += skip
             done += skip

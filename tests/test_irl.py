@@ -241,7 +241,8 @@ def test_killed_recording_leaves_a_readable_buffer_that_train_accepts(tmp_path):
     )
     buf = tmp_path / "b.h5"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "drive_irl.cli.main", "record", "--scenario", sc_path, "--config", cfgp, "--out", buf],
+        [sys.executable, "-m", "drive_irl.cli.main", "record", "--scenario", sc_path, "--config", cfgp, "--out", buf]
+        + ["--max-cycles", "120"],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -258,32 +259,19 @@ def test_killed_recording_leaves_a_readable_buffer_that_train_accepts(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     b = read_buffer(buf)
-    assert 1 <= b.n_cycles < 300, "the recording should have been killed mid-way"
+    assert 1 <= b.n_cycles < 120, "the recording should have been killed mid-way"
     res = train([b], random_weights(0), TrainConfig(epochs=2))
     assert len(res.history) == 3
-    # --resume continues where it stopped
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "drive_irl.cli.main",
-            "record",
-            "--scenario",
-            sc_path,
-            "--config",
-            cfgp,
-            "--out",
-            buf,
-            "--resume",
-            "--max-cycles",
-            str(b.n_cycles + 2),
-        ],
-        env=env,
-        capture_output=True,
-        text=True,
-    )
+    resume = [sys.executable, "-m", "drive_irl.cli.main", "record", "--scenario", sc_path, "--config", cfgp]
+    resume += ["--out", buf, "--resume"]
+    # other recording parameters than the first run's are refused, the buffer untouched
+    r = subprocess.run([*resume, "--max-cycles", "60"], env=env, capture_output=True, text=True)
+    assert r.returncode == 1 and "cannot resume: its max_cycles differs" in r.stderr
+    assert read_buffer(buf).n_cycles == b.n_cycles
+    # --resume with the same parameters continues where it stopped
+    r = subprocess.run([*resume, "--max-cycles", "120"], env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert read_buffer(buf).n_cycles == b.n_cycles + 2
+    assert read_buffer(buf).n_cycles == 120
 
 
 def test_evaluate_summarizes_reward_functions(tmp_path, tiny_scenario, capsys):
@@ -496,3 +484,15 @@ def read_history_rows(path):
     from drive_irl.irl.train import read_history
 
     return read_history(path)
+
+
+def test_resume_refuses_another_road_of_the_same_id_and_another_stride(tmp_path, tiny_scenario):
+    cfg, w, out = small_config(), random_weights(1), str(tmp_path / "b.h5")
+    record([(tiny_scenario, None)], cfg, w, out, max_cycles=3)
+    with pytest.raises(InputError, match="scenario 'straight-4' differs from the one recorded"):
+        record([(tiny_scenario.shifted(0.0, 1.0), None)], cfg, w, out, resume=True, max_cycles=3)
+    with pytest.raises(InputError, match="its stride differs"):
+        record([(tiny_scenario, None)], cfg, w, out, resume=True, stride=2, max_cycles=3)
+    assert read_buffer(out).n_cycles == 3
+    st = record([(tiny_scenario, None)], cfg, w, out, resume=True, max_cycles=3)
+    assert st.skipped_resume == 3 and st.cycles == 0

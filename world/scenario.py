@@ -3,6 +3,7 @@ documented in docs/formats.md. :func:`read_scenario` validates everything a user
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from dataclasses import dataclass, field, replace
@@ -405,6 +406,13 @@ def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
         ],
         "meta": sc.meta,
     }
+
+
+def scenario_digest(sc: Scenario) -> str:
+    """A short SHA-256 of the scenario's content (its file form): recordings store it to refuse resuming with
+    another road of the same id."""
+    text = json.dumps(scenario_to_dict(sc), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def write_scenario(sc: Scenario, path: str | Path) -> None:
