@@ -212,7 +212,13 @@ def plan_cmd(
     weights: Annotated[Path | None, typer.Option("--weights", help="Weights TOML (default expert).")] = None,
     device: DeviceOpt = "cpu",
     cycles: Annotated[
-        int | None, typer.Option("--cycles", min=1, help="Planning cycles (default: to the end of the road).")
+        int | None,
+        typer.Option(
+            "--cycles",
+            min=1,
+            help="Planning cycles (default: to the end of the road, at most 5000; a car that moves less than 1 m "
+            "in 60 s ends the drive).",
+        ),
     ] = None,
     period: Annotated[float | None, typer.Option("--period", min=0.01, max=5.0, help="MPC period [s].")] = None,
     figure_cycle: Annotated[int | None, typer.Option("--figure-cycle", min=0, help="Cycle drawn in plan.png.")] = None,
@@ -233,20 +239,26 @@ def plan_cmd(
     total = cycles or _expected_cycles(sc, period or cfg.planner.period_s)
     with progress_bar(total, "plan") as bar:
 
-        def cb(done: int, _limit: int) -> None:  # the loop's own limit (5000 cycles) would stall the bar
+        def cb(done: int, _limit: int) -> None:  # the loop's own limit (MAX_CYCLES) would stall the bar
             bar(min(done, total), total)
 
         res = drive_closed_loop(sc, fmap, cfg, w.as_array(), planner, cycles, period, figure_cycle, cb)
         bar(total, total)
     s = _write_plan_outputs(d, res, cfg, str(planner.device), sc, fmap)
     typer.echo(
-        f"{s['cycles']} cycles{' (interrupted)' if res.interrupted else ''}: median "
+        f"{s['cycles']} cycles ({res.stopped}): median "
         f"{s['median_valid_policies']:.0f} policies, {s['fallback_cycles']} fallbacks, "
         f"{s['offroad_events']} off-road, {s['limit_events']} limit events, "
         f"{s['median_cycle_ms']:.1f} ms per cycle on {s['device']}; wrote {d}"
     )
     if res.interrupted:
         raise typer.Exit(130)
+    if res.stopped.startswith(("no progress", "cycle limit")):
+        at = res.rows[-1]
+        typer.echo(
+            f"stopped before the end of the road: {res.stopped}, at ({at[1]:.1f}, {at[2]:.1f}) m, t = {at[0]:.1f} s",
+            err=True,
+        )
 
 
 def _expected_cycles(sc, period_s: float) -> int:

@@ -17,6 +17,11 @@ from drive_irl.world.vehicle import integrate_transition
 
 from .planner import STATE_KEYS, Planner, PolicySet
 
+MAX_CYCLES = 5000
+"""cycles a drive without --cycles runs at most (1,000 s at the default 0.2 s period)"""
+STALL_S = 60.0  # [s] a drive without --cycles ends when the car moved less than STALL_M in this long
+STALL_M = 1.0  # [m]
+
 
 @dataclass
 class ClosedLoopResult:
@@ -27,6 +32,8 @@ class ClosedLoopResult:
     figure_policy_set: PolicySet | None = None
     interrupted: bool = False
     reached_end: bool = False
+    stopped: str = ""
+    """why the drive ended: 'end of the road', 'left the map', 'no progress', 'cycle limit', 'interrupted'"""
 
     def trajectory(self) -> np.ndarray:
         return np.asarray(self.rows, dtype=np.float64).reshape(-1, 7)
@@ -99,7 +106,7 @@ def drive_closed_loop(
     lane = min(sc.lanes, key=lambda ln: ln.cost)
     end = lane.centerline[-1]
     horizon_m = 30.0
-    max_cycles = cycles if cycles is not None else 5000
+    max_cycles = cycles if cycles is not None else MAX_CYCLES
     fig_c = figure_cycle if figure_cycle is not None else min(max_cycles - 1, 40)
     res = ClosedLoopResult()
     state = start_state(sc, t_start)
@@ -140,16 +147,29 @@ def drive_closed_loop(
             t += period
             if progress:
                 progress(c + 1, max_cycles)
-            if np.hypot(state["x"] - end[0], state["y"] - end[1]) < horizon_m or not fmap.contains(
-                state["x"], state["y"]
-            ):
-                res.reached_end = True
+            if np.hypot(state["x"] - end[0], state["y"] - end[1]) < horizon_m:
+                res.reached_end, res.stopped = True, "end of the road"
                 break
+            if not fmap.contains(state["x"], state["y"]):
+                res.reached_end, res.stopped = True, "left the map"
+                break
+            back = int(round(STALL_S / period))  # rows per cycle vary: compare with the state STALL_S ago
+            if cycles is None and c >= back and _moved_since(res.rows, t - STALL_S) < STALL_M:
+                res.stopped = f"no progress: moved less than {STALL_M:g} m in {STALL_S:g} s"
+                break
+        else:
+            res.stopped = f"cycle limit ({max_cycles})" if cycles is None else f"{max_cycles} cycles"
     except KeyboardInterrupt:
-        res.interrupted = True
+        res.interrupted, res.stopped = True, "interrupted"
     if res.figure_policy_set is None and res.cycles:
         res.figure_cycle = len(res.cycles) - 1
     return res
+
+
+def _moved_since(rows: list[list[float]], t_from: float) -> float:
+    """[m] straight-line distance between the driven position at time t_from and now."""
+    i = max(0, min(len(rows) - 1, int(np.searchsorted([r[0] for r in rows], t_from))))
+    return float(np.hypot(rows[-1][1] - rows[i][1], rows[-1][2] - rows[i][2]))
 
 
 def summarize(res: ClosedLoopResult, cfg: Config, device: str) -> dict:
@@ -166,6 +186,7 @@ def summarize(res: ClosedLoopResult, cfg: Config, device: str) -> dict:
         "device": device,
         "reached_end": res.reached_end,
         "interrupted": res.interrupted,
+        "stopped": res.stopped,
     }
     if len(traj) > 3:
         t, v, a, d = traj[:, 0], traj[:, 4], traj[:, 5], traj[:, 6]

@@ -321,3 +321,18 @@ def test_no_fallback_where_a_cell_winner_could_not_stop_before_the_red_line():
     row = pl.inp.stops.numpy()[0]  # the line's middle and approach direction
     along = (ps.nodes["x"][-1, : ps.n] - row[0]) * row[2] + (ps.nodes["y"][-1, : ps.n] - row[1]) * row[3]
     assert np.all(along < 0)  # every policy stops before the line
+
+
+def test_a_drive_that_cannot_make_progress_ends_with_its_reason(tmp_path):
+    """A stop line that is always red: the closed-loop drive stops waiting after STALL_S of no progress instead
+    of running to the cycle limit, and says why."""
+    from drive_irl.planner_warp.mpc import STALL_S, drive_closed_loop
+
+    sc = red_line_road(red=((-1e9, 1e9),))
+    fmap = rasterize(sc)
+    cfg = small_config(budget=32, actions_lon=4, actions_lat=2)
+    res = drive_closed_loop(sc, fmap, cfg, EXPERT, Planner(cfg, fmap, sc.stop_lines, "cpu"), period_s=1.0)
+    assert res.stopped.startswith("no progress") and not res.reached_end
+    traj = res.trajectory()
+    assert traj[-1, 1] < 100.0  # still before the red line
+    assert STALL_S <= traj[-1, 0] <= 400.0  # [s] waited at least STALL_S, far below the cycle limit
