@@ -448,7 +448,7 @@ def train_cmd(
         def rerec(w):
             p = d / "rerecorded.h5"
             p.unlink(missing_ok=True)
-            record(jobs, cfg, w, str(p), device)
+            record(jobs, cfg, w, str(p), device, overwrite=True)
             return [read_buffer(p)]
 
     with progress_bar(tc.epochs, "train") as cb:

@@ -138,12 +138,14 @@ def run_demo(
         summary["training"][kind] = {}
         for init_name, init in (("random", rand), ("expert", expert)):
             buf_path = kdir / f"buffer_{init_name}.h5"
-            stats = record(jobs, cfg, init, str(buf_path), device, stride=st.stride, max_cycles=st.max_cycles)
+            stats = record(
+                jobs, cfg, init, str(buf_path), device, stride=st.stride, max_cycles=st.max_cycles, overwrite=True
+            )
             buf = read_buffer(buf_path)
             bufs.append(buf)
 
             def rerec(w, _p=buf_path.with_name(f"buffer_{init_name}_rerecorded.h5"), _jobs=jobs):
-                record(_jobs, cfg, w, str(_p), device, stride=st.stride, max_cycles=st.max_cycles)
+                record(_jobs, cfg, w, str(_p), device, stride=st.stride, max_cycles=st.max_cycles, overwrite=True)
                 return [read_buffer(_p)]
 
             tdir = kdir / f"irl_{init_name}"
@@ -255,7 +257,16 @@ def run_transfer(
     learned, training = {}, {}
     for name, w in inits.items():
         p = out / f"buffer_{name}.h5"
-        stats = record([(sc, None) for sc in train_sets], cfg, w, str(p), device, stride=stride, max_cycles=max_cycles)
+        stats = record(
+            [(sc, None) for sc in train_sets],
+            cfg,
+            w,
+            str(p),
+            device,
+            stride=stride,
+            max_cycles=max_cycles,
+            overwrite=True,
+        )
         res = train([read_buffer(p)], w, train_cfg, out_dir=out / f"irl_{name}", name=f"irl_{name}")
         if res.interrupted:
             raise KeyboardInterrupt

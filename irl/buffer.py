@@ -7,7 +7,9 @@ that is interrupted (even killed) leaves a file whose ``n_cycles`` first cycles 
 from __future__ import annotations
 
 import json
+import os
 import queue
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -97,10 +99,20 @@ class BufferWriter:
         else:
             if self.path.exists() and not overwrite:
                 raise InputError("exists; pass --resume to continue it or remove it", self.path)
-            tmp = self.path.with_name(self.path.name + ".tmp")
+            if not self.path.parent.is_dir():
+                raise InputError("its folder does not exist", self.path)
+            # A new buffer is built under a unique temporary name and then linked to its name, which fails if
+            # the name exists: of two recordings started at once on one new file, exactly one gets it.
+            try:
+                fd, tmpname = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
+            except OSError as e:
+                raise InputError(f"cannot write here: {e.strerror}", self.path) from None
+            os.close(fd)
+            tmp = Path(tmpname)
             try:
                 self.f = h5py.File(tmp, "w")  # default format: no open-for-write flag survives a kill
             except (OSError, BlockingIOError) as e:
+                tmp.unlink(missing_ok=True)
                 raise _open_error(tmp, e) from None
             self.f.attrs["schema"] = SCHEMA
             self.f.attrs["schema_version"] = SCHEMA_VERSION
@@ -149,7 +161,15 @@ class BufferWriter:
             )
             self.f.flush()
             self.f.close()
-            tmp.replace(self.path)
+            if overwrite:
+                tmp.replace(self.path)
+            else:
+                try:
+                    os.link(tmp, self.path)
+                except FileExistsError:
+                    raise InputError("exists: another process created it meanwhile", self.path) from None
+                finally:
+                    tmp.unlink(missing_ok=True)
             self.f = h5py.File(self.path, "a")
             self.sources = []
         self.n_cycles = int(self.f.attrs["n_cycles"])

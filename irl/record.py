@@ -112,8 +112,10 @@ def record(
     stride: int = 1,
     max_cycles: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    overwrite: bool = False,
 ) -> RecordStats:
-    """Record buffers for every (scenario, demo ids or None = all) into ``out``."""
+    """Record buffers for every (scenario, demo ids or None = all) into ``out``: a new file (an existing one is
+    refused unless ``overwrite``), or the continuation of ``out`` with ``resume``."""
     attrs = {
         "recording_weights": json.dumps(list(weights.theta)),
         "weights_name": weights.name,
@@ -127,7 +129,7 @@ def record(
     w = weights.as_array()
     done = 0
     digests: dict[int, str] = {}
-    with BufferWriter(out, attrs, resume=resume) as buf:
+    with BufferWriter(out, attrs, resume=resume, overwrite=overwrite) as buf:
         playback = {}
         for sc, d, times in plan:
             src = buf.source_index(sc.id, d.id, digests.setdefault(id(sc), scenario_digest(sc)))

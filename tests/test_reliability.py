@@ -367,3 +367,28 @@ def test_flipped_bytes_in_a_buffer_are_detected_or_harmless(tmp_path):
             np.testing.assert_array_equal(getattr(b, name), getattr(good, name), err_msg=f"byte {pos}: {name}")
         same += 1
     assert detected > 20 and detected + same == 120
+
+
+def test_two_recordings_started_at_once_on_one_new_file(tmp_path):
+    """Of two `record` runs started together on the same new file exactly one writes it; the other stops with a
+    one-line error; the file holds one whole run."""
+    from drive_irl.irl.buffer import read_buffer
+    from drive_irl.world.generators import make
+    from drive_irl.world.scenario import write_scenario
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    sc = tmp_path / "s.json"
+    write_scenario(make("straight", 4, length_m=250.0), sc)
+    cfg = tmp_path / "p.toml"
+    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 2\nactions_lat = 2\nhorizon_steps = 2\n")
+    for trial in range(2):
+        out = tmp_path / f"b{trial}.h5"
+        args = ["record", "--scenario", sc, "--config", cfg, "--out", out, "--max-cycles", "5"]
+        procs = [_cli(args, env) for _ in range(2)]
+        results = [(p.wait(timeout=300), p.communicate()[1]) for p in procs]
+        codes = sorted(r[0] for r in results)
+        assert codes == [0, 1], results
+        err = next(e for c, e in results if c == 1)
+        assert "Traceback" not in err and err.strip().startswith("error:") and len(err.strip().splitlines()) == 1
+        assert read_buffer(out).n_cycles == 5
+        assert not list(tmp_path.glob(f".b{trial}.h5.*.tmp"))
