@@ -6,6 +6,7 @@ Every error the library reports (``DriveIrlError``) becomes a one-line message a
 from __future__ import annotations
 
 import json
+import os
 import sys
 from contextlib import contextmanager
 from pathlib import Path
@@ -92,10 +93,41 @@ def _load_weights(path: Path | None):
 
 
 def _out_dir(out: Path) -> Path:
+    """An output folder: created with its parents; a file of that name or an unwritable place is an error."""
     if out.exists() and not out.is_dir():
         raise InputError("exists and is not a directory", out, "--out")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"cannot create this folder: {e.strerror}", out, "--out") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise InputError("this folder is not writable", out, "--out")
     return out
+
+
+def _out_file(out: Path, suffixes: tuple[str, ...], flag: str = "--out") -> Path:
+    """An output file, checked before any work is done: not a folder, a known suffix, a writable folder
+    (created with its parents when missing)."""
+    if out.is_dir():
+        raise InputError("is a folder; expected a file name", out, flag)
+    if out.suffix.lower() not in suffixes:
+        raise InputError(f"unsupported file type {out.suffix or '(none)'!r}; allowed: {', '.join(suffixes)}", out, flag)
+    parent = out.parent
+    if parent.exists() and not parent.is_dir():
+        raise InputError(f"{parent} is not a folder", out, flag)
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"cannot create its folder: {e.strerror}", out, flag) from None
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError("its folder is not writable", out, flag)
+    return out
+
+
+def _image_suffixes() -> tuple[str, ...]:
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    return tuple(f".{k}" for k in sorted(FigureCanvasBase.get_supported_filetypes()))
 
 
 def _named_weights(items: list[str]) -> dict:
@@ -115,8 +147,12 @@ def _named_weights(items: list[str]) -> dict:
 
 def _write_json(path: Path, obj) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2))
-    tmp.replace(path)
+    try:
+        tmp.write_text(json.dumps(obj, indent=2))
+        tmp.replace(path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise InputError(f"cannot write: {e.strerror}", path, "--out") from None
 
 
 # ----------------------------------------------------------------------------------------------- scenario
@@ -142,7 +178,7 @@ def scenario_make(
     styles = tuple(_driver_style(d) for d in (driver or ["calm"]))
     kw = {"length_m": length} if length is not None else {}
     sc = make(kind, seed, styles=styles, **kw)
-    write_scenario(sc, out)
+    write_scenario(sc, _out_file(out, (".json",)))
     d = sc.demonstrations[0].odometry
     typer.echo(
         f"wrote {out}: {kind}, {len(sc.lanes)} lanes, {len(sc.demonstrations)} demonstration(s) of {d.duration_s:.0f} s"
@@ -165,7 +201,7 @@ def _driver_style(name: str):
 @scenario_app.command("show")
 def scenario_show(
     scenario: Annotated[Path, typer.Argument(help="Scenario JSON.")],
-    out: Annotated[Path, typer.Option("--out", help="PNG to write.")],
+    out: Annotated[Path, typer.Option("--out", help="Image to write (.png, .pdf, .svg, ...).")],
     config: ConfigOpt = None,
 ):
     """Draw lanes, edges, conflict areas, every feature map as a panel, and the demonstrations."""
@@ -176,7 +212,7 @@ def scenario_show(
     cfg = _load_cfg(config)
     sc = read_scenario(scenario)
     fmap = rasterize(sc, cfg.features)
-    scenario_figure(sc, fmap, out)
+    scenario_figure(sc, fmap, _out_file(out, _image_suffixes()))
     typer.echo(f"wrote {out}: {fmap.shape[1]} x {fmap.shape[0]} cells at {fmap.resolution} m")
 
 
@@ -347,6 +383,7 @@ def record_cmd(
     jobs = _jobs(scenario, demo)
     if out.exists() and not resume:
         fail(f"{out}: exists; pass --resume to continue it, or remove it first")
+    _out_file(out, (".h5", ".hdf5"))
     with progress_bar(1, "record") as cb:
         try:
             st = record(jobs, cfg, w, str(out), device, resume, stride, max_cycles, cb)
@@ -525,6 +562,8 @@ def diagnose_cmd(
     out: Annotated[Path | None, typer.Option("--out", help="Write the figures as JSON.")] = None,
 ):
     """How close can a linear reward bring the optimal policy to the human on these policy sets?"""
+    if out:
+        _out_file(out, (".json",))  # before the search runs
     from drive_irl.irl.buffer import read_buffer
     from drive_irl.irl.diagnose import diagnose
 
@@ -663,6 +702,7 @@ def bench_cmd(
         sz = parse_sizes(sizes) if sizes else None
     except InputError as e:
         fail(str(e), 2)
+    _out_file(out, (".json",))  # before the benchmark runs
     res = bench(device, sz, quick, log=typer.echo)
     res["command"] = " ".join(["drive-irl", *sys.argv[1:]])
     _write_json(out, res)

@@ -135,6 +135,15 @@ def _bad_cases(tmp):
         (["experiment", "ngsim", "--data", tmp / "nowhere", "--out", tmp / "n"], 1, "not found"),
         (["plan", "--scenario", tmp / "bad.json", "--device", "tpu", "--out", tmp / "o"], 1, "malformed JSON"),
         (["scenario", "make", "curvy", "--length", "5", "--out", tmp / "x.json"], 2, "out of range"),
+        # output paths: a folder for a file, an unknown suffix, a file in the way of a folder, checked first
+        (["scenario", "make", "straight", "--out", tmp], 1, "is a folder; expected a file name"),
+        (["scenario", "make", "straight", "--out", tmp / "x.txt"], 1, "unsupported file type '.txt'"),
+        (["scenario", "make", "straight", "--out", tmp / "bad.json" / "x.json"], 1, "is not a folder"),
+        (["scenario", "show", DATA / "none.json", "--out", tmp / "x.xyz"], 1, ""),
+        (["bench", "--sizes", "16x4", "--out", tmp], 1, "is a folder"),
+        (["record", "--scenario", tmp / "nolanes.json", "--out", tmp / "r.txt"], 1, ""),
+        (["diagnose", tmp / "notbuf.h5", "--out", tmp], 1, "is a folder"),
+        (["plan", "--scenario", tmp / "nolanes.json", "--out", tmp / "bad.json" / "o"], 1, ""),
     ]
 
 
