@@ -392,3 +392,101 @@ def test_two_recordings_started_at_once_on_one_new_file(tmp_path):
         assert "Traceback" not in err and err.strip().startswith("error:") and len(err.strip().splitlines()) == 1
         assert read_buffer(out).n_cycles == 5
         assert not list(tmp_path.glob(f".b{trial}.h5.*.tmp"))
+
+
+WRONG_VALUES = ['"text"', "[1, 2]", "{a = 1}", "true", "nan", "inf", "-inf", "1e400", "-1e30", "1e30"]
+
+
+def _toml_keys():
+    import dataclasses
+
+    from drive_irl.config import DriverStyle, FeatureConfig, PlannerConfig, TrainConfig, VehicleConfig
+
+    out = []
+    for section, cls in (("planner", PlannerConfig), ("vehicle", VehicleConfig), ("features", FeatureConfig)):
+        out += [("planner", section, f.name, f.default) for f in dataclasses.fields(cls)]
+    out += [("train", "train", f.name, f.default) for f in dataclasses.fields(TrainConfig)]
+    out += [("driver", "driver", f.name, f.default) for f in dataclasses.fields(DriverStyle)]
+    return out
+
+
+@FUZZ
+@given(st.sampled_from(_toml_keys()), st.sampled_from(WRONG_VALUES))
+def test_every_config_key_refuses_wrong_values_naming_the_key(tmp_path, key, value):
+    """Each key of every configuration table, given a value of the wrong type or out of its range, is refused
+    with an error naming the file and the key; a value that fits the key's type and range is accepted."""
+    from drive_irl.config import ConfigError, load_config, load_driver_style, load_train_config
+
+    kind, section, name, default = key
+    p = tmp_path / "c.toml"
+    p.write_text(f"[{section}]\n{name} = {value}\n")
+    load = {"planner": load_config, "train": load_train_config, "driver": load_driver_style}[kind]
+    try:
+        cfg = load(p)
+    except ConfigError as e:
+        assert str(p) in str(e) and name in str(e), str(e)
+        return
+    # accepted: the value must be a finite number of the key's type (e.g. a large number for an unbounded key)
+    got = getattr(getattr(cfg, section) if kind == "planner" else cfg, name)
+    assert type(got) is type(default) and (not isinstance(got, float) or np.isfinite(got)), (name, value, got)
+
+
+@FUZZ
+@given(st.sampled_from(range(12)), st.sampled_from([*WRONG_VALUES, "-1.0", "2e6"]))
+def test_every_weight_refuses_wrong_values_naming_the_feature(tmp_path, i, value):
+    from drive_irl.config import ConfigError, load_weights, random_weights
+    from drive_irl.layout import FEATURE_NAMES
+
+    name = FEATURE_NAMES[i]
+    lines = random_weights(0).to_toml().splitlines()
+    p = tmp_path / "w.toml"
+    p.write_text("\n".join(f"{name} = {value}" if ln.startswith(f"{name} =") else ln for ln in lines) + "\n")
+    with pytest.raises(ConfigError, match=name):
+        load_weights(p)
+
+
+def _scenario_leaves(d, path=()):
+    if isinstance(d, dict):
+        for k, v in d.items():
+            yield from _scenario_leaves(v, (*path, k))
+    elif isinstance(d, list) and d and isinstance(d[0], dict | list):
+        for i, v in enumerate(d[:2]):
+            yield from _scenario_leaves(v, (*path, i))
+    yield path
+
+
+SCENARIO = None
+
+
+def _scenario_dict():
+    global SCENARIO
+    if SCENARIO is None:
+        from drive_irl.world.generators import make
+        from drive_irl.world.scenario import scenario_to_dict
+
+        SCENARIO = scenario_to_dict(make("urban", 1, length_m=120.0))
+    return SCENARIO
+
+
+@FUZZ
+@given(st.data(), st.sampled_from(["text", [1, "a"], {"x": 1}, True, None, -1.0, 1e300, [], [[1.0]]]))
+def test_every_scenario_key_refuses_wrong_values(data, value):
+    """Any key of a valid scenario (lanes, edges, stop lines, crosswalks, demonstrations and their odometry)
+    replaced by a value of another type: a valid scenario or one InputError, never another exception."""
+    import copy
+
+    from drive_irl.world.scenario import scenario_from_dict
+
+    base = _scenario_dict()
+    paths = [p for p in _scenario_leaves(base) if p]
+    path = data.draw(st.sampled_from(paths))
+    d = copy.deepcopy(base)
+    node = d
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = value
+    try:
+        sc = scenario_from_dict(d)
+    except InputError:
+        return
+    assert sc.lanes

@@ -49,7 +49,7 @@ class Odometry:
         cols: dict[str, object], source: object = "<odometry>", wheelbase_m: float = WHEELBASE_M
     ) -> Odometry:
         """Validate columns (lists or arrays) and build an Odometry; derive a and delta when absent."""
-        missing = [c for c in REQUIRED_COLUMNS if c not in cols]
+        missing = [c for c in REQUIRED_COLUMNS if c not in cols or cols[c] is None]
         if missing:
             raise InputError(f"missing column(s) {', '.join(missing)}; required: {', '.join(REQUIRED_COLUMNS)}", source)
         arrs: dict[str, np.ndarray] = {}

@@ -177,12 +177,15 @@ def _lane(d: Any, src: object, key: str) -> Lane:
         src,
         key,
     )
-    lid = str(d.get("id", key))
+    lid = _id(d, src, key, key)
     if "centerline" in d:
         c = _points(d["centerline"], src, f"{key}.centerline")
         w = d.get("width_m", 3.5)
         if isinstance(w, list):
-            w = np.asarray(w, dtype=np.float64)
+            try:
+                w = np.asarray(w, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise InputError("expected a number or a list of numbers", src, f"{key}.width_m") from None
             if w.shape != (len(c),):
                 raise InputError(f"needs {len(c)} widths (one per point), got {w.shape}", src, f"{key}.width_m")
         else:
@@ -217,9 +220,23 @@ def _lane(d: Any, src: object, key: str) -> Lane:
         width_m=w,
         speed_limit_mps=_num(d, "speed_limit_mps", src, key, 13.9, 0.1, 100.0),
         cost=_num(d, "cost", src, key, 0.0, 0.0, 1.0),
-        left_neighbor=d.get("left_neighbor"),
-        right_neighbor=d.get("right_neighbor"),
+        left_neighbor=_opt_str(d, "left_neighbor", src, key),
+        right_neighbor=_opt_str(d, "right_neighbor", src, key),
     )
+
+
+def _opt_str(d: dict, name: str, src: object, key: str) -> str | None:
+    v = d.get(name)
+    if v is not None and not isinstance(v, str):
+        raise InputError(f"expected a string, got {type(v).__name__} {v!r}", src, f"{key}.{name}")
+    return v
+
+
+def _id(d: dict, src: object, key: str, default: str) -> str:
+    v = d.get("id", default)
+    if isinstance(v, bool) or not isinstance(v, str | int):
+        raise InputError(f"expected a string, got {type(v).__name__} {v!r}", src, f"{key}.id")
+    return str(v)
 
 
 def _resample_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -235,20 +252,22 @@ def resample_polyline(p: np.ndarray, n: int) -> np.ndarray:
 
 def _demo(d: Any, src: object, key: str, base: Path | None) -> Demonstration:
     _check_keys(d, {"id", "driver", "odometry", "odometry_csv"}, src, key)
-    did = str(d.get("id", key))
+    did = _id(d, src, key, key)
     if "odometry" in d:
         odo = d["odometry"]
         if not isinstance(odo, dict):
             raise InputError("odometry must be an object of columns {t: [...], x: [...], ...}", src, key)
         od = Odometry.from_columns(odo, f"{src}: {key}.odometry")
     elif "odometry_csv" in d:
+        if not isinstance(d["odometry_csv"], str):
+            raise InputError("expected a path (string)", src, f"{key}.odometry_csv")
         p = Path(d["odometry_csv"])
         if not p.is_absolute() and base is not None:
             p = base / p
         od = read_odometry_csv(p)
     else:
         raise InputError("a demonstration needs 'odometry' columns or an 'odometry_csv' path", src, key)
-    return Demonstration(did, od, str(d.get("driver", "")))
+    return Demonstration(did, od, _opt_str(d, "driver", src, key) or "")
 
 
 def scenario_from_dict(data: Any, src: object = "<scenario>", base: Path | None = None) -> Scenario:
@@ -305,11 +324,14 @@ def scenario_from_dict(data: Any, src: object = "<scenario>", base: Path | None 
         if len(pts) != 2:
             raise InputError("a stop line has exactly 2 points", src, f"{k}.points")
         red = []
-        for j, win in enumerate(s.get("red", [])):
+        windows = s.get("red", [])
+        if not isinstance(windows, list):
+            raise InputError("expected a list of [t_start, t_end] windows", src, f"{k}.red")
+        for j, win in enumerate(windows):
             if (
                 not isinstance(win, list)
                 or len(win) != 2
-                or not all(isinstance(v, int | float) and math.isfinite(v) for v in win)
+                or not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in win)
                 or win[0] > win[1]
             ):
                 raise InputError("each red window is [t_start, t_end] with t_start <= t_end", src, f"{k}.red[{j}]")
