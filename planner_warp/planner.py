@@ -153,6 +153,19 @@ def plan_params(cfg: Config, fmap: FeatureMap) -> PlanParams:
     return p
 
 
+def host_memory_available() -> int | None:
+    """[bytes] 80 % of the memory the OS reports available (Linux /proc/meminfo), the CPU backend's limit; None
+    where it cannot be read."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(0.8 * int(line.split()[1]) * 1024)
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
 def bit_length(n: int) -> int:
     """Bits that hold every integer 0 .. n (at least 1): the radix-sort key width."""
     return max(1, int(n).bit_length())
@@ -229,8 +242,8 @@ class Planner:
         self.M = self.N * self.A
         need = estimate_bytes(cfg, fmap.data.shape[0] * fmap.data.shape[1])
         limit = memory_limit_bytes
-        if limit is None and self.device.is_cuda:
-            limit = int(self.device.free_memory * 0.9)
+        if limit is None:
+            limit = int(self.device.free_memory * 0.9) if self.device.is_cuda else host_memory_available()
         if limit is not None and need > limit:
             raise ResourceError(
                 f"this configuration needs about {need / 2**20:.0f} MiB of device memory on "
