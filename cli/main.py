@@ -169,6 +169,7 @@ def scenario_make(
 ):
     """Generate a built-in scenario with a synthetic human drive on it."""
     from drive_irl.world.generators import KINDS, make
+    from drive_irl.world.maps import map_shape
     from drive_irl.world.scenario import write_scenario
 
     if kind not in KINDS:
@@ -178,6 +179,12 @@ def scenario_make(
     styles = tuple(_driver_style(d) for d in (driver or ["calm"]))
     kw = {"length_m": length} if length is not None else {}
     sc = make(kind, seed, styles=styles, **kw)
+    try:
+        map_shape(sc)  # a scenario no command could plan on is not written
+    except InputError as e:
+        raise InputError(
+            f"a {kind} road of this length: {str(e).split('; use')[0]}; use a shorter --length", key="--length"
+        ) from None
     write_scenario(sc, _out_file(out, (".json",)))
     d = sc.demonstrations[0].odometry
     typer.echo(

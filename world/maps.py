@@ -142,8 +142,8 @@ def _lane_samples(lane: Lane, step: float, feat: FeatureConfig) -> dict[str, np.
     return {"p": pts, "t": tang, "w": np.interp(q, s, w), "v": vt, "cost": np.full(n, lane.cost), "end": end}
 
 
-def rasterize(sc: Scenario, feat: FeatureConfig | None = None, resolution: float | None = None) -> FeatureMap:
-    """Rasterize a scenario into a :class:`FeatureMap` (method.md section 3, the infrastructural maps)."""
+def map_shape(sc: Scenario, feat: FeatureConfig | None = None, resolution: float | None = None) -> tuple[int, int]:
+    """(nx, ny) cells of the scenario's feature map; an InputError when it exceeds MAX_MAP_CELLS."""
     feat = feat or FeatureConfig()
     res = float(resolution or feat.map_resolution_m)
     x0, y0, x1, y1 = sc.bounds(feat.map_margin_m)
@@ -151,9 +151,18 @@ def rasterize(sc: Scenario, feat: FeatureConfig | None = None, resolution: float
     ny = int(np.ceil((y1 - y0) / res)) + 1
     if nx * ny > MAX_MAP_CELLS:
         raise InputError(
-            f"the feature map would have {nx} x {ny} cells ({nx * ny * C * 4 / 2**30:.1f} GiB) at "
-            f"{res} m; use a coarser map_resolution_m or a smaller scenario"
+            f"the feature map would have {nx} x {ny} cells ({nx * ny * C * 4 / 2**30:.1f} GiB) at {res} m, more "
+            f"than the {MAX_MAP_CELLS / 1e6:.0f} M cells allowed; use a coarser map_resolution_m or a smaller scenario"
         )
+    return nx, ny
+
+
+def rasterize(sc: Scenario, feat: FeatureConfig | None = None, resolution: float | None = None) -> FeatureMap:
+    """Rasterize a scenario into a :class:`FeatureMap` (method.md section 3, the infrastructural maps)."""
+    feat = feat or FeatureConfig()
+    res = float(resolution or feat.map_resolution_m)
+    x0, y0, _, _ = sc.bounds(feat.map_margin_m)
+    nx, ny = map_shape(sc, feat, res)
     samples = [_lane_samples(ln, res / 2, feat) for ln in sc.lanes]
     cat = {k: np.concatenate([s[k] for s in samples]) for k in samples[0]}
     ix = np.clip(np.round((cat["p"][:, 0] - x0) / res).astype(np.int64), 0, nx - 1)
