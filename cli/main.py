@@ -225,26 +225,82 @@ def scenario_show(
 
 @import_app.command("commonroad")
 def import_commonroad_cmd(
-    file: Annotated[Path, typer.Argument(help="CommonRoad XML scenario.")],
-    out: Annotated[Path, typer.Option("--out", help="Directory for the scenario JSON.")],
-    min_duration: Annotated[float, typer.Option("--min-duration", help="Shortest track kept [s].")] = 3.0,
+    paths: Annotated[list[str], typer.Argument(help="CommonRoad XML files, folders (searched for *.xml) or globs.")],
+    out: Annotated[Path, typer.Option("--out", help="Folder for the scenario JSON (one per file).")],
+    min_duration: Annotated[
+        float | None,
+        typer.Option("--min-duration", min=0.0, help="Shortest track kept [s] (default: the planning horizon)."),
+    ] = None,
     speed_limit: Annotated[
         float | None,
         typer.Option("--speed-limit", help="Speed limit [m/s] (default: 90th percentile of recorded speeds)."),
     ] = None,
+    config: ConfigOpt = None,
 ):
-    """Import a CommonRoad scenario: lanelets become lanes and edges, recorded vehicles demonstrations."""
+    """Import CommonRoad scenarios: lanelets become lanes and edges, recorded vehicles demonstrations."""
+    from drive_irl.irl.record import cycle_times
     from drive_irl.world.commonroad_import import import_commonroad
     from drive_irl.world.scenario import write_scenario
 
-    sc = import_commonroad(file, min_duration, speed_limit)
+    cfg = _load_cfg(config)
+    files = _expand_paths(paths, ".xml")
+    stems: dict[str, Path] = {}
+    for f in files:
+        if f.stem in stems:
+            raise InputError(f"two inputs would both be written as {f.stem}.json: {stems[f.stem]} and {f}", key="PATHS")
+        stems[f.stem] = f
     d = _out_dir(out)
-    target = d / (file.stem + ".json")
-    write_scenario(sc, target)
-    typer.echo(
-        f"wrote {target}: {len(sc.lanes)} lanes, {len(sc.road_edges)} road edges, "
-        f"{len(sc.demonstrations)} demonstrations"
-    )
+    horizon = cfg.planner.horizon_s
+    shortest = horizon if min_duration is None else min_duration
+    rows, skipped = [], 0
+    with progress_bar(len(files), "import") as cb:
+        for i, f in enumerate(files):
+            sc = import_commonroad(f, shortest, speed_limit)
+            usable = [dm for dm in sc.demonstrations if dm.odometry.duration_s > horizon]
+            cycles = sum(len(cycle_times(dm, cfg)) for dm in usable)
+            if usable:
+                write_scenario(sc, d / (f.stem + ".json"))
+            else:
+                skipped += 1
+                typer.echo(
+                    f"warning: {f}: no recorded car longer than the {horizon:g} s horizon; not written", err=True
+                )
+            rows.append((f.name, sc.meta.get("recorded_vehicles", len(sc.demonstrations)), len(usable), cycles))
+            cb(i + 1, len(files))
+    width = max(len("file"), *(len(r[0]) for r in rows))
+    typer.echo(f"{'file':<{width}}  {'cars':>5}  {'usable':>6}  {'cycles':>7}")
+    for name, cars, usable, cycles in rows:
+        typer.echo(f"{name:<{width}}  {cars:>5}  {usable:>6}  {cycles:>7}")
+    typer.echo(f"wrote {len(rows) - skipped} of {len(rows)} scenario(s) to {d}")
+    if skipped == len(rows):
+        fail(f"{d}: no file had a recorded car longer than the {horizon:g} s horizon")
+
+
+def _expand_paths(paths: list[str], suffix: str) -> list[Path]:
+    """Files, folders (searched recursively for ``suffix``) and glob patterns, sorted naturally, no duplicates."""
+    import glob
+    import re
+
+    found: list[Path] = []
+    for arg in paths:
+        p = Path(arg)
+        if any(ch in arg for ch in "*?["):
+            hits = [Path(h) for h in glob.glob(arg, recursive=True)]
+            hits = [h for h in hits if h.is_file() and h.suffix.lower() == suffix]
+        elif p.is_dir():
+            hits = [h for h in p.rglob(f"*{suffix}") if h.is_file()]
+        elif p.is_file():
+            hits = [p]
+        else:
+            raise InputError("not found", p)
+        if not hits:
+            raise InputError(f"no {suffix} file here", p)
+        found += hits
+
+    def natural(q: Path):  # US101-2 before US101-10
+        return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", str(q))]
+
+    return sorted(dict.fromkeys(q.resolve() for q in found), key=natural)
 
 
 # ----------------------------------------------------------------------------------------------- plan

@@ -52,3 +52,29 @@ def test_ngsim_archive(tmp_path, capsys):
     with capsys.disabled():
         print(f"\nNGSIM: {len(counts)} scenarios, {total} demonstrations of at least 3 s")
     assert len(counts) >= 50 and total >= 500
+
+
+def test_import_takes_files_folders_and_globs_and_tables_what_it_kept(tmp_path, capsys):
+    """One output folder, a table (file, cars, usable cars, cycles) and a warning for each file without a car
+    longer than the planning horizon (such files are not written)."""
+    import shutil
+
+    from .conftest import run_cli
+
+    src = tmp_path / "in"
+    (src / "sub").mkdir(parents=True)
+    shutil.copy(DATA / "USA_US101-4_1_T-1.xml", src / "sub" / "a.xml")
+    shutil.copy(DATA / "USA_US101-4_1_T-1.xml", tmp_path / "b.xml")
+    code, out, err = run_cli(["import", "commonroad", src, str(tmp_path / "b*.xml"), "--out", tmp_path / "o"], capsys)
+    assert code == 0, err
+    table = [ln.split() for ln in out.splitlines() if ln.split() and ln.split()[0].endswith(".xml")]
+    assert sorted(r[0] for r in table) == ["a.xml", "b.xml"] and table[0][1:] == table[1][1:]
+    cars, usable, cycles = map(int, table[0][1:])
+    assert cars == 22 and 0 < usable < cars and cycles > 0
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["a.json", "b.json"]
+    # a horizon no recorded car covers: warnings, nothing written, exit 1
+    cfg = tmp_path / "long.toml"
+    cfg.write_text("[planner]\nhorizon_steps = 32\ntransition_s = 1.0\n")
+    code, _, err = run_cli(["import", "commonroad", src, "--config", cfg, "--out", tmp_path / "p"], capsys)
+    assert code == 1 and "warning:" in err and "no file had a recorded car longer than the 32 s horizon" in err
+    assert not list((tmp_path / "p").glob("*.json"))

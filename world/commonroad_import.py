@@ -143,5 +143,11 @@ def import_commonroad(
         tuple(lanes),
         tuple(edges),
         demonstrations=tuple(demos),
-        meta={"source": p.name, "importer": "commonroad", "dt_s": dt, "speed_limit_mps": speed_limit_mps},
+        meta={
+            "source": p.name,
+            "importer": "commonroad",
+            "dt_s": dt,
+            "speed_limit_mps": speed_limit_mps,
+            "recorded_vehicles": len(cr.dynamic_obstacles),
+        },
     )
