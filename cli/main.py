@@ -252,10 +252,16 @@ def import_commonroad_cmd(
     d = _out_dir(out)
     horizon = cfg.planner.horizon_s
     shortest = horizon if min_duration is None else min_duration
-    rows, skipped = [], 0
+    rows, skipped, broken = [], 0, []
     with progress_bar(len(files), "import") as cb:
         for i, f in enumerate(files):
-            sc = import_commonroad(f, shortest, speed_limit)
+            try:
+                sc = import_commonroad(f, shortest, speed_limit)
+            except InputError as e:  # one unreadable file does not stop the others
+                broken.append(str(e))
+                typer.echo(f"error: {e}", err=True)
+                cb(i + 1, len(files))
+                continue
             usable = [dm for dm in sc.demonstrations if dm.odometry.duration_s > horizon]
             cycles = sum(len(cycle_times(dm, cfg)) for dm in usable)
             if usable:
@@ -267,11 +273,13 @@ def import_commonroad_cmd(
                 )
             rows.append((f.name, sc.meta.get("recorded_vehicles", len(sc.demonstrations)), len(usable), cycles))
             cb(i + 1, len(files))
-    width = max(len("file"), *(len(r[0]) for r in rows))
+    width = max([len("file"), *(len(r[0]) for r in rows)])
     typer.echo(f"{'file':<{width}}  {'cars':>5}  {'usable':>6}  {'cycles':>7}")
     for name, cars, usable, cycles in rows:
         typer.echo(f"{name:<{width}}  {cars:>5}  {usable:>6}  {cycles:>7}")
-    typer.echo(f"wrote {len(rows) - skipped} of {len(rows)} scenario(s) to {d}")
+    typer.echo(f"wrote {len(rows) - skipped} of {len(files)} scenario(s) to {d}")
+    if broken:
+        fail(f"{len(broken)} of {len(files)} file(s) could not be read (listed above); the others were imported")
     if skipped == len(rows):
         fail(f"{d}: no file had a recorded car longer than the {horizon:g} s horizon")
 

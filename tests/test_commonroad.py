@@ -78,3 +78,18 @@ def test_import_takes_files_folders_and_globs_and_tables_what_it_kept(tmp_path, 
     code, _, err = run_cli(["import", "commonroad", src, "--config", cfg, "--out", tmp_path / "p"], capsys)
     assert code == 1 and "warning:" in err and "no file had a recorded car longer than the 32 s horizon" in err
     assert not list((tmp_path / "p").glob("*.json"))
+
+
+def test_import_of_a_folder_with_a_broken_file_imports_the_rest(tmp_path, capsys):
+    import shutil
+
+    from .conftest import run_cli
+
+    src = tmp_path / "in"
+    src.mkdir()
+    shutil.copy(DATA / "USA_US101-4_1_T-1.xml", src / "good.xml")
+    (src / "broken.xml").write_text("<commonRoad><oops")
+    code, out, err = run_cli(["import", "commonroad", src, "--out", tmp_path / "o"], capsys)
+    assert code == 1 and "broken.xml" in err and "1 of 2 file(s) could not be read" in err
+    assert [p.name for p in (tmp_path / "o").iterdir()] == ["good.json"]
+    assert "Traceback" not in err
