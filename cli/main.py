@@ -599,7 +599,7 @@ def evaluate_cmd(
     config: ConfigOpt = None,
 ):
     """Compare reward functions in playback on held-out segments (the paper's Fig. 4)."""
-    from drive_irl.irl.evaluate import evaluate, summarize
+    from drive_irl.irl.evaluate import evaluate, summarize, write_per_cycle
     from drive_irl.irl.plots import evaluation_figures
 
     ws = _named_weights(weights)
@@ -611,6 +611,7 @@ def evaluate_cmd(
         res = evaluate(jobs, cfg, ws, ex, device, stride, max_cycles, cb)
     summary = summarize(res)
     _write_json(d / "summary.json", summary)
+    write_per_cycle(d / "per_cycle.csv", res)
     evaluation_figures(res, ws, d)
     for n, r in summary["reward_functions"].items():
         typer.echo(
@@ -618,8 +619,14 @@ def evaluate_cmd(
             f"+/- {r['std_optimal_distance']:.3f} m, expected {r['mean_expected_distance']:.3f} m"
         )
     for n, r in summary["reductions"].items():
-        typer.echo(f"{n} vs {r['vs']}: {100 * r['optimal_distance']:.0f} % lower optimal-policy distance")
-    typer.echo(f"wrote {d / 'summary.json'}")
+        lo, hi = (100 * x for x in r["optimal_distance_ci"])
+        typer.echo(
+            f"{n} vs {r['vs']}: {100 * r['optimal_distance']:.0f} % lower optimal-policy distance (95 % interval "
+            f"{lo:.0f} to {hi:.0f} %, {r['demonstrations']} demonstrations)"
+        )
+    if summary.get("cycles_left_out"):
+        typer.echo(f"{summary['cycles_left_out']} cycle(s) some reward function could not plan: left out for all")
+    typer.echo(f"wrote {d / 'summary.json'} and {d / 'per_cycle.csv'}")
 
 
 @app.command("diagnose")

@@ -27,7 +27,7 @@ from drive_irl.config import (
 from drive_irl.config import random_weights as make_random
 from drive_irl.irl.buffer import read_buffer
 from drive_irl.irl.diagnose import diagnose
-from drive_irl.irl.evaluate import evaluate, summarize
+from drive_irl.irl.evaluate import evaluate, summarize, write_per_cycle
 from drive_irl.irl.plots import evaluation_figures, training_figure
 from drive_irl.irl.record import record
 from drive_irl.irl.train import train
@@ -171,6 +171,7 @@ def run_demo(
         results = evaluate([(test_sc, None)], cfg, weights, expert, device, stride=st.stride, max_cycles=st.eval_cycles)
         summary["segments"][kind] = summarize(results)
         figs = evaluation_figures(results, weights, kdir)
+        write_per_cycle(kdir / "per_cycle.csv", results)
         for n, w in weights.items():
             (kdir / f"weights_{n}.toml").write_text(w.to_toml())
         s = summary["segments"][kind]
@@ -285,6 +286,7 @@ def run_transfer(
         "test_scenarios": [sc.id for sc in test_sets],
     }
     evaluation_figures(results, weights, out)
+    write_per_cycle(out / "per_cycle.csv", results)
     for n, w in weights.items():
         (out / f"weights_{n}.toml").write_text(w.to_toml())
     _write(out / "summary.json", json.dumps(summary, indent=2))

@@ -24,42 +24,106 @@ def evaluate(
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, dict[str, np.ndarray]]:
     """Per reward function and cycle: distance of the optimal policy to the odometry, expected distance,
-    expected value under the expert reward (all distances time-averaged over the horizon, metres)."""
+    expected value under the expert reward (all distances time-averaged over the horizon, metres), and which
+    cycle it was (scenario, demonstration, cycle index, t). Every reward function is reported on the same
+    cycles: a cycle that any of them could not plan (no valid policy) is left out for all (counted in
+    ``left_out``)."""
     horizon = cfg.planner.horizon_s
     plan, _ = playback_plan(jobs, cfg, stride, max_cycles)
     total = sum(len(t) for *_, t in plan) * len(weights)
-    out = {
-        name: {"optimal_distance": [], "expected_distance": [], "expected_expert_value": [], "t": []}
-        for name in weights
-    }
+    keys = ("optimal_distance", "expected_distance", "expected_expert_value")
+    out = {name: {k: [] for k in keys} for name in weights}
+    where: dict[str, list] = {"scenario": [], "demonstration": [], "cycle": [], "t": []}
     theta_e = None if expert is None else expert.as_array().astype(np.float64)
     done = 0
     pb = None
     for sc, d, times in plan:
         if pb is None or pb.sc is not sc:  # one map and planner per scenario, shared by its demonstrations
             pb = Playback(sc, cfg, device)
+        where["scenario"] += [sc.id] * len(times)
+        where["demonstration"] += [d.id] * len(times)
+        where["cycle"] += list(range(len(times)))
+        where["t"] += [float(t) for t in times]
         for name, w in weights.items():
             th = w.as_array()
+            r = out[name]
             for c, t in enumerate(times):
                 ps, _ = pb.cycle(d, float(t), c, th)
-                r = out[name]
+                done += 1
+                if progress:
+                    progress(done, total)
                 if ps.n == 0:
+                    for k in keys:
+                        r[k].append(np.nan)
                     continue
                 dist = ps.distance.astype(np.float64) / horizon
                 p, _ = segment_softmax(ps.value.astype(np.float64), np.array([0]))
                 r["optimal_distance"].append(float(dist[ps.selected]))
                 r["expected_distance"].append(float(p @ dist))
-                if theta_e is not None:
-                    r["expected_expert_value"].append(float(p @ -(ps.features.astype(np.float64) @ theta_e)))
-                r["t"].append(float(t))
-                done += 1
-                if progress:
-                    progress(done, total)
-    return {n: {k: np.asarray(v) for k, v in r.items()} for n, r in out.items()}
+                ev = np.nan if theta_e is None else float(p @ -(ps.features.astype(np.float64) @ theta_e))
+                r["expected_expert_value"].append(ev)
+    n = len(where["t"])
+    ok = np.ones(n, dtype=bool)
+    for r in out.values():
+        ok &= np.isfinite(np.asarray(r["optimal_distance"], dtype=np.float64).reshape(n))
+    res = {}
+    for name, r in out.items():
+        res[name] = {k: np.asarray(v, dtype=np.float64).reshape(n)[ok] for k, v in r.items()}
+        if theta_e is None:
+            res[name]["expected_expert_value"] = np.zeros(0)
+        res[name].update({k: np.asarray(v)[ok] for k, v in where.items()})
+        res[name]["left_out"] = np.asarray(int(n - ok.sum()))
+    return res
+
+
+def bootstrap_reduction(
+    a: np.ndarray, b: np.ndarray, groups: np.ndarray, n_boot: int = 2000, seed: int = 0, level: float = 0.95
+) -> tuple[float, float]:
+    """Paired bootstrap interval of the reduction 1 - mean(a) / mean(b) over cycles, resampling whole groups
+    (demonstrations: cycles 0.2 s apart share most of their horizon and are not independent)."""
+    keys, inv = np.unique(groups, return_inverse=True)
+    sa = np.bincount(inv, weights=a, minlength=len(keys))
+    sb = np.bincount(inv, weights=b, minlength=len(keys))
+    rng = np.random.default_rng(seed)
+    pick = rng.integers(0, len(keys), size=(n_boot, len(keys)))
+    red = 1.0 - sa[pick].sum(axis=1) / np.maximum(sb[pick].sum(axis=1), 1e-12)
+    lo, hi = np.quantile(red, [(1 - level) / 2, (1 + level) / 2])
+    return float(lo), float(hi)
+
+
+def per_cycle_rows(results: dict[str, dict[str, np.ndarray]]) -> tuple[list[str], list[list]]:
+    """Header and rows of per_cycle.csv: where each cycle is, then every reward's optimal-policy distance."""
+    names = list(results)
+    if not names:
+        return ["scenario", "demonstration", "cycle", "t"], []
+    first = results[names[0]]
+    header = ["scenario", "demonstration", "cycle", "t", *[f"{n}_distance" for n in names]]
+    rows = [
+        [first["scenario"][i], first["demonstration"][i], int(first["cycle"][i]), round(float(first["t"][i]), 3)]
+        + [round(float(results[n]["optimal_distance"][i]), 6) for n in names]
+        for i in range(len(first["t"]))
+    ]
+    return header, rows
+
+
+def write_per_cycle(path, results: dict[str, dict[str, np.ndarray]]) -> None:
+    """per_cycle.csv (docs/formats.md), replaced atomically."""
+    import csv
+    from pathlib import Path
+
+    header, rows = per_cycle_rows(results)
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(rows)
+    tmp.replace(path)
 
 
 def summarize(results: dict[str, dict[str, np.ndarray]], pairs: dict[str, str] | None = None) -> dict:
-    """The summary.json object; ``pairs`` maps a reward function to the one it is compared with."""
+    """The summary.json object; ``pairs`` maps a reward function to the one it is compared with. Reductions
+    carry a 95 % paired bootstrap interval over demonstrations (``optimal_distance_ci``)."""
     rf = {}
     for name, r in results.items():
         od = r["optimal_distance"]
@@ -77,9 +141,28 @@ def summarize(results: dict[str, dict[str, np.ndarray]], pairs: dict[str, str] |
     for a, b in pairs.items():
         ma, mb = rf[a]["mean_optimal_distance"], rf[b]["mean_optimal_distance"]
         if ma is not None and mb:
+            groups = _groups(results[a])
             red[a] = {
                 "vs": b,
                 "optimal_distance": 1.0 - ma / mb,
+                "optimal_distance_ci": list(
+                    bootstrap_reduction(results[a]["optimal_distance"], results[b]["optimal_distance"], groups)
+                ),
                 "expected_distance": 1.0 - rf[a]["mean_expected_distance"] / rf[b]["mean_expected_distance"],
+                "demonstrations": int(len(np.unique(groups))),
             }
-    return {"reward_functions": rf, "reductions": red}
+    out = {"reward_functions": rf, "reductions": red}
+    first = next(iter(results.values()), None)
+    if first is not None and "scenario" in first:
+        out["cycles_left_out"] = int(first["left_out"])
+        out["per_scenario"] = {
+            sc: {n: float(r["optimal_distance"][first["scenario"] == sc].mean()) for n, r in results.items()}
+            for sc in dict.fromkeys(first["scenario"].tolist())
+        }
+    return out
+
+
+def _groups(r: dict[str, np.ndarray]) -> np.ndarray:
+    if "scenario" not in r:
+        return np.zeros(len(r["optimal_distance"]), dtype=np.int64)
+    return np.char.add(np.char.add(r["scenario"].astype(str), "/"), r["demonstration"].astype(str))

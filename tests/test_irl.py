@@ -296,6 +296,18 @@ def test_evaluate_summarizes_reward_functions(tmp_path, tiny_scenario, capsys):
     assert red == pytest.approx(want)
     ev = {n: s["reward_functions"][n]["mean_expected_expert_value"] for n in ws}
     assert all(v < 0 for v in ev.values())  # V = -theta . f with theta, f >= 0
+    # the same cycles for every reward function, one row each in per_cycle.csv
+    for n in ws:
+        np.testing.assert_array_equal(res[n]["t"], res["expert"]["t"])
+    lo, hi = s["reductions"]["irl_random"]["optimal_distance_ci"]
+    assert lo == pytest.approx(red) and hi == pytest.approx(red)  # one demonstration: no spread to resample
+    assert s["cycles_left_out"] == 0 and set(s["per_scenario"]) == {tiny_scenario.id}
+    from drive_irl.irl.evaluate import write_per_cycle
+
+    write_per_cycle(tmp_path / "per_cycle.csv", res)
+    lines = (tmp_path / "per_cycle.csv").read_text().splitlines()
+    assert lines[0] == "scenario,demonstration,cycle,t,expert_distance,random_distance,irl_random_distance"
+    assert len(lines) == 6
 
 
 def test_feature_major_blocks_give_the_same_statistics(rng):
@@ -496,3 +508,27 @@ def test_resume_refuses_another_road_of_the_same_id_and_another_stride(tmp_path,
     assert read_buffer(out).n_cycles == 3
     st = record([(tiny_scenario, None)], cfg, w, out, resume=True, max_cycles=3)
     assert st.skipped_resume == 3 and st.cycles == 0
+
+
+def test_bootstrap_interval_over_demonstrations_has_the_known_answer(rng):
+    """Exact ratios give a zero-width interval; for many independent demonstrations the interval matches the
+    normal approximation of a ratio of means (delta method)."""
+    from drive_irl.irl.evaluate import bootstrap_reduction
+
+    g = np.repeat(np.arange(40), 25)
+    b = rng.uniform(1.0, 2.0, len(g))
+    lo, hi = bootstrap_reduction(0.6 * b, b, g)
+    assert lo == pytest.approx(0.4) and hi == pytest.approx(0.4)
+    # per-demonstration ratios scattered around 0.7: the interval of 1 - sum(a) / sum(b)
+    n_demo = 400
+    g = np.repeat(np.arange(n_demo), 10)
+    b = np.ones(len(g))
+    ratio = np.repeat(rng.normal(0.7, 0.2, n_demo), 10)
+    lo, hi = bootstrap_reduction(ratio * b, b, g, n_boot=4000)
+    se = np.std(ratio[::10], ddof=1) / np.sqrt(n_demo)
+    mid = 1.0 - ratio.mean()
+    assert lo == pytest.approx(mid - 1.96 * se, abs=0.25 * 1.96 * se)
+    assert hi == pytest.approx(mid + 1.96 * se, abs=0.25 * 1.96 * se)
+    # resampling cycles instead of demonstrations would be far narrower: the grouping matters
+    lo_c, hi_c = bootstrap_reduction(ratio * b, b, np.arange(len(g)), n_boot=4000)
+    assert (hi_c - lo_c) < 0.5 * (hi - lo)
