@@ -82,7 +82,15 @@ def playback_plan(jobs, cfg: Config, stride: int = 1, max_cycles: int | None = N
                 continue
             plan.append((sc, d, times))
     if not plan:
-        raise InputError(f"no demonstration is longer than the planning horizon ({cfg.planner.horizon_s} s)")
+        parts = []
+        for sc, _ in jobs:
+            longest = max((d.odometry.duration_s for d in sc.demonstrations), default=0.0)
+            src = f", from {sc.meta['source']}" if isinstance(sc.meta, dict) and sc.meta.get("source") else ""
+            parts.append(f"{sc.id!r} ({len(sc.demonstrations)} demonstration(s), the longest {longest:.1f} s{src})")
+        raise InputError(
+            f"no demonstration is longer than the planning horizon ({cfg.planner.horizon_s} s) in scenario "
+            + "; ".join(parts)
+        )
     return plan, short
 
 

@@ -532,3 +532,9 @@ def test_bootstrap_interval_over_demonstrations_has_the_known_answer(rng):
     # resampling cycles instead of demonstrations would be far narrower: the grouping matters
     lo_c, hi_c = bootstrap_reduction(ratio * b, b, np.arange(len(g)), n_boot=4000)
     assert (hi_c - lo_c) < 0.5 * (hi - lo)
+
+
+def test_no_playable_demonstration_names_the_scenario(tmp_path, tiny_scenario):
+    cfg = small_config(horizon_steps=32, transition_s=5.0)  # a 160 s horizon: longer than every drive
+    with pytest.raises(InputError, match=r"horizon \(160.0 s\) in scenario 'straight-4' \(1 demonstration\(s\), "):
+        record([(tiny_scenario, None)], cfg, random_weights(0), str(tmp_path / "b.h5"))
