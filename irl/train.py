@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -194,6 +195,35 @@ def write_weights(path: Path, w: Weights) -> None:
     tmp.replace(path)
 
 
+RESUME_MAY_CHANGE = ("epochs", "patience", "min_ll_gain", "grad_tol")
+"""[train] keys a resumed training may change (when to stop); every other key must be the first run's"""
+
+
+def write_train_config(path: Path, cfg: TrainConfig) -> None:
+    """train.toml beside the weights: the [train] table this training ran with (loadable by --train-config)."""
+    lines = ["[train]"] + [f"{k} = {_toml_value(v)}" for k, v in dataclasses.asdict(cfg).items()]
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(path)
+
+
+def _toml_value(v) -> str:
+    return ("true" if v else "false") if isinstance(v, bool) else repr(v)
+
+
+def check_resume_config(out_dir: Path, cfg: TrainConfig) -> None:
+    """A resumed training must keep the first run's settings (else it would not equal an uninterrupted one)."""
+    from drive_irl.config import load_train_config
+
+    path = out_dir / "train.toml"
+    if not path.is_file():
+        return  # written by an older version
+    first = load_train_config(path)
+    for k, v in dataclasses.asdict(first).items():
+        if k not in RESUME_MAY_CHANGE and getattr(cfg, k) != v:
+            raise InputError(f"cannot resume: [train] {k} was {v!r}, now {getattr(cfg, k)!r}", path)
+
+
 def stale_epochs(history: list[dict], min_gain: float) -> int:
     """Epochs since the training log-likelihood last rose by more than ``min_gain`` above its best so far."""
     best, stale = -math.inf, 0
@@ -254,6 +284,7 @@ def train(
             raise InputError("nothing to resume: no checkpoint.npz in the output directory", out_dir, "--resume")
         ckpt = load_checkpoint(out_dir)
         scales = ckpt["scales"]
+        check_resume_config(out_dir, cfg)
 
     def split(cyc: list, tag: int = 0) -> tuple[CycleSet, CycleSet]:
         perm = np.random.default_rng([seed, 7919, tag]).permutation(len(cyc))
@@ -269,6 +300,7 @@ def train(
     res = TrainResult(Weights.from_array(theta / scales, scales, name))
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
+        write_train_config(out_dir / "train.toml", cfg)
     first = 1
     if ckpt is not None:
         theta = ckpt["theta"]

@@ -538,3 +538,27 @@ def test_no_playable_demonstration_names_the_scenario(tmp_path, tiny_scenario):
     cfg = small_config(horizon_steps=32, transition_s=5.0)  # a 160 s horizon: longer than every drive
     with pytest.raises(InputError, match=r"horizon \(160.0 s\) in scenario 'straight-4' \(1 demonstration\(s\), "):
         record([(tiny_scenario, None)], cfg, random_weights(0), str(tmp_path / "b.h5"))
+
+
+def test_resumed_training_must_keep_the_first_runs_settings(tmp_path, tiny_scenario):
+    """train.toml records the [train] table; resuming with another learning rate is refused, with more epochs
+    allowed."""
+    from drive_irl.config import load_train_config
+
+    record([(tiny_scenario, None)], small_config(), random_weights(3), str(tmp_path / "b.h5"), max_cycles=8)
+    b = read_buffer(tmp_path / "b.h5")
+    cfg = TrainConfig(epochs=2, batch_size=3, patience=0)
+    train([b], random_weights(0), cfg, out_dir=tmp_path / "t")
+    assert load_train_config(tmp_path / "t" / "train.toml") == cfg
+    with pytest.raises(InputError, match=r"cannot resume: \[train\] learning_rate was 0.05, now 0.1"):
+        train(
+            [b],
+            random_weights(0),
+            TrainConfig(epochs=4, batch_size=3, patience=0, learning_rate=0.1),
+            out_dir=tmp_path / "t",
+            resume=True,
+        )
+    res = train(
+        [b], random_weights(0), TrainConfig(epochs=4, batch_size=3, patience=0), out_dir=tmp_path / "t", resume=True
+    )
+    assert len(res.history) == 5
