@@ -6,7 +6,8 @@
 #   demo   drive-irl demo on CUDA (paper scale)
 #   real   NGSIM US-101 and Lankershim train / test (scenario JSON in $NGSIM/ngsim_us101, $NGSIM/ngsim_lanker)
 #   checks planted weights and closed-loop plan checks (straight, curvy, urban) with the expert
-# Needs PYTHONPATH holding warp (WARP_SITE, default /tmp/site) and this checkout. Usage: bash tools/gpu_release.sh PART... (default: all)
+# Prepare with tools/gpu_prepare.sh (base checkout, NGSIM JSON). Needs PYTHONPATH holding warp (WARP_SITE,
+# default /tmp/site) and this checkout. Usage: bash tools/gpu_release.sh PART... (default: all)
 set -uo pipefail
 OUT=${OUT:-out}
 NGSIM=${NGSIM:-runs}
