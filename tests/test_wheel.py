@@ -51,6 +51,14 @@ def test_wheel_installs_and_plans_from_another_folder(tmp_path):
     _run([exe, "scenario", "make", "straight", "--length", "150", "--out", "s.json"], work)
     r = _run([exe, "plan", "--scenario", "s.json", "--cycles", "2", "--out", "run"], work)
     assert (work / "run" / "metrics.json").is_file(), r.stdout
+    # every module of the source tree is in the wheel and imports
+    code = (
+        "import importlib, pkgutil, drive_irl; mods = [m.name for m in pkgutil.walk_packages(drive_irl.__path__, "
+        "'drive_irl.')]; [importlib.import_module(m) for m in mods]; print(len(mods))"
+    )
+    n_installed = int(_run([py, "-c", code], work).stdout.split()[-1])
+    n_source = sum(1 for name in keep for _ in (ROOT / name).rglob("*.py"))
+    assert n_installed == n_source - 1, (n_installed, n_source)  # drive_irl/__init__.py is the package itself
     where = _run(
         [
             py,
