@@ -96,13 +96,19 @@ def _out_dir(out: Path) -> Path:
     """An output folder: created with its parents; a file of that name or an unwritable place is an error."""
     if out.exists() and not out.is_dir():
         raise InputError("exists and is not a directory", out, "--out")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"cannot create this folder: {e.strerror}", out, "--out") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise InputError("this folder is not writable", out, "--out")
+    _writable_folder(out, out, "--out", "this folder")
     return out
+
+
+def _writable_folder(folder: Path, out: Path, flag: str, what: str) -> None:
+    """Create ``folder`` with its parents; an error naming ``out`` and ``flag`` when that fails or it is not
+    writable."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"cannot create {what}: {e.strerror}", out, flag) from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{what} is not writable", out, flag)
 
 
 def _out_file(out: Path, suffixes: tuple[str, ...], flag: str = "--out") -> Path:
@@ -112,15 +118,9 @@ def _out_file(out: Path, suffixes: tuple[str, ...], flag: str = "--out") -> Path
         raise InputError("is a folder; expected a file name", out, flag)
     if out.suffix.lower() not in suffixes:
         raise InputError(f"unsupported file type {out.suffix or '(none)'!r}; allowed: {', '.join(suffixes)}", out, flag)
-    parent = out.parent
-    if parent.exists() and not parent.is_dir():
-        raise InputError(f"{parent} is not a folder", out, flag)
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"cannot create its folder: {e.strerror}", out, flag) from None
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise InputError("its folder is not writable", out, flag)
+    if out.parent.exists() and not out.parent.is_dir():
+        raise InputError(f"{out.parent} is not a folder", out, flag)
+    _writable_folder(out.parent, out, flag, "its folder")
     return out
 
 

@@ -438,14 +438,22 @@ def configuration_reference() -> str:
     return "\n".join(out)
 
 
+def table_toml(section: str, obj: Any, comments: bool = False) -> list[str]:
+    """The lines of a ``[section]`` table holding every field of a config dataclass (readable by its loader)."""
+    out = [f"[{section}]"]
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        line = f"{f.name} = {('true' if v else 'false') if isinstance(v, bool) else repr(v)}"
+        out.append(line + (f"  # [{f.metadata['unit'] or '-'}] {f.metadata['doc']}" if comments else ""))
+    return out
+
+
 def default_planner_toml() -> str:
     """configs/planner.toml: every key of [planner], [vehicle], [features] at its default, with unit and meaning."""
     cfg = Config()
     out = ["# drive-irl planner defaults (every key: docs/configuration.md)"]
     for sec, obj in (("planner", cfg.planner), ("vehicle", cfg.vehicle), ("features", cfg.features)):
-        out.append(f"\n[{sec}]")
-        for f in dataclasses.fields(obj):
-            out.append(f"{f.name} = {getattr(obj, f.name)!r}  # [{f.metadata['unit'] or '-'}] {f.metadata['doc']}")
+        out += ["", *table_toml(sec, obj, comments=True)]
     return "\n".join(out) + "\n"
 
 

@@ -127,38 +127,11 @@ class BufferWriter:
             g = self.f.create_group("policies")
             for name, (dt, shape) in POLICY_SETS.items():
                 # lzf: fast enough for hundreds of cycles per second (gzip costs milliseconds per cycle)
-                g.create_dataset(
-                    name,
-                    shape=(0, *shape),
-                    maxshape=(None, *shape),
-                    dtype=dt,
-                    chunks=(CHUNK_POLICIES, *shape),
-                    compression="lzf",
-                    shuffle=True,
-                    fletcher32=True,  # a checksum per chunk, verified on every read
-                )
+                _growing(g, name, dt, shape, CHUNK_POLICIES, compression="lzf", shuffle=True)
             g = self.f.create_group("cycles")
             for name, (dt, shape) in CYCLE_SETS.items():
-                g.create_dataset(
-                    name,
-                    shape=(0, *shape),
-                    maxshape=(None, *shape),
-                    dtype=dt,
-                    chunks=(CHUNK_CYCLES, *shape),
-                    compression="gzip",
-                    compression_opts=4,
-                    fletcher32=True,
-                )
-            self.f.create_dataset(
-                "demos/index",
-                shape=(0,),
-                maxshape=(None,),
-                dtype=np.int32,
-                chunks=(4096,),
-                compression="gzip",
-                compression_opts=4,
-                fletcher32=True,
-            )
+                _growing(g, name, dt, shape, CHUNK_CYCLES, compression="gzip", compression_opts=4)
+            _growing(self.f, "demos/index", np.int32, (), 4096, compression="gzip", compression_opts=4)
             self.f.flush()
             self.f.close()
             if overwrite:
@@ -296,6 +269,20 @@ class BufferWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _growing(group, name: str, dt, shape: tuple, chunk: int, **compression) -> None:
+    """An empty dataset that grows along its first axis, chunked, compressed and checksummed (Fletcher-32 per
+    chunk, verified on every read)."""
+    group.create_dataset(
+        name,
+        shape=(0, *shape),
+        maxshape=(None, *shape),
+        dtype=dt,
+        chunks=(chunk, *shape),
+        fletcher32=True,
+        **compression,
+    )
 
 
 def check_schema(f: h5py.File, path: Path, writing: bool = False) -> None:

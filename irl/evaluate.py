@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import csv
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
@@ -91,33 +93,27 @@ def bootstrap_reduction(
     return float(lo), float(hi)
 
 
-def per_cycle_rows(results: dict[str, dict[str, np.ndarray]]) -> tuple[list[str], list[list]]:
-    """Header and rows of per_cycle.csv: where each cycle is, then every reward's optimal-policy distance."""
+def write_per_cycle(path: str | Path, results: dict[str, dict[str, np.ndarray]]) -> None:
+    """per_cycle.csv (docs/formats.md): where each cycle is, then every reward's optimal-policy distance;
+    replaced atomically."""
     names = list(results)
-    if not names:
-        return ["scenario", "demonstration", "cycle", "t"], []
-    first = results[names[0]]
-    header = ["scenario", "demonstration", "cycle", "t", *[f"{n}_distance" for n in names]]
-    rows = [
-        [first["scenario"][i], first["demonstration"][i], int(first["cycle"][i]), round(float(first["t"][i]), 3)]
-        + [round(float(results[n]["optimal_distance"][i]), 6) for n in names]
-        for i in range(len(first["t"]))
-    ]
-    return header, rows
-
-
-def write_per_cycle(path, results: dict[str, dict[str, np.ndarray]]) -> None:
-    """per_cycle.csv (docs/formats.md), replaced atomically."""
-    import csv
-    from pathlib import Path
-
-    header, rows = per_cycle_rows(results)
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     with tmp.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(header)
-        w.writerows(rows)
+        w.writerow(["scenario", "demonstration", "cycle", "t", *[f"{n}_distance" for n in names]])
+        if names:
+            first = results[names[0]]
+            for i in range(len(first["t"])):
+                w.writerow(
+                    [
+                        first["scenario"][i],
+                        first["demonstration"][i],
+                        int(first["cycle"][i]),
+                        round(float(first["t"][i]), 3),
+                    ]
+                    + [round(float(results[n]["optimal_distance"][i]), 6) for n in names]
+                )
     tmp.replace(path)
 
 

@@ -140,7 +140,9 @@ def record(
     with BufferWriter(out, attrs, resume=resume, overwrite=overwrite) as buf:
         playback = {}
         for sc, d, times in plan:
-            src = buf.source_index(sc.id, d.id, digests.setdefault(id(sc), scenario_digest(sc)))
+            if id(sc) not in digests:  # once per scenario (it serializes the whole scenario)
+                digests[id(sc)] = scenario_digest(sc)
+            src = buf.source_index(sc.id, d.id, digests[id(sc)])
             skip = buf.cycles_of(src) if resume else 0
             stats.skipped_resume += skip
             done += skip

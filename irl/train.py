@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drive_irl.config import WEIGHT_MAX, TrainConfig, Weights
+from drive_irl.config import WEIGHT_MAX, TrainConfig, Weights, load_train_config, table_toml
 from drive_irl.errors import InputError
 from drive_irl.layout import K
 
@@ -201,20 +201,13 @@ RESUME_MAY_CHANGE = ("epochs", "patience", "min_ll_gain", "grad_tol")
 
 def write_train_config(path: Path, cfg: TrainConfig) -> None:
     """train.toml beside the weights: the [train] table this training ran with (loadable by --train-config)."""
-    lines = ["[train]"] + [f"{k} = {_toml_value(v)}" for k, v in dataclasses.asdict(cfg).items()]
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("\n".join(lines) + "\n")
+    tmp.write_text("\n".join(table_toml("train", cfg)) + "\n")
     tmp.replace(path)
-
-
-def _toml_value(v) -> str:
-    return ("true" if v else "false") if isinstance(v, bool) else repr(v)
 
 
 def check_resume_config(out_dir: Path, cfg: TrainConfig) -> None:
     """A resumed training must keep the first run's settings (else it would not equal an uninterrupted one)."""
-    from drive_irl.config import load_train_config
-
     path = out_dir / "train.toml"
     if not path.is_file():
         return  # written by an older version

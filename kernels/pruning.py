@@ -47,10 +47,10 @@ def ranked_value(v: float, i: int) -> wp.uint64:
 def insert_cells(
     cand: Candidates,
     p: PlanParams,
+    layer: int,
     table_keys: wp.array(dtype=int),
     table_best: wp.array(dtype=wp.uint64),
     n_valid: wp.array(dtype=int),
-    layer: int,
     n_win: wp.array(dtype=int),
 ):
     """Best candidate per (x, y, yaw, v) cell without sorting: an open-addressing hash table (linear probing,
@@ -153,7 +153,7 @@ def diversity_slots(
 
 
 @wp.kernel(enable_backward=False)
-def diversity_heads(keys: wp.array(dtype=int), run_start: wp.array(dtype=int), last: int):
+def diversity_heads(keys: wp.array(dtype=int), last: int, run_start: wp.array(dtype=int)):
     """After the stable sort by slot: the first position of every cell's run, by slot."""
     q = wp.tid()
     k = keys[q]

@@ -3,6 +3,7 @@ from the reached state (the previous policy initializes the next cycle)."""
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -112,6 +113,8 @@ def drive_closed_loop(
     state = start_state(sc, t_start)
     t = t_start
     res.rows.append([t] + [state[k] for k in STATE_KEYS])
+    back = int(round(STALL_S / period))  # cycles in STALL_S
+    ends: list[tuple[float, float]] = [(state["x"], state["y"])]
     try:
         for c in range(max_cycles):
             t_wall = time.perf_counter()
@@ -153,8 +156,8 @@ def drive_closed_loop(
             if not fmap.contains(state["x"], state["y"]):
                 res.reached_end, res.stopped = True, "left the map"
                 break
-            back = int(round(STALL_S / period))  # rows per cycle vary: compare with the state STALL_S ago
-            if cycles is None and c >= back and _moved_since(res.rows, t - STALL_S) < STALL_M:
+            ends.append((state["x"], state["y"]))  # ends[i]: the position after i cycles
+            if cycles is None and c + 1 >= back and math.dist(ends[-1], ends[c + 1 - back]) < STALL_M:
                 res.stopped = f"no progress: moved less than {STALL_M:g} m in {STALL_S:g} s"
                 break
         else:
@@ -164,12 +167,6 @@ def drive_closed_loop(
     if res.figure_policy_set is None and res.cycles:
         res.figure_cycle = len(res.cycles) - 1
     return res
-
-
-def _moved_since(rows: list[list[float]], t_from: float) -> float:
-    """[m] straight-line distance between the driven position at time t_from and now."""
-    i = max(0, min(len(rows) - 1, int(np.searchsorted([r[0] for r in rows], t_from))))
-    return float(np.hypot(rows[-1][1] - rows[i][1], rows[-1][2] - rows[i][2]))
 
 
 def summarize(res: ClosedLoopResult, cfg: Config, device: str) -> dict:

@@ -336,8 +336,8 @@ class Planner:
             pruning.insert_cells,
             dim=m_t,
             device=dev,
-            inputs=[c, p, self.table_keys, self.table_best],
-            outputs=[self.n_valid, t, self.n_win],
+            inputs=[c, p, t],
+            outputs=[self.table_keys, self.table_best, self.n_valid, self.n_win],
         )
         wp.launch(
             pruning.winner_keys,
@@ -360,7 +360,7 @@ class Planner:
             outputs=[self.div_table, self.keys_i, self.pos],
         )
         wp.utils.radix_sort_pairs(self.keys_i, self.pos, pool, 0, bit_length(last))
-        wp.launch(pruning.diversity_heads, dim=pool, device=dev, inputs=[self.keys_i], outputs=[self.run_start, last])
+        wp.launch(pruning.diversity_heads, dim=pool, device=dev, inputs=[self.keys_i, last], outputs=[self.run_start])
         rank_bits = bit_length(pool)
         wp.launch(
             pruning.round_robin_ranks,
