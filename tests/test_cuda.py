@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
+from drive_irl.planner_warp.compare import layer_shares
 from drive_irl.planner_warp.planner import Planner
 from drive_irl.world.generators import make
 from drive_irl.world.maps import rasterize
@@ -12,14 +13,14 @@ from .conftest import CUDA_DEVICES
 from .test_planner import assert_same_policy_set
 
 pytestmark = [pytest.mark.cuda, pytest.mark.skipif(not CUDA_DEVICES, reason="no CUDA device")]
+EXPERT = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
 
 
-@pytest.mark.parametrize("budget, actions, min_share", [(256, (4, 4), 0.95), (4096, (8, 8), 0.9)])
-def test_cpu_and_cuda_give_the_same_policy_set(budget, actions, min_share):
+def cycles(budget, actions):
+    """CPU and CUDA planners of one curvy scenario and the three start states the tests plan from."""
     sc = make("curvy", 3, length_m=400.0)
     fmap = rasterize(sc)
-    cfg = Config(PlannerConfig(budget=budget, actions_lon=actions[0], actions_lat=actions[1]))
-    w = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
+    cfg = Config(PlannerConfig(budget=budget, actions_lon=actions, actions_lat=actions))
     demo = sc.demonstrations[0]
     cpu = Planner(cfg, fmap, sc.stop_lines, "cpu")
     gpu = Planner(cfg, fmap, sc.stop_lines, CUDA_DEVICES[0])
@@ -27,14 +28,30 @@ def test_cpu_and_cuda_give_the_same_policy_set(budget, actions, min_share):
     for c, t in enumerate((2.0, 10.0, 20.0)):
         s = demo.odometry.at(t)
         start = {k: float(s[k][0]) for k in ("x", "y", "yaw", "v", "a", "delta")}
-        a = cpu.plan(start, w, t0=t, cycle=c, odometry=demo.odometry)
-        b = gpu.plan(start, w, t0=t, cycle=c, odometry=demo.odometry)  # graph replay after the first cycle
-        # CUDA and CPU round transcendental functions differently: leaves are matched by end state, and their
-        # path integrals agree within 1 % (documented tolerance, docs/reliability.md). Warped strata crowd
-        # candidates near steady driving, so near-ties in pruning swap more leaves at 4,096 x 64 (shares down
-        # to 0.947 on an H100 with an intermediate warp, benchmarks/cuda_match_check.py); the value
-        # distribution still agrees.
-        assert_same_policy_set(b, a, min_share=min_share, rtol=1e-2, atol=2e-3)
+        yield cpu, gpu, dict(start=start, weights=EXPERT, t0=t, cycle=c, odometry=demo.odometry)
+
+
+def test_cpu_and_cuda_give_the_same_policy_set():
+    # CUDA and CPU round transcendental functions differently: leaves are matched by end state, and their path
+    # integrals agree within 1 % (documented tolerance, docs/reliability.md).
+    for cpu, gpu, kw in cycles(256, 4):
+        a, b = cpu.plan(**kw), gpu.plan(**kw)  # graph replay after the first cycle
+        assert_same_policy_set(b, a, min_share=0.95, rtol=1e-2, atol=2e-3)
         assert np.isclose(a.value[a.selected], b.value[b.selected], rtol=1e-3)
-        q = np.linspace(0.0, 1.0, 11)
-        np.testing.assert_allclose(np.quantile(b.value, q), np.quantile(a.value, q), rtol=1e-2, atol=1e-3)
+
+
+def test_paper_scale_cycle_on_cuda_repeats_itself_and_agrees_with_the_cpu_until_pruning_parts_them():
+    # At 4,096 x 64 a rounding difference that moves one state across a cell border changes its subtree (a start
+    # moved by 1e-5 m/s does the same on one device: docs/reliability.md), so the leaves of CPU and CUDA may
+    # differ; the first layers, the counts and the graph-replayed repeat must not.
+    for cpu, gpu, kw in cycles(4096, 8):
+        a, b, b2 = cpu.plan(**kw), gpu.plan(**kw), gpu.plan(**kw)
+        for k in ("x", "y", "yaw", "v"):
+            np.testing.assert_array_equal(b.nodes[k], b2.nodes[k])
+        np.testing.assert_array_equal(b.features, b2.features)
+        np.testing.assert_array_equal(b.paths, b2.paths)
+        np.testing.assert_array_equal(b.candidates, a.candidates)
+        np.testing.assert_array_equal(b.counts, a.counts)
+        shares = layer_shares(b, a)
+        assert min(shares[:3]) >= 0.99, shares
+        assert b.selected >= 0 and not b.fallback

@@ -4,6 +4,7 @@ import pytest
 from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
 from drive_irl.errors import InputError
 from drive_irl.layout import STATE_KEYS, K
+from drive_irl.planner_warp.compare import twin_share
 from drive_irl.planner_warp.planner import Planner
 from drive_irl.planner_warp.reference import plan_reference, prune_reference
 from drive_irl.world.generators import make
@@ -30,17 +31,8 @@ def assert_same_policy_set(a, b, min_share=0.97, rtol=2e-3, atol=2e-4):
     other with the same end state, features, value and projection distance. Near-ties in pruning may swap a few
     policies for neighbours with the same end state but another history; those count as misses."""
     assert abs(a.n - b.n) <= max(1, int(0.02 * b.n))
-    sa, sb = leaf_states(a), leaf_states(b)
-    d = np.abs(sa[:, None, :] - sb[None, :, :]).max(axis=2)
-    j = d.argmin(axis=1)
-    same_state = d[np.arange(len(j)), j] < 2e-3
-
-    def close(x, y):
-        x, y = np.atleast_2d(x.T).T, np.atleast_2d(y.T).T
-        return np.all(np.abs(x - y) <= atol + rtol * np.abs(y), axis=1)
-
-    same = same_state & close(a.features, b.features[j]) & close(a.value, b.value[j]) & close(a.distance, b.distance[j])
-    assert same.mean() >= min_share, f"only {same.mean():.4f} of the policies match"
+    share = twin_share(a, b, rtol=rtol, atol=atol)
+    assert share >= min_share, f"only {share:.4f} of the policies match"
 
 
 @pytest.mark.parametrize("device", DEVICES)
