@@ -18,11 +18,13 @@ import warp as wp
 from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
 from drive_irl.errors import InputError
 from drive_irl.layout import STATE_KEYS, K
-from drive_irl.planner_warp.planner import Planner, estimate_bytes
+from drive_irl.planner_warp.planner import Planner
 from drive_irl.planner_warp.reference import plan_reference
 from drive_irl.planner_warp.warp_init import init_warp
 from drive_irl.world.generators import make
 from drive_irl.world.maps import rasterize
+
+from . import memory
 
 # H100 figures of this kernel shape (../shared/gpu/README.md): interleaved float4 map lookups, and the
 # arithmetic alone without lookups.
@@ -111,13 +113,13 @@ def bench(
         },
     }
     for n, a in sizes:
-        out["sizes"].append(_bench_size(n, a, dev, fmap, sc, theta, od, start, repeats, out["map_cells"], log))
+        out["sizes"].append(_bench_size(n, a, dev, fmap, sc, theta, od, start, repeats, log))
     out["record"] = bench_record(sc, dev, quick, log)
     out["train"] = bench_train(quick, log)
     return out
 
 
-def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, map_cells: int, log) -> dict:
+def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, log) -> dict:
     lon, lat = split_actions(a)
     cfg = Config(PlannerConfig(budget=n, actions_lon=lon, actions_lat=lat))
     pl = Planner(cfg, fmap, sc.stop_lines, str(dev))
@@ -154,11 +156,8 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, m
         r["cycle_graph"]["gsubsteps_per_s"] = total_sub / (r["cycle_graph"]["median_ms"] * 1e-3) / 1e9
         r["expand"]["share_of_lookup_bound"] = r["expand"]["gsubsteps_per_s"] / ROOFLINE_LOOKUP_GSUBSTEPS
         r["expand"]["share_of_arithmetic_bound"] = r["expand"]["gsubsteps_per_s"] / ROOFLINE_ARITHMETIC_GSUBSTEPS
-        try:
-            r["device_memory_used_mib"] = wp.get_mempool_used_mem_current(dev) / 2**20
-        except Exception:  # older Warp without mempool statistics
-            pass
-    r["planner_memory_estimate_mib"] = estimate_bytes(cfg, map_cells) / 2**20
+    # the estimate checked before allocating, against what a fresh process really takes for this size
+    r["memory"] = memory.measure(n, a, str(dev))
     r["full_cycle_ms"] = r.get("cycle_graph", r["cycle_eager"])["median_ms"]
     # NumPy reference of the same cycle (small sizes only: it is slow)
     if n * a <= (65536 if dev.is_cuda else 65536):
@@ -174,6 +173,7 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, m
         f"{n:>6} x {a:<4} cycle {r['full_cycle_ms']:.3f} ms, expand {r['expand']['median_ms']:.3f} ms "
         f"({r['expand']['gsubsteps_per_s']:.2f} G sub-steps/s), prune {r['prune']['median_ms']:.3f} ms"
         + (f", {r['speedup_vs_numpy']:.1f}x NumPy" if "speedup_vs_numpy" in r else "")
+        + f", memory {r['memory']['measured_mib']:.0f} MiB (estimate {r['memory']['estimate_mib']:.0f})"
     )
     return r
 

@@ -169,7 +169,6 @@ def scenario_make(
 ):
     """Generate a built-in scenario with a synthetic human drive on it."""
     from drive_irl.world.generators import KINDS, make
-    from drive_irl.world.maps import map_shape
     from drive_irl.world.scenario import write_scenario
 
     if kind not in KINDS:
@@ -179,12 +178,6 @@ def scenario_make(
     styles = tuple(_driver_style(d) for d in (driver or ["calm"]))
     kw = {"length_m": length} if length is not None else {}
     sc = make(kind, seed, styles=styles, **kw)
-    try:
-        map_shape(sc)  # a scenario no command could plan on is not written
-    except InputError as e:
-        raise InputError(
-            f"a {kind} road of this length: {str(e).split('; use')[0]}; use a shorter --length", key="--length"
-        ) from None
     write_scenario(sc, _out_file(out, (".json",)))
     d = sc.demonstrations[0].odometry
     typer.echo(
@@ -212,15 +205,17 @@ def scenario_show(
     config: ConfigOpt = None,
 ):
     """Draw lanes, edges, conflict areas, every feature map as a panel, and the demonstrations."""
-    from drive_irl.world.maps import rasterize
+    from drive_irl.world.maps import RoadMap
     from drive_irl.world.plots import scenario_figure
     from drive_irl.world.scenario import read_scenario
 
     cfg = _load_cfg(config)
     sc = read_scenario(scenario)
-    fmap = rasterize(sc, cfg.features)
+    road = RoadMap(sc, cfg.features)
+    fmap = road.overview()
     scenario_figure(sc, fmap, _out_file(out, _image_suffixes()))
-    typer.echo(f"wrote {out}: {fmap.shape[1]} x {fmap.shape[0]} cells at {fmap.resolution} m")
+    (nx, ny), shown = road.cells, "" if fmap.resolution == road.resolution else f", drawn at {fmap.resolution:g} m"
+    typer.echo(f"wrote {out}: {nx} x {ny} cells at {road.resolution} m{shown}")
 
 
 @import_app.command("commonroad")
@@ -334,14 +329,14 @@ def plan_cmd(
     """Drive a scenario closed-loop (model-predictive control) with a reward function."""
     from drive_irl.planner_warp.mpc import drive_closed_loop
     from drive_irl.planner_warp.planner import Planner
-    from drive_irl.world.maps import rasterize
+    from drive_irl.world.maps import RoadMap
     from drive_irl.world.scenario import read_scenario
 
     cfg = _load_cfg(config)
     w = _load_weights(weights)
     sc = read_scenario(scenario)
     d = _out_dir(out)
-    fmap = rasterize(sc, cfg.features)
+    fmap = RoadMap(sc, cfg.features)
     planner = Planner(cfg, fmap, sc.stop_lines, device)
     total = cycles or _expected_cycles(sc, period or cfg.planner.period_s)
     with progress_bar(total, "plan") as bar:

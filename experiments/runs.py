@@ -299,14 +299,14 @@ def planted_scenarios(
     """Straight segments whose demonstration the planner itself drove closed-loop under ``hidden`` weights."""
     from drive_irl.planner_warp.mpc import drive_closed_loop
     from drive_irl.planner_warp.planner import Planner
-    from drive_irl.world.maps import rasterize
+    from drive_irl.world.maps import RoadMap
     from drive_irl.world.odometry import Odometry
     from drive_irl.world.scenario import Demonstration
 
     out = []
     for s in seeds:
         sc = make("straight", s, length_m=length_m)
-        fmap = rasterize(sc, cfg.features)
+        fmap = RoadMap(sc, cfg.features)
         pl = Planner(cfg, fmap, sc.stop_lines, device)
         res = drive_closed_loop(sc, fmap, cfg, hidden.as_array(), pl, cycles=cycles)
         tr = res.trajectory()

@@ -15,7 +15,7 @@ import numpy as np
 from drive_irl.config import Config, Weights
 from drive_irl.errors import InputError
 from drive_irl.planner_warp.planner import STATE_KEYS, Planner, PolicySet
-from drive_irl.world.maps import rasterize
+from drive_irl.world.maps import RoadMap
 from drive_irl.world.scenario import Demonstration, Scenario, scenario_digest
 
 from .buffer import BufferWriter, CycleRecord
@@ -99,7 +99,7 @@ class Playback:
 
     def __init__(self, sc: Scenario, cfg: Config, device: str = "cpu"):
         self.sc, self.cfg = sc, cfg
-        self.fmap = rasterize(sc, cfg.features)
+        self.fmap = RoadMap(sc, cfg.features)
         self.planner = Planner(cfg, self.fmap, sc.stop_lines, device)
 
     def cycle(

@@ -12,7 +12,7 @@ import numpy as np
 
 from drive_irl.config import Config
 from drive_irl.layout import CH_DRIVABLE
-from drive_irl.world.maps import FeatureMap, bilinear
+from drive_irl.world.maps import FeatureMap, RoadMap
 from drive_irl.world.scenario import Scenario
 from drive_irl.world.vehicle import integrate_transition
 
@@ -93,7 +93,7 @@ def execute(ps: PolicySet, state: dict, duration: float, cfg: Config) -> dict[st
 
 def drive_closed_loop(
     sc: Scenario,
-    fmap: FeatureMap,
+    fmap: FeatureMap | RoadMap,
     cfg: Config,
     weights: np.ndarray,
     planner: Planner,
@@ -121,7 +121,7 @@ def drive_closed_loop(
             ps = planner.plan(state, weights, t0=t, cycle=c)
             ms = (time.perf_counter() - t_wall) * 1e3
             seg = execute(ps, state, period, cfg)
-            drv = bilinear(fmap, seg["x"][1:], seg["y"][1:])[..., CH_DRIVABLE]
+            drv = fmap.sample(seg["x"][1:], seg["y"][1:])[..., CH_DRIVABLE]
             kappa = np.tan(seg["delta"]) / cfg.vehicle.wheelbase_m
             alat = seg["v"] ** 2 * kappa
             limit = bool(

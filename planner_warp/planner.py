@@ -15,7 +15,7 @@ from drive_irl.errors import InputError, ResourceError
 from drive_irl.kernels import expansion, pruning, sampling, upload
 from drive_irl.kernels.layout import Candidates, CycleInputs, Nodes, PlanParams, vecCh, vecK
 from drive_irl.layout import STATE_KEYS, K
-from drive_irl.world.maps import FeatureMap
+from drive_irl.world.maps import TILE, FeatureMap, RoadMap
 from drive_irl.world.odometry import Odometry
 from drive_irl.world.scenario import StopLine
 from drive_irl.world.vehicle import integrate_transition
@@ -176,6 +176,18 @@ def table_slots(m: int) -> int:
     return 1 << bit_length(2 * max(m, 1) - 1)
 
 
+def reach_m(cfg: Config) -> float:
+    """[m] farthest a policy can end from its start: the top speed over the horizon."""
+    return cfg.vehicle.speed_max_mps * cfg.planner.horizon_s
+
+
+def window_tiles(cfg: Config, resolution: float) -> int:
+    """Tiles on a side of the map window the planner keeps on the device for a road larger than it: the reach
+    each way and half a reach of slack (so the window moves about every half reach driven), odd, at least 3."""
+    n = math.ceil(3.0 * reach_m(cfg) / (TILE * resolution)) + 1
+    return max(3, n | 1)
+
+
 def estimate_bytes(cfg: Config, fmap_cells: int) -> int:
     """Device memory the planner allocates [bytes] (checked before anything is allocated)."""
     pc = cfg.planner
@@ -236,10 +248,23 @@ class Planner:
             names = ", ".join(str(d) for d in wp.get_devices())
             raise InputError(f"device {device!r} is not available; available: {names}", key="--device") from None
         self.cfg = cfg
-        self.fmap = fmap
         pc = cfg.planner
         self.H, self.N, self.A = pc.horizon_steps, pc.budget, pc.actions
         self.M = self.N * self.A
+        self.road: RoadMap | None = None
+        """the road the window follows the car on; None when the whole map is on the device"""
+        if isinstance(fmap, RoadMap):
+            n = window_tiles(cfg, fmap.resolution)
+            if fmap.cells[0] * fmap.cells[1] <= (n * TILE) ** 2:
+                fmap = fmap.dense()  # the whole road fits in the window's memory: no window to move
+            else:
+                self.road, self.window_n = fmap, n
+                fmap.max_tiles = max(fmap.max_tiles, 2 * n * n)
+                fmap = FeatureMap(np.zeros((n * TILE, n * TILE, L.C), np.float16), fmap.origin, fmap.resolution)
+        self.fmap = fmap
+        """the map on the device (with a road: the window last uploaded)"""
+        self.window_at: tuple[int, int] | None = None
+        """first tile of the window on the device (with a road)"""
         need = estimate_bytes(cfg, fmap.data.shape[0] * fmap.data.shape[1])
         limit = memory_limit_bytes
         if limit is None:
@@ -293,7 +318,8 @@ class Planner:
         self.inp = CycleInputs()
         """map, stop lines, odometry, weights and per-cycle scalars (kernels.layout.CycleInputs)"""
         self.inp.fmap = wp.array(fmap.data.astype(np.float16), dtype=vecCh, device=dev)
-        self.inp.stops = wp.array(stop_line_table(stop_lines, self.origin), dtype=float, device=dev)
+        self.stop_lines = tuple(stop_lines)
+        self.inp.stops = wp.array(stop_line_table(self.stop_lines, self.origin), dtype=float, device=dev)
         self.inp.odo = z(self.n_odo, wp.vec3)
         self.inp.weights = z(K)
         self.inp.dyn = z(L.N_DYN)
@@ -418,12 +444,15 @@ class Planner:
             val = float(start[k])
             if not math.isfinite(val):
                 raise InputError(f"start state {k} is not finite")
-        if not self.fmap.contains(float(start["x"]), float(start["y"])):
-            x0, x1, y0, y1 = self.fmap.extent()
+        area = self.road or self.fmap
+        if not area.contains(float(start["x"]), float(start["y"])):
+            x0, x1, y0, y1 = area.extent()
             raise InputError(
                 f"start position ({start['x']:.1f}, {start['y']:.1f}) is off the map "
                 f"[{x0:.1f}, {x1:.1f}] x [{y0:.1f}, {y1:.1f}]"
             )
+        if self.road is not None:
+            self.follow(float(start["x"]), float(start["y"]))
         # Layer 0 holds the start state in slot 0; everything else is overwritten by the cycle.
         h = self.packed_host
         h[L.UP_START : L.UP_START + L.N_STATE] = to_local(start, self.origin)
@@ -434,6 +463,25 @@ class Planner:
         if odometry is not None:
             h[L.UP_ODOMETRY :] = odometry_samples(odometry, t0, self.cfg, self.origin).reshape(-1)
         self.packed.assign(h)
+
+    def follow(self, x: float, y: float) -> None:
+        """With a road: keep everything the cycle from (x, y) can reach inside the window on the device. The window
+        (``window_n`` tiles square) is moved, and the local frame with it, only when the reach would leave it."""
+        road, n = self.road, self.window_n
+        r = road.resolution
+        reach = int(math.ceil(reach_m(self.cfg) / r)) + 2
+        ci = int(math.floor((x - road.origin[0]) / r))
+        cj = int(math.floor((y - road.origin[1]) / r))
+        if self.window_at is not None:
+            i0, j0 = (k * TILE for k in self.window_at)
+            if i0 <= ci - reach and ci + reach < i0 + n * TILE and j0 <= cj - reach and cj + reach < j0 + n * TILE:
+                return
+        at = (ci // TILE - n // 2, cj // TILE - n // 2)
+        self.fmap = road.window(at[0], at[1], n, self.fmap.data)
+        self.inp.fmap.assign(self.fmap.data)
+        self.origin = local_origin(self.fmap)
+        self.inp.stops.assign(stop_line_table(self.stop_lines, self.origin))
+        self.window_at = at
 
     def plan(
         self,

@@ -135,7 +135,6 @@ def _bad_cases(tmp):
         (["experiment", "ngsim", "--data", tmp / "nowhere", "--out", tmp / "n"], 1, "not found"),
         (["plan", "--scenario", tmp / "bad.json", "--device", "tpu", "--out", tmp / "o"], 1, "malformed JSON"),
         (["scenario", "make", "curvy", "--length", "5", "--out", tmp / "x.json"], 2, "out of range"),
-        (["scenario", "make", "urban", "--length", "8000", "--out", tmp / "x.json"], 1, "use a shorter --length"),
         # output paths: a folder for a file, an unknown suffix, a file in the way of a folder, checked first
         (["scenario", "make", "straight", "--out", tmp], 1, "is a folder; expected a file name"),
         (["scenario", "make", "straight", "--out", tmp / "x.txt"], 1, "unsupported file type '.txt'"),

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from drive_irl.benchmarks import memory
 from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
 from drive_irl.planner_warp.compare import layer_shares
 from drive_irl.planner_warp.planner import Planner
@@ -55,3 +56,9 @@ def test_paper_scale_cycle_on_cuda_repeats_itself_and_agrees_with_the_cpu_until_
         shares = layer_shares(b, a)
         assert min(shares[:3]) >= 0.99, shares
         assert b.selected >= 0 and not b.fallback
+
+
+def test_the_memory_estimate_is_within_20_percent_of_what_a_cuda_planner_takes():
+    for budget, actions in ((4096, 64), (65536, 64)):
+        r = memory.measure(budget, actions, CUDA_DEVICES[0])
+        assert 0.8 <= r["estimate_over_measured"] <= 1.2, r

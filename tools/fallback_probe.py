@@ -15,7 +15,7 @@ from pathlib import Path
 from drive_irl.config import configs_dir, load_config, load_weights
 from drive_irl.planner_warp.mpc import drive_closed_loop
 from drive_irl.planner_warp.planner import Planner
-from drive_irl.world.maps import rasterize
+from drive_irl.world.maps import RoadMap
 from drive_irl.world.scenario import read_scenario
 
 
@@ -23,7 +23,7 @@ def main() -> None:
     path, device, out = Path(sys.argv[1]), sys.argv[2], Path(sys.argv[3])
     cfg = load_config(Path(sys.argv[4]) if len(sys.argv) > 4 else configs_dir() / "planner.toml")
     sc = read_scenario(path)
-    fmap = rasterize(sc, cfg.features)
+    fmap = RoadMap(sc, cfg.features)
     planner = Planner(cfg, fmap, sc.stop_lines, device)
     w = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
     found = []

@@ -12,9 +12,9 @@ import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
-from drive_irl.layout import MAP_CHANNELS  # noqa: E402
+from drive_irl.layout import CH_DRIVABLE, MAP_CHANNELS  # noqa: E402
 
-from .maps import FeatureMap  # noqa: E402
+from .maps import FeatureMap, RoadMap  # noqa: E402
 from .scenario import Scenario  # noqa: E402
 
 
@@ -105,7 +105,7 @@ def scenario_figure(sc: Scenario, fmap: FeatureMap, path: str | Path) -> None:
 
 def policy_figure(
     sc: Scenario,
-    fmap: FeatureMap,
+    fmap: FeatureMap | RoadMap,
     ps,
     path: str | Path,
     driven: np.ndarray | None = None,
@@ -131,8 +131,11 @@ def policy_figure(
     span = max(hi - lo) / 2
     mid = (lo + hi) / 2
     lo, hi = mid - span, mid + span
-    ext = fmap.extent()
-    ax.imshow(fmap.data[..., channel], origin="lower", extent=ext, cmap="Greys", alpha=0.6)
+    if isinstance(fmap, RoadMap):  # the ground plane around the policies, the overview under the driven path
+        near, whole = fmap.area(lo[0], lo[1], hi[0], hi[1]), fmap.overview()
+    else:
+        near = whole = fmap
+    ax.imshow(near.data[..., channel], origin="lower", extent=near.extent(), cmap="Greys", alpha=0.6)
     draw_scenario(ax, sc, demos=False)
     if ps.n:
         order = np.argsort(ps.value)
@@ -161,7 +164,7 @@ def policy_figure(
     ax.legend(loc="upper left", fontsize=8)
     ax.set_title(title or f"policy set: {ps.n} policies")
     if driven is not None:
-        ax2.imshow(fmap.data[..., 7], origin="lower", extent=ext, cmap="Greys_r", vmin=-1, vmax=1)
+        ax2.imshow(whole.data[..., CH_DRIVABLE], origin="lower", extent=whole.extent(), cmap="Greys_r", vmin=-1, vmax=1)
         draw_scenario(ax2, sc, demos=False)
         for d in sc.demonstrations[:1]:
             ax2.plot(d.odometry.x, d.odometry.y, color="red", lw=1.0, label="human")

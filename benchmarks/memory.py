@@ -1,0 +1,71 @@
+"""The planner's memory estimate against what it really takes: a fresh process builds one planner, plans one
+cycle and reports the memory it took (CUDA: the device memory pool in use; CPU: the growth of the resident set
+size), beside :func:`drive_irl.planner_warp.planner.estimate_bytes`.
+
+Usage: python -m drive_irl.benchmarks.memory BUDGET ACTIONS DEVICE   (one JSON line)"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+
+def _rss() -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
+    raise OSError("no VmRSS in /proc/self/status")
+
+
+def _measure(budget: int, actions: int, device: str) -> dict:
+    import warp as wp
+
+    from drive_irl.benchmarks.bench import _start, split_actions
+    from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
+    from drive_irl.planner_warp.planner import Planner, estimate_bytes
+    from drive_irl.planner_warp.warp_init import init_warp
+    from drive_irl.world.generators import make
+    from drive_irl.world.maps import rasterize
+
+    init_warp()
+    dev = wp.get_device(device)
+    sc = make("curvy", 5, length_m=600.0)
+    fmap = rasterize(sc)
+    theta = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
+    lon, lat = split_actions(actions)
+    cfg = Config(PlannerConfig(budget=budget, actions_lon=lon, actions_lat=lat))
+    wp.synchronize_device(dev)
+    used = (lambda: wp.get_mempool_used_mem_current(dev)) if dev.is_cuda else _rss
+    before = used()
+    pl = Planner(cfg, fmap, sc.stop_lines, device)
+    pl.plan(_start(sc), theta, 10.0, 0, sc.demonstrations[0].odometry, trajectories=False)
+    wp.synchronize_device(dev)
+    measured = used() - before
+    estimate = estimate_bytes(cfg, fmap.data.shape[0] * fmap.data.shape[1])
+    return {
+        "states": budget,
+        "actions": actions,
+        "device": str(dev),
+        "what": "device memory pool in use" if dev.is_cuda else "resident set size growth",
+        "estimate_mib": estimate / 2**20,
+        "measured_mib": measured / 2**20,
+        "estimate_over_measured": estimate / max(measured, 1),
+    }
+
+
+def measure(budget: int, actions: int, device: str, timeout_s: float = 600.0) -> dict:
+    """Run the measurement in a fresh process (so that nothing allocated before counts) and return its result."""
+    out = subprocess.run(
+        [sys.executable, "-m", "drive_irl.benchmarks.memory", str(budget), str(actions), device],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+if __name__ == "__main__":
+    print(json.dumps(_measure(int(sys.argv[1]), int(sys.argv[2]), sys.argv[3])))
