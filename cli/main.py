@@ -228,7 +228,12 @@ def import_commonroad_cmd(
     ] = None,
     speed_limit: Annotated[
         float | None,
-        typer.Option("--speed-limit", help="Speed limit [m/s] (default: 90th percentile of recorded speeds)."),
+        typer.Option(
+            "--speed-limit",
+            min=0.1,
+            max=100.0,
+            help="Speed limit [m/s] for every lanelet (default: the file's own, else configs/speed_limits.toml).",
+        ),
     ] = None,
     config: ConfigOpt = None,
 ):

@@ -93,3 +93,23 @@ def test_import_of_a_folder_with_a_broken_file_imports_the_rest(tmp_path, capsys
     assert code == 1 and "broken.xml" in err and "1 of 2 file(s) could not be read" in err
     assert [p.name for p in (tmp_path / "o").iterdir()] == ["good.json"]
     assert "Traceback" not in err
+
+
+def test_speed_limits_come_from_the_file_the_location_table_or_the_flag_never_from_recorded_speeds(tmp_path):
+    sc = import_commonroad(DATA / "USA_US101-4_1_T-1.xml")  # no limit in the file: US-101 from the table
+    assert all(ln.speed_limit_mps == pytest.approx(65 * 0.44704) for ln in sc.lanes)
+    assert "speed_limits.toml [USA_US101]" in sc.meta["speed_limit_source"]
+    sc = import_commonroad(DATA / "USA_US101-4_1_T-1.xml", speed_limit_mps=20.0)
+    assert {ln.speed_limit_mps for ln in sc.lanes} == {20.0} and sc.meta["speed_limit_source"] == "--speed-limit"
+    # a location the table does not know and a file without limits: refused, naming the file
+    other = tmp_path / "ZAM_Nowhere-1_1_T-1.xml"
+    other.write_text((DATA / "USA_US101-4_1_T-1.xml").read_text().replace("USA_US101-4_1_T-1", "ZAM_Nowhere-1_1_T-1"))
+    with pytest.raises(InputError, match="ZAM_Nowhere-1_1_T-1.xml.*no speed limit.*--speed-limit"):
+        import_commonroad(other)
+
+
+@pytest.mark.skipif(not SHARED.is_dir(), reason="../shared not present")
+def test_a_file_with_max_speed_signs_keeps_them():
+    sc = import_commonroad(SHARED / "data" / "commonroad" / "bsd" / "USA_Lanker-1_1_T-1.xml")
+    assert {round(ln.speed_limit_mps, 4) for ln in sc.lanes} == {11.176, 13.4112}  # 25 and 30 mph lanelets
+    assert sc.meta["speed_limit_source"].startswith("the file")

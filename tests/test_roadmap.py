@@ -3,6 +3,8 @@ follows the planning reach and not the road."""
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from drive_irl.benchmarks import memory
 from drive_irl.config import Config, FeatureConfig, PlannerConfig, VehicleConfig, configs_dir, load_weights
@@ -11,6 +13,8 @@ from drive_irl.planner_warp.planner import Planner, estimate_bytes, window_tiles
 from drive_irl.world.generators import make
 from drive_irl.world.maps import OFF_ROAD, TILE, RoadMap, rasterize
 from drive_irl.world.scenario import Lane, Scenario
+
+from .conftest import run_cli
 
 EXPERT = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
 
@@ -107,3 +111,47 @@ def test_memory_follows_the_planning_reach_not_the_road():
 def test_the_memory_estimate_is_within_20_percent_of_what_a_planner_takes(budget, actions):
     r = memory.measure(budget, actions, "cpu")
     assert 0.8 <= r["estimate_over_measured"] <= 1.2, r
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.tuples(st.floats(0, 120), st.floats(0, 120)), min_size=2, max_size=5, unique=True),
+    st.lists(st.tuples(st.floats(0, 120), st.floats(0, 120)), min_size=2, max_size=3, unique=True),
+    st.floats(2.0, 7.0),
+    st.tuples(st.integers(-20, 500), st.integers(-20, 500), st.integers(2, 200), st.integers(2, 200)),
+)
+def test_any_region_of_any_road_equals_the_same_cells_of_the_whole_raster(a, b, width, box):
+    lanes = []
+    for i, pts in enumerate((a, b)):
+        c = np.asarray(pts, dtype=np.float64)
+        if np.min(np.linalg.norm(np.diff(c, axis=0), axis=1)) < 1.0:
+            continue
+        lanes.append(Lane(f"l{i}", c, np.full(len(c), width), 12.0, cost=0.5 * i))
+    if not lanes:
+        return
+    road = RoadMap(Scenario("r", tuple(lanes)), FeatureConfig(map_resolution_m=0.5))
+    whole = road.dense()
+    i0, j0, w, h = box
+    got = road.region(i0, j0, w, h).data
+    ny, nx = whole.shape
+    # the part of the box inside the bounding box equals the whole raster there; the rest is off the road
+    a0, a1, b0, b1 = max(i0, 0), min(i0 + w, nx), max(j0, 0), min(j0 + h, ny)
+    inside = np.zeros((h, w), dtype=bool)
+    if a1 > a0 and b1 > b0:
+        inside[b0 - j0 : b1 - j0, a0 - i0 : a1 - i0] = True
+        np.testing.assert_array_equal(got[inside].reshape(b1 - b0, a1 - a0, -1), whole.data[b0:b1, a0:a1])
+    assert np.all(got[~inside][:, CH_DRIVABLE] <= 0)
+
+
+def test_the_longest_road_scenario_make_writes_is_shown_and_planned(tmp_path, capsys):
+    sc = tmp_path / "long.json"
+    small_toml = tmp_path / "small.toml"
+    small_toml.write_text("[planner]\nbudget = 64\nactions_lon = 4\nactions_lat = 4\nhorizon_steps = 2\n")
+    assert run_cli(["scenario", "make", "straight", "--length", "20000", "--out", str(sc)], capsys)[0] == 0
+    code, out, err = run_cli(["scenario", "show", str(sc), "--out", str(tmp_path / "s.png")], capsys)
+    assert code == 0 and "drawn at" in out, err
+    code, out, err = run_cli(
+        ["plan", "--scenario", str(sc), "--cycles", "3", "--config", str(small_toml), "--out", str(tmp_path / "p")],
+        capsys,
+    )
+    assert code == 0 and "0 fallbacks" in out, err

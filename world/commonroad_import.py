@@ -52,6 +52,64 @@ def track_to_odometry(
     return Odometry.from_columns({"t": t, "x": xs, "y": ys, "yaw": yaw_s, "v": vs, "a": a, "delta": delta}, source)
 
 
+MPH = 0.44704  # [m/s]
+
+
+def location_speed_limits() -> dict[str, dict]:
+    """configs/speed_limits.toml: per benchmark-id prefix, the posted limit (speed_limit_mph) and its source."""
+    import tomllib
+
+    from drive_irl.config import configs_dir
+
+    path = configs_dir() / "speed_limits.toml"
+    with open(path, "rb") as f:
+        table = tomllib.load(f)
+    for key, row in table.items():
+        mph = row.get("speed_limit_mph")
+        if not isinstance(mph, int | float) or not 1 <= mph <= 200 or not isinstance(row.get("source"), str):
+            raise InputError(f"[{key}] needs speed_limit_mph in [1, 200] and a source", path)
+    return table
+
+
+def lanelet_speed_limits(cr, path: Path, override_mps: float | None = None) -> tuple[dict[int, float], str]:
+    """Per lanelet id its speed limit [m/s], and where the limits came from: ``override_mps`` when given, else the
+    lanelet's MAX_SPEED traffic signs (the lowest), else the location's posted limit (configs/speed_limits.toml)
+    for lanelets without one; an InputError when neither gives one. Never from the recorded speeds."""
+    net = cr.lanelet_network
+    if override_mps is not None:
+        return {ll.lanelet_id: float(override_mps) for ll in net.lanelets}, "--speed-limit"
+    signs = {}
+    for ts in net.traffic_signs:
+        for el in ts.traffic_sign_elements:
+            if el.traffic_sign_element_id.name == "MAX_SPEED" and el.additional_values:
+                try:
+                    v = float(el.additional_values[0])
+                except ValueError:
+                    continue
+                if math.isfinite(v) and v > 0:
+                    signs[ts.traffic_sign_id] = min(v, signs.get(ts.traffic_sign_id, math.inf))
+    limits = {}
+    for ll in net.lanelets:
+        own = [signs[i] for i in (ll.traffic_signs or ()) if i in signs]
+        if own:
+            limits[ll.lanelet_id] = min(own)
+    if len(limits) == len(net.lanelets):
+        return limits, "the file (MAX_SPEED traffic signs)"
+    bid = str(cr.scenario_id)
+    rows = [k for k in location_speed_limits().items() if bid.startswith(k[0])]
+    if not rows:
+        raise InputError(
+            f"{len(net.lanelets) - len(limits)} lanelet(s) carry no speed limit and {bid} matches no location of "
+            f"configs/speed_limits.toml; pass --speed-limit (m/s)",
+            path,
+        )
+    key, row = max(rows, key=lambda kr: len(kr[0]))
+    posted = float(row["speed_limit_mph"]) * MPH
+    for ll in net.lanelets:
+        limits.setdefault(ll.lanelet_id, posted)
+    return limits, f"configs/speed_limits.toml [{key}] ({row['source']})" + (" and the file" if signs else "")
+
+
 def import_commonroad(
     path: str | Path, min_duration_s: float = 3.0, speed_limit_mps: float | None = None, max_demos: int | None = None
 ) -> Scenario:
@@ -73,7 +131,6 @@ def import_commonroad(
     if not net.lanelets:
         raise InputError("the scenario has no lanelets", p)
     demos = []
-    all_speeds = []
     for ob in sorted(cr.dynamic_obstacles, key=lambda o: o.obstacle_id):
         traj = getattr(ob.prediction, "trajectory", None)  # None for a parked car without a prediction
         states = [ob.initial_state] + list(getattr(traj, "state_list", []) or [])
@@ -93,13 +150,9 @@ def import_commonroad(
             continue
         odo = track_to_odometry(t, pos[:, 0], pos[:, 1], yaw, np.abs(v), dt, f"{p.name}: vehicle {ob.obstacle_id}")
         demos.append(Demonstration(f"vehicle-{ob.obstacle_id}", odo, "ngsim"))
-        all_speeds.append(np.abs(v))
     if max_demos is not None:
         demos = demos[:max_demos]
-    if speed_limit_mps is None:
-        # No traffic signs are read: the limit is the 90th percentile of the recorded speeds, rounded up.
-        sp = np.concatenate(all_speeds) if all_speeds else np.array([13.9])
-        speed_limit_mps = float(max(5.0, math.ceil(np.percentile(sp, 90))))
+    limits, source = lanelet_speed_limits(cr, p, speed_limit_mps)
     lanes = []
     edges = []
     for ll in net.lanelets:
@@ -115,7 +168,7 @@ def import_commonroad(
                 f"lanelet-{ll.lanelet_id}",
                 c,
                 w,
-                speed_limit_mps,
+                limits[ll.lanelet_id],
                 0.0,
                 f"lanelet-{ll.adj_left}" if ll.adj_left is not None and ll.adj_left_same_direction else None,
                 f"lanelet-{ll.adj_right}" if ll.adj_right is not None and ll.adj_right_same_direction else None,
@@ -147,7 +200,8 @@ def import_commonroad(
             "source": p.name,
             "importer": "commonroad",
             "dt_s": dt,
-            "speed_limit_mps": speed_limit_mps,
+            "speed_limit_mps": sorted(set(limits.values())),
+            "speed_limit_source": source,
             "recorded_vehicles": len(cr.dynamic_obstacles),
         },
     )
