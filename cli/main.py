@@ -577,7 +577,7 @@ def train_cmd(
         f"{res.history[0]['train_evd']:.4g} -> {h['train_evd']:.4g} ({-100 * res.evd_reduction:+.0f} %; mean "
         f"|EVD| {-100 * res.evd_abs_reduction:+.0f} %), ED "
         f"{res.history[0]['train_ed']:.4g} -> {h['train_ed']:.4g} m ({-100 * res.ed_reduction:+.0f} %); "
-        f"wrote {d / 'weights.toml'}"
+        f"wrote {d / 'weights.toml'} (epoch {res.chosen_epoch}, the lowest validation ED)"
     )
     if res.interrupted:
         raise typer.Exit(130)

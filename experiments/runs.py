@@ -70,6 +70,7 @@ def training_summary(res, stats) -> dict:
         "cycles": stats.cycles,
         "cycles_without_demo": stats.without_demo,
         "epochs": len(res.history) - 1,
+        "chosen_epoch": res.chosen_epoch,
         "stop": res.stop_reason,
     }
 
@@ -78,7 +79,7 @@ def training_line(res, stats) -> str:
     return (
         f"{stats.cycles} cycles ({stats.without_demo} without a valid demonstration), EVD "
         f"{-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %, {len(res.history) - 1} epochs "
-        f"({res.stop_reason})"
+        f"({res.stop_reason}), weights of epoch {res.chosen_epoch} (lowest validation ED)"
     )
 
 

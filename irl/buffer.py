@@ -353,6 +353,12 @@ class Buffer:
                 self.demo_index[self.demo_offset[c] : self.demo_offset[c] + self.demo_count[c]],
             )
 
+    def cycle_cars(self) -> list[str]:
+        """Per cycle with at least one policy (the order of valid_cycles): its car, "scenario/demonstration"."""
+        keys = [f"{s['scenario']}/{s['demo']}" for s in self.sources]
+        car = lambda i: keys[i] if 0 <= i < len(keys) else f"{self.path.name}/source-{i}"  # noqa: E731
+        return [car(int(self.source[c])) for c in range(self.n_cycles) if self.count[c] > 0]
+
 
 def read_buffer(path: str | Path) -> Buffer:
     """Load a buffer; any problem is an InputError naming the file."""

@@ -65,13 +65,35 @@ class CycleSet:
         return sub_batch(self.all(), c0, c1)
 
 
-def collect_cycles(buffers: list[Buffer]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """(features, time-averaged distance, demo indices) of every cycle with a valid demonstration."""
+def collect_cycles(buffers: list[Buffer]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, str]]:
+    """(features, time-averaged distance, demo indices, car) of every cycle with a valid demonstration."""
     out = []
     for b in buffers:
         h = b.horizon_s
-        out += [(f, d / h, di) for f, d, di in b.valid_cycles() if len(di)]
+        out += [
+            (f, d / h, di, car) for (f, d, di), car in zip(b.valid_cycles(), b.cycle_cars(), strict=True) if len(di)
+        ]
     return out
+
+
+def split_by_car(cycles: list, val_fraction: float, seed: int, tag: int = 0) -> tuple[list[int], list[int]]:
+    """Indices of training and validation cycles: whole cars (demonstrations) go to validation, never single
+    cycles (a car's cycles 0.2 s apart share most of their horizon), about ``val_fraction`` of the cycles; no
+    validation with fewer than 2 cars."""
+    cars = sorted({c[3] for c in cycles})
+    if len(cars) < 2 or val_fraction <= 0:
+        return list(range(len(cycles))), []
+    order = np.random.default_rng([seed, 7919, tag]).permutation(len(cars))
+    size = {}
+    for c in cycles:
+        size[c[3]] = size.get(c[3], 0) + 1
+    val, n = set(), 0
+    for i in order[:-1]:  # at least one car stays for training
+        if n >= val_fraction * len(cycles):
+            break
+        val.add(cars[i])
+        n += size[cars[i]]
+    return [i for i, c in enumerate(cycles) if c[3] not in val], [i for i, c in enumerate(cycles) if c[3] in val]
 
 
 def make_cycle_set(cycles: list, scales: np.ndarray) -> CycleSet:
@@ -97,7 +119,7 @@ def feature_scales(cycles: list) -> np.ndarray:
     """Per-feature normalization: the mean magnitude over all policies of the buffers (1 where a feature is 0)."""
     tot = np.zeros(K)
     n = 0
-    for f, _, _ in cycles:
+    for f, *_ in cycles:
         tot += np.abs(f).sum(axis=0)
         n += len(f)
     s = tot / max(n, 1)
@@ -115,6 +137,8 @@ class TrainResult:
     evd_abs_reduction: float = float("nan")
     """1 - mean |EVD| at the end / at epoch 0"""
     rerecords: int = 0
+    chosen_epoch: int = 0
+    """the epoch whose weights ``weights`` are: the lowest validation ED (the last epoch without validation)"""
     stop_reason: str = ""
     """why training ended: the stopping rule that fired, the epoch limit, or an interruption"""
 
@@ -161,13 +185,17 @@ def read_history(path: Path) -> list[dict]:
     return out
 
 
-def save_checkpoint(out_dir: Path, epoch: int, theta: np.ndarray, opt: Adam, scales: np.ndarray) -> None:
+def save_checkpoint(
+    out_dir: Path, epoch: int, theta: np.ndarray, opt: Adam, scales: np.ndarray, best: tuple[int, np.ndarray]
+) -> None:
     tmp = out_dir / "checkpoint.tmp.npz"
     zeros = np.zeros_like(theta)
     np.savez(
         tmp,
         epoch=epoch,
         theta=theta,
+        best_epoch=best[0],
+        best_theta=best[1],
         m=opt.m if opt.m is not None else zeros,
         v=opt.v if opt.v is not None else zeros,
         t=opt.t,
@@ -180,6 +208,8 @@ def load_checkpoint(out_dir: Path) -> dict:
     try:
         with np.load(out_dir / "checkpoint.npz") as z:
             ck = {k: z[k] for k in ("epoch", "theta", "m", "v", "t", "scales")}
+            ck["best_epoch"] = z["best_epoch"] if "best_epoch" in z else ck["epoch"]
+            ck["best_theta"] = z["best_theta"] if "best_theta" in z else ck["theta"]
     except (OSError, ValueError, KeyError) as e:
         raise InputError(f"unreadable checkpoint: {e}", out_dir / "checkpoint.npz") from None
     if ck["theta"].shape != (K,) or not np.all(np.isfinite(ck["theta"])):
@@ -280,12 +310,8 @@ def train(
         check_resume_config(out_dir, cfg)
 
     def split(cyc: list, tag: int = 0) -> tuple[CycleSet, CycleSet]:
-        perm = np.random.default_rng([seed, 7919, tag]).permutation(len(cyc))
-        n_val = int(round(val_fraction * len(cyc))) if len(cyc) >= 5 else 0
-        return (
-            make_cycle_set([cyc[i] for i in perm[n_val:]], scales),
-            make_cycle_set([cyc[i] for i in perm[:n_val]], scales),
-        )
+        t_idx, v_idx = split_by_car(cyc, val_fraction, seed, tag)
+        return make_cycle_set([cyc[i] for i in t_idx], scales), make_cycle_set([cyc[i] for i in v_idx], scales)
 
     tr, va = split(cycles)
     theta = np.asarray(init.theta, dtype=np.float64) * scales  # the same reward function, normalized space
@@ -295,13 +321,17 @@ def train(
         out_dir.mkdir(parents=True, exist_ok=True)
         write_train_config(out_dir / "train.toml", cfg)
     first = 1
+    best = (0, theta.copy())
+    """(epoch, normalized weights) chosen on validation so far"""
     if ckpt is not None:
         theta = ckpt["theta"]
         opt.m, opt.v, opt.t = ckpt["m"], ckpt["v"], int(ckpt["t"])
         res.history = read_history(out_dir / "history.csv")[: int(ckpt["epoch"]) + 1]
         first = int(ckpt["epoch"]) + 1
+        best = (int(ckpt["best_epoch"]), np.asarray(ckpt["best_theta"], dtype=np.float64))
 
     def log(epoch: int, gnorm: float) -> None:
+        nonlocal best
         learned = theta / scales
         if not (
             np.all(np.isfinite(learned))
@@ -336,11 +366,14 @@ def train(
         if len(res.history) > 1:
             res.history[-1]["evd_abs_change"] = t_abs - res.history[-2]["train_evd_abs"]
         res.history[-1]["stale_epochs"] = float(stale_epochs(res.history, cfg.min_ll_gain))
-        res.weights = Weights.from_array(theta / scales, scales, name)
+        if va.n == 0 or epoch == 0 or v_ed < res.history[best[0]]["val_ed"]:
+            best = (epoch, theta.copy())
+        res.chosen_epoch = best[0]
+        res.weights = Weights.from_array(best[1] / scales, scales, name)
         if out_dir is not None:  # every file replaced atomically: old or new, whole
             write_weights(out_dir / "weights.toml", res.weights)
             write_history(out_dir / "history.csv", res.history)
-            save_checkpoint(out_dir, epoch, theta, opt, scales)
+            save_checkpoint(out_dir, epoch, theta, opt, scales, best)
 
     if ckpt is None:
         log(0, float("nan"))

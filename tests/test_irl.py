@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import h5py
@@ -19,7 +20,7 @@ from drive_irl.errors import InputError
 from drive_irl.irl.buffer import BufferWriter, CycleRecord, read_buffer
 from drive_irl.irl.maxent import Batch, cycle_stats, gradient, log_likelihood, segment_softmax
 from drive_irl.irl.record import record
-from drive_irl.irl.train import train
+from drive_irl.irl.train import split_by_car, train
 from drive_irl.layout import K
 from drive_irl.world.generators import make
 
@@ -562,3 +563,28 @@ def test_resumed_training_must_keep_the_first_runs_settings(tmp_path, tiny_scena
         [b], random_weights(0), TrainConfig(epochs=4, batch_size=3, patience=0), out_dir=tmp_path / "t", resume=True
     )
     assert len(res.history) == 5
+
+
+def test_validation_holds_out_whole_cars_and_the_weights_are_the_epoch_it_prefers(tmp_path):
+    cycles = [(None, None, None, f"s/car{i % 7}") for i in range(70)]
+    tr, va = split_by_car(cycles, 0.3, seed=0)
+    cars_tr, cars_va = {cycles[i][3] for i in tr}, {cycles[i][3] for i in va}
+    assert cars_tr and cars_va and not cars_tr & cars_va and sorted(tr + va) == list(range(70))
+    assert 0.2 <= len(va) / 70 <= 0.45
+    assert split_by_car([(0, 0, 0, "s/a")] * 5, 0.3, seed=0)[1] == []  # one car: no validation
+    # a buffer of 6 cars (sources), 10 cycles each
+    rng = np.random.default_rng(1)
+    attrs = {"recording_weights": "[]", "config": json.dumps(small_config().to_dict())}
+    with BufferWriter(tmp_path / "c.h5", attrs) as w:
+        for c in range(60):
+            w.append(replace(record_of(rng, 30, 2), source=c % 6))
+    res = train(
+        [read_buffer(tmp_path / "c.h5")],
+        random_weights(0),
+        TrainConfig(epochs=12, batch_size=8, learning_rate=0.3, val_fraction=0.3, patience=0),
+        out_dir=tmp_path / "t",
+    )
+    val = [h["val_ed"] for h in res.history]
+    assert res.history[0]["val_cycles"] == 20 and res.chosen_epoch == int(np.argmin(val))
+    back = load_weights(tmp_path / "t" / "weights.toml")
+    np.testing.assert_allclose(back.theta, res.weights.theta, rtol=1e-6)
