@@ -725,43 +725,46 @@ def planted_cmd(
 @experiment_app.command("ngsim")
 def ngsim_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
-    data: Annotated[
-        Path,
+    dataset: Annotated[
+        Path | None,
         typer.Option(
-            "--data", help="ngsim.tar.xz, a folder of CommonRoad XML, or a folder of converted scenario JSON."
+            "--dataset", help="Dataset manifest TOML (default: configs/ngsim.toml, the shipped NGSIM splits)."
         ),
-    ] = Path("../shared/data/commonroad/ngsim.tar.xz"),
-    prefix: Annotated[str, typer.Option("--prefix", help="File-name prefix: USA_US101 or USA_Lanker.")] = "USA_US101",
-    n_train: Annotated[int, typer.Option("--n-train", min=0, help="Training files (default half).")] = 0,
-    max_files: Annotated[int, typer.Option("--max-files", min=2)] = 8,
-    max_cycles: Annotated[int, typer.Option("--max-cycles", min=1, help="Cycles per demonstration.")] = 30,
+    ] = None,
+    data: Annotated[
+        Path | None,
+        typer.Option(
+            "--data", help="The files: ngsim.tar.xz, a folder of XML or of imported JSON (default: the manifest's)."
+        ),
+    ] = None,
+    location: Annotated[
+        list[str] | None, typer.Option("--location", help="Location of the manifest (repeat; default: all).")
+    ] = None,
+    max_cycles: Annotated[
+        int | None, typer.Option("--max-cycles", min=1, help="Cycles per demonstration (default: all).")
+    ] = None,
     device: DeviceOpt = "cpu",
+    config: ConfigOpt = None,
     train_config: TrainConfigOpt = None,
 ):
-    """Real drivers: train on some NGSIM recordings, test on others (different files)."""
-    from drive_irl.config import load_train_config
-    from drive_irl.experiments.runs import ngsim_scenarios, run_ngsim
+    """Real drivers from a dataset manifest: train on each location's train split, choose the epoch on its
+    validation split, report on its test split, then the cross-location entries."""
+    from drive_irl.config import configs_dir, load_train_config
+    from drive_irl.experiments.dataset import read_manifest
+    from drive_irl.experiments.runs import run_dataset
 
+    m = read_manifest(dataset or configs_dir() / "ngsim.toml", data)
+    cfg = _load_cfg(config) if config else None
     d = _out_dir(out)
-    if not data.exists():
-        raise InputError("not found", data, "--data")
-    jsons = sorted(p for p in data.glob(f"{prefix}*.json")) if data.is_dir() else []
-    if not jsons:
-        jsons = ngsim_scenarios(data, prefix, d / "scenarios")
-    if len(jsons) < 2:
-        raise InputError(f"needs at least 2 files starting with {prefix!r}", data, "--data")
     with stop_on_ctrl_c(d):
-        s = run_ngsim(
-            jsons[:max_files],
-            d,
-            device,
-            n_train=n_train,
-            max_cycles=max_cycles,
-            log=typer.echo,
-            train_cfg=load_train_config(train_config),
-        )
-    for n, r in s["test"]["reward_functions"].items():
-        typer.echo(f"{n}: optimal-policy distance {r['mean_optimal_distance']:.3f} m over {r['cycles']} cycles")
+        s = run_dataset(m, d, device, cfg, location, max_cycles, typer.echo, load_train_config(train_config))
+    for where, r in [*s["locations"].items(), *s["cross"].items()]:
+        for n, red in r["test"]["reductions"].items():
+            lo, hi = red["optimal_distance_ci"]
+            typer.echo(
+                f"{where}: {n} {-100 * red['optimal_distance']:+.0f} % vs {red['vs']} "
+                f"(95 % interval {-100 * hi:+.0f} to {-100 * lo:+.0f} %, {red['demonstrations']} cars)"
+            )
 
 
 @app.command("bench")

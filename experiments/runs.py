@@ -25,6 +25,7 @@ from drive_irl.config import (
     load_weights,
 )
 from drive_irl.config import random_weights as make_random
+from drive_irl.errors import InputError
 from drive_irl.irl.buffer import read_buffer
 from drive_irl.irl.diagnose import diagnose
 from drive_irl.irl.evaluate import evaluate, summarize, write_per_cycle
@@ -249,9 +250,11 @@ def run_transfer(
     stride: int = 1,
     max_cycles: int | None = None,
     log: Callable[[str], None] = print,
+    validation_sets: list[Scenario] | None = None,
 ) -> dict:
-    """Record on the training scenarios under each initial reward, train IRL(init) per init, and test every
-    reward function (the inits, their IRL versions and ``extra``) on the held-out scenarios."""
+    """Record on the training scenarios under each initial reward, train IRL(init) per init (the epoch chosen on
+    the validation scenarios' cars, or on held-out training cars without them), and test every reward function
+    (the inits, their IRL versions and ``extra``) on the held-out scenarios."""
     from drive_irl.config import load_weights as _lw
 
     out.mkdir(parents=True, exist_ok=True)
@@ -269,7 +272,13 @@ def run_transfer(
             max_cycles=max_cycles,
             overwrite=True,
         )
-        res = train([read_buffer(p)], w, train_cfg, out_dir=out / f"irl_{name}", name=f"irl_{name}")
+        val = None
+        if validation_sets:
+            pv = out / f"validation_{name}.h5"
+            vs = [(sc, None) for sc in validation_sets]
+            record(vs, cfg, w, str(pv), device, stride=stride, max_cycles=max_cycles, overwrite=True)
+            val = [read_buffer(pv)]
+        res = train([read_buffer(p)], w, train_cfg, out_dir=out / f"irl_{name}", name=f"irl_{name}", validation=val)
         if res.interrupted:
             raise KeyboardInterrupt
         training_figure(res.history, out / f"irl_{name}" / "training.png", f"IRL({name})")
@@ -284,6 +293,7 @@ def run_transfer(
         "test": summarize(results),
         "training": training,
         "train_scenarios": [sc.id for sc in train_sets],
+        "validation_scenarios": [sc.id for sc in validation_sets or ()],
         "test_scenarios": [sc.id for sc in test_sets],
     }
     evaluation_figures(results, weights, out)
@@ -363,58 +373,67 @@ def run_planted(
     return s
 
 
-def ngsim_scenarios(source: Path, prefix: str, workdir: Path) -> list[Path]:
-    """Convert the NGSIM CommonRoad files whose name starts with ``prefix`` (from a folder or the .tar.xz)
-    into scenario JSON under ``workdir``; returns the JSON paths, sorted."""
-    import tarfile
-
-    from drive_irl.world.commonroad_import import import_commonroad
-    from drive_irl.world.scenario import write_scenario
-
-    workdir.mkdir(parents=True, exist_ok=True)
-    xmls = []
-    if source.is_dir():
-        xmls = sorted(p for p in source.rglob("*.xml") if p.name.startswith(prefix))
-    else:
-        with tarfile.open(source) as tf:
-            members = [m for m in tf.getmembers() if m.name.endswith(".xml") and Path(m.name).name.startswith(prefix)]
-            tf.extractall(workdir / "xml", members=members, filter="data")
-        xmls = sorted((workdir / "xml").rglob("*.xml"))
-    out = []
-    for x in xmls:
-        j = workdir / (x.stem + ".json")
-        if not j.exists():
-            write_scenario(import_commonroad(x), j)
-        out.append(j)
-    return out
-
-
-def run_ngsim(
-    jsons: list[Path],
+def run_dataset(
+    manifest,
     out: Path,
     device: str = "cpu",
     cfg: Config | None = None,
-    n_train: int = 0,
-    max_cycles: int | None = 30,
+    locations: list[str] | None = None,
+    max_cycles: int | None = None,
     log: Callable[[str], None] = print,
     train_cfg: TrainConfig | None = None,
 ) -> dict:
-    """Real drivers: train on the first files, test on the others (different recordings and maps)."""
+    """Real drivers from a dataset manifest (experiments.dataset): per location, record on its train split, choose
+    the epoch on its validation split, report on its test split; then every cross-location entry whose training
+    location ran (its learned weights on another location's files). Writes out/LOCATION/... and out/summary.json."""
+    from drive_irl.experiments.dataset import scenarios as dataset_scenarios
+
     cfg = cfg or load_config(configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml"))
-    scs = [read_scenario(p) for p in jsons]
-    scs = [sc for sc in scs if sc.demonstrations]
-    k = n_train or max(1, len(scs) // 2)
+    names = locations or list(manifest.locations)
+    for n in names:
+        if n not in manifest.locations:
+            raise InputError(
+                f"unknown location {n!r}; the manifest has {', '.join(manifest.locations)}", key="--location"
+            )
     expert = load_weights(configs_dir() / "weights" / "expert.toml")
     rand = replace(make_random(7), name="random")
-    log(f"ngsim: training on {k} files, testing on {len(scs) - k}")
-    return run_transfer(
-        scs[:k],
-        scs[k:],
-        out,
-        cfg,
-        {"expert": expert, "random": rand},
-        device,
-        train_cfg=train_cfg,
-        max_cycles=max_cycles,
-        log=log,
-    )
+    work = out / "scenarios"
+
+    def load(files: list[str]) -> list[Scenario]:
+        scs = [read_scenario(p) for p in dataset_scenarios(manifest, files, work, cfg.planner.horizon_s)]
+        return [sc for sc in scs if sc.demonstrations]
+
+    summary: dict = {"manifest": str(manifest.path), "locations": {}, "cross": {}}
+    learned: dict[str, dict] = {}
+    for loc in names:
+        splits = {k: load(v) for k, v in manifest.locations[loc].items()}
+        if not splits["train"] or not splits["test"]:
+            raise InputError(
+                f"[locations.{loc}]: no train or test file has a car longer than the horizon", manifest.path
+            )
+        log(f"{loc}: " + ", ".join(f"{k} {len(v)} files" for k, v in splits.items()))
+        s = run_transfer(
+            splits["train"],
+            splits["test"],
+            out / loc,
+            cfg,
+            {"expert": expert, "random": rand},
+            device,
+            train_cfg=train_cfg,
+            max_cycles=max_cycles,
+            log=lambda m, loc=loc: log(f"{loc}: {m}"),
+            validation_sets=splits.get("validation"),
+        )
+        summary["locations"][loc] = s
+        learned[loc] = {n: load_weights(out / loc / f"weights_{n}.toml") for n in s["test"]["reward_functions"]}
+    for name, c in manifest.cross.items():
+        if c["train"] not in learned:
+            continue
+        test = load(c["test"])
+        res = evaluate([(sc, None) for sc in test], cfg, learned[c["train"]], expert, device, max_cycles=max_cycles)
+        (out / name).mkdir(parents=True, exist_ok=True)
+        write_per_cycle(out / name / "per_cycle.csv", res)
+        summary["cross"][name] = {"train": c["train"], "test": summarize(res), "test_scenarios": [sc.id for sc in test]}
+        log(f"{name}: weights of {c['train']} on {len(test)} files")
+    _write(out / "summary.json", json.dumps(summary, indent=2))
+    return summary

@@ -286,12 +286,15 @@ def train(
     rerecord: Callable[[Weights], list[Buffer]] | None = None,
     name: str = "irl",
     resume: bool = False,
+    validation: list[Buffer] | None = None,
 ) -> TrainResult:
     """Learn reward weights from buffers; writes weights.toml, history.csv and the optimizer state
     (checkpoint.npz) after every epoch, and stops by ``cfg``'s rule (:func:`stop_reason`). ``resume`` continues
     from out_dir's checkpoint: the same buffers and seed give the same weights as an uninterrupted run (every
     epoch draws its mini-batches from its own seeded RNG; the stopping rule reads only the history).
-    ``rerecord`` re-plays the demonstrations under given weights (every cfg.rerecord_every epochs)."""
+    ``rerecord`` re-plays the demonstrations under given weights (every cfg.rerecord_every epochs).
+    ``validation``: buffers of other cars (a dataset's validation split) to choose the epoch on, instead of
+    holding out cfg.val_fraction of the training cars."""
     cfg = cfg or TrainConfig()
     epochs, batch_size, seed, val_fraction = cfg.epochs, cfg.batch_size, cfg.seed, cfg.val_fraction
     cycles = collect_cycles(buffers)
@@ -309,7 +312,17 @@ def train(
         scales = ckpt["scales"]
         check_resume_config(out_dir, cfg)
 
+    held_out = collect_cycles(validation) if validation else None
+    if held_out is not None:
+        shared = {c[3] for c in held_out} & {c[3] for c in cycles}
+        if shared:
+            raise InputError(
+                f"{len(shared)} car(s) are in both the training and the validation buffers, e.g. {min(shared)}"
+            )
+
     def split(cyc: list, tag: int = 0) -> tuple[CycleSet, CycleSet]:
+        if held_out is not None:
+            return make_cycle_set(cyc, scales), make_cycle_set(held_out, scales)
         t_idx, v_idx = split_by_car(cyc, val_fraction, seed, tag)
         return make_cycle_set([cyc[i] for i in t_idx], scales), make_cycle_set([cyc[i] for i in v_idx], scales)
 

@@ -4,7 +4,8 @@
 #   bench  drive-irl bench (full sweep; SWEEP=0 skips it); with BASE=<older checkout> first an A/B of the
 #          paper-scale cycle, this checkout against BASE, alternating on the same GPU
 #   demo   drive-irl demo on CUDA (paper scale)
-#   real   NGSIM US-101 and Lankershim train / test (scenario JSON in $NGSIM/ngsim_us101, $NGSIM/ngsim_lanker)
+#   real   the shipped NGSIM manifest (configs/ngsim.toml): US-101, Lankershim, Lankershim -> Peachtree (scenario
+#          JSON of its files in $NGSIM/ngsim)
 #   checks planted weights and closed-loop plan checks (straight, curvy, urban) with the expert
 # Prepare with tools/gpu_prepare.sh (base checkout, NGSIM JSON). Needs PYTHONPATH holding warp (WARP_SITE,
 # default /tmp/site) and this checkout. Usage: bash tools/gpu_release.sh PART... (default: all)
@@ -47,10 +48,7 @@ EOF
     demo)
       timeout 200 $D demo --device cuda:0 --out "$OUT/demo" 2>&1 | grep -E "IRL|below|above|wrote" | log ;;
     real)
-      timeout 280 $D experiment ngsim --data "$NGSIM/ngsim_us101" --device cuda:0 --max-files 8 \
-        --out "$OUT/ngsim_us101" 2>&1 | tail -6 | log
-      timeout 280 $D experiment ngsim --data "$NGSIM/ngsim_lanker" --prefix USA_Lanker --device cuda:0 \
-        --max-files 10 --out "$OUT/ngsim_lanker" 2>&1 | tail -6 | log ;;
+      timeout 560 $D experiment ngsim --data "$NGSIM/ngsim" --device cuda:0 --out "$OUT/ngsim" 2>&1 | tail -12 | log ;;
     checks)
       timeout 200 $D experiment planted --device cuda:0 --out "$OUT/planted" 2>&1 | tail -4 | log
       mkdir -p "$OUT/plan"

@@ -4,6 +4,7 @@ vehicle with a long enough track becomes a demonstration. NGSIM jitter is smooth
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
 import math
 from pathlib import Path
@@ -198,6 +199,7 @@ def import_commonroad(
         demonstrations=tuple(demos),
         meta={
             "source": p.name,
+            "source_sha256": hashlib.sha256(p.read_bytes()).hexdigest(),
             "importer": "commonroad",
             "dt_s": dt,
             "speed_limit_mps": sorted(set(limits.values())),

@@ -1,0 +1,88 @@
+"""Dataset manifests: splits, checksums, refusals, and one tiny real-driver experiment from a manifest."""
+
+import hashlib
+import json
+import shutil
+
+import pytest
+
+from drive_irl.errors import InputError
+from drive_irl.experiments.dataset import read_manifest
+
+from .conftest import DATA, run_cli
+
+pytest.importorskip("commonroad")
+
+XML = DATA / "USA_US101-4_1_T-1.xml"
+
+
+def sample_files(tmp_path):
+    """Three small 'recordings' (the BSD US-101 sample under three benchmark ids) and their checksums."""
+    src = tmp_path / "xml"
+    src.mkdir()
+    sums = {}
+    for bid in ("USA_US101-4_1_T-1", "USA_US101-5_1_T-1", "USA_Lanker-9_1_T-1"):
+        text = XML.read_text().replace("USA_US101-4_1_T-1", bid)
+        (src / f"{bid}.xml").write_text(text)
+        sums[f"{bid}.xml"] = hashlib.sha256(text.encode()).hexdigest()
+    return src, sums
+
+
+def manifest(tmp_path, src, sums, us101: str, extra: str = "") -> str:
+    checks = "\n".join(f'"{k}" = "{v}"' for k, v in sums.items())
+    text = f'[dataset]\nsource = "{src}"\n\n[locations.us101]\n{us101}\n{extra}\n[checksums]\n{checks}\n'
+    p = tmp_path / "m.toml"
+    p.write_text(text)
+    return p
+
+
+def test_a_manifest_is_refused_for_a_file_in_two_splits_a_glob_matching_nothing_or_a_changed_file(tmp_path):
+    src, sums = sample_files(tmp_path)
+    ok = 'train = ["USA_US101-4_*"]\ntest = ["USA_US101-5_*"]'
+    m = read_manifest(manifest(tmp_path, src, sums, ok))
+    assert m.locations["us101"] == {"train": ["USA_US101-4_1_T-1.xml"], "test": ["USA_US101-5_1_T-1.xml"]}
+    both = 'train = ["USA_US101-*"]\ntest = ["USA_US101-5_1_T-1.xml"]'
+    with pytest.raises(InputError, match="USA_US101-5_1_T-1.xml is in both train and test"):
+        read_manifest(manifest(tmp_path, src, sums, both))
+    nothing = 'train = ["USA_US101-4_*"]\ntest = ["USA_I80-*"]'
+    with pytest.raises(InputError, match="'USA_I80-\\*' matches no file"):
+        read_manifest(manifest(tmp_path, src, sums, nothing))
+    cross = '[cross.x]\ntrain = "us101"\ntest = ["USA_US101-4_*"]\n'
+    with pytest.raises(InputError, match=r"\[cross.x\]: USA_US101-4_1_T-1.xml is also in location us101"):
+        read_manifest(manifest(tmp_path, src, sums, ok, cross))
+    from drive_irl.experiments.dataset import scenarios
+
+    bad = dict(sums, **{"USA_US101-4_1_T-1.xml": "0" * 64})
+    m = read_manifest(manifest(tmp_path, src, bad, ok))
+    with pytest.raises(InputError, match="USA_US101-4_1_T-1.xml differs from the manifest's checksum"):
+        scenarios(m, m.locations["us101"]["train"], tmp_path / "w", 4.0)
+
+
+def test_a_tiny_real_driver_experiment_from_a_manifest(tmp_path, capsys):
+    src, sums = sample_files(tmp_path)
+    splits = 'train = ["USA_US101-4_*"]\nvalidation = ["USA_US101-5_*"]\ntest = ["USA_US101-5_*"]'
+    m = manifest(
+        tmp_path,
+        src,
+        sums,
+        splits.replace('validation = ["USA_US101-5_*"]\n', ""),
+        '[cross.other]\ntrain = "us101"\ntest = ["USA_Lanker-*"]\n',
+    )
+    cfg = tmp_path / "p.toml"
+    cfg.write_text("[planner]\nbudget = 64\nactions_lon = 4\nactions_lat = 4\nhorizon_steps = 4\nsubsteps = 5\n")
+    tc = tmp_path / "t.toml"
+    tc.write_text("[train]\nepochs = 4\n")
+    args = ["experiment", "ngsim", "--dataset", str(m), "--out", str(tmp_path / "o"), "--max-cycles", "3"]
+    code, out, err = run_cli([*args, "--config", str(cfg), "--train-config", str(tc)], capsys)
+    assert code == 0, err
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    loc = s["locations"]["us101"]
+    assert loc["train_scenarios"] == ["USA_US101-4_1_T-1"] and loc["test_scenarios"] == ["USA_US101-5_1_T-1"]
+    red = loc["test"]["reductions"]["irl_random"]
+    assert red["vs"] == "random" and len(red["optimal_distance_ci"]) == 2 and red["demonstrations"] >= 2
+    assert s["cross"]["other"]["test_scenarios"] == ["USA_Lanker-9_1_T-1"]
+    assert (tmp_path / "o" / "us101" / "per_cycle.csv").is_file() and (
+        tmp_path / "o" / "other" / "per_cycle.csv"
+    ).is_file()
+    assert "us101: irl_random" in out and "other: irl_expert" in out
+    shutil.rmtree(tmp_path / "o")
