@@ -136,7 +136,9 @@ class TrainConfig:
     batch_size: int = _f(8, "cycles", 1, 100_000, "cycles per mini-batch (experience replay)")
     learning_rate: float = _f(0.05, "", 1e-6, 10.0, "Adam step size in the normalized weight space")
     seed: int = _f(0, "", 0, 2**31 - 1, "seed of the validation split and the mini-batch order")
-    val_fraction: float = _f(0.2, "", 0.0, 0.9, "share of the cycles held out for validation (none below 5 cycles)")
+    val_fraction: float = _f(
+        0.2, "", 0.0, 0.9, "about this share of the cycles held out for validation, as whole cars (none with 1 car)"
+    )
     nonnegative: bool = _f(True, "", None, None, "project the weights onto >= 0 after every step (weights are costs)")
     patience: int = _f(
         10,
