@@ -687,11 +687,13 @@ def demo_cmd(
     with stop_on_ctrl_c(d):
         s = run_demo(d, quick, device, settings=st, log=typer.echo)
     for kind, seg in s["segments"].items():
-        for n, r in seg["reductions"].items():
-            red = 100 * r["optimal_distance"]
-            typer.echo(
-                f"{kind}: {n} {abs(red):.0f} % {'below' if red >= 0 else 'above'} {r['vs']} (optimal-policy distance)"
-            )
+        sp = seg["random_seeds"]["reduction"]
+        typer.echo(
+            f"{kind}: irl_random {-100 * sp['mean']:+.0f} % vs random over {len(seg['random_seeds']['seeds'])} random "
+            f"seeds ({-100 * sp['max']:+.0f} to {-100 * sp['min']:+.0f} %), optimal-policy distance"
+        )
+        r = seg["reductions"]["irl_expert"]
+        typer.echo(f"{kind}: irl_expert {-100 * r['optimal_distance']:+.0f} % vs expert, optimal-policy distance")
     typer.echo(f"wrote {d / 'summary.json'} and {d / 'report.md'} in {s['elapsed_s']} s")
 
 
@@ -759,6 +761,13 @@ def ngsim_cmd(
     with stop_on_ctrl_c(d):
         s = run_dataset(m, d, device, cfg, location, max_cycles, typer.echo, load_train_config(train_config))
     for where, r in [*s["locations"].items(), *s["cross"].items()]:
+        sp = r["test"].get("random_seeds")
+        if sp and sp["reduction"]:
+            red = sp["reduction"]
+            typer.echo(
+                f"{where}: irl_random over {len(sp['seeds'])} random seeds {-100 * red['mean']:+.0f} % vs random "
+                f"({-100 * red['max']:+.0f} to {-100 * red['min']:+.0f} %)"
+            )
         for n, red in r["test"]["reductions"].items():
             lo, hi = red["optimal_distance_ci"]
             typer.echo(

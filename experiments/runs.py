@@ -19,6 +19,7 @@ from drive_irl.config import (
     Config,
     DriverStyle,
     TrainConfig,
+    Weights,
     configs_dir,
     load_config,
     load_driver_style,
@@ -46,7 +47,9 @@ class DemoSettings:
     eval_cycles: int | None = 150
     stride: int = 1
     seed: int = 7
-    """seed of the segments' roads and drivers and of the random weights"""
+    """seed of the segments' roads and drivers"""
+    random_seeds: tuple[int, ...] = (7, 8, 9, 10, 11)
+    """seeds of the random rewards (the random baseline is their mean and range, IRL(random) trained from each)"""
     real: bool = True
     train: TrainConfig = field(default_factory=TrainConfig)
 
@@ -60,6 +63,35 @@ class DemoSettings:
             stride=2,
             train=replace(TrainConfig(), epochs=40),
         )
+
+
+def random_inits(seeds) -> dict[str, Weights]:
+    """The random rewards of a run, one per seed: ``random_SEED``."""
+    return {f"random_{s}": replace(make_random(s), name=f"random_{s}") for s in seeds}
+
+
+def random_spread(test: dict, seeds) -> dict:
+    """Mean and range over the random seeds of random's and IRL(random)'s distance and of the reduction."""
+    rf, red = test["reward_functions"], test["reductions"]
+
+    def stat(xs):
+        xs = [x for x in xs if x is not None]
+        return {"mean": float(np.mean(xs)), "min": float(np.min(xs)), "max": float(np.max(xs))} if xs else None
+
+    return {
+        "seeds": list(seeds),
+        "random": stat([rf[f"random_{s}"]["mean_optimal_distance"] for s in seeds]),
+        "irl_random": stat([rf[f"irl_random_{s}"]["mean_optimal_distance"] for s in seeds]),
+        "reduction": stat([red[f"irl_random_{s}"]["optimal_distance"] for s in seeds if f"irl_random_{s}" in red]),
+    }
+
+
+def _spread(st: dict | None, unit: str) -> str:
+    if st is None:
+        return "n/a"
+    if unit == "%":
+        return f"{-100 * st['mean']:+.0f} % ({-100 * st['max']:+.0f} to {-100 * st['min']:+.0f} %)"
+    return f"{st['mean']:.3f} m ({st['min']:.3f} to {st['max']:.3f})"
 
 
 def training_summary(res, stats) -> dict:
@@ -117,8 +149,7 @@ def run_demo(
     if cfg is None:
         cfg = load_config(configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml"))
     expert = load_weights(configs_dir() / "weights" / "expert.toml")
-    rand = make_random(st.seed)
-    rand = replace(rand, name="random")
+    inits = {**random_inits(st.random_seeds), "expert": expert}
     style = load_driver_style(configs_dir() / "drivers" / "calm.toml")
     t_start = time.perf_counter()
     summary: dict = {
@@ -138,7 +169,7 @@ def run_demo(
         learned = {}
         bufs = []
         summary["training"][kind] = {}
-        for init_name, init in (("random", rand), ("expert", expert)):
+        for init_name, init in inits.items():
             buf_path = kdir / f"buffer_{init_name}.h5"
             stats = record(
                 jobs, cfg, init, str(buf_path), device, stride=st.stride, max_cycles=st.max_cycles, overwrite=True
@@ -165,13 +196,14 @@ def run_demo(
             learned[f"irl_{init_name}"] = res.weights
             summary["training"][kind][f"irl_{init_name}"] = training_summary(res, stats)
             log(f"[{kind}] IRL({init_name}): {training_line(res, stats)}")
-        weights = {"random": rand, "expert": expert, **learned}
+        weights = {**inits, **learned}
         # What a linear reward could reach at best on these policy sets (irl/diagnose.py)
         dg = diagnose(bufs, weights, iterations=300, seed=st.seed)
         summary["feature_ceiling"][kind] = dg
         log(f"[{kind}] test drives on {test_sc.id}")
         results = evaluate([(test_sc, None)], cfg, weights, expert, device, stride=st.stride, max_cycles=st.eval_cycles)
         summary["segments"][kind] = summarize(results)
+        summary["segments"][kind]["random_seeds"] = random_spread(summary["segments"][kind], st.random_seeds)
         figs = evaluation_figures(results, weights, kdir)
         write_per_cycle(kdir / "per_cycle.csv", results)
         for n, w in weights.items():
@@ -213,7 +245,12 @@ def run_demo(
                 "without a valid demonstration)"
             )
         report.append("")
-        for n in ("irl_random", "irl_expert"):
+        sp = summary["segments"][kind]["random_seeds"]
+        report.append(
+            f"- Over the {len(sp['seeds'])} random rewards: random {_spread(sp['random'], 'm')}, IRL(random) "
+            f"{_spread(sp['irl_random'], 'm')}, reduction {_spread(sp['reduction'], '%')}"
+        )
+        for n in learned:
             report.append(f"![{kind} {n} training]({kind}/{n}/training.png)")
         for f in figs:
             report.append(f"![{kind} {f.stem}]({kind}/{f.name})")
@@ -289,8 +326,12 @@ def run_transfer(
     results = evaluate(
         [(sc, None) for sc in test_sets], cfg, weights, expert, device, stride=stride, max_cycles=max_cycles
     )
+    test = summarize(results)
+    seeds = [int(n[7:]) for n in inits if n.startswith("random_") and n[7:].isdigit()]
+    if seeds:
+        test["random_seeds"] = random_spread(test, seeds)
     summary = {
-        "test": summarize(results),
+        "test": test,
         "training": training,
         "train_scenarios": [sc.id for sc in train_sets],
         "validation_scenarios": [sc.id for sc in validation_sets or ()],
@@ -382,6 +423,7 @@ def run_dataset(
     max_cycles: int | None = None,
     log: Callable[[str], None] = print,
     train_cfg: TrainConfig | None = None,
+    random_seeds: tuple[int, ...] = (7, 8, 9, 10, 11),
 ) -> dict:
     """Real drivers from a dataset manifest (experiments.dataset): per location, record on its train split, choose
     the epoch on its validation split, report on its test split; then every cross-location entry whose training
@@ -396,7 +438,6 @@ def run_dataset(
                 f"unknown location {n!r}; the manifest has {', '.join(manifest.locations)}", key="--location"
             )
     expert = load_weights(configs_dir() / "weights" / "expert.toml")
-    rand = replace(make_random(7), name="random")
     work = out / "scenarios"
 
     def load(files: list[str]) -> list[Scenario]:
@@ -417,7 +458,7 @@ def run_dataset(
             splits["test"],
             out / loc,
             cfg,
-            {"expert": expert, "random": rand},
+            {**random_inits(random_seeds), "expert": expert},
             device,
             train_cfg=train_cfg,
             max_cycles=max_cycles,
@@ -433,7 +474,10 @@ def run_dataset(
         res = evaluate([(sc, None) for sc in test], cfg, learned[c["train"]], expert, device, max_cycles=max_cycles)
         (out / name).mkdir(parents=True, exist_ok=True)
         write_per_cycle(out / name / "per_cycle.csv", res)
-        summary["cross"][name] = {"train": c["train"], "test": summarize(res), "test_scenarios": [sc.id for sc in test]}
+        t = summarize(res)
+        if all(f"random_{s}" in res for s in random_seeds):
+            t["random_seeds"] = random_spread(t, random_seeds)
+        summary["cross"][name] = {"train": c["train"], "test": t, "test_scenarios": [sc.id for sc in test]}
         log(f"{name}: weights of {c['train']} on {len(test)} files")
     _write(out / "summary.json", json.dumps(summary, indent=2))
     return summary

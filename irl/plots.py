@@ -49,7 +49,10 @@ def evaluation_figures(results: dict, weights: dict[str, Weights], out_dir: Path
     out_dir = Path(out_dir)
     files = []
     names = list(results)
-    colors = {n: c for n, c in zip(names, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False)}
+    palette = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    if len(names) > len(palette):  # several random seeds: enough distinct colours
+        palette = [plt.get_cmap("tab20")(i % 20) for i in range(len(names))]
+    colors = dict(zip(names, palette, strict=False))
     # weights (each normalized to sum 1, so reward functions of different scale compare)
     fig, ax = plt.subplots(figsize=(11, 3.6))
     wdt = 0.8 / max(len(weights), 1)

@@ -78,11 +78,12 @@ def test_a_tiny_real_driver_experiment_from_a_manifest(tmp_path, capsys):
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     loc = s["locations"]["us101"]
     assert loc["train_scenarios"] == ["USA_US101-4_1_T-1"] and loc["test_scenarios"] == ["USA_US101-5_1_T-1"]
-    red = loc["test"]["reductions"]["irl_random"]
-    assert red["vs"] == "random" and len(red["optimal_distance_ci"]) == 2 and red["demonstrations"] >= 2
+    red = loc["test"]["reductions"]["irl_random_7"]
+    assert loc["test"]["random_seeds"]["seeds"] == [7, 8, 9, 10, 11]
+    assert red["vs"] == "random_7" and len(red["optimal_distance_ci"]) == 2 and red["demonstrations"] >= 2
     assert s["cross"]["other"]["test_scenarios"] == ["USA_Lanker-9_1_T-1"]
     assert (tmp_path / "o" / "us101" / "per_cycle.csv").is_file() and (
         tmp_path / "o" / "other" / "per_cycle.csv"
     ).is_file()
-    assert "us101: irl_random" in out and "other: irl_expert" in out
+    assert "us101: irl_random over 5 random seeds" in out and "other: irl_expert" in out
     shutil.rmtree(tmp_path / "o")

@@ -385,17 +385,31 @@ def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
     from drive_irl.experiments.runs import DemoSettings, run_demo
 
     st = DemoSettings(
-        straight_m=150.0, curvy_m=150.0, max_cycles=6, eval_cycles=6, stride=3, train=TrainConfig(epochs=3), real=False
+        straight_m=150.0,
+        curvy_m=150.0,
+        max_cycles=6,
+        eval_cycles=6,
+        stride=3,
+        train=TrainConfig(epochs=3),
+        real=False,
+        random_seeds=(3, 4),
     )
     s = run_demo(tmp_path, cfg=small_config(), settings=st, log=lambda _m: None)
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert set(saved["segments"]) == {"straight", "curvy"}
     for kind in ("straight", "curvy"):
         rf = saved["segments"][kind]["reward_functions"]
-        assert set(rf) == {"random", "expert", "irl_random", "irl_expert"}
+        assert set(rf) == {"random_3", "random_4", "expert", "irl_random_3", "irl_random_4", "irl_expert"}
         assert all(r["cycles"] > 0 and r["mean_optimal_distance"] >= 0 for r in rf.values())
-        assert set(saved["segments"][kind]["reductions"]) == {"irl_random", "irl_expert"}
-        assert set(saved["training"][kind]) == {"irl_random", "irl_expert"}
+        red = saved["segments"][kind]["reductions"]
+        assert set(red) == {"irl_random_3", "irl_random_4", "irl_expert"}
+        assert set(saved["training"][kind]) == set(red)
+        sp = saved["segments"][kind]["random_seeds"]
+        assert sp["seeds"] == [3, 4]
+        d = [rf["random_3"]["mean_optimal_distance"], rf["random_4"]["mean_optimal_distance"]]
+        assert sp["random"] == {"mean": np.mean(d), "min": min(d), "max": max(d)}
+        r = [red["irl_random_3"]["optimal_distance"], red["irl_random_4"]["optimal_distance"]]
+        assert sp["reduction"]["min"] == min(r) and sp["reduction"]["max"] == max(r)
         fc = saved["feature_ceiling"][kind]
         assert fc["best_policy_distance"] <= fc["linear_ceiling"]["all_distance"] + 1e-9
     assert s["elapsed_s"] > 0

@@ -328,7 +328,7 @@ def test_sigint_during_the_demo_exits_130_without_a_summary(tmp_path):
     out = tmp_path / "d"
     p = _cli(["demo", "--quick", "--out", out], env)
     deadline = time.time() + 300
-    while not (out / "straight" / "irl_random" / "history.csv").exists() and time.time() < deadline:
+    while not (out / "straight" / "irl_random_7" / "history.csv").exists() and time.time() < deadline:
         time.sleep(0.05)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=120)
