@@ -45,12 +45,16 @@ def source_files(source: Path) -> dict[str, str | Path]:
         xml = {p.name: p for p in source.rglob("*.xml")}
         return xml or {p.stem + ".xml": p for p in source.rglob("*.json")}
     if not source.is_file():
-        raise InputError("dataset source not found (a folder of CommonRoad XML or a .tar.xz archive)", source)
+        raise InputError(
+            "dataset source not found (a folder of CommonRoad XML or imported JSON, or a .tar.xz archive; relative "
+            "to the current folder); pass --data",
+            source,
+        )
     try:
         with tarfile.open(source) as tf:
             return {Path(m.name).name: m.name for m in tf.getmembers() if m.isfile() and m.name.endswith(".xml")}
-    except (tarfile.TarError, OSError) as e:
-        raise InputError(f"not a readable archive: {e}", source) from None
+    except (tarfile.TarError, OSError, EOFError):
+        raise InputError("not a readable .tar.xz archive (nor a folder)", source) from None
 
 
 def read_manifest(path: str | Path, source: str | Path | None = None) -> Manifest:
