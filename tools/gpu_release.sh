@@ -4,8 +4,8 @@
 #   bench  drive-irl bench (full sweep; SWEEP=0 skips it); with BASE=<older checkout> first an A/B of the
 #          paper-scale cycle, this checkout against BASE, alternating on the same GPU
 #   demo   drive-irl demo on CUDA (paper scale)
-#   real   the shipped NGSIM manifest (configs/ngsim.toml): US-101, Lankershim, Lankershim -> Peachtree (scenario
-#          JSON of its files in $NGSIM/ngsim)
+#   real_us101, real_lanker   the shipped NGSIM manifest (configs/ngsim.toml), one location each (Lankershim with
+#          Lankershim -> Peachtree); scenario JSON of its files in $NGSIM/ngsim
 #   checks planted weights and closed-loop plan checks (straight, curvy, urban) with the expert
 # Prepare with tools/gpu_prepare.sh (base checkout, NGSIM JSON). Needs PYTHONPATH holding warp (WARP_SITE,
 # default /tmp/site) and this checkout. Usage: bash tools/gpu_release.sh PART... (default: all)
@@ -15,7 +15,7 @@ NGSIM=${NGSIM:-runs}
 mkdir -p "$OUT"
 OUT=$(cd "$OUT" && pwd)
 D="python -m drive_irl.cli.main"
-parts=${*:-tests bench demo real checks}
+parts=${*:-tests bench demo real_us101 real_lanker checks}
 log() { tee -a "$OUT/log.txt"; }
 for part in $parts; do
   echo "== $part $(date -u +%FT%TZ)" | log
@@ -47,8 +47,10 @@ EOF
       ;;
     demo)
       timeout 200 $D demo --device cuda:0 --out "$OUT/demo" 2>&1 | grep -E "IRL|below|above|wrote" | log ;;
-    real)
-      timeout 560 $D experiment ngsim --data "$NGSIM/ngsim" --device cuda:0 --out "$OUT/ngsim" 2>&1 | tail -12 | log ;;
+    real_us101|real_lanker)  # one location per command (each fits 10 minutes); lanker also runs lanker -> Peachtree
+      loc=${part#real_}
+      timeout 580 $D experiment ngsim --data "$NGSIM/ngsim" --location "$loc" --device cuda:0 \
+        --out "$OUT/ngsim_$loc" 2>&1 | tail -14 | log ;;
     checks)
       timeout 200 $D experiment planted --device cuda:0 --out "$OUT/planted" 2>&1 | tail -4 | log
       mkdir -p "$OUT/plan"
@@ -58,7 +60,7 @@ EOF
       done
       python -c "import json; json.dump({k: json.load(open(f'$OUT/plan/{k}/metrics.json'))['summary'] for k in \
         ('straight', 'curvy', 'urban')}, open('$OUT/plan_checks.json', 'w'), indent=1)" ;;
-    *) echo "unknown part $part (tests bench demo real checks)" >&2; exit 2 ;;
+    *) echo "unknown part $part (tests bench demo real_us101 real_lanker checks)" >&2; exit 2 ;;
   esac
 done
 # What comes back: the log, the JSON results (summaries, bench) in one archive; no buffers or checkpoints.
