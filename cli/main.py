@@ -525,7 +525,7 @@ def train_cmd(
     from drive_irl.irl.buffer import read_buffer
     from drive_irl.irl.plots import training_figure
     from drive_irl.irl.record import record
-    from drive_irl.irl.train import train
+    from drive_irl.irl.train import chosen_line, train
 
     tc = load_train_config(
         train_config,
@@ -577,7 +577,7 @@ def train_cmd(
         f"{res.history[0]['train_evd']:.4g} -> {h['train_evd']:.4g} ({-100 * res.evd_reduction:+.0f} %; mean "
         f"|EVD| {-100 * res.evd_abs_reduction:+.0f} %), ED "
         f"{res.history[0]['train_ed']:.4g} -> {h['train_ed']:.4g} m ({-100 * res.ed_reduction:+.0f} %); "
-        f"wrote {d / 'weights.toml'} (epoch {res.chosen_epoch}, the lowest validation ED)"
+        f"wrote {d / 'weights.toml'}: {chosen_line(res)}"
     )
     if res.interrupted:
         raise typer.Exit(130)

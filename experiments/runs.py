@@ -32,7 +32,7 @@ from drive_irl.irl.diagnose import diagnose
 from drive_irl.irl.evaluate import evaluate, summarize, write_per_cycle
 from drive_irl.irl.plots import evaluation_figures, training_figure
 from drive_irl.irl.record import record
-from drive_irl.irl.train import train
+from drive_irl.irl.train import chosen_line, train
 from drive_irl.world.generators import make
 from drive_irl.world.scenario import Scenario, read_scenario
 
@@ -112,7 +112,7 @@ def training_line(res, stats) -> str:
     return (
         f"{stats.cycles} cycles ({stats.without_demo} without a valid demonstration), EVD "
         f"{-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %, {len(res.history) - 1} epochs "
-        f"({res.stop_reason}), weights of epoch {res.chosen_epoch} (lowest validation ED)"
+        f"({res.stop_reason}), {chosen_line(res)}"
     )
 
 

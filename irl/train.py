@@ -143,6 +143,13 @@ class TrainResult:
     """why training ended: the stopping rule that fired, the epoch limit, or an interruption"""
 
 
+def chosen_line(res) -> str:
+    """Which epoch's weights a training kept, and why."""
+    if not res.history or not res.history[-1]["val_cycles"]:
+        return "weights of the last epoch (no car held out for validation)"
+    return f"weights of epoch {res.chosen_epoch} (lowest validation ED)"
+
+
 def _metrics(theta_n: np.ndarray, cs: CycleSet) -> tuple[float, float, float, float]:
     """Mean signed EVD, mean ED, log-likelihood per demonstration, mean |EVD|."""
     if cs.n == 0:
