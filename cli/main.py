@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
@@ -416,6 +417,42 @@ def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> dict:
 
 
 # ----------------------------------------------------------------------------------------------- learning
+DatasetOpt = Annotated[
+    Path | None, typer.Option("--dataset", help="Dataset manifest TOML (docs/formats.md); use with --split.")
+]
+SplitOpt = Annotated[
+    str | None,
+    typer.Option("--split", help="LOCATION/SPLIT of --dataset (e.g. us101/train, or CROSS/test of a cross entry)."),
+]
+DataOpt = Annotated[Path | None, typer.Option("--data", help="The manifest's files elsewhere (archive or folder).")]
+
+
+def _scenario_paths(
+    scenarios: list[Path] | None, dataset: Path | None, split: str | None, data: Path | None, cfg, work: Path
+) -> list[Path]:
+    """--scenario files, and the scenarios of a dataset split (imported into ``work``, checksums checked)."""
+    from drive_irl.experiments.dataset import read_manifest
+    from drive_irl.experiments.dataset import scenarios as dataset_scenarios
+
+    paths = list(scenarios or [])
+    if (dataset is None) != (split is None):
+        raise InputError("--dataset and --split go together", key="--split")
+    if dataset is not None:
+        m = read_manifest(dataset, data)
+        where, _, part = split.partition("/")
+        if where in m.locations and part in m.locations[where]:
+            files = m.locations[where][part]
+        elif where in m.cross and part == "test":
+            files = m.cross[where]["test"]
+        else:
+            known = [f"{loc}/{k}" for loc, sp in m.locations.items() for k in sp] + [f"{c}/test" for c in m.cross]
+            raise InputError(f"{split!r} is no split of {dataset}; known: {', '.join(known)}", key="--split")
+        paths += dataset_scenarios(m, files, work, cfg.planner.horizon_s)
+    if not paths:
+        raise InputError("give --scenario files or --dataset with --split", key="--scenario")
+    return paths
+
+
 def _jobs(scenarios: list[Path], demo: list[str] | None):
     from drive_irl.world.scenario import read_scenario
 
@@ -434,8 +471,13 @@ def _jobs(scenarios: list[Path], demo: list[str] | None):
 
 @app.command("record")
 def record_cmd(
-    scenario: Annotated[list[Path], typer.Option("--scenario", help="Scenario JSON (repeat for several).")],
     out: Annotated[Path, typer.Option("--out", help="Replay buffer (HDF5) to write.")],
+    scenario: Annotated[
+        list[Path] | None, typer.Option("--scenario", help="Scenario JSON (repeat for several).")
+    ] = None,
+    dataset: DatasetOpt = None,
+    split: SplitOpt = None,
+    data: DataOpt = None,
     weights: Annotated[Path | None, typer.Option("--weights", help="Recording weights TOML (default expert).")] = None,
     demo: Annotated[list[str] | None, typer.Option("--demo", help="Demonstration id (repeat; default all).")] = None,
     device: DeviceOpt = "cpu",
@@ -451,7 +493,8 @@ def record_cmd(
 
     cfg = _load_cfg(config)
     w = _load_weights(weights)
-    jobs = _jobs(scenario, demo)
+    with tempfile.TemporaryDirectory() as work:
+        jobs = _jobs(_scenario_paths(scenario, dataset, split, data, cfg, Path(work)), demo)
     if out.exists() and not resume:
         fail(f"{out}: exists; pass --resume to continue it, or remove it first")
     _out_file(out, (".h5", ".hdf5"))
@@ -585,9 +628,12 @@ def train_cmd(
 
 @app.command("evaluate")
 def evaluate_cmd(
-    scenario: Annotated[list[Path], typer.Option("--scenario", help="Held-out scenario JSON (repeat).")],
     weights: Annotated[list[str], typer.Option("--weights", help="NAME=W.toml (repeat; one test drive each).")],
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
+    scenario: Annotated[list[Path] | None, typer.Option("--scenario", help="Held-out scenario JSON (repeat).")] = None,
+    dataset: DatasetOpt = None,
+    split: SplitOpt = None,
+    data: DataOpt = None,
     demo: Annotated[list[str] | None, typer.Option("--demo", help="Demonstration id (repeat; default all).")] = None,
     expert: Annotated[
         Path | None,
@@ -605,7 +651,8 @@ def evaluate_cmd(
     ws = _named_weights(weights)
     cfg = _load_cfg(config)
     ex = _load_weights(expert)
-    jobs = _jobs(scenario, demo)
+    with tempfile.TemporaryDirectory() as work:
+        jobs = _jobs(_scenario_paths(scenario, dataset, split, data, cfg, Path(work)), demo)
     d = _out_dir(out)
     with progress_bar(1, "evaluate") as cb:
         res = evaluate(jobs, cfg, ws, ex, device, stride, max_cycles, cb)

@@ -6,6 +6,7 @@ import shutil
 
 import pytest
 
+from drive_irl.config import configs_dir
 from drive_irl.errors import InputError
 from drive_irl.experiments.dataset import read_manifest
 
@@ -87,3 +88,31 @@ def test_a_tiny_real_driver_experiment_from_a_manifest(tmp_path, capsys):
     ).is_file()
     assert "us101: irl_random over 5 random seeds" in out and "other: irl_expert" in out
     shutil.rmtree(tmp_path / "o")
+
+
+def test_record_and_evaluate_take_a_dataset_split(tmp_path, capsys):
+    src, sums = sample_files(tmp_path)
+    m = manifest(tmp_path, src, sums, 'train = ["USA_US101-4_*"]\ntest = ["USA_US101-5_*"]')
+    cfg = tmp_path / "p.toml"
+    cfg.write_text("[planner]\nbudget = 64\nactions_lon = 4\nactions_lat = 4\nhorizon_steps = 4\nsubsteps = 5\n")
+    common = ["--dataset", str(m), "--config", str(cfg), "--max-cycles", "2"]
+    code, out, err = run_cli(["record", "--split", "us101/train", "--out", str(tmp_path / "b.h5"), *common], capsys)
+    assert code == 0, err
+    from drive_irl.irl.buffer import read_buffer
+
+    assert {s["scenario"] for s in read_buffer(tmp_path / "b.h5").sources} == {"USA_US101-4_1_T-1"}
+    args = [
+        "evaluate",
+        "--split",
+        "us101/test",
+        "--weights",
+        f"e={configs_dir() / 'weights' / 'expert.toml'}",
+        "--out",
+        str(tmp_path / "e"),
+        *common,
+    ]
+    code, out, err = run_cli(args, capsys)
+    assert code == 0, err
+    assert "USA_US101-5_1_T-1" in (tmp_path / "e" / "per_cycle.csv").read_text()
+    code, out, err = run_cli(["record", "--split", "us101/nope", "--out", str(tmp_path / "c.h5"), *common], capsys)
+    assert code == 1 and "no split of" in err and "us101/train" in err
