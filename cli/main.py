@@ -26,8 +26,10 @@ app = typer.Typer(
 )
 scenario_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Make and look at scenarios.")
 import_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Import scenarios from other formats.")
+weights_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Write reward weights.")
 app.add_typer(scenario_app, name="scenario")
 app.add_typer(import_app, name="import")
+app.add_typer(weights_app, name="weights")
 
 DeviceOpt = Annotated[str, typer.Option("--device", help="Warp device: cpu or cuda:0.")]
 ConfigOpt = Annotated[
@@ -509,6 +511,24 @@ def record_cmd(
         f"without a valid demonstration, {st.fallbacks} fallbacks"
         + (f", {st.short_demos} demonstration(s) shorter than the horizon skipped" if st.short_demos else "")
     )
+
+
+@weights_app.command("random")
+def weights_random_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Weights TOML to write.")],
+    seed: Annotated[int, typer.Option("--seed", min=0, max=2**31 - 1, help="Seed (the demo's are 7 to 11).")] = 7,
+):
+    """A random reward: 12 weights uniform in [0, 1) from the seed, as the demo's random_SEED."""
+    from dataclasses import replace
+
+    from drive_irl.config import random_weights
+
+    w = replace(random_weights(seed), name=f"random_{seed}")
+    p = _out_file(out, (".toml",))
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(w.to_toml())
+    tmp.replace(p)
+    typer.echo(f"wrote {p} (random_{seed})")
 
 
 @app.command("train")

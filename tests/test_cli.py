@@ -4,6 +4,8 @@ import json
 
 import pytest
 
+from drive_irl.config import load_weights
+
 from .conftest import DATA, run_cli, small_config
 
 
@@ -180,3 +182,14 @@ def test_help_shows_units_and_table_names(capsys):
     """Square brackets in option help (units, TOML tables) are printed, not taken for markup."""
     code, out, _ = run_cli(["plan", "--help"], capsys)
     assert code == 0 and "MPC period [s]" in out and "[planner], [vehicle], [features]" in out
+
+
+def test_weights_random_writes_the_demos_random_reward(tmp_path, capsys):
+    from drive_irl.experiments.runs import random_inits
+
+    code, out, err = run_cli(["weights", "random", "--seed", "9", "--out", str(tmp_path / "r.toml")], capsys)
+    assert code == 0, err
+    w = load_weights(tmp_path / "r.toml")
+    assert w.theta == random_inits([9])["random_9"].theta
+    code, out, err = run_cli(["weights", "random", "--seed", "9", "--out", str(tmp_path / "r.png")], capsys)
+    assert code == 1 and "unsupported file type" in err
