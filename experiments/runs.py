@@ -466,7 +466,8 @@ def run_dataset(
             validation_sets=splits.get("validation"),
         )
         summary["locations"][loc] = s
-        learned[loc] = {n: load_weights(out / loc / f"weights_{n}.toml") for n in s["test"]["reward_functions"]}
+        names = [n for n in s["test"]["reward_functions"] if n not in s["test"]["baselines"]]
+        learned[loc] = {n: load_weights(out / loc / f"weights_{n}.toml") for n in names}
     for name, c in manifest.cross.items():
         if c["train"] not in learned:
             continue

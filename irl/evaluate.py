@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from drive_irl.config import Config, Weights
+from drive_irl.world.odometry import Odometry
 from drive_irl.world.scenario import Scenario
 
 from .maxent import segment_softmax
@@ -35,6 +36,7 @@ def evaluate(
     total = sum(len(t) for *_, t in plan) * len(weights)
     keys = ("optimal_distance", "expected_distance", "expected_expert_value")
     out = {name: {k: [] for k in keys} for name in weights}
+    base = {name: [] for name in BASELINES}
     where: dict[str, list] = {"scenario": [], "demonstration": [], "cycle": [], "t": []}
     theta_e = None if expert is None else expert.as_array().astype(np.float64)
     done = 0
@@ -46,6 +48,7 @@ def evaluate(
         where["demonstration"] += [d.id] * len(times)
         where["cycle"] += list(range(len(times)))
         where["t"] += [float(t) for t in times]
+        closest = np.full(len(times), np.inf)
         for name, w in weights.items():
             th = w.as_array()
             r = out[name]
@@ -59,11 +62,16 @@ def evaluate(
                         r[k].append(np.nan)
                     continue
                 dist = ps.distance.astype(np.float64) / horizon
+                closest[c] = min(closest[c], float(dist.min()))
                 p, _ = segment_softmax(ps.value.astype(np.float64), np.array([0]))
                 r["optimal_distance"].append(float(dist[ps.selected]))
                 r["expected_distance"].append(float(p @ dist))
                 ev = np.nan if theta_e is None else float(p @ -(ps.features.astype(np.float64) @ theta_e))
                 r["expected_expert_value"].append(ev)
+        base["oracle"] += closest.tolist()
+        for t in times:
+            base["constant_velocity"].append(extrapolation_distance(d.odometry, float(t), cfg, turn=False))
+            base["ctrv"].append(extrapolation_distance(d.odometry, float(t), cfg, turn=True))
     n = len(where["t"])
     ok = np.ones(n, dtype=bool)
     for r in out.values():
@@ -75,7 +83,42 @@ def evaluate(
             res[name]["expected_expert_value"] = np.zeros(0)
         res[name].update({k: np.asarray(v)[ok] for k, v in where.items()})
         res[name]["left_out"] = np.asarray(int(n - ok.sum()))
+    for name, v in base.items():  # only the columns that have a meaning for a baseline
+        res[name] = {"optimal_distance": np.asarray(v, dtype=np.float64).reshape(n)[ok]}
+        res[name]["expected_distance"] = res[name]["optimal_distance"]
+        res[name]["expected_expert_value"] = np.zeros(0)
+        res[name].update({k: np.asarray(v)[ok] for k, v in where.items()})
+        res[name]["left_out"] = np.asarray(int(n - ok.sum()))
     return res
+
+
+BASELINES = ("constant_velocity", "ctrv", "oracle")
+"""What every evaluation reports beside the reward functions: the human's state at the cycle's start extrapolated
+at constant velocity and heading, or at constant turn rate and velocity (the turn rate from the wheel angle,
+v tan(delta) / L), scored by the planner's own projection distance; and the closest policy the planner
+proposed in that cycle under any of the evaluated reward functions."""
+
+
+def extrapolation_distance(odometry: Odometry, t0: float, cfg: Config, turn: bool) -> float:
+    """Time-averaged projection distance [m] (the planner's: sum over sub-steps of alpha^t (position error + w_yaw
+    yaw error^2) dt, over the horizon) of the human's start state extrapolated with constant speed and heading,
+    or, with ``turn``, constant turn rate (CTRV)."""
+    pc = cfg.planner
+    dt = pc.transition_s / pc.substeps
+    tau = dt * np.arange(1, pc.horizon_steps * pc.substeps + 1)
+    s0 = odometry.at(t0)
+    x0, y0, yaw0, v0, d0 = (float(s0[k][0]) for k in ("x", "y", "yaw", "v", "delta"))
+    w = v0 * np.tan(d0) / cfg.vehicle.wheelbase_m if turn else 0.0
+    yaw = yaw0 + w * tau
+    if abs(w) > 1e-9:
+        x = x0 + v0 / w * (np.sin(yaw) - np.sin(yaw0))
+        y = y0 - v0 / w * (np.cos(yaw) - np.cos(yaw0))
+    else:
+        x, y = x0 + v0 * tau * np.cos(yaw0), y0 + v0 * tau * np.sin(yaw0)
+    o = odometry.at(np.minimum(t0 + tau, odometry.t[-1]), ("x", "y", "yaw"))
+    dyaw = (yaw - o["yaw"] + np.pi) % (2 * np.pi) - np.pi
+    err = np.hypot(x - o["x"], y - o["y"]) + pc.projection_yaw_weight_m * dyaw**2
+    return float(np.sum(pc.projection_discount**tau * err) * dt / pc.horizon_s)
 
 
 def bootstrap_reduction(
@@ -147,7 +190,7 @@ def summarize(results: dict[str, dict[str, np.ndarray]], pairs: dict[str, str] |
                 "expected_distance": 1.0 - rf[a]["mean_expected_distance"] / rf[b]["mean_expected_distance"],
                 "demonstrations": int(len(np.unique(groups))),
             }
-    out = {"reward_functions": rf, "reductions": red}
+    out = {"reward_functions": rf, "reductions": red, "baselines": [b for b in BASELINES if b in results]}
     first = next(iter(results.values()), None)
     if first is not None and "scenario" in first:
         out["cycles_left_out"] = int(first["left_out"])

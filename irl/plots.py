@@ -97,6 +97,7 @@ def evaluation_figures(results: dict, weights: dict[str, Weights], out_dir: Path
     ax.set_ylabel("optimal-policy distance [m]")
     _finish(fig, ax, out_dir / f"{prefix}distance_over_cycles.png", files)
     # expected value under the expert reward vs expected distance
+    names = [n for n in names if n in weights]  # the reward functions (baselines have no expected value)
     if all(len(results[n]["expected_expert_value"]) for n in names):
         fig, ax = plt.subplots(figsize=(6, 4.5))
         for n in names:

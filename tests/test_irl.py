@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 from drive_irl.config import TrainConfig, configs_dir, load_weights, random_weights
 from drive_irl.errors import InputError
 from drive_irl.irl.buffer import BufferWriter, CycleRecord, read_buffer
+from drive_irl.irl.evaluate import BASELINES
 from drive_irl.irl.maxent import Batch, cycle_stats, gradient, log_likelihood, segment_softmax
 from drive_irl.irl.record import record
 from drive_irl.irl.train import split_by_car, train
@@ -295,6 +296,11 @@ def test_evaluate_summarizes_reward_functions(tmp_path, tiny_scenario, capsys):
         / s["reward_functions"]["random"]["mean_optimal_distance"]
     )
     assert red == pytest.approx(want)
+    # the baselines: on the same cycles; the oracle is the closest policy of any of the three sets
+    assert s["baselines"] == ["constant_velocity", "ctrv", "oracle"]
+    best = np.minimum.reduce([res[n]["optimal_distance"] for n in ws])
+    assert np.all(res["oracle"]["optimal_distance"] <= best + 1e-12)
+    assert all(s["reward_functions"][b]["cycles"] == 5 for b in s["baselines"])
     ev = {n: s["reward_functions"][n]["mean_expected_expert_value"] for n in ws}
     assert all(v < 0 for v in ev.values())  # V = -theta . f with theta, f >= 0
     # the same cycles for every reward function, one row each in per_cycle.csv
@@ -307,7 +313,10 @@ def test_evaluate_summarizes_reward_functions(tmp_path, tiny_scenario, capsys):
 
     write_per_cycle(tmp_path / "per_cycle.csv", res)
     lines = (tmp_path / "per_cycle.csv").read_text().splitlines()
-    assert lines[0] == "scenario,demonstration,cycle,t,expert_distance,random_distance,irl_random_distance"
+    assert lines[0] == (
+        "scenario,demonstration,cycle,t,expert_distance,random_distance,irl_random_distance,"
+        "constant_velocity_distance,ctrv_distance,oracle_distance"
+    )
     assert len(lines) == 6
 
 
@@ -399,7 +408,12 @@ def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
     assert set(saved["segments"]) == {"straight", "curvy"}
     for kind in ("straight", "curvy"):
         rf = saved["segments"][kind]["reward_functions"]
-        assert set(rf) == {"random_3", "random_4", "expert", "irl_random_3", "irl_random_4", "irl_expert"}
+        assert set(rf) == {"random_3", "random_4", "expert", "irl_random_3", "irl_random_4", "irl_expert"} | set(
+            BASELINES
+        )
+        assert saved["segments"][kind]["baselines"] == list(BASELINES)
+        oracle = rf["oracle"]["mean_optimal_distance"]
+        assert all(oracle <= r["mean_optimal_distance"] + 1e-9 for n, r in rf.items() if n not in BASELINES)
         assert all(r["cycles"] > 0 and r["mean_optimal_distance"] >= 0 for r in rf.values())
         red = saved["segments"][kind]["reductions"]
         assert set(red) == {"irl_random_3", "irl_random_4", "irl_expert"}
@@ -602,3 +616,29 @@ def test_validation_holds_out_whole_cars_and_the_weights_are_the_epoch_it_prefer
     assert res.history[0]["val_cycles"] == 20 and res.chosen_epoch == int(np.argmin(val))
     back = load_weights(tmp_path / "t" / "weights.toml")
     np.testing.assert_allclose(back.theta, res.weights.theta, rtol=1e-6)
+
+
+def test_extrapolation_baselines_score_a_driver_who_keeps_speed_and_turn_rate_as_zero():
+    from drive_irl.irl.evaluate import extrapolation_distance
+    from drive_irl.world.odometry import Odometry
+
+    cfg = small_config()
+    t = np.linspace(0.0, 12.0, 121)
+    v, w = 12.0, 0.08  # a circle of radius 150 m at 12 m/s
+    yaw = 0.3 + w * t
+    circle = {"t": t, "x": v / w * np.sin(yaw), "y": -v / w * np.cos(yaw), "yaw": yaw, "v": np.full_like(t, v)}
+    circle["delta"] = np.full_like(t, np.arctan(w * cfg.vehicle.wheelbase_m / v))
+    od = Odometry.from_columns(circle, "circle")
+    assert extrapolation_distance(od, 2.0, cfg, turn=True) < 1e-3
+    cv = extrapolation_distance(od, 2.0, cfg, turn=False)
+    # straight on from the circle: the gap to the arc's point at the same time, plus the yaw term
+    pc = cfg.planner
+    tau = pc.transition_s / pc.substeps * np.arange(1, pc.horizon_steps * pc.substeps + 1)
+    r = v / w
+    gap = np.hypot(v * tau - r * np.sin(w * tau), r * (1 - np.cos(w * tau)))
+    gap += pc.projection_yaw_weight_m * (w * tau) ** 2
+    want = np.sum(pc.projection_discount**tau * gap) * pc.transition_s / pc.substeps / pc.horizon_s
+    assert cv == pytest.approx(want, rel=1e-3)
+    line = {k: (t if k == "t" else 5.0 * t if k == "x" else np.zeros_like(t)) for k in ("t", "x", "y", "yaw")}
+    od = Odometry.from_columns({**line, "v": np.full_like(t, 5.0), "delta": np.zeros_like(t)}, "line")
+    assert extrapolation_distance(od, 1.0, cfg, turn=False) < 1e-9

@@ -239,9 +239,14 @@ def test_sigint_during_record_and_train_keeps_whole_files(tmp_path):
     )
     buf = tmp_path / "b.h5"
     p = _cli(["record", "--scenario", sc, "--config", cfgp, "--out", buf], env)
-    while not buf.exists():
-        time.sleep(0.05)
-    time.sleep(2.5)
+    deadline = time.time() + 120
+    while time.time() < deadline:  # until the first cycles are flushed (however loaded the machine is)
+        try:
+            if read_buffer(buf).n_cycles >= 1:
+                break
+        except InputError:  # not there yet, or caught between two flushes
+            pass
+        time.sleep(0.1)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130 and "--resume" in err and "Traceback" not in err
