@@ -636,9 +636,9 @@ def train_cmd(
     training_figure(res.history, d / "training.png")
     h = res.history[-1]
     typer.echo(
-        f"{len(res.history) - 1} epochs ({res.stop_reason}): EVD "
-        f"{res.history[0]['train_evd']:.4g} -> {h['train_evd']:.4g} ({-100 * res.evd_reduction:+.0f} %; mean "
-        f"|EVD| {-100 * res.evd_abs_reduction:+.0f} %), ED "
+        f"{len(res.history) - 1} epochs ({res.stop_reason}): mean |EVD| "
+        f"{res.history[0]['train_evd_abs']:.4g} -> {h['train_evd_abs']:.4g} ({-100 * res.evd_abs_reduction:+.0f} %;"
+        f" signed EVD {-100 * res.evd_reduction:+.0f} %), ED "
         f"{res.history[0]['train_ed']:.4g} -> {h['train_ed']:.4g} m ({-100 * res.ed_reduction:+.0f} %); "
         f"wrote {d / 'weights.toml'}: {chosen_line(res)}"
     )

@@ -110,8 +110,8 @@ def training_summary(res, stats) -> dict:
 
 def training_line(res, stats) -> str:
     return (
-        f"{stats.cycles} cycles ({stats.without_demo} without a valid demonstration), EVD "
-        f"{-100 * res.evd_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %, {len(res.history) - 1} epochs "
+        f"{stats.cycles} cycles ({stats.without_demo} without a valid demonstration), mean |EVD| "
+        f"{-100 * res.evd_abs_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %, {len(res.history) - 1} epochs "
         f"({res.stop_reason}), {chosen_line(res)}"
     )
 
@@ -239,8 +239,8 @@ def run_demo(
         )
         for n, tr in summary["training"][kind].items():
             report.append(
-                f"- {n} training: EVD {-100 * tr['evd_reduction']:+.0f} % (mean |EVD| "
-                f"{-100 * tr['evd_abs_reduction']:+.0f} %), ED "
+                f"- {n} training: mean |EVD| {-100 * tr['evd_abs_reduction']:+.0f} % (signed EVD "
+                f"{-100 * tr['evd_reduction']:+.0f} %), ED "
                 f"{-100 * tr['ed_reduction']:+.0f} % ({tr['cycles']} cycles, {tr['cycles_without_demo']} "
                 "without a valid demonstration)"
             )
