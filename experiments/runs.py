@@ -29,7 +29,7 @@ from drive_irl.config import random_weights as make_random
 from drive_irl.errors import InputError
 from drive_irl.irl.buffer import read_buffer
 from drive_irl.irl.diagnose import diagnose
-from drive_irl.irl.evaluate import evaluate, summarize, write_per_cycle
+from drive_irl.irl.evaluate import bootstrap_reduction, evaluate, summarize, write_per_cycle
 from drive_irl.irl.plots import evaluation_figures, training_figure
 from drive_irl.irl.record import record
 from drive_irl.irl.train import chosen_line, train
@@ -70,8 +70,20 @@ def random_inits(seeds) -> dict[str, Weights]:
     return {f"random_{s}": replace(make_random(s), name=f"random_{s}") for s in seeds}
 
 
-def random_spread(test: dict, seeds) -> dict:
-    """Mean and range over the random seeds of random's and IRL(random)'s distance and of the reduction."""
+def pooled_reduction(results: dict, seeds) -> dict:
+    """IRL(random) against random, both averaged over the seeds cycle by cycle: the reduction and its 95 % paired
+    bootstrap interval over cars (irl.evaluate.bootstrap_reduction)."""
+    a = np.mean([results[f"irl_random_{s}"]["optimal_distance"] for s in seeds], axis=0)
+    b = np.mean([results[f"random_{s}"]["optimal_distance"] for s in seeds], axis=0)
+    first = results[f"random_{seeds[0]}"]
+    cars = np.char.add(np.char.add(first["scenario"].astype(str), "/"), first["demonstration"].astype(str))
+    lo, hi = bootstrap_reduction(a, b, cars)
+    return {"optimal_distance": float(1.0 - a.mean() / b.mean()), "optimal_distance_ci": [lo, hi]}
+
+
+def random_spread(test: dict, seeds, results: dict | None = None) -> dict:
+    """Mean and range over the random seeds of random's and IRL(random)'s distance and of the reduction; with the
+    per-cycle ``results``, also the reduction of the seeds' mean with its interval over cars (``pooled``)."""
     rf, red = test["reward_functions"], test["reductions"]
 
     def stat(xs):
@@ -83,6 +95,7 @@ def random_spread(test: dict, seeds) -> dict:
         "random": stat([rf[f"random_{s}"]["mean_optimal_distance"] for s in seeds]),
         "irl_random": stat([rf[f"irl_random_{s}"]["mean_optimal_distance"] for s in seeds]),
         "reduction": stat([red[f"irl_random_{s}"]["optimal_distance"] for s in seeds if f"irl_random_{s}" in red]),
+        **({"pooled": pooled_reduction(results, list(seeds))} if results is not None and len(rf) else {}),
     }
 
 
@@ -203,7 +216,7 @@ def run_demo(
         log(f"[{kind}] test drives on {test_sc.id}")
         results = evaluate([(test_sc, None)], cfg, weights, expert, device, stride=st.stride, max_cycles=st.eval_cycles)
         summary["segments"][kind] = summarize(results)
-        summary["segments"][kind]["random_seeds"] = random_spread(summary["segments"][kind], st.random_seeds)
+        summary["segments"][kind]["random_seeds"] = random_spread(summary["segments"][kind], st.random_seeds, results)
         figs = evaluation_figures(results, weights, kdir)
         write_per_cycle(kdir / "per_cycle.csv", results)
         for n, w in weights.items():
@@ -329,7 +342,7 @@ def run_transfer(
     test = summarize(results)
     seeds = [int(n[7:]) for n in inits if n.startswith("random_") and n[7:].isdigit()]
     if seeds:
-        test["random_seeds"] = random_spread(test, seeds)
+        test["random_seeds"] = random_spread(test, seeds, results)
     summary = {
         "test": test,
         "training": training,
@@ -477,7 +490,7 @@ def run_dataset(
         write_per_cycle(out / name / "per_cycle.csv", res)
         t = summarize(res)
         if all(f"random_{s}" in res for s in random_seeds):
-            t["random_seeds"] = random_spread(t, random_seeds)
+            t["random_seeds"] = random_spread(t, random_seeds, res)
         summary["cross"][name] = {"train": c["train"], "test": t, "test_scenarios": [sc.id for sc in test]}
         log(f"{name}: weights of {c['train']} on {len(test)} files")
     _write(out / "summary.json", json.dumps(summary, indent=2))

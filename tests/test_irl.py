@@ -424,6 +424,9 @@ def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
         assert sp["random"] == {"mean": np.mean(d), "min": min(d), "max": max(d)}
         r = [red["irl_random_3"]["optimal_distance"], red["irl_random_4"]["optimal_distance"]]
         assert sp["reduction"]["min"] == min(r) and sp["reduction"]["max"] == max(r)
+        pooled = sp["pooled"]
+        lo, hi = pooled["optimal_distance_ci"]
+        assert lo <= pooled["optimal_distance"] <= hi and min(r) - 1e-9 <= pooled["optimal_distance"] <= max(r) + 1e-9
         fc = saved["feature_ceiling"][kind]
         assert fc["best_policy_distance"] <= fc["linear_ceiling"]["all_distance"] + 1e-9
     assert s["elapsed_s"] > 0

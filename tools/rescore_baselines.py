@@ -32,6 +32,15 @@ def main():
     print(f"{len(rows)} cycles, {len(set(cars))} cars")
     for n, d in dist.items():
         print(f"{n}: {d.mean():.3f} m")
+    seeds = [n[len("irl_random_") :] for n in names if n.startswith("irl_random_") and f"random_{n[11:]}" in dist]
+    if seeds:  # the seeds' mean, cycle by cycle, as experiments.runs.pooled_reduction
+        a = np.mean([dist[f"irl_random_{s}"] for s in seeds], axis=0)
+        b = np.mean([dist[f"random_{s}"] for s in seeds], axis=0)
+        lo, hi = bootstrap_reduction(a, b, cars)
+        print(
+            f"random over seeds {', '.join(seeds)}: {b.mean():.3f} m, IRL(random) {a.mean():.3f} m, "
+            f"{-100 * (1 - a.mean() / b.mean()):+.0f} % ({-100 * hi:+.0f} to {-100 * lo:+.0f} %)"
+        )
     for b in base:
         for n in names:
             lo, hi = bootstrap_reduction(dist[n], dist[b], cars)
