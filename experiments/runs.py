@@ -494,4 +494,36 @@ def run_dataset(
         summary["cross"][name] = {"train": c["train"], "test": t, "test_scenarios": [sc.id for sc in test]}
         log(f"{name}: weights of {c['train']} on {len(test)} files")
     _write(out / "summary.json", json.dumps(summary, indent=2))
+    _write(out / "report.md", dataset_report(summary))
     return summary
+
+
+def dataset_report(summary: dict) -> str:
+    """report.md of a dataset experiment: per location and cross entry, every reward function and baseline, and
+    every reduction with its 95 % interval over the test cars."""
+    lines = [f"# drive-irl experiment ngsim: {summary['manifest']}", ""]
+    entries = [(f"location {k}", v) for k, v in summary["locations"].items()]
+    entries += [(f"cross {k} (weights of {v['train']})", v) for k, v in summary["cross"].items()]
+    for title, e in entries:
+        t = e["test"]
+        lines += [f"## {title}", "", f"Test scenarios: {', '.join(e['test_scenarios'])}.", ""]
+        lines += ["| reward function or baseline | cycles | mean optimal distance [m] |", "|---|---|---|"]
+        for n, r in t["reward_functions"].items():
+            lines.append(f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} |")
+        lines += ["", "| reduction | vs | change | 95 % interval over cars | cars |", "|---|---|---|---|---|"]
+        for n, r in t["reductions"].items():
+            lo, hi = r["optimal_distance_ci"]
+            lines.append(
+                f"| {n} | {r['vs']} | {-100 * r['optimal_distance']:+.0f} % | {-100 * hi:+.0f} to {-100 * lo:+.0f} % "
+                f"| {r['demonstrations']} |"
+            )
+        sp = t.get("random_seeds")
+        if sp and sp.get("pooled"):
+            p = sp["pooled"]
+            lo, hi = p["optimal_distance_ci"]
+            lines.append(
+                f"| irl_random, {len(sp['seeds'])} seeds pooled | random | {-100 * p['optimal_distance']:+.0f} % | "
+                f"{-100 * hi:+.0f} to {-100 * lo:+.0f} % | |"
+            )
+        lines.append("")
+    return "\n".join(lines) + "\n"

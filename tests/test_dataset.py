@@ -87,6 +87,9 @@ def test_a_tiny_real_driver_experiment_from_a_manifest(tmp_path, capsys):
         tmp_path / "o" / "other" / "per_cycle.csv"
     ).is_file()
     assert "us101: irl_random over 5 random seeds" in out and "other: irl_expert" in out
+    report = (tmp_path / "o" / "report.md").read_text()
+    assert "## location us101" in report and "## cross other (weights of us101)" in report
+    assert "| constant_velocity |" in report and "seeds pooled" in report
     shutil.rmtree(tmp_path / "o")
 
 
