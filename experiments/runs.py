@@ -390,13 +390,14 @@ def run_planted(
     quick: bool = False,
     log: Callable[[str], None] = print,
     train_cfg: TrainConfig | None = None,
+    random_seeds: tuple[int, ...] = (7, 8, 9, 10, 11),
 ) -> dict:
-    """Planted weights: demonstrations driven by the planner under hidden weights; IRL(random) should recover a
-    reward that drives like them (within 2x of the hidden weights' distance, below 20 % of random's)."""
+    """Planted weights: demonstrations driven by the planner under hidden weights; IRL(random), from each random
+    seed, should recover a reward that drives like them (the seeds' mean within 2x of the hidden weights'
+    distance and below 20 % of random's mean)."""
     cfg = cfg or load_config(configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml"))
     hidden = load_weights(configs_dir() / "weights" / "planted.toml")
     hidden = replace(hidden, name="hidden")
-    rand = replace(make_random(7), name="random")
     n = 60 if quick else 200
     train_sc, test_sc = planted_scenarios(hidden, cfg, device, cycles=n + 25, length_m=400 if quick else 900)
     log(
@@ -408,15 +409,16 @@ def run_planted(
         [test_sc],
         out,
         cfg,
-        {"random": rand},
+        random_inits(random_seeds),
         device,
         extra={"hidden": hidden},
         train_cfg=train_cfg,
         max_cycles=n,
         log=log,
     )
-    rf = s["test"]["reward_functions"]
-    d_h, d_r, d_i = (rf[k]["mean_optimal_distance"] for k in ("hidden", "random", "irl_random"))
+    d_h = s["test"]["reward_functions"]["hidden"]["mean_optimal_distance"]
+    sp = s["test"]["random_seeds"]
+    d_r, d_i = sp["random"]["mean"], sp["irl_random"]["mean"]
     s["checks"] = {
         "irl_over_hidden": d_i / d_h,
         "irl_over_random": d_i / d_r,
