@@ -46,13 +46,13 @@ EOF
       [ "${SWEEP:-1}" = 1 ] && timeout 300 $D bench --device cuda:0 --out "$OUT/bench_cuda.json" 2>&1 | tail -3 | log
       ;;
     demo)
-      timeout 200 $D demo --device cuda:0 --out "$OUT/demo" 2>&1 | grep -E "IRL|below|above|wrote" | log ;;
+      timeout 500 $D demo --device cuda:0 --out "$OUT/demo" 2>&1 | grep -E "IRL|below|above|wrote" | log ;;
     real_us101|real_lanker)  # one location per command (each fits 10 minutes); lanker also runs lanker -> Peachtree
       loc=${part#real_}
       timeout 580 $D experiment ngsim --data "$NGSIM/ngsim" --location "$loc" --device cuda:0 \
         --out "$OUT/ngsim_$loc" 2>&1 | tail -14 | log ;;
     checks)
-      timeout 200 $D experiment planted --device cuda:0 --out "$OUT/planted" 2>&1 | tail -4 | log
+      timeout 400 $D experiment planted --device cuda:0 --out "$OUT/planted" 2>&1 | tail -4 | log
       mkdir -p "$OUT/plan"
       for k in straight curvy urban; do
         $D scenario make $k --out "$OUT/plan/$k.json" >/dev/null 2>&1
