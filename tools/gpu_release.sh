@@ -46,7 +46,7 @@ EOF
       [ "${SWEEP:-1}" = 1 ] && timeout 300 $D bench --device cuda:0 --out "$OUT/bench_cuda.json" 2>&1 | tail -3 | log
       ;;
     demo)
-      timeout 500 $D demo --device cuda:0 --out "$OUT/demo" 2>&1 | grep -E "IRL|below|above|wrote" | log ;;
+      timeout 500 $D demo --device cuda:0 --out "$OUT/demo" 2>&1 | grep -E "IRL|irl_|wrote" | log ;;
     real_us101|real_lanker)  # one location per command (each fits 10 minutes); lanker also runs lanker -> Peachtree
       loc=${part#real_}
       timeout 580 $D experiment ngsim --data "$NGSIM/ngsim" --location "$loc" --device cuda:0 \
