@@ -119,3 +119,16 @@ def test_record_and_evaluate_take_a_dataset_split(tmp_path, capsys):
     assert "USA_US101-5_1_T-1" in (tmp_path / "e" / "per_cycle.csv").read_text()
     code, out, err = run_cli(["record", "--split", "us101/nope", "--out", str(tmp_path / "c.h5"), *common], capsys)
     assert code == 1 and "no split of" in err and "us101/train" in err
+
+
+def test_an_unknown_location_or_a_broken_manifest_leaves_no_output(tmp_path, capsys):
+    src, sums = sample_files(tmp_path)
+    m = manifest(tmp_path, src, sums, 'train = ["USA_US101-4_*"]\ntest = ["USA_US101-5_*"]')
+    out = tmp_path / "o"
+    code, _, err = run_cli(
+        ["experiment", "ngsim", "--dataset", str(m), "--location", "mars", "--out", str(out)], capsys
+    )
+    assert code == 1 and "unknown location 'mars'; the manifest has us101" in err and not out.exists()
+    (tmp_path / "bad.toml").write_text("[locations.a]\ntrain = [")
+    code, _, err = run_cli(["experiment", "ngsim", "--dataset", str(tmp_path / "bad.toml"), "--out", str(out)], capsys)
+    assert code == 1 and "not a readable TOML file" in err and not out.exists()
