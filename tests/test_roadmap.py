@@ -107,7 +107,7 @@ def test_memory_follows_the_planning_reach_not_the_road():
         rasterize(l_shaped(20000.0))  # the whole map at once is still refused
 
 
-@pytest.mark.parametrize("budget, actions", [(256, 16), (4096, 64)])
+@pytest.mark.parametrize("budget, actions", [(4096, 64), (8192, 32)])
 def test_the_memory_estimate_is_within_20_percent_of_what_a_planner_takes(budget, actions):
     r = memory.measure(budget, actions, "cpu")
     assert 0.8 <= r["estimate_over_measured"] <= 1.2, r
