@@ -823,9 +823,7 @@ def ngsim_cmd(
     from drive_irl.experiments.runs import run_dataset
 
     m = read_manifest(dataset or configs_dir() / "ngsim.toml", data)
-    for name in location or ():
-        if name not in m.locations:
-            raise InputError(f"unknown location {name!r}; the manifest has {', '.join(m.locations)}", key="--location")
+    m.check_locations(location)  # before the output folder is made
     cfg = _load_cfg(config) if config else None
     d = _out_dir(out)
     with stop_on_ctrl_c(d):

@@ -31,6 +31,16 @@ class Manifest:
     cross: dict[str, dict] = field(default_factory=dict)
     """name -> {"train": location, "test": [file names]}"""
     checksums: dict[str, str] = field(default_factory=dict)
+    index: dict[str, str | Path] = field(default_factory=dict)
+    """the source's files by name (source_files), listed once: listing a .tar.xz decompresses all of it"""
+
+    def check_locations(self, names) -> None:
+        """An InputError (flag --location) for a name that is no location of the manifest."""
+        for n in names or ():
+            if n not in self.locations:
+                raise InputError(
+                    f"unknown location {n!r}; the manifest has {', '.join(self.locations)}", key="--location"
+                )
 
 
 def natural_key(name: str) -> list:
@@ -71,7 +81,8 @@ def read_manifest(path: str | Path, source: str | Path | None = None) -> Manifes
     src = Path(source) if source is not None else Path(str(d.get("dataset", {}).get("source", "")))
     if not str(src):
         raise InputError("[dataset] source is missing (or pass --data)", p)
-    names = sorted(source_files(src), key=natural_key)
+    index = source_files(src)
+    names = sorted(index, key=natural_key)
 
     def expand(patterns, where: str) -> list[str]:
         if isinstance(patterns, str):
@@ -112,7 +123,7 @@ def read_manifest(path: str | Path, source: str | Path | None = None) -> Manifes
     sums = d.get("checksums") or {}
     if not isinstance(sums, dict) or not all(isinstance(v, str) for v in sums.values()):
         raise InputError("[checksums]: file name = sha256 hex digest", p)
-    return Manifest(p, src, locations, cross, dict(sums))
+    return Manifest(p, src, locations, cross, dict(sums), index)
 
 
 def sha256(data: bytes) -> str:
@@ -127,7 +138,7 @@ def scenarios(m: Manifest, files: list[str], workdir: Path, min_duration_s: floa
     from drive_irl.world.commonroad_import import import_commonroad
     from drive_irl.world.scenario import read_scenario, write_scenario
 
-    where = source_files(m.source)
+    where = m.index
     workdir.mkdir(parents=True, exist_ok=True)
     tf = tarfile.open(m.source) if not m.source.is_dir() else None
     try:

@@ -446,12 +446,8 @@ def run_dataset(
     from drive_irl.experiments.dataset import scenarios as dataset_scenarios
 
     cfg = cfg or load_config(configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml"))
+    manifest.check_locations(locations)
     names = locations or list(manifest.locations)
-    for n in names:
-        if n not in manifest.locations:
-            raise InputError(
-                f"unknown location {n!r}; the manifest has {', '.join(manifest.locations)}", key="--location"
-            )
     expert = load_weights(configs_dir() / "weights" / "expert.toml")
     work = out / "scenarios"
 

@@ -121,7 +121,9 @@ def drive_closed_loop(
             ps = planner.plan(state, weights, t0=t, cycle=c)
             ms = (time.perf_counter() - t_wall) * 1e3
             seg = execute(ps, state, period, cfg)
-            drv = fmap.sample(seg["x"][1:], seg["y"][1:])[..., CH_DRIVABLE]
+            # the executed period lies within the cycle's reach: on the map the planner holds (its window of a
+            # large road), the same cells as the road's, with no rasterization in the loop
+            drv = planner.fmap.sample(seg["x"][1:], seg["y"][1:])[..., CH_DRIVABLE]
             kappa = np.tan(seg["delta"]) / cfg.vehicle.wheelbase_m
             alat = seg["v"] ** 2 * kappa
             limit = bool(

@@ -17,7 +17,7 @@ from drive_irl.config import load_config, load_weights
 from drive_irl.errors import DriveIrlError, InputError, ResourceError
 from drive_irl.irl.buffer import BufferWriter, read_buffer
 from drive_irl.world.odometry import parse_odometry_csv
-from drive_irl.world.scenario import read_scenario, scenario_from_dict
+from drive_irl.world.scenario import SCENARIO_KEYS, read_scenario, scenario_from_dict
 
 from .conftest import ROOT, small_config
 
@@ -33,16 +33,7 @@ json_values = st.recursive(
 )
 keys = st.sampled_from(
     [
-        "lanes",
-        "road_edges",
-        "conflict_areas",
-        "stop_lines",
-        "obstacles",
-        "demonstrations",
-        "id",
-        "version",
-        "format",
-        "meta",
+        *SCENARIO_KEYS,
         "centerline",
         "width_m",
         "left",

@@ -270,24 +270,23 @@ def _demo(d: Any, src: object, key: str, base: Path | None) -> Demonstration:
     return Demonstration(did, od, _opt_str(d, "driver", src, key) or "")
 
 
+SCENARIO_KEYS = (
+    "lanes",
+    "road_edges",
+    "conflict_areas",
+    "stop_lines",
+    "obstacles",
+    "demonstrations",
+    "id",
+    "version",
+    "format",
+    "meta",
+)
+"""the top-level keys a scenario file may have"""
+
+
 def scenario_from_dict(data: Any, src: object = "<scenario>", base: Path | None = None) -> Scenario:
-    _check_keys(
-        data,
-        {
-            "format",
-            "version",
-            "id",
-            "lanes",
-            "road_edges",
-            "conflict_areas",
-            "stop_lines",
-            "obstacles",
-            "demonstrations",
-            "meta",
-        },
-        src,
-        "scenario",
-    )
+    _check_keys(data, set(SCENARIO_KEYS), src, "scenario")
     if data.get("format", FORMAT) != FORMAT:
         raise InputError(f"format is {data.get('format')!r}, expected {FORMAT!r}", src, "format")
     if data.get("version", VERSION) != VERSION:
