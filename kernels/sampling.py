@@ -23,12 +23,22 @@ def stratum_value(lo: float, hi: float, i: int, n: int, u: float) -> float:
 
 
 @wp.func
+def steady_stratum(lo: float, hi: float, s: float, n: int) -> int:
+    """The stratum of n uniform strata over [lo, hi] that holds s (lo <= s <= hi; 0 for an empty range)."""
+    if hi <= lo:
+        return 0
+    return wp.clamp(int(wp.floor((s - lo) / (hi - lo) * float(n))), 0, n - 1)
+
+
+@wp.func
 def sample_action(
     v0: float, a0: float, d0: float, parent: int, action: int, layer: int, cycle: int, p: PlanParams
 ) -> wp.vec2:
     """End acceleration a1 [m/s^2] and wheel angle delta1 [rad] of action `action` of a state (v0, a0, d0):
     stratum (action / n_lat, action % n_lat) of the feasible box, with counter-based jitter
-    (seed, cycle, layer, parent, action) inside the stratum."""
+    (seed, cycle, layer, parent, action) inside the stratum. The stratum that holds the steady action (the
+    acceleration as close to 0 as the jerk reach allows, the wheel held) draws exactly that action, so every
+    state can keep its course and speed."""
     h = pcg_hash(
         wp.uint32(p.seed)
         ^ pcg_hash(wp.uint32(cycle) ^ pcg_hash(wp.uint32(layer) ^ pcg_hash(wp.uint32(parent * p.n_actions + action))))
@@ -46,6 +56,11 @@ def sample_action(
     bound = wp.min(p.delta_max, wp.atan(p.wheelbase * p.a_lat_max / wp.max(v0 * v0, 1.0e-3)))
     dr = ordered_range(wp.max(-bound, d0 - p.dd), wp.min(bound, d0 + p.dd))
     d1 = stratum_value(dr[0], dr[1], i_lat, p.n_lat, u_lat)
+    a_s = wp.clamp(0.0, ar[0], ar[1])
+    d_s = wp.clamp(d0, dr[0], dr[1])
+    if i_lon == steady_stratum(ar[0], ar[1], a_s, p.n_lon) and i_lat == steady_stratum(dr[0], dr[1], d_s, p.n_lat):
+        a1 = a_s
+        d1 = d_s
     return wp.vec2(a1, d1)
 
 

@@ -189,6 +189,41 @@ def test_strata_cover_the_feasible_box_with_one_sample_each(urban):
     assert np.all(np.abs(d1) <= p.dd + 1e-6) and np.ptp(d1, axis=1).min() > 0.5 * p.dd
 
 
+@pytest.mark.parametrize("device", DEVICES)
+def test_every_state_draws_the_steady_action_exactly(urban, device):
+    """Each state's action set holds the steady action (end acceleration as close to 0 as the jerk reach allows,
+    the wheel held) exactly once, the kernel equals its NumPy twin, and the other strata keep their jitter."""
+    from drive_irl.planner_warp.planner import plan_params
+    from drive_irl.planner_warp.reference import sample_actions
+
+    _, fmap = urban
+    cfg = small_config(actions_lon=5, actions_lat=4)
+    pl = Planner(cfg, fmap, (), device)
+    p = plan_params(cfg, fmap)
+    rng = np.random.default_rng(3)
+    n = pl.N
+    v0 = rng.uniform(0.0, 30.0, n).astype(np.float32)
+    a0 = rng.uniform(-5.0, 2.5, n).astype(np.float32)
+    d0 = rng.uniform(-0.02, 0.02, n).astype(np.float32) * (rng.random(n) < 0.8)
+    for k, val in (("v", v0), ("a", a0), ("delta", d0)):
+        arr = np.zeros((pl.H + 1) * n, np.float32)
+        arr[n : 2 * n] = val
+        getattr(pl.nodes, k).assign(arr)
+    cnt = pl.nodes.count.numpy()
+    cnt[1] = n
+    pl.nodes.count.assign(cnt)
+    pl.launch_sample(1)
+    got = pl.cand.action.numpy().reshape(n, p.n_actions, 2)
+    a1, d1 = sample_actions(v0, a0, d0, np.arange(n), 1, int(pl.inp.dyn.numpy()[1]), p)
+    np.testing.assert_array_equal(got[..., 0], a1)
+    np.testing.assert_allclose(got[..., 1], d1, rtol=0, atol=1e-7)  # atan: one float32 ulp apart
+    np.testing.assert_array_equal(got[..., 1] == d0[:, None], d1 == d0[:, None])
+    a_s = np.clip(0.0, np.maximum(np.maximum(p.a_min, a0 - p.dj), -p.a_fric), np.minimum(p.a_max, a0 + p.dj))
+    steady = (np.abs(a1 - a_s[:, None]) < 1e-6) & (d1 == d0[:, None])
+    assert np.all(steady.sum(axis=1) == 1)
+    assert len(np.unique(a1)) > 0.9 * a1.size - n  # the rest stay jittered
+
+
 def _ideal_stop(v, a, b, j, dt=1e-5):
     """Distance to a standstill braking as hard as deceleration b and jerk j allow (fine Euler steps)."""
     s = 0.0

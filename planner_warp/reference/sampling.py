@@ -20,6 +20,13 @@ def stratum_value(lo, hi, i, n: int, u):
     return lo + (i.astype(f32) + u) / f32(n) * (hi - lo)
 
 
+def steady_stratum(lo, hi, s, n: int):
+    """Twin of kernels.sampling.steady_stratum."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        i = np.floor((s - lo) / (hi - lo) * f32(n))
+    return np.where(hi > lo, np.clip(np.nan_to_num(i), 0, n - 1), 0).astype(np.int64)
+
+
 def sample_actions(v0, a0, d0, parent, layer, cycle, p) -> tuple[np.ndarray, np.ndarray]:
     """(P,) parent states -> (P, A) end accelerations and wheel angles (method.md section 2)."""
     A = p.n_actions
@@ -39,7 +46,13 @@ def sample_actions(v0, a0, d0, parent, layer, cycle, p) -> tuple[np.ndarray, np.
         np.minimum(np.minimum(f32(p.a_max), a0 + f32(p.dj)), fr),
     )
     a1 = stratum_value(lo, hi, i_lon, p.n_lon, u_lon)
+    steady = i_lon == steady_stratum(lo, hi, np.clip(f32(0.0), lo, hi), p.n_lon)
+    a_s = np.clip(f32(0.0), lo, hi)
     bound = np.minimum(f32(p.delta_max), np.arctan(L * f32(p.a_lat_max) / np.maximum(v0 * v0, f32(1e-3))))
     lo, hi = ordered_range(np.maximum(-bound, d0 - f32(p.dd)), np.minimum(bound, d0 + f32(p.dd)))
     d1 = stratum_value(lo, hi, i_lat, p.n_lat, u_lat)
+    d_s = np.clip(d0, lo, hi)
+    steady &= i_lat == steady_stratum(lo, hi, d_s, p.n_lat)  # the steady action, exactly (kernels.sampling)
+    a1 = np.where(steady, a_s, a1)
+    d1 = np.where(steady, d_s, d1)
     return a1.astype(f32), d1.astype(f32)
