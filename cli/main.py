@@ -89,6 +89,14 @@ def _load_cfg(config: Path | None):
     return load_config(config if config is not None else configs_dir() / "planner.toml")
 
 
+def _feature_set(name: str, flag: str) -> str:
+    from drive_irl.layout import FEATURE_SETS
+
+    if name not in FEATURE_SETS:
+        raise InputError(f"unknown feature set {name!r}; known: {', '.join(FEATURE_SETS)}", key=flag)
+    return name
+
+
 def _load_weights(path: Path | None):
     from drive_irl.config import configs_dir, load_weights
 
@@ -517,13 +525,15 @@ def record_cmd(
 def weights_random_cmd(
     out: Annotated[Path, typer.Option("--out", help="Weights TOML to write.")],
     seed: Annotated[int, typer.Option("--seed", min=0, max=2**31 - 1, help="Seed (the demo's are 7 to 11).")] = 7,
+    config: ConfigOpt = None,
 ):
-    """A random reward: 12 weights uniform in [0, 1) from the seed, as the demo's random_SEED."""
+    """A random reward: the weights of the config's feature set uniform in [0, 1) from the seed, as the demo's
+    random_SEED."""
     from dataclasses import replace
 
     from drive_irl.config import random_weights
 
-    w = replace(random_weights(seed), name=f"random_{seed}")
+    w = replace(random_weights(seed, _load_cfg(config).features.set), name=f"random_{seed}")
     p = _out_file(out, (".toml",))
     tmp = p.with_name(p.name + ".tmp")
     tmp.write_text(w.to_toml())
@@ -602,10 +612,11 @@ def train_cmd(
         nonnegative=False if allow_negative else None,
     )
     bufs = [read_buffer(b) for b in buffers]
+    fs = _load_cfg(config).features.set
     if init == "random":
-        w0 = replace(random_weights(tc.seed), name="random")
+        w0 = replace(random_weights(tc.seed, fs), name="random")
     elif init == "expert":
-        w0 = load_weights(configs_dir() / "weights" / "expert.toml")
+        w0 = load_weights(configs_dir() / "weights" / "expert.toml").in_set(fs)
     else:
         w0 = load_weights(Path(init))
     rerec = None
@@ -642,6 +653,10 @@ def train_cmd(
         f"{res.history[0]['train_ed']:.4g} -> {h['train_ed']:.4g} m ({-100 * res.ed_reduction:+.0f} %); "
         f"wrote {d / 'weights.toml'}: {chosen_line(res)}"
     )
+    tried = ", ".join(f"{a:g} (validation ED {b:.3f} m)" for a, b in res.prior_search)
+    typer.echo(f"L2 prior {res.l2:g}" + (f", chosen among {tried}" if tried else ""))
+    if res.unidentified:
+        typer.echo(f"not identified by the data (their weights rest on the prior): {', '.join(res.unidentified)}")
     if res.interrupted:
         raise typer.Exit(130)
 
@@ -704,9 +719,13 @@ def diagnose_cmd(
     ] = None,
     iterations: Annotated[int, typer.Option("--iterations", min=0, max=1_000_000, help="Search steps.")] = 600,
     seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
+    feature_set: Annotated[
+        str, typer.Option("--feature-set", help="The weights the search may move: base or style.")
+    ] = "style",
     out: Annotated[Path | None, typer.Option("--out", help="Write the figures as JSON.")] = None,
 ):
     """How close can a linear reward bring the optimal policy to the human on these policy sets?"""
+    _feature_set(feature_set, "--feature-set")
     if out:
         _out_file(out, (".json",))  # before the search runs
     from drive_irl.irl.buffer import read_buffer
@@ -715,7 +734,7 @@ def diagnose_cmd(
     ws = _named_weights(weights or [])
     bufs = [read_buffer(b) for b in buffers]
     with progress_bar(iterations, "search") as cb:
-        r = diagnose(bufs, ws, iterations, seed, cb)
+        r = diagnose(bufs, ws, iterations, seed, cb, feature_set)
     c = r["linear_ceiling"]
     typer.echo(
         f"{r['cycles']} cycles; mean distance to the human [m]: best policy in the sets "
@@ -742,17 +761,26 @@ def demo_cmd(
             help="Re-record the buffers under the current weights every K epochs (the paper's future work).",
         ),
     ] = 0,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            help="Planner TOML (default: configs/demo.toml on the CPU, configs/planner.toml on CUDA).",
+        ),
+    ] = None,
 ):
     """The paper's experiment end to end on the built-in default (synthetic drivers + one real NGSIM segment)."""
     from dataclasses import replace
 
+    from drive_irl.config import load_config
     from drive_irl.experiments.runs import DemoSettings, run_demo
 
+    cfg = load_config(config) if config is not None else None
     d = _out_dir(out)
     st = DemoSettings.quick() if quick else DemoSettings()
     st = replace(st, train=replace(st.train, rerecord_every=rerecord_every))
     with stop_on_ctrl_c(d):
-        s = run_demo(d, quick, device, settings=st, log=typer.echo)
+        s = run_demo(d, quick, device, cfg=cfg, settings=st, log=typer.echo)
     for kind, seg in s["segments"].items():
         sp = seg["random_seeds"]["reduction"]
         typer.echo(
@@ -789,6 +817,28 @@ def planted_cmd(
     for n, r in s["test"]["reward_functions"].items():
         typer.echo(f"{n}: optimal-policy distance {r['mean_optimal_distance']:.3f} m over {r['cycles']} cycles")
     typer.echo(json.dumps(s["checks"]))
+
+
+@experiment_app.command("styles")
+def styles_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Output directory.")],
+    device: DeviceOpt = "cpu",
+    quick: Annotated[bool, typer.Option("--quick", help="Shorter roads and fewer cycles.")] = False,
+    config: ConfigOpt = None,
+):
+    """Pairs of synthetic driving styles that differ in one trait (curve speed, cruise speed): is each style's
+    learned reward closer to its own held-out drives than the other style's?"""
+    from drive_irl.config import configs_dir, load_config
+    from drive_irl.experiments.styles import StyleSettings, run_styles
+
+    default = configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml")
+    cfg = load_config(config or default)
+    d = _out_dir(out)
+    with stop_on_ctrl_c(d):
+        s = run_styles(d, device, cfg, StyleSettings.quick() if quick else StyleSettings(), log=typer.echo)
+    for pair, e in s["pairs"].items():
+        typer.echo(f"{pair}: {'told apart' if e['told_apart'] else 'not told apart'}")
+    typer.echo(f"wrote {d / 'summary.json'}")
 
 
 @experiment_app.command("ngsim")

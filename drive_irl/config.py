@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigError
-from .layout import FEATURE_NAMES, K
+from .layout import FEATURE_NAMES, FEATURE_SETS, K
 
 
 def _f(default: Any, unit: str, lo: float | None, hi: float | None, doc: str, **kw: Any) -> Any:
@@ -106,6 +106,23 @@ class FeatureConfig:
     stop_margin_m: float = _f(1.0, "m", 0.0, 20.0, "stop this far before a red stop line")
     map_resolution_m: float = _f(0.25, "m", 0.02, 5.0, "feature map cell size")
     map_margin_m: float = _f(6.0, "m", 0.0, 100.0, "map extends this far beyond the road")
+    speed_ratio_max: float = _f(
+        1.5, "", 1.0, 3.0, "speed_shortfall rises linearly below this share of the speed limit (style set)"
+    )
+    curve_radius_m: float = _f(
+        100.0, "m", 1.0, 10_000.0, "curve map: curvature x this radius, clipped to [-1, 1] (style set)"
+    )
+    set: str = field(
+        default="style",
+        metadata={
+            "unit": "",
+            "min": None,
+            "max": None,
+            "choices": tuple(FEATURE_SETS),
+            "doc": "the features a reward uses and training learns: style (the paper's 12 and a preferred speed and "
+            "line, docs/features.md) or base (the paper's 12: configs/paper_features.toml)",
+        },
+    )
 
 
 @dataclass(frozen=True)
@@ -113,6 +130,20 @@ class DriverStyle:
     """A synthetic human driver (path tracking, not the planner): see planner_warp/driver.py."""
 
     name: str = field(default="calm", metadata={"unit": "", "min": None, "max": None, "doc": "style name"})
+    model: str = field(
+        default="pursuit",
+        metadata={
+            "unit": "",
+            "min": None,
+            "max": None,
+            "choices": ("pursuit", "preview"),
+            "doc": "pursuit: pure pursuit and speed tracking (world/driver.py); preview: Stanley steering and the "
+            "Intelligent Driver Model towards a previewed speed profile (world/driver_preview.py)",
+        },
+    )
+    curve_cut_m: float = _f(
+        0.0, "m", -1.5, 1.5, "preview model: line shifted this far towards a curve's inside at curvature 1/50 m"
+    )
     lateral_offset_m: float = _f(0.2, "m", -1.5, 1.5, "personal offset from the lane center (left +)")
     lookahead_base_m: float = _f(4.0, "m", 0.5, 50.0, "pure-pursuit look-ahead at standstill")
     lookahead_gain_s: float = _f(0.8, "s", 0.0, 5.0, "look-ahead grows by this times the speed")
@@ -140,6 +171,22 @@ class TrainConfig:
         0.2, "", 0.0, 0.9, "about this share of the cycles held out for validation, as whole cars (none with 1 car)"
     )
     nonnegative: bool = _f(True, "", None, None, "project the weights onto >= 0 after every step (weights are costs)")
+    l2: float = _f(
+        0.01,
+        "1/demonstration",
+        0.0,
+        100.0,
+        "strength of the L2 prior on the normalized weights (the log-likelihood per demonstration less "
+        "l2 / 2 |theta|^2): a weight the data do not fix goes to 0",
+    )
+    l2_search: bool = _f(
+        True,
+        "",
+        None,
+        None,
+        "choose the prior's strength among 0, l2 / 10, l2 and 10 l2 by the lowest validation ED (needs validation "
+        "cycles and no re-recording)",
+    )
     patience: int = _f(
         10,
         "epochs",
@@ -220,6 +267,9 @@ def _check_value(cls: type, f: dataclasses.Field, value: Any, path: object, sect
     elif want is str:
         if not isinstance(value, str):
             raise ConfigError(f"expected a string, got {type(value).__name__} {value!r}", path, key)
+        choices = f.metadata.get("choices")
+        if choices and value not in choices:
+            raise ConfigError(f"{value!r} is not one of {', '.join(choices)}", path, key)
         return value
     lo, hi = f.metadata.get("min"), f.metadata.get("max")
     if (lo is not None and value < lo) or (hi is not None and value > hi):
@@ -294,36 +344,67 @@ def load_driver_style(path: str | Path) -> DriverStyle:
     return _build(DriverStyle, data["driver"], path, "driver")
 
 
+def set_mask(feature_set: str) -> np.ndarray:
+    """(K,) bool: the features of a named set (drive_irl.layout.FEATURE_SETS)."""
+    return np.isin(np.asarray(FEATURE_NAMES), FEATURE_SETS[feature_set])
+
+
+def smallest_set(theta: np.ndarray) -> str:
+    """The smallest feature set outside which every weight of a (K,) array is 0."""
+    nz = np.asarray(theta).reshape(K) != 0
+    return next(n for n in FEATURE_SETS if not np.any(nz & ~set_mask(n)))
+
+
 @dataclass(frozen=True)
 class Weights:
     """Reward weights by feature name; R = -theta . f.  ``scales`` (optional) are the per-feature
-    normalization scales IRL measured over its buffers: ``theta = theta_normalized / scales``."""
+    normalization scales IRL measured over its buffers: ``theta = theta_normalized / scales``. ``feature_set``
+    names the features the reward uses (drive_irl.layout.FEATURE_SETS); every other weight is 0."""
 
     theta: tuple[float, ...]
-    """(K,) float, one weight per feature of FEATURE_NAMES, >= 0."""
+    """(K,) float, one weight per feature of FEATURE_NAMES, >= 0, 0 outside the set."""
     scales: tuple[float, ...] | None = None
     name: str = ""
+    feature_set: str = "base"
 
     def as_array(self) -> np.ndarray:
         return np.asarray(self.theta, dtype=np.float32)
 
+    @property
+    def names(self) -> tuple[str, ...]:
+        return FEATURE_SETS[self.feature_set]
+
     def to_toml(self) -> str:
+        idx = [FEATURE_NAMES.index(n) for n in self.names]
         lines = []
         if self.name:
             lines.append(f"# {self.name}")
-        lines.append("[weights]")
-        lines += [f"{n} = {float(w)!r}" for n, w in zip(FEATURE_NAMES, self.theta, strict=True)]
+        lines.append(f"[weights]  # feature set: {self.feature_set}")
+        lines += [f"{FEATURE_NAMES[i]} = {float(self.theta[i])!r}" for i in idx]
         if self.scales is not None:
             lines.append("")
             lines.append("[normalization]  # feature scales measured over the training buffers")
-            lines += [f"{n} = {float(s)!r}" for n, s in zip(FEATURE_NAMES, self.scales, strict=True)]
+            lines += [f"{FEATURE_NAMES[i]} = {float(self.scales[i])!r}" for i in idx]
         return "\n".join(lines) + "\n"
 
+    def in_set(self, feature_set: str) -> Weights:
+        """The same reward in another feature set: added features weigh 0; a set that drops a non-zero weight
+        is refused (ValueError)."""
+        keep = set_mask(feature_set)
+        if np.any(np.asarray(self.theta)[~keep] != 0):
+            raise ValueError(f"the weights use features outside the {feature_set} set")
+        return dataclasses.replace(self, feature_set=feature_set)
+
     @staticmethod
-    def from_array(theta: np.ndarray, scales: np.ndarray | None = None, name: str = "") -> Weights:
-        t = tuple(float(x) for x in np.asarray(theta, dtype=np.float64).reshape(K))
-        s = None if scales is None else tuple(float(x) for x in np.asarray(scales).reshape(K))
-        return Weights(t, s, name)
+    def from_array(
+        theta: np.ndarray, scales: np.ndarray | None = None, name: str = "", feature_set: str | None = None
+    ) -> Weights:
+        """Weights from a (K,) array; ``feature_set`` None: the smallest set holding every non-zero weight."""
+        feature_set = feature_set or smallest_set(theta)
+        mask = set_mask(feature_set)
+        t = np.asarray(theta, dtype=np.float64).reshape(K) * mask
+        s = None if scales is None else tuple(np.where(mask, np.asarray(scales, np.float64).reshape(K), 1.0).tolist())
+        return Weights(tuple(float(x) for x in t), s, name, feature_set)
 
 
 WEIGHT_MAX = 1.0e6
@@ -331,7 +412,10 @@ WEIGHT_MAX = 1.0e6
 (feature integrals are O(1) to O(100) per policy)"""
 
 
-def _weights_table(table: Any, path: object, section: str, allow_negative: bool = False) -> tuple[float, ...]:
+def _weights_table(
+    table: Any, path: object, section: str, feature_set: str | None = None
+) -> tuple[tuple[float, ...], str]:
+    """One number per feature of one feature set (the set whose names the table lists, or ``feature_set``)."""
     if not isinstance(table, dict):
         raise ConfigError(f"[{section}] must be a table of feature = number", path)
     unknown = sorted(set(table) - set(FEATURE_NAMES))
@@ -339,45 +423,57 @@ def _weights_table(table: Any, path: object, section: str, allow_negative: bool 
         raise ConfigError(
             f"unknown feature(s) {', '.join(unknown)}; known: {', '.join(FEATURE_NAMES)}", path, f"[{section}]"
         )
-    missing = [n for n in FEATURE_NAMES if n not in table]
+    if feature_set is None:  # the smallest set that holds every name given
+        feature_set = next((n for n, names in FEATURE_SETS.items() if set(table) <= set(names)), "style")
+    missing = [n for n in FEATURE_SETS[feature_set] if n not in table]
     if missing:
+        sets = "; ".join(f"{n} ({len(v)} features)" for n, v in FEATURE_SETS.items())
         raise ConfigError(
-            f"missing weight(s) for {', '.join(missing)}; every one of the {K} features needs one", path, f"[{section}]"
+            f"missing weight(s) for {', '.join(missing)}; every feature of the {feature_set} set needs one "
+            f"(sets: {sets})",
+            path,
+            f"[{section}]",
         )
-    out = []
-    for n in FEATURE_NAMES:
+    out = [0.0] * K
+    for n in FEATURE_SETS[feature_set]:
         v = table[n]
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
             raise ConfigError(f"expected a finite number, got {v!r}", path, f"[{section}] {n}")
-        if float(v) < 0 and not allow_negative:
+        if float(v) < 0:
             raise ConfigError(f"weights are costs and must be >= 0, got {v}", path, f"[{section}] {n}")
         if abs(float(v)) > WEIGHT_MAX:
             raise ConfigError(f"{v} is out of range; allowed magnitude <= {WEIGHT_MAX:g}", path, f"[{section}] {n}")
-        out.append(float(v))
-    return tuple(out)
+        out[FEATURE_NAMES.index(n)] = float(v)
+    return tuple(out), feature_set
 
 
 def load_weights(path: str | Path) -> Weights:
-    """Read ``[weights]`` (and the optional ``[normalization]``) from a TOML file."""
+    """Read ``[weights]`` (and the optional ``[normalization]``) from a TOML file; the names it lists choose
+    its feature set."""
     data = read_toml(path)
     unknown = sorted(set(data) - {"weights", "normalization"})
     if unknown:
         raise ConfigError(f"unknown section(s) {', '.join(unknown)}; allowed: weights, normalization", path)
     if "weights" not in data:
         raise ConfigError("missing table [weights]", path)
-    theta = _weights_table(data["weights"], path, "weights")
+    theta, feature_set = _weights_table(data["weights"], path, "weights")
     scales = None
     if "normalization" in data:
-        scales = _weights_table(data["normalization"], path, "normalization")
-        if min(scales) <= 0:
+        scales, _ = _weights_table(data["normalization"], path, "normalization", feature_set)
+        if min(scales[i] for i in np.flatnonzero(set_mask(feature_set))) <= 0:
             raise ConfigError("normalization scales must be > 0", path, "[normalization]")
-    return Weights(theta, scales, Path(path).stem)
+        scales = tuple(x if x > 0 else 1.0 for x in scales)
+    return Weights(theta, scales, Path(path).stem, feature_set)
 
 
-def random_weights(seed: int, low: float = 0.0, high: float = 1.0) -> Weights:
-    """Seeded random weights (the paper's random initialization / random reward function)."""
+def random_weights(seed: int, feature_set: str = "base", low: float = 0.0, high: float = 1.0) -> Weights:
+    """Seeded random weights over a feature set (the paper's random initialization / random reward function):
+    the set's weights in registry order are the first draws of the seed, so a larger set extends a smaller one's."""
     rng = np.random.default_rng(seed)
-    return Weights.from_array(rng.uniform(low, high, K), name=f"random(seed={seed})")
+    mask = set_mask(feature_set)
+    theta = np.zeros(K)
+    theta[mask] = rng.uniform(low, high, int(mask.sum()))
+    return Weights.from_array(theta, name=f"random(seed={seed})", feature_set=feature_set)
 
 
 def configs_dir() -> Path:
@@ -425,16 +521,18 @@ def configuration_reference() -> str:
             allowed = "any" if lo is None and hi is None else f"[{lo}, {hi}]"
             if isinstance(f.default, bool):
                 allowed = "true, false"
+            if m.get("choices"):
+                allowed = ", ".join(m["choices"])
             out.append(f"| `{f.name}` | {m.get('unit') or '-'} | {f.default!r} | {allowed} | {m.get('doc', '')} |")
         out.append("")
     out += [
         "## Weights (`[weights]`, e.g. `configs/weights/expert.toml`)",
         "",
-        f"One non-negative finite number per feature, all {K} required: "
-        + ", ".join(f"`{n}`" for n in FEATURE_NAMES)
-        + ". The reward is R = -theta . f. Files written by `drive-irl train` add a `[normalization]` table "
-        "with the per-feature scales measured over the training buffers (the weights in `[weights]` are already "
-        "divided by them, so any tool may use them directly).",
+        "One non-negative finite number per feature of one feature set (the names listed choose it): "
+        + "; ".join(f"`{n}`: " + ", ".join(f"`{x}`" for x in v) for n, v in FEATURE_SETS.items())
+        + ". The reward is R = -theta . f; features outside its set weigh 0. Files written by `drive-irl train` add "
+        "a `[normalization]` table with the per-feature scales measured over the training buffers (the weights in "
+        "`[weights]` are already divided by them, so any tool may use them directly).",
         "",
     ]
     return "\n".join(out)

@@ -39,12 +39,28 @@ FEATURES: tuple[Feature, ...] = (
     Feature("lane_cost", False, "", "lane cost potential map"),
     Feature("direction", False, "", "1 - cos(yaw - lane_yaw) at every sub-step"),
     Feature("conflict", False, "v_scale_mps", "conflict-area map times v / v_scale"),
+    # the style set: a preferred speed and a preferred line (docs/features.md)
+    Feature("speed_ratio", False, "", "(v / v_limit)^2, v_limit: the lane's speed limit, lowered before a red line"),
+    Feature(
+        "speed_shortfall",
+        False,
+        "speed_ratio_max",
+        "max(r_max - v / v_limit, 0) / r_max: with speed_ratio, prefers v = w / (2 r_max w_ratio) x v_limit",
+    ),
+    Feature("offset_sq", False, "", "lane_center^2: the quadratic part of the preferred line"),
+    Feature("offset_left", False, "", "(1 + s) / 2, s: signed offset in half lanes (left +): prefers the right"),
+    Feature("offset_right", False, "", "(1 - s) / 2: prefers the left of the lane"),
+    Feature("curve_inside", False, "curve_radius_m", "(|c| + s c) / 2, c: lane curvature x curve_radius: keeps wide"),
+    Feature("curve_outside", False, "curve_radius_m", "(|c| - s c) / 2: cuts the curve (0 on a straight)"),
 )  # end of FEATURES
 
 FEATURE_NAMES: tuple[str, ...] = tuple(f.name for f in FEATURES)
 K: int = len(FEATURES)
 """number of features (the paper's base set: 12)"""
 FEATURE_INDEX: dict[str, int] = {name: i for i, name in enumerate(FEATURE_NAMES)}
+FEATURE_SETS: dict[str, tuple[str, ...]] = {"base": FEATURE_NAMES[:12], "style": FEATURE_NAMES[:19]}
+"""Named feature sets a reward may use: the paper's 12, and the 12 plus a preferred speed and line. The planner
+integrates every feature; a reward's weights are zero outside its set, and learning moves only its set."""
 
 F_VELOCITY_DEVIATION = FEATURE_INDEX["velocity_deviation"]
 F_ACCELERATION_LON = FEATURE_INDEX["acceleration_lon"]
@@ -58,8 +74,15 @@ F_CURB = FEATURE_INDEX["curb"]
 F_LANE_COST = FEATURE_INDEX["lane_cost"]
 F_DIRECTION = FEATURE_INDEX["direction"]
 F_CONFLICT = FEATURE_INDEX["conflict"]
+F_SPEED_RATIO = FEATURE_INDEX["speed_ratio"]
+F_SPEED_SHORTFALL = FEATURE_INDEX["speed_shortfall"]
+F_OFFSET_SQ = FEATURE_INDEX["offset_sq"]
+F_OFFSET_LEFT = FEATURE_INDEX["offset_left"]
+F_OFFSET_RIGHT = FEATURE_INDEX["offset_right"]
+F_CURVE_INSIDE = FEATURE_INDEX["curve_inside"]
+F_CURVE_OUTSIDE = FEATURE_INDEX["curve_outside"]
 
-# Channels of the interleaved feature map: one bilinear lookup reads all of them (float16 texels, 16 bytes).
+# Channels of the interleaved feature map: one bilinear lookup reads all of them (float16 texels, 22 bytes).
 MAP_CHANNELS: tuple[str, ...] = (
     "lane_center",  # 0 on a centerline, 1 at half a lane width and beyond
     "curb",  # 1 at a road edge, falling to 0 at curb_range_m
@@ -69,21 +92,24 @@ MAP_CHANNELS: tuple[str, ...] = (
     "conflict",  # 1 inside a conflict area (crosswalk), else 0
     "target_speed",  # [m/s] speed limit lowered by curvature
     "drivable",  # 1 drivable, 0 off road, -1 static obstacle
+    "speed_limit",  # [m/s] the nearest lane's speed limit (not lowered in curves)
+    "lane_offset",  # signed offset from the nearest lane's centreline in half lane widths, left +, in [-1, 1]
+    "curve",  # the nearest lane's signed curvature (left +) times curve_radius_m, in [-1, 1]
 )
 C: int = len(MAP_CHANNELS)
-CH_LANE_CENTER, CH_CURB, CH_LANE_COST, CH_COS, CH_SIN, CH_CONFLICT, CH_TARGET_SPEED, CH_DRIVABLE = (
-    MAP_CHANNELS.index(n)
-    for n in (
-        "lane_center",
-        "curb",
-        "lane_cost",
-        "direction_cos",
-        "direction_sin",
-        "conflict",
-        "target_speed",
-        "drivable",
-    )
-)
+(
+    CH_LANE_CENTER,
+    CH_CURB,
+    CH_LANE_COST,
+    CH_COS,
+    CH_SIN,
+    CH_CONFLICT,
+    CH_TARGET_SPEED,
+    CH_DRIVABLE,
+    CH_SPEED_LIMIT,
+    CH_LANE_OFFSET,
+    CH_CURVE,
+) = range(C)
 
 # Label bits of a transition; a labelled transition is pruned and never selected.
 LABEL_OFF_ROAD = 1  # outside the drivable area or across a curb

@@ -65,9 +65,9 @@ class DemoSettings:
         )
 
 
-def random_inits(seeds) -> dict[str, Weights]:
-    """The random rewards of a run, one per seed: ``random_SEED``."""
-    return {f"random_{s}": replace(make_random(s), name=f"random_{s}") for s in seeds}
+def random_inits(seeds, feature_set: str = "base") -> dict[str, Weights]:
+    """The random rewards of a run over a feature set, one per seed: ``random_SEED``."""
+    return {f"random_{s}": replace(make_random(s, feature_set), name=f"random_{s}") for s in seeds}
 
 
 def pooled_reduction(results: dict, seeds) -> dict:
@@ -118,6 +118,10 @@ def training_summary(res, stats) -> dict:
         "epochs": len(res.history) - 1,
         "chosen_epoch": res.chosen_epoch,
         "stop": res.stop_reason,
+        "feature_set": res.weights.feature_set,
+        "l2": res.l2,
+        "prior_search": [{"l2": a, "val_ed": b} for a, b in res.prior_search],
+        "unidentified": res.unidentified,
     }
 
 
@@ -125,7 +129,8 @@ def training_line(res, stats) -> str:
     return (
         f"{stats.cycles} cycles ({stats.without_demo} without a valid demonstration), mean |EVD| "
         f"{-100 * res.evd_abs_reduction:+.0f} %, ED {-100 * res.ed_reduction:+.0f} %, {len(res.history) - 1} epochs "
-        f"({res.stop_reason}), {chosen_line(res)}"
+        f"({res.stop_reason}), {chosen_line(res)}, L2 prior {res.l2:g}"
+        + (f"; not identified by the data: {', '.join(res.unidentified)}" if res.unidentified else "")
     )
 
 
@@ -162,7 +167,7 @@ def run_demo(
     if cfg is None:
         cfg = load_config(configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml"))
     expert = load_weights(configs_dir() / "weights" / "expert.toml")
-    inits = {**random_inits(st.random_seeds), "expert": expert}
+    inits = {**random_inits(st.random_seeds, cfg.features.set), "expert": expert.in_set(cfg.features.set)}
     style = load_driver_style(configs_dir() / "drivers" / "calm.toml")
     t_start = time.perf_counter()
     summary: dict = {
@@ -469,7 +474,7 @@ def run_dataset(
             splits["test"],
             out / loc,
             cfg,
-            {**random_inits(random_seeds), "expert": expert},
+            {**random_inits(random_seeds, cfg.features.set), "expert": expert.in_set(cfg.features.set)},
             device,
             train_cfg=train_cfg,
             max_cycles=max_cycles,

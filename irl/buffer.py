@@ -23,8 +23,8 @@ from drive_irl.errors import InputError
 from drive_irl.layout import FEATURE_NAMES, N_STATE, K
 
 SCHEMA = "drive-irl-replay-buffer"
-SCHEMA_VERSION = 2
-READABLE_VERSIONS = (1, 2)  # version 1 also held an always-true policies/valid column, which readers skip
+SCHEMA_VERSION = 3
+READABLE_VERSIONS = (3,)  # versions 1 and 2 held the 12 base features only
 RESUME_KEYS = ("recording_weights", "config", "stride", "max_cycles")
 """attributes a resumed recording must share with the first run"""
 CHUNK_POLICIES = 16384
@@ -294,6 +294,10 @@ def check_schema(f: h5py.File, path: Path, writing: bool = False) -> None:
             f"schema version {v} was written by an older drive-irl; it can be read but not continued "
             "(record a new buffer)",
             path,
+        )
+    if v in (1, 2):
+        raise InputError(
+            f"schema version {v} holds only the 12 base features of an older drive-irl; record the buffer again", path
         )
     if v not in READABLE_VERSIONS:
         raise InputError(

@@ -7,7 +7,7 @@ any weights theta is cheap to compute: argmin_pi theta . f(pi). Three figures pe
 - the optimal policy under given weights (the recording weights, and any others);
 - the best linear reward found by a direct, derivative-free search of theta (seeded hill climbing in log space)
   on half of the cycles, and its distance on the other half. Where this ceiling stays far above the best policy,
-  the 12 features cannot express what the human does on these roads; no IRL objective will close that gap.
+  the features cannot express what the human does on these roads; no IRL objective will close that gap.
 The policy set itself depends on the weights that pruned it, so this is an estimate for nearby weights."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from drive_irl.config import Weights
+from drive_irl.config import Weights, set_mask
 from drive_irl.errors import InputError
 from drive_irl.layout import FEATURE_NAMES, K
 
@@ -65,17 +65,23 @@ def search(
     iterations: int,
     seed: int,
     progress: Callable[[int, int], None] | None = None,
+    feature_set: str = "style",
 ) -> np.ndarray:
-    """Derivative-free hill climbing on theta >= 0: each step scales a random third of the weights by
-    exp(N(0, 0.7)) (and sometimes sets one to 0); kept when the optimal-policy distance on ``rows`` falls."""
+    """Derivative-free hill climbing on theta >= 0 over the weights of a feature set: each step scales a random
+    third of them by exp(N(0, 0.7)) (and sometimes sets one to 0); kept when the optimal-policy distance on
+    ``rows`` falls."""
     rng = np.random.default_rng(seed)
-    best = min(starts, key=lambda t: ps.optimal_distance(t, rows)).astype(np.float64)
-    best = np.where(best > 0, best, 1e-3 * max(float(best.max()), 1e-3))
+    mask = set_mask(feature_set)
+    idx = np.flatnonzero(mask)
+    best = min(starts, key=lambda t: ps.optimal_distance(t * mask, rows)).astype(np.float64) * mask
+    best = np.where(mask & (best <= 0), 1e-3 * max(float(best.max()), 1e-3), best)
     bd = ps.optimal_distance(best, rows)
     for it in range(iterations):
-        cand = best * np.exp(rng.normal(0.0, 0.7, K) * (rng.random(K) < 0.3))
+        step = np.zeros(K)
+        step[idx] = rng.normal(0.0, 0.7, len(idx)) * (rng.random(len(idx)) < 0.3)
+        cand = best * np.exp(step)
         if rng.random() < 0.1:
-            cand[rng.integers(K)] = 0.0
+            cand[idx[rng.integers(len(idx))]] = 0.0
         dd = ps.optimal_distance(cand, rows)
         if dd < bd:
             best, bd = cand, dd
@@ -90,6 +96,7 @@ def diagnose(
     iterations: int = 600,
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
+    feature_set: str = "style",
 ) -> dict:
     ps = PolicySets(buffers)
     ws = dict(weights)
@@ -101,7 +108,13 @@ def diagnose(
     if len(hold) == 0:
         hold = fit
     theta = search(
-        ps, [w.as_array().astype(np.float64) for w in ws.values()] or [np.ones(K)], fit, iterations, seed, progress
+        ps,
+        [w.as_array().astype(np.float64) for w in ws.values()] or [np.ones(K)],
+        fit,
+        iterations,
+        seed,
+        progress,
+        feature_set,
     )
     return {
         "cycles": ps.n,
@@ -115,5 +128,6 @@ def diagnose(
             "weights": dict(zip(FEATURE_NAMES, (float(x) for x in theta), strict=True)),
             "iterations": iterations,
             "seed": seed,
+            "feature_set": feature_set,
         },
     }

@@ -124,6 +124,18 @@ def gradient(theta: np.ndarray, b: Batch) -> tuple[np.ndarray, dict[str, np.ndar
     return g, st
 
 
+def fisher_diagonal(theta: np.ndarray, b: Batch) -> np.ndarray:
+    """(K,) the diagonal of the likelihood's Fisher information per demonstration, sum_c m_c Var_{p_c}[f] /
+    sum_c m_c: how sharply the data fix each weight (0: the feature does not vary within any policy set)."""
+    logits = -(b.features @ theta.astype(b.features.dtype))
+    p, _ = segment_softmax(logits, b.starts)
+    f = b.features.astype(np.float64)
+    e_f = np.add.reduceat(p[:, None] * f, b.starts, axis=0)
+    e_f2 = np.add.reduceat(p[:, None] * f * f, b.starts, axis=0)
+    m = np.bincount(b.demo_cycle, minlength=b.n_cycles).astype(np.float64)
+    return m @ np.maximum(e_f2 - e_f * e_f, 0.0) / max(m.sum(), 1.0)
+
+
 def log_likelihood(theta: np.ndarray, b: Batch) -> float:
     """Mean log-likelihood per demonstration policy."""
     st = cycle_stats(theta, b)

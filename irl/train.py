@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
-from drive_irl.config import WEIGHT_MAX, TrainConfig, Weights, load_train_config, table_toml
+from drive_irl.config import WEIGHT_MAX, TrainConfig, Weights, load_train_config, set_mask, table_toml
 from drive_irl.errors import InputError
-from drive_irl.layout import K
+from drive_irl.layout import FEATURE_NAMES, K
 
 from .buffer import Buffer
-from .maxent import Adam, Batch, cycle_stats, feature_blocks, gradient, sub_batch
+from .maxent import Adam, Batch, cycle_stats, feature_blocks, fisher_diagonal, gradient, sub_batch
 
 HISTORY_COLUMNS = (
     "epoch",
@@ -141,6 +141,14 @@ class TrainResult:
     """the epoch whose weights ``weights`` are: the lowest validation ED (the last epoch without validation)"""
     stop_reason: str = ""
     """why training ended: the stopping rule that fired, the epoch limit, or an interruption"""
+    l2: float = 0.0
+    """the strength of the L2 prior the weights were learned under"""
+    prior_search: list[tuple[float, float]] = field(default_factory=list)
+    """(strength, validation ED of its chosen epoch) of every strength tried (empty: none searched)"""
+    fisher: dict[str, float] = field(default_factory=dict)
+    """per learned feature: the Fisher information per demonstration at the chosen weights (normalized space)"""
+    unidentified: list[str] = field(default_factory=list)
+    """learned features the training data hardly fix (Fisher information < UNIDENTIFIED of the median)"""
 
 
 def chosen_line(res) -> str:
@@ -193,7 +201,13 @@ def read_history(path: Path) -> list[dict]:
 
 
 def save_checkpoint(
-    out_dir: Path, epoch: int, theta: np.ndarray, opt: Adam, scales: np.ndarray, best: tuple[int, np.ndarray]
+    out_dir: Path,
+    epoch: int,
+    theta: np.ndarray,
+    opt: Adam,
+    scales: np.ndarray,
+    best: tuple[int, np.ndarray],
+    l2: float = 0.0,
 ) -> None:
     tmp = out_dir / "checkpoint.tmp.npz"
     zeros = np.zeros_like(theta)
@@ -207,6 +221,7 @@ def save_checkpoint(
         v=opt.v if opt.v is not None else zeros,
         t=opt.t,
         scales=scales,
+        l2=l2,
     )
     tmp.replace(out_dir / "checkpoint.npz")
 
@@ -217,6 +232,7 @@ def load_checkpoint(out_dir: Path) -> dict:
             ck = {k: z[k] for k in ("epoch", "theta", "m", "v", "t", "scales")}
             ck["best_epoch"] = z["best_epoch"] if "best_epoch" in z else ck["epoch"]
             ck["best_theta"] = z["best_theta"] if "best_theta" in z else ck["theta"]
+            ck["l2"] = float(z["l2"]) if "l2" in z else 0.0
     except (OSError, ValueError, KeyError) as e:
         raise InputError(f"unreadable checkpoint: {e}", out_dir / "checkpoint.npz") from None
     if ck["theta"].shape != (K,) or not np.all(np.isfinite(ck["theta"])):
@@ -284,6 +300,18 @@ def stop_reason(history: list[dict], cfg: TrainConfig) -> str:
     return ""
 
 
+UNIDENTIFIED = 0.01
+"""a learned feature whose Fisher information is below this share of the median feature's is reported as not
+identified by the data (its weight rests on the prior)"""
+
+
+def prior_strengths(cfg: TrainConfig) -> tuple[float, ...]:
+    """The L2 strengths a training tries: cfg.l2 alone, or 0, l2 / 10, l2, 10 l2 with l2_search."""
+    if not cfg.l2_search or cfg.l2 == 0 or cfg.rerecord_every:
+        return (cfg.l2,)
+    return (0.0, cfg.l2 / 10, cfg.l2, cfg.l2 * 10)
+
+
 def train(
     buffers: list[Buffer],
     init: Weights,
@@ -295,10 +323,68 @@ def train(
     resume: bool = False,
     validation: list[Buffer] | None = None,
 ) -> TrainResult:
-    """Learn reward weights from buffers; writes weights.toml, history.csv and the optimizer state
-    (checkpoint.npz) after every epoch, and stops by ``cfg``'s rule (:func:`stop_reason`). ``resume`` continues
-    from out_dir's checkpoint: the same buffers and seed give the same weights as an uninterrupted run (every
-    epoch draws its mini-batches from its own seeded RNG; the stopping rule reads only the history).
+    """Learn reward weights from buffers (:func:`train_once`) with an L2 prior whose strength is chosen among
+    :func:`prior_strengths` by the lowest validation ED of each run's chosen epoch. The configured strength
+    trains first, into ``out_dir``; the others train in memory, and where one of them wins it is trained again
+    into ``out_dir`` (the same seed gives the same weights). An interruption keeps the last complete files;
+    prior.csv lists every strength tried. Resuming continues the strength out_dir's train.toml names."""
+    cfg = cfg or TrainConfig()
+    strengths = prior_strengths(cfg)
+    strengths = (cfg.l2, *[x for x in strengths if x != cfg.l2])
+    if resume and out_dir is not None and (out_dir / "checkpoint.npz").is_file():
+        was = load_checkpoint(out_dir)["l2"]
+        if was != cfg.l2:  # the search had finished and its winner was training again: finish that
+            strengths = (was,)
+    n = len(strengths)
+
+    def run(i: int, l2: float, where: Path | None) -> TrainResult:
+        def prog(e: int, total: int) -> None:
+            if progress:
+                progress(min(i, n - 1) * total + e, n * total)
+
+        one = dataclasses.replace(cfg, l2=l2, l2_search=False)
+        return train_once(buffers, init, one, where, prog, rerecord, name, resume and i == 0, validation, cfg)
+
+    res = run(0, strengths[0], out_dir)
+    if res.interrupted or n == 1:
+        return res
+    tried = [(strengths[0], res.history[res.chosen_epoch]["val_ed"])]
+    for i, l2 in enumerate(strengths[1:], 1):
+        r = run(i, l2, None)
+        if r.interrupted:
+            res.interrupted, res.stop_reason = True, "interrupted"
+            return res
+        tried.append((l2, r.history[r.chosen_epoch]["val_ed"]))
+    if all(math.isnan(ed) for _, ed in tried):  # no validation cycles: nothing to choose on
+        return res
+    best = min(tried, key=lambda t: t[1])[0]
+    if best != strengths[0]:
+        res = run(n, best, out_dir)
+    res.prior_search = tried
+    if out_dir is not None:
+        with (out_dir / "prior.csv").open("w") as fh:
+            fh.write("l2,val_ed,chosen\n")
+            fh.writelines(f"{a:g},{b:.6g},{int(a == best)}\n" for a, b in tried)
+    return res
+
+
+def train_once(
+    buffers: list[Buffer],
+    init: Weights,
+    cfg: TrainConfig | None = None,
+    out_dir: Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    rerecord: Callable[[Weights], list[Buffer]] | None = None,
+    name: str = "irl",
+    resume: bool = False,
+    validation: list[Buffer] | None = None,
+    table: TrainConfig | None = None,
+) -> TrainResult:  # table: the [train] table asked for (train.toml), where it differs from cfg
+    """Learn reward weights from buffers under ``cfg`` (its l2 fixed); writes weights.toml, history.csv and the
+    optimizer state (checkpoint.npz) after every epoch, and stops by ``cfg``'s rule (:func:`stop_reason`).
+    ``resume`` continues from out_dir's checkpoint: the same buffers and seed give the same weights as an
+    uninterrupted run (every epoch draws its mini-batches from its own seeded RNG; the stopping rule reads only
+    the history).
     ``rerecord`` re-plays the demonstrations under given weights (every cfg.rerecord_every epochs).
     ``validation``: buffers of other cars (a dataset's validation split) to choose the epoch on, instead of
     holding out cfg.val_fraction of the training cars."""
@@ -317,7 +403,7 @@ def train(
             raise InputError("nothing to resume: no checkpoint.npz in the output directory", out_dir, "--resume")
         ckpt = load_checkpoint(out_dir)
         scales = ckpt["scales"]
-        check_resume_config(out_dir, cfg)
+        check_resume_config(out_dir, table or cfg)
 
     held_out = collect_cycles(validation) if validation else None
     if held_out is not None:
@@ -334,12 +420,15 @@ def train(
         return make_cycle_set([cyc[i] for i in t_idx], scales), make_cycle_set([cyc[i] for i in v_idx], scales)
 
     tr, va = split(cycles)
-    theta = np.asarray(init.theta, dtype=np.float64) * scales  # the same reward function, normalized space
+    fs = init.feature_set
+    mask = set_mask(fs).astype(np.float64)
+    """learning moves only the weights of the initial reward's feature set"""
+    theta = np.asarray(init.theta, dtype=np.float64) * scales * mask  # the same reward, normalized space
     opt = Adam(cfg.learning_rate)
-    res = TrainResult(Weights.from_array(theta / scales, scales, name))
+    res = TrainResult(Weights.from_array(theta / scales, scales, name, fs), l2=cfg.l2)
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-        write_train_config(out_dir / "train.toml", cfg)
+        write_train_config(out_dir / "train.toml", table or cfg)  # the [train] table asked for
     first = 1
     best = (0, theta.copy())
     """(epoch, normalized weights) chosen on validation so far"""
@@ -389,11 +478,11 @@ def train(
         if va.n == 0 or epoch == 0 or v_ed < res.history[best[0]]["val_ed"]:
             best = (epoch, theta.copy())
         res.chosen_epoch = best[0]
-        res.weights = Weights.from_array(best[1] / scales, scales, name)
+        res.weights = Weights.from_array(best[1] / scales, scales, name, fs)
         if out_dir is not None:  # every file replaced atomically: old or new, whole
             write_weights(out_dir / "weights.toml", res.weights)
             write_history(out_dir / "history.csv", res.history)
-            save_checkpoint(out_dir, epoch, theta, opt, scales, best)
+            save_checkpoint(out_dir, epoch, theta, opt, scales, best, cfg.l2)
 
     if ckpt is None:
         log(0, float("nan"))
@@ -416,6 +505,7 @@ def train(
             for j in rng.permutation(len(pairs)):
                 c0, c1 = pairs[j]
                 g, _ = gradient(theta, tr.batch(c0, c1))
+                g = (g - cfg.l2 * theta) * mask  # ascent on the log-likelihood less l2 / 2 |theta|^2
                 gsum += g * (c1 - c0)
                 theta = opt.step(theta, g, cfg.nonnegative)
             log(epoch, float(np.linalg.norm(gsum / max(tr.n, 1))))
@@ -429,6 +519,12 @@ def train(
         res.stop_reason = "interrupted"
     if not res.stop_reason:
         res.stop_reason = stop_reason(res.history, cfg) or f"epoch limit ({epochs})"
+    if tr.n:
+        fi = fisher_diagonal(best[1], tr.all())
+        names = res.weights.names
+        res.fisher = {n: float(fi[FEATURE_NAMES.index(n)]) for n in names}
+        med = float(np.median(list(res.fisher.values())))
+        res.unidentified = [n for n in names if res.fisher[n] < UNIDENTIFIED * med]
     h0, h1 = res.history[0], res.history[-1]
     res.evd_reduction = _reduction(abs(h0["train_evd"]), abs(h1["train_evd"]))
     res.evd_abs_reduction = _reduction(h0["train_evd_abs"], h1["train_evd_abs"])

@@ -9,10 +9,13 @@ from .layout import (
     CH_CONFLICT,
     CH_COS,
     CH_CURB,
+    CH_CURVE,
     CH_DRIVABLE,
     CH_LANE_CENTER,
     CH_LANE_COST,
+    CH_LANE_OFFSET,
     CH_SIN,
+    CH_SPEED_LIMIT,
     CH_TARGET_SPEED,
     DYN_CYCLE,
     DYN_HAS_ODOMETRY,
@@ -22,12 +25,19 @@ from .layout import (
     F_CONFLICT,
     F_CREEPING,
     F_CURB,
+    F_CURVE_INSIDE,
+    F_CURVE_OUTSIDE,
     F_DIRECTION,
     F_END_DIRECTION,
     F_JERK_LAT,
     F_JERK_LON,
     F_LANE_CENTER,
     F_LANE_COST,
+    F_OFFSET_LEFT,
+    F_OFFSET_RIGHT,
+    F_OFFSET_SQ,
+    F_SPEED_RATIO,
+    F_SPEED_SHORTFALL,
     F_VELOCITY_DEVIATION,
     LABEL_COLLISION,
     LABEL_DYNAMICS,
@@ -55,11 +65,9 @@ from .vehicle import bicycle_step, profile_speed, smoothstep, smoothstep_rate
 
 
 @wp.func
-def target_speed(
-    v_map: float, x: float, y: float, t_abs: float, stops: wp.array2d(dtype=float), p: PlanParams
-) -> float:
-    """Map target speed [m/s] lowered before a red stop line to sqrt(2 b (d - margin)) (0 at the line)."""
-    vt = v_map
+def stop_speed(x: float, y: float, t_abs: float, stops: wp.array2d(dtype=float), p: PlanParams) -> float:
+    """The speed [m/s] a red stop line ahead allows, sqrt(2 b (d - margin)) (0 at the line); BIG where none."""
+    vt = BIG
     for s in range(stops.shape[0]):
         if t_abs >= stops[s, S_RED_START] and t_abs <= stops[s, S_RED_END]:
             rx = x - stops[s, S_X]
@@ -196,7 +204,11 @@ def expand(nodes: Nodes, layer: int, is_last: int, inp: CycleInputs, p: PlanPara
         pdisc = pdisc * pdisc_step
         w = disc * p.dt
         m = sample_map(inp.fmap, p.map_ox, p.map_oy, p.map_inv_res, x, y)
-        vt = target_speed(m[CH_TARGET_SPEED], x, y, t_abs, inp.stops, p)
+        v_stop = stop_speed(x, y, t_abs, inp.stops, p)
+        vt = wp.min(m[CH_TARGET_SPEED], v_stop)
+        r = v / wp.max(wp.min(m[CH_SPEED_LIMIT], v_stop), p.v_creep)
+        s_off = m[CH_LANE_OFFSET]
+        c_off = m[CH_CURVE]
         scd = sin_cos(d)
         rc = 1.0 / scd[1]
         kappa = scd[0] * rc * p.inv_wheelbase
@@ -226,6 +238,13 @@ def expand(nodes: Nodes, layer: int, is_last: int, inp: CycleInputs, p: PlanPara
         inc[F_LANE_COST] = m[CH_LANE_COST]
         inc[F_DIRECTION] = 1.0 - cosd
         inc[F_CONFLICT] = m[CH_CONFLICT] * v * p.inv_v_scale
+        inc[F_SPEED_RATIO] = r * r
+        inc[F_SPEED_SHORTFALL] = wp.max(p.r_max - r, 0.0) * p.inv_r_max
+        inc[F_OFFSET_SQ] = m[CH_LANE_CENTER] * m[CH_LANE_CENTER]
+        inc[F_OFFSET_LEFT] = 0.5 * (1.0 + s_off)
+        inc[F_OFFSET_RIGHT] = 0.5 * (1.0 - s_off)
+        inc[F_CURVE_INSIDE] = 0.5 * (wp.abs(c_off) + s_off * c_off)
+        inc[F_CURVE_OUTSIDE] = 0.5 * (wp.abs(c_off) - s_off * c_off)
         feat = feat + w * inc
         if m[CH_DRIVABLE] < 0.5:
             label = label | LABEL_OFF_ROAD

@@ -13,7 +13,7 @@ vecK = wp.types.vector(length=L.K, dtype=wp.float32)
 vecC = wp.types.vector(length=L.C, dtype=wp.float32)
 """all channels of the feature map at one point (C float32)"""
 vecCh = wp.types.vector(length=L.C, dtype=wp.float16)
-"""one texel of the feature map (C float16: one 16-byte load)"""
+"""one texel of the feature map (C float16)"""
 
 F_VELOCITY_DEVIATION = wp.constant(L.F_VELOCITY_DEVIATION)
 F_ACCELERATION_LON = wp.constant(L.F_ACCELERATION_LON)
@@ -27,6 +27,13 @@ F_CURB = wp.constant(L.F_CURB)
 F_LANE_COST = wp.constant(L.F_LANE_COST)
 F_DIRECTION = wp.constant(L.F_DIRECTION)
 F_CONFLICT = wp.constant(L.F_CONFLICT)
+F_SPEED_RATIO = wp.constant(L.F_SPEED_RATIO)
+F_SPEED_SHORTFALL = wp.constant(L.F_SPEED_SHORTFALL)
+F_OFFSET_SQ = wp.constant(L.F_OFFSET_SQ)
+F_OFFSET_LEFT = wp.constant(L.F_OFFSET_LEFT)
+F_OFFSET_RIGHT = wp.constant(L.F_OFFSET_RIGHT)
+F_CURVE_INSIDE = wp.constant(L.F_CURVE_INSIDE)
+F_CURVE_OUTSIDE = wp.constant(L.F_CURVE_OUTSIDE)
 
 CH_LANE_CENTER = wp.constant(L.CH_LANE_CENTER)
 CH_CURB = wp.constant(L.CH_CURB)
@@ -36,6 +43,9 @@ CH_SIN = wp.constant(L.CH_SIN)
 CH_CONFLICT = wp.constant(L.CH_CONFLICT)
 CH_TARGET_SPEED = wp.constant(L.CH_TARGET_SPEED)
 CH_DRIVABLE = wp.constant(L.CH_DRIVABLE)
+CH_SPEED_LIMIT = wp.constant(L.CH_SPEED_LIMIT)
+CH_LANE_OFFSET = wp.constant(L.CH_LANE_OFFSET)
+CH_CURVE = wp.constant(L.CH_CURVE)
 
 LABEL_OFF_ROAD = wp.constant(L.LABEL_OFF_ROAD)
 LABEL_DYNAMICS = wp.constant(L.LABEL_DYNAMICS)
@@ -94,6 +104,8 @@ class PlanParams:
     inv_alat_scale: float  # [s^2/m]
     inv_jlat_scale: float  # [s^3/m]
     inv_v_creep: float  # [s/m]
+    r_max: float  # speed_shortfall: share of the speed limit below which it rises
+    inv_r_max: float  # 1 / r_max
     inv_wheelbase: float  # [1/m]
     log_gamma: float  # ln(discount) per second
     log_alpha: float  # ln(projection discount) per second

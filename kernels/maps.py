@@ -10,7 +10,7 @@ def sample_map(fmap: wp.array2d(dtype=vecCh), ox: float, oy: float, inv_res: flo
     """All C channels at world position (x, y) [m], bilinear between cell centres, clamped at the border.
 
     fmap: (ny, nx) vecCh, cell (0, 0) centred at (ox, oy); inv_res = 1 / resolution [1/m]. Texels are stored
-    in half precision (16 bytes each, one load per texel) and interpolated in float32."""
+    in half precision (22 bytes each) and interpolated in float32."""
     nx = fmap.shape[1]
     ny = fmap.shape[0]
     fx = wp.clamp((x - ox) * inv_res, 0.0, float(nx - 1))

@@ -6,6 +6,8 @@ import warp as wp
 from .layout import DYN_CYCLE, Candidates, CycleInputs, Nodes, PlanParams
 from .rng import GOLDEN, pcg_hash, unit_float
 
+STEADY_TIE = wp.constant(1.0e-3)
+
 
 @wp.func
 def ordered_range(lo: float, hi: float) -> wp.vec2:
@@ -24,10 +26,12 @@ def stratum_value(lo: float, hi: float, i: int, n: int, u: float) -> float:
 
 @wp.func
 def steady_stratum(lo: float, hi: float, s: float, n: int) -> int:
-    """The stratum of n uniform strata over [lo, hi] that holds s (lo <= s <= hi; 0 for an empty range)."""
+    """The stratum of n uniform strata over [lo, hi] that holds s (lo <= s <= hi; 0 for an empty range). A value
+    on a border between strata (the usual case: a range centred on the held value, an even n) goes to the upper
+    one, by a margin of STEADY_TIE strata, so that rounding differences between devices do not move it."""
     if hi <= lo:
         return 0
-    return wp.clamp(int(wp.floor((s - lo) / (hi - lo) * float(n))), 0, n - 1)
+    return wp.clamp(int(wp.floor((s - lo) / (hi - lo) * float(n) + STEADY_TIE)), 0, n - 1)
 
 
 @wp.func

@@ -132,6 +132,8 @@ def plan_params(cfg: Config, fmap: FeatureMap) -> PlanParams:
     p.inv_alat_scale = 1.0 / fc.a_lat_scale_mps2
     p.inv_jlat_scale = 1.0 / fc.j_lat_scale_mps3
     p.inv_v_creep = 1.0 / fc.creep_mps
+    p.r_max = fc.speed_ratio_max
+    p.inv_r_max = 1.0 / fc.speed_ratio_max
     p.inv_wheelbase = 1.0 / vc.wheelbase_m
     p.log_gamma = math.log(pc.discount)
     p.log_alpha = math.log(pc.projection_discount)

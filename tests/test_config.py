@@ -18,7 +18,28 @@ from .conftest import ROOT
 
 
 def test_feature_names_one_source():
-    assert K == 12 and len(set(FEATURE_NAMES)) == 12
+    from drive_irl.layout import FEATURE_SETS
+
+    assert len(set(FEATURE_NAMES)) == K and FEATURE_SETS["base"] == FEATURE_NAMES[:12]
+    assert set(FEATURE_SETS["base"]) < set(FEATURE_SETS["style"]) == set(FEATURE_NAMES)
+
+
+def test_weights_files_choose_their_feature_set(tmp_path):
+    """A file listing the paper's 12 is a base reward, one listing all a style reward; each writes back alike,
+    and a random style reward extends the base reward of the same seed."""
+    from drive_irl.config import random_weights
+
+    base = load_weights(configs_dir() / "weights" / "expert.toml")
+    assert base.feature_set == "base" and len(base.to_toml().splitlines()) == 14
+    style = base.in_set("style")
+    p = tmp_path / "s.toml"
+    p.write_text(style.to_toml())
+    back = load_weights(p)
+    assert back.feature_set == "style" and back.theta == base.theta
+    r0, r1 = random_weights(4), random_weights(4, "style")
+    assert r1.theta[:12] == r0.theta[:12] and min(r1.theta[12:]) > 0 and max(r0.theta[12:]) == 0
+    with pytest.raises(ValueError, match="outside the base set"):
+        r1.in_set("base")
 
 
 def test_shipped_planner_toml_equals_defaults():
@@ -91,7 +112,7 @@ def test_weights_errors(tmp_path, text, needle):
 def test_weights_roundtrip(tmp_path):
     from drive_irl.config import Weights
 
-    w = Weights.from_array([0.1 * i for i in range(12)], scales=[1.0 + i for i in range(12)], name="x")
+    w = Weights.from_array([0.1 * i for i in range(K)], scales=[1.0 + i for i in range(K)], name="x")
     p = write(tmp_path, w.to_toml())
     back = load_weights(p)
     assert back.theta == w.theta and back.scales == w.scales

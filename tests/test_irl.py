@@ -343,9 +343,10 @@ def test_feature_major_blocks_give_the_same_statistics(rng):
 def test_diagnose_finds_the_planted_reward_on_its_own_policy_sets(rng):
     """On synthetic policy sets where the human's policy is the optimum of hidden weights, the search reaches
     distance 0 on fitted and held-out cycles, and the figures order: best policy <= ceiling <= the others."""
+    from drive_irl.config import set_mask
     from drive_irl.irl.diagnose import PolicySets, diagnose
 
-    hidden = rng.uniform(0.2, 1.0, K)
+    hidden = rng.uniform(0.2, 1.0, K) * set_mask("base")
     n_cyc, n = 30, 50
     feats = rng.gamma(2.0, 1.0, (n_cyc, n, K))
     best = np.argmin(feats @ hidden, axis=1)
@@ -382,7 +383,7 @@ def test_diagnose_finds_the_planted_reward_on_its_own_policy_sets(rng):
     ps = PolicySets([fake_buffer()])
     assert ps.best_distance() == 0.0
     assert ps.optimal_distance(hidden) == 0.0
-    r = diagnose([fake_buffer()], {}, iterations=1500, seed=0)
+    r = diagnose([fake_buffer()], {}, iterations=1500, seed=0, feature_set="base")
     c = r["linear_ceiling"]
     assert r["best_policy_distance"] <= c["all_distance"] <= r["optimal_distance"]["recording"]
     assert c["fit_distance"] < 0.25 * r["optimal_distance"]["recording"]
@@ -426,7 +427,10 @@ def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
         assert sp["reduction"]["min"] == min(r) and sp["reduction"]["max"] == max(r)
         pooled = sp["pooled"]
         lo, hi = pooled["optimal_distance_ci"]
-        assert lo <= pooled["optimal_distance"] <= hi and min(r) - 1e-9 <= pooled["optimal_distance"] <= max(r) + 1e-9
+        assert (
+            lo - 1e-9 <= pooled["optimal_distance"] <= hi + 1e-9
+            and min(r) - 1e-9 <= pooled["optimal_distance"] <= max(r) + 1e-9
+        )
         fc = saved["feature_ceiling"][kind]
         assert fc["best_policy_distance"] <= fc["linear_ceiling"]["all_distance"] + 1e-9
     assert s["elapsed_s"] > 0
@@ -645,3 +649,29 @@ def test_extrapolation_baselines_score_a_driver_who_keeps_speed_and_turn_rate_as
     line = {k: (t if k == "t" else 5.0 * t if k == "x" else np.zeros_like(t)) for k in ("t", "x", "y", "yaw")}
     od = Odometry.from_columns({**line, "v": np.full_like(t, 5.0), "delta": np.zeros_like(t)}, "line")
     assert extrapolation_distance(od, 1.0, cfg, turn=False) < 1e-9
+
+
+def test_prior_chosen_on_validation_and_unidentified_weights_reported(tmp_path, tiny_scenario):
+    """With the style set a straight road never curves: the curve features do not vary within any policy set, so
+    the data do not identify their weights; the L2 prior takes them towards 0, the search over its strength
+    writes prior.csv, and learning leaves every weight outside the set at 0."""
+    from drive_irl.layout import FEATURE_INDEX, FEATURE_SETS
+
+    cfg = small_config(horizon_steps=4, substeps=5)
+    record([(tiny_scenario, None)], cfg, random_weights(3, "style"), str(tmp_path / "b.h5"), max_cycles=16)
+    record([(make("straight", 5, length_m=250.0), None)], cfg, random_weights(3, "style"), str(tmp_path / "v.h5"))
+    b, val = read_buffer(tmp_path / "b.h5"), [read_buffer(tmp_path / "v.h5")]
+    init = random_weights(0, "style")
+    res = train([b], init, TrainConfig(epochs=6, patience=0, l2=0.1), out_dir=tmp_path / "t", validation=val)
+    assert res.weights.feature_set == "style" and {"curve_inside", "curve_outside"} <= set(res.unidentified)
+    tried = [a for a, _ in res.prior_search]
+    assert sorted(tried) == [0.0, 0.01, 0.1, 1.0] and res.l2 in tried
+    rows = (tmp_path / "t" / "prior.csv").read_text().splitlines()
+    assert rows[0] == "l2,val_ed,chosen" and len(rows) == 5 and sum(int(r[-1]) for r in rows[1:]) == 1
+    i = FEATURE_INDEX["curve_inside"]
+    strong = train([b], init, TrainConfig(epochs=6, patience=0, l2=1.0, l2_search=False))
+    weak = train([b], init, TrainConfig(epochs=6, patience=0, l2=0.0, l2_search=False))
+    assert strong.weights.theta[i] < 0.8 * weak.weights.theta[i]
+    base = train([b], random_weights(0), TrainConfig(epochs=3, patience=0, l2_search=False))
+    outside = [n for n in FEATURE_SETS["style"] if n not in FEATURE_SETS["base"]]
+    assert all(base.weights.theta[FEATURE_INDEX[n]] == 0 for n in outside)

@@ -116,3 +116,23 @@ def test_target_speed_map_slows_before_a_curve():
     assert pv_flat[i] == pytest.approx(limit, rel=1e-3)
     v_curve = np.sqrt(FeatureConfig().curve_lat_accel_mps2 * r)
     assert pv_ant[i] == pytest.approx(np.sqrt(v_curve**2 + 2 * FeatureConfig().curve_decel_mps2 * 10.0), rel=0.1)
+
+
+def test_style_channels_sign_and_scale():
+    """lane_offset is signed (left of the lane's direction +, in half lane widths), curve is the lane's signed
+    curvature (a left turn +) times curve_radius_m, speed_limit is the lane's limit, not lowered in the curve."""
+    from drive_irl.layout import CH_CURVE, CH_LANE_OFFSET, CH_SPEED_LIMIT
+
+    fm = rasterize(straight_scenario(width=3.5, limit=12.0))
+    m = bilinear(fm, np.array([50.0, 50.0, 50.0]), np.array([1.0, -0.5, 0.0]))
+    np.testing.assert_allclose(m[:, CH_LANE_OFFSET], [1.0 / 1.75, -0.5 / 1.75, 0.0], atol=2e-3)
+    np.testing.assert_allclose(m[:, CH_CURVE], 0.0, atol=1e-3)
+    np.testing.assert_allclose(m[:, CH_SPEED_LIMIT], 12.0, atol=1e-2)
+    r, feat = 30.0, FeatureConfig()
+    fm = rasterize(arc_scenario(radius=r, limit=20.0))
+    a = -0.6  # a point on the arc, then 1 m towards its centre (the inside: left of a left turn)
+    x, y = np.array([r * np.cos(a), (r - 1) * np.cos(a)]), np.array([r * np.sin(a) + r, (r - 1) * np.sin(a) + r])
+    m = bilinear(fm, x, y)
+    assert m[0, CH_CURVE] == pytest.approx(min(feat.curve_radius_m / r, 1.0), abs=0.02)
+    assert m[1, CH_LANE_OFFSET] == pytest.approx(1.0 / 1.75, abs=0.02) and abs(m[0, CH_LANE_OFFSET]) < 0.02
+    assert m[0, CH_SPEED_LIMIT] == pytest.approx(20.0, abs=0.02) and m[0, CH_TARGET_SPEED] < 10.0

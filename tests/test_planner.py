@@ -121,7 +121,7 @@ def test_bad_planner_inputs():
     ok = {"x": 50.0, "y": 0.0, "yaw": 0.0, "v": 10.0, "a": 0.0, "delta": 0.0}
     with pytest.raises(InputError, match="off the map"):
         pl.plan({**ok, "x": 5000.0}, EXPERT)
-    with pytest.raises(InputError, match="12 finite numbers"):
+    with pytest.raises(InputError, match=f"{K} finite numbers"):
         pl.plan(ok, np.ones(5))
     with pytest.raises(InputError, match="not finite"):
         pl.plan({**ok, "v": float("nan")}, EXPERT)
@@ -203,8 +203,9 @@ def test_every_state_draws_the_steady_action_exactly(urban, device):
     rng = np.random.default_rng(3)
     n = pl.N
     v0 = rng.uniform(0.0, 30.0, n).astype(np.float32)
-    a0 = rng.uniform(-5.0, 2.5, n).astype(np.float32)
-    d0 = rng.uniform(-0.02, 0.02, n).astype(np.float32) * (rng.random(n) < 0.8)
+    a0 = rng.uniform(-5.0, 2.5, n).astype(np.float32) * (rng.random(n) < 0.7)  # a0 = 0: the steady on a border
+    bound = np.arctan(p.wheelbase * p.a_lat_max / np.maximum(v0.astype(np.float64) ** 2, 1e-3))  # the wheel can hold
+    d0 = (rng.uniform(-0.5, 0.5, n) * np.minimum(bound, p.delta_max) * (rng.random(n) < 0.8)).astype(np.float32)
     for k, val in (("v", v0), ("a", a0), ("delta", d0)):
         arr = np.zeros((pl.H + 1) * n, np.float32)
         arr[n : 2 * n] = val
@@ -215,12 +216,13 @@ def test_every_state_draws_the_steady_action_exactly(urban, device):
     pl.launch_sample(1)
     got = pl.cand.action.numpy().reshape(n, p.n_actions, 2)
     a1, d1 = sample_actions(v0, a0, d0, np.arange(n), 1, int(pl.inp.dyn.numpy()[1]), p)
-    np.testing.assert_array_equal(got[..., 0], a1)
+    np.testing.assert_allclose(got[..., 0], a1, rtol=0, atol=1e-6)  # CUDA contracts to fused multiply-adds
     np.testing.assert_allclose(got[..., 1], d1, rtol=0, atol=1e-7)  # atan: one float32 ulp apart
     np.testing.assert_array_equal(got[..., 1] == d0[:, None], d1 == d0[:, None])
     a_s = np.clip(0.0, np.maximum(np.maximum(p.a_min, a0 - p.dj), -p.a_fric), np.minimum(p.a_max, a0 + p.dj))
-    steady = (np.abs(a1 - a_s[:, None]) < 1e-6) & (d1 == d0[:, None])
-    assert np.all(steady.sum(axis=1) == 1)
+    for a_got, d_got in ((a1, d1), (got[..., 0], got[..., 1])):  # the reference, then the device
+        steady = (np.abs(a_got - a_s[:, None]) < 1e-6) & (d_got == d0[:, None])
+        assert np.all(steady.sum(axis=1) == 1)
     assert len(np.unique(a1)) > 0.9 * a1.size - n  # the rest stay jittered
 
 

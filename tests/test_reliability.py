@@ -166,7 +166,7 @@ def test_truncated_and_foreign_hdf5(tmp_path):
         f.attrs.update(
             {
                 "schema": "drive-irl-replay-buffer",
-                "schema_version": 1,
+                "schema_version": 3,
                 "feature_names": json.dumps(json.loads(h5py.File(good, "r").attrs["feature_names"])),
             }
         )

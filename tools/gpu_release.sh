@@ -7,6 +7,8 @@
 #   real_us101, real_lanker   the shipped NGSIM manifest (configs/ngsim.toml), one location each (Lankershim with
 #          Lankershim -> Peachtree); scenario JSON of its files in $NGSIM/ngsim
 #   checks planted weights and closed-loop plan checks (straight, curvy, urban) with the expert
+# CONFIG=<planner TOML> runs demo, real_* and styles under it (default: configs/planner.toml).
+#   styles drive-irl experiment styles (pairs of synthetic driving styles told apart)
 # Prepare with tools/gpu_prepare.sh (base checkout, NGSIM JSON). Needs PYTHONPATH holding warp (WARP_SITE,
 # default /tmp/site) and this checkout. Usage: bash tools/gpu_release.sh PART... (default: all)
 set -uo pipefail
@@ -15,7 +17,8 @@ NGSIM=${NGSIM:-runs}
 mkdir -p "$OUT"
 OUT=$(cd "$OUT" && pwd)
 D="python -m drive_irl.cli.main"
-parts=${*:-tests bench demo real_us101 real_lanker checks}
+parts=${*:-tests bench demo real_us101 real_lanker checks styles}
+CFG=(--config "${CONFIG:-configs/planner.toml}")
 log() { tee -a "$OUT/log.txt"; }
 for part in $parts; do
   echo "== $part $(date -u +%FT%TZ)" | log
@@ -46,10 +49,12 @@ EOF
       [ "${SWEEP:-1}" = 1 ] && timeout 300 $D bench --device cuda:0 --out "$OUT/bench_cuda.json" 2>&1 | tail -3 | log
       ;;
     demo)
-      timeout 500 $D demo --device cuda:0 --out "$OUT/demo" 2>&1 | grep -E "IRL|irl_|wrote" | log ;;
+      timeout 500 $D demo --device cuda:0 "${CFG[@]}" --out "$OUT/demo" 2>&1 | grep -E "IRL|irl_|wrote" | log ;;
+    styles)
+      timeout 580 $D experiment styles --device cuda:0 "${CFG[@]}" --out "$OUT/styles" 2>&1 | grep -E "told|drives" | log ;;
     real_us101|real_lanker)  # one location per command (each fits 10 minutes); lanker also runs lanker -> Peachtree
       loc=${part#real_}
-      timeout 580 $D experiment ngsim --data "$NGSIM/ngsim" --location "$loc" --device cuda:0 \
+      timeout 580 $D experiment ngsim --data "$NGSIM/ngsim" --location "$loc" --device cuda:0 "${CFG[@]}" \
         --out "$OUT/ngsim_$loc" 2>&1 | tail -14 | log ;;
     checks)
       timeout 400 $D experiment planted --device cuda:0 --out "$OUT/planted" 2>&1 | tail -4 | log
@@ -60,7 +65,7 @@ EOF
       done
       python -c "import json; json.dump({k: json.load(open(f'$OUT/plan/{k}/metrics.json'))['summary'] for k in \
         ('straight', 'curvy', 'urban')}, open('$OUT/plan_checks.json', 'w'), indent=1)" ;;
-    *) echo "unknown part $part (tests bench demo real_us101 real_lanker checks)" >&2; exit 2 ;;
+    *) echo "unknown part $part (tests bench demo real_us101 real_lanker checks styles)" >&2; exit 2 ;;
   esac
 done
 # What comes back: the log, the JSON results (summaries, bench) in one archive; no buffers or checkpoints.

@@ -153,7 +153,11 @@ def make(
     from dataclasses import replace
 
     from .driver import drive
+    from .driver_preview import drive_preview
 
     styles = styles or (DriverStyle(),)
-    demos = tuple(drive(sc, st, seed=seed * 1000 + i, demo_id=f"human-{st.name}") for i, st in enumerate(styles))
+    model = {"pursuit": drive, "preview": drive_preview}
+    demos = tuple(
+        model[st.model](sc, st, seed=seed * 1000 + i, demo_id=f"human-{st.name}") for i, st in enumerate(styles)
+    )
     return replace(sc, demonstrations=demos)

@@ -20,17 +20,20 @@ from drive_irl.layout import (
     CH_CONFLICT,
     CH_COS,
     CH_CURB,
+    CH_CURVE,
     CH_DRIVABLE,
     CH_LANE_CENTER,
     CH_LANE_COST,
+    CH_LANE_OFFSET,
     CH_SIN,
+    CH_SPEED_LIMIT,
     CH_TARGET_SPEED,
     C,
 )
 
 from .scenario import Lane, Scenario
 
-MAX_MAP_CELLS = 40_000_000  # 40 M cells x 8 channels x 4 B = 1.28 GB: refuse larger whole maps up front
+MAX_MAP_CELLS = 40_000_000  # 40 M cells x 11 channels x 4 B = 1.76 GB: refuse larger whole maps up front
 JOIN_M = 0.5  # [m] a lane's end within this of another lane's centreline joins it (no end of the road)
 TILE = 128  # cells on a side of a RoadMap tile (32 m at 0.25 m)
 SMALL_MAP_CELLS = 4_000_000  # whole maps up to this size are rasterized once and kept (RoadMap.sample)
@@ -98,7 +101,7 @@ def bilinear(fmap: FeatureMap, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def lane_curvature(c: np.ndarray, smooth_m: float = 6.0) -> np.ndarray:
-    """(n,) signed curvature [1/m] along a polyline, smoothed over about ``smooth_m``."""
+    """(n,) signed curvature [1/m] (left +) along a polyline, smoothed over about ``smooth_m``."""
     d = np.diff(c, axis=0)
     seg = np.linalg.norm(d, axis=1)
     if np.any(seg < 1e-9):
@@ -148,7 +151,16 @@ def _lane_samples(lane: Lane, step: float, feat: FeatureConfig) -> dict[str, np.
     vt = speed_profile(vt, float(q[1] - q[0]) if n > 1 else 0.0, feat.curve_decel_mps2, feat.curve_accel_mps2)
     end = np.zeros(n, dtype=bool)
     end[0] = end[-1] = True
-    return {"p": pts, "t": tang, "w": np.interp(q, s, w), "v": vt, "cost": np.full(n, lane.cost), "end": end}
+    return {
+        "p": pts,
+        "t": tang,
+        "w": np.interp(q, s, w),
+        "v": vt,
+        "lim": np.full(n, lane.speed_limit_mps),
+        "k": np.clip(kappa * feat.curve_radius_m, -1.0, 1.0),
+        "cost": np.full(n, lane.cost),
+        "end": end,
+    }
 
 
 def rasterize(sc: Scenario, feat: FeatureConfig | None = None, resolution: float | None = None) -> FeatureMap:
@@ -158,7 +170,8 @@ def rasterize(sc: Scenario, feat: FeatureConfig | None = None, resolution: float
 
 
 OFF_ROAD = np.zeros(C, dtype=np.float32)
-"""The texel of a cell far from every lane: centred 1, cost 1, heading (1, 0), target speed 0, curb 1, not drivable"""
+"""The texel of a cell far from every lane: centred 1, cost 1, heading (1, 0), target speed and limit 0, curb 1,
+offset and curve 0, not drivable"""
 OFF_ROAD[[CH_LANE_CENTER, CH_LANE_COST, CH_COS, CH_CURB]] = 1.0
 
 
@@ -261,10 +274,12 @@ class RoadMap:
             dy = gy[:, None] - s["p"][nearest, 1]
             tx, ty = s["t"][nearest, 0], s["t"][nearest, 1]
             along = dx * tx + dy * ty
-            lat = np.abs(dx * ty - dy * tx)
+            signed = tx * dy - ty * dx  # left of the lane's direction +
+            lat = np.abs(signed)
             # Beyond a lane's end the distance is euclidean, so the drivable area ends with the lane.
             dist = np.where(s["end"][nearest] & (np.abs(along) > res), np.hypot(dx, dy), lat)
             half = s["w"][nearest] / 2
+            offset = np.clip(signed / half, -1.0, 1.0)
             drivable = dist <= half + 1e-6
             # Curb: distance to the edge of the drivable area and to every explicit road edge.
             d_edge = ndimage.distance_transform_edt(drivable) * res
@@ -286,6 +301,9 @@ class RoadMap:
                 CH_TARGET_SPEED: s["v"][nearest],
                 CH_CURB: np.where(drivable, curb, 1.0),
                 CH_DRIVABLE: drivable.astype(np.float32),
+                CH_SPEED_LIMIT: s["lim"][nearest],
+                CH_LANE_OFFSET: offset,
+                CH_CURVE: s["k"][nearest],
             }
             for ch, v in channels.items():
                 data[..., ch] = np.where(near, v[crop], data[..., ch])
@@ -295,7 +313,7 @@ class RoadMap:
         for ob in self.scenario.obstacles:
             m = _polygon_mask(ob.polygon, gx0, gy0, res, i0, j0, nx, ny)
             data[..., CH_DRIVABLE] = np.where(m > 0, -1.0, data[..., CH_DRIVABLE])
-        # The device stores the map in half precision (one 16-byte load per texel); round here so that the NumPy
+        # The device stores the map in half precision (22 bytes a texel); round here so that the NumPy
         # twin and every device read exactly the same values.
         data = data.astype(np.float16).astype(np.float32)
         return FeatureMap(np.ascontiguousarray(data), (gx0 + i0 * res, gy0 + j0 * res), res)

@@ -14,9 +14,12 @@ from .sampling import sample_actions
 f32 = np.float32
 
 
-def target_speed(v_map, x, y, t_abs, stops, p):
-    """Twin of kernels.expansion.target_speed."""
-    vt = v_map
+BIG = f32(3.0e38)  # kernels.layout.BIG
+
+
+def stop_speed(x, y, t_abs, stops, p):
+    """Twin of kernels.expansion.stop_speed."""
+    vt = np.full(np.shape(x), BIG, dtype=f32)
     for s in stops:
         if s[L.S_RED_START] <= t_abs <= s[L.S_RED_END]:
             rx, ry = x - s[L.S_X], y - s[L.S_Y]
@@ -135,7 +138,10 @@ def expand_reference(
         pdisc = f32(pdisc * pdisc_step)
         w = f32(disc * dt)
         m = bilinear(fmap, x, y)
-        vt = target_speed(m[..., L.CH_TARGET_SPEED], x, y, t_abs, stops, p)
+        v_stop = stop_speed(x, y, t_abs, stops, p)
+        vt = np.minimum(m[..., L.CH_TARGET_SPEED], v_stop)
+        r = v / np.maximum(np.minimum(m[..., L.CH_SPEED_LIMIT], v_stop), f32(p.v_creep))
+        s_off, c_off = m[..., L.CH_LANE_OFFSET], m[..., L.CH_CURVE]
         sin_d, cos_d = sin_cos(d)
         rc = f32(1.0) / cos_d
         kappa = sin_d * rc * inv_l
@@ -158,6 +164,13 @@ def expand_reference(
         inc[..., L.F_LANE_COST] = m[..., L.CH_LANE_COST]
         inc[..., L.F_DIRECTION] = f32(1.0) - cosd
         inc[..., L.F_CONFLICT] = m[..., L.CH_CONFLICT] * v * f32(p.inv_v_scale)
+        inc[..., L.F_SPEED_RATIO] = r * r
+        inc[..., L.F_SPEED_SHORTFALL] = np.maximum(f32(p.r_max) - r, f32(0.0)) * f32(p.inv_r_max)
+        inc[..., L.F_OFFSET_SQ] = m[..., L.CH_LANE_CENTER] * m[..., L.CH_LANE_CENTER]
+        inc[..., L.F_OFFSET_LEFT] = f32(0.5) * (f32(1.0) + s_off)
+        inc[..., L.F_OFFSET_RIGHT] = f32(0.5) * (f32(1.0) - s_off)
+        inc[..., L.F_CURVE_INSIDE] = f32(0.5) * (np.abs(c_off) + s_off * c_off)
+        inc[..., L.F_CURVE_OUTSIDE] = f32(0.5) * (np.abs(c_off) - s_off * c_off)
         feat = feat + w * inc
         label |= np.where(m[..., L.CH_DRIVABLE] < 0.5, L.LABEL_OFF_ROAD, 0)
         label |= np.where(m[..., L.CH_DRIVABLE] < -0.25, L.LABEL_COLLISION, 0)

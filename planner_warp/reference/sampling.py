@@ -7,6 +7,7 @@ import numpy as np
 from .rng import GOLDEN, U32, pcg_hash, unit_float
 
 f32 = np.float32
+STEADY_TIE = 1.0e-3  # kernels.sampling.STEADY_TIE
 
 
 def ordered_range(lo, hi):
@@ -23,7 +24,7 @@ def stratum_value(lo, hi, i, n: int, u):
 def steady_stratum(lo, hi, s, n: int):
     """Twin of kernels.sampling.steady_stratum."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        i = np.floor((s - lo) / (hi - lo) * f32(n))
+        i = np.floor((s - lo) / (hi - lo) * f32(n) + f32(STEADY_TIE))
     return np.where(hi > lo, np.clip(np.nan_to_num(i), 0, n - 1), 0).astype(np.int64)
 
 
