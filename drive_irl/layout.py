@@ -40,18 +40,30 @@ FEATURES: tuple[Feature, ...] = (
     Feature("direction", False, "", "1 - cos(yaw - lane_yaw) at every sub-step"),
     Feature("conflict", False, "v_scale_mps", "conflict-area map times v / v_scale"),
     # the style set: a preferred speed and a preferred line (docs/features.md)
-    Feature("speed_ratio", False, "", "(v / v_limit)^2, v_limit: the lane's speed limit, lowered before a red line"),
+    Feature(
+        "speed_ratio",
+        False,
+        "",
+        "(v / v_limit)^2, v_limit: the speed-limit map, lowered before a red line, at least creep_mps",
+    ),
     Feature(
         "speed_shortfall",
         False,
         "speed_ratio_max",
         "max(r_max - v / v_limit, 0) / r_max: with speed_ratio, prefers v = w / (2 r_max w_ratio) x v_limit",
     ),
-    Feature("offset_sq", False, "", "lane_center^2: the quadratic part of the preferred line"),
-    Feature("offset_left", False, "", "(1 + s) / 2, s: signed offset in half lanes (left +): prefers the right"),
-    Feature("offset_right", False, "", "(1 - s) / 2: prefers the left of the lane"),
-    Feature("curve_inside", False, "curve_radius_m", "(|c| + s c) / 2, c: lane curvature x curve_radius: keeps wide"),
-    Feature("curve_outside", False, "curve_radius_m", "(|c| - s c) / 2: cuts the curve (0 on a straight)"),
+    Feature("offset_sq", False, "", "lane_center^2: the quadratic part of a preferred line"),
+    Feature("offset_left", False, "", "(1 + s) / 2, s: the lane-offset map (left +): weighed, moves the line right"),
+    Feature("offset_right", False, "", "(1 - s) / 2: weighed, moves the line left"),
+    Feature(
+        "curve_inside",
+        False,
+        "curve_radius_m",
+        "(abs(c) + s c) / 2, c: the curve map: weighed, keeps wide of the inside",
+    ),
+    Feature(
+        "curve_outside", False, "curve_radius_m", "(abs(c) - s c) / 2: weighed, cuts the curve (both 0 on a straight)"
+    ),
 )  # end of FEATURES
 
 FEATURE_NAMES: tuple[str, ...] = tuple(f.name for f in FEATURES)
@@ -81,6 +93,17 @@ F_OFFSET_LEFT = FEATURE_INDEX["offset_left"]
 F_OFFSET_RIGHT = FEATURE_INDEX["offset_right"]
 F_CURVE_INSIDE = FEATURE_INDEX["curve_inside"]
 F_CURVE_OUTSIDE = FEATURE_INDEX["curve_outside"]
+
+
+def feature_table() -> str:
+    """The Markdown table of every feature (docs/features.md holds it; a test checks that it is current)."""
+    rows = ["| # | name | sets | integrated | scale key | integrand |", "|---|---|---|---|---|---|"]
+    for i, f in enumerate(FEATURES):
+        sets = ", ".join(n for n, names in FEATURE_SETS.items() if f.name in names)
+        where = "once, at the end" if f.once else "every sub-step"
+        rows.append(f"| {i} | `{f.name}` | {sets} | {where} | {f.scale or '-'} | {f.doc} |")
+    return "\n".join(rows) + "\n"
+
 
 # Channels of the interleaved feature map: one bilinear lookup reads all of them (float16 texels, 22 bytes).
 MAP_CHANNELS: tuple[str, ...] = (

@@ -122,3 +122,9 @@ def test_weights_roundtrip(tmp_path):
 def test_configs_are_frozen():
     with pytest.raises(dataclasses.FrozenInstanceError):
         Config().planner.budget = 3  # type: ignore[misc]
+
+
+def test_feature_docs_are_current():
+    from drive_irl.layout import feature_table
+
+    assert feature_table() in (ROOT / "docs" / "features.md").read_text()
