@@ -91,3 +91,33 @@ def test_malformed_json_and_missing_file(tmp_path):
         read_scenario(p)
     with pytest.raises(InputError, match="file not found"):
         read_scenario(tmp_path / "nope.json")
+
+
+def test_the_preview_driver_model_keeps_its_lane_and_shows_its_style():
+    """The second driver model (Stanley + IDM) drives the whole curvy road on the road; a brisker curve style is
+    faster where the road curves, a larger cruise share faster on the straights, a curve cut further inside."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from drive_irl.config import DriverStyle
+    from drive_irl.layout import CH_CURVE, CH_DRIVABLE, CH_LANE_OFFSET
+    from drive_irl.world.generators import make
+    from drive_irl.world.maps import RoadMap
+
+    base = DriverStyle(name="n", model="preview", lateral_offset_m=0.0, lat_accel_pref_mps2=1.4, speed_factor=0.8)
+    out = {}
+    for st in (
+        base,
+        replace(base, lat_accel_pref_mps2=2.6),
+        replace(base, speed_factor=1.0),
+        replace(base, curve_cut_m=0.6),
+    ):
+        sc = make("curvy", 21, styles=(st,), length_m=400.0, kappa_max=1 / 40, speed_limit_mps=20.0)
+        od = sc.demonstrations[0].odometry
+        m = RoadMap(sc).sample(od.x, od.y)
+        assert np.all(m[:, CH_DRIVABLE] > 0.5) and od.duration_s > 15
+        curve, straight = np.abs(m[:, CH_CURVE]) > 0.9, np.abs(m[:, CH_CURVE]) < 0.05
+        inside = float(np.mean(m[curve, CH_LANE_OFFSET] * np.sign(m[curve, CH_CURVE])))
+        out[len(out)] = (od.v[curve].mean(), od.v[straight].max(), inside)
+    assert out[1][0] > out[0][0] + 1.0 and out[2][1] > out[0][1] + 2.0 and out[3][2] > out[0][2] + 0.1

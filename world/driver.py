@@ -41,6 +41,27 @@ class _Path:
         return float(self.s[int(np.argmin(np.sum((self.p - xy) ** 2, axis=1)))])
 
 
+def start_on_lane(sc: Scenario, style: DriverStyle, lane_id: str | None):
+    """A synthetic driver's lane (the lowest cost, or ``lane_id``), its path, and the start 5 m along it:
+    (lane, path, path index, x, y, yaw, v)."""
+    lane = next((ln for ln in sc.lanes if ln.id == lane_id), None) if lane_id else min(sc.lanes, key=lambda ln: ln.cost)
+    path = _Path(lane)
+    i = path.index(5.0)
+    x, y = path.p[i] + style.lateral_offset_m * path.n[i]
+    yaw = math.atan2(path.t[i, 1], path.t[i, 0])
+    v = min(
+        style.speed_factor * lane.speed_limit_mps, math.sqrt(style.lat_accel_pref_mps2 / max(abs(path.kappa[i]), 1e-6))
+    )
+    return lane, path, i, x, y, yaw, v
+
+
+def as_demonstration(rows: list[tuple], demo_id: str, style: DriverStyle) -> Demonstration:
+    """Recorded rows (t, x, y, yaw, v, a, delta) as a Demonstration."""
+    arr = np.asarray(rows)
+    cols = {n: arr[:, k] for k, n in enumerate(("t", "x", "y", "yaw", "v", "a", "delta"))}
+    return Demonstration(demo_id, Odometry.from_columns(cols, demo_id), style.name)
+
+
 def drive(
     sc: Scenario,
     style: DriverStyle,
@@ -55,8 +76,7 @@ def drive(
 ) -> Demonstration:
     """Drive the preferred lane (lowest cost, or ``lane_id``) of ``sc`` from its start to near its end."""
     veh = vehicle or VehicleConfig()
-    lane = next((ln for ln in sc.lanes if ln.id == lane_id), None) if lane_id else min(sc.lanes, key=lambda ln: ln.cost)
-    path = _Path(lane)
+    lane, path, i, x, y, yaw, v = start_on_lane(sc, style, lane_id)
     rng = np.random.default_rng(seed)
     L = veh.wheelbase_m
     stops = [(path.arc(s.points.mean(axis=0)), s) for s in sc.stop_lines]
@@ -64,12 +84,6 @@ def drive(
     for ca in sc.conflict_areas:
         ss = [path.arc(pt) for pt in ca.polygon]
         crossings.append((min(ss), max(ss)))
-    i = path.index(5.0)
-    x, y = path.p[i] + style.lateral_offset_m * path.n[i]
-    yaw = math.atan2(path.t[i, 1], path.t[i, 0])
-    v = min(
-        style.speed_factor * lane.speed_limit_mps, math.sqrt(style.lat_accel_pref_mps2 / max(abs(path.kappa[i]), 1e-6))
-    )
     a, delta = 0.0, 0.0
     n_off = n_v = 0.0
     rows = []
@@ -137,14 +151,4 @@ def drive(
         x, y, yaw = bicycle_step(x, y, yaw, 0.5 * (v + v_new), 0.5 * (delta + d_new), L, dt)
         v, delta = v_new, d_new
         t += dt
-    arr = np.asarray(rows)
-    cols = {
-        "t": arr[:, 0],
-        "x": arr[:, 1],
-        "y": arr[:, 2],
-        "yaw": arr[:, 3],
-        "v": arr[:, 4],
-        "a": arr[:, 5],
-        "delta": arr[:, 6],
-    }
-    return Demonstration(demo_id, Odometry.from_columns(cols, demo_id), style.name)
+    return as_demonstration(rows, demo_id, style)

@@ -12,7 +12,7 @@ import numpy as np
 
 from drive_irl.config import DriverStyle, VehicleConfig
 
-from .odometry import Odometry
+from .driver import as_demonstration, start_on_lane
 from .scenario import Demonstration, Scenario
 from .vehicle import bicycle_step
 
@@ -36,21 +36,14 @@ def drive_preview(
     end_margin_m: float = 25.0,
 ) -> Demonstration:
     """Drive the preferred lane (lowest cost, or ``lane_id``) of ``sc`` from its start to near its end."""
-    from .driver import _Path
-
     veh = vehicle or VehicleConfig()
-    lane = next((ln for ln in sc.lanes if ln.id == lane_id), None) if lane_id else min(sc.lanes, key=lambda ln: ln.cost)
-    path = _Path(lane)
+    lane, path, i, x, y, yaw, v = start_on_lane(sc, style, lane_id)
     rng = np.random.default_rng(seed)
     L = veh.wheelbase_m
     b = style.decel_comfort_mps2
     stops = [(path.arc(s.points.mean(axis=0)), s) for s in sc.stop_lines]
     crossings = [min(path.arc(pt) for pt in ca.polygon) for ca in sc.conflict_areas]
     curve_v = np.sqrt(style.lat_accel_pref_mps2 / np.maximum(np.abs(path.kappa), 1e-6))
-    i = path.index(5.0)
-    x, y = path.p[i] + style.lateral_offset_m * path.n[i]
-    yaw = math.atan2(path.t[i, 1], path.t[i, 0])
-    v = float(min(style.speed_factor * lane.speed_limit_mps, curve_v[i]))
     a = delta = 0.0
     n_off = n_v = 0.0
     rows, t, next_rec = [], 0.0, 0.0
@@ -111,7 +104,4 @@ def drive_preview(
         x, y, yaw = bicycle_step(x, y, yaw, 0.5 * (v + v_new), 0.5 * (delta + d_new), L, dt)
         v, delta = v_new, d_new
         t += dt
-    arr = np.asarray(rows)
-    names = ("t", "x", "y", "yaw", "v", "a", "delta")
-    cols = {n: arr[:, k] for k, n in enumerate(names)}
-    return Demonstration(demo_id, Odometry.from_columns(cols, demo_id), style.name)
+    return as_demonstration(rows, demo_id, style)
