@@ -216,7 +216,7 @@ def run_demo(
             log(f"[{kind}] IRL({init_name}): {training_line(res, stats)}")
         weights = {**inits, **learned}
         # What a linear reward could reach at best on these policy sets (irl/diagnose.py)
-        dg = diagnose(bufs, weights, iterations=300, seed=st.seed)
+        dg = diagnose(bufs, weights, iterations=300, seed=st.seed, feature_set=cfg.features.set)
         summary["feature_ceiling"][kind] = dg
         log(f"[{kind}] test drives on {test_sc.id}")
         results = evaluate([(test_sc, None)], cfg, weights, expert, device, stride=st.stride, max_cycles=st.eval_cycles)
