@@ -18,6 +18,7 @@ import numpy as np
 from drive_irl.config import (
     Config,
     DriverStyle,
+    FeatureConfig,
     TrainConfig,
     Weights,
     configs_dir,
@@ -65,9 +66,11 @@ class DemoSettings:
         )
 
 
-def random_inits(seeds, feature_set: str = "base") -> dict[str, Weights]:
-    """The random rewards of a run over a feature set, one per seed: ``random_SEED``."""
-    return {f"random_{s}": replace(make_random(s, feature_set), name=f"random_{s}") for s in seeds}
+def random_inits(seeds, feature_set: str | None = None) -> dict[str, Weights]:
+    """The random rewards of a run over a feature set (default: the configured default), one per seed:
+    ``random_SEED``, as ``drive-irl weights random --seed SEED`` writes it."""
+    fs = feature_set or FeatureConfig().set
+    return {f"random_{s}": replace(make_random(s, fs), name=f"random_{s}") for s in seeds}
 
 
 def pooled_reduction(results: dict, seeds) -> dict:
@@ -414,7 +417,7 @@ def run_planted(
         [test_sc],
         out,
         cfg,
-        random_inits(random_seeds),
+        random_inits(random_seeds, hidden.feature_set),
         device,
         extra={"hidden": hidden},
         train_cfg=train_cfg,
