@@ -864,6 +864,10 @@ def ngsim_cmd(
     ] = None,
     device: DeviceOpt = "cpu",
     config: ConfigOpt = None,
+    random_seed: Annotated[
+        list[int] | None,
+        typer.Option("--random-seed", min=0, help="Seed of a random initial reward (repeat; default: 7 to 11)."),
+    ] = None,
     train_config: TrainConfigOpt = None,
 ):
     """Real drivers from a dataset manifest: train on each location's train split, choose the epoch on its
@@ -877,7 +881,17 @@ def ngsim_cmd(
     cfg = _load_cfg(config) if config else None
     d = _out_dir(out)
     with stop_on_ctrl_c(d):
-        s = run_dataset(m, d, device, cfg, location, max_cycles, typer.echo, load_train_config(train_config))
+        s = run_dataset(
+            m,
+            d,
+            device,
+            cfg,
+            location,
+            max_cycles,
+            typer.echo,
+            load_train_config(train_config),
+            tuple(random_seed) if random_seed else (7, 8, 9, 10, 11),
+        )
     for where, r in [*s["locations"].items(), *s["cross"].items()]:
         sp = r["test"].get("random_seeds")
         if sp and sp["reduction"]:
