@@ -128,3 +128,10 @@ def test_feature_docs_are_current():
     from drive_irl.layout import feature_table
 
     assert feature_table() in (ROOT / "docs" / "features.md").read_text()
+
+
+def test_shipped_paper_feature_configs_choose_the_base_set():
+    assert Config().features.set == "style"
+    cpu, gpu = (load_config(configs_dir() / f"paper_features{s}.toml") for s in ("_cpu", ""))
+    assert cpu.features.set == gpu.features.set == "base"
+    assert cpu.planner == load_config(configs_dir() / "demo.toml").planner and gpu.planner == Config().planner
