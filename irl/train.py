@@ -327,7 +327,8 @@ def train(
     :func:`prior_strengths` by the lowest validation ED of each run's chosen epoch. The configured strength
     trains first, into ``out_dir``; the others train in memory, and where one of them wins it is trained again
     into ``out_dir`` (the same seed gives the same weights). An interruption keeps the last complete files;
-    prior.csv lists every strength tried. Resuming continues the strength out_dir's train.toml names."""
+    prior.csv lists every strength tried. Resuming continues the strength out_dir's checkpoint was written
+    under. Without validation cycles nothing is searched: the configured strength stays."""
     cfg = cfg or TrainConfig()
     strengths = prior_strengths(cfg)
     strengths = (cfg.l2, *[x for x in strengths if x != cfg.l2])
@@ -346,17 +347,15 @@ def train(
         return train_once(buffers, init, one, where, prog, rerecord, name, resume and i == 0, validation, cfg)
 
     res = run(0, strengths[0], out_dir)
-    if res.interrupted or n == 1:
-        return res
     tried = [(strengths[0], res.history[res.chosen_epoch]["val_ed"])]
+    if res.interrupted or n == 1 or math.isnan(tried[0][1]):  # no validation cycles: nothing to choose on
+        return res
     for i, l2 in enumerate(strengths[1:], 1):
         r = run(i, l2, None)
         if r.interrupted:
             res.interrupted, res.stop_reason = True, "interrupted"
             return res
         tried.append((l2, r.history[r.chosen_epoch]["val_ed"]))
-    if all(math.isnan(ed) for _, ed in tried):  # no validation cycles: nothing to choose on
-        return res
     best = min(tried, key=lambda t: t[1])[0]
     if best != strengths[0]:
         res = run(n, best, out_dir)
