@@ -1,8 +1,12 @@
 """Replay buffers in HDF5 (schema in docs/formats.md).
 
-Cycles are appended one by one and flushed; the root attribute ``n_cycles`` is written last, so a recording
-that is interrupted (even killed) leaves a file whose ``n_cycles`` first cycles are whole. Readers trust
-``n_cycles`` only. The file is opened with HDF5's file locking, so a second writer is refused."""
+Cycles are written in groups. Every group starts each dataset at a chunk boundary and fills its last chunk
+with padding, so a chunk holding committed rows is never written again (HDF5 moves a compressed chunk that is
+rewritten and reuses the space it freed, which a kill at the wrong moment turns into a chunk of committed rows
+that fails its checksum). The data are flushed first, then the commit counters (``n_cycle_rows``,
+``n_policy_rows``, ``n_demo_rows``), then the file again: a recording that is interrupted (even killed) leaves a
+file whose committed rows are whole. Readers trust the counters only and drop the padding. The file is opened
+with HDF5's file locking, so a second writer is refused."""
 
 from __future__ import annotations
 
@@ -23,12 +27,17 @@ from drive_irl.errors import InputError
 from drive_irl.layout import FEATURE_NAMES, N_STATE, K
 
 SCHEMA = "drive-irl-replay-buffer"
-SCHEMA_VERSION = 3
-READABLE_VERSIONS = (3,)  # versions 1 and 2 held the 12 base features only
+SCHEMA_VERSION = 4
+READABLE_VERSIONS = (3, 4)  # 1 and 2 held the 12 base features only; 3 had no padding and rewrote chunks
 RESUME_KEYS = ("recording_weights", "config", "stride", "max_cycles")
 """attributes a resumed recording must share with the first run"""
-CHUNK_POLICIES = 16384
-CHUNK_CYCLES = 256
+CHUNK_POLICIES = 1024
+CHUNK_CYCLES = 64
+CHUNK_DEMOS = 1024
+COUNTERS = {4: ("n_cycle_rows", "n_policy_rows", "n_demo_rows"), 3: ("n_cycles", "n_policies", "n_demos")}
+"""the commit counters (rows of cycles, policies, demonstration indices) by schema version"""
+PAD_SOURCE = -1
+"""``cycles/source`` of a padding row"""
 
 POLICY_SETS = {"features": (np.float32, (K,)), "distance": (np.float32, ()), "value": (np.float32, ())}
 CYCLE_SETS = {
@@ -122,8 +131,8 @@ class BufferWriter:
                 self.f.attrs[k] = v
             self.f.attrs["sources"] = "[]"
             self.f.attrs["n_cycles"] = 0
-            self.f.attrs["n_policies"] = 0
-            self.f.attrs["n_demos"] = 0
+            for name in COUNTERS[SCHEMA_VERSION]:
+                self.f.attrs[name] = 0
             g = self.f.create_group("policies")
             for name, (dt, shape) in POLICY_SETS.items():
                 # lzf: fast enough for hundreds of cycles per second (gzip costs milliseconds per cycle)
@@ -131,7 +140,7 @@ class BufferWriter:
             g = self.f.create_group("cycles")
             for name, (dt, shape) in CYCLE_SETS.items():
                 _growing(g, name, dt, shape, CHUNK_CYCLES, compression="gzip", compression_opts=4)
-            _growing(self.f, "demos/index", np.int32, (), 4096, compression="gzip", compression_opts=4)
+            _growing(self.f, "demos/index", np.int32, (), CHUNK_DEMOS, compression="gzip", compression_opts=4)
             self.f.flush()
             self.f.close()
             if overwrite:
@@ -146,8 +155,7 @@ class BufferWriter:
             self.f = h5py.File(self.path, "a")
             self.sources = []
         self.n_cycles = int(self.f.attrs["n_cycles"])
-        self.n_pol = int(self.f.attrs["n_policies"])
-        self.n_demo = int(self.f.attrs["n_demos"])
+        self.rows_c, self.rows_p, self.rows_d = (int(self.f.attrs[k]) for k in COUNTERS[SCHEMA_VERSION])
 
     def source_index(self, scenario_id: str, demo_id: str, digest: str = "") -> int:
         """The index of (scenario, demonstration) in ``sources``, added when new; a source recorded from a
@@ -168,9 +176,9 @@ class BufferWriter:
     def cycles_of(self, source: int) -> int:
         """Finished cycles of one source (to resume where it stopped)."""
         self.flush()
-        if self.n_cycles == 0:
+        if self.rows_c == 0:
             return 0
-        return int(np.sum(self.f["cycles/source"][: self.n_cycles] == source))
+        return int(np.sum(self.f["cycles/source"][: self.rows_c] == source))
 
     def append(self, rec: CycleRecord) -> None:
         self._raise()
@@ -214,19 +222,16 @@ class BufferWriter:
         self._raise()
 
     def _write(self, recs: list[CycleRecord]) -> None:
-        """Write cycles, then the commit counters, then flush the file."""
-        p0, c0, d0 = self.n_pol, self.n_cycles, self.n_demo
+        """Write cycles into fresh chunks (padding the last of each dataset), flush, then commit the counters and
+        flush again: the file on disk never has counters ahead of its data, nor a rewritten committed chunk."""
+        p0, c0, d0 = self.rows_p, self.rows_c, self.rows_d
         counts = np.array([len(r.value) for r in recs])
         dcounts = np.array([len(r.demo_index) for r in recs])
-        n, m, k = int(counts.sum()), int(dcounts.sum()), len(recs)
-        g = self.f["policies"]
+        n, k = int(counts.sum()), len(recs)
         for name in POLICY_SETS:
-            ds = g[name]
-            ds.resize(p0 + n, axis=0)
-            ds[p0 : p0 + n] = np.concatenate([getattr(r, name) for r in recs])
-        di = self.f["demos/index"]
-        di.resize(d0 + m, axis=0)
-        di[d0 : d0 + m] = np.concatenate([r.demo_index for r in recs]).astype(np.int32)
+            _append(self.f["policies"][name], p0, np.concatenate([getattr(r, name) for r in recs]), CHUNK_POLICIES)
+        di = np.concatenate([r.demo_index for r in recs]).astype(np.int32)
+        rows_d = _append(self.f["demos/index"], d0, di, CHUNK_DEMOS)
         vals = {
             "offset": p0 + np.concatenate([[0], np.cumsum(counts)[:-1]]),
             "count": counts,
@@ -239,15 +244,16 @@ class BufferWriter:
             "best_distance": [r.best_distance for r in recs],
             "fallback": [r.fallback for r in recs],
         }
-        g = self.f["cycles"]
         for name, v in vals.items():
-            ds = g[name]
-            ds.resize(c0 + k, axis=0)
-            ds[c0 : c0 + k] = np.asarray(v, dtype=CYCLE_SETS[name][0])
-        # Commit marker last: readers trust these counts only.
-        self.n_pol, self.n_cycles, self.n_demo = p0 + n, c0 + k, d0 + m
-        self.f.attrs["n_policies"] = self.n_pol
-        self.f.attrs["n_demos"] = self.n_demo
+            pad = PAD_SOURCE if name == "source" else 0
+            rows_c = _append(self.f["cycles"][name], c0, np.asarray(v, dtype=CYCLE_SETS[name][0]), CHUNK_CYCLES, pad)
+        rows_p = p0 + _padded(n, CHUNK_POLICIES)
+        self.f.flush()
+        # Commit last: readers trust these counters only.
+        self.rows_p, self.rows_c, self.rows_d = rows_p, rows_c, rows_d
+        self.n_cycles += k
+        for name, value in zip(COUNTERS[SCHEMA_VERSION], (rows_c, rows_p, rows_d), strict=True):
+            self.f.attrs[name] = value
         self.f.attrs["n_cycles"] = self.n_cycles
         self.f.flush()
 
@@ -269,6 +275,23 @@ class BufferWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _padded(n: int, chunk: int) -> int:
+    """n rows rounded up to whole chunks."""
+    return -(-n // chunk) * chunk
+
+
+def _append(ds: h5py.Dataset, start: int, rows: np.ndarray, chunk: int, pad=0) -> int:
+    """Write rows at ``start`` (a chunk boundary) and pad them to whole chunks; returns the new row count."""
+    if start % chunk:
+        raise ValueError(f"{ds.name}: append at row {start}, not a boundary of its {chunk}-row chunks")
+    end = start + _padded(len(rows), chunk)
+    block = np.full((end - start, *rows.shape[1:]), pad, dtype=ds.dtype)
+    block[: len(rows)] = rows
+    ds.resize(end, axis=0)
+    ds[start:end] = block
+    return end
 
 
 def _growing(group, name: str, dt, shape: tuple, chunk: int, **compression) -> None:
@@ -376,7 +399,11 @@ def read_buffer(path: str | Path) -> Buffer:
     try:
         with f:
             check_schema(f, p)
-            nc, npol, nd = (int(f.attrs[k]) for k in ("n_cycles", "n_policies", "n_demos"))
+            version = int(f.attrs["schema_version"])
+            try:
+                nc, npol, nd = (int(f.attrs[k]) for k in COUNTERS[version])
+            except KeyError as e:
+                raise InputError(f"damaged or incomplete buffer: attribute {e} is missing", p) from None
             out = {name: _read(f, f"policies/{name}", npol, p) for name in POLICY_SETS}
             out.update({name: _read(f, f"cycles/{name}", nc, p) for name in CYCLE_SETS})
             out["demo_index"] = _read(f, "demos/index", nd, p)
@@ -388,6 +415,25 @@ def read_buffer(path: str | Path) -> Buffer:
         raise InputError(f"damaged or incomplete buffer: {e}", p) from None
     b = Buffer(p, attrs=attrs, sources=sources, **out)
     _validate(b, p)
+    return _without_padding(b)
+
+
+def _without_padding(b: Buffer) -> Buffer:
+    """The buffer with its padding rows dropped and the offsets made contiguous again."""
+    keep = b.source != PAD_SOURCE
+    if keep.all() and len(b.value) == b.count.sum() and len(b.demo_index) == b.demo_count.sum():
+        return b
+    for name in CYCLE_SETS:
+        setattr(b, name, getattr(b, name)[keep])
+
+    def gather(offset, count):
+        starts = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+        return np.repeat(offset - starts, count) + np.arange(int(count.sum())), starts
+
+    rows, b.offset = gather(b.offset, b.count)
+    b.features, b.distance, b.value = b.features[rows], b.distance[rows], b.value[rows]
+    rows, b.demo_offset = gather(b.demo_offset, b.demo_count)
+    b.demo_index = b.demo_index[rows]
     return b
 
 
@@ -410,9 +456,10 @@ def _read(f: h5py.File, name: str, n: int, p: Path) -> np.ndarray:
 
 def _validate(b: Buffer, p: Path) -> None:
     P = len(b.value)
-    if len(b.features) != P or (b.n_cycles and (b.offset[-1] + b.count[-1] > P)):
+    if len(b.features) != P or np.any(b.offset < 0) or np.any(b.count < 0) or np.any(b.offset + b.count > P):
         raise InputError("inconsistent buffer: cycle offsets run past the policies", p)
-    if b.n_cycles and (b.demo_offset[-1] + b.demo_count[-1] > len(b.demo_index)):
+    D = len(b.demo_index)
+    if np.any(b.demo_offset < 0) or np.any(b.demo_count < 0) or np.any(b.demo_offset + b.demo_count > D):
         raise InputError("inconsistent buffer: demonstration offsets run past the index", p)
     if not np.all(np.isfinite(b.features)):
         raise InputError("non-finite feature values", p)

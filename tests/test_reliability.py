@@ -333,6 +333,126 @@ def test_sigint_during_the_demo_exits_130_without_a_summary(tmp_path):
     assert not (out / "summary.json").exists() and not (out / "report.md").exists()
 
 
+def _cycle(rng, n, source, t):
+    from drive_irl.irl.buffer import CycleRecord
+    from drive_irl.layout import K
+
+    f32 = np.float32
+    feats, dist, val = rng.normal(size=(n, K)).astype(f32), rng.random(n).astype(f32), rng.random(n).astype(f32)
+    demos = np.arange(min(n, 3), dtype=np.int32)
+    return CycleRecord(feats, dist, val, demos, 0, np.full(6, t), t, source, 0.1)
+
+
+def _chunks(f):
+    """Per dataset of an open (flushed) file: (byte offset, size, bytes) of every stored chunk."""
+    out, names = {}, []
+    raw = open(f.filename, "rb").read()
+    f.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
+    for name in names:
+        ds = f[name]
+        infos = [ds.id.get_chunk_info(i) for i in range(ds.id.get_num_chunks())]
+        out[name] = [(i.byte_offset, i.size, raw[i.byte_offset : i.byte_offset + i.size]) for i in infos]
+    return out
+
+
+def test_committed_chunks_are_never_written_again(tmp_path):
+    """A chunk holding committed rows is never rewritten or moved, by later groups of cycles nor by a resumed
+    recording: a kill at any moment cannot damage what was committed (HDF5 moves a rewritten compressed chunk and
+    reuses the space it frees)."""
+    p, attrs = tmp_path / "b.h5", {"recording_weights": "[]", "config": "{}"}
+    rng = np.random.default_rng(3)
+    sent, seen = [], []
+    for run in range(2):
+        with BufferWriter(p, attrs, resume=run > 0, flush_s=1e9) as w:
+            src = w.source_index("s", "d")
+            for _group in range(6):
+                for _ in range(int(rng.integers(1, 4))):
+                    sent.append(_cycle(rng, int(rng.integers(0, 700)), src, float(len(sent))))
+                    w.append(sent[-1])
+                w.flush()
+                now = _chunks(w.f)
+                for before in seen:  # every chunk stored after an earlier commit is still there, byte for byte
+                    for name, chunks in before.items():
+                        assert set(chunks) <= set(now[name]), f"{name}: a committed chunk was written again"
+                seen.append(now)
+    b = read_buffer(p)
+    assert b.n_cycles == len(sent) and len(b.value) == sum(len(r.value) for r in sent)
+    for c, r in enumerate(sent):
+        sl = slice(int(b.offset[c]), int(b.offset[c] + b.count[c]))
+        np.testing.assert_array_equal(b.features[sl], r.features)
+        np.testing.assert_array_equal(b.value[sl], r.value)
+        dem = b.demo_index[b.demo_offset[c] : b.demo_offset[c] + b.demo_count[c]]
+        np.testing.assert_array_equal(dem, r.demo_index)
+        assert b.t[c] == r.t
+    with h5py.File(p, "r") as f:
+        assert f.attrs["n_cycles"] == len(sent)
+
+
+def test_buffer_of_schema_3_is_read_and_not_continued(tmp_path):
+    """Schema 3 (no padding, counters n_cycles/n_policies/n_demos) is still read; continuing it is refused."""
+    from drive_irl.irl.buffer import CYCLE_SETS, POLICY_SETS, SCHEMA
+
+    rng = np.random.default_rng(4)
+    recs = [_cycle(rng, n, 0, float(i)) for i, n in enumerate((5, 0, 9))]
+    p = tmp_path / "v3.h5"
+    with h5py.File(p, "w") as f:
+        f.attrs.update({"schema": SCHEMA, "schema_version": 3, "sources": json.dumps([{"scenario": "s", "demo": "d"}])})
+        f.attrs["feature_names"] = json.dumps(list(__import__("drive_irl.layout").layout.FEATURE_NAMES))
+        f.attrs.update({"recording_weights": "[]", "config": "{}", "n_cycles": 3, "n_policies": 14, "n_demos": 6})
+        for name in POLICY_SETS:
+            f[f"policies/{name}"] = np.concatenate([getattr(r, name) for r in recs])
+        f["demos/index"] = np.concatenate([r.demo_index for r in recs])
+        counts, dcounts = np.array([5, 0, 9]), np.array([3, 0, 3])
+        vals = {"offset": [0, 5, 5], "count": counts, "demo_offset": [0, 3, 3], "demo_count": dcounts}
+        vals.update({"selected": [0] * 3, "start_state": np.zeros((3, 6)), "t": [0.0, 1.0, 2.0], "source": [0] * 3})
+        vals.update({"best_distance": [0.1] * 3, "fallback": [False] * 3})
+        for name, (dt, _) in CYCLE_SETS.items():
+            f[f"cycles/{name}"] = np.asarray(vals[name], dtype=dt)
+    b = read_buffer(p)
+    assert b.n_cycles == 3 and len(b.value) == 14
+    np.testing.assert_array_equal(b.features[5:], recs[2].features)
+    with pytest.raises(InputError, match="can be read but not continued"):
+        BufferWriter(p, {"recording_weights": "[]", "config": "{}"}, resume=True)
+
+
+def test_repeated_kills_of_a_recording_lose_no_committed_cycle(tmp_path):
+    """A writer appending as fast as it can is killed at random moments, 12 times over: the buffer is read every
+    time, and never holds fewer cycles than the writer had reported committed."""
+    code = "\n".join(
+        [
+            f"import sys; sys.path.insert(0, {str(ROOT)!r})",
+            "import numpy as np",
+            "from tests.test_reliability import _cycle",
+            "from drive_irl.irl.buffer import BufferWriter",
+            "rng = np.random.default_rng(int(sys.argv[2]))",
+            "with BufferWriter(sys.argv[1], {'recording_weights': '[]', 'config': '{}'}, resume=True) as w:",
+            "    src, i = w.source_index('s', 'd'), w.cycles_of(0)",
+            "    while True:",
+            "        w.append(_cycle(rng, int(rng.integers(50, 400)), src, float(i)))",
+            "        i += 1",
+            "        if i % 4 == 0:",
+            "            w.flush(); print(i, flush=True)",
+        ]
+    )
+    p = tmp_path / "b.h5"
+    rng = np.random.default_rng(0)
+    committed = 0
+    for k in range(12):
+        proc = subprocess.Popen([sys.executable, "-c", code, str(p), str(k)], stdout=subprocess.PIPE, text=True)
+        for _ in range(int(rng.integers(1, 6))):  # a few commits, then a kill at a random moment
+            line = proc.stdout.readline()
+            assert line, "the writer stopped by itself"
+            committed = int(line)
+        time.sleep(float(rng.uniform(0.0, 0.05)))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        proc.stdout.close()
+        b = read_buffer(p)
+        assert b.n_cycles >= committed
+        np.testing.assert_array_equal(b.t, np.arange(b.n_cycles))  # whole, in order, no cycle twice
+        committed = b.n_cycles
+
+
 def test_flipped_bytes_in_a_buffer_are_detected_or_harmless(tmp_path):
     """Every dataset carries a checksum per chunk: flipping bytes anywhere in a buffer either leaves what is read
     unchanged or gives a one-line InputError; never different data read silently."""
