@@ -114,6 +114,7 @@ def bench(
     }
     for n, a in sizes:
         out["sizes"].append(_bench_size(n, a, dev, fmap, sc, theta, od, start, repeats, log))
+    out["traffic"] = bench_traffic(dev, quick, log)
     out["record"] = bench_record(sc, dev, quick, log)
     out["train"] = bench_train(quick, log)
     return out
@@ -176,6 +177,57 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, l
         + f", memory {r['memory']['measured_mib']:.0f} MiB (estimate {r['memory']['estimate_mib']:.0f})"
     )
     return r
+
+
+def dense_traffic(sc, start: dict, t0: float, n: int):
+    """``sc`` with n vehicles in dense traffic around ``start``: a car 30 m ahead in the ego's lane, the others
+    every 10 m in the two lanes to its left, from 150 m behind to 150 m ahead, each lane at its own speed."""
+    from dataclasses import replace
+
+    from drive_irl.world.odometry import Odometry
+    from drive_irl.world.scenario import Vehicle
+
+    c, s_ = float(np.cos(start["yaw"])), float(np.sin(start["yaw"]))
+    t = np.arange(0.0, t0 + 30.0, 0.5)
+    spots = [(30.0, 0.0, 0.8)] + [(a, lane * 3.5, 0.7 + 0.15 * lane) for a in range(-150, 151, 10) for lane in (1, 2)]
+    vehicles = []
+    for i, (ahead, lat, share) in enumerate(spots[:n]):
+        v = share * start["v"]
+        along = ahead + v * (t - t0)
+        cols = {"t": t, "x": start["x"] + c * along - s_ * lat, "y": start["y"] + s_ * along + c * lat}
+        cols.update({"yaw": np.full(len(t), start["yaw"]), "v": np.full(len(t), v)})
+        vehicles.append(Vehicle(f"v{i}", 4.6, 1.85, Odometry.from_columns(cols, f"v{i}")))
+    return replace(sc, vehicles=tuple(vehicles))
+
+
+def bench_traffic(dev, quick: bool, log) -> dict:
+    """The cost of other vehicles: the full cycle with 32 vehicles in dense traffic against the same cycle
+    without vehicles, on one planner (paper scale on CUDA, 512 x 32 on the CPU)."""
+    from drive_irl.world.traffic import traffic_inputs
+
+    n, a = (4096, 64) if dev.is_cuda else ((256, 16) if quick else (512, 32))
+    lon, lat = split_actions(a)
+    cfg = Config(PlannerConfig(budget=n, actions_lon=lon, actions_lat=lat))
+    sc = make("highway", 5, length_m=800.0)
+    start = _start(sc)
+    sc = dense_traffic(sc, start, 10.0, cfg.traffic.max_vehicles)
+    od = sc.demonstrations[0].odometry
+    theta = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
+    traffic = traffic_inputs(sc.vehicles, start, 10.0, cfg)
+    pl = Planner(cfg, rasterize(sc), (), str(dev))
+    repeats = 5 if quick else (50 if dev.is_cuda else 10)
+    res: dict = {"states": n, "actions": a, "vehicles": traffic.n}
+    for name, tr in (("without", None), ("with", traffic)):
+        pl.set_inputs(start, theta, 10.0, 0, od, tr)
+        pl.graph = None  # capture anew: graph or not, the same launches
+        res[f"cycle_{name}_vehicles"] = _timeit(pl.run_cycle, dev, repeats)
+        res[f"valid_{name}_vehicles"] = pl.read_policy_set(start, trajectories=False).valid_candidates.tolist()
+    res["ratio"] = res["cycle_with_vehicles"]["median_ms"] / res["cycle_without_vehicles"]["median_ms"]
+    log(
+        f"traffic: {n} x {a} cycle with {traffic.n} vehicles {res['cycle_with_vehicles']['median_ms']:.3f} ms, "
+        f"without {res['cycle_without_vehicles']['median_ms']:.3f} ms ({res['ratio']:.2f}x)"
+    )
+    return res
 
 
 def bench_record(sc, dev, quick: bool, log) -> dict:

@@ -34,7 +34,9 @@ app.add_typer(weights_app, name="weights")
 DeviceOpt = Annotated[str, typer.Option("--device", help="Warp device: cpu or cuda:0.")]
 ConfigOpt = Annotated[
     Path | None,
-    typer.Option("--config", help="Planner TOML ([planner], [vehicle], [features]); default configs/planner.toml."),
+    typer.Option(
+        "--config", help="Planner TOML ([planner], [vehicle], [features], [traffic]); default configs/planner.toml"
+    ),
 ]
 TrainConfigOpt = Annotated[
     Path | None, typer.Option("--train-config", help="TOML with a [train] table (defaults: docs/configuration.md).")
@@ -248,7 +250,7 @@ def import_commonroad_cmd(
     ] = None,
     config: ConfigOpt = None,
 ):
-    """Import CommonRoad scenarios: lanelets become lanes and edges, recorded vehicles demonstrations."""
+    """Import CommonRoad scenarios: lanelets become lanes and edges, recorded cars vehicles and demonstrations."""
     from drive_irl.irl.record import cycle_times
     from drive_irl.world.commonroad_import import import_commonroad
     from drive_irl.world.scenario import write_scenario
@@ -367,7 +369,13 @@ def plan_cmd(
         f"{s['cycles']} cycles ({res.stopped}): median "
         f"{s['median_valid_policies']:.0f} policies, {s['fallback_cycles']} fallbacks, "
         f"{s['offroad_events']} off-road, {s['limit_events']} limit events, "
-        f"{s['median_cycle_ms']:.1f} ms per cycle on {s['device']}; wrote {d}"
+        + (
+            f"{s['vehicle_collision_cycles']} vehicle collisions, min gap {_fmt(s['min_gap_m'], 'm')}, "
+            f"min headway {_fmt(s['min_thw_s'], 's')}, "
+            if sc.vehicles
+            else ""
+        )
+        + f"{s['median_cycle_ms']:.1f} ms per cycle on {s['device']}; wrote {d}"
     )
     if res.interrupted:
         raise typer.Exit(130)
@@ -422,6 +430,8 @@ def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> dict:
             driven=traj[:, 1:3],
             odometry_xy=odo_xy,
             title=f"cycle {res.figure_cycle}: {res.figure_policy_set.n} policies",
+            t=res.cycles[res.figure_cycle]["t"],
+            horizon_s=cfg.planner.horizon_s,
         )
     return summary
 
@@ -519,6 +529,16 @@ def record_cmd(
         f"without a valid demonstration, {st.fallbacks} fallbacks"
         + (f", {st.short_demos} demonstration(s) shorter than the horizon skipped" if st.short_demos else "")
     )
+    if st.overlaps:
+        typer.echo(
+            f"warning: in {st.overlaps} cycle(s) the recorded car overlaps another vehicle at the start (boxes grown "
+            "by [traffic] margin_m); counted as without demonstration",
+            err=True,
+        )
+
+
+def _fmt(value: float | None, unit: str) -> str:
+    return "none" if value is None else f"{value:.2f} {unit}"
 
 
 @weights_app.command("random")
@@ -616,7 +636,7 @@ def train_cmd(
     if init == "random":
         w0 = replace(random_weights(tc.seed, fs), name="random")
     elif init == "expert":
-        w0 = load_weights(configs_dir() / "weights" / "expert.toml").in_set(fs)
+        w0 = load_weights(configs_dir() / "weights" / "expert.toml").restricted_to(fs)
     else:
         w0 = load_weights(Path(init))
     rerec = None
@@ -768,17 +788,25 @@ def demo_cmd(
             help="Planner TOML (default: configs/demo.toml on the CPU, configs/planner.toml on CUDA).",
         ),
     ] = None,
+    segment: Annotated[
+        list[str] | None,
+        typer.Option("--segment", help="Segment type to run (repeat; default: straight, curvy, traffic, real_us101)."),
+    ] = None,
 ):
-    """The paper's experiment end to end on the built-in default (synthetic drivers + one real NGSIM segment)."""
+    """The paper's experiment end to end on the built-in default (synthetic drivers, synthetic traffic and one
+    real NGSIM segment)."""
     from dataclasses import replace
 
     from drive_irl.config import load_config
-    from drive_irl.experiments.runs import DemoSettings, run_demo
+    from drive_irl.experiments.runs import SEGMENT_KINDS, DemoSettings, run_demo
 
+    for k in segment or ():
+        if k not in SEGMENT_KINDS:
+            raise InputError(f"unknown segment type {k!r}; allowed: {', '.join(SEGMENT_KINDS)}", key="--segment")
     cfg = load_config(config) if config is not None else None
     d = _out_dir(out)
     st = DemoSettings.quick() if quick else DemoSettings()
-    st = replace(st, train=replace(st.train, rerecord_every=rerecord_every))
+    st = replace(st, only=tuple(segment or ()), train=replace(st.train, rerecord_every=rerecord_every))
     with stop_on_ctrl_c(d):
         s = run_demo(d, quick, device, cfg=cfg, settings=st, log=typer.echo)
     for kind, seg in s["segments"].items():

@@ -112,16 +112,41 @@ class FeatureConfig:
     curve_radius_m: float = _f(
         100.0, "m", 1.0, 10_000.0, "curve map: curvature x this radius, clipped to [-1, 1] (style set)"
     )
+    headway_s: float = _f(1.0, "s", 0.05, 20.0, "headway_ahead and headway_behind: exp(-THW / headway_s) (traffic set)")
+    ttc_s: float = _f(4.0, "s", 0.1, 60.0, "closing_ahead: min(ttc_s / time to collision, 1) (traffic set)")
     set: str = field(
-        default="style",
+        default="traffic",
         metadata={
             "unit": "",
             "min": None,
             "max": None,
             "choices": tuple(FEATURE_SETS),
-            "doc": "the features a reward uses and training learns: style (the paper's 12 and a preferred speed and "
-            "line, docs/features.md) or base (the paper's 12: configs/paper_features.toml)",
+            "doc": "the features a reward uses and training learns (docs/features.md): traffic (all: the paper's "
+            "12, a preferred speed and line, the gaps to other vehicles), style (without the gaps) or base (the "
+            "paper's 12: configs/paper_features.toml)",
         },
+    )
+
+
+@dataclass(frozen=True)
+class TrafficConfig:
+    """The other vehicles: which are uploaded, how they move over the horizon, when the ego collides with one."""
+
+    prediction: str = field(
+        default="log",
+        metadata={
+            "unit": "",
+            "min": None,
+            "max": None,
+            "choices": ("log", "constant_velocity"),
+            "doc": "log: each vehicle follows its recorded track (log replay), at constant velocity beyond its end; "
+            "constant_velocity: from its pose at the cycle start",
+        },
+    )
+    max_vehicles: int = _f(32, "", 0, 256, "the vehicles nearest the ego within the horizon's reach, at most")
+    margin_m: float = _f(0.3, "m", 0.0, 5.0, "both boxes grow by this for the collision check")
+    corridor_m: float = _f(
+        0.5, "m", 0.0, 5.0, "a vehicle is in the ego's corridor when the bodies' lateral gap is below this"
     )
 
 
@@ -156,6 +181,11 @@ class DriverStyle:
     noise_speed_mps: float = _f(0.4, "m/s", 0.0, 5.0, "std of the smooth random speed variation")
     noise_offset_m: float = _f(0.15, "m", 0.0, 2.0, "std of the smooth random lateral variation")
     noise_tau_s: float = _f(4.0, "s", 0.1, 60.0, "correlation time of the random variation")
+    time_gap_s: float = _f(1.5, "s", 0.3, 5.0, "in traffic: the IDM's time gap to the vehicle ahead")
+    min_gap_m: float = _f(2.5, "m", 0.5, 20.0, "in traffic: the IDM's standstill gap")
+    overtake_gain_mps: float = _f(
+        2.0, "m/s", 0.0, 20.0, "in traffic: change lanes when the target lane is faster by about this much"
+    )
 
 
 @dataclass(frozen=True)
@@ -226,26 +256,33 @@ def load_train_config(path: str | Path | None = None, **overrides: Any) -> Train
 
 @dataclass(frozen=True)
 class Config:
-    """Everything a planner needs: ``[planner]``, ``[vehicle]`` and ``[features]`` of one TOML file."""
+    """Everything a planner needs: ``[planner]``, ``[vehicle]``, ``[features]`` and ``[traffic]`` of one TOML file."""
 
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     features: FeatureConfig = field(default_factory=FeatureConfig)
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)
 
     def replace(self, **planner_overrides: Any) -> Config:
         """A copy with some planner fields changed (validated)."""
         p = _build(PlannerConfig, {**dataclasses.asdict(self.planner), **planner_overrides}, "<override>", "planner")
-        return Config(p, self.vehicle, self.features)
+        return Config(p, self.vehicle, self.features, self.traffic)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         return {
             "planner": dataclasses.asdict(self.planner),
             "vehicle": dataclasses.asdict(self.vehicle),
             "features": dataclasses.asdict(self.features),
+            "traffic": dataclasses.asdict(self.traffic),
         }
 
 
-SECTIONS: dict[str, type] = {"planner": PlannerConfig, "vehicle": VehicleConfig, "features": FeatureConfig}
+SECTIONS: dict[str, type] = {
+    "planner": PlannerConfig,
+    "vehicle": VehicleConfig,
+    "features": FeatureConfig,
+    "traffic": TrafficConfig,
+}
 
 
 def _check_value(cls: type, f: dataclasses.Field, value: Any, path: object, section: str) -> Any:
@@ -387,6 +424,12 @@ class Weights:
             lines += [f"{FEATURE_NAMES[i]} = {float(self.scales[i])!r}" for i in idx]
         return "\n".join(lines) + "\n"
 
+    def restricted_to(self, feature_set: str) -> Weights:
+        """The same reward over another feature set: added features weigh 0, dropped ones are set to 0 (the
+        expert reward of a run over a smaller set)."""
+        keep = set_mask(feature_set)
+        return dataclasses.replace(self, theta=tuple(np.where(keep, self.theta, 0.0).tolist()), feature_set=feature_set)
+
     def in_set(self, feature_set: str) -> Weights:
         """The same reward in another feature set: added features weigh 0; a set that drops a non-zero weight
         is refused (ValueError)."""
@@ -424,7 +467,7 @@ def _weights_table(
             f"unknown feature(s) {', '.join(unknown)}; known: {', '.join(FEATURE_NAMES)}", path, f"[{section}]"
         )
     if feature_set is None:  # the smallest set that holds every name given
-        feature_set = next((n for n, names in FEATURE_SETS.items() if set(table) <= set(names)), "style")
+        feature_set = next((n for n, names in FEATURE_SETS.items() if set(table) <= set(names)), list(FEATURE_SETS)[-1])
     missing = [n for n in FEATURE_SETS[feature_set] if n not in table]
     if missing:
         sets = "; ".join(f"{n} ({len(v)} features)" for n, v in FEATURE_SETS.items())
@@ -489,7 +532,8 @@ def configuration_reference() -> str:
         "Generated from the dataclasses in `drive_irl/config.py` (`python -m drive_irl.config > "
         "docs/configuration.md`); a test checks that this page is current.",
         "",
-        "A planner configuration is one TOML file with the tables `[planner]`, `[vehicle]` and `[features]` "
+        "A planner configuration is one TOML file with the tables `[planner]`, `[vehicle]`, `[features]` and "
+        "`[traffic]` "
         "(`configs/planner.toml` holds the defaults). Keys left out take their defaults; an unknown key, a wrong "
         "type or a value out of range is an error naming the file, the key and what is allowed.",
         "",
@@ -498,6 +542,7 @@ def configuration_reference() -> str:
         ("planner", PlannerConfig),
         ("vehicle", VehicleConfig),
         ("features", FeatureConfig),
+        ("traffic", TrafficConfig),
         ("train", TrainConfig),
         ("driver", DriverStyle),
     ]
@@ -549,10 +594,16 @@ def table_toml(section: str, obj: Any, comments: bool = False) -> list[str]:
 
 
 def default_planner_toml() -> str:
-    """configs/planner.toml: every key of [planner], [vehicle], [features] at its default, with unit and meaning."""
+    """configs/planner.toml: every key of [planner], [vehicle], [features], [traffic] at its default, with unit
+    and meaning."""
     cfg = Config()
     out = ["# drive-irl planner defaults (every key: docs/configuration.md)"]
-    for sec, obj in (("planner", cfg.planner), ("vehicle", cfg.vehicle), ("features", cfg.features)):
+    for sec, obj in (
+        ("planner", cfg.planner),
+        ("vehicle", cfg.vehicle),
+        ("features", cfg.features),
+        ("traffic", cfg.traffic),
+    ):
         out += ["", *table_toml(sec, obj, comments=True)]
     return "\n".join(out) + "\n"
 

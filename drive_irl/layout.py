@@ -64,15 +64,40 @@ FEATURES: tuple[Feature, ...] = (
     Feature(
         "curve_outside", False, "curve_radius_m", "(abs(c) - s c) / 2: weighed, cuts the curve (both 0 on a straight)"
     ),
+    # the traffic set: the vehicles around the ego (docs/features.md)
+    Feature(
+        "headway_ahead",
+        False,
+        "headway_s",
+        "exp(-THW / headway_s), THW = gap / v to the nearest vehicle ahead in the ego's corridor (0: none)",
+    ),
+    Feature(
+        "closing_ahead",
+        False,
+        "ttc_s",
+        "min(ttc_s (v - v_ahead) / gap, 1) while closing in on it: ttc_s over the time to collision",
+    ),
+    Feature(
+        "headway_behind",
+        False,
+        "headway_s",
+        "exp(-THW / headway_s) of the nearest vehicle behind in the corridor that was in another lane at the "
+        "cycle start (a cut-in), THW = gap / its speed",
+    ),
 )  # end of FEATURES
 
 FEATURE_NAMES: tuple[str, ...] = tuple(f.name for f in FEATURES)
 K: int = len(FEATURES)
 """number of features (the paper's base set: 12)"""
 FEATURE_INDEX: dict[str, int] = {name: i for i, name in enumerate(FEATURE_NAMES)}
-FEATURE_SETS: dict[str, tuple[str, ...]] = {"base": FEATURE_NAMES[:12], "style": FEATURE_NAMES[:19]}
-"""Named feature sets a reward may use: the paper's 12, and the 12 plus a preferred speed and line. The planner
-integrates every feature; a reward's weights are zero outside its set, and learning moves only its set."""
+FEATURE_SETS: dict[str, tuple[str, ...]] = {
+    "base": FEATURE_NAMES[:12],
+    "style": FEATURE_NAMES[:19],
+    "traffic": FEATURE_NAMES[:22],
+}
+"""Named feature sets a reward may use: the paper's 12; the 12 plus a preferred speed and line; those plus the
+gaps to other vehicles. The planner integrates every feature; a reward's weights are zero outside its set, and
+learning moves only its set."""
 
 F_VELOCITY_DEVIATION = FEATURE_INDEX["velocity_deviation"]
 F_ACCELERATION_LON = FEATURE_INDEX["acceleration_lon"]
@@ -93,6 +118,9 @@ F_OFFSET_LEFT = FEATURE_INDEX["offset_left"]
 F_OFFSET_RIGHT = FEATURE_INDEX["offset_right"]
 F_CURVE_INSIDE = FEATURE_INDEX["curve_inside"]
 F_CURVE_OUTSIDE = FEATURE_INDEX["curve_outside"]
+F_HEADWAY_AHEAD = FEATURE_INDEX["headway_ahead"]
+F_CLOSING_AHEAD = FEATURE_INDEX["closing_ahead"]
+F_HEADWAY_BEHIND = FEATURE_INDEX["headway_behind"]
 
 
 def feature_table() -> str:
@@ -140,11 +168,13 @@ LABEL_DYNAMICS = 2  # a vehicle limit broken
 LABEL_COLLISION = 4  # a static obstacle
 LABEL_RED_LIGHT = 8  # crosses a red stop line, or can no longer stop before one
 LABEL_EMPTY = 16  # no parent behind this thread (fewer states than the budget); never a real transition
+LABEL_VEHICLE = 32  # overlaps another vehicle (boxes grown by the traffic margin)
 LABEL_NAMES: dict[int, str] = {
     LABEL_OFF_ROAD: "off_road",
     LABEL_DYNAMICS: "dynamics",
     LABEL_COLLISION: "collision",
     LABEL_RED_LIGHT: "red_light",
+    LABEL_VEHICLE: "vehicle",
 }
 
 # The stop-line table: one float32 row per red window of a stop line.
@@ -165,18 +195,39 @@ STATE_KEYS: tuple[str, ...] = ("x", "y", "yaw", "v", "a", "delta")
 """[m], [m], [rad], [m/s], [m/s^2], [rad]"""
 N_STATE: int = len(STATE_KEYS)
 
-# Per-cycle scalars (the `dyn` array): scenario time of the cycle start [s], cycle index, has odometry (0 / 1).
-DYN_T0, DYN_CYCLE, DYN_HAS_ODOMETRY = range(3)
-N_DYN = 3
+# The predicted other vehicles of a cycle: per vehicle its size, per (sub-step time, vehicle) its pose.
+VEHICLE_COLUMNS: tuple[str, ...] = (
+    "half_length",  # [m]
+    "half_width",  # [m]
+    "other_lane",  # 1: outside the ego's corridor at the cycle start (a vehicle behind counts as a cut-in)
+    "pad",  # 0
+)
+V_HALF_LENGTH, V_HALF_WIDTH, V_OTHER_LANE, V_PAD = range(len(VEHICLE_COLUMNS))
+POSE_COLUMNS: tuple[str, ...] = ("x", "y", "cos", "sin")
+"""[m], [m] (local frame), cos and sin of the heading; beside them the speed [m/s], < 0 where the vehicle is not
+in the scene at that time"""
+
+# Per-cycle scalars (the `dyn` array): scenario time of the cycle start [s], cycle index, has odometry (0 / 1),
+# number of other vehicles uploaded.
+DYN_T0, DYN_CYCLE, DYN_HAS_ODOMETRY, DYN_N_VEHICLES = range(4)
+N_DYN = 4
 
 # The packed host upload of one cycle (one copy, unpacked on the device inside the CUDA graph):
-# [start state (N_STATE), weights (K), dyn (N_DYN), odometry (n_odo x 3: x, y, yaw at every sub-step time)].
+# [start state (N_STATE), weights (K), dyn (N_DYN), odometry (n_odo x 3: x, y, yaw at every sub-step time),
+#  vehicle sizes (n_veh x 4), vehicle poses (n_odo x n_veh x 4, sub-step-major), speeds (n_odo x n_veh)].
 UP_START = 0
 UP_WEIGHTS = UP_START + N_STATE
 UP_DYN = UP_WEIGHTS + K
 UP_ODOMETRY = UP_DYN + N_DYN
 
 
-def upload_size(n_odometry: int) -> int:
-    """Floats in the packed upload of a cycle with ``n_odometry`` odometry samples."""
-    return UP_ODOMETRY + 3 * n_odometry
+def upload_size(n_odometry: int, n_vehicles: int = 0) -> int:
+    """Floats in the packed upload of a cycle with ``n_odometry`` odometry samples and room for ``n_vehicles``."""
+    return UP_ODOMETRY + 3 * n_odometry + 4 * n_vehicles + 5 * n_vehicles * n_odometry
+
+
+def up_vehicles(n_odometry: int, n_vehicles: int) -> tuple[int, int, int]:
+    """Offsets of the vehicle sizes, poses and speeds in the packed upload."""
+    sizes = UP_ODOMETRY + 3 * n_odometry
+    poses = sizes + 4 * n_vehicles
+    return sizes, poses, poses + 4 * n_vehicles * n_odometry

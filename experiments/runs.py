@@ -40,10 +40,15 @@ from drive_irl.world.scenario import Scenario, read_scenario
 REAL_SEGMENT = Path(str(importlib.resources.files("drive_irl.world"))) / "data" / "USA_US101-4_1_T-1.json"
 
 
+SEGMENT_KINDS = ("straight", "curvy", "traffic", "real_us101")
+"""the demo's segment types: synthetic roads, the synthetic highway in traffic, the shipped NGSIM segment"""
+
+
 @dataclass
 class DemoSettings:
     straight_m: float = 700.0
     curvy_m: float = 500.0
+    traffic_m: float = 900.0
     max_cycles: int | None = 150
     eval_cycles: int | None = 150
     stride: int = 1
@@ -52,6 +57,8 @@ class DemoSettings:
     random_seeds: tuple[int, ...] = (7, 8, 9, 10, 11)
     """seeds of the random rewards (the random baseline is their mean and range, IRL(random) trained from each)"""
     real: bool = True
+    only: tuple[str, ...] = ()
+    """the segment types to run (empty: all of SEGMENT_KINDS)"""
     train: TrainConfig = field(default_factory=TrainConfig)
 
     @staticmethod
@@ -59,6 +66,7 @@ class DemoSettings:
         return DemoSettings(
             straight_m=300.0,
             curvy_m=250.0,
+            traffic_m=400.0,
             max_cycles=40,
             eval_cycles=40,
             stride=2,
@@ -118,6 +126,7 @@ def training_summary(res, stats) -> dict:
         "evd_abs_reduction": res.evd_abs_reduction,
         "cycles": stats.cycles,
         "cycles_without_demo": stats.without_demo,
+        "cycles_overlapping": stats.overlaps,
         "epochs": len(res.history) - 1,
         "chosen_epoch": res.chosen_epoch,
         "stop": res.stop_reason,
@@ -148,13 +157,17 @@ def segments(st: DemoSettings, styles: tuple[DriverStyle, ...]) -> dict[str, tup
             make("curvy", st.seed, styles=styles, length_m=st.curvy_m),
             make("curvy", st.seed + 100, styles=styles, length_m=st.curvy_m),
         ),
+        "traffic": (
+            make("highway", st.seed, styles=styles, length_m=st.traffic_m),
+            make("highway", st.seed + 100, styles=styles, length_m=st.traffic_m),
+        ),
     }
-    if st.real and REAL_SEGMENT.is_file():
+    if st.real and REAL_SEGMENT.is_file() and (not st.only or "real_us101" in st.only):
         real = read_scenario(REAL_SEGMENT)
         demos = tuple(d for d in real.demonstrations if d.odometry.duration_s >= 6.0)
         # every other recorded car: the sample's ids run from free-flowing to congested traffic
         seg["real_us101"] = (replace(real, demonstrations=demos[0::2]), replace(real, demonstrations=demos[1::2]))
-    return seg
+    return {k: v for k, v in seg.items() if not st.only or k in st.only}
 
 
 def run_demo(
@@ -170,7 +183,7 @@ def run_demo(
     if cfg is None:
         cfg = load_config(configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml"))
     expert = load_weights(configs_dir() / "weights" / "expert.toml")
-    inits = {**random_inits(st.random_seeds, cfg.features.set), "expert": expert.in_set(cfg.features.set)}
+    inits = {**random_inits(st.random_seeds, cfg.features.set), "expert": expert.restricted_to(cfg.features.set)}
     style = load_driver_style(configs_dir() / "drivers" / "calm.toml")
     t_start = time.perf_counter()
     summary: dict = {
@@ -477,7 +490,7 @@ def run_dataset(
             splits["test"],
             out / loc,
             cfg,
-            {**random_inits(random_seeds, cfg.features.set), "expert": expert.in_set(cfg.features.set)},
+            {**random_inits(random_seeds, cfg.features.set), "expert": expert.restricted_to(cfg.features.set)},
             device,
             train_cfg=train_cfg,
             max_cycles=max_cycles,

@@ -28,16 +28,20 @@ from drive_irl.layout import FEATURE_NAMES, N_STATE, K
 
 SCHEMA = "drive-irl-replay-buffer"
 SCHEMA_VERSION = 4
-READABLE_VERSIONS = (3, 4)  # 1 and 2 held the 12 base features only; 3 had no padding and rewrote chunks
+READABLE_VERSIONS = (4,)
+OLD_VERSIONS = {1: "the 12 base features", 2: "the 12 base features", 3: "19 features and no padded chunks"}
+"""what the buffers of older versions hold (refused with a one-line error)"""
 RESUME_KEYS = ("recording_weights", "config", "stride", "max_cycles")
 """attributes a resumed recording must share with the first run"""
 CHUNK_POLICIES = 1024
 CHUNK_CYCLES = 64
 CHUNK_DEMOS = 1024
-COUNTERS = {4: ("n_cycle_rows", "n_policy_rows", "n_demo_rows"), 3: ("n_cycles", "n_policies", "n_demos")}
-"""the commit counters (rows of cycles, policies, demonstration indices) by schema version"""
+COUNTERS = ("n_cycle_rows", "n_policy_rows", "n_demo_rows")
+"""the commit counters: committed rows of cycles, policies and demonstration indices (padding included)"""
 PAD_SOURCE = -1
 """``cycles/source`` of a padding row"""
+LOST = -2
+"""what an integer dataset reads where a chunk is missing from the file's index (its fill value)"""
 
 POLICY_SETS = {"features": (np.float32, (K,)), "distance": (np.float32, ()), "value": (np.float32, ())}
 CYCLE_SETS = {
@@ -97,7 +101,7 @@ class BufferWriter:
                 self.f = h5py.File(self.path, "a")
             except (OSError, BlockingIOError) as e:
                 raise _open_error(self.path, e) from None
-            check_schema(self.f, self.path, writing=True)
+            check_schema(self.f, self.path)
             for key in RESUME_KEYS:
                 if key in attrs and str(self.f.attrs.get(key)) != str(attrs[key]):
                     was, now = self.f.attrs.get(key), attrs[key]
@@ -131,7 +135,7 @@ class BufferWriter:
                 self.f.attrs[k] = v
             self.f.attrs["sources"] = "[]"
             self.f.attrs["n_cycles"] = 0
-            for name in COUNTERS[SCHEMA_VERSION]:
+            for name in COUNTERS:
                 self.f.attrs[name] = 0
             g = self.f.create_group("policies")
             for name, (dt, shape) in POLICY_SETS.items():
@@ -155,7 +159,7 @@ class BufferWriter:
             self.f = h5py.File(self.path, "a")
             self.sources = []
         self.n_cycles = int(self.f.attrs["n_cycles"])
-        self.rows_c, self.rows_p, self.rows_d = (int(self.f.attrs[k]) for k in COUNTERS[SCHEMA_VERSION])
+        self.rows_c, self.rows_p, self.rows_d = (int(self.f.attrs[k]) for k in COUNTERS)
 
     def source_index(self, scenario_id: str, demo_id: str, digest: str = "") -> int:
         """The index of (scenario, demonstration) in ``sources``, added when new; a source recorded from a
@@ -252,7 +256,7 @@ class BufferWriter:
         # Commit last: readers trust these counters only.
         self.rows_p, self.rows_c, self.rows_d = rows_p, rows_c, rows_d
         self.n_cycles += k
-        for name, value in zip(COUNTERS[SCHEMA_VERSION], (rows_c, rows_p, rows_d), strict=True):
+        for name, value in zip(COUNTERS, (rows_c, rows_p, rows_d), strict=True):
             self.f.attrs[name] = value
         self.f.attrs["n_cycles"] = self.n_cycles
         self.f.flush()
@@ -296,7 +300,9 @@ def _append(ds: h5py.Dataset, start: int, rows: np.ndarray, chunk: int, pad=0) -
 
 def _growing(group, name: str, dt, shape: tuple, chunk: int, **compression) -> None:
     """An empty dataset that grows along its first axis, chunked, compressed and checksummed (Fletcher-32 per
-    chunk, verified on every read)."""
+    chunk, verified on every read). Its fill value (what a chunk lost from the file's index reads as) is one no
+    writer stores: NaN, or LOST for integers, so the reader's checks catch it."""
+    fill = np.nan if np.issubdtype(dt, np.floating) else (LOST if np.issubdtype(dt, np.integer) else None)
     group.create_dataset(
         name,
         shape=(0, *shape),
@@ -304,23 +310,18 @@ def _growing(group, name: str, dt, shape: tuple, chunk: int, **compression) -> N
         dtype=dt,
         chunks=(chunk, *shape),
         fletcher32=True,
+        fillvalue=fill,
         **compression,
     )
 
 
-def check_schema(f: h5py.File, path: Path, writing: bool = False) -> None:
+def check_schema(f: h5py.File, path: Path) -> None:
     if f.attrs.get("schema") != SCHEMA:
         raise InputError(f"not a drive-irl replay buffer (schema attribute {f.attrs.get('schema')!r})", path)
     v = int(f.attrs.get("schema_version", -1))
-    if writing and v != SCHEMA_VERSION:
+    if v in OLD_VERSIONS:
         raise InputError(
-            f"schema version {v} was written by an older drive-irl; it can be read but not continued "
-            "(record a new buffer)",
-            path,
-        )
-    if v in (1, 2):
-        raise InputError(
-            f"schema version {v} holds only the 12 base features of an older drive-irl; record the buffer again", path
+            f"schema version {v} holds {OLD_VERSIONS[v]} (an older drive-irl); record the buffer again", path
         )
     if v not in READABLE_VERSIONS:
         raise InputError(
@@ -399,9 +400,8 @@ def read_buffer(path: str | Path) -> Buffer:
     try:
         with f:
             check_schema(f, p)
-            version = int(f.attrs["schema_version"])
             try:
-                nc, npol, nd = (int(f.attrs[k]) for k in COUNTERS[version])
+                nc, npol, nd = (int(f.attrs[k]) for k in COUNTERS)
             except KeyError as e:
                 raise InputError(f"damaged or incomplete buffer: attribute {e} is missing", p) from None
             out = {name: _read(f, f"policies/{name}", npol, p) for name in POLICY_SETS}
@@ -458,11 +458,14 @@ def _validate(b: Buffer, p: Path) -> None:
     P = len(b.value)
     if len(b.features) != P or np.any(b.offset < 0) or np.any(b.count < 0) or np.any(b.offset + b.count > P):
         raise InputError("inconsistent buffer: cycle offsets run past the policies", p)
+    if np.any(b.source < PAD_SOURCE):
+        raise InputError("damaged buffer: cycles/source has rows no writer stores (a chunk is missing)", p)
     D = len(b.demo_index)
     if np.any(b.demo_offset < 0) or np.any(b.demo_count < 0) or np.any(b.demo_offset + b.demo_count > D):
         raise InputError("inconsistent buffer: demonstration offsets run past the index", p)
-    if not np.all(np.isfinite(b.features)):
-        raise InputError("non-finite feature values", p)
+    for name in ("features", "distance", "value", "start_state", "t", "best_distance"):
+        if not np.all(np.isfinite(getattr(b, name))):
+            raise InputError(f"non-finite values in {name}", p)
     for c in range(b.n_cycles):
         di = b.demo_index[b.demo_offset[c] : b.demo_offset[c] + b.demo_count[c]]
         if len(di) and (di.min() < 0 or di.max() >= b.count[c]):

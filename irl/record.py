@@ -17,6 +17,7 @@ from drive_irl.errors import InputError
 from drive_irl.planner_warp.planner import STATE_KEYS, Planner, PolicySet
 from drive_irl.world.maps import RoadMap
 from drive_irl.world.scenario import Demonstration, Scenario, scenario_digest
+from drive_irl.world.traffic import overlapping_at, traffic_inputs
 
 from .buffer import BufferWriter, CycleRecord
 
@@ -58,6 +59,7 @@ class RecordStats:
     fallbacks: int = 0
     skipped_resume: int = 0
     short_demos: int = 0  # demonstrations shorter than the horizon (no cycle fits)
+    overlaps: int = 0  # cycles whose recorded car overlaps another vehicle at the start (without demonstration)
 
 
 def playback_plan(jobs, cfg: Config, stride: int = 1, max_cycles: int | None = None):
@@ -101,12 +103,23 @@ class Playback:
         self.sc, self.cfg = sc, cfg
         self.fmap = RoadMap(sc, cfg.features)
         self.planner = Planner(cfg, self.fmap, sc.stop_lines, device)
+        self.overlapping: list[str] = []
+        """the vehicles the recorded car overlapped at the start of the last cycle (boxes grown by the margin)"""
 
     def cycle(
         self, demo: Demonstration, t: float, c: int, weights: np.ndarray, trajectories: bool = False
     ) -> tuple[PolicySet, dict]:
+        """One cycle from the odometry at t among the other vehicles (log replay: the demonstration's own car,
+        a vehicle of the same id, is left out)."""
         start = start_from_odometry(demo, t)
-        ps = self.planner.plan(start, weights, t0=t, cycle=c, odometry=demo.odometry, trajectories=trajectories)
+        traffic = None
+        self.overlapping = []
+        if self.sc.vehicles:
+            traffic = traffic_inputs(self.sc.vehicles, start, t, self.cfg, exclude=demo.id)
+            self.overlapping = overlapping_at(self.sc.vehicles, start, t, self.cfg, exclude=demo.id)
+        ps = self.planner.plan(
+            start, weights, t0=t, cycle=c, odometry=demo.odometry, trajectories=trajectories, traffic=traffic
+        )
         return ps, start
 
 
@@ -155,6 +168,9 @@ def record(
                 t = float(times[c])
                 ps, start = pb.cycle(d, t, c, w)
                 idx, best = demo_set(ps, cfg)
+                if pb.overlapping:  # the recording itself collides: no demonstration to learn from
+                    idx, best = np.zeros(0, dtype=np.int32), float("inf")
+                    stats.overlaps += 1
                 buf.append(
                     CycleRecord(
                         features=ps.features,

@@ -19,9 +19,11 @@ from .layout import (
     CH_TARGET_SPEED,
     DYN_CYCLE,
     DYN_HAS_ODOMETRY,
+    DYN_N_VEHICLES,
     DYN_T0,
     F_ACCELERATION_LAT,
     F_ACCELERATION_LON,
+    F_CLOSING_AHEAD,
     F_CONFLICT,
     F_CREEPING,
     F_CURB,
@@ -29,6 +31,8 @@ from .layout import (
     F_CURVE_OUTSIDE,
     F_DIRECTION,
     F_END_DIRECTION,
+    F_HEADWAY_AHEAD,
+    F_HEADWAY_BEHIND,
     F_JERK_LAT,
     F_JERK_LON,
     F_LANE_CENTER,
@@ -44,6 +48,7 @@ from .layout import (
     LABEL_EMPTY,
     LABEL_OFF_ROAD,
     LABEL_RED_LIGHT,
+    LABEL_VEHICLE,
     S_COS,
     S_HALF,
     S_RED_END,
@@ -51,6 +56,9 @@ from .layout import (
     S_SIN,
     S_X,
     S_Y,
+    V_HALF_LENGTH,
+    V_HALF_WIDTH,
+    V_OTHER_LANE,
     Candidates,
     CycleInputs,
     K,
@@ -130,6 +138,92 @@ def cannot_stop_at_red(
     return 0
 
 
+@wp.func
+def boxes_overlap(
+    ax: float,
+    ay: float,
+    ac: float,
+    a_s: float,
+    ahl: float,
+    ahw: float,
+    bx: float,
+    by: float,
+    bc: float,
+    bs: float,
+    bhl: float,
+    bhw: float,
+) -> int:
+    """1 when two oriented boxes (centre [m], cos and sin of the heading, half length and width [m]) overlap:
+    no separating axis among the four edge normals. Twin: drive_irl.world.traffic.boxes_overlap."""
+    dx = bx - ax
+    dy = by - ay
+    c = wp.abs(ac * bc + a_s * bs)
+    s = wp.abs(a_s * bc - ac * bs)
+    if wp.abs(dx * ac + dy * a_s) > ahl + bhl * c + bhw * s:
+        return 0
+    if wp.abs(-dx * a_s + dy * ac) > ahw + bhl * s + bhw * c:
+        return 0
+    if wp.abs(dx * bc + dy * bs) > bhl + ahl * c + ahw * s:
+        return 0
+    if wp.abs(-dx * bs + dy * bc) > bhw + ahl * s + ahw * c:
+        return 0
+    return 1
+
+
+@wp.func
+def traffic_terms(
+    x: float, y: float, cy: float, sy: float, v: float, step: int, n_veh: int, inp: CycleInputs, p: PlanParams
+) -> wp.vec4:
+    """At one sub-step of the ego (centre x, y [m], heading cos cy and sin sy, speed v [m/s]): the integrands of
+    headway_ahead, closing_ahead and headway_behind, and 1 in the last component when a vehicle's box overlaps
+    the ego's (both grown by the margin). Twin: planner_warp/reference/expansion.traffic_terms."""
+    gap_ahead = BIG
+    v_ahead = float(0.0)
+    gap_behind = BIG
+    v_behind = float(0.0)
+    hit = float(0.0)
+    ehl = p.ego_half_length
+    ehw = p.ego_half_width
+    for i in range(n_veh):
+        vi = inp.veh_speed[step * p.n_veh + i]
+        if vi >= 0.0:
+            q = inp.veh_pose[step * p.n_veh + i]
+            size = inp.veh_size[i]
+            hl = size[V_HALF_LENGTH]
+            hw = size[V_HALF_WIDTH]
+            rx = q[0] - x
+            ry = q[1] - y
+            along = rx * cy + ry * sy
+            lat = -rx * sy + ry * cy
+            reach = ehl + ehw + hl + hw + 2.0 * p.veh_margin
+            if wp.abs(along) < reach and wp.abs(lat) < reach:
+                m = p.veh_margin
+                if boxes_overlap(x, y, cy, sy, ehl + m, ehw + m, q[0], q[1], q[2], q[3], hl + m, hw + m) == 1:
+                    hit = 1.0
+            if wp.abs(lat) < ehw + hw + p.corridor:
+                v_along = vi * (q[2] * cy + q[3] * sy)
+                if along > 0.0:
+                    gap = along - ehl - hl
+                    if gap < gap_ahead:
+                        gap_ahead = gap
+                        v_ahead = v_along
+                elif size[V_OTHER_LANE] > 0.5:
+                    gap = -along - ehl - hl
+                    if gap < gap_behind:
+                        gap_behind = gap
+                        v_behind = v_along
+    out = wp.vec4(0.0, 0.0, 0.0, hit)
+    if gap_ahead < BIG:
+        g = wp.max(gap_ahead, 0.0)
+        out[0] = wp.exp(-g / wp.max(v, 0.1) * p.inv_headway)
+        closing = v - v_ahead
+        if closing > 0.0:
+            out[1] = wp.min(p.ttc * closing / wp.max(g, 0.1), 1.0)
+    if gap_behind < BIG:
+        out[2] = wp.exp(-wp.max(gap_behind, 0.0) / wp.max(v_behind, 0.1) * p.inv_headway)
+    return out
+
+
 @wp.kernel(enable_backward=False)
 def expand(nodes: Nodes, layer: int, is_last: int, inp: CycleInputs, p: PlanParams, cand: Candidates):
     """Sample action (tid % A) of parent (tid / A) of layer `layer` within its feasible bounds, integrate it
@@ -153,6 +247,7 @@ def expand(nodes: Nodes, layer: int, is_last: int, inp: CycleInputs, p: PlanPara
     t0 = inp.dyn[DYN_T0]
     cycle = int(inp.dyn[DYN_CYCLE])
     has_odo = inp.dyn[DYN_HAS_ODOMETRY] > 0.5
+    n_veh = int(inp.dyn[DYN_N_VEHICLES])
 
     act = sample_action(v0, a0, d0, parent, action, layer, cycle, p)
     a1 = act[0]
@@ -245,6 +340,13 @@ def expand(nodes: Nodes, layer: int, is_last: int, inp: CycleInputs, p: PlanPara
         inc[F_OFFSET_RIGHT] = 0.5 * (1.0 - s_off)
         inc[F_CURVE_INSIDE] = 0.5 * (wp.abs(c_off) + s_off * c_off)
         inc[F_CURVE_OUTSIDE] = 0.5 * (wp.abs(c_off) - s_off * c_off)
+        if n_veh > 0:
+            tr = traffic_terms(x, y, scy[1], scy[0], v, layer * p.n_sub + k, n_veh, inp, p)
+            inc[F_HEADWAY_AHEAD] = tr[0]
+            inc[F_CLOSING_AHEAD] = tr[1]
+            inc[F_HEADWAY_BEHIND] = tr[2]
+            if tr[3] > 0.5:
+                label = label | LABEL_VEHICLE
         feat = feat + w * inc
         if m[CH_DRIVABLE] < 0.5:
             label = label | LABEL_OFF_ROAD

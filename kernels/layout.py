@@ -34,6 +34,9 @@ F_OFFSET_LEFT = wp.constant(L.F_OFFSET_LEFT)
 F_OFFSET_RIGHT = wp.constant(L.F_OFFSET_RIGHT)
 F_CURVE_INSIDE = wp.constant(L.F_CURVE_INSIDE)
 F_CURVE_OUTSIDE = wp.constant(L.F_CURVE_OUTSIDE)
+F_HEADWAY_AHEAD = wp.constant(L.F_HEADWAY_AHEAD)
+F_CLOSING_AHEAD = wp.constant(L.F_CLOSING_AHEAD)
+F_HEADWAY_BEHIND = wp.constant(L.F_HEADWAY_BEHIND)
 
 CH_LANE_CENTER = wp.constant(L.CH_LANE_CENTER)
 CH_CURB = wp.constant(L.CH_CURB)
@@ -52,6 +55,11 @@ LABEL_DYNAMICS = wp.constant(L.LABEL_DYNAMICS)
 LABEL_COLLISION = wp.constant(L.LABEL_COLLISION)
 LABEL_RED_LIGHT = wp.constant(L.LABEL_RED_LIGHT)
 LABEL_EMPTY = wp.constant(L.LABEL_EMPTY)
+LABEL_VEHICLE = wp.constant(L.LABEL_VEHICLE)
+
+V_HALF_LENGTH = wp.constant(L.V_HALF_LENGTH)
+V_HALF_WIDTH = wp.constant(L.V_HALF_WIDTH)
+V_OTHER_LANE = wp.constant(L.V_OTHER_LANE)
 
 S_X = wp.constant(L.S_X)
 S_Y = wp.constant(L.S_Y)
@@ -64,6 +72,7 @@ S_RED_END = wp.constant(L.S_RED_END)
 DYN_T0 = wp.constant(L.DYN_T0)
 DYN_CYCLE = wp.constant(L.DYN_CYCLE)
 DYN_HAS_ODOMETRY = wp.constant(L.DYN_HAS_ODOMETRY)
+DYN_N_VEHICLES = wp.constant(L.DYN_N_VEHICLES)
 N_DYN = wp.constant(L.N_DYN)
 UP_START = wp.constant(L.UP_START)
 UP_WEIGHTS = wp.constant(L.UP_WEIGHTS)
@@ -124,6 +133,13 @@ class PlanParams:
     inv_div_v: float  # [s/m] 1 / diversity cell size in speed
     diversity_pool: int  # the round-robin picks from the best diversity_pool x budget distinct cells
     seed: int  # seed of the counter-based action jitter
+    n_veh: int  # room for vehicles per sub-step in the vehicle arrays ([traffic] max_vehicles, at least 1)
+    ego_half_length: float  # [m]
+    ego_half_width: float  # [m]
+    veh_margin: float  # [m] both boxes grow by this for the collision check
+    corridor: float  # [m] lateral gap between the bodies below which a vehicle is in the ego's corridor
+    inv_headway: float  # [1/s] 1 / headway_s
+    ttc: float  # [s] ttc_s
 
 
 @wp.struct
@@ -173,4 +189,7 @@ class CycleInputs:
     stops: wp.array2d(dtype=float)  # (S, 8) stop-line table (columns: drive_irl.layout.STOP_COLUMNS)
     odo: wp.array(dtype=wp.vec3)  # (H n_sub,) odometry (x [m], y [m], yaw [rad]) at every sub-step time
     weights: wp.array(dtype=float)  # (K,) theta
-    dyn: wp.array(dtype=float)  # (N_DYN,) t0 [s], cycle index, has odometry (0 / 1)
+    dyn: wp.array(dtype=float)  # (N_DYN,) t0 [s], cycle index, has odometry (0 / 1), number of vehicles
+    veh_size: wp.array(dtype=wp.vec4)  # (n_veh,) sizes (columns: drive_irl.layout.VEHICLE_COLUMNS)
+    veh_pose: wp.array(dtype=wp.vec4)  # (H n_sub n_veh,) x [m], y [m], cos, sin at every sub-step, sub-step-major
+    veh_speed: wp.array(dtype=float)  # (H n_sub n_veh,) [m/s], < 0: not in the scene

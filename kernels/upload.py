@@ -6,9 +6,9 @@ from .layout import N_DYN, UP_DYN, UP_ODOMETRY, UP_START, UP_WEIGHTS, CycleInput
 
 
 @wp.kernel(enable_backward=False)
-def load_inputs(packed: wp.array(dtype=float), n_odo: int, nodes: Nodes, inp: CycleInputs):
-    """Unpack one host upload (layout: drive_irl.layout, UP_*) into the start node (layer 0, slot 0), the
-    weights, the per-cycle scalars and the odometry. Launch dim: max(K, n_odo)."""
+def load_inputs(packed: wp.array(dtype=float), n_odo: int, n_veh: int, nodes: Nodes, inp: CycleInputs):
+    """Unpack one host upload (layout: drive_irl.layout, UP_* and up_vehicles) into the start node (layer 0,
+    slot 0), the weights, the per-cycle scalars, the odometry and the vehicles. Launch dim: max(K, n_odo n_veh)."""
     i = wp.tid()
     if i == 0:
         nodes.x[0] = packed[UP_START + 0]
@@ -27,6 +27,16 @@ def load_inputs(packed: wp.array(dtype=float), n_odo: int, nodes: Nodes, inp: Cy
     if i < n_odo:
         o = UP_ODOMETRY + 3 * i
         inp.odo[i] = wp.vec3(packed[o], packed[o + 1], packed[o + 2])
+    sizes = UP_ODOMETRY + 3 * n_odo
+    poses = sizes + 4 * n_veh
+    speeds = poses + 4 * n_veh * n_odo
+    if i < n_veh:
+        o = sizes + 4 * i
+        inp.veh_size[i] = wp.vec4(packed[o], packed[o + 1], packed[o + 2], packed[o + 3])
+    if i < n_veh * n_odo:
+        o = poses + 4 * i
+        inp.veh_pose[i] = wp.vec4(packed[o], packed[o + 1], packed[o + 2], packed[o + 3])
+        inp.veh_speed[i] = packed[speeds + i]
 
 
 @wp.kernel(enable_backward=False)

@@ -14,6 +14,7 @@ from drive_irl.config import Config
 from drive_irl.layout import CH_DRIVABLE
 from drive_irl.world.maps import FeatureMap, RoadMap
 from drive_irl.world.scenario import Scenario
+from drive_irl.world.traffic import gaps, overlapping_at, traffic_inputs
 from drive_irl.world.vehicle import integrate_transition
 
 from .planner import STATE_KEYS, Planner, PolicySet
@@ -115,12 +116,21 @@ def drive_closed_loop(
     res.rows.append([t] + [state[k] for k in STATE_KEYS])
     back = int(round(STALL_S / period))  # cycles in STALL_S
     ends: list[tuple[float, float]] = [(state["x"], state["y"])]
+    ego_id = sc.demonstrations[0].id if sc.demonstrations else None  # its own recorded car is not traffic
     try:
         for c in range(max_cycles):
             t_wall = time.perf_counter()
-            ps = planner.plan(state, weights, t0=t, cycle=c)
+            traffic = traffic_inputs(sc.vehicles, state, t, cfg, exclude=ego_id) if sc.vehicles else None
+            ps = planner.plan(state, weights, t0=t, cycle=c, traffic=traffic)
             ms = (time.perf_counter() - t_wall) * 1e3
             seg = execute(ps, state, period, cfg)
+            hits, gap, thw = [], math.inf, math.inf
+            for i in range(1, len(seg["t"])) if sc.vehicles else ():
+                pose = {k: float(seg[k][i]) for k in STATE_KEYS}
+                ts = t + float(seg["t"][i])
+                hits += overlapping_at(sc.vehicles, pose, ts, cfg, exclude=ego_id)
+                g, h = gaps(sc.vehicles, pose, ts, cfg, exclude=ego_id)
+                gap, thw = min(gap, g), min(thw, h)
             # the executed period lies within the cycle's reach: on the map the planner holds (its window of a
             # large road), the same cells as the road's, with no rasterization in the loop
             drv = planner.fmap.sample(seg["x"][1:], seg["y"][1:])[..., CH_DRIVABLE]
@@ -141,6 +151,9 @@ def drive_closed_loop(
                     "fallback": bool(ps.fallback),
                     "offroad": bool(np.any(drv < 0.5)),
                     "limit": limit,
+                    "vehicle_collision": sorted(set(hits)),
+                    "min_gap_m": round(gap, 3) if math.isfinite(gap) else None,
+                    "min_thw_s": round(thw, 3) if math.isfinite(thw) else None,
                     "plan_ms": round(ms, 3),
                 }
             )
@@ -181,6 +194,9 @@ def summarize(res: ClosedLoopResult, cfg: Config, device: str) -> dict:
         "fallback_cycles": int(sum(c["fallback"] for c in cyc)),
         "offroad_events": int(sum(c["offroad"] for c in cyc)),
         "limit_events": int(sum(c["limit"] for c in cyc)),
+        "vehicle_collision_cycles": int(sum(bool(c["vehicle_collision"]) for c in cyc)),
+        "min_gap_m": min((c["min_gap_m"] for c in cyc if c["min_gap_m"] is not None), default=None),
+        "min_thw_s": min((c["min_thw_s"] for c in cyc if c["min_thw_s"] is not None), default=None),
         "median_cycle_ms": float(np.median([c["plan_ms"] for c in cyc[1:] or cyc])) if cyc else 0.0,
         "device": device,
         "reached_end": res.reached_end,

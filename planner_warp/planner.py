@@ -18,6 +18,7 @@ from drive_irl.layout import STATE_KEYS, K
 from drive_irl.world.maps import TILE, FeatureMap, RoadMap
 from drive_irl.world.odometry import Odometry
 from drive_irl.world.scenario import StopLine
+from drive_irl.world.traffic import TrafficInputs
 from drive_irl.world.vehicle import integrate_transition
 
 from .warp_init import init_warp
@@ -152,7 +153,19 @@ def plan_params(cfg: Config, fmap: FeatureMap) -> PlanParams:
     p.inv_div_v = 0.0 if pc.diversity_cell_m == 0 else 1.0 / pc.diversity_cell_v_mps
     p.diversity_pool = pc.diversity_pool
     p.seed = pc.seed
+    p.n_veh = vehicle_room(cfg)
+    p.ego_half_length = 0.5 * vc.length_m
+    p.ego_half_width = 0.5 * vc.width_m
+    p.veh_margin = cfg.traffic.margin_m
+    p.corridor = cfg.traffic.corridor_m
+    p.inv_headway = 1.0 / fc.headway_s
+    p.ttc = fc.ttc_s
     return p
+
+
+def vehicle_room(cfg: Config) -> int:
+    """Vehicles per sub-step the vehicle arrays hold ([traffic] max_vehicles, at least 1)."""
+    return max(cfg.traffic.max_vehicles, 1)
 
 
 def host_memory_available() -> int | None:
@@ -201,7 +214,9 @@ def estimate_bytes(cfg: Config, fmap_cells: int) -> int:
     pool = min(m, pc.diversity_pool * pc.budget)
     table_bytes = table_slots(m) * 12 + table_slots(pool) * 8
     path_bytes = pc.budget * (pc.horizon_steps + 1) * 4
-    return int(node_bytes + cand_bytes + sort_bytes + table_bytes + fmap_cells * 2 * L.C + path_bytes)
+    n_odo = pc.horizon_steps * pc.substeps
+    traffic_bytes = vehicle_room(cfg) * (16 + 20 * n_odo) * 2  # device arrays and the packed upload
+    return int(node_bytes + cand_bytes + sort_bytes + table_bytes + fmap_cells * 2 * L.C + path_bytes + traffic_bytes)
 
 
 def odometry_samples(odometry: Odometry, t0: float, cfg: Config, origin=(0.0, 0.0)) -> np.ndarray:
@@ -214,6 +229,22 @@ def odometry_samples(odometry: Odometry, t0: float, cfg: Config, origin=(0.0, 0.
     s = odometry.at(times, ("x", "y", "yaw"))
     o = np.asarray(origin, dtype=np.float64)
     return np.stack([s["x"] - o[0], s["y"] - o[1], s["yaw"]], axis=1).astype(np.float32)
+
+
+def pack_traffic(traffic: TrafficInputs, room: int, origin) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The vehicle part of the packed upload (flat float32 sizes, poses, speeds) with room for ``room`` vehicles
+    per sub-step, in the local frame at ``origin`` (the inputs are world coordinates)."""
+    n = min(traffic.n, room)
+    n_odo = traffic.poses.shape[0]
+    sizes = np.zeros((room, 4), np.float32)
+    poses = np.zeros((n_odo, room, 4), np.float32)
+    speeds = np.full((n_odo, room), -1.0, np.float32)
+    sizes[:n] = traffic.sizes[:n]
+    poses[:, :n] = traffic.poses[:, :n]
+    poses[:, :n, 0] = traffic.poses[:, :n, 0] - origin[0]
+    poses[:, :n, 1] = traffic.poses[:, :n, 1] - origin[1]
+    speeds[:, :n] = traffic.speeds[:, :n]
+    return sizes.reshape(-1), poses.reshape(-1), speeds.reshape(-1)
 
 
 def to_local(start: dict, origin: np.ndarray) -> list[float]:
@@ -325,8 +356,12 @@ class Planner:
         self.inp.odo = z(self.n_odo, wp.vec3)
         self.inp.weights = z(K)
         self.inp.dyn = z(L.N_DYN)
+        self.n_veh = vehicle_room(cfg)
+        self.inp.veh_size = z(self.n_veh, wp.vec4)
+        self.inp.veh_pose = z(self.n_odo * self.n_veh, wp.vec4)
+        self.inp.veh_speed = z(self.n_odo * self.n_veh)
         # One upload per cycle (layout: drive_irl.layout UP_*), unpacked on the device inside the graph.
-        self.packed_host = np.zeros(L.upload_size(self.n_odo), dtype=np.float32)
+        self.packed_host = np.zeros(L.upload_size(self.n_odo, self.n_veh), dtype=np.float32)
         self.packed = wp.zeros(len(self.packed_host), dtype=float, device=dev)
         self.use_graph = dev.is_cuda if use_graph is None else (use_graph and dev.is_cuda)
         self.graph = None
@@ -414,9 +449,9 @@ class Planner:
     def _launch_cycle(self) -> None:
         wp.launch(
             upload.load_inputs,
-            dim=max(K, self.n_odo),
+            dim=max(K, self.n_odo * self.n_veh),
             device=self.device,
-            inputs=[self.packed, self.n_odo],
+            inputs=[self.packed, self.n_odo, self.n_veh],
             outputs=[self.nodes, self.inp],
         )
         wp.launch(upload.zero_int, dim=self.H, inputs=[self.n_valid], device=self.device)
@@ -437,7 +472,13 @@ class Planner:
             self._launch_cycle()
 
     def set_inputs(
-        self, start: dict, weights: np.ndarray, t0: float = 0.0, cycle: int = 0, odometry: Odometry | None = None
+        self,
+        start: dict,
+        weights: np.ndarray,
+        t0: float = 0.0,
+        cycle: int = 0,
+        odometry: Odometry | None = None,
+        traffic: TrafficInputs | None = None,
     ) -> None:
         w = np.asarray(weights, dtype=np.float32).reshape(-1)
         if w.shape != (K,) or not np.all(np.isfinite(w)) or np.any(np.abs(w) > WEIGHT_MAX):
@@ -461,9 +502,17 @@ class Planner:
         h[L.UP_WEIGHTS : L.UP_WEIGHTS + K] = w
         dyn = [0.0] * L.N_DYN
         dyn[L.DYN_T0], dyn[L.DYN_CYCLE], dyn[L.DYN_HAS_ODOMETRY] = t0, float(cycle), float(odometry is not None)
+        n_veh = 0 if traffic is None else min(traffic.n, self.cfg.traffic.max_vehicles)
+        dyn[L.DYN_N_VEHICLES] = float(n_veh)
         h[L.UP_DYN : L.UP_DYN + L.N_DYN] = dyn
         if odometry is not None:
-            h[L.UP_ODOMETRY :] = odometry_samples(odometry, t0, self.cfg, self.origin).reshape(-1)
+            h[L.UP_ODOMETRY : L.UP_ODOMETRY + 3 * self.n_odo] = odometry_samples(
+                odometry, t0, self.cfg, self.origin
+            ).reshape(-1)
+        if n_veh:
+            sizes, poses, speeds = pack_traffic(traffic, self.n_veh, self.origin)
+            o_size, o_pose, o_speed = L.up_vehicles(self.n_odo, self.n_veh)
+            h[o_size:o_pose], h[o_pose:o_speed], h[o_speed:] = sizes, poses, speeds
         self.packed.assign(h)
 
     def follow(self, x: float, y: float) -> None:
@@ -493,10 +542,12 @@ class Planner:
         cycle: int = 0,
         odometry: Odometry | None = None,
         trajectories: bool = True,
+        traffic: TrafficInputs | None = None,
     ) -> PolicySet:
-        """Plan from ``start`` (x, y, yaw, v, a, delta) at scenario time t0 with weights theta (K,).
-        ``trajectories=False`` copies back only what learning needs (features, values, distances)."""
-        self.set_inputs(start, weights, t0, cycle, odometry)
+        """Plan from ``start`` (x, y, yaw, v, a, delta) at scenario time t0 with weights theta (K,), among the
+        other vehicles ``traffic`` (world coordinates). ``trajectories=False`` copies back only what learning needs
+        (features, values, distances)."""
+        self.set_inputs(start, weights, t0, cycle, odometry, traffic)
         self.run_cycle()
         return self.read_policy_set(start, trajectories)
 

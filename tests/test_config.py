@@ -21,25 +21,32 @@ def test_feature_names_one_source():
     from drive_irl.layout import FEATURE_SETS
 
     assert len(set(FEATURE_NAMES)) == K and FEATURE_SETS["base"] == FEATURE_NAMES[:12]
-    assert set(FEATURE_SETS["base"]) < set(FEATURE_SETS["style"]) == set(FEATURE_NAMES)
+    assert set(FEATURE_SETS["base"]) < set(FEATURE_SETS["style"]) < set(FEATURE_SETS["traffic"]) == set(FEATURE_NAMES)
 
 
 def test_weights_files_choose_their_feature_set(tmp_path):
-    """A file listing the paper's 12 is a base reward, one listing all a style reward; each writes back alike,
-    and a random style reward extends the base reward of the same seed."""
-    from drive_irl.config import random_weights
+    """A file listing the paper's 12 is a base reward, one listing the style set a style reward; each writes
+    back alike, a larger random reward extends the smaller one of the same seed, and the expert (traffic set)
+    restricted to the base set keeps its base weights."""
+    from drive_irl.config import Weights, random_weights
 
-    base = load_weights(configs_dir() / "weights" / "expert.toml")
-    assert base.feature_set == "base" and len(base.to_toml().splitlines()) == 14
+    expert = load_weights(configs_dir() / "weights" / "expert.toml")
+    assert expert.feature_set == "traffic" and len(expert.to_toml().splitlines()) == 24
+    base = expert.restricted_to("base")
+    assert base.theta[:12] == expert.theta[:12] and max(base.theta[12:]) == 0
+    (tmp_path / "b.toml").write_text(base.to_toml())
+    assert load_weights(tmp_path / "b.toml").feature_set == "base"
     style = base.in_set("style")
     p = tmp_path / "s.toml"
     p.write_text(style.to_toml())
     back = load_weights(p)
     assert back.feature_set == "style" and back.theta == base.theta
-    r0, r1 = random_weights(4), random_weights(4, "style")
-    assert r1.theta[:12] == r0.theta[:12] and min(r1.theta[12:]) > 0 and max(r0.theta[12:]) == 0
+    r0, r1, r2 = random_weights(4), random_weights(4, "style"), random_weights(4, "traffic")
+    assert r1.theta[:12] == r0.theta[:12] and min(r1.theta[12:19]) > 0 and max(r0.theta[12:]) == 0
+    assert r2.theta[:19] == r1.theta[:19] and min(r2.theta[19:]) > 0
     with pytest.raises(ValueError, match="outside the base set"):
         r1.in_set("base")
+    assert isinstance(r2.restricted_to("style"), Weights)
 
 
 def test_shipped_planner_toml_equals_defaults():
@@ -130,8 +137,11 @@ def test_feature_docs_are_current():
     assert feature_table() in (ROOT / "docs" / "features.md").read_text()
 
 
-def test_shipped_paper_feature_configs_choose_the_base_set():
-    assert Config().features.set == "style"
+def test_shipped_feature_set_configs_choose_their_sets():
+    assert Config().features.set == "traffic"
     cpu, gpu = (load_config(configs_dir() / f"paper_features{s}.toml") for s in ("_cpu", ""))
     assert cpu.features.set == gpu.features.set == "base"
+    assert cpu.planner == load_config(configs_dir() / "demo.toml").planner and gpu.planner == Config().planner
+    cpu, gpu = (load_config(configs_dir() / f"style_features{s}.toml") for s in ("_cpu", ""))
+    assert cpu.features.set == gpu.features.set == "style"
     assert cpu.planner == load_config(configs_dir() / "demo.toml").planner and gpu.planner == Config().planner

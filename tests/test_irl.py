@@ -390,13 +390,14 @@ def test_diagnose_finds_the_planted_reward_on_its_own_policy_sets(rng):
 
 
 def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
-    """A tiny demo: both segment types, the four reward functions, the training figures, the feature ceiling, and
-    a report whose every picture exists."""
+    """A tiny demo: the three synthetic segment types, the four reward functions, the training figures, the
+    feature ceiling, and a report whose every picture exists."""
     from drive_irl.experiments.runs import DemoSettings, run_demo
 
     st = DemoSettings(
         straight_m=150.0,
         curvy_m=150.0,
+        traffic_m=200.0,
         max_cycles=6,
         eval_cycles=6,
         stride=3,
@@ -406,8 +407,8 @@ def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
     )
     s = run_demo(tmp_path, cfg=small_config(), settings=st, log=lambda _m: None)
     saved = json.loads((tmp_path / "summary.json").read_text())
-    assert set(saved["segments"]) == {"straight", "curvy"}
-    for kind in ("straight", "curvy"):
+    assert set(saved["segments"]) == {"straight", "curvy", "traffic"}
+    for kind in ("straight", "curvy", "traffic"):
         rf = saved["segments"][kind]["reward_functions"]
         assert set(rf) == {"random_3", "random_4", "expert", "irl_random_3", "irl_random_4", "irl_expert"} | set(
             BASELINES

@@ -166,7 +166,7 @@ def test_truncated_and_foreign_hdf5(tmp_path):
         f.attrs.update(
             {
                 "schema": "drive-irl-replay-buffer",
-                "schema_version": 3,
+                "schema_version": 4,
                 "feature_names": json.dumps(json.loads(h5py.File(good, "r").attrs["feature_names"])),
             }
         )
@@ -388,30 +388,16 @@ def test_committed_chunks_are_never_written_again(tmp_path):
         assert f.attrs["n_cycles"] == len(sent)
 
 
-def test_buffer_of_schema_3_is_read_and_not_continued(tmp_path):
-    """Schema 3 (no padding, counters n_cycles/n_policies/n_demos) is still read; continuing it is refused."""
-    from drive_irl.irl.buffer import CYCLE_SETS, POLICY_SETS, SCHEMA
+def test_buffers_of_older_schemas_are_refused_in_one_line(tmp_path):
+    """A buffer of schema 3 (19 features, no padded chunks) is refused by read and resume, saying why."""
+    from drive_irl.irl.buffer import SCHEMA
 
-    rng = np.random.default_rng(4)
-    recs = [_cycle(rng, n, 0, float(i)) for i, n in enumerate((5, 0, 9))]
     p = tmp_path / "v3.h5"
     with h5py.File(p, "w") as f:
-        f.attrs.update({"schema": SCHEMA, "schema_version": 3, "sources": json.dumps([{"scenario": "s", "demo": "d"}])})
-        f.attrs["feature_names"] = json.dumps(list(__import__("drive_irl.layout").layout.FEATURE_NAMES))
-        f.attrs.update({"recording_weights": "[]", "config": "{}", "n_cycles": 3, "n_policies": 14, "n_demos": 6})
-        for name in POLICY_SETS:
-            f[f"policies/{name}"] = np.concatenate([getattr(r, name) for r in recs])
-        f["demos/index"] = np.concatenate([r.demo_index for r in recs])
-        counts, dcounts = np.array([5, 0, 9]), np.array([3, 0, 3])
-        vals = {"offset": [0, 5, 5], "count": counts, "demo_offset": [0, 3, 3], "demo_count": dcounts}
-        vals.update({"selected": [0] * 3, "start_state": np.zeros((3, 6)), "t": [0.0, 1.0, 2.0], "source": [0] * 3})
-        vals.update({"best_distance": [0.1] * 3, "fallback": [False] * 3})
-        for name, (dt, _) in CYCLE_SETS.items():
-            f[f"cycles/{name}"] = np.asarray(vals[name], dtype=dt)
-    b = read_buffer(p)
-    assert b.n_cycles == 3 and len(b.value) == 14
-    np.testing.assert_array_equal(b.features[5:], recs[2].features)
-    with pytest.raises(InputError, match="can be read but not continued"):
+        f.attrs.update({"schema": SCHEMA, "schema_version": 3, "n_cycles": 0, "n_policies": 0, "n_demos": 0})
+    with pytest.raises(InputError, match="schema version 3 holds 19 features and no padded chunks"):
+        read_buffer(p)
+    with pytest.raises(InputError, match="schema version 3 holds 19 features"):
         BufferWriter(p, {"recording_weights": "[]", "config": "{}"}, resume=True)
 
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Everything a release measures on a GPU, in parts (each fits one 10-minute command), results under $OUT:
 #   tests  CUDA tests (planner, kernels, CPU/CUDA agreement)
-#   bench  drive-irl bench (full sweep; SWEEP=0 skips it); with BASE=<older checkout> first an A/B of the
+#   bench  drive-irl bench (full sweep, QUICK=1 the quick one; SWEEP=0 skips it); with BASE=<older checkout> first an A/B of the
 #          paper-scale cycle, this checkout against BASE, alternating on the same GPU
 #   demo   drive-irl demo on CUDA (paper scale)
 #   real_us101, real_lanker   the shipped NGSIM manifest (configs/ngsim.toml), one location each (Lankershim with
@@ -9,6 +9,8 @@
 #   checks planted weights and closed-loop plan checks (straight, curvy, urban) with the expert
 # CONFIG=<planner TOML> runs demo, real_* and styles under it (default: configs/planner.toml).
 #   styles drive-irl experiment styles (pairs of synthetic driving styles told apart)
+#   small  drive-irl experiment ngsim on configs/ngsim_small.toml (2 cycles per car, random seeds 7 and 8)
+#   traffic  drive-irl demo --segment traffic (the synthetic highway) and closed-loop plan on it
 # Prepare with tools/gpu_prepare.sh (base checkout, NGSIM JSON). Needs PYTHONPATH holding warp (WARP_SITE,
 # default /tmp/site) and this checkout. Usage: bash tools/gpu_release.sh PART... (default: all)
 set -uo pipefail
@@ -16,6 +18,9 @@ OUT=${OUT:-out}
 NGSIM=${NGSIM:-runs}
 mkdir -p "$OUT"
 OUT=$(cd "$OUT" && pwd)
+if [ ! -d "$NGSIM/ngsim" ] && [ -f "$NGSIM/ngsim.tar.xz" ]; then
+  mkdir -p /tmp/ngsim_json && tar xJf "$NGSIM/ngsim.tar.xz" -C /tmp/ngsim_json && NGSIM=/tmp/ngsim_json
+fi
 D="python -m drive_irl.cli.main"
 parts=${*:-tests bench demo real_us101 real_lanker checks styles}
 CFG=(--config "${CONFIG:-configs/planner.toml}")
@@ -26,7 +31,18 @@ for part in $parts; do
     tests)
       nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | log
       timeout 240 python -m pytest -q tests/test_cuda.py tests/test_planner.py tests/test_trig.py tests/test_maps.py \
-        tests/test_vehicle.py 2>&1 | tail -3 | log ;;
+        tests/test_vehicle.py tests/test_traffic.py 2>&1 | tail -3 | log ;;
+    small)
+      timeout 580 $D experiment ngsim --dataset configs/ngsim_small.toml --data "$NGSIM/ngsim" --max-cycles 2 \
+        --random-seed 7 --random-seed 8 --device cuda:0 "${CFG[@]}" --out "$OUT/ngsim_small_$(basename "${CFG[1]}" .toml)" \
+        2>&1 | tail -14 | log ;;
+    traffic)
+      timeout 400 $D demo --segment traffic --device cuda:0 "${CFG[@]}" --out "$OUT/demo_traffic" 2>&1 \
+        | grep -E "IRL|irl_|wrote" | log
+      mkdir -p "$OUT/plan"
+      $D scenario make highway --out "$OUT/plan/highway.json" >/dev/null 2>&1
+      timeout 150 $D plan --scenario "$OUT/plan/highway.json" --device cuda:0 --out "$OUT/plan/highway" 2>&1 \
+        | tail -1 | log ;;
     bench)
       if [ -n "${BASE:-}" ]; then  # the paper-scale cycle, this checkout against BASE, alternating, same GPU
         for i in 1 2; do
@@ -46,7 +62,8 @@ EOF
         mv "$OUT/ab_this_2.json" "$OUT/bench_cuda_paper_scale.json"
         rm -f "$OUT"/ab_base_*.json "$OUT"/ab_this_*.json
       fi
-      [ "${SWEEP:-1}" = 1 ] && timeout 300 $D bench --device cuda:0 --out "$OUT/bench_cuda.json" 2>&1 | tail -3 | log
+      [ "${SWEEP:-1}" = 1 ] && timeout 300 $D bench --device cuda:0 ${QUICK:+--quick} --out "$OUT/bench_cuda.json" 2>&1 \
+        | tail -4 | log
       ;;
     demo)
       timeout 500 $D demo --device cuda:0 "${CFG[@]}" --out "$OUT/demo" 2>&1 | grep -E "IRL|irl_|wrote" | log ;;
@@ -65,7 +82,7 @@ EOF
       done
       python -c "import json; json.dump({k: json.load(open(f'$OUT/plan/{k}/metrics.json'))['summary'] for k in \
         ('straight', 'curvy', 'urban')}, open('$OUT/plan_checks.json', 'w'), indent=1)" ;;
-    *) echo "unknown part $part (tests bench demo real_us101 real_lanker checks styles)" >&2; exit 2 ;;
+    *) echo "unknown part $part (tests bench demo real_us101 real_lanker checks styles small traffic)" >&2; exit 2 ;;
   esac
 done
 # What comes back: the log, the JSON results (summaries, bench) in one archive; no buffers or checkpoints.

@@ -1,5 +1,7 @@
-"""CommonRoad XML import (optional extra ``commonroad``): lanelets become lanes and road edges, each recorded
-vehicle with a long enough track becomes a demonstration. NGSIM jitter is smoothed before derivatives."""
+"""CommonRoad XML import (optional extra ``commonroad``): lanelets become lanes and road edges, every recorded
+vehicle becomes a moving vehicle of the scenario (its real length and width, its smoothed track), and each one
+with a long enough track also a demonstration (of the same id: its own car is left out of its cycles). NGSIM
+jitter is smoothed before derivatives."""
 
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ from scipy.signal import savgol_filter
 from drive_irl.errors import InputError
 
 from .odometry import WHEELBASE_M, Odometry
-from .scenario import Demonstration, Lane, Scenario
+from .scenario import Demonstration, Lane, Scenario, Vehicle
 
 
 def _smooth(z: np.ndarray, window: int) -> np.ndarray:
@@ -131,15 +133,13 @@ def import_commonroad(
     net = cr.lanelet_network
     if not net.lanelets:
         raise InputError("the scenario has no lanelets", p)
-    demos = []
+    demos, vehicles = [], []
     for ob in sorted(cr.dynamic_obstacles, key=lambda o: o.obstacle_id):
         traj = getattr(ob.prediction, "trajectory", None)  # None for a parked car without a prediction
         states = [ob.initial_state] + list(getattr(traj, "state_list", []) or [])
-        if len(states) < 3:
+        if len(states) < 2:
             continue
         t = np.array([s.time_step * dt for s in states], dtype=np.float64)
-        if t[-1] - t[0] < min_duration_s:
-            continue
         pos = np.array([s.position for s in states], dtype=np.float64)
         yaw = np.array([float(s.orientation) for s in states])
         v = np.array([float(getattr(s, "velocity", 0.0) or 0.0) for s in states])
@@ -149,8 +149,15 @@ def import_commonroad(
         t, pos, yaw, v = t[keep], pos[keep], yaw[keep], v[keep]
         if not np.all(np.isfinite(pos)) or not np.all(np.isfinite(v)):
             continue
+        if len(t) < 2:
+            continue
         odo = track_to_odometry(t, pos[:, 0], pos[:, 1], yaw, np.abs(v), dt, f"{p.name}: vehicle {ob.obstacle_id}")
-        demos.append(Demonstration(f"vehicle-{ob.obstacle_id}", odo, "ngsim"))
+        length = float(getattr(ob.obstacle_shape, "length", 4.5) or 4.5)
+        width = float(getattr(ob.obstacle_shape, "width", 1.8) or 1.8)
+        vid = f"vehicle-{ob.obstacle_id}"
+        vehicles.append(Vehicle(vid, float(np.clip(length, 0.5, 30.0)), float(np.clip(width, 0.3, 5.0)), odo))
+        if len(t) >= 3 and t[-1] - t[0] >= min_duration_s:
+            demos.append(Demonstration(vid, odo, "ngsim"))
     if max_demos is not None:
         demos = demos[:max_demos]
     limits, source = lanelet_speed_limits(cr, p, speed_limit_mps)
@@ -197,6 +204,7 @@ def import_commonroad(
         tuple(lanes),
         tuple(edges),
         demonstrations=tuple(demos),
+        vehicles=tuple(vehicles),
         meta={
             "source": p.name,
             "source_sha256": hashlib.sha256(p.read_bytes()).hexdigest(),

@@ -1,4 +1,5 @@
-"""Built-in scenario generators, deterministic from a seed: ``straight``, ``curvy`` and ``urban``.
+"""Built-in scenario generators, deterministic from a seed: ``straight``, ``curvy``, ``urban`` and ``highway``
+(traffic).
 
 Each carries a drive of the synthetic human driver (planner_warp/driver.py) long enough for at least 300
 planning cycles (60 s at the default 0.2 s period) plus the planner's horizon."""
@@ -12,9 +13,10 @@ import numpy as np
 from drive_irl.config import DriverStyle
 from drive_irl.errors import InputError
 
-from .scenario import ConflictArea, Lane, Scenario, StopLine
+from .odometry import Odometry
+from .scenario import ConflictArea, Lane, Scenario, StopLine, Vehicle
 
-KINDS = ("straight", "curvy", "urban")
+KINDS = ("straight", "curvy", "urban", "highway")
 
 
 def _offset(c: np.ndarray, d: float) -> np.ndarray:
@@ -140,11 +142,81 @@ def urban(seed: int = 0, length_m: float = 800.0, width_m: float = 3.25, speed_l
     )
 
 
+def _lead_profile(rng: np.random.Generator, v_cruise: float, duration_s: float, dt: float) -> np.ndarray:
+    """Speeds [m/s] every dt of a lead vehicle: cruise, a slow-down, stop-and-go, in a seeded order."""
+    phases = ["cruise", "slow", "cruise", "stop_go", "cruise"]
+    if rng.random() < 0.5:
+        phases[1], phases[3] = phases[3], phases[1]
+    v, out = v_cruise, []
+    for ph in phases:
+        n = int(rng.uniform(8.0, 14.0) / dt)
+        if ph == "cruise":
+            target = [v_cruise * rng.uniform(0.9, 1.05)] * n
+        elif ph == "slow":
+            low = v_cruise * rng.uniform(0.35, 0.55)
+            target = [low] * n
+        else:  # stop-and-go: to a standstill, wait, go, twice
+            target = ([0.0] * (n // 2) + [v_cruise * 0.5] * (n // 2)) * 2
+        for vt in target:
+            step = 1.5 * dt if vt > v else 2.5 * dt  # [m/s per step] smooth acceleration and braking
+            v = min(v + step, vt) if vt > v else max(v - step, vt)
+            out.append(v)
+    n_all = int(duration_s / dt) + 1
+    out += [out[-1]] * max(0, n_all - len(out))
+    return np.asarray(out[:n_all])
+
+
+def _lane_vehicle(vid: str, base, yaw, lateral, s0, speeds, dt, length, width) -> Vehicle:
+    """A vehicle driving along a straight lane (``lateral`` [m] left of ``base``) from arc s0 at ``speeds``."""
+    c, s_ = math.cos(yaw), math.sin(yaw)
+    t = dt * np.arange(len(speeds))
+    s = s0 + np.concatenate([[0.0], np.cumsum(0.5 * (speeds[1:] + speeds[:-1]) * dt)])
+    x = base[0] + s * c - lateral * s_
+    y = base[1] + s * s_ + lateral * c
+    cols = {"t": t, "x": x, "y": y, "yaw": np.full(len(t), yaw), "v": speeds}
+    return Vehicle(vid, length, width, Odometry.from_columns(cols, vid))
+
+
+def highway(
+    seed: int = 0,
+    length_m: float = 1500.0,
+    lanes: int = 3,
+    width_m: float = 3.5,
+    speed_limit_mps: float = 25.0,
+    duration_s: float = 120.0,
+) -> Scenario:
+    """The straight multi-lane road with traffic: a lead vehicle in the preferred lane that cruises, slows down
+    and goes stop-and-go (seeded order and speeds), and streams of vehicles in the other lanes, each lane at its
+    own speed. The vehicles are scripted (they do not react)."""
+    sc = straight(seed, length_m, lanes, width_m, speed_limit_mps)
+    rng = np.random.default_rng(seed + 7)
+    base = sc.lanes[0].centerline[0]
+    d = sc.lanes[0].centerline[-1] - base
+    yaw = math.atan2(d[1], d[0])
+    dt = 0.1
+    n = int(duration_s / dt) + 1
+    sizes = lambda: (float(rng.uniform(4.2, 5.2)), float(rng.uniform(1.7, 2.0)))  # noqa: E731
+    lead = _lead_profile(rng, 0.8 * speed_limit_mps, duration_s, dt)
+    vehicles = [_lane_vehicle("lead", base, yaw, 0.0, float(rng.uniform(35.0, 50.0)), lead, dt, *sizes())]
+    for lane in range(1, lanes):
+        v_lane = speed_limit_mps * float(rng.uniform(0.6, 0.75) if lane == 1 else rng.uniform(0.85, 1.0))
+        s0 = float(rng.uniform(-250.0, -150.0))
+        k = 0
+        while s0 < length_m * 0.7:
+            vehicles.append(
+                _lane_vehicle(f"lane{lane}-{k}", base, yaw, lane * width_m, s0, np.full(n, v_lane), dt, *sizes())
+            )
+            s0 += float(rng.uniform(35.0, 80.0))
+            k += 1
+    meta = {**sc.meta, "generator": "highway"}
+    return Scenario(f"highway-{seed}", sc.lanes, sc.road_edges, vehicles=tuple(vehicles), meta=meta)
+
+
 def make(
     kind: str, seed: int = 0, with_demo: bool = True, styles: tuple[DriverStyle, ...] | None = None, **kw
 ) -> Scenario:
     """Generate a built-in scenario; ``with_demo`` adds one drive per driver style."""
-    gens = {"straight": straight, "curvy": curvy, "urban": urban}
+    gens = {"straight": straight, "curvy": curvy, "urban": urban, "highway": highway}
     if kind not in gens:
         raise InputError(f"unknown scenario kind {kind!r}; choose one of {', '.join(KINDS)}")
     sc = gens[kind](seed, **kw)
@@ -154,10 +226,11 @@ def make(
 
     from .driver import drive
     from .driver_preview import drive_preview
+    from .driver_traffic import drive_traffic
 
     styles = styles or (DriverStyle(),)
     model = {"pursuit": drive, "preview": drive_preview}
-    demos = tuple(
-        model[st.model](sc, st, seed=seed * 1000 + i, demo_id=f"human-{st.name}") for i, st in enumerate(styles)
-    )
+    # in traffic every style drives the traffic model (car following and lane changes)
+    pick = (lambda st: drive_traffic) if sc.vehicles else (lambda st: model[st.model])  # noqa: E731
+    demos = tuple(pick(st)(sc, st, seed=seed * 1000 + i, demo_id=f"human-{st.name}") for i, st in enumerate(styles))
     return replace(sc, demonstrations=demos)

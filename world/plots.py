@@ -45,6 +45,23 @@ def draw_scenario(ax, sc: Scenario, demos: bool = True) -> None:
             )
 
 
+def draw_vehicles(ax, sc: Scenario, t: float, horizon_s: float = 0.0, exclude: str | None = None) -> None:
+    """The other vehicles at time t as boxes (blue), with their predicted paths over ``horizon_s`` (log replay)."""
+    from .traffic import poses_at, predict
+
+    for i, (veh, x, y, yaw, _) in enumerate(poses_at(sc.vehicles, t, exclude)):
+        c, s_ = np.cos(yaw), np.sin(yaw)
+        hl, hw = veh.length_m / 2, veh.width_m / 2
+        box = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
+        pts = np.stack([x + box[:, 0] * c - box[:, 1] * s_, y + box[:, 0] * s_ + box[:, 1] * c], axis=1)
+        ax.add_patch(
+            Polygon(pts, closed=True, fc="tab:blue", ec="navy", alpha=0.8, label="other vehicles" if i == 0 else None)
+        )
+        if horizon_s > 0:
+            path = predict(veh, t + np.linspace(0.0, horizon_s, 9), t, "log")
+            ax.plot(path[:, 0], path[:, 1], color="tab:blue", lw=0.8, alpha=0.6)
+
+
 def _crop(fmap: FeatureMap, sc: Scenario, max_cells: int = 1_500_000):
     step = max(1, int(np.ceil(np.sqrt(fmap.data.shape[0] * fmap.data.shape[1] / max_cells))))
     return fmap.data[::step, ::step], fmap.extent()
@@ -112,9 +129,12 @@ def policy_figure(
     odometry_xy: np.ndarray | None = None,
     channel: int = 0,
     title: str = "",
+    t: float | None = None,
+    horizon_s: float = 0.0,
 ) -> None:
     """The paper's Fig. 1: a feature map as ground plane, the policy set coloured by value, the selected policy
-    in black, the human odometry in red and its projection (closest policy) in green; with the driven path."""
+    in black, the human odometry in red and its projection (closest policy) in green; the other vehicles at the
+    cycle's time t (blue, with their paths over the horizon); with the driven path."""
     xy = ps.xy() if ps.n else np.zeros((0, 2, 2))
     if driven is not None:
         fig = plt.figure(figsize=(11, 11))
@@ -137,6 +157,8 @@ def policy_figure(
         near = whole = fmap
     ax.imshow(near.data[..., channel], origin="lower", extent=near.extent(), cmap="Greys", alpha=0.6)
     draw_scenario(ax, sc, demos=False)
+    if t is not None and sc.vehicles:
+        draw_vehicles(ax, sc, t, horizon_s, sc.demonstrations[0].id if sc.demonstrations else None)
     if ps.n:
         order = np.argsort(ps.value)
         lc = LineCollection(xy[order], array=ps.value[order], cmap="viridis", linewidths=0.7, alpha=0.7)

@@ -1,5 +1,5 @@
-"""Scenarios: lanes, road edges, conflict areas, stop lines, obstacles and demonstrations, in a JSON format
-documented in docs/formats.md. :func:`read_scenario` validates everything a user may write by hand."""
+"""Scenarios: lanes, road edges, conflict areas, stop lines, obstacles, other vehicles and demonstrations, in a
+JSON format documented in docs/formats.md. :func:`read_scenario` validates everything a user may write by hand."""
 
 from __future__ import annotations
 
@@ -65,6 +65,17 @@ class Obstacle:
 
 
 @dataclass(frozen=True)
+class Vehicle:
+    """Another road user: its size and its recorded (or scripted) track."""
+
+    id: str
+    length_m: float
+    width_m: float
+    track: Odometry
+    """t, x, y (centre of the box), yaw, v"""
+
+
+@dataclass(frozen=True)
 class Demonstration:
     id: str
     odometry: Odometry
@@ -81,6 +92,9 @@ class Scenario:
     obstacles: tuple[Obstacle, ...] = ()
     demonstrations: tuple[Demonstration, ...] = ()
     meta: dict[str, Any] = field(default_factory=dict)
+    vehicles: tuple[Vehicle, ...] = ()
+    """other road users; one whose id is a demonstration's id is that demonstration's own car (left out of its
+    cycles)"""
 
     def demo(self, demo_id: str) -> Demonstration:
         for d in self.demonstrations:
@@ -105,6 +119,7 @@ class Scenario:
             stop_lines=tuple(replace(sl, points=mv(sl.points)) for sl in self.stop_lines),
             obstacles=tuple(replace(ob, polygon=mv(ob.polygon)) for ob in self.obstacles),
             demonstrations=tuple(replace(dm, odometry=odo(dm.odometry)) for dm in self.demonstrations),
+            vehicles=tuple(replace(vh, track=odo(vh.track)) for vh in self.vehicles),
         )
 
     def bounds(self, margin: float = 0.0) -> tuple[float, float, float, float]:
@@ -253,21 +268,34 @@ def resample_polyline(p: np.ndarray, n: int) -> np.ndarray:
 def _demo(d: Any, src: object, key: str, base: Path | None) -> Demonstration:
     _check_keys(d, {"id", "driver", "odometry", "odometry_csv"}, src, key)
     did = _id(d, src, key, key)
-    if "odometry" in d:
-        odo = d["odometry"]
-        if not isinstance(odo, dict):
-            raise InputError("odometry must be an object of columns {t: [...], x: [...], ...}", src, key)
-        od = Odometry.from_columns(odo, f"{src}: {key}.odometry")
-    elif "odometry_csv" in d:
-        if not isinstance(d["odometry_csv"], str):
-            raise InputError("expected a path (string)", src, f"{key}.odometry_csv")
-        p = Path(d["odometry_csv"])
+    return Demonstration(did, _track(d, src, key, base, "odometry"), _opt_str(d, "driver", src, key) or "")
+
+
+def _track(d: dict, src: object, key: str, base: Path | None, name: str) -> Odometry:
+    """A timed track from ``name`` (columns) or ``name``_csv (a path, relative to the scenario file)."""
+    if name in d:
+        cols = d[name]
+        if not isinstance(cols, dict):
+            raise InputError(f"{name} must be an object of columns {{t: [...], x: [...], ...}}", src, key)
+        return Odometry.from_columns(cols, f"{src}: {key}.{name}")
+    if f"{name}_csv" in d:
+        if not isinstance(d[f"{name}_csv"], str):
+            raise InputError("expected a path (string)", src, f"{key}.{name}_csv")
+        p = Path(d[f"{name}_csv"])
         if not p.is_absolute() and base is not None:
             p = base / p
-        od = read_odometry_csv(p)
-    else:
-        raise InputError("a demonstration needs 'odometry' columns or an 'odometry_csv' path", src, key)
-    return Demonstration(did, od, _opt_str(d, "driver", src, key) or "")
+        return read_odometry_csv(p)
+    raise InputError(f"needs {name!r} columns or a {name + '_csv'!r} path", src, key)
+
+
+def _vehicle(d: Any, src: object, key: str, base: Path | None) -> Vehicle:
+    _check_keys(d, {"id", "length_m", "width_m", "track", "track_csv"}, src, key)
+    if "id" not in d:
+        raise InputError("missing 'id'", src, key)
+    vid = _id(d, src, key, key)
+    length = _num(d, "length_m", src, f"{key} ({vid})", None, 0.5, 30.0)
+    width = _num(d, "width_m", src, f"{key} ({vid})", None, 0.3, 5.0)
+    return Vehicle(vid, length, width, _track(d, src, f"{key} ({vid})", base, "track"))
 
 
 SCENARIO_KEYS = (
@@ -277,6 +305,7 @@ SCENARIO_KEYS = (
     "stop_lines",
     "obstacles",
     "demonstrations",
+    "vehicles",
     "id",
     "version",
     "format",
@@ -344,11 +373,23 @@ def scenario_from_dict(data: Any, src: object = "<scenario>", base: Path | None 
     dids = [d.id for d in demos]
     if len(set(dids)) != len(dids):
         raise InputError("demonstration ids must be unique", src, "demonstrations")
+    vehicles = tuple(_vehicle(d, src, f"vehicles[{i}]", base) for i, d in enumerate(_list(data, "vehicles", src)))
+    vids = [v.id for v in vehicles]
+    if len(set(vids)) != len(vids):
+        raise InputError("vehicle ids must be unique", src, "vehicles")
     meta = data.get("meta", {})
     if not isinstance(meta, dict):
         raise InputError("meta must be an object", src, "meta")
     return Scenario(
-        str(data.get("id", "scenario")), lanes, edges, tuple(conflicts), tuple(stops), tuple(obstacles), demos, meta
+        str(data.get("id", "scenario")),
+        lanes,
+        edges,
+        tuple(conflicts),
+        tuple(stops),
+        tuple(obstacles),
+        demos,
+        meta,
+        vehicles,
     )
 
 
@@ -424,6 +465,15 @@ def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
         "demonstrations": [
             {"id": d.id, "driver": d.driver, "odometry": {k: _r(v, 5) for k, v in d.odometry.to_columns().items()}}
             for d in sc.demonstrations
+        ],
+        "vehicles": [
+            {
+                "id": v.id,
+                "length_m": v.length_m,
+                "width_m": v.width_m,
+                "track": {k: _r(getattr(v.track, k), 4) for k in ("t", "x", "y", "yaw", "v")},
+            }
+            for v in sc.vehicles
         ],
         "meta": sc.meta,
     }

@@ -13,6 +13,7 @@ from drive_irl.config import Config
 from drive_irl.layout import STATE_KEYS, K
 from drive_irl.world.maps import FeatureMap
 from drive_irl.world.odometry import Odometry
+from drive_irl.world.traffic import TrafficInputs
 
 from ..planner import (
     PolicySet,
@@ -20,6 +21,7 @@ from ..planner import (
     local_origin,
     nodes_to_world,
     odometry_samples,
+    pack_traffic,
     plan_params,
     stop_line_table,
     to_local,
@@ -42,6 +44,7 @@ def plan_reference(
     t0: float = 0.0,
     cycle: int = 0,
     odometry: Odometry | None = None,
+    traffic: TrafficInputs | None = None,
 ) -> PolicySet:
     """One cycle of the planner in NumPy; returns the same PolicySet layout as Planner.plan."""
     p = plan_params(cfg, fmap)
@@ -50,6 +53,11 @@ def plan_reference(
     local_map = replace(fmap, origin=(0.0, 0.0))
     stops = stop_line_table(stop_lines, origin)
     odo = None if odometry is None else odometry_samples(odometry, t0, cfg, origin)
+    veh = None
+    if traffic is not None and traffic.n:
+        n = min(traffic.n, cfg.traffic.max_vehicles)
+        sizes, poses, speeds = pack_traffic(traffic, n, origin)
+        veh = (sizes.reshape(n, 4), poses.reshape(-1, n, 4), speeds.reshape(-1, n))
     w = np.asarray(weights, dtype=f32)
     nodes = {k: np.zeros((H + 1, N), dtype=f32) for k in (*STATE_KEYS, "a1", "d1")}
     parent_slots = np.zeros((H + 1, N), dtype=np.int64)
@@ -63,7 +71,7 @@ def plan_reference(
     n_valid, n_cand = [], []
     feats = value = dist = None
     for t in range(H):
-        c = expand_reference(layer, t, t == H - 1, local_map, stops, odo, w, t0, cycle, p)
+        c = expand_reference(layer, t, t == H - 1, local_map, stops, odo, w, t0, cycle, p, veh)
         n_cand.append(len(c["value"]))
         n_valid.append(int((c["label"] == 0).sum()))
         keep = prune_reference(c, N, p)

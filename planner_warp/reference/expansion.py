@@ -6,6 +6,7 @@ import numpy as np
 
 from drive_irl import layout as L
 from drive_irl.world.maps import FeatureMap, bilinear
+from drive_irl.world.traffic import boxes_overlap
 from drive_irl.world.trig import sin_cos, wrap
 from drive_irl.world.vehicle import bicycle_step_f32, profile_speed, smoothstep, smoothstep_rate
 
@@ -79,6 +80,51 @@ def cannot_stop_at_red(x, y, yaw, v, a, t_abs, stops, p):
     return out
 
 
+def traffic_terms(x, y, cy, sy, v, step, traffic, p):
+    """Twin of kernels.expansion.traffic_terms over arrays of ego sub-step states: the integrands of
+    headway_ahead, closing_ahead, headway_behind and the overlap flag (bool)."""
+    sizes, poses, speeds = traffic
+    shape = np.shape(x)
+    gap_a = np.full(shape, BIG, f32)
+    v_a = np.zeros(shape, f32)
+    gap_b = np.full(shape, BIG, f32)
+    v_b = np.zeros(shape, f32)
+    hit = np.zeros(shape, bool)
+    ehl, ehw, mg = f32(p.ego_half_length), f32(p.ego_half_width), f32(p.veh_margin)
+    for i in range(len(sizes)):
+        vi = f32(speeds[step, i])
+        if vi < 0:
+            continue
+        qx, qy, qc, qs = (f32(c) for c in poses[step, i])
+        hl, hw, other = f32(sizes[i, L.V_HALF_LENGTH]), f32(sizes[i, L.V_HALF_WIDTH]), sizes[i, L.V_OTHER_LANE]
+        rx, ry = qx - x, qy - y
+        along = rx * cy + ry * sy
+        lat = -rx * sy + ry * cy
+        reach = ehl + ehw + hl + hw + f32(2.0) * mg
+        near = (np.abs(along) < reach) & (np.abs(lat) < reach)
+        hit |= near & boxes_overlap(x, y, cy, sy, ehl + mg, ehw + mg, qx, qy, qc, qs, hl + mg, hw + mg)
+        corridor = np.abs(lat) < ehw + hw + f32(p.corridor)
+        v_along = vi * (qc * cy + qs * sy)
+        gap = along - ehl - hl
+        ahead = corridor & (along > 0) & (gap < gap_a)
+        gap_a, v_a = np.where(ahead, gap, gap_a), np.where(ahead, v_along, v_a)
+        if other > 0.5:
+            gap = -along - ehl - hl
+            behind = corridor & ~(along > 0) & (gap < gap_b)
+            gap_b, v_b = np.where(behind, gap, gap_b), np.where(behind, v_along, v_b)
+    inv_h = f32(p.inv_headway)
+    has_a = gap_a < BIG
+    g = np.where(has_a, np.maximum(gap_a, f32(0.0)), f32(0.0))
+    headway = np.where(has_a, np.exp(-g / np.maximum(v, f32(0.1)) * inv_h), f32(0.0))
+    closing = v - v_a
+    close = np.where(
+        has_a & (closing > 0), np.minimum(f32(p.ttc) * closing / np.maximum(g, f32(0.1)), f32(1.0)), f32(0.0)
+    )
+    gb = np.where(gap_b < BIG, np.maximum(gap_b, f32(0.0)), f32(0.0))
+    behind = np.where(gap_b < BIG, np.exp(-gb / np.maximum(v_b, f32(0.1)) * inv_h), f32(0.0))
+    return headway.astype(f32), close.astype(f32), behind.astype(f32), hit
+
+
 def expand_reference(
     parents: dict[str, np.ndarray],
     layer: int,
@@ -90,8 +136,10 @@ def expand_reference(
     t0: float,
     cycle: int,
     p,
+    traffic=None,
 ) -> dict[str, np.ndarray]:
-    """Expand P parents (arrays (P,) per state key, 'feat' (P, K), 'dist' (P,)) into (P * A,) candidates."""
+    """Expand P parents (arrays (P,) per state key, 'feat' (P, K), 'dist' (P,)) into (P * A,) candidates;
+    ``traffic``: (sizes, poses, speeds) of the other vehicles in the local frame, as uploaded (or None)."""
     P = len(parents["x"])
     A = p.n_actions
     v0, a0, d0 = (parents[k].astype(f32) for k in ("v", "a", "delta"))
@@ -171,6 +219,10 @@ def expand_reference(
         inc[..., L.F_OFFSET_RIGHT] = f32(0.5) * (f32(1.0) - s_off)
         inc[..., L.F_CURVE_INSIDE] = f32(0.5) * (np.abs(c_off) + s_off * c_off)
         inc[..., L.F_CURVE_OUTSIDE] = f32(0.5) * (np.abs(c_off) - s_off * c_off)
+        if traffic is not None and len(traffic[0]):
+            hw, cl, hb, hit = traffic_terms(x, y, cos_y, sin_y, v, layer * p.n_sub + k, traffic, p)
+            inc[..., L.F_HEADWAY_AHEAD], inc[..., L.F_CLOSING_AHEAD], inc[..., L.F_HEADWAY_BEHIND] = hw, cl, hb
+            label |= np.where(hit, L.LABEL_VEHICLE, 0)
         feat = feat + w * inc
         label |= np.where(m[..., L.CH_DRIVABLE] < 0.5, L.LABEL_OFF_ROAD, 0)
         label |= np.where(m[..., L.CH_DRIVABLE] < -0.25, L.LABEL_COLLISION, 0)

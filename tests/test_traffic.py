@@ -1,0 +1,211 @@
+"""Other road users: the scenario format, prediction, the collision check and traffic features against their
+NumPy twins, the synthetic traffic and its driver, log replay in recording."""
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from drive_irl import layout as L
+from drive_irl.config import Config, TrafficConfig, configs_dir, load_weights
+from drive_irl.errors import InputError
+from drive_irl.planner_warp.planner import Planner
+from drive_irl.planner_warp.reference import plan_reference
+from drive_irl.world.generators import make
+from drive_irl.world.maps import rasterize
+from drive_irl.world.odometry import Odometry
+from drive_irl.world.scenario import Vehicle, read_scenario, scenario_to_dict, write_scenario
+from drive_irl.world.traffic import boxes_overlap, gaps, overlapping_at, predict, traffic_inputs
+
+from .conftest import DEVICES, small_config
+from .test_planner import assert_same_policy_set
+
+EXPERT = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
+
+
+def along_lane(vid, start, ahead, lateral, v, t0=0.0, t_end=30.0, length=4.5, width=1.8):
+    """A vehicle at constant speed v parallel to the start pose's heading, ``ahead`` and ``lateral`` [m] of it at
+    t0."""
+    c, s = math.cos(start["yaw"]), math.sin(start["yaw"])
+    t = np.arange(0.0, t_end, 0.5)
+    along = ahead + v * (t - t0)
+    x = start["x"] + c * along - s * lateral
+    y = start["y"] + s * along + c * lateral
+    cols = {"t": t, "x": x, "y": y, "yaw": np.full(len(t), start["yaw"]), "v": np.full(len(t), v)}
+    return Vehicle(vid, length, width, Odometry.from_columns(cols, vid))
+
+
+@pytest.fixture(scope="module")
+def road():
+    sc = make("straight", 1, length_m=400.0)
+    demo = sc.demonstrations[0]
+    t0 = 5.0
+    s = demo.odometry.at(t0)
+    start = {k: float(s[k][0]) for k in L.STATE_KEYS}
+    return sc, demo, t0, start
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_traffic_kernel_matches_numpy_reference(road, device):
+    """Collision labels and the three traffic features of the kernels equal their NumPy twins; a slower car
+    ahead and a car coming up in the next lane label some transitions and give every feature a value."""
+    sc, demo, t0, start = road
+    sc = replace(
+        sc,
+        vehicles=(
+            along_lane("lead", start, 30.0, 0.0, 8.0, t0=t0),
+            along_lane("side", start, -15.0, -2.6, start["v"] + 1.0, t0=t0),
+        ),
+    )
+    cfg = small_config()
+    fmap = rasterize(sc)
+    tr = traffic_inputs(sc.vehicles, start, t0, cfg)
+    assert tr.ids == ["side", "lead"] and tr.sizes[:, L.V_OTHER_LANE].tolist() == [1.0, 0.0]
+    pl = Planner(cfg, fmap, (), device)
+    ps = pl.plan(start, EXPERT, t0=t0, cycle=3, odometry=demo.odometry, traffic=tr)
+    ref = plan_reference(cfg, fmap, (), start, EXPERT, t0=t0, cycle=3, odometry=demo.odometry, traffic=tr)
+    free = pl.plan(start, EXPERT, t0=t0, cycle=3, odometry=demo.odometry)
+    np.testing.assert_array_equal(ps.valid_candidates, ref.valid_candidates)
+    assert_same_policy_set(ps, ref)
+    assert ps.valid_candidates[-1] < free.valid_candidates[-1], "some transitions should hit a vehicle"
+    f = ps.features
+    assert f[:, L.F_HEADWAY_AHEAD].min() > 0 and f[:, L.F_CLOSING_AHEAD].max() > 0
+    assert f[:, L.F_HEADWAY_BEHIND].max() > 0 and f[:, L.F_HEADWAY_BEHIND].min() == 0  # only those moving over
+    assert np.all(free.features[:, L.F_HEADWAY_AHEAD :] == 0)
+
+
+def test_boxes_overlap_is_exact_against_sampled_points():
+    """The separating-axis test agrees with a dense point test wherever the boxes overlap or stay apart by more
+    than the sampling step."""
+    rng = np.random.default_rng(1)
+    u = np.linspace(-1, 1, 41)
+    grid = np.stack(np.meshgrid(u, u), -1).reshape(-1, 2)
+    agree = 0
+    for _ in range(300):
+        a = (0.0, 0.0, rng.uniform(0, 2 * np.pi), rng.uniform(1, 3), rng.uniform(0.5, 1.2))
+        b = (rng.uniform(-6, 6), rng.uniform(-6, 6), rng.uniform(0, 2 * np.pi), rng.uniform(1, 3), rng.uniform(0.5, 1))
+
+        def pts(x, y, yaw, hl, hw):
+            c, s = np.cos(yaw), np.sin(yaw)
+            p = grid * [hl, hw]
+            return np.stack([x + p[:, 0] * c - p[:, 1] * s, y + p[:, 0] * s + p[:, 1] * c], 1)
+
+        def inside(q, x, y, yaw, hl, hw):
+            c, s = np.cos(yaw), np.sin(yaw)
+            dx, dy = q[:, 0] - x, q[:, 1] - y
+            return (np.abs(dx * c + dy * s) <= hl) & (np.abs(-dx * s + dy * c) <= hw)
+
+        sampled = inside(pts(*a), *b).any() or inside(pts(*b), *a).any()
+        sat = bool(
+            boxes_overlap(
+                a[0], a[1], np.cos(a[2]), np.sin(a[2]), a[3], a[4], b[0], b[1], np.cos(b[2]), np.sin(b[2]), *b[3:]
+            )
+        )
+        grown = bool(
+            boxes_overlap(
+                a[0], a[1], np.cos(a[2]), np.sin(a[2]), a[3] + 0.1, a[4] + 0.1,
+                b[0], b[1], np.cos(b[2]), np.sin(b[2]), b[3] + 0.1, b[4] + 0.1,
+            )
+        )  # fmt: skip
+        assert not sampled or sat, "sampled points overlap, the test says apart"
+        assert sat or not sampled
+        if sat:
+            assert grown
+        agree += sat == sampled
+    assert agree >= 290
+
+
+def test_prediction_models():
+    """log: the recorded track, constant velocity beyond its end, absent before its start; constant_velocity:
+    from the pose at the cycle start."""
+    t = np.array([0.0, 1.0, 2.0])
+    cols = {"t": t, "x": [0.0, 10.0, 30.0], "y": [0.0, 0.0, 0.0], "yaw": [0.0, 0.0, 0.0], "v": [10.0, 15.0, 20.0]}
+    veh = Vehicle("a", 4.0, 1.8, Odometry.from_columns(cols, "a"))
+    p = predict(veh, np.array([-1.0, 1.5, 3.0]), 0.5, "log")
+    assert p[0, 4] == 0 and p[1, 0] == pytest.approx(20.0) and p[2, 0] == pytest.approx(50.0)
+    q = predict(veh, np.array([1.5, 3.0]), 1.0, "constant_velocity")
+    assert q[0, 0] == pytest.approx(17.5) and q[1, 0] == pytest.approx(40.0)
+    assert predict(veh, np.array([1.0]), -1.0, "constant_velocity")[0, 4] == 0
+
+
+def test_scenario_vehicles_round_trip_and_bad_input(tmp_path, road):
+    sc, _, _, start = road
+    sc = replace(sc, vehicles=(along_lane("car-1", start, 20.0, 0.0, 5.0),))
+    p = tmp_path / "s.json"
+    write_scenario(sc, p)
+    back = read_scenario(p)
+    assert back.vehicles[0].id == "car-1" and back.vehicles[0].length_m == 4.5
+    np.testing.assert_allclose(back.vehicles[0].track.x, sc.vehicles[0].track.x, atol=1e-4)
+    # a track in a CSV file beside the scenario
+    sc.vehicles[0].track.write_csv(tmp_path / "car.csv")
+    d = scenario_to_dict(sc)
+    d["vehicles"][0] = {"id": "car-1", "length_m": 4.5, "width_m": 1.8, "track_csv": "car.csv"}
+    p.write_text(json.dumps(d))
+    assert read_scenario(p).vehicles[0].track.t[-1] == sc.vehicles[0].track.t[-1]
+
+    def bad(change, match):
+        d = scenario_to_dict(sc)
+        change(d["vehicles"][0])
+        p.write_text(json.dumps(d))
+        with pytest.raises(InputError, match=match) as e:
+            read_scenario(p)
+        assert "s.json" in str(e.value) and "\n" not in str(e.value)
+
+    bad(lambda v: v["track"]["x"].__setitem__(3, float("nan")), r"vehicles\[0\] \(car-1\)\.track.*(NaN|finite)")
+    bad(lambda v: v["track"]["t"].__setitem__(3, 0.0), r"vehicles\[0\] \(car-1\)\.track: t: times are not sorted")
+    bad(lambda v: v.__setitem__("length_m", 0.0), r"vehicles\[0\] \(car-1\)\.length_m.*out of range")
+    bad(lambda v: v.__setitem__("width_m", "wide"), r"width_m.*finite number")
+    bad(lambda v: v.pop("track"), r"needs 'track' columns or a 'track_csv' path")
+
+
+def test_highway_traffic_and_its_driver():
+    """The highway scenario: a lead car that slows and stops, streams in the other lanes; the synthetic human
+    never overlaps a vehicle, keeps at least 0.8 s of headway and changes lanes."""
+    sc = make("highway", 3, length_m=1000.0)
+    assert len(sc.vehicles) > 10 and min(sc.vehicles[0].track.v) == 0.0
+    d = sc.demonstrations[0].odometry
+    cfg = Config()
+    heads, lateral = [], []
+    base = sc.lanes[0].centerline[0]
+    yaw = math.atan2(*(sc.lanes[0].centerline[-1] - base)[::-1])
+    for t in np.arange(d.t[0], d.t[-1], 0.5):
+        s = d.at(t)
+        pose = {k: float(s[k][0]) for k in ("x", "y", "yaw", "v")}
+        assert not overlapping_at(sc.vehicles, pose, t, cfg)
+        heads.append(gaps(sc.vehicles, pose, t, cfg)[1])
+        lateral.append(-(pose["x"] - base[0]) * math.sin(yaw) + (pose["y"] - base[1]) * math.cos(yaw))
+    assert min(heads) > 0.8
+    lanes = np.round(np.asarray(lateral) / 3.5)
+    assert np.count_nonzero(np.diff(lanes)) >= 1
+
+
+def test_record_leaves_out_the_own_car_and_cycles_that_start_overlapping(tmp_path, road):
+    """Log replay: a vehicle of the demonstration's id is its own car (left out); a vehicle on the recorded
+    car's start makes that cycle one without demonstration, counted and reported."""
+    from drive_irl.irl.buffer import read_buffer
+    from drive_irl.irl.record import record
+
+    sc, demo, _, _ = road
+    s = demo.odometry.at(2.0)
+    start = {k: float(s[k][0]) for k in L.STATE_KEYS}
+    own = Vehicle(demo.id, 4.8, 1.9, demo.odometry)
+    # a car crossing the road at 30 m/s through the recorded car's position at t = 2 s
+    c, sn = math.cos(start["yaw"]), math.sin(start["yaw"])
+    tt = np.array([1.9, 2.0, 2.1])
+    lat = 30.0 * (tt - 2.0)
+    cols = {"t": tt, "x": start["x"] - sn * lat, "y": start["y"] + c * lat, "yaw": np.full(3, start["yaw"] + np.pi / 2)}
+    crosser = Vehicle("crosser", 4.5, 1.8, Odometry.from_columns({**cols, "v": np.full(3, 30.0)}, "crosser"))
+    sc = replace(sc, vehicles=(own, crosser))
+    cfg = replace(small_config(), traffic=TrafficConfig())
+    out = tmp_path / "b.h5"
+    st = record([(sc, None)], cfg, load_weights(configs_dir() / "weights" / "expert.toml"), str(out), max_cycles=14)
+    b = read_buffer(out)
+    starts = [dict(zip(L.STATE_KEYS, row, strict=True)) for row in b.start_state]
+    hit = np.array(
+        [bool(overlapping_at(sc.vehicles, s_, t, cfg, exclude=demo.id)) for s_, t in zip(starts, b.t, strict=True)]
+    )
+    assert st.overlaps == hit.sum() >= 1 and b.n_cycles == 14
+    assert np.all(b.demo_count[hit] == 0)
+    assert np.all(b.demo_count[b.t > 2.3] > 0), "the own car must not count as traffic"

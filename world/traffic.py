@@ -1,0 +1,166 @@
+"""Other road users: their predicted poses over a cycle's horizon (the per-cycle vehicle upload of the planner),
+the oriented-box collision check and the gaps the traffic features measure, in NumPy (the kernels' twins live in
+planner_warp/reference/expansion.py and use :func:`boxes_overlap` from here)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from drive_irl.config import Config
+
+from .scenario import Vehicle
+
+PREDICTIONS = ("log", "constant_velocity")
+"""prediction models of the other vehicles over a cycle's horizon ([traffic] prediction)"""
+
+
+def predict(vehicle: Vehicle, times: np.ndarray, t0: float, model: str) -> np.ndarray:
+    """(n, 5) float64 x, y, yaw, v and presence (1 / 0) of ``vehicle`` at ``times`` for a cycle starting at t0.
+
+    log: its recorded track, at constant velocity (heading and speed of its last sample) beyond the track's end,
+    absent before its start. constant_velocity: from its pose at t0 (absent when it is not in the scene at t0)."""
+    tr = vehicle.track
+    times = np.asarray(times, dtype=np.float64)
+    if model == "constant_velocity":
+        if t0 < tr.t[0]:
+            return np.zeros((len(times), 5))
+        base = np.full(len(times), min(t0, tr.t[-1]))
+    elif model == "log":
+        base = np.clip(times, tr.t[0], tr.t[-1])
+    else:
+        raise ValueError(f"unknown prediction {model!r}; known: {', '.join(PREDICTIONS)}")
+    s = tr.at(base, ("x", "y", "yaw", "v"))
+    ahead = np.maximum(times - base, 0.0)
+    x = s["x"] + s["v"] * np.cos(s["yaw"]) * ahead
+    y = s["y"] + s["v"] * np.sin(s["yaw"]) * ahead
+    present = (times >= tr.t[0]).astype(np.float64)
+    return np.stack([x, y, s["yaw"], s["v"], present], axis=1)
+
+
+@dataclass
+class TrafficInputs:
+    """The vehicles uploaded for one cycle, nearest first (world coordinates)."""
+
+    ids: list[str]
+    sizes: np.ndarray
+    """(V, 4) float32 by drive_irl.layout.VEHICLE_COLUMNS"""
+    poses: np.ndarray
+    """(n_odo, V, 4) float64 by drive_irl.layout.POSE_COLUMNS, at every sub-step time of the cycle"""
+    speeds: np.ndarray
+    """(n_odo, V) float32 [m/s], -1 where the vehicle is not in the scene"""
+
+    @property
+    def n(self) -> int:
+        return len(self.ids)
+
+
+def substep_times(t0: float, cfg: Config) -> np.ndarray:
+    """The H n_sub sub-step end times of a cycle starting at t0 (the times the odometry is sampled at)."""
+    pc = cfg.planner
+    dt = pc.transition_s / pc.substeps
+    return t0 + dt * np.arange(1, pc.horizon_steps * pc.substeps + 1)
+
+
+def in_corridor(lateral: np.ndarray, half_width: np.ndarray, cfg: Config) -> np.ndarray:
+    """A vehicle whose centre is ``lateral`` [m] beside the ego's axis is in the ego's corridor."""
+    return np.abs(lateral) < 0.5 * cfg.vehicle.width_m + half_width + cfg.traffic.corridor_m
+
+
+def traffic_inputs(vehicles, ego: dict, t0: float, cfg: Config, exclude: str | None = None) -> TrafficInputs:
+    """The at most ``[traffic] max_vehicles`` vehicles nearest the ego over the cycle's horizon (within its reach),
+    predicted by ``[traffic] prediction``; ``exclude``: the id of the ego's own recorded car."""
+    tc = cfg.traffic
+    times = substep_times(t0, cfg)
+    x0, y0, yaw0 = float(ego["x"]), float(ego["y"]), float(ego["yaw"])
+    v0 = max(float(ego.get("v", 0.0)), 0.0)
+    th = cfg.planner.horizon_s
+    reach = min(cfg.vehicle.speed_max_mps * th, v0 * th + 0.5 * cfg.vehicle.accel_max_mps2 * th * th) + 20.0
+    found = []
+    for veh in vehicles:
+        if veh.id == exclude:
+            continue
+        pr = predict(veh, times, t0, tc.prediction)
+        here = pr[:, 4] > 0
+        if not here.any():
+            continue
+        d = np.hypot(pr[here, 0] - x0, pr[here, 1] - y0).min()
+        if d <= reach + 0.5 * veh.length_m:
+            found.append((d, veh, pr))
+    found.sort(key=lambda r: r[0])
+    found = found[: tc.max_vehicles]
+    n_odo = len(times)
+    sizes = np.zeros((len(found), 4), np.float32)
+    poses = np.zeros((n_odo, len(found), 4), np.float64)
+    speeds = np.full((n_odo, len(found)), -1.0, np.float32)
+    c0, s0 = math.cos(yaw0), math.sin(yaw0)
+    for i, (_, veh, pr) in enumerate(found):
+        start = predict(veh, np.array([t0]), t0, "log")[0]
+        lat = -(start[0] - x0) * s0 + (start[1] - y0) * c0
+        other = start[4] == 0 or not bool(in_corridor(np.array([lat]), 0.5 * veh.width_m, cfg)[0])
+        sizes[i] = (0.5 * veh.length_m, 0.5 * veh.width_m, float(other), 0.0)
+        poses[:, i, 0] = pr[:, 0]
+        poses[:, i, 1] = pr[:, 1]
+        poses[:, i, 2] = np.cos(pr[:, 2])
+        poses[:, i, 3] = np.sin(pr[:, 2])
+        speeds[:, i] = np.where(pr[:, 4] > 0, pr[:, 3], -1.0)
+    return TrafficInputs([f[1].id for f in found], sizes, poses, speeds)
+
+
+def boxes_overlap(ax, ay, ac, as_, ahl, ahw, bx, by, bc, bs, bhl, bhw):
+    """Separating-axis test of two oriented boxes (centre, cos and sin of the heading, half length and width);
+    element-wise over broadcast arrays, float32 like the kernel (kernels.expansion.boxes_overlap)."""
+    f = np.float32
+    dx, dy = f(bx) - f(ax), f(by) - f(ay)
+    c = np.abs(ac * bc + as_ * bs)
+    s = np.abs(as_ * bc - ac * bs)
+    sep = np.abs(dx * ac + dy * as_) > ahl + bhl * c + bhw * s
+    sep |= np.abs(-dx * as_ + dy * ac) > ahw + bhl * s + bhw * c
+    sep |= np.abs(dx * bc + dy * bs) > bhl + ahl * c + ahw * s
+    sep |= np.abs(-dx * bs + dy * bc) > bhw + ahl * s + ahw * c
+    return ~sep
+
+
+def poses_at(vehicles, t: float, exclude: str | None = None) -> list[tuple[Vehicle, float, float, float, float]]:
+    """(vehicle, x, y, yaw, v) of every vehicle in the scene at time t: on its recorded track, at constant velocity
+    beyond its end (the world of log replay and of closed-loop ``plan``)."""
+    out = []
+    for veh in vehicles:
+        if veh.id == exclude or t < veh.track.t[0]:
+            continue
+        x, y, yaw, v, _ = predict(veh, np.array([t]), t, "log")[0]
+        out.append((veh, float(x), float(y), float(yaw), float(v)))
+    return out
+
+
+def overlapping_at(vehicles, pose: dict, t: float, cfg: Config, exclude: str | None = None) -> list[str]:
+    """Ids of the vehicles whose boxes (grown by the traffic margin) overlap the ego at ``pose`` at time t."""
+    m = cfg.traffic.margin_m
+    hl, hw = 0.5 * cfg.vehicle.length_m + m, 0.5 * cfg.vehicle.width_m + m
+    c, s = math.cos(float(pose["yaw"])), math.sin(float(pose["yaw"]))
+    ex, ey = float(pose["x"]), float(pose["y"])
+    out = []
+    for veh, x, y, yaw, _ in poses_at(vehicles, t, exclude):
+        if math.hypot(x - ex, y - ey) > hl + hw + veh.length_m + veh.width_m + 2 * m:
+            continue
+        bhl, bhw = 0.5 * veh.length_m + m, 0.5 * veh.width_m + m
+        if bool(boxes_overlap(ex, ey, c, s, hl, hw, x, y, math.cos(yaw), math.sin(yaw), bhl, bhw)):
+            out.append(veh.id)
+    return out
+
+
+def gaps(vehicles, pose: dict, t: float, cfg: Config, exclude: str | None = None) -> tuple[float, float]:
+    """Bumper-to-bumper gap [m] to the nearest vehicle ahead in the ego's corridor at time t and its time headway
+    gap / v [s] (inf where there is none; metrics of ``plan``)."""
+    x, y, yaw, v = (float(pose[k]) for k in ("x", "y", "yaw", "v"))
+    c, s = math.cos(yaw), math.sin(yaw)
+    best = math.inf
+    for veh, qx, qy, _, _ in poses_at(vehicles, t, exclude):
+        rx, ry = qx - x, qy - y
+        along, lat = rx * c + ry * s, -rx * s + ry * c
+        if along > 0 and bool(in_corridor(np.array([lat]), 0.5 * veh.width_m, cfg)[0]):
+            best = min(best, along - 0.5 * cfg.vehicle.length_m - 0.5 * veh.length_m)
+    thw = best / max(v, 0.1) if math.isfinite(best) else math.inf
+    return best, thw
