@@ -144,7 +144,9 @@ class TrafficConfig:
         },
     )
     max_vehicles: int = _f(32, "", 0, 256, "the vehicles nearest the ego within the horizon's reach, at most")
-    margin_m: float = _f(0.3, "m", 0.0, 5.0, "both boxes grow by this for the collision check")
+    margin_m: float = _f(
+        0.1, "m", 0.0, 5.0, "both boxes grow by this for the collision check (NGSIM drivers keep little more)"
+    )
     corridor_m: float = _f(
         0.5, "m", 0.0, 5.0, "a vehicle is in the ego's corridor when the bodies' lateral gap is below this"
     )

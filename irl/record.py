@@ -114,7 +114,7 @@ class Playback:
         start = start_from_odometry(demo, t)
         traffic = None
         self.overlapping = []
-        if self.sc.vehicles:
+        if self.sc.vehicles and self.cfg.traffic.max_vehicles > 0:
             traffic = traffic_inputs(self.sc.vehicles, start, t, self.cfg, exclude=demo.id)
             self.overlapping = overlapping_at(self.sc.vehicles, start, t, self.cfg, exclude=demo.id)
         ps = self.planner.plan(

@@ -121,6 +121,7 @@ def drive_closed_loop(
         for c in range(max_cycles):
             t_wall = time.perf_counter()
             traffic = traffic_inputs(sc.vehicles, state, t, cfg, exclude=ego_id) if sc.vehicles else None
+            # (with [traffic] max_vehicles = 0 the planner sees none; the metrics still count what it hits)
             ps = planner.plan(state, weights, t0=t, cycle=c, traffic=traffic)
             ms = (time.perf_counter() - t_wall) * 1e3
             seg = execute(ps, state, period, cfg)
