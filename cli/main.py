@@ -171,7 +171,7 @@ def _write_json(path: Path, obj) -> None:
 # ----------------------------------------------------------------------------------------------- scenario
 @scenario_app.command("make")
 def scenario_make(
-    kind: Annotated[str, typer.Argument(help="straight, curvy or urban")],
+    kind: Annotated[str, typer.Argument(help="straight, curvy, urban or highway (a multi-lane road in traffic)")],
     out: Annotated[Path, typer.Option("--out", help="Scenario JSON to write.")],
     seed: Annotated[int, typer.Option("--seed", help="Seed of the road and the driver.")] = 0,
     driver: Annotated[
@@ -195,6 +195,7 @@ def scenario_make(
     d = sc.demonstrations[0].odometry
     typer.echo(
         f"wrote {out}: {kind}, {len(sc.lanes)} lanes, {len(sc.demonstrations)} demonstration(s) of {d.duration_s:.0f} s"
+        + (f", {len(sc.vehicles)} other vehicles" if sc.vehicles else "")
     )
 
 

@@ -29,6 +29,12 @@ def test_bsd_us101_sample_becomes_a_scenario_with_demonstrations():
     assert inside / total > 0.95
     for d in sc.demonstrations:  # smoothed: plausible derivatives
         assert np.median(np.abs(d.odometry.a)) < 2.0 and np.percentile(np.abs(d.odometry.a), 95) < 5.0
+    # every recorded car is a moving vehicle with its own size; each demonstration is one of them
+    assert len(sc.vehicles) == sc.meta["recorded_vehicles"] == 22
+    ids = {v.id for v in sc.vehicles}
+    assert {d.id for d in sc.demonstrations} <= ids
+    sizes = {(v.length_m, v.width_m) for v in sc.vehicles}
+    assert len(sizes) > 3 and all(2.0 < ln < 20.0 and 1.0 < w < 3.0 for ln, w in sizes)
 
 
 def test_not_commonroad(tmp_path):

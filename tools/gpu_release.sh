@@ -65,8 +65,10 @@ EOF
       [ "${SWEEP:-1}" = 1 ] && timeout 300 $D bench --device cuda:0 ${QUICK:+--quick} --out "$OUT/bench_cuda.json" 2>&1 \
         | tail -4 | log
       ;;
-    demo)
-      timeout 500 $D demo --device cuda:0 "${CFG[@]}" --out "$OUT/demo" 2>&1 | grep -E "IRL|irl_|wrote" | log ;;
+    demo)  # SEGMENTS="straight curvy" runs those segment types only (into demo_straight_curvy)
+      seg=(); for k in ${SEGMENTS:-}; do seg+=(--segment "$k"); done
+      name=demo${SEGMENTS:+_${SEGMENTS// /_}}
+      timeout 540 $D demo --device cuda:0 "${CFG[@]}" "${seg[@]}" --out "$OUT/$name" 2>&1 | grep -E "IRL|irl_|wrote" | log ;;
     styles)
       timeout 580 $D experiment styles --device cuda:0 "${CFG[@]}" --out "$OUT/styles" 2>&1 | grep -E "told|drives" | log ;;
     real_us101|real_lanker)  # one location per command (each fits 10 minutes); lanker also runs lanker -> Peachtree

@@ -38,6 +38,8 @@ def draw_scenario(ax, sc: Scenario, demos: bool = True) -> None:
         ax.plot(s.points[:, 0], s.points[:, 1], color="red", lw=2.5)
     for o in sc.obstacles:
         ax.add_patch(Polygon(o.polygon, closed=True, fc="dimgray", ec="black"))
+    for i, v in enumerate(sc.vehicles[:200]):
+        ax.plot(v.track.x, v.track.y, color="tab:blue", lw=0.5, alpha=0.5, label="other vehicles" if i == 0 else None)
     if demos:
         for i, d in enumerate(sc.demonstrations[:30]):
             ax.plot(
