@@ -175,9 +175,9 @@ def traffic_terms(
     x: float, y: float, cy: float, sy: float, v: float, step: int, n_veh: int, inp: CycleInputs, p: PlanParams
 ) -> wp.vec4:
     """At one sub-step of the ego (centre x, y [m], heading cos cy and sin sy, speed v [m/s]): the integrands of
-    headway_ahead, closing_ahead and headway_behind, and 1 in the last component when the box of a vehicle not
-    behind the ego (its centre ahead of the ego's rear) overlaps the ego's, both grown by the margin. Twin:
-    planner_warp/reference/expansion.traffic_terms."""
+    headway_ahead, closing_ahead and headway_behind, and 1 in the last component when a vehicle's box overlaps
+    the ego's, both grown by the margin, unless it is a follower (its centre behind the ego's rear and in the
+    ego's corridor at the cycle start). Twin: planner_warp/reference/expansion.traffic_terms."""
     gap_ahead = BIG
     v_ahead = float(0.0)
     gap_behind = BIG
@@ -197,8 +197,10 @@ def traffic_terms(
             along = rx * cy + ry * sy
             lat = -rx * sy + ry * cy
             reach = ehl + ehw + hl + hw + 2.0 * p.veh_margin
-            # a vehicle whose centre is behind the ego's rear does not label: replayed, it cannot react
-            if along > -ehl and along < reach and wp.abs(lat) < reach:
+            # a follower (behind the ego's rear, in its corridor at the cycle start) does not label: replayed, it
+            # cannot react to the ego braking; one the ego cuts in front of does
+            behind = along <= -ehl and size[V_OTHER_LANE] < 0.5
+            if (not behind) and wp.abs(along) < reach and wp.abs(lat) < reach:
                 m = p.veh_margin
                 if boxes_overlap(x, y, cy, sy, ehl + m, ehw + m, q[0], q[1], q[2], q[3], hl + m, hw + m) == 1:
                     hit = 1.0
