@@ -5,6 +5,7 @@ Every error the library reports (``DriveIrlError``) becomes a one-line message a
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -356,6 +357,8 @@ def plan_cmd(
     sc = read_scenario(scenario)
     d = _out_dir(out)
     fmap = RoadMap(sc, cfg.features)
+    # closed loop: a follower that hits the ego counts (the ego could have moved away)
+    cfg = dataclasses.replace(cfg, traffic=dataclasses.replace(cfg.traffic, ignore_followers=False))
     planner = Planner(cfg, fmap, sc.stop_lines, device)
     total = cycles or _expected_cycles(sc, period or cfg.planner.period_s)
     with progress_bar(total, "plan") as bar:

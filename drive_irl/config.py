@@ -150,6 +150,14 @@ class TrafficConfig:
     corridor_m: float = _f(
         0.5, "m", 0.0, 5.0, "a vehicle is in the ego's corridor when the bodies' lateral gap is below this"
     )
+    ignore_followers: bool = _f(
+        True,
+        "",
+        None,
+        None,
+        "a follower (behind the ego, in its corridor at the cycle start) does not label a collision: replayed, it "
+        "cannot react to the ego braking (record, evaluate); drive-irl plan always labels it",
+    )
 
 
 @dataclass(frozen=True)

@@ -197,9 +197,9 @@ def traffic_terms(
             along = rx * cy + ry * sy
             lat = -rx * sy + ry * cy
             reach = ehl + ehw + hl + hw + 2.0 * p.veh_margin
-            # a follower (behind the ego's rear, in its corridor at the cycle start) does not label: replayed, it
-            # cannot react to the ego braking; one the ego cuts in front of does
-            behind = along <= -ehl and size[V_OTHER_LANE] < 0.5
+            # with ignore_followers a follower (behind the ego's rear, in its corridor at the cycle start) does
+            # not label: replayed, it cannot react to the ego braking; one the ego cuts in front of does
+            behind = p.ignore_followers == 1 and along <= -ehl and size[V_OTHER_LANE] < 0.5
             if (not behind) and wp.abs(along) < reach and wp.abs(lat) < reach:
                 m = p.veh_margin
                 if boxes_overlap(x, y, cy, sy, ehl + m, ehw + m, q[0], q[1], q[2], q[3], hl + m, hw + m) == 1:

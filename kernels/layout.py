@@ -140,6 +140,7 @@ class PlanParams:
     corridor: float  # [m] lateral gap between the bodies below which a vehicle is in the ego's corridor
     inv_headway: float  # [1/s] 1 / headway_s
     ttc: float  # [s] ttc_s
+    ignore_followers: int  # 1: a follower does not label a collision ([traffic] ignore_followers)
 
 
 @wp.struct

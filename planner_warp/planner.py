@@ -160,6 +160,7 @@ def plan_params(cfg: Config, fmap: FeatureMap) -> PlanParams:
     p.corridor = cfg.traffic.corridor_m
     p.inv_headway = 1.0 / fc.headway_s
     p.ttc = fc.ttc_s
+    p.ignore_followers = int(cfg.traffic.ignore_followers)
     return p
 
 

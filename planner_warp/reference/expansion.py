@@ -101,7 +101,7 @@ def traffic_terms(x, y, cy, sy, v, step, traffic, p):
         along = rx * cy + ry * sy
         lat = -rx * sy + ry * cy
         reach = ehl + ehw + hl + hw + f32(2.0) * mg
-        follower = (along <= -ehl) & (other < 0.5)
+        follower = (along <= -ehl) & (other < 0.5) & bool(p.ignore_followers)
         near = ~follower & (np.abs(along) < reach) & (np.abs(lat) < reach)
         hit |= near & boxes_overlap(x, y, cy, sy, ehl + mg, ehw + mg, qx, qy, qc, qs, hl + mg, hw + mg)
         corridor = np.abs(lat) < ehw + hw + f32(p.corridor)
