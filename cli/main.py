@@ -723,6 +723,7 @@ def evaluate_cmd(
         typer.echo(
             f"{n}: {r['cycles']} cycles, optimal-policy distance {r['mean_optimal_distance']:.3f} "
             f"+/- {r['std_optimal_distance']:.3f} m, expected {r['mean_expected_distance']:.3f} m"
+            + (f", {r['vehicle_collision_cycles']} touching a vehicle" if "vehicle_collision_cycles" in r else "")
         )
     for n, r in summary["reductions"].items():
         lo, hi = (100 * x for x in r["optimal_distance_ci"])

@@ -248,13 +248,15 @@ def run_demo(
             "",
             f"Training segment `{train_sc.id}`, test segment `{test_sc.id}`.",
             "",
-            "| reward function | cycles | mean optimal distance [m] | std [m] | mean expected distance [m] |",
-            "|---|---|---|---|---|",
+            "| reward function | cycles | mean optimal distance [m] | std [m] | mean expected distance [m] "
+            "| cycles touching a vehicle |",
+            "|---|---|---|---|---|---|",
         ]
         for n, r in s["reward_functions"].items():
             report.append(
                 f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | "
-                f"{r['std_optimal_distance']:.3f} | {r['mean_expected_distance']:.3f} |"
+                f"{r['std_optimal_distance']:.3f} | {r['mean_expected_distance']:.3f} | "
+                f"{r.get('vehicle_collision_cycles', '')} |"
             )
         report.append("")
         for n, r in s["reductions"].items():
@@ -526,9 +528,13 @@ def dataset_report(summary: dict) -> str:
     for title, e in entries:
         t = e["test"]
         lines += [f"## {title}", "", f"Test scenarios: {', '.join(e['test_scenarios'])}.", ""]
-        lines += ["| reward function or baseline | cycles | mean optimal distance [m] |", "|---|---|---|"]
+        lines += [
+            "| reward function or baseline | cycles | mean optimal distance [m] | cycles touching a vehicle |",
+            "|---|---|---|---|",
+        ]
         for n, r in t["reward_functions"].items():
-            lines.append(f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} |")
+            hit = r.get("vehicle_collision_cycles", "")
+            lines.append(f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | {hit} |")
         lines += ["", "| reduction | vs | change | 95 % interval over cars | cars |", "|---|---|---|---|---|"]
         for n, r in t["reductions"].items():
             lo, hi = r["optimal_distance_ci"]

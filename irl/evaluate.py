@@ -9,8 +9,10 @@ from pathlib import Path
 import numpy as np
 
 from drive_irl.config import Config, Weights
+from drive_irl.planner_warp.mpc import execute
 from drive_irl.world.odometry import Odometry
 from drive_irl.world.scenario import Scenario
+from drive_irl.world.traffic import hits
 
 from .maxent import segment_softmax
 from .record import Playback, playback_plan
@@ -27,14 +29,15 @@ def evaluate(
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, dict[str, np.ndarray]]:
     """Per reward function and cycle: distance of the optimal policy to the odometry, expected distance,
-    expected value under the expert reward (all distances time-averaged over the horizon, metres), and which
-    cycle it was (scenario, demonstration, cycle index, t). Every reward function is reported on the same
-    cycles: a cycle that any of them could not plan (no valid policy) is left out for all (counted in
-    ``left_out``)."""
+    expected value under the expert reward (all distances time-averaged over the horizon, metres), whether the
+    optimal policy, driven over the horizon at sub-step resolution, touches one of the cycle's vehicles
+    (``vehicle_collision``, 1 / 0, followers included), and which cycle it was (scenario, demonstration, cycle
+    index, t). Every reward function is reported on the same cycles: a cycle that any of them could not plan (no
+    valid policy) is left out for all (counted in ``left_out``)."""
     horizon = cfg.planner.horizon_s
     plan, _ = playback_plan(jobs, cfg, stride, max_cycles)
     total = sum(len(t) for *_, t in plan) * len(weights)
-    keys = ("optimal_distance", "expected_distance", "expected_expert_value")
+    keys = ("optimal_distance", "expected_distance", "expected_expert_value", "vehicle_collision")
     out = {name: {k: [] for k in keys} for name in weights}
     base = {name: [] for name in BASELINES}
     where: dict[str, list] = {"scenario": [], "demonstration": [], "cycle": [], "t": []}
@@ -49,11 +52,12 @@ def evaluate(
         where["cycle"] += list(range(len(times)))
         where["t"] += [float(t) for t in times]
         closest = np.full(len(times), np.inf)
+        among = bool(sc.vehicles) and cfg.traffic.max_vehicles > 0  # the optimal policies are checked for contact
         for name, w in weights.items():
             th = w.as_array()
             r = out[name]
             for c, t in enumerate(times):
-                ps, _ = pb.cycle(d, float(t), c, th)
+                ps, start = pb.cycle(d, float(t), c, th, trajectories=among)
                 done += 1
                 if progress:
                     progress(done, total)
@@ -68,6 +72,11 @@ def evaluate(
                 r["expected_distance"].append(float(p @ dist))
                 ev = np.nan if theta_e is None else float(p @ -(ps.features.astype(np.float64) @ theta_e))
                 r["expected_expert_value"].append(ev)
+                hit = False
+                if among and pb.traffic is not None:
+                    seg = execute(ps, start, horizon, cfg)  # index 0: the start, then the sub-step times
+                    hit = bool(hits({k: seg[k][1:] for k in ("x", "y", "yaw")}, pb.traffic, cfg))
+                r["vehicle_collision"].append(float(hit))
         base["oracle"] += closest.tolist()
         for t in times:
             base["constant_velocity"].append(extrapolation_distance(d.odometry, float(t), cfg, turn=False))
@@ -172,6 +181,8 @@ def summarize(results: dict[str, dict[str, np.ndarray]], pairs: dict[str, str] |
             "std_optimal_distance": float(od.std()) if len(od) else None,
             "mean_expected_distance": float(r["expected_distance"].mean()) if len(od) else None,
         }
+        if "vehicle_collision" in r:
+            rf[name]["vehicle_collision_cycles"] = int(np.sum(r["vehicle_collision"]))
         if len(r["expected_expert_value"]):
             rf[name]["mean_expected_expert_value"] = float(r["expected_expert_value"].mean())
     if pairs is None:

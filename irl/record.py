@@ -17,7 +17,7 @@ from drive_irl.errors import InputError
 from drive_irl.planner_warp.planner import STATE_KEYS, Planner, PolicySet
 from drive_irl.world.maps import RoadMap
 from drive_irl.world.scenario import Demonstration, Scenario, scenario_digest
-from drive_irl.world.traffic import overlapping_at, traffic_inputs
+from drive_irl.world.traffic import TrafficInputs, overlapping_at, traffic_inputs
 
 from .buffer import BufferWriter, CycleRecord
 
@@ -104,6 +104,8 @@ class Playback:
         self.fmap = RoadMap(sc, cfg.features)
         self.planner = Planner(cfg, self.fmap, sc.stop_lines, device)
         self.overlapping: list[str] = []
+        self.traffic: TrafficInputs | None = None
+        """the vehicles uploaded to the last cycle"""
         """the vehicles the recorded car overlapped at the start of the last cycle (boxes grown by the margin)"""
 
     def cycle(
@@ -114,8 +116,9 @@ class Playback:
         start = start_from_odometry(demo, t)
         traffic = None
         self.overlapping = []
+        self.traffic = None
         if self.sc.vehicles and self.cfg.traffic.max_vehicles > 0:
-            traffic = traffic_inputs(self.sc.vehicles, start, t, self.cfg, exclude=demo.id)
+            traffic = self.traffic = traffic_inputs(self.sc.vehicles, start, t, self.cfg, exclude=demo.id)
             self.overlapping = overlapping_at(self.sc.vehicles, start, t, self.cfg, exclude=demo.id)
         ps = self.planner.plan(
             start, weights, t0=t, cycle=c, odometry=demo.odometry, trajectories=trajectories, traffic=traffic

@@ -23,6 +23,7 @@ MAX_CYCLES = 5000
 """cycles a drive without --cycles runs at most (1,000 s at the default 0.2 s period)"""
 STALL_S = 60.0  # [s] a drive without --cycles ends when the car moved less than STALL_M in this long
 STALL_M = 1.0  # [m]
+END_M = 30.0  # [m] a drive ends when less road than this (or than a horizon at the current speed) lies ahead
 
 
 @dataclass
@@ -107,7 +108,6 @@ def drive_closed_loop(
     period = period_s or cfg.planner.period_s
     lane = min(sc.lanes, key=lambda ln: ln.cost)
     end = lane.centerline[-1]
-    horizon_m = 30.0
     max_cycles = cycles if cycles is not None else MAX_CYCLES
     fig_c = figure_cycle if figure_cycle is not None else min(max_cycles - 1, 40)
     res = ClosedLoopResult()
@@ -166,7 +166,10 @@ def drive_closed_loop(
             t += period
             if progress:
                 progress(c + 1, max_cycles)
-            if np.hypot(state["x"] - end[0], state["y"] - end[1]) < horizon_m:
+            # the road ahead must hold a horizon at the current speed: closer to its end every policy leaves the
+            # map, and the braking fallback would stop in the lane of replayed cars that cannot react
+            reach = max(END_M, state["v"] * cfg.planner.horizon_s)
+            if np.hypot(state["x"] - end[0], state["y"] - end[1]) < reach:
                 res.reached_end, res.stopped = True, "end of the road"
                 break
             if not fmap.contains(state["x"], state["y"]):

@@ -209,3 +209,44 @@ def test_record_leaves_out_the_own_car_and_cycles_that_start_overlapping(tmp_pat
     assert st.overlaps == hit.sum() >= 1 and b.n_cycles == 14
     assert np.all(b.demo_count[hit] == 0)
     assert np.all(b.demo_count[b.t > 2.3] > 0), "the own car must not count as traffic"
+
+
+def test_contact_check_of_a_driven_policy_matches_the_per_time_check(road):
+    """``hits`` (the uploaded sub-step poses, vectorised) finds the same vehicles as the exact check at every
+    sub-step time; ``evaluate`` counts contacts of the optimal policy (none with the expert behind a slower car)."""
+    from drive_irl.irl.evaluate import evaluate, summarize
+    from drive_irl.world.traffic import hits, substep_times
+
+    sc, demo, t0, start = road
+    cfg = replace(small_config(), traffic=TrafficConfig())
+    vehicles = (
+        along_lane("lead", start, 14.0, 0.0, start["v"] - 6.0, t0=t0),
+        along_lane("side", start, 5.0, 3.6, start["v"], t0=t0),
+        along_lane("behind", start, -20.0, 0.0, start["v"] + 6.0, t0=t0),
+    )
+    inputs = traffic_inputs(vehicles, start, t0, cfg)
+    times = substep_times(t0, cfg)
+    for lateral, speed in ((0.0, start["v"]), (3.6, start["v"] - 2.0), (0.0, 0.0), (-3.6, start["v"])):
+        c, s = math.cos(start["yaw"]), math.sin(start["yaw"])
+        along = speed * (times - t0)
+        ego = {
+            "x": start["x"] + c * along - s * lateral,
+            "y": start["y"] + s * along + c * lateral,
+            "yaw": np.full(len(times), start["yaw"]),
+        }
+        exact = set()
+        for i, t in enumerate(times):
+            pose = {k: float(ego[k][i]) for k in ego}
+            exact |= set(overlapping_at(vehicles, pose, float(t), cfg))
+        assert sorted(hits(ego, inputs, cfg)) == sorted(exact)
+        if lateral == 0.0:
+            assert exact, "driving on into a slower car ahead (or standing before a faster one) must touch it"
+    res = evaluate(
+        [(replace(sc, vehicles=vehicles[:1]), None)],
+        cfg,
+        {"expert": load_weights(configs_dir() / "weights" / "expert.toml")},
+        None,
+        max_cycles=3,
+    )
+    s = summarize(res)["reward_functions"]["expert"]
+    assert s["cycles"] == 3 and s["vehicle_collision_cycles"] == 0

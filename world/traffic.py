@@ -123,6 +123,36 @@ def boxes_overlap(ax, ay, ac, as_, ahl, ahw, bx, by, bc, bs, bhl, bhw):
     return ~sep
 
 
+def hits(ego: dict[str, np.ndarray], inputs: TrafficInputs, cfg: Config) -> list[str]:
+    """Ids of the uploaded vehicles (``inputs``, every sub-step time of a cycle) whose boxes, grown by the traffic
+    margin, overlap the ego anywhere on its sub-step states ``ego`` (x, y, yaw at those times), no one exempt: the
+    check ``evaluate`` applies to the selected policy."""
+    m = cfg.traffic.margin_m
+    hl, hw = 0.5 * cfg.vehicle.length_m + m, 0.5 * cfg.vehicle.width_m + m
+    n = inputs.poses.shape[0]
+    if inputs.n == 0:
+        return []
+    ex, ey, yaw = (np.asarray(ego[k][:n], dtype=np.float64)[:, None] for k in ("x", "y", "yaw"))
+    p = inputs.poses[: len(ex)]
+    # relative to the ego (world coordinates are float64; the SAT runs in float32 like the kernel)
+    hit = boxes_overlap(
+        np.float32(0),
+        np.float32(0),
+        np.cos(yaw).astype(np.float32),
+        np.sin(yaw).astype(np.float32),
+        np.float32(hl),
+        np.float32(hw),
+        (p[..., 0] - ex).astype(np.float32),
+        (p[..., 1] - ey).astype(np.float32),
+        p[..., 2].astype(np.float32),
+        p[..., 3].astype(np.float32),
+        inputs.sizes[:, 0] + np.float32(m),
+        inputs.sizes[:, 1] + np.float32(m),
+    )
+    hit &= inputs.speeds[: len(ex)] >= 0  # present in the scene
+    return [inputs.ids[i] for i in np.flatnonzero(hit.any(axis=0))]
+
+
 def poses_at(vehicles, t: float, exclude: str | None = None) -> list[tuple[Vehicle, float, float, float, float]]:
     """(vehicle, x, y, yaw, v) of every vehicle in the scene at time t: on its recorded track, at constant velocity
     beyond its end (the world of log replay and of closed-loop ``plan``)."""
