@@ -347,10 +347,11 @@ def plan_cmd(
     config: ConfigOpt = None,
 ):
     """Drive a scenario closed-loop (model-predictive control) with a reward function."""
+    from drive_irl.planner_warp.frames import FrameLog
     from drive_irl.planner_warp.mpc import drive_closed_loop
     from drive_irl.planner_warp.planner import Planner
     from drive_irl.world.maps import RoadMap
-    from drive_irl.world.scenario import read_scenario
+    from drive_irl.world.scenario import read_scenario, write_scenario
 
     cfg = _load_cfg(config)
     w = _load_weights(weights)
@@ -366,8 +367,15 @@ def plan_cmd(
         def cb(done: int, _limit: int) -> None:  # the loop's own limit (MAX_CYCLES) would stall the bar
             bar(min(done, total), total)
 
-        res = drive_closed_loop(sc, fmap, cfg, w.as_array(), planner, cycles, period, figure_cycle, cb)
+        frames = FrameLog(d / "frames.h5", "plan", cfg.planner.horizon_steps, {"scenario": sc.id, "weights": w.name})
+        try:
+            res = drive_closed_loop(
+                sc, fmap, cfg, w.as_array(), planner, cycles, period, figure_cycle, cb, frames=frames
+            )
+        finally:
+            frames.close()
         bar(total, total)
+    write_scenario(sc, d / "scenario.json")  # what drive-irl render draws the frames on
     s = _write_plan_outputs(d, res, cfg, str(planner.device), sc, fmap)
     typer.echo(
         f"{s['cycles']} cycles ({res.stopped}): median "
@@ -408,7 +416,7 @@ def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> dict:
     """trajectory.csv, metrics.json and plan.png; returns the summary."""
     import numpy as np
 
-    from drive_irl.planner_warp.mpc import summarize
+    from drive_irl.planner_warp.mpc import human_at, summarize
     from drive_irl.world.plots import policy_figure
 
     traj = res.trajectory()
@@ -418,14 +426,7 @@ def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> dict:
     summary = summarize(res, cfg, device)
     _write_json(d / "metrics.json", {"summary": summary, "cycles": res.cycles})
     if res.figure_policy_set is not None:
-        odo_xy = None
-        if sc.demonstrations:
-            od = sc.demonstrations[0].odometry
-            c = res.cycles[res.figure_cycle]
-            tt = c["t"] + cfg.planner.transition_s * np.arange(cfg.planner.horizon_steps + 1)
-            if tt[-1] <= od.t[-1]:
-                s = od.at(tt)
-                odo_xy = np.stack([s["x"], s["y"]], axis=1)
+        odo_xy = human_at(sc, res.cycles[res.figure_cycle]["t"], cfg)
         policy_figure(
             sc,
             fmap,
@@ -438,6 +439,51 @@ def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> dict:
             horizon_s=cfg.planner.horizon_s,
         )
     return summary
+
+
+@app.command("render")
+def render_cmd(
+    run_dir: Annotated[Path, typer.Argument(help="Output folder of drive-irl plan or evaluate (holds frames.h5).")],
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Video to write: .mp4 (H.264 through ffmpeg) or .gif.")
+    ] = None,
+    rerun: Annotated[
+        Path | None, typer.Option("--rerun", help="Also (or only) a Rerun recording (.rrd) to scrub through.")
+    ] = None,
+    demo: Annotated[
+        str | None, typer.Option("--demo", help="Demonstration of an evaluate run (default: the first).")
+    ] = None,
+    fps: Annotated[
+        float, typer.Option("--fps", min=0.5, max=60.0, help="Frames per second (one frame per cycle).")
+    ] = 10.0,
+    window: Annotated[float, typer.Option("--window", min=10.0, max=2000.0, help="Width of the view [m].")] = 80.0,
+    every: Annotated[int, typer.Option("--every", min=1, max=1000, help="Draw every n-th cycle.")] = 1,
+    max_frames: Annotated[int | None, typer.Option("--max-frames", min=1, help="At most this many frames.")] = None,
+    config: ConfigOpt = None,
+):
+    """A video of a drive, one frame per planning cycle, following the car: the policy set coloured by value, the
+    selected policy, the human and its projection, the other vehicles, speed and acceleration."""
+    from drive_irl.viz.render import VIDEO_SUFFIXES, load_run, log_rerun, render_video
+
+    if out is None and rerun is None:
+        fail("give --out drive.mp4 (or .gif) and/or --rerun drive.rrd", 2)
+    if out is not None:
+        _out_file(out, VIDEO_SUFFIXES)
+    if rerun is not None:
+        _out_file(rerun, (".rrd",), "--rerun")
+    cfg = _load_cfg(config)
+    run = load_run(run_dir, demo)
+    if rerun is not None:
+        n = log_rerun(run, cfg, rerun, every, max_frames)
+        typer.echo(f"wrote {rerun}: {n} cycles (open with: rerun {rerun})")
+    if out is not None:
+        with progress_bar(1, "render") as cb:
+            try:
+                n = render_video(run, cfg, out, fps, window, every, max_frames, cb)
+            except KeyboardInterrupt:
+                typer.echo(f"interrupted; {out} holds the frames drawn so far", err=True)
+                raise typer.Exit(130) from None
+        typer.echo(f"wrote {out}: {n} frames at {fps:g} fps")
 
 
 # ----------------------------------------------------------------------------------------------- learning
@@ -699,22 +745,43 @@ def evaluate_cmd(
         typer.Option("--expert", help="Expert weights for the expected value (default configs/weights/expert.toml)."),
     ] = None,
     device: DeviceOpt = "cpu",
-    stride: Annotated[int, typer.Option("--stride", min=1, max=100)] = 1,
-    max_cycles: Annotated[int | None, typer.Option("--max-cycles", min=1)] = None,
+    stride: Annotated[int, typer.Option("--stride", min=1, max=100, help="Evaluate every n-th cycle.")] = 1,
+    max_cycles: Annotated[
+        int | None, typer.Option("--max-cycles", min=1, help="At most this many cycles per demonstration.")
+    ] = None,
+    frames: Annotated[
+        str | None,
+        typer.Option("--frames", help="Reward function whose test drives frames.h5 keeps for render (default: first)."),
+    ] = None,
     config: ConfigOpt = None,
 ):
     """Compare reward functions in playback on held-out segments (the paper's Fig. 4)."""
     from drive_irl.irl.evaluate import evaluate, summarize, write_per_cycle
     from drive_irl.irl.plots import evaluation_figures
+    from drive_irl.planner_warp.frames import FrameLog
+    from drive_irl.world.scenario import write_scenario
 
     ws = _named_weights(weights)
     cfg = _load_cfg(config)
     ex = _load_weights(expert)
     with tempfile.TemporaryDirectory() as work:
         jobs = _jobs(_scenario_paths(scenario, dataset, split, data, cfg, Path(work)), demo)
+    if frames is not None and frames not in ws:
+        raise InputError(f"{frames!r} is none of the --weights names ({', '.join(ws)})", key="--frames")
     d = _out_dir(out)
+    log = FrameLog(d / "frames.h5", "evaluate", cfg.planner.horizon_steps)
     with progress_bar(1, "evaluate") as cb:
-        res = evaluate(jobs, cfg, ws, ex, device, stride, max_cycles, cb)
+        try:
+            res = evaluate(jobs, cfg, ws, ex, device, stride, max_cycles, cb, log, frames)
+        finally:
+            log.close()
+    if len(jobs) == 1:
+        write_scenario(jobs[0][0], d / "scenario.json")  # what drive-irl render draws the frames on
+    else:
+        scenarios = d / "scenarios"
+        scenarios.mkdir(exist_ok=True)
+        for sc, _ in jobs:
+            write_scenario(sc, scenarios / f"{sc.id}.json")
     summary = summarize(res)
     _write_json(d / "summary.json", summary)
     write_per_cycle(d / "per_cycle.csv", res)

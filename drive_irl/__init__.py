@@ -9,6 +9,7 @@ Subpackages, lowest layer first (each imports only from the layers below it):
 - ``kernels``: Warp kernels and functions only;
 - ``planner_warp``: the planner (buffers, launches, CUDA graphs), its NumPy reference, closed-loop MPC;
 - ``irl``: replay buffers, path-integral MaxEnt IRL, training, evaluation, diagnosis;
+- ``viz``: videos of runs, Rerun recordings, HTML reports;
 - ``experiments``: the demo, planted weights, NGSIM train / test;
 - ``benchmarks``: ``drive-irl bench``;
 - ``cli``: the Typer command line.

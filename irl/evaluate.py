@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from drive_irl.config import Config, Weights
+from drive_irl.planner_warp.frames import FrameLog
 from drive_irl.planner_warp.mpc import execute
 from drive_irl.world.odometry import Odometry
 from drive_irl.world.scenario import Scenario
@@ -27,13 +28,16 @@ def evaluate(
     stride: int = 1,
     max_cycles: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    frames: FrameLog | None = None,
+    frames_of: str | None = None,
 ) -> dict[str, dict[str, np.ndarray]]:
     """Per reward function and cycle: distance of the optimal policy to the odometry, expected distance,
     expected value under the expert reward (all distances time-averaged over the horizon, metres), whether the
     optimal policy, driven over the horizon at sub-step resolution, touches one of the cycle's vehicles
     (``vehicle_collision``, 1 / 0, followers included), and which cycle it was (scenario, demonstration, cycle
     index, t). Every reward function is reported on the same cycles: a cycle that any of them could not plan (no
-    valid policy) is left out for all (counted in ``left_out``)."""
+    valid policy) is left out for all (counted in ``left_out``). ``frames``: every cycle of the reward function
+    ``frames_of`` (default: the first) is kept for ``drive-irl render``."""
     horizon = cfg.planner.horizon_s
     plan, _ = playback_plan(jobs, cfg, stride, max_cycles)
     total = sum(len(t) for *_, t in plan) * len(weights)
@@ -42,6 +46,7 @@ def evaluate(
     base = {name: [] for name in BASELINES}
     where: dict[str, list] = {"scenario": [], "demonstration": [], "cycle": [], "t": []}
     theta_e = None if expert is None else expert.as_array().astype(np.float64)
+    frames_of = frames_of or next(iter(weights), None)
     done = 0
     pb = None
     for sc, d, times in plan:
@@ -57,7 +62,13 @@ def evaluate(
             th = w.as_array()
             r = out[name]
             for c, t in enumerate(times):
-                ps, start = pb.cycle(d, float(t), c, th, trajectories=among)
+                keep = frames is not None and name == frames_of
+                ps, start = pb.cycle(d, float(t), c, th, trajectories=among or keep)
+                if keep:
+                    tt = float(t) + cfg.planner.transition_s * np.arange(cfg.planner.horizon_steps + 1)
+                    o = d.odometry.at(np.minimum(tt, d.odometry.t[-1]))
+                    human = np.stack([o["x"], o["y"]], axis=1)
+                    frames.add(float(t), start, ps, human, d.id, name, horizon, sc.id)
                 done += 1
                 if progress:
                     progress(done, total)

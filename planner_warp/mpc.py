@@ -17,6 +17,7 @@ from drive_irl.world.scenario import Scenario
 from drive_irl.world.traffic import gaps, overlapping_at, traffic_inputs
 from drive_irl.world.vehicle import integrate_transition
 
+from .frames import FrameLog
 from .planner import STATE_KEYS, Planner, PolicySet
 
 MAX_CYCLES = 5000
@@ -58,6 +59,18 @@ def start_state(sc: Scenario, t0: float = 0.0) -> dict:
         "a": 0.0,
         "delta": 0.0,
     }
+
+
+def human_at(sc: Scenario, t: float, cfg: Config) -> np.ndarray | None:
+    """(H+1, 2) the first demonstration's positions at a cycle's node times, None beyond its odometry."""
+    if not sc.demonstrations:
+        return None
+    od = sc.demonstrations[0].odometry
+    tt = t + cfg.planner.transition_s * np.arange(cfg.planner.horizon_steps + 1)
+    if tt[0] < od.t[0] or tt[-1] > od.t[-1]:
+        return None
+    s = od.at(tt)
+    return np.stack([s["x"], s["y"]], axis=1)
 
 
 def execute(ps: PolicySet, state: dict, duration: float, cfg: Config) -> dict[str, np.ndarray]:
@@ -104,6 +117,7 @@ def drive_closed_loop(
     figure_cycle: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     t_start: float = 0.0,
+    frames: FrameLog | None = None,
 ) -> ClosedLoopResult:
     period = period_s or cfg.planner.period_s
     lane = min(sc.lanes, key=lambda ln: ln.cost)
@@ -124,6 +138,8 @@ def drive_closed_loop(
             # (with [traffic] max_vehicles = 0 the planner sees none; the metrics still count what it hits)
             ps = planner.plan(state, weights, t0=t, cycle=c, traffic=traffic)
             ms = (time.perf_counter() - t_wall) * 1e3
+            if frames is not None:
+                frames.add(t, state, ps, human_at(sc, t, cfg), horizon_s=cfg.planner.horizon_s, scenario=sc.id)
             seg = execute(ps, state, period, cfg)
             hits, gap, thw = [], math.inf, math.inf
             for i in range(1, len(seg["t"])) if sc.vehicles else ():

@@ -1,0 +1,129 @@
+"""Seeing the planner think: the frames plan and evaluate keep, the video render draws from them (frame count,
+the policies in the pixels) and the Rerun recording, read back with Rerun's own API."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from matplotlib import colormaps
+
+from drive_irl.config import load_config
+from drive_irl.planner_warp.frames import MAX_POLICIES, read_frames
+
+from .conftest import run_cli
+
+CYCLES = 6
+
+
+@pytest.fixture(scope="module")
+def highway_run(tmp_path_factory):
+    """A closed-loop drive among vehicles and a playback of the same scenario, small planner."""
+    import sys
+
+    d = tmp_path_factory.mktemp("render")
+    cfgp = d / "p.toml"
+    cfgp.write_text("[planner]\nbudget = 64\nactions_lon = 4\nactions_lat = 4\nhorizon_steps = 4\n")
+    from drive_irl.cli.main import main
+
+    def cli(args):
+        old = sys.argv
+        sys.argv = ["drive-irl", *map(str, args)]
+        try:
+            main()
+        except SystemExit as e:
+            assert not e.code, f"drive-irl {' '.join(map(str, args))} exited {e.code}"
+        finally:
+            sys.argv = old
+
+    cli(["scenario", "make", "highway", "--length", "400", "--out", d / "h.json"])
+    cli(["plan", "--scenario", d / "h.json", "--cycles", CYCLES, "--config", cfgp, "--out", d / "plan"])
+    cli(
+        ["evaluate", "--scenario", d / "h.json", "--weights", "expert=" + str(_expert()), "--max-cycles", CYCLES]
+        + ["--config", cfgp, "--out", d / "eval"]
+    )
+    return d, load_config(cfgp)
+
+
+def _expert():
+    from drive_irl.config import configs_dir
+
+    return configs_dir() / "weights" / "expert.toml"
+
+
+def _policy_pixels(img: np.ndarray, tol: int = 40) -> int:
+    """Pixels of the map view coloured like the value colour map (viridis, which no other element uses; ``tol``:
+    the video encoder's colour error)."""
+    from drive_irl.viz.render import MAIN_AXES
+
+    h, w = img.shape[:2]
+    x0, y0, dx, dy = MAIN_AXES
+    view = img[int(h * (1 - y0 - dy)) : int(h * (1 - y0)), int(w * x0) : int(w * (x0 + dx))]
+    lut = (colormaps["viridis"](np.linspace(0, 1, 64))[:, :3] * 255).astype(np.int16)
+    px = view.reshape(-1, 3).astype(np.int16)
+    px = px[np.ptp(px, axis=1) > 40]  # greys (road, white, black) are no viridis colour
+    d = np.abs(px[:, None, :] - lut[None, :, :]).sum(axis=-1).min(axis=1)
+    return int(np.sum(d < tol))
+
+
+def test_plan_and_evaluate_keep_a_frame_per_cycle(highway_run):
+    d, cfg = highway_run
+    for run, kind in (("plan", "plan"), ("eval", "evaluate")):
+        fr = read_frames(d / run / "frames.h5")
+        assert fr.kind == kind and fr.n == CYCLES
+        assert fr.policies_xy.shape == (CYCLES, MAX_POLICIES, cfg.planner.horizon_steps + 1, 2)
+        kept = np.isfinite(fr.policies_value).sum(axis=1)
+        assert np.all(kept == np.minimum(fr.n_policies, MAX_POLICIES))
+        # the selected policy starts at the cycle's start state
+        assert np.allclose(fr.selected_xy[:, 0], fr.start[:, :2], atol=1e-3)
+    ev = read_frames(d / "eval" / "frames.h5")
+    assert np.all(np.isfinite(ev.human_xy)) and np.all(np.isfinite(ev.distance))
+
+
+def test_render_writes_one_frame_per_cycle_with_the_policies_drawn(highway_run, capsys):
+    import imageio.v2 as imageio
+
+    from drive_irl.viz.render import FrameDrawer, load_run
+
+    d, cfg = highway_run
+    # the same last frame without policies (values blanked): what the other elements alone score
+    blank = {}
+    for run in ("plan", "eval"):
+        r = load_run(d / run)
+        r.frames.policies_value[:] = np.nan
+        drawer = FrameDrawer(r, cfg)
+        blank[run] = _policy_pixels(drawer.draw(CYCLES - 1))
+        drawer.close()
+    for run in ("plan", "eval"):
+        code, out, err = run_cli(["render", d / run, "--out", d / f"{run}.mp4", "--config", d / "p.toml"], capsys)
+        assert code == 0, err
+        r = imageio.get_reader(d / f"{run}.mp4")
+        assert r.count_frames() == CYCLES
+        img = r.get_data(CYCLES - 1)
+        r.close()
+        assert img.shape == (720, 960, 3)
+        assert _policy_pixels(img) > blank[run] + 150, "the policy set must be visible in the frame"
+    code, _, err = run_cli(["render", d / "plan", "--out", d / "x.avi"], capsys)
+    assert code == 1 and "allowed: .mp4, .gif" in err and len(err.strip().splitlines()) == 1
+    code, _, err = run_cli(["render", d, "--out", d / "x.gif"], capsys)
+    assert code == 1 and "frames.h5" in err and len(err.strip().splitlines()) == 1
+
+
+def test_rerun_recording_reads_back_with_rerun(highway_run, capsys):
+    rr = pytest.importorskip("rerun")
+    d, _ = highway_run
+    code, out, err = run_cli(["render", d / "eval", "--rerun", d / "e.rrd", "--config", d / "p.toml"], capsys)
+    assert code == 0, err
+    fr = read_frames(d / "eval" / "frames.h5")
+    sid = fr.scenario[0]
+    with rr.server.Server(datasets={"run": [str(d / "e.rrd")]}) as server:
+        client = server.client()  # (the client must outlive the query)
+        dataset = client.get_dataset("run")
+        table = dataset.reader(index="cycle").to_pandas()
+    assert sorted(table["cycle"].dropna().astype(int).tolist()) == list(range(CYCLES))
+    rows = table.set_index("cycle").sort_index()
+    strips = rows[f"/{sid}/policies:LineStrips2D:strips"]
+    assert [len(s) for s in strips] == np.isfinite(fr.policies_value).sum(axis=1).tolist()
+    speed = rows["/metrics/speed_mps:Scalars:scalars"].map(lambda v: float(np.ravel(v)[0])).to_numpy()
+    assert np.allclose(speed, fr.start[:, 3], atol=1e-4)
+    vehicles = rows[f"/{sid}/vehicles:LineStrips2D:strips"]
+    assert all(len(v) > 0 for v in vehicles), "the highway's other vehicles are in every cycle"
