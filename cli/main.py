@@ -217,18 +217,44 @@ def _driver_style(name: str):
 def scenario_show(
     scenario: Annotated[Path, typer.Argument(help="Scenario JSON.")],
     out: Annotated[Path, typer.Option("--out", help="Image to write (.png, .pdf, .svg, ...).")],
+    around: Annotated[
+        float | None,
+        typer.Option("--around", help="Time [s]: a view centred on the first demonstration then, vehicles drawn."),
+    ] = None,
+    window: Annotated[
+        float | None, typer.Option("--window", min=5.0, max=100000.0, help="Width of the view [m] (default 100).")
+    ] = None,
     config: ConfigOpt = None,
 ):
-    """Draw lanes, edges, conflict areas, every feature map as a panel, and the demonstrations."""
+    """Draw lanes, edges, conflict areas, every feature map as a panel, and the demonstrations (one colour each)."""
     from drive_irl.world.maps import RoadMap
     from drive_irl.world.plots import scenario_figure
     from drive_irl.world.scenario import read_scenario
 
     cfg = _load_cfg(config)
     sc = read_scenario(scenario)
+    if around is not None:
+        if not sc.demonstrations:
+            raise InputError(
+                "--around needs a demonstration to centre on; this scenario has none", scenario, "--around"
+            )
+        od = sc.demonstrations[0].odometry
+        if not od.t[0] <= around <= od.t[-1]:
+            raise InputError(
+                f"--around {around:g} s is outside demonstration {sc.demonstrations[0].id} "
+                f"({od.t[0]:g} to {od.t[-1]:g} s)",
+                scenario,
+                "--around",
+            )
     road = RoadMap(sc, cfg.features)
     fmap = road.overview()
-    scenario_figure(sc, fmap, _out_file(out, _image_suffixes()))
+    if around is not None or window is not None:  # a window: the map at full resolution there
+        c = sc.demonstrations[0].odometry.at(around) if around is not None else None
+        if c is not None:
+            half = 0.5 * (window or 100.0)
+            cx, cy = float(c["x"][0]), float(c["y"][0])
+            fmap = road.area(cx - half, cy - half, cx + half, cy + half)
+    scenario_figure(sc, fmap, _out_file(out, _image_suffixes()), around, window)
     (nx, ny), shown = road.cells, "" if fmap.resolution == road.resolution else f", drawn at {fmap.resolution:g} m"
     typer.echo(f"wrote {out}: {nx} x {ny} cells at {road.resolution} m{shown}")
 
@@ -759,6 +785,7 @@ def evaluate_cmd(
     from drive_irl.irl.evaluate import evaluate, summarize, write_per_cycle
     from drive_irl.irl.plots import evaluation_figures
     from drive_irl.planner_warp.frames import FrameLog
+    from drive_irl.viz.report import evaluation_markdown, write_html_report
     from drive_irl.world.scenario import write_scenario
 
     ws = _named_weights(weights)
@@ -785,7 +812,11 @@ def evaluate_cmd(
     summary = summarize(res)
     _write_json(d / "summary.json", summary)
     write_per_cycle(d / "per_cycle.csv", res)
-    evaluation_figures(res, ws, d)
+    figs = evaluation_figures(res, ws, d)
+    md = d / "report.md"
+    md.with_name("report.md.tmp").write_text(evaluation_markdown(summary, figs, f"drive-irl evaluate: {d.name}"))
+    md.with_name("report.md.tmp").replace(md)
+    write_html_report(md)
     for n, r in summary["reward_functions"].items():
         typer.echo(
             f"{n}: {r['cycles']} cycles, optimal-policy distance {r['mean_optimal_distance']:.3f} "
@@ -800,7 +831,7 @@ def evaluate_cmd(
         )
     if summary.get("cycles_left_out"):
         typer.echo(f"{summary['cycles_left_out']} cycle(s) some reward function could not plan: left out for all")
-    typer.echo(f"wrote {d / 'summary.json'} and {d / 'per_cycle.csv'}")
+    typer.echo(f"wrote {d / 'summary.json'}, {d / 'per_cycle.csv'}, report.md and report.html; frames.h5 for render")
 
 
 @app.command("diagnose")

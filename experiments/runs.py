@@ -34,6 +34,7 @@ from drive_irl.irl.evaluate import bootstrap_reduction, evaluate, summarize, wri
 from drive_irl.irl.plots import evaluation_figures, training_figure
 from drive_irl.irl.record import record
 from drive_irl.irl.train import chosen_line, train
+from drive_irl.viz.report import write_html_report
 from drive_irl.world.generators import make
 from drive_irl.world.scenario import Scenario, read_scenario
 
@@ -292,7 +293,7 @@ def run_demo(
             report.append(f"![{kind} {f.stem}]({kind}/{f.name})")
         report.append("")
         _write(out / "summary.json", json.dumps(summary, indent=2))
-        _write(out / "report.md", "\n".join(report) + "\n")
+        _write_report(out, "\n".join(report) + "\n")
     summary["elapsed_s"] = round(time.perf_counter() - t_start, 1)
     report.insert(
         2,
@@ -300,7 +301,7 @@ def run_demo(
         f"{cfg.planner.actions} actions, command `drive-irl demo{' --quick' if quick else ''}`.\n",
     )
     _write(out / "summary.json", json.dumps(summary, indent=2))
-    _write(out / "report.md", "\n".join(report) + "\n")
+    _write_report(out, "\n".join(report) + "\n")
     return summary
 
 
@@ -308,6 +309,12 @@ def _write(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text)
     tmp.replace(path)
+
+
+def _write_report(out: Path, text: str) -> None:
+    """report.md and, beside it, the self-contained report.html."""
+    _write(out / "report.md", text)
+    write_html_report(out / "report.md")
 
 
 # ------------------------------------------------------------------------------------------- more experiments
@@ -515,7 +522,7 @@ def run_dataset(
         summary["cross"][name] = {"train": c["train"], "test": t, "test_scenarios": [sc.id for sc in test]}
         log(f"{name}: weights of {c['train']} on {len(test)} files")
     _write(out / "summary.json", json.dumps(summary, indent=2))
-    _write(out / "report.md", dataset_report(summary))
+    _write_report(out, dataset_report(summary))
     return summary
 
 

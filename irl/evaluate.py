@@ -37,7 +37,8 @@ def evaluate(
     (``vehicle_collision``, 1 / 0, followers included), and which cycle it was (scenario, demonstration, cycle
     index, t). Every reward function is reported on the same cycles: a cycle that any of them could not plan (no
     valid policy) is left out for all (counted in ``left_out``). ``frames``: every cycle of the reward function
-    ``frames_of`` (default: the first) is kept for ``drive-irl render``."""
+    ``frames_of`` (default: the first) is kept for ``drive-irl render``. ``feature_mean`` (K,): each feature's
+    integral averaged over the policies of a cycle and over the cycles (what the weights plot scales by)."""
     horizon = cfg.planner.horizon_s
     plan, _ = playback_plan(jobs, cfg, stride, max_cycles)
     total = sum(len(t) for *_, t in plan) * len(weights)
@@ -47,6 +48,8 @@ def evaluate(
     where: dict[str, list] = {"scenario": [], "demonstration": [], "cycle": [], "t": []}
     theta_e = None if expert is None else expert.as_array().astype(np.float64)
     frames_of = frames_of or next(iter(weights), None)
+    feature_sum = {name: 0.0 for name in weights}  # mean feature integral over each cycle's policies, summed
+    feature_cycles = dict.fromkeys(weights, 0)
     done = 0
     pb = None
     for sc, d, times in plan:
@@ -77,6 +80,8 @@ def evaluate(
                         r[k].append(np.nan)
                     continue
                 dist = ps.distance.astype(np.float64) / horizon
+                feature_sum[name] = feature_sum[name] + ps.features.astype(np.float64).mean(axis=0)
+                feature_cycles[name] += 1
                 closest[c] = min(closest[c], float(dist.min()))
                 p, _ = segment_softmax(ps.value.astype(np.float64), np.array([0]))
                 r["optimal_distance"].append(float(dist[ps.selected]))
@@ -103,6 +108,7 @@ def evaluate(
             res[name]["expected_expert_value"] = np.zeros(0)
         res[name].update({k: np.asarray(v)[ok] for k, v in where.items()})
         res[name]["left_out"] = np.asarray(int(n - ok.sum()))
+        res[name]["feature_mean"] = np.asarray(feature_sum[name], dtype=np.float64) / max(feature_cycles[name], 1)
     for name, v in base.items():  # only the columns that have a meaning for a baseline
         res[name] = {"optimal_distance": np.asarray(v, dtype=np.float64).reshape(n)[ok]}
         res[name]["expected_distance"] = res[name]["optimal_distance"]

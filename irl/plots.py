@@ -43,6 +43,14 @@ def _finish(fig, ax, path: Path, files: list[Path]) -> None:
     save(fig, path)
 
 
+def cost_shares(theta: np.ndarray, feature_mean: np.ndarray | None) -> np.ndarray:
+    """Each feature's share of a reward's mean cost: |theta_k| E[f_k] / sum_j |theta_j| E[f_j], E over the
+    evaluated policy sets (without them, the share of the weights' sum)."""
+    scale = np.ones_like(theta) if feature_mean is None else np.abs(np.asarray(feature_mean, dtype=np.float64))
+    c = np.abs(theta) * scale
+    return c / max(c.sum(), 1e-300)
+
+
 def evaluation_figures(results: dict, weights: dict[str, Weights], out_dir: Path, prefix: str = "") -> list[Path]:
     """Fig. 4: weights per reward function, histograms with fitted Gaussians, distance over cycles (+/- 1 std),
     expected value (expert reward) against expected distance. Returns the files written."""
@@ -53,15 +61,16 @@ def evaluation_figures(results: dict, weights: dict[str, Weights], out_dir: Path
     if len(names) > len(palette):  # several random seeds: enough distinct colours
         palette = [plt.get_cmap("tab20")(i % 20) for i in range(len(names))]
     colors = dict(zip(names, palette, strict=False))
-    # weights (each normalized to sum 1, so reward functions of different scale compare)
+    # weights on the scale of their features: weight x the feature's mean over the evaluated policy sets, as a share
+    # of the reward's whole mean cost (a large weight on a feature that is almost always zero stays small)
     fig, ax = plt.subplots(figsize=(11, 3.6))
     wdt = 0.8 / max(len(weights), 1)
     for i, (n, w) in enumerate(weights.items()):
-        th = np.asarray(w.theta)
-        ax.bar(np.arange(len(th)) + i * wdt, th / max(th.sum(), 1e-12), wdt, label=n, color=colors.get(n))
+        share = cost_shares(np.asarray(w.theta, dtype=np.float64), results.get(n, {}).get("feature_mean"))
+        ax.bar(np.arange(len(share)) + i * wdt, share, wdt, label=n, color=colors.get(n))
     ax.set_xticks(np.arange(len(FEATURE_NAMES)) + 0.4 - wdt / 2)
     ax.set_xticklabels(FEATURE_NAMES, rotation=35, ha="right", fontsize=8)
-    ax.set_ylabel("weight (share of the sum)")
+    ax.set_ylabel("share of the mean cost\n(weight x mean feature)")
     _finish(fig, ax, out_dir / f"{prefix}weights.png", files)
     # histograms with fitted Gaussians
     fig, ax = plt.subplots(figsize=(6.5, 4))

@@ -127,3 +127,50 @@ def test_rerun_recording_reads_back_with_rerun(highway_run, capsys):
     assert np.allclose(speed, fr.start[:, 3], atol=1e-4)
     vehicles = rows[f"/{sid}/vehicles:LineStrips2D:strips"]
     assert all(len(v) > 0 for v in vehicles), "the highway's other vehicles are in every cycle"
+
+
+def _browser() -> str | None:
+    import shutil
+
+    return next((b for b in ("chromium", "chromium-browser", "google-chrome") if shutil.which(b)), None)
+
+
+@pytest.mark.skipif(_browser() is None, reason="no Chromium here (.ci/run installs Debian's chromium)")
+def test_report_html_shows_its_figures_in_a_browser(highway_run, tmp_path):
+    """evaluate's report.html, opened in headless Chromium: the figures (embedded, no file beside the page)
+    are drawn; the same page without them shows far fewer coloured pixels."""
+    import re
+    import subprocess
+
+    import imageio.v2 as imageio
+
+    d, _ = highway_run
+    page = (d / "eval" / "report.html").read_text()
+    assert page.count('src="data:image/png;base64,') >= 3 and "<table>" in page
+    alone = tmp_path / "alone"  # the page moved away from its run folder: it must not need it
+    alone.mkdir()
+    (alone / "report.html").write_text(page)
+    (alone / "bare.html").write_text(re.sub(r"<img[^>]*>", "", page))
+
+    def coloured(name: str) -> int:
+        shot = tmp_path / f"{name}.png"
+        subprocess.run(
+            [_browser(), "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+             f"--screenshot={shot}", "--window-size=1100,2400", (alone / f"{name}.html").as_uri()],
+            check=True, capture_output=True, timeout=120,
+        )  # fmt: skip
+        img = imageio.imread(shot)[..., :3].astype(np.int16)
+        return int(np.sum(np.ptp(img, axis=-1) > 60))  # saturated pixels: bars, curves, histograms
+
+    with_figures, without = coloured("report"), coloured("bare")
+    assert with_figures > 20_000 and with_figures > 20 * max(without, 1)
+
+
+def test_weights_plot_scales_each_weight_by_its_feature():
+    """A huge weight on a feature that is almost always zero takes a small share of the plot."""
+    from drive_irl.irl.plots import cost_shares
+
+    theta = np.array([1.0, 2.0, 2000.0])
+    mean = np.array([1.0, 0.5, 1e-6])
+    share = cost_shares(theta, mean)
+    assert np.isclose(share.sum(), 1.0) and share[2] < 0.01 and np.isclose(share[0], share[1])

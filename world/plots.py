@@ -39,12 +39,40 @@ def draw_scenario(ax, sc: Scenario, demos: bool = True) -> None:
     for o in sc.obstacles:
         ax.add_patch(Polygon(o.polygon, closed=True, fc="dimgray", ec="black"))
     for i, v in enumerate(sc.vehicles[:200]):
-        ax.plot(v.track.x, v.track.y, color="tab:blue", lw=0.5, alpha=0.5, label="other vehicles" if i == 0 else None)
+        ax.plot(
+            v.track.x,
+            v.track.y,
+            color="tab:blue",
+            lw=0.5,
+            alpha=0.5,
+            label="other vehicles' tracks" if i == 0 else None,
+        )
     if demos:
-        for i, d in enumerate(sc.demonstrations[:30]):
-            ax.plot(
-                d.odometry.x, d.odometry.y, color="red", lw=1.0, alpha=0.9, label="demonstrations" if i == 0 else None
-            )
+        draw_demonstrations(ax, sc, legend=True)
+
+
+MAX_DEMOS_DRAWN = 30
+LEGEND_DEMOS = 12
+
+
+def demo_colors(sc: Scenario) -> list:
+    """One colour per drawn demonstration (tab10, then tab20), the same in every panel."""
+    n = min(len(sc.demonstrations), MAX_DEMOS_DRAWN)
+    if n <= 9:  # tab10 from red on, without its blue (the other vehicles' colour)
+        return [plt.get_cmap("tab10")(i) for i in (3, 1, 2, 4, 5, 6, 7, 8, 9)[:n]]
+    cmap = plt.get_cmap("tab20")
+    return [cmap(i % cmap.N) for i in range(n)]
+
+
+def draw_demonstrations(ax, sc: Scenario, legend: bool = False, lw: float = 1.0) -> None:
+    """Each demonstration in its own colour, labelled by its id (the first LEGEND_DEMOS in the legend)."""
+    for i, (d, c) in enumerate(zip(sc.demonstrations, demo_colors(sc), strict=False)):
+        label = None
+        if legend and i < LEGEND_DEMOS:
+            label = f"demonstration {d.id}"
+        elif legend and i == LEGEND_DEMOS:
+            label = f"... {min(len(sc.demonstrations), MAX_DEMOS_DRAWN) - LEGEND_DEMOS} more"
+        ax.plot(d.odometry.x, d.odometry.y, color=c, lw=lw, alpha=0.9, label=label)
 
 
 def draw_vehicles(ax, sc: Scenario, t: float, horizon_s: float = 0.0, exclude: str | None = None) -> None:
@@ -69,13 +97,28 @@ def _crop(fmap: FeatureMap, sc: Scenario, max_cells: int = 1_500_000):
     return fmap.data[::step, ::step], fmap.extent()
 
 
-def scenario_figure(sc: Scenario, fmap: FeatureMap, path: str | Path) -> None:
-    """Lanes, edges, conflict areas and stop lines, every feature-map channel as a panel, demonstrations on top."""
+def scenario_figure(
+    sc: Scenario, fmap: FeatureMap, path: str | Path, around: float | None = None, window_m: float | None = None
+) -> None:
+    """Lanes, edges, conflict areas and stop lines, every feature-map channel as a panel, demonstrations on top,
+    one colour and a legend entry each. ``around`` T [s]: every panel shows a ``window_m`` wide view (default
+    100 m) centred on the first demonstration at T, with the other vehicles at that time."""
     data, ext = _crop(fmap, sc)
     w, h = ext[1] - ext[0], ext[3] - ext[2]
     aspect = h / max(w, 1e-9)
     zoom = None
-    if aspect < 0.15:
+    if around is not None:
+        od = sc.demonstrations[0].odometry
+        p = od.at(float(np.clip(around, od.t[0], od.t[-1])))
+        half = 0.5 * (window_m or 100.0)
+        cx, cy = float(p["x"][0]), float(p["y"][0])
+        zoom = (cx - half, cx + half, cy - 0.6 * half, cy + 0.6 * half)
+        aspect = 0.6
+    elif window_m is not None:
+        cx, cy = (ext[0] + ext[1]) / 2, (ext[2] + ext[3]) / 2
+        zoom = (cx - window_m / 2, cx + window_m / 2, cy - 0.3 * window_m, cy + 0.3 * window_m)
+        aspect = 0.6
+    elif aspect < 0.15:
         # A long, thin road: the channel panels show a window around the first stop line / conflict area
         # (or the middle), the first panel the whole road.
         pts = [s_.points.mean(axis=0) for s_ in sc.stop_lines] + [c.polygon.mean(axis=0) for c in sc.conflict_areas]
@@ -90,7 +133,13 @@ def scenario_figure(sc: Scenario, fmap: FeatureMap, path: str | Path) -> None:
     ax0 = axes[0, 0]
     ax0.imshow(data[..., 7], origin="lower", extent=ext, cmap="Greys_r", vmin=-1, vmax=1)
     draw_scenario(ax0, sc)
-    ax0.set_title(f"{sc.id}: road, conflict areas, stop lines, {len(sc.demonstrations)} demonstration(s)")
+    if around is not None and sc.vehicles:
+        draw_vehicles(ax0, sc, around, exclude=sc.demonstrations[0].id)
+    ax0.set_title(
+        f"{sc.id}: road, conflict areas, stop lines, {len(sc.demonstrations)} demonstration(s)"
+        + (f", t = {around:g} s" if around is not None else "")
+    )
+    ax0.legend(loc="upper right", fontsize=7)
     cmaps = {"direction_cos": "coolwarm", "direction_sin": "coolwarm", "target_speed": "viridis"}
     for k, name in enumerate(MAP_CHANNELS):
         ax = axes[(k + 1) // ncols, (k + 1) % ncols]
@@ -98,18 +147,17 @@ def scenario_figure(sc: Scenario, fmap: FeatureMap, path: str | Path) -> None:
         if name not in ("drivable", "curb", "lane_center"):
             layer = np.where(data[..., 7] > 0, layer, np.nan)  # off the road these channels mean nothing
         im = ax.imshow(layer, origin="lower", extent=ext, cmap=cmaps.get(name, "magma"), interpolation="nearest")
-        for d in sc.demonstrations[:30]:
-            ax.plot(d.odometry.x, d.odometry.y, color="red", lw=0.6, alpha=0.7)
+        draw_demonstrations(ax, sc, lw=0.6)
         unit = " [m/s]" if name == "target_speed" else ""
         ax.set_title(f"{name}{unit}")
         fig.colorbar(im, ax=ax, fraction=0.03, pad=0.01)
     for k, ax in enumerate(axes.ravel()):
         ax.set_aspect("equal")
         ax.tick_params(labelsize=7)
-        if zoom is not None and k > 0:
+        if zoom is not None and (k > 0 or around is not None or window_m is not None):
             ax.set_xlim(zoom[0], zoom[1])
             ax.set_ylim(zoom[2], zoom[3])
-    if zoom is not None:
+    if zoom is not None and around is None and window_m is None:
         axes[0, 0].add_patch(
             matplotlib.patches.Rectangle(
                 (zoom[0], zoom[2]), zoom[1] - zoom[0], zoom[3] - zoom[2], fill=False, ec="blue", lw=1.2

@@ -1,0 +1,79 @@
+"""report.html: a report.md as one self-contained page (its figures embedded), for reading in any browser or
+sending on without the run folder."""
+
+from __future__ import annotations
+
+import base64
+import html
+import re
+from pathlib import Path
+
+import markdown
+
+STYLE = """
+body { font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto; padding: 0 1em; color: #222; }
+table { border-collapse: collapse; margin: 1em 0; font-size: 0.9em; }
+th, td { border: 1px solid #ccc; padding: 0.3em 0.6em; text-align: right; }
+th:first-child, td:first-child { text-align: left; }
+img { max-width: 100%; border: 1px solid #eee; margin: 0.5em 0; }
+code { background: #f4f4f4; padding: 0 0.2em; }
+"""
+MIME = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".gif": "image/gif", ".svg": "image/svg+xml"}
+
+
+def _embed(match: re.Match, folder: Path) -> str:
+    src = html.unescape(match.group(2))
+    p = folder / src
+    mime = MIME.get(p.suffix.lower())
+    if mime is None or not p.is_file():
+        return match.group(0)  # a link elsewhere, or a figure that is not there: left as it is
+    data = base64.b64encode(p.read_bytes()).decode("ascii")
+    return f'{match.group(1)}"data:{mime};base64,{data}"'
+
+
+def write_html_report(md_path: str | Path) -> Path:
+    """report.html beside ``md_path``: the Markdown (tables included) as HTML, every local figure as a data URI;
+    written atomically. Returns its path."""
+    md_path = Path(md_path)
+    text = md_path.read_text()
+    title = next((ln.lstrip("# ").strip() for ln in text.splitlines() if ln.startswith("#")), md_path.stem)
+    body = markdown.markdown(text, extensions=["tables", "fenced_code"])
+    body = re.sub(r'(<img[^>]*?\ssrc=)"([^"]+)"', lambda m: _embed(m, md_path.parent), body)
+    page = (
+        f'<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n<title>{html.escape(title)}</title>\n'
+        f"<style>{STYLE}</style>\n</head>\n<body>\n{body}\n</body>\n</html>\n"
+    )
+    out = md_path.with_suffix(".html")
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(page)
+    tmp.replace(out)
+    return out
+
+
+def evaluation_markdown(summary: dict, figures: list[Path], title: str) -> str:
+    """report.md of ``drive-irl evaluate``: every reward function and baseline, the reductions with their 95 %
+    intervals, the figures."""
+    lines = [
+        f"# {title}",
+        "",
+        "| reward function or baseline | cycles | mean optimal distance [m] | std [m] | cycles touching a vehicle |",
+        "|---|---|---|---|---|",
+    ]
+    for n, r in summary["reward_functions"].items():
+        lines.append(
+            f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | {r['std_optimal_distance']:.3f} "
+            f"| {r.get('vehicle_collision_cycles', '')} |"
+        )
+    if summary["reductions"]:
+        lines += ["", "| reduction | vs | change | 95 % interval | demonstrations |", "|---|---|---|---|---|"]
+        for n, r in summary["reductions"].items():
+            lo, hi = r["optimal_distance_ci"]
+            lines.append(
+                f"| {n} | {r['vs']} | {-100 * r['optimal_distance']:+.0f} % | {-100 * hi:+.0f} to {-100 * lo:+.0f} % "
+                f"| {r['demonstrations']} |"
+            )
+    if summary.get("cycles_left_out"):
+        lines += ["", f"{summary['cycles_left_out']} cycle(s) some reward function could not plan: left out for all."]
+    lines.append("")
+    lines += [f"![{Path(f).stem}]({Path(f).name})" for f in figures]
+    return "\n".join(lines) + "\n"
