@@ -18,6 +18,20 @@ import typer
 
 from drive_irl.errors import DriveIrlError, InputError
 
+
+def _metavar_alone() -> None:
+    """Typer (>= 0.22) prints a parameter's type after its metavar in --help (``FILE.json <list[Path]>``); where a
+    metavar is given it says what to type, so the type is left out."""
+    import typer.core as tc
+
+    for cls in (getattr(tc, "TyperArgument", None), getattr(tc, "TyperOption", None)):
+        orig = getattr(cls, "display_type", None)
+        if orig is not None:
+            cls.display_type = lambda self, ctx, _orig=orig: "" if self.metavar else _orig(self, ctx)
+
+
+_metavar_alone()
+
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
@@ -36,7 +50,9 @@ DeviceOpt = Annotated[str, typer.Option("--device", help="Warp device: cpu or cu
 ConfigOpt = Annotated[
     Path | None,
     typer.Option(
-        "--config", help="Planner TOML ([planner], [vehicle], [features], [traffic]); default configs/planner.toml"
+        "--config",
+        help="Planner TOML ([planner], [vehicle], [features], [traffic]) or a built-in name: planner (the default, "
+        "paper scale), demo (512 x 32, for the CPU), style_features, paper_features",
     ),
 ]
 TrainConfigOpt = Annotated[
@@ -86,10 +102,39 @@ def progress_bar(total: int, label: str):
         yield cb
 
 
+NOT_PLANNER_CONFIGS = ("ngsim", "ngsim_small", "speed_limits")  # packaged TOML of other kinds (manifests, limits)
+
+
+def _builtin(path: Path, folder: Path, flag: str) -> Path:
+    """A file, or the name of a packaged one (``demo`` for configs/demo.toml, ``expert`` for
+    configs/weights/expert.toml): a bare name that is no file here resolves to the package's."""
+    if path.exists() or path.suffix or len(path.parts) > 1:
+        return path
+    f = folder / f"{path.name}.toml"
+    if f.is_file():
+        return f
+    known = ", ".join(sorted(q.stem for q in folder.glob("*.toml") if q.stem not in NOT_PLANNER_CONFIGS))
+    raise InputError(f"not found, and no built-in of that name; built-in: {known} (or a .toml file)", path, flag)
+
+
 def _load_cfg(config: Path | None):
     from drive_irl.config import configs_dir, load_config
 
-    return load_config(config if config is not None else configs_dir() / "planner.toml")
+    if config is None:
+        return load_config(configs_dir() / "planner.toml")
+    return load_config(_builtin(config, configs_dir(), "--config"))
+
+
+def _weights_file(path: Path | str, flag: str = "--weights"):
+    """Weights from a TOML file or a built-in name (expert, planted, random_SEED)."""
+    from dataclasses import replace
+
+    from drive_irl.config import configs_dir, load_weights, random_weights
+
+    p = Path(path)
+    if not p.exists() and p.name.startswith("random_") and p.name[7:].isdigit() and len(p.parts) == 1:
+        return replace(random_weights(int(p.name[7:])), name=p.name)
+    return load_weights(_builtin(p, configs_dir() / "weights", flag))
 
 
 def _feature_set(name: str, flag: str) -> str:
@@ -100,10 +145,8 @@ def _feature_set(name: str, flag: str) -> str:
     return name
 
 
-def _load_weights(path: Path | None):
-    from drive_irl.config import configs_dir, load_weights
-
-    return load_weights(path if path is not None else configs_dir() / "weights" / "expert.toml")
+def _load_weights(path: Path | None, flag: str = "--weights"):
+    return _weights_file(path if path is not None else Path("expert"), flag)
 
 
 def _out_dir(out: Path) -> Path:
@@ -145,17 +188,14 @@ def _image_suffixes() -> tuple[str, ...]:
 
 
 def _named_weights(items: list[str]) -> dict:
-    """--weights NAME=FILE.toml (repeated) -> {NAME: Weights}; names non-empty and unique."""
-    from drive_irl.config import load_weights
-
+    """--weights NAME=FILE.toml or a built-in name (expert, random_7: the name is its own NAME), repeated ->
+    {NAME: Weights}; names non-empty and unique."""
     ws = {}
     for item in items:
-        if "=" not in item:
-            fail(f"--weights {item!r}: expected NAME=FILE.toml", 2)
-        name, path = item.split("=", 1)
+        name, path = item.split("=", 1) if "=" in item else (Path(item).stem, item)
         if not name or name in ws:
             fail(f"--weights {item!r}: names must be non-empty and unique", 2)
-        ws[name] = load_weights(Path(path))
+        ws[name] = _weights_file(path)
     return ws
 
 
@@ -177,7 +217,11 @@ def scenario_make(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the road and the driver.")] = 0,
     driver: Annotated[
         list[str] | None,
-        typer.Option("--driver", help="Driver style name (configs/drivers) or TOML file; repeat for several drives."),
+        typer.Option(
+            "--driver",
+            metavar="STYLE",
+            help="Driver style name (configs/drivers) or TOML file; repeat for several drives.",
+        ),
     ] = None,
     length: Annotated[float | None, typer.Option("--length", help="Road length [m] (default per kind).")] = None,
 ):
@@ -261,8 +305,15 @@ def scenario_show(
 
 @import_app.command("commonroad")
 def import_commonroad_cmd(
-    paths: Annotated[list[str], typer.Argument(help="CommonRoad XML files, folders (searched for *.xml) or globs.")],
     out: Annotated[Path, typer.Option("--out", help="Folder for the scenario JSON (one per file).")],
+    paths: Annotated[
+        list[str] | None,
+        typer.Argument(metavar="PATH", help="CommonRoad XML files, folders (searched for *.xml) or globs."),
+    ] = None,
+    sample: Annotated[
+        bool,
+        typer.Option("--sample", help="Import the CommonRoad sample packaged with drive-irl (US-101, BSD-3) too."),
+    ] = False,
     min_duration: Annotated[
         float | None,
         typer.Option("--min-duration", min=0.0, help="Shortest track kept [s] (default: the planning horizon)."),
@@ -284,7 +335,13 @@ def import_commonroad_cmd(
     from drive_irl.world.scenario import write_scenario
 
     cfg = _load_cfg(config)
-    files = _expand_paths(paths, ".xml")
+    if not paths and not sample:
+        fail("give CommonRoad files, folders or globs (PATH...), or --sample for the packaged one", 2)
+    files = _expand_paths(paths, ".xml") if paths else []
+    if sample:
+        import importlib.resources
+
+        files.append(Path(str(importlib.resources.files("drive_irl.world"))) / "data" / "USA_US101-4_1_T-1.xml")
     stems: dict[str, Path] = {}
     for f in files:
         if f.stem in stems:
@@ -357,7 +414,10 @@ def _expand_paths(paths: list[str], suffix: str) -> list[Path]:
 def plan_cmd(
     scenario: Annotated[Path, typer.Option("--scenario", help="Scenario JSON.")],
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
-    weights: Annotated[Path | None, typer.Option("--weights", help="Weights TOML (default expert).")] = None,
+    weights: Annotated[
+        Path | None,
+        typer.Option("--weights", help="Weights TOML or a built-in name: expert (default), planted, random_SEED."),
+    ] = None,
     device: DeviceOpt = "cpu",
     cycles: Annotated[
         int | None,
@@ -372,7 +432,9 @@ def plan_cmd(
     figure_cycle: Annotated[int | None, typer.Option("--figure-cycle", min=0, help="Cycle drawn in plan.png.")] = None,
     config: ConfigOpt = None,
 ):
-    """Drive a scenario closed-loop (model-predictive control) with a reward function."""
+    """Drive a scenario closed-loop (model-predictive control) with a reward function. Plans at the paper's scale
+    (4,096 states x 64 actions) unless --config names a lighter planner (demo: 512 x 32, for the CPU); keeps a
+    frame per cycle for drive-irl render."""
     from drive_irl.planner_warp.frames import FrameLog
     from drive_irl.planner_warp.mpc import drive_closed_loop
     from drive_irl.planner_warp.planner import Planner
@@ -389,8 +451,10 @@ def plan_cmd(
     planner = Planner(cfg, fmap, sc.stop_lines, device)
     total = cycles or _expected_cycles(sc, period or cfg.planner.period_s)
     with progress_bar(total, "plan") as bar:
+        note = _cpu_estimate(cfg, str(planner.device), "plan")
 
         def cb(done: int, _limit: int) -> None:  # the loop's own limit (MAX_CYCLES) would stall the bar
+            note(done, total)
             bar(min(done, total), total)
 
         frames = FrameLog(d / "frames.h5", "plan", cfg.planner.horizon_steps, {"scenario": sc.id, "weights": w.name})
@@ -423,6 +487,39 @@ def plan_cmd(
             f"stopped before the end of the road: {res.stopped}, at ({at[1]:.1f}, {at[2]:.1f}) m, t = {at[0]:.1f} s",
             err=True,
         )
+
+
+def _cpu_estimate(cfg, device: str, what: str):
+    """A progress hook: on the CPU with a planner larger than configs/demo.toml, after the first cycle, one line
+    with the measured time per cycle, the time the whole run will take and the lighter config."""
+    import time
+
+    heavy = device == "cpu" and cfg.planner.budget * cfg.planner.actions > 4 * 512 * 32
+    state = {"t0": time.perf_counter(), "said": not heavy}
+
+    def note(done: int, total: int) -> None:
+        if state["said"] or done < 1:
+            return
+        state["said"] = True
+        per = (time.perf_counter() - state["t0"]) / done
+        typer.echo(
+            f"note: {what} plans {cfg.planner.budget} states x {cfg.planner.actions} actions on the CPU: "
+            f"{per:.1f} s per cycle, about {_duration(per * total)} for {total} cycles; "
+            "--config demo (512 x 32) is about 10x faster, --device cuda:0 plans this size in milliseconds",
+            err=True,
+        )
+
+    return note
+
+
+def _duration(seconds: float) -> str:
+    return (
+        f"{seconds:.0f} s"
+        if seconds < 120
+        else f"{seconds / 60:.0f} min"
+        if seconds < 7200
+        else f"{seconds / 3600:.1f} h"
+    )
 
 
 def _expected_cycles(sc, period_s: float) -> int:
@@ -569,13 +666,18 @@ def _jobs(scenarios: list[Path], demo: list[str] | None):
 def record_cmd(
     out: Annotated[Path, typer.Option("--out", help="Replay buffer (HDF5) to write.")],
     scenario: Annotated[
-        list[Path] | None, typer.Option("--scenario", help="Scenario JSON (repeat for several).")
+        list[Path] | None, typer.Option("--scenario", metavar="FILE.json", help="Scenario JSON (repeat for several).")
     ] = None,
     dataset: DatasetOpt = None,
     split: SplitOpt = None,
     data: DataOpt = None,
-    weights: Annotated[Path | None, typer.Option("--weights", help="Recording weights TOML (default expert).")] = None,
-    demo: Annotated[list[str] | None, typer.Option("--demo", help="Demonstration id (repeat; default all).")] = None,
+    weights: Annotated[
+        Path | None,
+        typer.Option("--weights", help="Recording weights: TOML or built-in name (expert, the default; random_7 ...)."),
+    ] = None,
+    demo: Annotated[
+        list[str] | None, typer.Option("--demo", metavar="ID", help="Demonstration id (repeat; default all).")
+    ] = None,
     device: DeviceOpt = "cpu",
     resume: Annotated[bool, typer.Option("--resume", help="Continue an interrupted recording.")] = False,
     stride: Annotated[int, typer.Option("--stride", min=1, max=100, help="Record every n-th cycle.")] = 1,
@@ -584,7 +686,8 @@ def record_cmd(
     ] = None,
     config: ConfigOpt = None,
 ):
-    """Play back demonstrations and write a replay buffer (HDF5), cycle by cycle."""
+    """Play back demonstrations and write a replay buffer (HDF5), cycle by cycle. Plans at the paper's scale
+    (4,096 states x 64 actions) unless --config names a lighter planner (demo: 512 x 32, for the CPU)."""
     from drive_irl.irl.record import record
 
     cfg = _load_cfg(config)
@@ -594,7 +697,13 @@ def record_cmd(
     if out.exists() and not resume:
         fail(f"{out}: exists; pass --resume to continue it, or remove it first")
     _out_file(out, (".h5", ".hdf5"))
-    with progress_bar(1, "record") as cb:
+    with progress_bar(1, "record") as bar:
+        note = _cpu_estimate(cfg, device, "record")
+
+        def cb(done: int, total: int | None = None) -> None:
+            note(done, total or 1)
+            bar(done, total)
+
         try:
             st = record(jobs, cfg, w, str(out), device, resume, stride, max_cycles, cb)
         except KeyboardInterrupt:
@@ -639,9 +748,11 @@ def weights_random_cmd(
 
 @app.command("train")
 def train_cmd(
-    buffers: Annotated[list[Path], typer.Argument(help="Replay buffers (HDF5).")],
+    buffers: Annotated[list[Path], typer.Argument(metavar="BUFFER.h5", help="Replay buffers (HDF5).")],
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
-    init: Annotated[str, typer.Option("--init", help="random, expert or a weights TOML.")] = "random",
+    init: Annotated[
+        str, typer.Option("--init", help="Initial weights: random (from --seed), expert, random_SEED or a TOML.")
+    ] = "random",
     train_config: TrainConfigOpt = None,
     epochs: Annotated[
         int | None, typer.Option("--epochs", min=1, max=100000, help="Largest number of epochs [train] epochs: 60.")
@@ -681,7 +792,8 @@ def train_cmd(
         ),
     ] = None,
     scenario: Annotated[
-        list[Path] | None, typer.Option("--scenario", help="Scenarios of the buffers, for --rerecord-every.")
+        list[Path] | None,
+        typer.Option("--scenario", metavar="FILE.json", help="Scenarios of the buffers, for --rerecord-every."),
     ] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from --out's checkpoint.")] = False,
     device: DeviceOpt = "cpu",
@@ -714,7 +826,7 @@ def train_cmd(
     elif init == "expert":
         w0 = load_weights(configs_dir() / "weights" / "expert.toml").restricted_to(fs)
     else:
-        w0 = load_weights(Path(init))
+        w0 = _weights_file(init, "--init")
     rerec = None
     d = _out_dir(out)
     if tc.rerecord_every:
@@ -759,13 +871,24 @@ def train_cmd(
 
 @app.command("evaluate")
 def evaluate_cmd(
-    weights: Annotated[list[str], typer.Option("--weights", help="NAME=W.toml (repeat; one test drive each).")],
+    weights: Annotated[
+        list[str],
+        typer.Option(
+            "--weights",
+            metavar="NAME=FILE",
+            help="NAME=W.toml or a built-in name (expert, random_7); repeat: one test drive each.",
+        ),
+    ],
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
-    scenario: Annotated[list[Path] | None, typer.Option("--scenario", help="Held-out scenario JSON (repeat).")] = None,
+    scenario: Annotated[
+        list[Path] | None, typer.Option("--scenario", metavar="FILE.json", help="Held-out scenario JSON (repeat).")
+    ] = None,
     dataset: DatasetOpt = None,
     split: SplitOpt = None,
     data: DataOpt = None,
-    demo: Annotated[list[str] | None, typer.Option("--demo", help="Demonstration id (repeat; default all).")] = None,
+    demo: Annotated[
+        list[str] | None, typer.Option("--demo", metavar="ID", help="Demonstration id (repeat; default all).")
+    ] = None,
     expert: Annotated[
         Path | None,
         typer.Option("--expert", help="Expert weights for the expected value (default configs/weights/expert.toml)."),
@@ -790,7 +913,7 @@ def evaluate_cmd(
 
     ws = _named_weights(weights)
     cfg = _load_cfg(config)
-    ex = _load_weights(expert)
+    ex = _load_weights(expert, "--expert")
     with tempfile.TemporaryDirectory() as work:
         jobs = _jobs(_scenario_paths(scenario, dataset, split, data, cfg, Path(work)), demo)
     if frames is not None and frames not in ws:
@@ -821,7 +944,12 @@ def evaluate_cmd(
         typer.echo(
             f"{n}: {r['cycles']} cycles, optimal-policy distance {r['mean_optimal_distance']:.3f} "
             f"+/- {r['std_optimal_distance']:.3f} m, expected {r['mean_expected_distance']:.3f} m"
-            + (f", {r['vehicle_collision_cycles']} touching a vehicle" if "vehicle_collision_cycles" in r else "")
+            + (
+                f", {r['vehicle_collision_cycles']} colliding with a vehicle ({r['follower_contact_cycles']} more "
+                "only run into by a replayed follower)"
+                if "vehicle_collision_cycles" in r
+                else ""
+            )
         )
     for n, r in summary["reductions"].items():
         lo, hi = (100 * x for x in r["optimal_distance_ci"])
@@ -836,12 +964,15 @@ def evaluate_cmd(
 
 @app.command("diagnose")
 def diagnose_cmd(
-    buffers: Annotated[list[Path], typer.Argument(help="Replay buffers (HDF5).")],
+    buffers: Annotated[list[Path], typer.Argument(metavar="BUFFER.h5", help="Replay buffers (HDF5).")],
     weights: Annotated[
-        list[str] | None, typer.Option("--weights", help="NAME=W.toml (repeat) to score besides the recording weights.")
+        list[str] | None,
+        typer.Option(
+            "--weights", metavar="NAME=FILE", help="NAME=W.toml (repeat) to score besides the recording weights."
+        ),
     ] = None,
     iterations: Annotated[int, typer.Option("--iterations", min=0, max=1_000_000, help="Search steps.")] = 600,
-    seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the search and of its held-out split.")] = 0,
     feature_set: Annotated[
         str, typer.Option("--feature-set", help="The weights the search may move: base or style.")
     ] = "style",
@@ -893,7 +1024,11 @@ def demo_cmd(
     ] = None,
     segment: Annotated[
         list[str] | None,
-        typer.Option("--segment", help="Segment type to run (repeat; default: straight, curvy, traffic, real_us101)."),
+        typer.Option(
+            "--segment",
+            metavar="KIND",
+            help="Segment type to run (repeat; default: straight, curvy, traffic, real_us101).",
+        ),
     ] = None,
 ):
     """The paper's experiment end to end on the built-in default (synthetic drivers, synthetic traffic and one
@@ -988,7 +1123,8 @@ def ngsim_cmd(
         ),
     ] = None,
     location: Annotated[
-        list[str] | None, typer.Option("--location", help="Location of the manifest (repeat; default: all).")
+        list[str] | None,
+        typer.Option("--location", metavar="NAME", help="Location of the manifest (repeat; default: all)."),
     ] = None,
     max_cycles: Annotated[
         int | None, typer.Option("--max-cycles", min=1, help="Cycles per demonstration (default: all).")
@@ -997,7 +1133,9 @@ def ngsim_cmd(
     config: ConfigOpt = None,
     random_seed: Annotated[
         list[int] | None,
-        typer.Option("--random-seed", min=0, help="Seed of a random initial reward (repeat; default: 7 to 11)."),
+        typer.Option(
+            "--random-seed", metavar="SEED", min=0, help="Seed of a random initial reward (repeat; default: 7 to 11)."
+        ),
     ] = None,
     train_config: TrainConfigOpt = None,
 ):
@@ -1063,14 +1201,31 @@ def bench_cmd(
 
 
 def main() -> None:
+    try:  # the click that typer runs on: its own copy (typer >= 0.22) or the click package
+        from typer._click import exceptions as cx
+    except ImportError:
+        from click import exceptions as cx
+
     try:
-        app()
+        code = app(standalone_mode=False)
+    except cx.UsageError as e:  # one line, as every other error (click's own is three)
+        if type(e).__name__ == "NoArgsIsHelpError" and e.ctx is not None:  # a group without a command: its help
+            typer.echo(e.ctx.get_help())
+            sys.exit(0)
+        where = f"{e.ctx.command_path}: " if e.ctx is not None else ""
+        hint = f" (see {e.ctx.command_path} --help)" if e.ctx is not None else ""
+        typer.echo(f"error: {where}{e.format_message()}{hint}".replace("\n", " "), err=True)
+        sys.exit(2)
+    except typer.Abort:
+        typer.echo("interrupted", err=True)
+        sys.exit(130)
     except DriveIrlError as e:
         typer.echo(f"error: {e}", err=True)
         sys.exit(1)
     except KeyboardInterrupt:
         typer.echo("interrupted", err=True)
         sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

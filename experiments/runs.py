@@ -34,7 +34,7 @@ from drive_irl.irl.evaluate import bootstrap_reduction, evaluate, summarize, wri
 from drive_irl.irl.plots import evaluation_figures, training_figure
 from drive_irl.irl.record import record
 from drive_irl.irl.train import chosen_line, train
-from drive_irl.viz.report import write_html_report
+from drive_irl.viz.report import contacts, write_html_report
 from drive_irl.world.generators import make
 from drive_irl.world.scenario import Scenario, read_scenario
 
@@ -250,14 +250,14 @@ def run_demo(
             f"Training segment `{train_sc.id}`, test segment `{test_sc.id}`.",
             "",
             "| reward function | cycles | mean optimal distance [m] | std [m] | mean expected distance [m] "
-            "| cycles touching a vehicle |",
+            "| collisions / follower contacts |",
             "|---|---|---|---|---|---|",
         ]
         for n, r in s["reward_functions"].items():
             report.append(
                 f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | "
                 f"{r['std_optimal_distance']:.3f} | {r['mean_expected_distance']:.3f} | "
-                f"{r.get('vehicle_collision_cycles', '')} |"
+                f"{contacts(r)} |"
             )
         report.append("")
         for n, r in s["reductions"].items():
@@ -536,12 +536,11 @@ def dataset_report(summary: dict) -> str:
         t = e["test"]
         lines += [f"## {title}", "", f"Test scenarios: {', '.join(e['test_scenarios'])}.", ""]
         lines += [
-            "| reward function or baseline | cycles | mean optimal distance [m] | cycles touching a vehicle |",
+            "| reward function or baseline | cycles | mean optimal distance [m] | collisions / follower contacts |",
             "|---|---|---|---|",
         ]
         for n, r in t["reward_functions"].items():
-            hit = r.get("vehicle_collision_cycles", "")
-            lines.append(f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | {hit} |")
+            lines.append(f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | {contacts(r)} |")
         lines += ["", "| reduction | vs | change | 95 % interval over cars | cars |", "|---|---|---|---|---|"]
         for n, r in t["reductions"].items():
             lo, hi = r["optimal_distance_ci"]

@@ -34,15 +34,16 @@ def evaluate(
     """Per reward function and cycle: distance of the optimal policy to the odometry, expected distance,
     expected value under the expert reward (all distances time-averaged over the horizon, metres), whether the
     optimal policy, driven over the horizon at sub-step resolution, touches one of the cycle's vehicles
-    (``vehicle_collision``, 1 / 0, followers included), and which cycle it was (scenario, demonstration, cycle
-    index, t). Every reward function is reported on the same cycles: a cycle that any of them could not plan (no
+    (``vehicle_collision``, 1 / 0) or only a replayed follower runs into it (``follower_contact``; world.traffic.hits
+    tells them apart), and which cycle it was (scenario, demonstration, cycle index, t). Every reward function
+    is reported on the same cycles: a cycle that any of them could not plan (no
     valid policy) is left out for all (counted in ``left_out``). ``frames``: every cycle of the reward function
     ``frames_of`` (default: the first) is kept for ``drive-irl render``. ``feature_mean`` (K,): each feature's
     integral averaged over the policies of a cycle and over the cycles (what the weights plot scales by)."""
     horizon = cfg.planner.horizon_s
     plan, _ = playback_plan(jobs, cfg, stride, max_cycles)
     total = sum(len(t) for *_, t in plan) * len(weights)
-    keys = ("optimal_distance", "expected_distance", "expected_expert_value", "vehicle_collision")
+    keys = ("optimal_distance", "expected_distance", "expected_expert_value", "vehicle_collision", "follower_contact")
     out = {name: {k: [] for k in keys} for name in weights}
     base = {name: [] for name in BASELINES}
     where: dict[str, list] = {"scenario": [], "demonstration": [], "cycle": [], "t": []}
@@ -88,11 +89,12 @@ def evaluate(
                 r["expected_distance"].append(float(p @ dist))
                 ev = np.nan if theta_e is None else float(p @ -(ps.features.astype(np.float64) @ theta_e))
                 r["expected_expert_value"].append(ev)
-                hit = False
+                hit, rear = False, False
                 if among and pb.traffic is not None:
                     seg = execute(ps, start, horizon, cfg)  # index 0: the start, then the sub-step times
-                    hit = bool(hits({k: seg[k][1:] for k in ("x", "y", "yaw")}, pb.traffic, cfg))
+                    hit, rear = (bool(h) for h in hits({k: seg[k][1:] for k in ("x", "y", "yaw")}, pb.traffic, cfg))
                 r["vehicle_collision"].append(float(hit))
+                r["follower_contact"].append(float(rear))
         base["oracle"] += closest.tolist()
         for t in times:
             base["constant_velocity"].append(extrapolation_distance(d.odometry, float(t), cfg, turn=False))
@@ -200,6 +202,7 @@ def summarize(results: dict[str, dict[str, np.ndarray]], pairs: dict[str, str] |
         }
         if "vehicle_collision" in r:
             rf[name]["vehicle_collision_cycles"] = int(np.sum(r["vehicle_collision"]))
+            rf[name]["follower_contact_cycles"] = int(np.sum(r["follower_contact"]))
         if len(r["expected_expert_value"]):
             rf[name]["mean_expected_expert_value"] = float(r["expected_expert_value"].mean())
     if pairs is None:

@@ -15,7 +15,7 @@ from drive_irl.planner_warp.warp_init import init_warp
 
 ROOT = Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared"
-DATA = Path(__file__).resolve().parent / "data"
+DATA = Path(__file__).resolve().parent.parent / "world" / "data"  # the packaged CommonRoad sample
 
 init_warp()
 CUDA_DEVICES = [str(d) for d in wp.get_cuda_devices()] if wp.is_cuda_available() else []

@@ -96,11 +96,18 @@ def _bad_cases(tmp):
         (["train", tmp / "notbuf.h5", "--out", tmp / "t"], 1, "not a readable HDF5"),
         (["train", tmp / "missing.h5", "--out", tmp / "t"], 1, "file not found"),
         (["diagnose", tmp / "notbuf.h5"], 1, "not a readable HDF5"),
-        (["diagnose", tmp / "notbuf.h5", "--weights", "x"], 2, "NAME=FILE.toml"),
+        (["diagnose", tmp / "notbuf.h5", "--weights", "x"], 1, "no built-in of that name; built-in: expert"),
+        (["plan", "--config", "nonesuch", "--scenario", tmp / "bad.json", "--out", tmp / "o"], 1, "built-in: demo"),
+        # usage errors: one line too (click's own are three), exit 2
+        (["plan", "--out", tmp / "o"], 2, "drive-irl plan: Missing option '--scenario'"),
+        (["plan", "--scenario", tmp / "bad.json", "--out", tmp / "o", "--bogus"], 2, "No such option: --bogus"),
+        (["train", "--out", tmp / "t"], 2, "Missing argument"),
+        (["render", tmp, "--fps", "0", "--out", tmp / "v.gif"], 2, "--fps"),
+        (["import", "commonroad", "--out", tmp / "real"], 2, "--sample"),
         (
             ["evaluate", "--scenario", tmp / "bad.json", "--weights", "noequals", "--out", tmp / "e"],
-            2,
-            "expected NAME=FILE",
+            1,
+            "noequals: --weights: not found, and no built-in",
         ),
         (["import", "commonroad", tmp / "missing.xml", "--out", tmp / "i"], 1, ""),
         (["bench", "--sizes", "abc", "--out", tmp / "b.json"], 2, ""),
@@ -156,7 +163,7 @@ def test_bad_input_gives_one_line_errors(tmp_path, capsys):
         code, out, err = run_cli(args, capsys)
         assert code == want, (args, code, err)
         assert "Traceback" not in err + out, args
-        if want == 1:
+        if needle or want == 1:
             lines = [ln for ln in err.strip().splitlines() if not ln.startswith("Warp")]
             assert len(lines) == 1 and lines[0].startswith("error: "), (args, err)
             assert needle in lines[0], (args, lines[0])

@@ -238,7 +238,9 @@ def test_contact_check_of_a_driven_policy_matches_the_per_time_check(road):
         for i, t in enumerate(times):
             pose = {k: float(ego[k][i]) for k in ego}
             exact |= set(overlapping_at(vehicles, pose, float(t), cfg))
-        assert sorted(hits(ego, inputs, cfg)) == sorted(exact)
+        collided, rear = hits(ego, inputs, cfg)
+        assert sorted(collided + rear) == sorted(exact)
+        assert "behind" not in collided, "a replayed follower running into the ego is no collision of the ego"
         if lateral == 0.0:
             assert exact, "driving on into a slower car ahead (or standing before a faster one) must touch it"
     res = evaluate(
@@ -249,4 +251,4 @@ def test_contact_check_of_a_driven_policy_matches_the_per_time_check(road):
         max_cycles=3,
     )
     s = summarize(res)["reward_functions"]["expert"]
-    assert s["cycles"] == 3 and s["vehicle_collision_cycles"] == 0
+    assert s["cycles"] == 3 and s["vehicle_collision_cycles"] == 0 and "follower_contact_cycles" in s

@@ -50,19 +50,27 @@ def write_html_report(md_path: str | Path) -> Path:
     return out
 
 
+def contacts(r: dict) -> str:
+    """collisions / follower contacts of an evaluated reward function (empty without vehicles)."""
+    return (
+        f"{r['vehicle_collision_cycles']} / {r['follower_contact_cycles']}" if "vehicle_collision_cycles" in r else ""
+    )
+
+
 def evaluation_markdown(summary: dict, figures: list[Path], title: str) -> str:
     """report.md of ``drive-irl evaluate``: every reward function and baseline, the reductions with their 95 %
     intervals, the figures."""
     lines = [
         f"# {title}",
         "",
-        "| reward function or baseline | cycles | mean optimal distance [m] | std [m] | cycles touching a vehicle |",
+        "| reward function or baseline | cycles | mean optimal distance [m] | std [m] "
+        "| collisions / follower contacts |",
         "|---|---|---|---|---|",
     ]
     for n, r in summary["reward_functions"].items():
         lines.append(
             f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | {r['std_optimal_distance']:.3f} "
-            f"| {r.get('vehicle_collision_cycles', '')} |"
+            f"| {contacts(r)} |"
         )
     if summary["reductions"]:
         lines += ["", "| reduction | vs | change | 95 % interval | demonstrations |", "|---|---|---|---|---|"]

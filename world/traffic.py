@@ -123,34 +123,43 @@ def boxes_overlap(ax, ay, ac, as_, ahl, ahw, bx, by, bc, bs, bhl, bhw):
     return ~sep
 
 
-def hits(ego: dict[str, np.ndarray], inputs: TrafficInputs, cfg: Config) -> list[str]:
-    """Ids of the uploaded vehicles (``inputs``, every sub-step time of a cycle) whose boxes, grown by the traffic
-    margin, overlap the ego anywhere on its sub-step states ``ego`` (x, y, yaw at those times), no one exempt: the
-    check ``evaluate`` applies to the selected policy."""
+def hits(ego: dict[str, np.ndarray], inputs: TrafficInputs, cfg: Config) -> tuple[list[str], list[str]]:
+    """The uploaded vehicles (``inputs``, every sub-step time of a cycle) whose boxes, grown by the traffic margin,
+    overlap the ego on its sub-step states ``ego`` (x, y, yaw at those times): the check ``evaluate`` applies to
+    the selected policy. Returns (collisions, follower contacts): with ``[traffic] ignore_followers`` a contact
+    is a follower's when, at its first sub-step, the vehicle is behind the ego's rear and was in its corridor at
+    the cycle's start (the kernels' rule: a replayed car cannot react to the ego braking in front of it); every
+    other contact is a collision."""
     m = cfg.traffic.margin_m
     hl, hw = 0.5 * cfg.vehicle.length_m + m, 0.5 * cfg.vehicle.width_m + m
     n = inputs.poses.shape[0]
     if inputs.n == 0:
-        return []
+        return [], []
     ex, ey, yaw = (np.asarray(ego[k][:n], dtype=np.float64)[:, None] for k in ("x", "y", "yaw"))
     p = inputs.poses[: len(ex)]
-    # relative to the ego (world coordinates are float64; the SAT runs in float32 like the kernel)
+    rx, ry = p[..., 0] - ex, p[..., 1] - ey  # relative to the ego (float64 world, then float32 like the kernel)
+    c, s = np.cos(yaw).astype(np.float32), np.sin(yaw).astype(np.float32)
     hit = boxes_overlap(
         np.float32(0),
         np.float32(0),
-        np.cos(yaw).astype(np.float32),
-        np.sin(yaw).astype(np.float32),
+        c,
+        s,
         np.float32(hl),
         np.float32(hw),
-        (p[..., 0] - ex).astype(np.float32),
-        (p[..., 1] - ey).astype(np.float32),
+        rx.astype(np.float32),
+        ry.astype(np.float32),
         p[..., 2].astype(np.float32),
         p[..., 3].astype(np.float32),
         inputs.sizes[:, 0] + np.float32(m),
         inputs.sizes[:, 1] + np.float32(m),
     )
     hit &= inputs.speeds[: len(ex)] >= 0  # present in the scene
-    return [inputs.ids[i] for i in np.flatnonzero(hit.any(axis=0))]
+    along = rx * c + ry * s
+    follower = (along <= -0.5 * cfg.vehicle.length_m) & (inputs.sizes[:, 2] < 0.5) & bool(cfg.traffic.ignore_followers)
+    touched = hit.any(axis=0)
+    first = np.argmax(hit, axis=0)  # the first sub-step of each vehicle's contact decides whose it is
+    rear = touched & follower[first, np.arange(inputs.n)]
+    return [inputs.ids[i] for i in np.flatnonzero(touched & ~rear)], [inputs.ids[i] for i in np.flatnonzero(rear)]
 
 
 def poses_at(vehicles, t: float, exclude: str | None = None) -> list[tuple[Vehicle, float, float, float, float]]:
