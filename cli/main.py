@@ -568,8 +568,12 @@ def _write_plan_outputs(d: Path, res, cfg, device: str, sc, fmap) -> dict:
 def render_cmd(
     run_dir: Annotated[Path, typer.Argument(help="Output folder of drive-irl plan or evaluate (holds frames.h5).")],
     out: Annotated[
-        Path | None, typer.Option("--out", help="Video to write: .mp4 (H.264 through ffmpeg) or .gif.")
+        Path | None,
+        typer.Option(
+            "--out", help="Video to write: .mp4 (H.264 through ffmpeg) or .gif; or .png: the frame of --cycle."
+        ),
     ] = None,
+    cycle: Annotated[int, typer.Option("--cycle", min=0, help="The frame a .png --out shows.")] = 0,
     rerun: Annotated[
         Path | None, typer.Option("--rerun", help="Also (or only) a Rerun recording (.rrd) to scrub through.")
     ] = None,
@@ -582,16 +586,19 @@ def render_cmd(
     window: Annotated[float, typer.Option("--window", min=10.0, max=2000.0, help="Width of the view [m].")] = 80.0,
     every: Annotated[int, typer.Option("--every", min=1, max=1000, help="Draw every n-th cycle.")] = 1,
     max_frames: Annotated[int | None, typer.Option("--max-frames", min=1, help="At most this many frames.")] = None,
+    width: Annotated[
+        int, typer.Option("--width", min=160, max=3840, help="Frame width [px] (height 3/4 of it).")
+    ] = 960,
     config: ConfigOpt = None,
 ):
     """A video of a drive, one frame per planning cycle, following the car: the policy set coloured by value, the
     selected policy, the human and its projection, the other vehicles, speed and acceleration."""
-    from drive_irl.viz.render import VIDEO_SUFFIXES, load_run, log_rerun, render_video
+    from drive_irl.viz.render import IMAGE_SUFFIX, VIDEO_SUFFIXES, load_run, log_rerun, render_frame, render_video
 
     if out is None and rerun is None:
         fail("give --out drive.mp4 (or .gif) and/or --rerun drive.rrd", 2)
     if out is not None:
-        _out_file(out, VIDEO_SUFFIXES)
+        _out_file(out, (*VIDEO_SUFFIXES, IMAGE_SUFFIX))
     if rerun is not None:
         _out_file(rerun, (".rrd",), "--rerun")
     cfg = _load_cfg(config)
@@ -599,10 +606,13 @@ def render_cmd(
     if rerun is not None:
         n = log_rerun(run, cfg, rerun, every, max_frames)
         typer.echo(f"wrote {rerun}: {n} cycles (open with: rerun {rerun})")
-    if out is not None:
+    if out is not None and out.suffix.lower() == IMAGE_SUFFIX:
+        render_frame(run, cfg, out, cycle, window, width)
+        typer.echo(f"wrote {out}: cycle {cycle} of {run.frames.n}")
+    elif out is not None:
         with progress_bar(1, "render") as cb:
             try:
-                n = render_video(run, cfg, out, fps, window, every, max_frames, cb)
+                n = render_video(run, cfg, out, fps, window, every, max_frames, cb, width)
             except KeyboardInterrupt:
                 typer.echo(f"interrupted; {out} holds the frames drawn so far", err=True)
                 raise typer.Exit(130) from None

@@ -103,7 +103,7 @@ def test_render_writes_one_frame_per_cycle_with_the_policies_drawn(highway_run, 
         assert img.shape == (720, 960, 3)
         assert _policy_pixels(img) > blank[run] + 150, "the policy set must be visible in the frame"
     code, _, err = run_cli(["render", d / "plan", "--out", d / "x.avi"], capsys)
-    assert code == 1 and "allowed: .mp4, .gif" in err and len(err.strip().splitlines()) == 1
+    assert code == 1 and "allowed: .mp4, .gif, .png" in err and len(err.strip().splitlines()) == 1
     code, _, err = run_cli(["render", d, "--out", d / "x.gif"], capsys)
     assert code == 1 and "frames.h5" in err and len(err.strip().splitlines()) == 1
 

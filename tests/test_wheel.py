@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from .conftest import ROOT
+from .test_layers import LAYERS
 
 
 def _run(args, cwd, **kw):
@@ -23,7 +24,7 @@ def _run(args, cwd, **kw):
 def test_wheel_installs_and_plans_from_another_folder(tmp_path):
     pytest.importorskip("setuptools")
     src = tmp_path / "src"
-    keep = ("drive_irl", "world", "kernels", "planner_warp", "irl", "experiments", "benchmarks", "cli", "configs")
+    keep = (*LAYERS, "configs")
     src.mkdir()
     for name in keep:
         shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
@@ -51,6 +52,13 @@ def test_wheel_installs_and_plans_from_another_folder(tmp_path):
     _run([exe, "scenario", "make", "straight", "--length", "150", "--out", "s.json"], work)
     r = _run([exe, "plan", "--scenario", "s.json", "--cycles", "2", "--out", "run"], work)
     assert (work / "run" / "metrics.json").is_file(), r.stdout
+    # built-in names resolve to the packaged files; render draws from the run folder
+    _run(
+        [exe, "plan", "--scenario", "s.json", "--cycles", "2", "--config", "demo", "--weights", "expert", "--out", "d"],
+        work,
+    )
+    _run([exe, "render", "d", "--out", "d.gif", "--width", "320"], work)
+    assert (work / "d.gif").stat().st_size > 1000
     # every module of the source tree is in the wheel and imports
     code = (
         "import importlib, pkgutil, drive_irl; mods = [m.name for m in pkgutil.walk_packages(drive_irl.__path__, "

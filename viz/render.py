@@ -3,7 +3,8 @@ the car (``drive-irl render``), and as a Rerun recording to scrub through (``--r
 
 A video frame per planning cycle: the lane-centre feature map as ground plane, the kept policies coloured by
 value, the selected policy (black; dotted: the braking fallback), the human odometry over the horizon (red) and
-its projection (green, the closest policy), the other vehicles at the cycle's time (blue, the ego orange), the
+its projection (green, the closest policy), the other vehicles at the cycle's time (blue, with their predicted
+paths over the horizon, a dot where they will be at its end; the ego orange), the
 stop lines by signal state, and a panel of speed and acceleration over the drive so far."""
 
 from __future__ import annotations
@@ -26,10 +27,12 @@ from drive_irl.layout import CH_DRIVABLE, CH_LANE_CENTER, STATE_KEYS  # noqa: E4
 from drive_irl.planner_warp.frames import Frames, read_frames  # noqa: E402
 from drive_irl.world.maps import RoadMap  # noqa: E402
 from drive_irl.world.scenario import Scenario, read_scenario  # noqa: E402
-from drive_irl.world.traffic import poses_at  # noqa: E402
+from drive_irl.world.traffic import poses_at, predict  # noqa: E402
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
-SIZE_PX = (960, 720)  # a multiple of 16 each way (the H.264 encoder's block size)
+IMAGE_SUFFIX = ".png"  # one frame
+WIDTH_PX = 960
+"""default frame width; the height is 3/4 of it, both rounded to multiples of 16 (the H.264 encoder's block size)"""
 MAIN_AXES = (0.07, 0.30, 0.78, 0.65)
 """left, bottom, width, height of the map view in the frame (figure fractions)"""
 
@@ -85,15 +88,16 @@ def _red(stop_line, t: float) -> bool:
 class FrameDrawer:
     """Draws frame i of a run into a fixed-size RGB image (the ground plane is rasterized once per scenario)."""
 
-    def __init__(self, run: Run, cfg: Config, window_m: float = 80.0):
+    def __init__(self, run: Run, cfg: Config, window_m: float = 80.0, width_px: int = WIDTH_PX):
         self.run, self.cfg, self.window = run, cfg, window_m
         self.grounds = {}
         for sid, sc in run.scenarios.items():
             ov = RoadMap(sc, cfg.features).overview()
             on_road = ov.data[..., CH_DRIVABLE] > 0.5
             self.grounds[sid] = (np.where(on_road, ov.data[..., CH_LANE_CENTER], np.nan), ov.extent())
-        w, h = SIZE_PX
-        self.fig = plt.figure(figsize=(w / 100, h / 100), dpi=100)
+        w = 16 * max(1, round(width_px / 16))
+        h = 16 * max(1, round(0.75 * w / 16))
+        self.fig = plt.figure(figsize=(9.6, 9.6 * h / w), dpi=w / 9.6)  # the layout of 960 px, scaled
         self.ax = self.fig.add_axes(MAIN_AXES)
         self.cax = self.fig.add_axes([0.87, 0.30, 0.02, 0.65])
         self.panel = self.fig.add_axes([0.07, 0.06, 0.78, 0.17])
@@ -118,8 +122,12 @@ class FrameDrawer:
             ax.plot(e[:, 0], e[:, 1], color="black", lw=1.2)
         for s in sc.stop_lines:
             ax.plot(s.points[:, 0], s.points[:, 1], color="red" if _red(s, t) else "limegreen", lw=3)
+        ahead = t + np.linspace(0.0, cfg.planner.horizon_s, 9)
         for j, (veh, x, y, yaw, _) in enumerate(poses_at(sc.vehicles, t, self.run.ego_id)):
             if abs(x - cx) < half + 10 and abs(y - cy) < half + 10:
+                path = predict(veh, ahead, t, cfg.traffic.prediction)  # where the planner expects it
+                ax.plot(path[:, 0], path[:, 1], color="tab:blue", lw=0.9, alpha=0.6)
+                ax.plot(path[-1, 0], path[-1, 1], "o", color="tab:blue", ms=3, alpha=0.6)
                 ax.add_patch(
                     Polygon(
                         _box(x, y, yaw, veh.length_m, veh.width_m),
@@ -197,6 +205,7 @@ def render_video(
     every: int = 1,
     max_frames: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    width_px: int = WIDTH_PX,
 ) -> int:
     """Writes the video (MP4 through ffmpeg, or GIF) frame by frame; returns the frames written. Interrupted, the
     frames written so far make a playable file."""
@@ -209,11 +218,12 @@ def render_video(
         writer = imageio.get_writer(tmp, mode="I", duration=1000.0 / fps, loop=0)
     else:
         writer = imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=16)
-    drawer = FrameDrawer(run, cfg, window_m)
+    drawer = FrameDrawer(run, cfg, window_m, width_px)
     n = 0
     try:
         for k, i in enumerate(idx):
-            writer.append_data(drawer.draw(int(i)))
+            img = drawer.draw(int(i))
+            writer.append_data(img)
             n += 1
             if progress:
                 progress(k + 1, len(idx))
@@ -225,6 +235,25 @@ def render_video(
         else:
             tmp.unlink(missing_ok=True)
     return n
+
+
+def render_frame(
+    run: Run, cfg: Config, out: str | Path, cycle: int, window_m: float = 80.0, width_px: int = WIDTH_PX
+) -> None:
+    """One frame (the cycle-th of the run's frames) as a PNG, written atomically."""
+    import imageio.v2 as imageio
+
+    if not 0 <= cycle < run.frames.n:
+        raise InputError(f"--cycle {cycle} is outside the run's frames (0 to {run.frames.n - 1})", key="--cycle")
+    drawer = FrameDrawer(run, cfg, window_m, width_px)
+    try:
+        img = drawer.draw(cycle)
+    finally:
+        drawer.close()
+    out = Path(out)
+    tmp = out.with_name(out.stem + ".tmp" + out.suffix)
+    imageio.imwrite(tmp, img)
+    tmp.replace(out)
 
 
 def log_rerun(run: Run, cfg: Config, out: str | Path, every: int = 1, max_frames: int | None = None) -> int:
