@@ -34,7 +34,7 @@ from drive_irl.irl.evaluate import bootstrap_reduction, evaluate, summarize, wri
 from drive_irl.irl.plots import evaluation_figures, training_figure
 from drive_irl.irl.record import record
 from drive_irl.irl.train import chosen_line, train
-from drive_irl.viz.report import contacts, write_html_report
+from drive_irl.viz.report import contacts, evaluation_markdown, write_html_report
 from drive_irl.world.generators import make
 from drive_irl.world.scenario import Scenario, read_scenario
 
@@ -380,11 +380,12 @@ def run_transfer(
         "validation_scenarios": [sc.id for sc in validation_sets or ()],
         "test_scenarios": [sc.id for sc in test_sets],
     }
-    evaluation_figures(results, weights, out)
+    figs = evaluation_figures(results, weights, out)
     write_per_cycle(out / "per_cycle.csv", results)
     for n, w in weights.items():
         (out / f"weights_{n}.toml").write_text(w.to_toml())
     _write(out / "summary.json", json.dumps(summary, indent=2))
+    _write_report(out, evaluation_markdown(test, figs, f"drive-irl: test drives of {out.name}"))
     return summary
 
 
@@ -456,6 +457,8 @@ def run_planted(
         "below_20pct_of_random": d_i <= 0.2 * d_r,
     }
     _write(out / "summary.json", json.dumps(s, indent=2))
+    checks = [f"- {k}: {v:.3f}" if isinstance(v, float) else f"- {k}: {v}" for k, v in s["checks"].items()]
+    _write_report(out, (out / "report.md").read_text() + "\n## Checks\n\n" + "\n".join(checks) + "\n")
     return s
 
 

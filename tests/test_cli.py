@@ -200,3 +200,42 @@ def test_weights_random_writes_the_demos_random_reward(tmp_path, capsys):
     assert w.theta == random_inits([9])["random_9"].theta
     code, out, err = run_cli(["weights", "random", "--seed", "9", "--out", str(tmp_path / "r.png")], capsys)
     assert code == 1 and "unsupported file type" in err
+
+
+def test_every_option_has_help_and_a_readable_metavar():
+    """--help of every command documents every parameter; no type noise such as <list[Path]> after a metavar."""
+    import typer
+
+    from drive_irl.cli.main import app
+
+    missing, noisy = [], []
+
+    def walk(cmd, path):
+        if hasattr(cmd, "commands"):
+            for name, sub in cmd.commands.items():
+                walk(sub, [*path, name])
+            return
+        ctx = typer.main.get_command(app).make_context("drive-irl", [], resilient_parsing=True)
+        for p in cmd.params:
+            if p.name != "help" and not getattr(p, "help", None):
+                missing.append(f"{' '.join(path)} {p.name}")
+            rec = p.get_help_record(ctx)
+            if rec and "list[" in rec[0]:
+                noisy.append(rec[0])
+
+    walk(typer.main.get_command(app), ["drive-irl"])
+    assert not missing, missing
+    assert not noisy, noisy
+
+
+def test_scenario_show_around_a_time(tmp_path, capsys):
+    f = tmp_path / "h.json"
+    run_cli(["scenario", "make", "highway", "--length", "300", "--out", f], capsys)
+    code, out, err = run_cli(
+        ["scenario", "show", f, "--around", "5", "--window", "60", "--out", tmp_path / "z.png"], capsys
+    )
+    assert code == 0, err
+    assert (tmp_path / "z.png").stat().st_size > 10_000
+    code, out, err = run_cli(["scenario", "show", f, "--around", "500", "--out", tmp_path / "y.png"], capsys)
+    assert code == 1 and "outside demonstration" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "y.png").exists()
