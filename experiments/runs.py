@@ -34,7 +34,7 @@ from drive_irl.irl.evaluate import bootstrap_reduction, evaluate, summarize, wri
 from drive_irl.irl.plots import evaluation_figures, training_figure
 from drive_irl.irl.record import record
 from drive_irl.irl.train import chosen_line, train
-from drive_irl.viz.report import contacts, evaluation_markdown, write_html_report
+from drive_irl.viz.report import contacts, evaluation_markdown, reduction_rows, write_html_report
 from drive_irl.world.generators import make
 from drive_irl.world.scenario import Scenario, read_scenario
 
@@ -544,13 +544,7 @@ def dataset_report(summary: dict) -> str:
         ]
         for n, r in t["reward_functions"].items():
             lines.append(f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | {contacts(r)} |")
-        lines += ["", "| reduction | vs | change | 95 % interval over cars | cars |", "|---|---|---|---|---|"]
-        for n, r in t["reductions"].items():
-            lo, hi = r["optimal_distance_ci"]
-            lines.append(
-                f"| {n} | {r['vs']} | {-100 * r['optimal_distance']:+.0f} % | {-100 * hi:+.0f} to {-100 * lo:+.0f} % "
-                f"| {r['demonstrations']} |"
-            )
+        lines += ["", *reduction_rows(t["reductions"], "cars")]
         sp = t.get("random_seeds")
         if sp and sp.get("pooled"):
             p = sp["pooled"]

@@ -57,6 +57,18 @@ def contacts(r: dict) -> str:
     )
 
 
+def reduction_rows(reductions: dict, groups: str = "demonstrations") -> list[str]:
+    """A Markdown table of an evaluation's reductions with their 95 % intervals over ``groups``."""
+    rows = [f"| reduction | vs | change | 95 % interval over {groups} | {groups} |", "|---|---|---|---|---|"]
+    for n, r in reductions.items():
+        lo, hi = r["optimal_distance_ci"]
+        rows.append(
+            f"| {n} | {r['vs']} | {-100 * r['optimal_distance']:+.0f} % | {-100 * hi:+.0f} to {-100 * lo:+.0f} % "
+            f"| {r['demonstrations']} |"
+        )
+    return rows
+
+
 def evaluation_markdown(summary: dict, figures: list[Path], title: str) -> str:
     """report.md of ``drive-irl evaluate``: every reward function and baseline, the reductions with their 95 %
     intervals, the figures."""
@@ -73,13 +85,7 @@ def evaluation_markdown(summary: dict, figures: list[Path], title: str) -> str:
             f"| {contacts(r)} |"
         )
     if summary["reductions"]:
-        lines += ["", "| reduction | vs | change | 95 % interval | demonstrations |", "|---|---|---|---|---|"]
-        for n, r in summary["reductions"].items():
-            lo, hi = r["optimal_distance_ci"]
-            lines.append(
-                f"| {n} | {r['vs']} | {-100 * r['optimal_distance']:+.0f} % | {-100 * hi:+.0f} to {-100 * lo:+.0f} % "
-                f"| {r['demonstrations']} |"
-            )
+        lines += ["", *reduction_rows(summary["reductions"])]
     if summary.get("cycles_left_out"):
         lines += ["", f"{summary['cycles_left_out']} cycle(s) some reward function could not plan: left out for all."]
     lines.append("")
