@@ -694,6 +694,15 @@ def record_cmd(
     max_cycles: Annotated[
         int | None, typer.Option("--max-cycles", min=1, help="At most this many cycles per demonstration.")
     ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(
+            "--workers", min=1, max=4096, help="Record on a local Ray cluster of N processes (extra distributed)."
+        ),
+    ] = None,
+    address: Annotated[
+        str | None, typer.Option("--address", help="Record on the Ray cluster at this address (e.g. auto).")
+    ] = None,
     config: ConfigOpt = None,
 ):
     """Play back demonstrations and write a replay buffer (HDF5), cycle by cycle. Plans at the paper's scale
@@ -715,7 +724,12 @@ def record_cmd(
             bar(done, total)
 
         try:
-            st = record(jobs, cfg, w, str(out), device, resume, stride, max_cycles, cb)
+            if workers is not None or address is not None:
+                from drive_irl.irl.fleet import record_fleet
+
+                st = record_fleet(jobs, cfg, w, out, workers, address, device, resume, stride, max_cycles, bar)
+            else:
+                st = record(jobs, cfg, w, str(out), device, resume, stride, max_cycles, cb)
         except KeyboardInterrupt:
             typer.echo(f"interrupted; {out} holds every finished cycle (continue with --resume)", err=True)
             raise typer.Exit(130) from None

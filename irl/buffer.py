@@ -36,6 +36,9 @@ RESUME_KEYS = ("recording_weights", "config", "stride", "max_cycles")
 CHUNK_POLICIES = 1024
 CHUNK_CYCLES = 64
 CHUNK_DEMOS = 1024
+MANIFEST_SCHEMA = "drive-irl-replay-buffer-manifest"
+MANIFEST_VERSION = 1
+"""a buffer recorded by a fleet (irl/fleet.py): shards listed in playback order with their SHA-256"""
 COUNTERS = ("n_cycle_rows", "n_policy_rows", "n_demo_rows")
 """the commit counters: committed rows of cycles, policies and demonstration indices (padding included)"""
 PAD_SOURCE = -1
@@ -397,6 +400,10 @@ def read_buffer(path: str | Path) -> Buffer:
         f = h5py.File(p, "r", locking=False)
     except (OSError, BlockingIOError) as e:
         raise _open_error(p, e) from None
+    if f.attrs.get("schema") == MANIFEST_SCHEMA:
+        with f:
+            shards = json.loads(f.attrs["shards"])
+        return _read_shards(p, shards)
     try:
         with f:
             check_schema(f, p)
@@ -416,6 +423,59 @@ def read_buffer(path: str | Path) -> Buffer:
     b = Buffer(p, attrs=attrs, sources=sources, **out)
     _validate(b, p)
     return _without_padding(b)
+
+
+def _read_shards(p: Path, shards: list[dict]) -> Buffer:
+    """The shards of a manifest as one buffer, in the manifest's (playback) order, each checked against its
+    SHA-256: the same arrays and sources one process would have recorded."""
+    from .fleet import sha256
+
+    missing = [s["file"] for s in shards if not s["sha256"]]
+    if missing:
+        raise InputError(
+            f"incomplete fleet recording: {len(missing)} of {len(shards)} shards missing (continue it with record "
+            "--workers N --resume)",
+            p,
+        )
+    parts = []
+    for s in shards:
+        f = p.parent / s["file"]
+        if not f.is_file():
+            raise InputError(f"shard {s['file']} is missing", p)
+        if sha256(f) != s["sha256"]:
+            raise InputError(f"shard {s['file']} does not match its checksum (changed or damaged)", p)
+        parts.append(read_buffer(f))
+    if not parts:
+        raise InputError("a manifest without shards", p)
+    first = parts[0]
+    cat = lambda name: np.concatenate([getattr(b, name) for b in parts])  # noqa: E731
+    pol = np.cumsum([0] + [len(b.value) for b in parts[:-1]])
+    dem = np.cumsum([0] + [len(b.demo_index) for b in parts[:-1]])
+    src = np.cumsum([0] + [len(b.sources) for b in parts[:-1]])
+    merged = Buffer(
+        p,
+        features=cat("features"),
+        distance=cat("distance"),
+        value=cat("value"),
+        offset=np.concatenate([b.offset + o for b, o in zip(parts, pol, strict=True)]),
+        count=cat("count"),
+        demo_offset=np.concatenate([b.demo_offset + o for b, o in zip(parts, dem, strict=True)]),
+        demo_count=cat("demo_count"),
+        demo_index=cat("demo_index"),
+        selected=cat("selected"),
+        start_state=cat("start_state"),
+        t=cat("t"),
+        source=np.concatenate([b.source + o for b, o in zip(parts, src, strict=True)]).astype(first.source.dtype),
+        best_distance=cat("best_distance"),
+        fallback=cat("fallback"),
+        attrs={**first.attrs, "n_cycles": sum(b.n_cycles for b in parts)},
+        sources=[s_ for b in parts for s_ in b.sources],
+    )
+    for b in parts[1:]:
+        for key in ("recording_weights", "config", "stride", "max_cycles"):
+            if str(b.attrs.get(key)) != str(first.attrs.get(key)):
+                raise InputError(f"shard {b.path.name} was recorded with another {key}", p)
+    return merged
 
 
 def _without_padding(b: Buffer) -> Buffer:
