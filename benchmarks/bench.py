@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
+from drive_irl.config import Config, PlannerConfig, configs_dir, load_driver_style, load_weights
 from drive_irl.errors import InputError
 from drive_irl.layout import STATE_KEYS, K
 from drive_irl.planner_warp.planner import Planner
@@ -75,7 +75,10 @@ def bench(
     sizes: list[tuple[int, int]] | None = None,
     quick: bool = False,
     log: Callable[[str], None] = print,
+    fleet: tuple[int, ...] = (),
 ) -> dict:
+    """``fleet``: also record one set of demonstrations on a local Ray cluster of each of these sizes
+    (``bench_fleet``; minutes, so asked for by ``--fleet N``)."""
     init_warp()
     dev = wp.get_device(device) if device in [str(d) for d in wp.get_devices()] else None
     if dev is None:
@@ -117,6 +120,48 @@ def bench(
     out["traffic"] = bench_traffic(dev, quick, log)
     out["record"] = bench_record(sc, dev, quick, log)
     out["train"] = bench_train(quick, log)
+    if fleet:
+        out["fleet"] = bench_fleet(str(dev), fleet, quick, log)
+    return out
+
+
+def bench_fleet(device: str, workers: tuple[int, ...], quick: bool, log) -> dict:
+    """``record --workers W`` for each W on one set of jobs (6 curvy roads, 2 drivers each, in groups of one
+    scenario): wall time including Ray's start, cycles per second, the speed-up over the first W, and whether
+    every merged buffer equals the first one."""
+    from drive_irl.irl.buffer import read_buffer
+    from drive_irl.irl.fleet import record_fleet
+
+    styles = tuple(load_driver_style(configs_dir() / "drivers" / f"{n}.toml") for n in ("calm", "sporty"))
+    jobs = [(make("curvy", seed, styles=styles, length_m=300.0), None) for seed in range(1, 7)]
+    n, a = (256, 16) if quick else (512, 32)
+    lon, lat = split_actions(a)
+    cfg = Config(PlannerConfig(budget=n, actions_lon=lon, actions_lat=lat))
+    cycles = 10 if quick else 80
+    w = load_weights(configs_dir() / "weights" / "expert.toml")
+    out: dict = {"states": n, "actions": a, "max_cycles_per_demo": cycles, "runs": []}
+    first = None
+    with tempfile.TemporaryDirectory() as d:
+        for k in workers:
+            p = Path(d) / f"w{k}.h5"
+            t0 = time.perf_counter()
+            st = record_fleet(jobs, cfg, w, p, workers=k, device=device, max_cycles=cycles)
+            dt = time.perf_counter() - t0
+            b = read_buffer(p)
+            same = True
+            if first is None:
+                first = b
+            else:
+                same = all(
+                    np.array_equal(getattr(first, f), getattr(b, f))
+                    for f in ("features", "distance", "value", "offset", "demo_index", "start_state", "t", "source")
+                )
+            out["runs"].append({"workers": k, "cycles": st.cycles, "wall_s": dt, "cycles_per_s": st.cycles / dt,
+                                "identical_to_first": bool(same)})  # fmt: skip
+            log(f"fleet of {k}: {st.cycles} cycles in {dt:.1f} s ({st.cycles / dt:.1f}/s)")
+    base = out["runs"][0]["wall_s"]
+    for r in out["runs"]:
+        r["speedup"] = base / r["wall_s"]
     return out
 
 

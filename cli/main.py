@@ -1209,6 +1209,17 @@ def bench_cmd(
         str | None, typer.Option("--sizes", help="STATESxACTIONS,... (default: a sweep per device).")
     ] = None,
     quick: Annotated[bool, typer.Option("--quick", help="Fewer sizes and repeats (CI-sized).")] = False,
+    fleet: Annotated[
+        list[int] | None,
+        typer.Option(
+            "--fleet",
+            metavar="N",
+            min=1,
+            max=256,
+            help="Also record on local Ray fleets of N workers "
+            "(repeat, e.g. --fleet 1 --fleet 2; minutes; extra distributed).",
+        ),
+    ] = None,
 ):
     """Time the kernels, the full cycle (eager and CUDA graph), record and train; write JSON."""
     from drive_irl.benchmarks.bench import bench, parse_sizes
@@ -1218,7 +1229,7 @@ def bench_cmd(
     except InputError as e:
         fail(str(e), 2)
     _out_file(out, (".json",))  # before the benchmark runs
-    res = bench(device, sz, quick, log=typer.echo)
+    res = bench(device, sz, quick, log=typer.echo, fleet=tuple(fleet or ()))
     res["command"] = " ".join(["drive-irl", *sys.argv[1:]])
     _write_json(out, res)
     typer.echo(f"wrote {out}")

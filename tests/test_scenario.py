@@ -121,3 +121,13 @@ def test_the_preview_driver_model_keeps_its_lane_and_shows_its_style():
         inside = float(np.mean(m[curve, CH_LANE_OFFSET] * np.sign(m[curve, CH_CURVE])))
         out[len(out)] = (od.v[curve].mean(), od.v[straight].max(), inside)
     assert out[1][0] > out[0][0] + 1.0 and out[2][1] > out[0][1] + 2.0 and out[3][2] > out[0][2] + 0.1
+
+
+def test_one_driver_style_twice_gives_two_demonstrations_with_their_own_ids():
+    from drive_irl.config import configs_dir, load_driver_style
+    from drive_irl.world.generators import make
+
+    calm = load_driver_style(configs_dir() / "drivers" / "calm.toml")
+    sc = make("straight", 3, styles=(calm, calm), length_m=200.0)
+    assert [d.id for d in sc.demonstrations] == ["human-calm-1", "human-calm-2"]
+    assert not np.array_equal(sc.demonstrations[0].odometry.x, sc.demonstrations[1].odometry.x)

@@ -232,5 +232,7 @@ def make(
     model = {"pursuit": drive, "preview": drive_preview}
     # in traffic every style drives the traffic model (car following and lane changes)
     pick = (lambda st: drive_traffic) if sc.vehicles else (lambda st: model[st.model])  # noqa: E731
-    demos = tuple(pick(st)(sc, st, seed=seed * 1000 + i, demo_id=f"human-{st.name}") for i, st in enumerate(styles))
+    names = [st.name for st in styles]
+    ids = [f"human-{n}" if names.count(n) == 1 else f"human-{n}-{names[:i].count(n) + 1}" for i, n in enumerate(names)]
+    demos = tuple(pick(st)(sc, st, seed=seed * 1000 + i, demo_id=ids[i]) for i, st in enumerate(styles))
     return replace(sc, demonstrations=demos)
