@@ -932,7 +932,7 @@ def evaluate_cmd(
     from drive_irl.irl.evaluate import evaluate, summarize, write_per_cycle
     from drive_irl.irl.plots import evaluation_figures
     from drive_irl.planner_warp.frames import FrameLog
-    from drive_irl.viz.report import evaluation_markdown, write_html_report
+    from drive_irl.viz.report import evaluation_markdown, write_report
     from drive_irl.world.scenario import write_scenario
 
     ws = _named_weights(weights)
@@ -960,10 +960,7 @@ def evaluate_cmd(
     _write_json(d / "summary.json", summary)
     write_per_cycle(d / "per_cycle.csv", res)
     figs = evaluation_figures(res, ws, d)
-    md = d / "report.md"
-    md.with_name("report.md.tmp").write_text(evaluation_markdown(summary, figs, f"drive-irl evaluate: {d.name}"))
-    md.with_name("report.md.tmp").replace(md)
-    write_html_report(md)
+    write_report(d, evaluation_markdown(summary, figs, f"drive-irl evaluate: {d.name}"))
     for n, r in summary["reward_functions"].items():
         typer.echo(
             f"{n}: {r['cycles']} cycles, optimal-policy distance {r['mean_optimal_distance']:.3f} "

@@ -34,7 +34,7 @@ from drive_irl.irl.evaluate import bootstrap_reduction, evaluate, summarize, wri
 from drive_irl.irl.plots import evaluation_figures, training_figure
 from drive_irl.irl.record import record
 from drive_irl.irl.train import chosen_line, train
-from drive_irl.viz.report import contacts, evaluation_markdown, reduction_rows, write_html_report
+from drive_irl.viz.report import contacts, evaluation_markdown, reduction_rows, write_report
 from drive_irl.world.generators import make
 from drive_irl.world.scenario import Scenario, read_scenario
 
@@ -293,7 +293,7 @@ def run_demo(
             report.append(f"![{kind} {f.stem}]({kind}/{f.name})")
         report.append("")
         _write(out / "summary.json", json.dumps(summary, indent=2))
-        _write_report(out, "\n".join(report) + "\n")
+        write_report(out, "\n".join(report) + "\n")
     summary["elapsed_s"] = round(time.perf_counter() - t_start, 1)
     report.insert(
         2,
@@ -301,7 +301,7 @@ def run_demo(
         f"{cfg.planner.actions} actions, command `drive-irl demo{' --quick' if quick else ''}`.\n",
     )
     _write(out / "summary.json", json.dumps(summary, indent=2))
-    _write_report(out, "\n".join(report) + "\n")
+    write_report(out, "\n".join(report) + "\n")
     return summary
 
 
@@ -309,12 +309,6 @@ def _write(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text)
     tmp.replace(path)
-
-
-def _write_report(out: Path, text: str) -> None:
-    """report.md and, beside it, the self-contained report.html."""
-    _write(out / "report.md", text)
-    write_html_report(out / "report.md")
 
 
 # ------------------------------------------------------------------------------------------- more experiments
@@ -385,7 +379,7 @@ def run_transfer(
     for n, w in weights.items():
         (out / f"weights_{n}.toml").write_text(w.to_toml())
     _write(out / "summary.json", json.dumps(summary, indent=2))
-    _write_report(out, evaluation_markdown(test, figs, f"drive-irl: test drives of {out.name}"))
+    write_report(out, evaluation_markdown(test, figs, f"drive-irl: test drives of {out.name}"))
     return summary
 
 
@@ -458,7 +452,7 @@ def run_planted(
     }
     _write(out / "summary.json", json.dumps(s, indent=2))
     checks = [f"- {k}: {v:.3f}" if isinstance(v, float) else f"- {k}: {v}" for k, v in s["checks"].items()]
-    _write_report(out, (out / "report.md").read_text() + "\n## Checks\n\n" + "\n".join(checks) + "\n")
+    write_report(out, (out / "report.md").read_text() + "\n## Checks\n\n" + "\n".join(checks) + "\n")
     return s
 
 
@@ -525,7 +519,7 @@ def run_dataset(
         summary["cross"][name] = {"train": c["train"], "test": t, "test_scenarios": [sc.id for sc in test]}
         log(f"{name}: weights of {c['train']} on {len(test)} files")
     _write(out / "summary.json", json.dumps(summary, indent=2))
-    _write_report(out, dataset_report(summary))
+    write_report(out, dataset_report(summary))
     return summary
 
 

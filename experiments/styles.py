@@ -19,6 +19,7 @@ from drive_irl.irl.buffer import read_buffer
 from drive_irl.irl.evaluate import BASELINES, evaluate
 from drive_irl.irl.record import record
 from drive_irl.irl.train import train
+from drive_irl.viz.report import write_report
 from drive_irl.world.generators import make
 
 NEUTRAL = DriverStyle(
@@ -138,4 +139,27 @@ def run_styles(
         entry["told_apart"] = all(entry[s.name]["paired"]["told_apart"] for s in styles)
         summary["pairs"][pair] = entry
         (out / "summary.json").write_text(json.dumps(summary, indent=1))
+        write_report(out, styles_markdown(summary))
     return summary
+
+
+def styles_markdown(summary: dict) -> str:
+    """report.md of the styles experiment: per pair and style, its drives' distance under its own and the other
+    style's learned weights, the paired difference and whether the pair is told apart."""
+    lines = ["# drive-irl experiment styles", ""]
+    for pair, e in summary["pairs"].items():
+        lines += [
+            f"## {pair}: {'told apart' if e['told_apart'] else 'not told apart'}",
+            "",
+            "| drives of | cycles | own weights [m] | other's weights [m] | other - own [m] | told apart |",
+            "|---|---|---|---|---|---|",
+        ]
+        for s in e["styles"]:
+            r = e[s["name"]]
+            p = r["paired"]
+            lines.append(
+                f"| {s['name']} | {r['cycles']} | {r['own_weights_m']:.3f} | {r['other_weights_m']:.3f} | "
+                f"{p['mean']:+.3f} +- {p['se']:.3f} | {'yes' if p['told_apart'] else 'no'} |"
+            )
+        lines.append("")
+    return "\n".join(lines)

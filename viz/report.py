@@ -31,6 +31,15 @@ def _embed(match: re.Match, folder: Path) -> str:
     return f'{match.group(1)}"data:{mime};base64,{data}"'
 
 
+def write_report(folder: str | Path, text: str) -> None:
+    """``folder/report.md`` (atomically) and, beside it, the self-contained report.html."""
+    md = Path(folder) / "report.md"
+    tmp = md.with_name(md.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(md)
+    write_html_report(md)
+
+
 def write_html_report(md_path: str | Path) -> Path:
     """report.html beside ``md_path``: the Markdown (tables included) as HTML, every local figure as a data URI;
     written atomically. Returns its path."""
