@@ -112,11 +112,13 @@ def record_fleet(
     groups = groups_of(jobs, cfg, stride, max_cycles)
     known = _manifest_shards(out) if resume and out.exists() else {}
     stats = RecordStats()
-    todo, done_shards = [], dict(known)
+    todo, done_shards, kept = [], dict(known), 0
     for g in groups:
         f = folder / g.name
         if g.name in known and f.is_file() and sha256(f) == known[g.name]:
-            stats.skipped_resume += 1
+            with h5py.File(f, "r") as h:
+                stats.skipped_resume += int(h.attrs["n_cycles"])  # cycles already there
+            kept += 1
         else:
             todo.append(g)
     started = not ray.is_initialized()
@@ -130,7 +132,7 @@ def record_fleet(
             for g in todo
         }
         n = len(groups)
-        finished = stats.skipped_resume
+        finished = kept
         if progress:
             progress(finished, n)
         while pending:

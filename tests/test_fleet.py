@@ -76,3 +76,12 @@ def test_two_workers_record_what_one_process_records_with_a_worker_killed(scenar
     shard.write_bytes(shard.read_bytes() + b"\0")
     code, _, err = run_cli(["train", d / "two.h5", "--epochs", "1", "--out", d / "t"], capsys)
     assert code == 1 and "does not match its checksum" in err and len(err.strip().splitlines()) == 1
+    # --resume records again only the shard that no longer matches its checksum
+    r = subprocess.run(
+        [sys.executable, "-m", "drive_irl.cli.main", "record", *args, "--workers", "2", "--resume",
+         "--out", str(d / "two.h5")],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "25 new cycles (125 already there)" in r.stdout, r.stdout
+    assert_same_buffer(one, read_buffer(d / "two.h5"))
