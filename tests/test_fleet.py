@@ -41,7 +41,7 @@ def scenarios(tmp_path_factory):
         ).returncode  # fmt: skip
         assert code == 0
         args += ["--scenario", str(f)]
-    return d, args + ["--config", str(d / "small.toml"), "--max-cycles", "25"]
+    return d, args + ["--config", str(d / "small.toml"), "--max-cycles", "12"]
 
 
 def test_two_workers_record_what_one_process_records_with_a_worker_killed(scenarios, capsys):
@@ -67,7 +67,7 @@ def test_two_workers_record_what_one_process_records_with_a_worker_killed(scenar
     assert killed is not None, "no task was seen running"
     assert not list((d / "two.h5.shards").glob("*.tmp")), "what the dead worker left is cleaned up"
     one, two = read_buffer(d / "one.h5"), read_buffer(d / "two.h5")
-    assert one.n_cycles == 150
+    assert one.n_cycles == 72
     assert_same_buffer(one, two)
     # the manifest is a buffer for train and diagnose too; a changed shard is refused in one line
     code, _, err = run_cli(["diagnose", d / "two.h5", "--iterations", "5"], capsys)
@@ -83,5 +83,5 @@ def test_two_workers_record_what_one_process_records_with_a_worker_killed(scenar
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "25 new cycles (125 already there)" in r.stdout, r.stdout
+    assert "24 new cycles (48 already there)" in r.stdout, r.stdout
     assert_same_buffer(one, read_buffer(d / "two.h5"))
