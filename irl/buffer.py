@@ -101,55 +101,36 @@ class BufferWriter:
         self.path = Path(path)
         if resume and self.path.exists():
             try:
-                self.f = h5py.File(self.path, "a")
+                f = h5py.File(self.path, "r")
             except (OSError, BlockingIOError) as e:
                 raise _open_error(self.path, e) from None
-            check_schema(self.f, self.path)
-            for key in RESUME_KEYS:
-                if key in attrs and str(self.f.attrs.get(key)) != str(attrs[key]):
-                    was, now = self.f.attrs.get(key), attrs[key]
-                    self.f.close()
-                    detail = f" (recorded {was}, now {now})" if len(f"{was}{now}") < 60 else ""
-                    raise InputError(f"cannot resume: its {key} differs from this run's{detail}", self.path)
-            self.sources = json.loads(self.f.attrs["sources"])
+            with f:
+                check_schema(f, self.path)
+                for key in RESUME_KEYS:
+                    if key in attrs and str(f.attrs.get(key)) != str(attrs[key]):
+                        was, now = f.attrs.get(key), attrs[key]
+                        detail = f" (recorded {was}, now {now})" if len(f"{was}{now}") < 60 else ""
+                        raise InputError(f"cannot resume: its {key} differs from this run's{detail}", self.path)
+                kept = {k: v for k, v in f.attrs.items() if k not in (*COUNTERS, "n_cycles", "sources")}
+            # Resuming never appends to a file a killed writer left: its committed cycles are copied into a fresh
+            # file that replaces it (HDF5 metadata the killed process had written past its last flush could
+            # otherwise be overwritten by the new writer's allocations).
+            old = read_buffer(self.path)
+            tmp = self._create({**kept, **attrs})
+            self.f = h5py.File(tmp, "a")
+            self.rows_c = self.rows_p = self.rows_d = self.n_cycles = 0
+            self.sources = list(old.sources)
+            self.f.attrs["sources"] = json.dumps(self.sources)
+            for lo in range(0, old.n_cycles, RESUME_BATCH):
+                self._write([_record_of(old, c) for c in range(lo, min(lo + RESUME_BATCH, old.n_cycles))])
+            self.f.flush()
+            self.f.close()
+            tmp.replace(self.path)
+            self.f = h5py.File(self.path, "a")
         else:
             if self.path.exists() and not overwrite:
                 raise InputError("exists; pass --resume to continue it or remove it", self.path)
-            if not self.path.parent.is_dir():
-                raise InputError("its folder does not exist", self.path)
-            # A new buffer is built under a unique temporary name and then linked to its name, which fails if
-            # the name exists: of two recordings started at once on one new file, exactly one gets it.
-            try:
-                fd, tmpname = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
-            except OSError as e:
-                raise InputError(f"cannot write here: {e.strerror}", self.path) from None
-            os.close(fd)
-            tmp = Path(tmpname)
-            try:
-                self.f = h5py.File(tmp, "w")  # default format: no open-for-write flag survives a kill
-            except (OSError, BlockingIOError) as e:
-                tmp.unlink(missing_ok=True)
-                raise _open_error(tmp, e) from None
-            self.f.attrs["schema"] = SCHEMA
-            self.f.attrs["schema_version"] = SCHEMA_VERSION
-            self.f.attrs["feature_names"] = json.dumps(list(FEATURE_NAMES))
-            self.f.attrs["tool_version"] = __version__
-            for k, v in attrs.items():
-                self.f.attrs[k] = v
-            self.f.attrs["sources"] = "[]"
-            self.f.attrs["n_cycles"] = 0
-            for name in COUNTERS:
-                self.f.attrs[name] = 0
-            g = self.f.create_group("policies")
-            for name, (dt, shape) in POLICY_SETS.items():
-                # lzf: fast enough for hundreds of cycles per second (gzip costs milliseconds per cycle)
-                _growing(g, name, dt, shape, CHUNK_POLICIES, compression="lzf", shuffle=True)
-            g = self.f.create_group("cycles")
-            for name, (dt, shape) in CYCLE_SETS.items():
-                _growing(g, name, dt, shape, CHUNK_CYCLES, compression="gzip", compression_opts=4)
-            _growing(self.f, "demos/index", np.int32, (), CHUNK_DEMOS, compression="gzip", compression_opts=4)
-            self.f.flush()
-            self.f.close()
+            tmp = self._create(attrs)
             if overwrite:
                 tmp.replace(self.path)
             else:
@@ -163,6 +144,44 @@ class BufferWriter:
             self.sources = []
         self.n_cycles = int(self.f.attrs["n_cycles"])
         self.rows_c, self.rows_p, self.rows_d = (int(self.f.attrs[k]) for k in COUNTERS)
+
+    def _create(self, attrs: dict) -> Path:
+        """An empty buffer with ``attrs`` under a unique temporary name beside the path (closed); returns it."""
+        if not self.path.parent.is_dir():
+            raise InputError("its folder does not exist", self.path)
+        # A new buffer is built under a unique temporary name and then linked to its name, which fails if the
+        # name exists: of two recordings started at once on one new file, exactly one gets it.
+        try:
+            fd, tmpname = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
+        except OSError as e:
+            raise InputError(f"cannot write here: {e.strerror}", self.path) from None
+        os.close(fd)
+        tmp = Path(tmpname)
+        try:
+            f = h5py.File(tmp, "w")  # default format: no open-for-write flag survives a kill
+        except (OSError, BlockingIOError) as e:
+            tmp.unlink(missing_ok=True)
+            raise _open_error(tmp, e) from None
+        with f:
+            f.attrs["schema"] = SCHEMA
+            f.attrs["schema_version"] = SCHEMA_VERSION
+            f.attrs["feature_names"] = json.dumps(list(FEATURE_NAMES))
+            f.attrs["tool_version"] = __version__
+            for k, v in attrs.items():
+                f.attrs[k] = v
+            f.attrs["sources"] = "[]"
+            f.attrs["n_cycles"] = 0
+            for name in COUNTERS:
+                f.attrs[name] = 0
+            g = f.create_group("policies")
+            for name, (dt, shape) in POLICY_SETS.items():
+                # lzf: fast enough for hundreds of cycles per second (gzip costs milliseconds per cycle)
+                _growing(g, name, dt, shape, CHUNK_POLICIES, compression="lzf", shuffle=True)
+            g = f.create_group("cycles")
+            for name, (dt, shape) in CYCLE_SETS.items():
+                _growing(g, name, dt, shape, CHUNK_CYCLES, compression="gzip", compression_opts=4)
+            _growing(f, "demos/index", np.int32, (), CHUNK_DEMOS, compression="gzip", compression_opts=4)
+        return tmp
 
     def source_index(self, scenario_id: str, demo_id: str, digest: str = "") -> int:
         """The index of (scenario, demonstration) in ``sources``, added when new; a source recorded from a
@@ -282,6 +301,28 @@ class BufferWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+RESUME_BATCH = 256
+"""cycles copied per group when a resumed buffer is rewritten"""
+
+
+def _record_of(b: Buffer, c: int) -> CycleRecord:
+    """Cycle c of a loaded buffer as the record that wrote it."""
+    sl = slice(int(b.offset[c]), int(b.offset[c] + b.count[c]))
+    dl = slice(int(b.demo_offset[c]), int(b.demo_offset[c] + b.demo_count[c]))
+    return CycleRecord(
+        b.features[sl],
+        b.distance[sl],
+        b.value[sl],
+        b.demo_index[dl],
+        int(b.selected[c]),
+        b.start_state[c],
+        float(b.t[c]),
+        int(b.source[c]),
+        float(b.best_distance[c]),
+        bool(b.fallback[c]),
+    )
 
 
 def _padded(n: int, chunk: int) -> int:

@@ -356,13 +356,16 @@ def _chunks(f):
 
 
 def test_committed_chunks_are_never_written_again(tmp_path):
-    """A chunk holding committed rows is never rewritten or moved, by later groups of cycles nor by a resumed
-    recording: a kill at any moment cannot damage what was committed (HDF5 moves a rewritten compressed chunk and
-    reuses the space it frees)."""
+    """A chunk holding committed rows is never rewritten or moved by later groups of cycles: a kill at any moment
+    cannot damage what was committed (HDF5 moves a rewritten compressed chunk and reuses the space it frees). A
+    resumed recording never writes into the old file at all: it copies the committed cycles into a new one that
+    replaces it (the old file, killed or not, is never opened for writing)."""
     p, attrs = tmp_path / "b.h5", {"recording_weights": "[]", "config": "{}"}
     rng = np.random.default_rng(3)
     sent, seen = [], []
     for run in range(2):
+        seen = []  # each run's own file
+        inode = p.stat().st_ino if run > 0 else None
         with BufferWriter(p, attrs, resume=run > 0, flush_s=1e9) as w:
             src = w.source_index("s", "d")
             for _group in range(6):
@@ -375,6 +378,8 @@ def test_committed_chunks_are_never_written_again(tmp_path):
                     for name, chunks in before.items():
                         assert set(chunks) <= set(now[name]), f"{name}: a committed chunk was written again"
                 seen.append(now)
+            if run > 0:
+                assert p.stat().st_ino != inode, "a resumed recording writes a new file"
     b = read_buffer(p)
     assert b.n_cycles == len(sent) and len(b.value) == sum(len(r.value) for r in sent)
     for c, r in enumerate(sent):
