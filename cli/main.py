@@ -627,6 +627,10 @@ SplitOpt = Annotated[
     str | None,
     typer.Option("--split", help="LOCATION/SPLIT of --dataset (e.g. us101/train, or CROSS/test of a cross entry)."),
 ]
+StrideOpt = Annotated[int, typer.Option("--stride", min=1, max=100, help="Play back every n-th cycle.")]
+MaxCyclesOpt = Annotated[
+    int | None, typer.Option("--max-cycles", min=1, help="At most this many cycles per demonstration.")
+]
 DataOpt = Annotated[Path | None, typer.Option("--data", help="The manifest's files elsewhere (archive or folder).")]
 
 
@@ -690,10 +694,8 @@ def record_cmd(
     ] = None,
     device: DeviceOpt = "cpu",
     resume: Annotated[bool, typer.Option("--resume", help="Continue an interrupted recording.")] = False,
-    stride: Annotated[int, typer.Option("--stride", min=1, max=100, help="Record every n-th cycle.")] = 1,
-    max_cycles: Annotated[
-        int | None, typer.Option("--max-cycles", min=1, help="At most this many cycles per demonstration.")
-    ] = None,
+    stride: StrideOpt = 1,
+    max_cycles: MaxCyclesOpt = None,
     workers: Annotated[
         int | None,
         typer.Option(
@@ -918,10 +920,8 @@ def evaluate_cmd(
         typer.Option("--expert", help="Expert weights for the expected value (default configs/weights/expert.toml)."),
     ] = None,
     device: DeviceOpt = "cpu",
-    stride: Annotated[int, typer.Option("--stride", min=1, max=100, help="Evaluate every n-th cycle.")] = 1,
-    max_cycles: Annotated[
-        int | None, typer.Option("--max-cycles", min=1, help="At most this many cycles per demonstration.")
-    ] = None,
+    stride: StrideOpt = 1,
+    max_cycles: MaxCyclesOpt = None,
     frames: Annotated[
         str | None,
         typer.Option("--frames", help="Reward function whose test drives frames.h5 keeps for render (default: first)."),

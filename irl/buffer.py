@@ -10,6 +10,7 @@ with HDF5's file locking, so a second writer is refused."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import queue
@@ -466,11 +467,18 @@ def read_buffer(path: str | Path) -> Buffer:
     return _without_padding(b)
 
 
+def sha256(path: Path) -> str:
+    """Hex SHA-256 of a file's bytes (a shard's checksum in a fleet manifest)."""
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 def _read_shards(p: Path, shards: list[dict]) -> Buffer:
     """The shards of a manifest as one buffer, in the manifest's (playback) order, each checked against its
     SHA-256: the same arrays and sources one process would have recorded."""
-    from .fleet import sha256
-
     missing = [s["file"] for s in shards if not s["sha256"]]
     if missing:
         raise InputError(

@@ -10,7 +10,6 @@ interrupted fleet (Ctrl-C, a lost cluster) continues with ``--resume``: shards a
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from collections.abc import Callable
@@ -23,7 +22,7 @@ from drive_irl.config import Config, Weights
 from drive_irl.errors import InputError
 from drive_irl.world.scenario import Scenario
 
-from .buffer import MANIFEST_SCHEMA, MANIFEST_VERSION
+from .buffer import MANIFEST_SCHEMA, MANIFEST_VERSION, sha256
 from .record import RecordStats, playback_plan, record
 
 GROUP_DEMOS = 4
@@ -54,14 +53,6 @@ def groups_of(jobs: list[tuple[Scenario, list[str] | None]], cfg: Config, stride
         for j in range(0, len(ids), GROUP_DEMOS):
             out.append(Group(len(out), k, ids[j : j + GROUP_DEMOS]))
     return out
-
-
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def record_group(
