@@ -65,6 +65,42 @@ def _timeit(fn: Callable[[], None], device, repeats: int, warmup: int = 2) -> di
     return {"median_ms": float(q[1]), "iqr_ms": float(q[2] - q[0]), "min_ms": float(min(ts)), "repeats": repeats}
 
 
+def profile_ops(ops: list[tuple[str, Callable[[], None]]], device, repeats: int) -> dict:
+    """Each op of a sequence timed on its own (synchronized before and after), the sequence always run whole
+    and in order so that every op sees the state it expects: {name: median and spread [ms]}."""
+    ts: dict[str, list[float]] = {name: [] for name, _ in ops}
+    for rep in range(repeats + 1):  # the first pass warms up
+        for name, op in ops:
+            wp.synchronize_device(device)
+            t0 = time.perf_counter()
+            op()
+            wp.synchronize_device(device)
+            if rep:
+                ts[name].append((time.perf_counter() - t0) * 1e3)
+    out = {}
+    for name, v in ts.items():
+        q = np.percentile(v, [25, 50, 75])
+        out[name] = {"median_ms": float(q[1]), "iqr_ms": float(q[2] - q[0])}
+    return out
+
+
+def graph_nodes(graph) -> int | None:
+    """Nodes of a captured CUDA graph (kernels, memset and copy nodes; CUB's sorts add several each), read with
+    the driver's cuGraphGetNodes; None where the driver or the handle cannot be had."""
+    import ctypes
+
+    handle = getattr(graph, "graph", None)
+    if handle is None:
+        return None
+    try:
+        lib = ctypes.CDLL("libcuda.so.1")
+    except OSError:
+        return None
+    n = ctypes.c_size_t(0)
+    rc = lib.cuGraphGetNodes(ctypes.c_void_p(getattr(handle, "value", handle)), None, ctypes.byref(n))
+    return int(n.value) if rc == 0 else None
+
+
 def _start(sc):
     s = sc.demonstrations[0].odometry.at(10.0)
     return {k: float(s[k][0]) for k in ("x", "y", "yaw", "v", "a", "delta")}
@@ -190,6 +226,8 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, l
     r["expand"] = _timeit(lambda: pl.launch_expand(mid), dev, repeats)
     r["expand"]["gsubsteps_per_s"] = substeps_step / (r["expand"]["median_ms"] * 1e-3) / 1e9
     r["prune"] = _timeit(lambda: pl.launch_prune(mid), dev, repeats)
+    # per operation of one horizon step (eager: on CUDA each includes a launch's overhead)
+    r["step_ops"] = profile_ops([("expand", lambda: pl.launch_expand(mid)), *pl.prune_ops(mid)], dev, repeats)
     r["backtrack"] = _timeit(pl.launch_backtrack, dev, repeats)
     # restore a consistent state after timing single steps, then the full cycle
     pl.set_inputs(start, theta, 10.0, 0, od)
@@ -200,6 +238,10 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, l
         pl.use_graph = True
         r["cycle_graph"] = _timeit(pl.run_cycle, dev, repeats)
         r["cycle_graph"]["gsubsteps_per_s"] = total_sub / (r["cycle_graph"]["median_ms"] * 1e-3) / 1e9
+        nodes = graph_nodes(pl.graph)
+        r["cycle_graph"]["graph_nodes"] = nodes
+        if nodes is not None:  # upload, zeroing and backtrack are three of them
+            r["cycle_graph"]["graph_nodes_per_step"] = (nodes - 3) / cfg.planner.horizon_steps
         r["expand"]["share_of_lookup_bound"] = r["expand"]["gsubsteps_per_s"] / ROOFLINE_LOOKUP_GSUBSTEPS
         r["expand"]["share_of_arithmetic_bound"] = r["expand"]["gsubsteps_per_s"] / ROOFLINE_ARITHMETIC_GSUBSTEPS
     # the estimate checked before allocating, against what a fresh process really takes for this size

@@ -1112,17 +1112,23 @@ def styles_cmd(
     device: DeviceOpt = "cpu",
     quick: Annotated[bool, typer.Option("--quick", help="Shorter roads and fewer cycles.")] = False,
     config: ConfigOpt = None,
+    pair: Annotated[
+        list[str] | None,
+        typer.Option("--pair", metavar="NAME", help="Run this pair only (curve_speed, cruise_speed; repeat)."),
+    ] = None,
 ):
     """Pairs of synthetic driving styles that differ in one trait (curve speed, cruise speed): is each style's
     learned reward closer to its own held-out drives than the other style's?"""
     from drive_irl.config import configs_dir, load_config
-    from drive_irl.experiments.styles import StyleSettings, run_styles
+    from drive_irl.experiments.styles import StyleSettings, check_pairs, run_styles
 
+    check_pairs(tuple(pair or ()))
     default = configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml")
     cfg = load_config(config or default)
     d = _out_dir(out)
     with stop_on_ctrl_c(d):
-        s = run_styles(d, device, cfg, StyleSettings.quick() if quick else StyleSettings(), log=typer.echo)
+        settings = StyleSettings.quick() if quick else StyleSettings()
+        s = run_styles(d, device, cfg, settings, log=typer.echo, pairs=tuple(pair or ()))
     for pair, e in s["pairs"].items():
         typer.echo(f"{pair}: {'told apart' if e['told_apart'] else 'not told apart'}")
     typer.echo(f"wrote {d / 'summary.json'}")

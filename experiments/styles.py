@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from drive_irl.config import Config, DriverStyle, TrainConfig, configs_dir, load_config, random_weights
+from drive_irl.errors import InputError
 from drive_irl.irl.buffer import read_buffer
 from drive_irl.irl.evaluate import BASELINES, evaluate
 from drive_irl.irl.record import record
@@ -44,8 +45,13 @@ PAIRS: dict[str, tuple[DriverStyle, DriverStyle]] = {
     ),
 }
 """two styles per trait, alike in everything else"""
-ROAD = {"kappa_max": 1.0 / 40.0, "speed_limit_mps": 20.0}
-"""winding road of the curvy generator with wider curves and a higher limit than the demo's (1/25 m, 16 m/s)"""
+ROADS: dict[str, dict] = {
+    "curve_speed": {"kappa_max": 1.0 / 40.0, "speed_limit_mps": 20.0},
+    "cruise_speed": {"kappa_max": 1.0 / 250.0, "speed_limit_mps": 20.0},
+}
+"""per pair, the road its trait shows on (curvy generator, not the demo's 1/25 m and 16 m/s): curve speed on a
+winding road (curves up to 1/40 m); cruise speed on a gently curving one (up to 1/250 m, where the curves allow
+about 22 m/s at 2 m/s^2, so a driver's speed is their cruise speed, not their curve speed)"""
 BLOCK_S = 5.0
 """[s] cycles are averaged over blocks of this length before the paired standard error is taken"""
 
@@ -78,24 +84,36 @@ def paired_blocks(own: np.ndarray, other: np.ndarray, group: np.ndarray, cycles_
     return {"blocks": len(diffs), "mean": mean, "se": se, "told_apart": bool(len(diffs) > 1 and mean > 2 * se)}
 
 
+def check_pairs(pairs: tuple[str, ...]) -> None:
+    """One-line error for a pair name that is not in PAIRS."""
+    unknown = [p for p in pairs if p not in PAIRS]
+    if unknown:
+        raise InputError(f"unknown style pair {unknown[0]!r}; choose from {', '.join(PAIRS)}", key="--pair")
+
+
 def run_styles(
     out: Path,
     device: str = "cpu",
     cfg: Config | None = None,
     settings: StyleSettings | None = None,
     log: Callable[[str], None] = print,
+    pairs: tuple[str, ...] = (),
 ) -> dict:
-    """Learn each style's reward, replay every style's held-out drives under both rewards of its pair; writes
-    out/summary.json (and each style's buffer, training and per-cycle figures under out/STYLE)."""
+    """Learn each style's reward, replay every style's held-out drives under both rewards of its pair (``pairs``:
+    these of PAIRS only, default all); writes out/summary.json (and each style's buffer, training and per-cycle
+    figures under out/STYLE)."""
     st = settings or StyleSettings()
     cfg = cfg or load_config(configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml"))
     out.mkdir(parents=True, exist_ok=True)
     fs = cfg.features.set
     init = replace(random_weights(st.init_seed, fs), name=f"random_{st.init_seed}")
-    road = dict(ROAD, length_m=st.length_m)
-    summary: dict = {"feature_set": fs, "settings": asdict(st), "road": road, "device": device, "pairs": {}}
+    check_pairs(pairs)
+    summary: dict = {"feature_set": fs, "settings": asdict(st), "device": device, "pairs": {}}
     cpb = max(1, int(round(BLOCK_S / (cfg.planner.period_s * st.stride))))
     for pair, styles in PAIRS.items():
+        if pairs and pair not in pairs:
+            continue
+        road = dict(ROADS[pair], length_m=st.length_m)
         learned = {}
         for style in styles:
             d = out / style.name
@@ -116,7 +134,7 @@ def run_styles(
                 raise KeyboardInterrupt
             learned[style.name] = replace(res.weights, name=style.name)
             log(f"{style.name}: {stats.cycles} training cycles, L2 prior {res.l2:g}")
-        entry: dict = {"styles": [asdict(s) for s in styles]}
+        entry: dict = {"styles": [asdict(s) for s in styles], "road": road}
         for style, other in (styles, styles[::-1]):
             jobs = [(make("curvy", s, styles=(style,), **road), None) for s in st.test_seeds]
             r = evaluate(jobs, cfg, learned, None, device, st.stride, st.max_cycles)

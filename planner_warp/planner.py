@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -394,53 +395,61 @@ class Planner:
 
     def launch_prune(self, t: int) -> None:
         """Candidates of step t -> layer t + 1: drop labelled, best per cell, N best with round-robin diversity."""
+        for _name, op in self.prune_ops(t):
+            op()
+
+    def prune_ops(self, t: int) -> list[tuple[str, Callable[[], None]]]:
+        """The launches of :meth:`launch_prune` in order, named (``drive-irl bench`` times each)."""
         dev, p, m_t, c = self.device, self.params, self._m(t), self.cand
-        # Best per cell through a hash table, then one stable sort by value: win_order = winners in value order.
-        wp.launch(
-            pruning.insert_cells,
-            dim=m_t,
-            device=dev,
-            inputs=[c, p, t],
-            outputs=[self.table_keys, self.table_best, self.n_valid, self.n_win],
-        )
-        wp.launch(
-            pruning.winner_keys,
-            dim=m_t,
-            device=dev,
-            inputs=[c, self.table_best],
-            outputs=[self.keys_f, self.win_order, self.n_win],
-        )
-        wp.launch(pruning.clear_cells, dim=m_t, device=dev, inputs=[c], outputs=[self.table_keys, self.table_best])
-        wp.utils.radix_sort_pairs(self.keys_f, self.win_order, m_t)
-        # Diversity over the best `pool` winners: round-robin over coarse cells, each in value order. Both sorts
-        # run over short keys (hash-table slots, then ranks), so CUB needs two radix passes instead of four.
         pool = min(m_t, self.pool)
         last = self.div_table.shape[0] - 1
-        wp.launch(
-            pruning.diversity_slots,
-            dim=pool,
-            device=dev,
-            inputs=[self.n_win, self.win_order, c, p],
-            outputs=[self.div_table, self.keys_i, self.pos],
-        )
-        wp.utils.radix_sort_pairs(self.keys_i, self.pos, pool, 0, bit_length(last))
-        wp.launch(pruning.diversity_heads, dim=pool, device=dev, inputs=[self.keys_i, last], outputs=[self.run_start])
         rank_bits = bit_length(pool)
-        wp.launch(
-            pruning.round_robin_ranks,
-            dim=pool,
-            device=dev,
-            inputs=[self.keys_i, self.pos, self.run_start, self.win_order, self.div_table, last, (1 << rank_bits) - 1],
-            outputs=[self.rr_keys, self.order2],
-        )
-        wp.utils.radix_sort_pairs(self.rr_keys, self.order2, pool, 0, rank_bits)
-        wp.launch(
-            pruning.gather_survivors,
-            dim=self.N,
-            device=dev,
-            inputs=[self.order2, self.n_win, t, p, c],
-            outputs=[self.nodes],
-        )
+
+        def launch(kernel, dim, inputs, outputs):
+            return lambda: wp.launch(kernel, dim=dim, device=dev, inputs=inputs, outputs=outputs)
+
+        # Best per cell through a hash table, then one stable sort by value: win_order = winners in value order.
+        # Diversity over the best `pool` winners: round-robin over coarse cells, each in value order. Both later
+        # sorts run over short keys (hash-table slots, then ranks), so CUB needs two radix passes instead of four.
+        return [
+            (
+                "insert_cells",
+                launch(
+                    pruning.insert_cells, m_t, [c, p, t], [self.table_keys, self.table_best, self.n_valid, self.n_win]
+                ),
+            ),
+            (
+                "winner_keys",
+                launch(pruning.winner_keys, m_t, [c, self.table_best], [self.keys_f, self.win_order, self.n_win]),
+            ),
+            ("clear_cells", launch(pruning.clear_cells, m_t, [c], [self.table_keys, self.table_best])),
+            ("sort_by_value", lambda: wp.utils.radix_sort_pairs(self.keys_f, self.win_order, m_t)),
+            (
+                "diversity_slots",
+                launch(
+                    pruning.diversity_slots,
+                    pool,
+                    [self.n_win, self.win_order, c, p],
+                    [self.div_table, self.keys_i, self.pos],
+                ),
+            ),
+            ("sort_by_cell", lambda: wp.utils.radix_sort_pairs(self.keys_i, self.pos, pool, 0, bit_length(last))),
+            ("diversity_heads", launch(pruning.diversity_heads, pool, [self.keys_i, last], [self.run_start])),
+            (
+                "round_robin_ranks",
+                launch(
+                    pruning.round_robin_ranks,
+                    pool,
+                    [self.keys_i, self.pos, self.run_start, self.win_order, self.div_table, last, (1 << rank_bits) - 1],
+                    [self.rr_keys, self.order2],
+                ),
+            ),
+            ("sort_by_rank", lambda: wp.utils.radix_sort_pairs(self.rr_keys, self.order2, pool, 0, rank_bits)),
+            (
+                "gather_survivors",
+                launch(pruning.gather_survivors, self.N, [self.order2, self.n_win, t, p, c], [self.nodes]),
+            ),
+        ]
 
     def launch_backtrack(self) -> None:
         wp.launch(

@@ -141,6 +141,7 @@ def _bad_cases(tmp):
         ),
         (["demo", "--out", tmp / "bad.json"], 1, "not a directory"),
         (["experiment", "planted", "--out", tmp / "bad.json"], 1, "not a directory"),
+        (["experiment", "styles", "--pair", "bogus", "--out", tmp / "s"], 1, "unknown style pair 'bogus'"),
         (["experiment", "ngsim", "--data", tmp / "nowhere", "--out", tmp / "n"], 1, "not found"),
         (["plan", "--scenario", tmp / "bad.json", "--device", "tpu", "--out", tmp / "o"], 1, "malformed JSON"),
         (["scenario", "make", "curvy", "--length", "5", "--out", tmp / "x.json"], 2, "out of range"),
