@@ -227,7 +227,7 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, l
     r["expand"]["gsubsteps_per_s"] = substeps_step / (r["expand"]["median_ms"] * 1e-3) / 1e9
     r["prune"] = _timeit(lambda: pl.launch_prune(mid), dev, repeats)
     # per operation of one horizon step (eager: on CUDA each includes a launch's overhead)
-    r["step_ops"] = profile_ops([("expand", lambda: pl.launch_expand(mid)), *pl.prune_ops(mid)], dev, repeats)
+    r["step_ops"] = profile_ops(pl.step_ops(mid), dev, repeats)
     r["backtrack"] = _timeit(pl.launch_backtrack, dev, repeats)
     # restore a consistent state after timing single steps, then the full cycle
     pl.set_inputs(start, theta, 10.0, 0, od)
@@ -242,6 +242,7 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, l
         r["cycle_graph"]["graph_nodes"] = nodes
         if nodes is not None:  # upload, zeroing and backtrack are three of them
             r["cycle_graph"]["graph_nodes_per_step"] = (nodes - 3) / cfg.planner.horizon_steps
+        r["cycle_graph"]["launches_per_step"] = len(pl.step_ops(mid))
         r["expand"]["share_of_lookup_bound"] = r["expand"]["gsubsteps_per_s"] / ROOFLINE_LOOKUP_GSUBSTEPS
         r["expand"]["share_of_arithmetic_bound"] = r["expand"]["gsubsteps_per_s"] / ROOFLINE_ARITHMETIC_GSUBSTEPS
     # the estimate checked before allocating, against what a fresh process really takes for this size

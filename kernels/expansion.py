@@ -67,6 +67,7 @@ from .layout import (
     vecK,
 )
 from .maps import sample_map
+from .pruning import insert_cell
 from .sampling import sample_action
 from .trig import sin_cos, wrap
 from .vehicle import bicycle_step, profile_speed, smoothstep, smoothstep_rate
@@ -229,10 +230,27 @@ def traffic_terms(
 
 
 @wp.kernel(enable_backward=False)
-def expand(nodes: Nodes, layer: int, is_last: int, inp: CycleInputs, p: PlanParams, cand: Candidates):
+def expand(
+    nodes: Nodes,
+    layer: int,
+    is_last: int,
+    inp: CycleInputs,
+    p: PlanParams,
+    insert: int,
+    cand: Candidates,
+    table_keys: wp.array(dtype=int),
+    table_best: wp.array(dtype=wp.uint64),
+    n_valid: wp.array(dtype=int),
+    n_win: wp.array(dtype=int),
+):
     """Sample action (tid % A) of parent (tid / A) of layer `layer` within its feasible bounds, integrate it
-    over n_sub sub-steps and write candidate tid. is_last: 1 in the last step (adds the end-of-policy terms)."""
+    over n_sub sub-steps and write candidate tid. is_last: 1 in the last step (adds the end-of-policy terms).
+    insert: 1 in a planning cycle, where each thread then enters its candidate into the best-per-cell table
+    (kernels.pruning.insert_cell, the first pruning stage; n_win reset), so pruning needs no pass of its own
+    for it; 0 leaves the table alone (the expansion timed or tested by itself)."""
     tid = wp.tid()
+    if insert == 1 and tid == 0:
+        n_win[0] = 0
     parent = tid / p.n_actions
     action = tid - parent * p.n_actions
     if parent >= nodes.count[layer]:
@@ -392,3 +410,5 @@ def expand(nodes: Nodes, layer: int, is_last: int, inp: CycleInputs, p: PlanPara
         val -= inp.weights[i] * feat[i]
     cand.value[tid] = val
     cand.label[tid] = label
+    if insert == 1 and label == 0:
+        insert_cell(cand, tid, p, layer, table_keys, table_best, n_valid)

@@ -43,26 +43,21 @@ def ranked_value(v: float, i: int) -> wp.uint64:
     return (wp.uint64(b) << wp.uint64(32)) | (U64_LOW - wp.uint64(i))
 
 
-@wp.kernel(enable_backward=False)
-def insert_cells(
+@wp.func
+def insert_cell(
     cand: Candidates,
+    i: int,
     p: PlanParams,
     layer: int,
     table_keys: wp.array(dtype=int),
     table_best: wp.array(dtype=wp.uint64),
     n_valid: wp.array(dtype=int),
-    n_win: wp.array(dtype=int),
 ):
-    """Best candidate per (x, y, yaw, v) cell without sorting: an open-addressing hash table (linear probing,
+    """Candidate i (unlabelled) into the best-per-cell table: an open-addressing hash table (linear probing,
     slots claimed by compare-and-swap) keeps per cell the atomic maximum of ranked_value, which is the same
-    winner for any order of the threads. n_valid[layer] counts the unlabelled candidates; n_win is reset.
+    winner for any order of the threads. n_valid[layer] counts the unlabelled candidates; cand.slot gets i's slot.
 
-    table_keys, table_best: (slots,) a power of two, empty (-1, 0) between steps; cand.slot gets each slot."""
-    i = wp.tid()
-    if i == 0:
-        n_win[0] = 0
-    if cand.label[i] != 0:
-        return
+    table_keys, table_best: (slots,) a power of two, empty (-1, 0) between steps."""
     wp.atomic_add(n_valid, layer, 1)
     k = cell_key(cand.x[i], cand.y[i], cand.yaw[i], cand.v[i], p)
     mask = table_keys.shape[0] - 1
@@ -74,6 +69,25 @@ def insert_cells(
             cand.slot[i] = s
             return
         s = (s + 1) & mask
+
+
+@wp.kernel(enable_backward=False)
+def insert_cells(
+    cand: Candidates,
+    p: PlanParams,
+    layer: int,
+    table_keys: wp.array(dtype=int),
+    table_best: wp.array(dtype=wp.uint64),
+    n_valid: wp.array(dtype=int),
+    n_win: wp.array(dtype=int),
+):
+    """Best candidate per (x, y, yaw, v) cell without sorting (insert_cell for every unlabelled candidate);
+    n_win is reset. In a planning cycle the expansion kernel does the same at the end of each thread."""
+    i = wp.tid()
+    if i == 0:
+        n_win[0] = 0
+    if cand.label[i] == 0:
+        insert_cell(cand, i, p, layer, table_keys, table_best, n_valid)
 
 
 @wp.kernel(enable_backward=False)
@@ -95,15 +109,6 @@ def winner_keys(
             wp.atomic_add(n_win, 0, 1)
 
 
-@wp.kernel(enable_backward=False)
-def clear_cells(cand: Candidates, table_keys: wp.array(dtype=int), table_best: wp.array(dtype=wp.uint64)):
-    """Empty the slots this step used (the table starts empty at every step)."""
-    i = wp.tid()
-    if cand.label[i] == 0:
-        table_keys[cand.slot[i]] = EMPTY_CELL
-        table_best[cand.slot[i]] = wp.uint64(0)
-
-
 @wp.func
 def diversity_key(x: float, y: float, v: float, p: PlanParams) -> int:
     """Hash of the diversity cell (coarse x, y, v) as a non-negative int32 (twin: reference coarse_keys)."""
@@ -123,15 +128,27 @@ def diversity_slots(
     win_order: wp.array(dtype=int),
     cand: Candidates,
     p: PlanParams,
+    n_cand: int,
+    stride: int,
     table: wp.array(dtype=int),
     keys: wp.array(dtype=int),
     pos: wp.array(dtype=int),
+    table_keys: wp.array(dtype=int),
+    table_best: wp.array(dtype=wp.uint64),
 ):
     """For the first `pool` value-sorted winners (launch dim): a slot of the diversity-cell hash table, one per
     distinct cell (slots claimed by compare-and-swap; the last slot is never used and marks "no winner"), as a
     short sort key; pos = value rank. Which slot a cell gets depends on thread order, but only the grouping
-    matters: ranks within a cell come from the stable sort, in value order."""
+    matters: ranks within a cell come from the stable sort, in value order.
+    Also empties the slots of the best-per-cell table this step used (candidates r, r + pool, ... of the
+    n_cand, stride = the launch dim), which winner_keys has read by now: the table starts empty at every step."""
     r = wp.tid()
+    c = r
+    while c < n_cand:
+        if cand.label[c] == 0:
+            table_keys[cand.slot[c]] = EMPTY_CELL
+            table_best[cand.slot[c]] = wp.uint64(0)
+        c += stride
     pos[r] = r
     last = table.shape[0] - 1
     if r >= n_win[0]:

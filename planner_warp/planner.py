@@ -373,14 +373,15 @@ class Planner:
         """Candidates of expansion step t (one parent at t = 0)."""
         return self.A if t == 0 else self.M
 
-    def launch_expand(self, t: int) -> None:
-        """Sample and integrate every (state, action) of layer t into the candidate buffers."""
+    def launch_expand(self, t: int, insert: bool = False) -> None:
+        """Sample and integrate every (state, action) of layer t into the candidate buffers; ``insert``: each
+        candidate also enters the best-per-cell table (the first pruning stage, fused in a cycle)."""
         wp.launch(
             expansion.expand,
             dim=self._m(t),
             device=self.device,
-            inputs=[self.nodes, t, int(t == self.H - 1), self.inp, self.params],
-            outputs=[self.cand],
+            inputs=[self.nodes, t, int(t == self.H - 1), self.inp, self.params, int(insert)],
+            outputs=[self.cand, self.table_keys, self.table_best, self.n_valid, self.n_win],
         )
 
     def launch_sample(self, t: int) -> None:
@@ -394,12 +395,15 @@ class Planner:
         )
 
     def launch_prune(self, t: int) -> None:
-        """Candidates of step t -> layer t + 1: drop labelled, best per cell, N best with round-robin diversity."""
-        for _name, op in self.prune_ops(t):
+        """Candidates of step t -> layer t + 1: drop labelled, best per cell, N best with round-robin diversity
+        (after a :meth:`launch_expand` without ``insert``)."""
+        for _name, op in self.step_ops(t, fused=False)[1:]:
             op()
 
-    def prune_ops(self, t: int) -> list[tuple[str, Callable[[], None]]]:
-        """The launches of :meth:`launch_prune` in order, named (``drive-irl bench`` times each)."""
+    def step_ops(self, t: int, fused: bool = True) -> list[tuple[str, Callable[[], None]]]:
+        """The launches of horizon step t in order, named (``drive-irl bench`` times each): the expansion, then
+        pruning. ``fused``: the expansion also fills the best-per-cell table (as in a cycle); otherwise a
+        launch of its own does, after it."""
         dev, p, m_t, c = self.device, self.params, self._m(t), self.cand
         pool = min(m_t, self.pool)
         last = self.div_table.shape[0] - 1
@@ -411,26 +415,29 @@ class Planner:
         # Best per cell through a hash table, then one stable sort by value: win_order = winners in value order.
         # Diversity over the best `pool` winners: round-robin over coarse cells, each in value order. Both later
         # sorts run over short keys (hash-table slots, then ranks), so CUB needs two radix passes instead of four.
+        if fused:
+            first = [("expand_and_insert", lambda: self.launch_expand(t, insert=True))]
+        else:
+            cells = [self.table_keys, self.table_best, self.n_valid, self.n_win]
+            first = [
+                ("expand", lambda: self.launch_expand(t)),
+                ("insert_cells", launch(pruning.insert_cells, m_t, [c, p, t], cells)),
+            ]
+        # The best-per-cell table is emptied again by diversity_slots (a strided pass over the candidates).
         return [
-            (
-                "insert_cells",
-                launch(
-                    pruning.insert_cells, m_t, [c, p, t], [self.table_keys, self.table_best, self.n_valid, self.n_win]
-                ),
-            ),
+            *first,
             (
                 "winner_keys",
                 launch(pruning.winner_keys, m_t, [c, self.table_best], [self.keys_f, self.win_order, self.n_win]),
             ),
-            ("clear_cells", launch(pruning.clear_cells, m_t, [c], [self.table_keys, self.table_best])),
             ("sort_by_value", lambda: wp.utils.radix_sort_pairs(self.keys_f, self.win_order, m_t)),
             (
                 "diversity_slots",
                 launch(
                     pruning.diversity_slots,
                     pool,
-                    [self.n_win, self.win_order, c, p],
-                    [self.div_table, self.keys_i, self.pos],
+                    [self.n_win, self.win_order, c, p, m_t, pool],
+                    [self.div_table, self.keys_i, self.pos, self.table_keys, self.table_best],
                 ),
             ),
             ("sort_by_cell", lambda: wp.utils.radix_sort_pairs(self.keys_i, self.pos, pool, 0, bit_length(last))),
@@ -466,8 +473,8 @@ class Planner:
         )
         wp.launch(upload.zero_int, dim=self.H, inputs=[self.n_valid], device=self.device)
         for t in range(self.H):
-            self.launch_expand(t)
-            self.launch_prune(t)
+            for _name, op in self.step_ops(t):
+                op()
         self.launch_backtrack()
 
     def run_cycle(self) -> None:

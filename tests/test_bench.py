@@ -15,6 +15,6 @@ def test_bench_quick_writes_json(tmp_path, capsys):
     assert s["expand"]["gsubsteps_per_s"] > 0 and s["speedup_vs_numpy"] > 0
     # the per-operation profile of one step names every launch of a step, in order
     ops = list(s["step_ops"])
-    assert ops[0] == "expand" and ops[-1] == "gather_survivors" and "sort_by_value" in ops
+    assert ops[0] == "expand_and_insert" and ops[-1] == "gather_survivors" and "sort_by_value" in ops
     assert all(v["median_ms"] > 0 for v in s["step_ops"].values())
     assert r["record"]["cycles_per_s"] > 0 and r["train"]["cycle_gradients_per_s"] > 0
