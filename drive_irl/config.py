@@ -208,7 +208,12 @@ class TrainConfig:
     learning_rate: float = _f(0.05, "", 1e-6, 10.0, "Adam step size in the normalized weight space")
     seed: int = _f(0, "", 0, 2**31 - 1, "seed of the validation split and the mini-batch order")
     val_fraction: float = _f(
-        0.2, "", 0.0, 0.9, "about this share of the cycles held out for validation, as whole cars (none with 1 car)"
+        0.2,
+        "",
+        0.0,
+        0.9,
+        "about this share of the cycles held out for validation, as whole cars (with one car: stretches of its "
+        "drive, half a horizon apart from the training cycles)",
     )
     nonnegative: bool = _f(True, "", None, None, "project the weights onto >= 0 after every step (weights are costs)")
     l2: float = _f(

@@ -65,24 +65,36 @@ class CycleSet:
         return sub_batch(self.all(), c0, c1)
 
 
-def collect_cycles(buffers: list[Buffer]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, str]]:
-    """(features, time-averaged distance, demo indices, car) of every cycle with a valid demonstration."""
+def collect_cycles(buffers: list[Buffer]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, str, float, float]]:
+    """(features, time-averaged distance, demo indices, car, cycle time [s], horizon [s]) of every cycle with
+    a valid demonstration."""
     out = []
     for b in buffers:
         h = b.horizon_s
+        times = b.t[b.count > 0]
         out += [
-            (f, d / h, di, car) for (f, d, di), car in zip(b.valid_cycles(), b.cycle_cars(), strict=True) if len(di)
+            (f, d / h, di, car, float(t), h)
+            for (f, d, di), car, t in zip(b.valid_cycles(), b.cycle_cars(), times, strict=True)
+            if len(di)
         ]
     return out
 
 
+SOLO_BLOCKS = 5
+"""a lone car's drive is cut into this many stretches of consecutive cycles for validation"""
+SOLO_MIN_VAL = 8
+"""fewest validation cycles of a lone car worth choosing on"""
+
+
 def split_by_car(cycles: list, val_fraction: float, seed: int, tag: int = 0) -> tuple[list[int], list[int]]:
     """Indices of training and validation cycles: whole cars (demonstrations) go to validation, never single
-    cycles (a car's cycles 0.2 s apart share most of their horizon), about ``val_fraction`` of the cycles; no
-    validation with fewer than 2 cars."""
+    cycles (a car's cycles 0.2 s apart share most of their horizon), about ``val_fraction`` of the cycles.
+    With one car, whole stretches of its drive instead (:func:`split_stretches`)."""
     cars = sorted({c[3] for c in cycles})
-    if len(cars) < 2 or val_fraction <= 0:
+    if val_fraction <= 0 or not cycles:
         return list(range(len(cycles))), []
+    if len(cars) < 2:
+        return split_stretches(cycles, val_fraction, seed, tag)
     order = np.random.default_rng([seed, 7919, tag]).permutation(len(cars))
     size = {}
     for c in cycles:
@@ -94,6 +106,30 @@ def split_by_car(cycles: list, val_fraction: float, seed: int, tag: int = 0) -> 
         val.add(cars[i])
         n += size[cars[i]]
     return [i for i, c in enumerate(cycles) if c[3] not in val], [i for i, c in enumerate(cycles) if c[3] in val]
+
+
+def split_stretches(cycles: list, val_fraction: float, seed: int, tag: int = 0) -> tuple[list[int], list[int]]:
+    """One car: its cycles in time order cut into SOLO_BLOCKS stretches, about ``val_fraction`` of them (at
+    least one, never all) chosen by the seed for validation. Validation cycles less than half a horizon from a
+    training cycle in time are left out (so the two share at most half a horizon of the drive); no validation
+    where fewer than SOLO_MIN_VAL cycles would be left."""
+    n = len(cycles)
+    t = np.asarray([c[4] for c in cycles], dtype=np.float64)
+    guard = 0.5 * float(cycles[0][5])
+    blocks = np.array_split(np.argsort(t, kind="stable"), SOLO_BLOCKS)
+    k = min(max(1, round(val_fraction * SOLO_BLOCKS)), SOLO_BLOCKS - 1)
+    chosen = np.random.default_rng([seed, 7919, tag]).choice(SOLO_BLOCKS, k, replace=False)
+    is_val = np.zeros(n, dtype=bool)
+    for b in chosen:
+        is_val[blocks[b]] = True
+    t_train = np.sort(t[~is_val])
+    j = np.searchsorted(t_train, t)  # the nearest training cycle in time of each cycle
+    lo, hi = t_train[np.clip(j - 1, 0, len(t_train) - 1)], t_train[np.clip(j, 0, len(t_train) - 1)]
+    near = np.minimum(np.abs(t - lo), np.abs(hi - t))
+    val = [i for i in range(n) if is_val[i] and near[i] >= guard - 1e-9]
+    if len(val) < SOLO_MIN_VAL:
+        return list(range(n)), []
+    return [i for i in range(n) if not is_val[i]], val
 
 
 def make_cycle_set(cycles: list, scales: np.ndarray) -> CycleSet:

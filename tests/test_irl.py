@@ -607,7 +607,15 @@ def test_validation_holds_out_whole_cars_and_the_weights_are_the_epoch_it_prefer
     cars_tr, cars_va = {cycles[i][3] for i in tr}, {cycles[i][3] for i in va}
     assert cars_tr and cars_va and not cars_tr & cars_va and sorted(tr + va) == list(range(70))
     assert 0.2 <= len(va) / 70 <= 0.45
-    assert split_by_car([(0, 0, 0, "s/a")] * 5, 0.3, seed=0)[1] == []  # one car: no validation
+    # one car: a stretch of its drive, no validation cycle within half a horizon (2 s) of a training cycle
+    solo = [(0, 0, 0, "s/a", 10.0 + 0.2 * i, 4.0) for i in range(150)]
+    tr, va = split_by_car(solo, 0.2, seed=0)
+    t_tr, t_va = np.array([solo[i][4] for i in tr]), np.array([solo[i][4] for i in va])
+    assert len(tr) == 120 and 8 <= len(va) <= 30 and not set(tr) & set(va)
+    assert np.min(np.abs(t_va[:, None] - t_tr[None, :])) >= 2.0 - 1e-9
+    assert np.ptp(t_va) < 6.0  # one stretch
+    assert split_by_car(solo, 0.2, seed=0) == (tr, va)  # the seed decides
+    assert split_by_car(solo[:40], 0.3, seed=0)[1] == []  # too short a drive: no validation
     # a buffer of 6 cars (sources), 10 cycles each
     rng = np.random.default_rng(1)
     attrs = {"recording_weights": "[]", "config": json.dumps(small_config().to_dict())}
