@@ -229,8 +229,8 @@ class TrainConfig:
         "",
         None,
         None,
-        "choose the prior's strength among 0, l2 / 10, l2 and 10 l2 by the lowest validation ED (needs validation "
-        "cycles and no re-recording)",
+        "choose the prior's strength among 0, l2 / 10, l2 and 10 l2 on validation: the strongest whose validation ED "
+        "is within one standard error of the lowest (needs validation cycles and no re-recording)",
     )
     patience: int = _f(
         10,

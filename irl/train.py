@@ -181,6 +181,8 @@ class TrainResult:
     """the strength of the L2 prior the weights were learned under"""
     prior_search: list[tuple[float, float]] = field(default_factory=list)
     """(strength, validation ED of its chosen epoch) of every strength tried (empty: none searched)"""
+    val_ed_se: float = float("nan")
+    """standard error of the chosen epoch's validation ED over the validation cycles"""
     fisher: dict[str, float] = field(default_factory=dict)
     """per learned feature: the Fisher information per demonstration at the chosen weights (normalized space)"""
     unidentified: list[str] = field(default_factory=list)
@@ -348,6 +350,15 @@ def prior_strengths(cfg: TrainConfig) -> tuple[float, ...]:
     return (0.0, cfg.l2 / 10, cfg.l2, cfg.l2 * 10)
 
 
+def choose_prior(tried: list[tuple[float, float]], se: dict[float, float]) -> float:
+    """The one-standard-error rule: the strongest prior whose validation ED is within one standard error (over
+    the validation cycles) of the lowest. Validation sets are small (a held-out car or a stretch of one drive),
+    so between strengths they barely tell apart the more regular reward is kept."""
+    l2_best, ed_best = min(tried, key=lambda t: t[1])
+    bound = ed_best + (se.get(l2_best, 0.0) if math.isfinite(se.get(l2_best, float("nan"))) else 0.0)
+    return max(l2 for l2, ed in tried if ed <= bound)
+
+
 def train(
     buffers: list[Buffer],
     init: Weights,
@@ -360,11 +371,11 @@ def train(
     validation: list[Buffer] | None = None,
 ) -> TrainResult:
     """Learn reward weights from buffers (:func:`train_once`) with an L2 prior whose strength is chosen among
-    :func:`prior_strengths` by the lowest validation ED of each run's chosen epoch. The configured strength
-    trains first, into ``out_dir``; the others train in memory, and where one of them wins it is trained again
-    into ``out_dir`` (the same seed gives the same weights). An interruption keeps the last complete files;
-    prior.csv lists every strength tried. Resuming continues the strength out_dir's checkpoint was written
-    under. Without validation cycles nothing is searched: the configured strength stays."""
+    :func:`prior_strengths` by the validation ED of each run's chosen epoch (:func:`choose_prior`). The
+    configured strength trains first, into ``out_dir``; the others train in memory, and where one of them wins
+    it is trained again into ``out_dir`` (the same seed gives the same weights). An interruption keeps the last
+    complete files; prior.csv lists every strength tried. Resuming continues the strength out_dir's checkpoint
+    was written under. Without validation cycles nothing is searched: the configured strength stays."""
     cfg = cfg or TrainConfig()
     strengths = prior_strengths(cfg)
     strengths = (cfg.l2, *[x for x in strengths if x != cfg.l2])
@@ -384,6 +395,7 @@ def train(
 
     res = run(0, strengths[0], out_dir)
     tried = [(strengths[0], res.history[res.chosen_epoch]["val_ed"])]
+    se = {strengths[0]: res.val_ed_se}
     if res.interrupted or n == 1 or math.isnan(tried[0][1]):  # no validation cycles: nothing to choose on
         return res
     for i, l2 in enumerate(strengths[1:], 1):
@@ -392,7 +404,8 @@ def train(
             res.interrupted, res.stop_reason = True, "interrupted"
             return res
         tried.append((l2, r.history[r.chosen_epoch]["val_ed"]))
-    best = min(tried, key=lambda t: t[1])[0]
+        se[l2] = r.val_ed_se
+    best = choose_prior(tried, se)
     if best != strengths[0]:
         res = run(n, best, out_dir)
     res.prior_search = tried
@@ -554,6 +567,9 @@ def train_once(
         res.stop_reason = "interrupted"
     if not res.stop_reason:
         res.stop_reason = stop_reason(res.history, cfg) or f"epoch limit ({epochs})"
+    if va.n > 1:
+        ed = cycle_stats(best[1], va.all())["ed"]
+        res.val_ed_se = float(ed.std(ddof=1) / math.sqrt(len(ed)))
     if tr.n:
         fi = fisher_diagonal(best[1], tr.all())
         names = res.weights.names

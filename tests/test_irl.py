@@ -660,6 +660,15 @@ def test_extrapolation_baselines_score_a_driver_who_keeps_speed_and_turn_rate_as
     assert extrapolation_distance(od, 1.0, cfg, turn=False) < 1e-9
 
 
+def test_the_prior_search_keeps_the_strongest_prior_within_one_standard_error():
+    from drive_irl.irl.train import choose_prior
+
+    tried = [(0.01, 1.00), (0.0, 0.95), (0.001, 0.97), (0.1, 1.20)]
+    assert choose_prior(tried, {0.0: 0.06, 0.001: 0.05, 0.01: 0.05, 0.1: 0.05}) == 0.01  # 1.00 <= 0.95 + 0.06
+    assert choose_prior(tried, {0.0: 0.03, 0.001: 0.05, 0.01: 0.05, 0.1: 0.05}) == 0.001
+    assert choose_prior(tried, {0.0: float("nan")}) == 0.0  # no spread known: the lowest
+
+
 def test_prior_chosen_on_validation_and_unidentified_weights_reported(tmp_path, tiny_scenario):
     """With the style set a straight road never curves: the curve features do not vary within any policy set, so
     the data do not identify their weights; the L2 prior takes them towards 0, the search over its strength
