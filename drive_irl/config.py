@@ -208,12 +208,7 @@ class TrainConfig:
     learning_rate: float = _f(0.05, "", 1e-6, 10.0, "Adam step size in the normalized weight space")
     seed: int = _f(0, "", 0, 2**31 - 1, "seed of the validation split and the mini-batch order")
     val_fraction: float = _f(
-        0.2,
-        "",
-        0.0,
-        0.9,
-        "about this share of the cycles held out for validation, as whole cars (with one car: stretches of its "
-        "drive, half a horizon apart from the training cycles)",
+        0.2, "", 0.0, 0.9, "about this share of the cycles held out for validation, as whole cars (none with 1 car)"
     )
     nonnegative: bool = _f(True, "", None, None, "project the weights onto >= 0 after every step (weights are costs)")
     l2: float = _f(
@@ -229,8 +224,8 @@ class TrainConfig:
         "",
         None,
         None,
-        "choose the prior's strength among 0, l2 / 10, l2 and 10 l2 on validation: the strongest whose validation ED "
-        "is within one standard error of the lowest (needs validation cycles and no re-recording)",
+        "choose the prior's strength among 0, l2 / 10, l2 and 10 l2 by the lowest validation ED (needs validation "
+        "cycles and no re-recording)",
     )
     patience: int = _f(
         10,

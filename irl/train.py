@@ -65,36 +65,24 @@ class CycleSet:
         return sub_batch(self.all(), c0, c1)
 
 
-def collect_cycles(buffers: list[Buffer]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, str, float, float]]:
-    """(features, time-averaged distance, demo indices, car, cycle time [s], horizon [s]) of every cycle with
-    a valid demonstration."""
+def collect_cycles(buffers: list[Buffer]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, str]]:
+    """(features, time-averaged distance, demo indices, car) of every cycle with a valid demonstration."""
     out = []
     for b in buffers:
         h = b.horizon_s
-        times = b.t[b.count > 0]
         out += [
-            (f, d / h, di, car, float(t), h)
-            for (f, d, di), car, t in zip(b.valid_cycles(), b.cycle_cars(), times, strict=True)
-            if len(di)
+            (f, d / h, di, car) for (f, d, di), car in zip(b.valid_cycles(), b.cycle_cars(), strict=True) if len(di)
         ]
     return out
 
 
-SOLO_BLOCKS = 5
-"""a lone car's drive is cut into this many stretches of consecutive cycles for validation"""
-SOLO_MIN_VAL = 8
-"""fewest validation cycles of a lone car worth choosing on"""
-
-
 def split_by_car(cycles: list, val_fraction: float, seed: int, tag: int = 0) -> tuple[list[int], list[int]]:
     """Indices of training and validation cycles: whole cars (demonstrations) go to validation, never single
-    cycles (a car's cycles 0.2 s apart share most of their horizon), about ``val_fraction`` of the cycles.
-    With one car, whole stretches of its drive instead (:func:`split_stretches`)."""
+    cycles (a car's cycles 0.2 s apart share most of their horizon), about ``val_fraction`` of the cycles; no
+    validation with fewer than 2 cars."""
     cars = sorted({c[3] for c in cycles})
-    if val_fraction <= 0 or not cycles:
+    if len(cars) < 2 or val_fraction <= 0:
         return list(range(len(cycles))), []
-    if len(cars) < 2:
-        return split_stretches(cycles, val_fraction, seed, tag)
     order = np.random.default_rng([seed, 7919, tag]).permutation(len(cars))
     size = {}
     for c in cycles:
@@ -106,30 +94,6 @@ def split_by_car(cycles: list, val_fraction: float, seed: int, tag: int = 0) -> 
         val.add(cars[i])
         n += size[cars[i]]
     return [i for i, c in enumerate(cycles) if c[3] not in val], [i for i, c in enumerate(cycles) if c[3] in val]
-
-
-def split_stretches(cycles: list, val_fraction: float, seed: int, tag: int = 0) -> tuple[list[int], list[int]]:
-    """One car: its cycles in time order cut into SOLO_BLOCKS stretches, about ``val_fraction`` of them (at
-    least one, never all) chosen by the seed for validation. Validation cycles less than half a horizon from a
-    training cycle in time are left out (so the two share at most half a horizon of the drive); no validation
-    where fewer than SOLO_MIN_VAL cycles would be left."""
-    n = len(cycles)
-    t = np.asarray([c[4] for c in cycles], dtype=np.float64)
-    guard = 0.5 * float(cycles[0][5])
-    blocks = np.array_split(np.argsort(t, kind="stable"), SOLO_BLOCKS)
-    k = min(max(1, round(val_fraction * SOLO_BLOCKS)), SOLO_BLOCKS - 1)
-    chosen = np.random.default_rng([seed, 7919, tag]).choice(SOLO_BLOCKS, k, replace=False)
-    is_val = np.zeros(n, dtype=bool)
-    for b in chosen:
-        is_val[blocks[b]] = True
-    t_train = np.sort(t[~is_val])
-    j = np.searchsorted(t_train, t)  # the nearest training cycle in time of each cycle
-    lo, hi = t_train[np.clip(j - 1, 0, len(t_train) - 1)], t_train[np.clip(j, 0, len(t_train) - 1)]
-    near = np.minimum(np.abs(t - lo), np.abs(hi - t))
-    val = [i for i in range(n) if is_val[i] and near[i] >= guard - 1e-9]
-    if len(val) < SOLO_MIN_VAL:
-        return list(range(n)), []
-    return [i for i in range(n) if not is_val[i]], val
 
 
 def make_cycle_set(cycles: list, scales: np.ndarray) -> CycleSet:
@@ -181,8 +145,6 @@ class TrainResult:
     """the strength of the L2 prior the weights were learned under"""
     prior_search: list[tuple[float, float]] = field(default_factory=list)
     """(strength, validation ED of its chosen epoch) of every strength tried (empty: none searched)"""
-    val_ed_se: float = float("nan")
-    """standard error of the chosen epoch's validation ED over the validation cycles"""
     fisher: dict[str, float] = field(default_factory=dict)
     """per learned feature: the Fisher information per demonstration at the chosen weights (normalized space)"""
     unidentified: list[str] = field(default_factory=list)
@@ -350,15 +312,6 @@ def prior_strengths(cfg: TrainConfig) -> tuple[float, ...]:
     return (0.0, cfg.l2 / 10, cfg.l2, cfg.l2 * 10)
 
 
-def choose_prior(tried: list[tuple[float, float]], se: dict[float, float]) -> float:
-    """The one-standard-error rule: the strongest prior whose validation ED is within one standard error (over
-    the validation cycles) of the lowest. Validation sets are small (a held-out car or a stretch of one drive),
-    so between strengths they barely tell apart the more regular reward is kept."""
-    l2_best, ed_best = min(tried, key=lambda t: t[1])
-    bound = ed_best + (se.get(l2_best, 0.0) if math.isfinite(se.get(l2_best, float("nan"))) else 0.0)
-    return max(l2 for l2, ed in tried if ed <= bound)
-
-
 def train(
     buffers: list[Buffer],
     init: Weights,
@@ -371,11 +324,11 @@ def train(
     validation: list[Buffer] | None = None,
 ) -> TrainResult:
     """Learn reward weights from buffers (:func:`train_once`) with an L2 prior whose strength is chosen among
-    :func:`prior_strengths` by the validation ED of each run's chosen epoch (:func:`choose_prior`). The
-    configured strength trains first, into ``out_dir``; the others train in memory, and where one of them wins
-    it is trained again into ``out_dir`` (the same seed gives the same weights). An interruption keeps the last
-    complete files; prior.csv lists every strength tried. Resuming continues the strength out_dir's checkpoint
-    was written under. Without validation cycles nothing is searched: the configured strength stays."""
+    :func:`prior_strengths` by the lowest validation ED of each run's chosen epoch. The configured strength
+    trains first, into ``out_dir``; the others train in memory, and where one of them wins it is trained again
+    into ``out_dir`` (the same seed gives the same weights). An interruption keeps the last complete files;
+    prior.csv lists every strength tried. Resuming continues the strength out_dir's checkpoint was written
+    under. Without validation cycles nothing is searched: the configured strength stays."""
     cfg = cfg or TrainConfig()
     strengths = prior_strengths(cfg)
     strengths = (cfg.l2, *[x for x in strengths if x != cfg.l2])
@@ -395,7 +348,6 @@ def train(
 
     res = run(0, strengths[0], out_dir)
     tried = [(strengths[0], res.history[res.chosen_epoch]["val_ed"])]
-    se = {strengths[0]: res.val_ed_se}
     if res.interrupted or n == 1 or math.isnan(tried[0][1]):  # no validation cycles: nothing to choose on
         return res
     for i, l2 in enumerate(strengths[1:], 1):
@@ -404,8 +356,7 @@ def train(
             res.interrupted, res.stop_reason = True, "interrupted"
             return res
         tried.append((l2, r.history[r.chosen_epoch]["val_ed"]))
-        se[l2] = r.val_ed_se
-    best = choose_prior(tried, se)
+    best = min(tried, key=lambda t: t[1])[0]
     if best != strengths[0]:
         res = run(n, best, out_dir)
     res.prior_search = tried
@@ -567,9 +518,6 @@ def train_once(
         res.stop_reason = "interrupted"
     if not res.stop_reason:
         res.stop_reason = stop_reason(res.history, cfg) or f"epoch limit ({epochs})"
-    if va.n > 1:
-        ed = cycle_stats(best[1], va.all())["ed"]
-        res.val_ed_se = float(ed.std(ddof=1) / math.sqrt(len(ed)))
     if tr.n:
         fi = fisher_diagonal(best[1], tr.all())
         names = res.weights.names

@@ -607,15 +607,7 @@ def test_validation_holds_out_whole_cars_and_the_weights_are_the_epoch_it_prefer
     cars_tr, cars_va = {cycles[i][3] for i in tr}, {cycles[i][3] for i in va}
     assert cars_tr and cars_va and not cars_tr & cars_va and sorted(tr + va) == list(range(70))
     assert 0.2 <= len(va) / 70 <= 0.45
-    # one car: a stretch of its drive, no validation cycle within half a horizon (2 s) of a training cycle
-    solo = [(0, 0, 0, "s/a", 10.0 + 0.2 * i, 4.0) for i in range(150)]
-    tr, va = split_by_car(solo, 0.2, seed=0)
-    t_tr, t_va = np.array([solo[i][4] for i in tr]), np.array([solo[i][4] for i in va])
-    assert len(tr) == 120 and 8 <= len(va) <= 30 and not set(tr) & set(va)
-    assert np.min(np.abs(t_va[:, None] - t_tr[None, :])) >= 2.0 - 1e-9
-    assert np.ptp(t_va) < 6.0  # one stretch
-    assert split_by_car(solo, 0.2, seed=0) == (tr, va)  # the seed decides
-    assert split_by_car(solo[:40], 0.3, seed=0)[1] == []  # too short a drive: no validation
+    assert split_by_car([(0, 0, 0, "s/a")] * 5, 0.3, seed=0)[1] == []  # one car: no validation
     # a buffer of 6 cars (sources), 10 cycles each
     rng = np.random.default_rng(1)
     attrs = {"recording_weights": "[]", "config": json.dumps(small_config().to_dict())}
@@ -658,15 +650,6 @@ def test_extrapolation_baselines_score_a_driver_who_keeps_speed_and_turn_rate_as
     line = {k: (t if k == "t" else 5.0 * t if k == "x" else np.zeros_like(t)) for k in ("t", "x", "y", "yaw")}
     od = Odometry.from_columns({**line, "v": np.full_like(t, 5.0), "delta": np.zeros_like(t)}, "line")
     assert extrapolation_distance(od, 1.0, cfg, turn=False) < 1e-9
-
-
-def test_the_prior_search_keeps_the_strongest_prior_within_one_standard_error():
-    from drive_irl.irl.train import choose_prior
-
-    tried = [(0.01, 1.00), (0.0, 0.95), (0.001, 0.97), (0.1, 1.20)]
-    assert choose_prior(tried, {0.0: 0.06, 0.001: 0.05, 0.01: 0.05, 0.1: 0.05}) == 0.01  # 1.00 <= 0.95 + 0.06
-    assert choose_prior(tried, {0.0: 0.03, 0.001: 0.05, 0.01: 0.05, 0.1: 0.05}) == 0.001
-    assert choose_prior(tried, {0.0: float("nan")}) == 0.0  # no spread known: the lowest
 
 
 def test_prior_chosen_on_validation_and_unidentified_weights_reported(tmp_path, tiny_scenario):
