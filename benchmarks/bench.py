@@ -6,6 +6,7 @@ synchronize; the full cycle is timed eagerly and as a CUDA-graph replay. Speed b
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
 import platform
 import tempfile
 import time
@@ -320,28 +321,52 @@ def bench_traffic(dev, quick: bool, log) -> dict:
 
 def bench_record(sc, dev, quick: bool, log) -> dict:
     """Steady-state playback cycles per second (plan from the odometry with projection, demonstration set,
-    HDF5 append including the final flush), at paper scale on CUDA, smaller on the CPU."""
-    from drive_irl.irl.buffer import BufferWriter, CycleRecord
-    from drive_irl.irl.record import Playback, cycle_times, demo_set
-
+    HDF5 append including the final flush), at paper scale on CUDA, smaller on the CPU; one cycle per launch
+    sequence (the top-level figures) and, under ``batched``, B cycles per launch sequence (on CUDA B from the
+    device's free memory, on the CPU 4) with the buffer checked equal to the one-at-a-time buffer."""
     n, a = (4096, 64) if dev.is_cuda else ((256, 16) if quick else (512, 32))
     lon, lat = split_actions(a)
     cfg = Config(PlannerConfig(budget=n, actions_lon=lon, actions_lat=lat))
-    cycles = 20 if quick else (300 if dev.is_cuda else 30)
+    cycles = 600 if dev.is_cuda else (20 if quick else 30)
     theta = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
+    res: dict = {"states": n, "actions": a, "cycles": cycles}
+    res["includes"] = "planning from the odometry, demonstration set, HDF5 append and final flush"
+    one = _record_run(sc, cfg, theta, dev, cycles, 1)
+    res.update({k: one[k] for k in ("seconds", "cycles_per_s", "file_bytes_per_cycle")})
+    log(f"record {n} x {a}: {res['cycles_per_s']:.1f} cycles/s including the HDF5 write")
+    if dev.is_cuda or not quick:
+        many = _record_run(sc, cfg, theta, dev, cycles, None if dev.is_cuda else 4)
+        many["same_buffer"] = bool(many.pop("digest") == one["digest"])
+        res["batched"] = {k: v for k, v in many.items() if k != "digest"}
+        res["batched"]["speedup"] = many["cycles_per_s"] / one["cycles_per_s"]
+        log(
+            f"record {n} x {a}, {many['batch']} cycles per launch sequence: {many['cycles_per_s']:.1f} cycles/s "
+            f"({res['batched']['speedup']:.2f}x; same buffer: {many['same_buffer']})"
+        )
+    return res
+
+
+def _record_run(sc, cfg: Config, theta, dev, cycles: int, batch: int | None) -> dict:
+    """One timed playback recording of ``cycles`` cycles of the scenario's first demonstration (its cycle times
+    over and over) after a warm-up batch; ``digest``: SHA-256 of the recorded features, distances and
+    demonstration sets."""
+    from drive_irl.irl.buffer import BufferWriter, CycleRecord
+    from drive_irl.irl.record import Playback, cycle_times, demo_set
+
     demo = sc.demonstrations[0]
     times = cycle_times(demo, cfg)
-    pb = Playback(sc, cfg, str(dev))
-    for c in range(3):  # warm-up: compilation, graph capture
-        pb.cycle(demo, float(times[c]), c, theta)
+    pb = Playback(sc, cfg, str(dev), batch)
+    items = [(demo, float(times[c % len(times)]), c) for c in range(cycles)]
+    for _ in pb.cycles(items[: pb.planner.B], theta):  # warm-up: compilation, graph capture
+        pass
+    h = hashlib.sha256()
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "b.h5"
         t0 = time.perf_counter()
         with BufferWriter(p, {"recording_weights": "[]", "config": "{}"}) as buf:
             src = buf.source_index(sc.id, demo.id)
-            for c in range(cycles):
-                t = float(times[c % len(times)])
-                ps, start = pb.cycle(demo, t, c, theta)
+            for (_, t, _), r in zip(items, pb.cycles(items, theta), strict=True):
+                ps = r.ps
                 idx, best = demo_set(ps, cfg)
                 buf.append(
                     CycleRecord(
@@ -350,26 +375,24 @@ def bench_record(sc, dev, quick: bool, log) -> dict:
                         ps.value,
                         idx,
                         ps.selected,
-                        np.array([start[k] for k in STATE_KEYS], dtype=np.float64),
+                        np.array([r.start[k] for k in STATE_KEYS], dtype=np.float64),
                         t,
                         src,
                         best,
                         ps.fallback,
                     )
                 )
+                for arr in (ps.features, ps.distance, idx):
+                    h.update(np.ascontiguousarray(arr).tobytes())
         dt = time.perf_counter() - t0
         size = p.stat().st_size
-    res = {
-        "states": n,
-        "actions": a,
-        "cycles": cycles,
+    return {
+        "batch": pb.planner.B,
         "seconds": dt,
         "cycles_per_s": cycles / dt,
         "file_bytes_per_cycle": size / cycles,
-        "includes": "planning from the odometry, demonstration set, HDF5 append and final flush",
+        "digest": h.hexdigest(),
     }
-    log(f"record {n} x {a}: {res['cycles_per_s']:.1f} cycles/s including the HDF5 write")
-    return res
 
 
 def bench_train(quick: bool, log) -> dict:

@@ -631,6 +631,16 @@ StrideOpt = Annotated[int, typer.Option("--stride", min=1, max=100, help="Play b
 MaxCyclesOpt = Annotated[
     int | None, typer.Option("--max-cycles", min=1, help="At most this many cycles per demonstration.")
 ]
+BatchOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--batch",
+        min=1,
+        max=1024,
+        help="Cycles planned per launch sequence (default: as many as half the free GPU memory holds, up to 256; "
+        "1 on the CPU). The results are the same for any.",
+    ),
+]
 DataOpt = Annotated[Path | None, typer.Option("--data", help="The manifest's files elsewhere (archive or folder).")]
 
 
@@ -705,6 +715,7 @@ def record_cmd(
     address: Annotated[
         str | None, typer.Option("--address", help="Record on the Ray cluster at this address (e.g. auto).")
     ] = None,
+    batch: BatchOpt = None,
     config: ConfigOpt = None,
 ):
     """Play back demonstrations and write a replay buffer (HDF5), cycle by cycle. Plans at the paper's scale
@@ -729,9 +740,9 @@ def record_cmd(
             if workers is not None or address is not None:
                 from drive_irl.irl.fleet import record_fleet
 
-                st = record_fleet(jobs, cfg, w, out, workers, address, device, resume, stride, max_cycles, bar)
+                st = record_fleet(jobs, cfg, w, out, workers, address, device, resume, stride, max_cycles, bar, batch)
             else:
-                st = record(jobs, cfg, w, str(out), device, resume, stride, max_cycles, cb)
+                st = record(jobs, cfg, w, str(out), device, resume, stride, max_cycles, cb, batch=batch)
         except KeyboardInterrupt:
             typer.echo(f"interrupted; {out} holds every finished cycle (continue with --resume)", err=True)
             raise typer.Exit(130) from None
@@ -926,6 +937,7 @@ def evaluate_cmd(
         str | None,
         typer.Option("--frames", help="Reward function whose test drives frames.h5 keeps for render (default: first)."),
     ] = None,
+    batch: BatchOpt = None,
     config: ConfigOpt = None,
 ):
     """Compare reward functions in playback on held-out segments (the paper's Fig. 4)."""
@@ -946,7 +958,7 @@ def evaluate_cmd(
     log = FrameLog(d / "frames.h5", "evaluate", cfg.planner.horizon_steps)
     with progress_bar(1, "evaluate") as cb:
         try:
-            res = evaluate(jobs, cfg, ws, ex, device, stride, max_cycles, cb, log, frames)
+            res = evaluate(jobs, cfg, ws, ex, device, stride, max_cycles, cb, log, frames, batch)
         finally:
             log.close()
     if len(jobs) == 1:

@@ -207,12 +207,13 @@ POSE_COLUMNS: tuple[str, ...] = ("x", "y", "cos", "sin")
 """[m], [m] (local frame), cos and sin of the heading; beside them the speed [m/s], < 0 where the vehicle is not
 in the scene at that time"""
 
-# Per-cycle scalars (the `dyn` array): scenario time of the cycle start [s], cycle index, has odometry (0 / 1),
-# number of other vehicles uploaded.
-DYN_T0, DYN_CYCLE, DYN_HAS_ODOMETRY, DYN_N_VEHICLES = range(4)
-N_DYN = 4
+# Per-cycle scalars (the `dyn` array, one row per cycle of a batch): scenario time of the cycle start [s], cycle
+# index, has odometry (0 / 1), number of other vehicles uploaded, active (0: an unused slot of the batch).
+DYN_T0, DYN_CYCLE, DYN_HAS_ODOMETRY, DYN_N_VEHICLES, DYN_ACTIVE = range(5)
+N_DYN = 5
 
-# The packed host upload of one cycle (one copy, unpacked on the device inside the CUDA graph):
+# The packed host upload of one cycle (one copy per batch, the cycles one after the other, unpacked on the device
+# inside the CUDA graph):
 # [start state (N_STATE), weights (K), dyn (N_DYN), odometry (n_odo x 3: x, y, yaw at every sub-step time),
 #  vehicle sizes (n_veh x 4), vehicle poses (n_odo x n_veh x 4, sub-step-major), speeds (n_odo x n_veh)].
 UP_START = 0

@@ -30,6 +30,7 @@ def evaluate(
     progress: Callable[[int, int], None] | None = None,
     frames: FrameLog | None = None,
     frames_of: str | None = None,
+    batch: int | None = 1,
 ) -> dict[str, dict[str, np.ndarray]]:
     """Per reward function and cycle: distance of the optimal policy to the odometry, expected distance,
     expected value under the expert reward (all distances time-averaged over the horizon, metres), whether the
@@ -39,7 +40,8 @@ def evaluate(
     is reported on the same cycles: a cycle that any of them could not plan (no
     valid policy) is left out for all (counted in ``left_out``). ``frames``: every cycle of the reward function
     ``frames_of`` (default: the first) is kept for ``drive-irl render``. ``feature_mean`` (K,): each feature's
-    integral averaged over the policies of a cycle and over the cycles (what the weights plot scales by)."""
+    integral averaged over the policies of a cycle and over the cycles (what the weights plot scales by).
+    ``batch``: cycles planned per launch sequence (None: from the device's memory); the results are the same."""
     horizon = cfg.planner.horizon_s
     plan, _ = playback_plan(jobs, cfg, stride, max_cycles)
     total = sum(len(t) for *_, t in plan) * len(weights)
@@ -52,53 +54,58 @@ def evaluate(
     feature_sum = {name: 0.0 for name in weights}  # mean feature integral over each cycle's policies, summed
     feature_cycles = dict.fromkeys(weights, 0)
     done = 0
-    pb = None
+    groups: list[tuple[Scenario, list]] = []  # consecutive demonstrations of one scenario share a planner
     for sc, d, times in plan:
-        if pb is None or pb.sc is not sc:  # one map and planner per scenario, shared by its demonstrations
-            pb = Playback(sc, cfg, device)
-        where["scenario"] += [sc.id] * len(times)
-        where["demonstration"] += [d.id] * len(times)
-        where["cycle"] += list(range(len(times)))
-        where["t"] += [float(t) for t in times]
-        closest = np.full(len(times), np.inf)
+        if not groups or groups[-1][0] is not sc:
+            groups.append((sc, []))
+        groups[-1][1].append((d, times))
+    for sc, demos in groups:
+        pb = Playback(sc, cfg, device, batch)
+        items = [(d, float(t), c) for d, times in demos for c, t in enumerate(times)]
+        for d, times in demos:
+            where["scenario"] += [sc.id] * len(times)
+            where["demonstration"] += [d.id] * len(times)
+            where["cycle"] += list(range(len(times)))
+            where["t"] += [float(t) for t in times]
+        closest = np.full(len(items), np.inf)
         among = bool(sc.vehicles) and cfg.traffic.max_vehicles > 0  # the optimal policies are checked for contact
         for name, w in weights.items():
             th = w.as_array()
             r = out[name]
-            for c, t in enumerate(times):
-                keep = frames is not None and name == frames_of
-                ps, start = pb.cycle(d, float(t), c, th, trajectories=among or keep)
+            keep = frames is not None and name == frames_of
+            for k, ((d, t, _c), cyc) in enumerate(zip(items, pb.cycles(items, th, among or keep), strict=True)):
+                ps, start = cyc.ps, cyc.start
                 if keep:
-                    tt = float(t) + cfg.planner.transition_s * np.arange(cfg.planner.horizon_steps + 1)
+                    tt = t + cfg.planner.transition_s * np.arange(cfg.planner.horizon_steps + 1)
                     o = d.odometry.at(np.minimum(tt, d.odometry.t[-1]))
                     human = np.stack([o["x"], o["y"]], axis=1)
-                    frames.add(float(t), start, ps, human, d.id, name, horizon, sc.id)
+                    frames.add(t, start, ps, human, d.id, name, horizon, sc.id)
                 done += 1
                 if progress:
                     progress(done, total)
                 if ps.n == 0:
-                    for k in keys:
-                        r[k].append(np.nan)
+                    for key in keys:
+                        r[key].append(np.nan)
                     continue
                 dist = ps.distance.astype(np.float64) / horizon
                 feature_sum[name] = feature_sum[name] + ps.features.astype(np.float64).mean(axis=0)
                 feature_cycles[name] += 1
-                closest[c] = min(closest[c], float(dist.min()))
+                closest[k] = min(closest[k], float(dist.min()))
                 p, _ = segment_softmax(ps.value.astype(np.float64), np.array([0]))
                 r["optimal_distance"].append(float(dist[ps.selected]))
                 r["expected_distance"].append(float(p @ dist))
                 ev = np.nan if theta_e is None else float(p @ -(ps.features.astype(np.float64) @ theta_e))
                 r["expected_expert_value"].append(ev)
                 hit, rear = False, False
-                if among and pb.traffic is not None:
+                if among and cyc.traffic is not None:
                     seg = execute(ps, start, horizon, cfg)  # index 0: the start, then the sub-step times
-                    hit, rear = (bool(h) for h in hits({k: seg[k][1:] for k in ("x", "y", "yaw")}, pb.traffic, cfg))
+                    hit, rear = (bool(h) for h in hits({q: seg[q][1:] for q in ("x", "y", "yaw")}, cyc.traffic, cfg))
                 r["vehicle_collision"].append(float(hit))
                 r["follower_contact"].append(float(rear))
         base["oracle"] += closest.tolist()
-        for t in times:
-            base["constant_velocity"].append(extrapolation_distance(d.odometry, float(t), cfg, turn=False))
-            base["ctrv"].append(extrapolation_distance(d.odometry, float(t), cfg, turn=True))
+        for d, t, _c in items:
+            base["constant_velocity"].append(extrapolation_distance(d.odometry, t, cfg, turn=False))
+            base["ctrv"].append(extrapolation_distance(d.odometry, t, cfg, turn=True))
     n = len(where["t"])
     ok = np.ones(n, dtype=bool)
     for r in out.values():

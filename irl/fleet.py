@@ -64,13 +64,16 @@ def record_group(
     device: str,
     stride: int,
     max_cycles: int | None,
+    batch: int | None = 1,
 ) -> tuple[str, str, dict]:
     """One task: the group's demonstrations into a shard at ``path`` (built as ``path.PID.tmp``, the worker's
     process id in its name, then renamed). Returns (path, SHA-256, stats)."""
     p = Path(path)
     tmp = p.with_name(f"{p.name}.{os.getpid()}.tmp")
     tmp.unlink(missing_ok=True)
-    st = record([(sc, demos)], cfg, weights, str(tmp), device, stride=stride, max_cycles=max_cycles, overwrite=True)
+    st = record(
+        [(sc, demos)], cfg, weights, str(tmp), device, stride=stride, max_cycles=max_cycles, overwrite=True, batch=batch
+    )
     digest = sha256(tmp)
     tmp.replace(p)
     return str(p), digest, st.__dict__
@@ -88,9 +91,11 @@ def record_fleet(
     stride: int = 1,
     max_cycles: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    batch: int | None = 1,
 ) -> RecordStats:
     """Record ``jobs`` on a Ray cluster (a local one of ``workers`` processes, or the one at ``address``) into
-    shards beside ``out`` (``OUT.shards/``) and the manifest ``out``."""
+    shards beside ``out`` (``OUT.shards/``) and the manifest ``out``; each worker plans ``batch`` cycles per launch
+    sequence (None: from its device's memory)."""
     try:
         import ray
     except ImportError:
@@ -119,7 +124,9 @@ def record_fleet(
     try:
         task = ray.remote(num_cpus=1, max_retries=3, retry_exceptions=False)(record_group)
         pending = {
-            task.remote(jobs[g.scenario][0], g.demos, cfg, weights, str(folder / g.name), device, stride, max_cycles): g
+            task.remote(
+                jobs[g.scenario][0], g.demos, cfg, weights, str(folder / g.name), device, stride, max_cycles, batch
+            ): g
             for g in todo
         }
         n = len(groups)

@@ -7,14 +7,14 @@ demonstration set is chosen (method.md section 5) and the cycle appended to the 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from drive_irl.config import Config, Weights
 from drive_irl.errors import InputError
-from drive_irl.planner_warp.planner import STATE_KEYS, Planner, PolicySet
+from drive_irl.planner_warp.planner import STATE_KEYS, CycleRequest, Planner, PolicySet
 from drive_irl.world.maps import RoadMap
 from drive_irl.world.scenario import Demonstration, Scenario, scenario_digest
 from drive_irl.world.traffic import TrafficInputs, overlapping_at, traffic_inputs
@@ -96,34 +96,55 @@ def playback_plan(jobs, cfg: Config, stride: int = 1, max_cycles: int | None = N
     return plan, short
 
 
-class Playback:
-    """Runs playback cycles over one scenario's demonstrations (one planner per scenario map)."""
+@dataclass
+class PlaybackCycle:
+    """One playback cycle's result: the policy set, the start state (the odometry at the cycle's time), the
+    vehicles uploaded (None without) and those the recorded car overlapped at the start (boxes grown by the
+    margin; a cycle with any has no demonstration to learn from)."""
 
-    def __init__(self, sc: Scenario, cfg: Config, device: str = "cpu"):
+    ps: PolicySet
+    start: dict
+    traffic: TrafficInputs | None = None
+    overlapping: list[str] = field(default_factory=list)
+
+
+class Playback:
+    """Runs playback cycles over one scenario's demonstrations (one planner per scenario map, planning up to
+    ``batch`` cycles per launch sequence; None: as many as the device's memory allows)."""
+
+    def __init__(self, sc: Scenario, cfg: Config, device: str = "cpu", batch: int | None = 1):
         self.sc, self.cfg = sc, cfg
         self.fmap = RoadMap(sc, cfg.features)
-        self.planner = Planner(cfg, self.fmap, sc.stop_lines, device)
-        self.overlapping: list[str] = []
-        self.traffic: TrafficInputs | None = None
-        """the vehicles uploaded to the last cycle"""
-        """the vehicles the recorded car overlapped at the start of the last cycle (boxes grown by the margin)"""
+        self.planner = Planner(cfg, self.fmap, sc.stop_lines, device, batch=batch)
+
+    def request(self, demo: Demonstration, t: float, c: int, weights: np.ndarray) -> tuple[CycleRequest, list[str]]:
+        """The cycle from the odometry at t among the other vehicles (log replay: the demonstration's own car,
+        a vehicle of the same id, is left out), and the vehicles the recorded car overlaps at t."""
+        start = start_from_odometry(demo, t)
+        traffic, overlapping = None, []
+        if self.sc.vehicles and self.cfg.traffic.max_vehicles > 0:
+            traffic = traffic_inputs(self.sc.vehicles, start, t, self.cfg, exclude=demo.id)
+            overlapping = overlapping_at(self.sc.vehicles, start, t, self.cfg, exclude=demo.id)
+        return CycleRequest(start, weights, t, c, demo.odometry, traffic), overlapping
+
+    def cycles(
+        self, items: list[tuple[Demonstration, float, int]], weights: np.ndarray, trajectories: bool = False
+    ) -> Iterator[PlaybackCycle]:
+        """The cycles (demonstration, t, cycle index) in order, planned ``planner.B`` at a time; results come as
+        each launch sequence finishes, so memory holds at most one batch of policy sets."""
+        B = self.planner.B
+        for i in range(0, len(items), B):
+            chunk = [self.request(d, float(t), c, weights) for d, t, c in items[i : i + B]]
+            sets = self.planner.plan_many([r for r, _ in chunk], trajectories=trajectories)
+            for (r, over), ps in zip(chunk, sets, strict=True):
+                yield PlaybackCycle(ps, r.start, r.traffic, over)
 
     def cycle(
         self, demo: Demonstration, t: float, c: int, weights: np.ndarray, trajectories: bool = False
     ) -> tuple[PolicySet, dict]:
-        """One cycle from the odometry at t among the other vehicles (log replay: the demonstration's own car,
-        a vehicle of the same id, is left out)."""
-        start = start_from_odometry(demo, t)
-        traffic = None
-        self.overlapping = []
-        self.traffic = None
-        if self.sc.vehicles and self.cfg.traffic.max_vehicles > 0:
-            traffic = self.traffic = traffic_inputs(self.sc.vehicles, start, t, self.cfg, exclude=demo.id)
-            self.overlapping = overlapping_at(self.sc.vehicles, start, t, self.cfg, exclude=demo.id)
-        ps = self.planner.plan(
-            start, weights, t0=t, cycle=c, odometry=demo.odometry, trajectories=trajectories, traffic=traffic
-        )
-        return ps, start
+        """One cycle from the odometry at t (:meth:`cycles` of one)."""
+        r = next(self.cycles([(demo, t, c)], weights, trajectories))
+        return r.ps, r.start
 
 
 def record(
@@ -137,9 +158,11 @@ def record(
     max_cycles: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     overwrite: bool = False,
+    batch: int | None = 1,
 ) -> RecordStats:
     """Record buffers for every (scenario, demo ids or None = all) into ``out``: a new file (an existing one is
-    refused unless ``overwrite``), or the continuation of ``out`` with ``resume``."""
+    refused unless ``overwrite``), or the continuation of ``out`` with ``resume``. ``batch``: cycles planned per
+    launch sequence (None: from the device's memory); the buffer is the same for any."""
     attrs = {
         "recording_weights": json.dumps(list(weights.theta)),
         "weights_name": weights.name,
@@ -154,24 +177,16 @@ def record(
     done = 0
     digests: dict[int, str] = {}
     with BufferWriter(out, attrs, resume=resume, overwrite=overwrite) as buf:
-        playback = {}
-        for sc, d, times in plan:
-            if id(sc) not in digests:  # once per scenario (it serializes the whole scenario)
-                digests[id(sc)] = scenario_digest(sc)
-            src = buf.source_index(sc.id, d.id, digests[id(sc)])
-            skip = buf.cycles_of(src) if resume else 0
-            stats.skipped_resume += skip
-            done += skip
-            if skip >= len(times):
-                continue
-            if sc.id not in playback:
-                playback = {sc.id: Playback(sc, cfg, device)}
-            pb = playback[sc.id]
-            for c in range(skip, len(times)):
-                t = float(times[c])
-                ps, start = pb.cycle(d, t, c, w)
+        pb: Playback | None = None
+        pending: list[tuple[int, Demonstration, int, float]] = []  # (source, demonstration, cycle, t) of pb's scenario
+
+        def flush() -> None:
+            nonlocal done
+            results = pb.cycles([(d, t, c) for _, d, c, t in pending], w)
+            for (src, _, _, t), r in zip(pending, results, strict=True):
+                ps = r.ps
                 idx, best = demo_set(ps, cfg)
-                if pb.overlapping:  # the recording itself collides: no demonstration to learn from
+                if r.overlapping:  # the recording itself collides: no demonstration to learn from
                     idx, best = np.zeros(0, dtype=np.int32), float("inf")
                     stats.overlaps += 1
                 buf.append(
@@ -181,7 +196,7 @@ def record(
                         value=ps.value,
                         demo_index=idx,
                         selected=ps.selected,
-                        start_state=np.array([start[k] for k in STATE_KEYS], dtype=np.float64),
+                        start_state=np.array([r.start[k] for k in STATE_KEYS], dtype=np.float64),
                         t=t,
                         source=src,
                         best_distance=best if np.isfinite(best) else -1.0,
@@ -194,4 +209,25 @@ def record(
                 done += 1
                 if progress:
                     progress(done, total)
+            pending.clear()
+
+        for sc, d, times in plan:
+            if id(sc) not in digests:  # once per scenario (it serializes the whole scenario)
+                digests[id(sc)] = scenario_digest(sc)
+            src = buf.source_index(sc.id, d.id, digests[id(sc)])
+            skip = buf.cycles_of(src) if resume else 0
+            stats.skipped_resume += skip
+            done += skip
+            if skip >= len(times):
+                continue
+            if pb is None or pb.sc is not sc:
+                if pending:
+                    flush()
+                pb = Playback(sc, cfg, device, batch)
+            for c in range(skip, len(times)):
+                pending.append((src, d, c, float(times[c])))
+                if len(pending) == pb.planner.B:
+                    flush()
+        if pending:
+            flush()
     return stats

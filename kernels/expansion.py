@@ -49,6 +49,7 @@ from .layout import (
     LABEL_OFF_ROAD,
     LABEL_RED_LIGHT,
     LABEL_VEHICLE,
+    N_DYN,
     S_COS,
     S_HALF,
     S_RED_END,
@@ -67,7 +68,7 @@ from .layout import (
     vecK,
 )
 from .maps import sample_map
-from .pruning import insert_cell
+from .pruning import insert_cell, step_size
 from .sampling import sample_action
 from .trig import sin_cos, wrap
 from .vehicle import bicycle_step, profile_speed, smoothstep, smoothstep_rate
@@ -173,12 +174,13 @@ def boxes_overlap(
 
 @wp.func
 def traffic_terms(
-    x: float, y: float, cy: float, sy: float, v: float, step: int, n_veh: int, inp: CycleInputs, p: PlanParams
+    x: float, y: float, cy: float, sy: float, v: float, b: int, step: int, n_veh: int, inp: CycleInputs, p: PlanParams
 ) -> wp.vec4:
     """At one sub-step of the ego (centre x, y [m], heading cos cy and sin sy, speed v [m/s]): the integrands of
     headway_ahead, closing_ahead and headway_behind, and 1 in the last component when a vehicle's box overlaps
     the ego's, both grown by the margin, unless it is a follower (its centre behind the ego's rear and in the
-    ego's corridor at the cycle start). Twin: planner_warp/reference/expansion.traffic_terms."""
+    ego's corridor at the cycle start). b: the cycle of the batch, step: the sub-step of the cycle.
+    Twin: planner_warp/reference/expansion.traffic_terms."""
     gap_ahead = BIG
     v_ahead = float(0.0)
     gap_behind = BIG
@@ -186,11 +188,12 @@ def traffic_terms(
     hit = float(0.0)
     ehl = p.ego_half_length
     ehw = p.ego_half_width
+    row = (b * p.horizon * p.n_sub + step) * p.n_veh
     for i in range(n_veh):
-        vi = inp.veh_speed[step * p.n_veh + i]
+        vi = inp.veh_speed[row + i]
         if vi >= 0.0:
-            q = inp.veh_pose[step * p.n_veh + i]
-            size = inp.veh_size[i]
+            q = inp.veh_pose[row + i]
+            size = inp.veh_size[b * p.n_veh + i]
             hl = size[V_HALF_LENGTH]
             hw = size[V_HALF_WIDTH]
             rx = q[0] - x
@@ -243,21 +246,26 @@ def expand(
     n_valid: wp.array(dtype=int),
     n_win: wp.array(dtype=int),
 ):
-    """Sample action (tid % A) of parent (tid / A) of layer `layer` within its feasible bounds, integrate it
-    over n_sub sub-steps and write candidate tid. is_last: 1 in the last step (adds the end-of-policy terms).
-    insert: 1 in a planning cycle, where each thread then enters its candidate into the best-per-cell table
-    (kernels.pruning.insert_cell, the first pruning stage; n_win reset), so pruning needs no pass of its own
-    for it; 0 leaves the table alone (the expansion timed or tested by itself)."""
+    """Sample action (loc % A) of parent (loc / A) of layer `layer` of cycle b = tid / M_t (loc = tid - b M_t)
+    within its feasible bounds, integrate it over n_sub sub-steps and write candidate tid. is_last: 1 in the last
+    step (adds the end-of-policy terms). insert: 1 in a planning cycle, where each thread then enters its
+    candidate into the best-per-cell table (kernels.pruning.insert_cell, the first pruning stage; n_win reset),
+    so pruning needs no pass of its own for it; 0 leaves the table alone (the expansion timed or tested by
+    itself)."""
     tid = wp.tid()
-    if insert == 1 and tid == 0:
-        n_win[0] = 0
-    parent = tid / p.n_actions
-    action = tid - parent * p.n_actions
-    if parent >= nodes.count[layer]:
+    m_t = step_size(layer, p)
+    b = tid / m_t
+    loc = tid - b * m_t
+    if insert == 1 and loc == 0:
+        n_win[b] = 0
+    parent = loc / p.n_actions
+    action = loc - parent * p.n_actions
+    nb = b * (p.horizon + 1)
+    if parent >= nodes.count[nb + layer]:
         cand.label[tid] = LABEL_EMPTY
         cand.value[tid] = -BIG
         return
-    src = layer * p.budget + parent
+    src = (nb + layer) * p.budget + parent
     x = nodes.x[src]
     y = nodes.y[src]
     yaw = nodes.yaw[src]
@@ -266,10 +274,11 @@ def expand(
     d0 = nodes.delta[src]
     feat = nodes.feat[src]
     dist = nodes.dist[src]
-    t0 = inp.dyn[DYN_T0]
-    cycle = int(inp.dyn[DYN_CYCLE])
-    has_odo = inp.dyn[DYN_HAS_ODOMETRY] > 0.5
-    n_veh = int(inp.dyn[DYN_N_VEHICLES])
+    dyn = b * N_DYN
+    t0 = inp.dyn[dyn + DYN_T0]
+    cycle = int(inp.dyn[dyn + DYN_CYCLE])
+    has_odo = inp.dyn[dyn + DYN_HAS_ODOMETRY] > 0.5
+    n_veh = int(inp.dyn[dyn + DYN_N_VEHICLES])
 
     act = sample_action(v0, a0, d0, parent, action, layer, cycle, p)
     a1 = act[0]
@@ -363,7 +372,7 @@ def expand(
         inc[F_CURVE_INSIDE] = 0.5 * (wp.abs(c_off) + s_off * c_off)
         inc[F_CURVE_OUTSIDE] = 0.5 * (wp.abs(c_off) - s_off * c_off)
         if n_veh > 0:
-            tr = traffic_terms(x, y, scy[1], scy[0], v, layer * p.n_sub + k, n_veh, inp, p)
+            tr = traffic_terms(x, y, scy[1], scy[0], v, b, layer * p.n_sub + k, n_veh, inp, p)
             inc[F_HEADWAY_AHEAD] = tr[0]
             inc[F_CLOSING_AHEAD] = tr[1]
             inc[F_HEADWAY_BEHIND] = tr[2]
@@ -379,7 +388,7 @@ def expand(
         if crosses_red(xp, yp, x, y, t_abs, inp.stops) == 1:
             label = label | LABEL_RED_LIGHT
         if has_odo:
-            o = inp.odo[layer * p.n_sub + k]
+            o = inp.odo[(b * p.horizon + layer) * p.n_sub + k]
             ex = x - o[0]
             ey = y - o[1]
             dy = wrap(yaw - o[2])
@@ -407,8 +416,8 @@ def expand(
     cand.dist[tid] = dist
     val = float(0.0)
     for i in range(K):
-        val -= inp.weights[i] * feat[i]
+        val -= inp.weights[b * K + i] * feat[i]
     cand.value[tid] = val
     cand.label[tid] = label
     if insert == 1 and label == 0:
-        insert_cell(cand, tid, p, layer, table_keys, table_best, n_valid)
+        insert_cell(cand, tid, loc, b, p, layer, table_keys, table_best, n_valid)

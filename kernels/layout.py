@@ -73,6 +73,7 @@ DYN_T0 = wp.constant(L.DYN_T0)
 DYN_CYCLE = wp.constant(L.DYN_CYCLE)
 DYN_HAS_ODOMETRY = wp.constant(L.DYN_HAS_ODOMETRY)
 DYN_N_VEHICLES = wp.constant(L.DYN_N_VEHICLES)
+DYN_ACTIVE = wp.constant(L.DYN_ACTIVE)
 N_DYN = wp.constant(L.N_DYN)
 UP_START = wp.constant(L.UP_START)
 UP_WEIGHTS = wp.constant(L.UP_WEIGHTS)
@@ -141,12 +142,16 @@ class PlanParams:
     inv_headway: float  # [1/s] 1 / headway_s
     ttc: float  # [s] ttc_s
     ignore_followers: int  # 1: a follower does not label a collision ([traffic] ignore_followers)
+    batch: int  # B independent cycles planned by one launch sequence (every array below holds B blocks)
+    upload: int  # floats of one cycle's packed upload (drive_irl.layout.upload_size)
 
 
 @wp.struct
 class Nodes:
-    """The states kept by pruning: (H + 1) x N entries, layer t in slots [t N, (t + 1) N); layer 0 holds the
-    start state in slot 0. Leaves (layer H) are the policies; parents link each node to its layer's predecessor."""
+    """The states kept by pruning: (H + 1) x N entries per cycle of the batch, cycle b's layer t in slots
+    [(b (H + 1) + t) N, (b (H + 1) + t + 1) N); layer 0 holds the start state in slot 0. Leaves (layer H) are the
+    policies; parents link each node to the slot of its predecessor in the layer before (within its cycle).
+    Sizes below are for one cycle."""
 
     x: wp.array(dtype=float)  # ((H+1) N,) [m]
     y: wp.array(dtype=float)  # ((H+1) N,) [m]
@@ -159,13 +164,14 @@ class Nodes:
     feat: wp.array(dtype=vecK)  # ((H+1) N,) discounted feature integrals f
     dist: wp.array(dtype=float)  # ((H+1) N,) [m s] projection distance to the odometry
     value: wp.array(dtype=float)  # ((H+1) N,) V = -theta . f
-    count: wp.array(dtype=int)  # (H+1,) states kept per layer
+    count: wp.array(dtype=int)  # (H+1,) states kept per layer (cycle b: [b (H + 1), (b + 1) (H + 1)))
 
 
 @wp.struct
 class Candidates:
-    """The successors of one expansion step, one per (parent, action): M = N x A entries, parent-major (the
-    actions of one parent are neighbouring threads)."""
+    """The successors of one expansion step, one per (parent, action): M = N x A entries per cycle (A in the
+    first step), parent-major (the actions of one parent are neighbouring threads), cycle b's in
+    [b M_t, (b + 1) M_t) for the step's M_t. Sizes below are for one cycle."""
 
     x: wp.array(dtype=float)  # (M,) [m]
     y: wp.array(dtype=float)  # (M,) [m]
@@ -184,7 +190,8 @@ class Candidates:
 
 @wp.struct
 class CycleInputs:
-    """What a cycle reads besides the nodes: the world and the per-cycle upload."""
+    """What a cycle reads besides the nodes: the world (shared by the cycles of a batch) and the per-cycle upload
+    (one block per cycle, sizes below for one)."""
 
     fmap: wp.array2d(dtype=vecCh)  # (ny, nx) interleaved feature map, float16 channels
     stops: wp.array2d(dtype=float)  # (S, 8) stop-line table (columns: drive_irl.layout.STOP_COLUMNS)

@@ -2,6 +2,10 @@
 cell through a hash table and atomics, sort the winners by value, keep N of them by a round-robin over coarse
 diversity cells, then follow parents back from every leaf. Deterministic for any thread order: the best of a
 cell is the atomic maximum of a 64-bit (value, -index) key, and the sorts are stable.
+
+Every kernel serves a batch of B independent cycles (PlanParams.batch): each cycle has its own block of every
+array and its own region of each hash table, and every sort key carries the cycle's index in its high bits, so
+one sort orders all cycles at once, each exactly as it would be alone.
 Twin: planner_warp/reference/pruning.py."""
 
 import warp as wp
@@ -31,42 +35,59 @@ def cell_key(x: float, y: float, yaw: float, v: float, p: PlanParams) -> int:
 
 
 @wp.func
-def ranked_value(v: float, i: int) -> wp.uint64:
-    """(value, -index) as one unsigned 64-bit number whose order is the value's, ties to the lower index:
-    the float's bits made monotone (flip all bits of negatives, set the sign bit of the others) in the high
-    word, 0xFFFFFFFF - index in the low word."""
+def step_size(layer: int, p: PlanParams) -> int:
+    """Candidates per cycle in expansion step `layer`: A from the one start state, N A after it."""
+    if layer == 0:
+        return p.n_actions
+    return p.budget * p.n_actions
+
+
+@wp.func
+def sortable(v: float) -> wp.uint32:
+    """The float's bits made monotone (flip all bits of negatives, set the sign bit of the others): unsigned
+    order is the float order (the radix sort's own transform of float keys)."""
     b = wp.cast(v, wp.uint32)
     if (b & U32_SIGN) != wp.uint32(0):
-        b = U32_ONES ^ b
-    else:
-        b = b | U32_SIGN
-    return (wp.uint64(b) << wp.uint64(32)) | (U64_LOW - wp.uint64(i))
+        return U32_ONES ^ b
+    return b | U32_SIGN
+
+
+@wp.func
+def ranked_value(v: float, i: int) -> wp.uint64:
+    """(value, -index) as one unsigned 64-bit number whose order is the value's, ties to the lower index:
+    sortable(value) in the high word, 0xFFFFFFFF - index in the low word."""
+    return (wp.uint64(sortable(v)) << wp.uint64(32)) | (U64_LOW - wp.uint64(i))
 
 
 @wp.func
 def insert_cell(
     cand: Candidates,
     i: int,
+    loc: int,
+    b: int,
     p: PlanParams,
     layer: int,
     table_keys: wp.array(dtype=int),
     table_best: wp.array(dtype=wp.uint64),
     n_valid: wp.array(dtype=int),
 ):
-    """Candidate i (unlabelled) into the best-per-cell table: an open-addressing hash table (linear probing,
-    slots claimed by compare-and-swap) keeps per cell the atomic maximum of ranked_value, which is the same
-    winner for any order of the threads. n_valid[layer] counts the unlabelled candidates; cand.slot gets i's slot.
+    """Candidate i (unlabelled; candidate loc of cycle b) into the best-per-cell table: an open-addressing hash
+    table (linear probing in cycle b's region, slots claimed by compare-and-swap) keeps per cell the atomic
+    maximum of ranked_value, which is the same winner for any order of the threads. n_valid[b H + layer] counts
+    the unlabelled candidates; cand.slot gets i's slot.
 
-    table_keys, table_best: (slots,) a power of two, empty (-1, 0) between steps."""
-    wp.atomic_add(n_valid, layer, 1)
+    table_keys, table_best: (B slots,), slots a power of two per cycle, empty (-1, 0) between steps."""
+    wp.atomic_add(n_valid, b * p.horizon + layer, 1)
     k = cell_key(cand.x[i], cand.y[i], cand.yaw[i], cand.v[i], p)
-    mask = table_keys.shape[0] - 1
+    n = table_keys.shape[0] / p.batch
+    mask = n - 1
+    base = b * n
     s = k & mask
-    for _probe in range(table_keys.shape[0]):
-        prev = wp.atomic_cas(table_keys, s, EMPTY_CELL, k)
+    for _probe in range(n):
+        prev = wp.atomic_cas(table_keys, base + s, EMPTY_CELL, k)
         if prev == EMPTY_CELL or prev == k:
-            wp.atomic_max(table_best, s, ranked_value(cand.value[i], i))
-            cand.slot[i] = s
+            wp.atomic_max(table_best, base + s, ranked_value(cand.value[i], loc))
+            cand.slot[i] = base + s
             return
         s = (s + 1) & mask
 
@@ -84,29 +105,37 @@ def insert_cells(
     """Best candidate per (x, y, yaw, v) cell without sorting (insert_cell for every unlabelled candidate);
     n_win is reset. In a planning cycle the expansion kernel does the same at the end of each thread."""
     i = wp.tid()
-    if i == 0:
-        n_win[0] = 0
+    m = step_size(layer, p)
+    b = i / m
+    if i - b * m == 0:
+        n_win[b] = 0
     if cand.label[i] == 0:
-        insert_cell(cand, i, p, layer, table_keys, table_best, n_valid)
+        insert_cell(cand, i, i - b * m, b, p, layer, table_keys, table_best, n_valid)
 
 
 @wp.kernel(enable_backward=False)
 def winner_keys(
     cand: Candidates,
     table_best: wp.array(dtype=wp.uint64),
-    keys: wp.array(dtype=float),
+    layer: int,
+    p: PlanParams,
+    keys: wp.array(dtype=wp.uint64),
     order: wp.array(dtype=int),
     n_win: wp.array(dtype=int),
 ):
-    """keys = -value for the best candidate of each cell, +BIG for every other; order = identity. A stable sort
-    then lists the winners in value order (ties by index) in order[0 : n_win]."""
+    """keys = (cycle, -value) for the best candidate of each cell, (cycle, +BIG) for every other (sortable(key)
+    in the low word); order = identity. A stable sort then lists cycle b's winners in value order (ties by
+    index) in order[b M_t : b M_t + n_win[b]]."""
     i = wp.tid()
+    m = step_size(layer, p)
+    b = i / m
     order[i] = i
-    keys[i] = BIG
+    key = float(BIG)
     if cand.label[i] == 0:
-        if table_best[cand.slot[i]] == ranked_value(cand.value[i], i):
-            keys[i] = 0.0 - cand.value[i]
-            wp.atomic_add(n_win, 0, 1)
+        if table_best[cand.slot[i]] == ranked_value(cand.value[i], i - b * m):
+            key = 0.0 - cand.value[i]
+            wp.atomic_add(n_win, b, 1)
+    keys[i] = (wp.uint64(b) << wp.uint64(32)) | wp.uint64(sortable(key))
 
 
 @wp.func
@@ -128,41 +157,47 @@ def diversity_slots(
     win_order: wp.array(dtype=int),
     cand: Candidates,
     p: PlanParams,
-    n_cand: int,
-    stride: int,
+    layer: int,
+    pool: int,
     table: wp.array(dtype=int),
     keys: wp.array(dtype=int),
     pos: wp.array(dtype=int),
     table_keys: wp.array(dtype=int),
     table_best: wp.array(dtype=wp.uint64),
 ):
-    """For the first `pool` value-sorted winners (launch dim): a slot of the diversity-cell hash table, one per
-    distinct cell (slots claimed by compare-and-swap; the last slot is never used and marks "no winner"), as a
-    short sort key; pos = value rank. Which slot a cell gets depends on thread order, but only the grouping
-    matters: ranks within a cell come from the stable sort, in value order.
-    Also empties the slots of the best-per-cell table this step used (candidates r, r + pool, ... of the
-    n_cand, stride = the launch dim), which winner_keys has read by now: the table starts empty at every step."""
-    r = wp.tid()
-    c = r
-    while c < n_cand:
+    """For the first `pool` value-sorted winners of every cycle (launch dim B pool): a slot of the cycle's region
+    of the diversity-cell hash table, one per distinct cell (slots claimed by compare-and-swap; the region's last
+    slot is never used and marks "no winner"), as a short sort key (region base + slot); pos = the winner's
+    place b pool + value rank. Which slot a cell gets depends on thread order, but only the grouping matters:
+    ranks within a cell come from the stable sort, in value order.
+    Also empties the slots of the best-per-cell table this step used (candidates g, g + B pool, ... of the
+    B M_t), which winner_keys has read by now: the table starts empty at every step."""
+    g = wp.tid()
+    b = g / pool
+    r = g - b * pool
+    m = step_size(layer, p)
+    c = g
+    while c < p.batch * m:
         if cand.label[c] == 0:
             table_keys[cand.slot[c]] = EMPTY_CELL
             table_best[cand.slot[c]] = wp.uint64(0)
-        c += stride
-    pos[r] = r
-    last = table.shape[0] - 1
-    if r >= n_win[0]:
-        keys[r] = last
+        c += p.batch * pool
+    pos[g] = g
+    n_div = table.shape[0] / p.batch
+    last = n_div - 1
+    base = b * n_div
+    if r >= n_win[b]:
+        keys[g] = base + last
         return
-    i = win_order[r]
+    i = win_order[b * m + r]
     k = diversity_key(cand.x[i], cand.y[i], cand.v[i], p)
     s = k & last
     if s == last:
         s = 0
     for _probe in range(last):
-        prev = wp.atomic_cas(table, s, EMPTY_CELL, k)
+        prev = wp.atomic_cas(table, base + s, EMPTY_CELL, k)
         if prev == EMPTY_CELL or prev == k:
-            keys[r] = s
+            keys[g] = base + s
             return
         s = s + 1
         if s == last:
@@ -171,10 +206,11 @@ def diversity_slots(
 
 @wp.kernel(enable_backward=False)
 def diversity_heads(keys: wp.array(dtype=int), last: int, run_start: wp.array(dtype=int)):
-    """After the stable sort by slot: the first position of every cell's run, by slot."""
+    """After the stable sort by slot: the first position of every cell's run, by slot (last: the "no winner"
+    slot of each cycle's region, regions being powers of two)."""
     q = wp.tid()
     k = keys[q]
-    if k != last:
+    if (k & last) != last:
         if q == 0:
             run_start[k] = q
         elif keys[q - 1] != k:
@@ -189,37 +225,53 @@ def round_robin_ranks(
     win_order: wp.array(dtype=int),
     table: wp.array(dtype=int),
     last: int,
-    no_rank: int,
+    layer: int,
+    p: PlanParams,
+    pool: int,
+    rank_bits: int,
     rr_keys: wp.array(dtype=int),
     rr_order: wp.array(dtype=int),
 ):
-    """Rank of each winner within its diversity cell (0 = the cell's best), written in value order, so that one
-    stable sort by rank gives every cell's best first, then every second best, ..., each round in value order.
-    Frees the table slots for the next step."""
+    """Rank of each winner within its diversity cell (0 = the cell's best; all rank bits set: no winner), with
+    the cycle's index above rank_bits, written in value order, so that one stable sort by these keys gives every
+    cycle's cells' best first, then every second best, ..., each round in value order. Frees the table slots
+    for the next step."""
     q = wp.tid()
     k = keys[q]
-    r = pos[q]
-    rr_order[r] = win_order[r]
-    if k != last:
-        rr_keys[r] = q - run_start[k]
+    g = pos[q]
+    b = g / pool
+    rr_order[g] = win_order[b * step_size(layer, p) + g - b * pool]
+    high = b << rank_bits
+    if (k & last) != last:
+        rr_keys[g] = high | (q - run_start[k])
         table[k] = EMPTY_CELL
     else:
-        rr_keys[r] = no_rank
+        rr_keys[g] = high | ((1 << rank_bits) - 1)
 
 
 @wp.kernel(enable_backward=False)
 def gather_survivors(
-    order: wp.array(dtype=int), n_win: wp.array(dtype=int), layer: int, p: PlanParams, cand: Candidates, nodes: Nodes
+    order: wp.array(dtype=int),
+    n_win: wp.array(dtype=int),
+    layer: int,
+    p: PlanParams,
+    pool: int,
+    cand: Candidates,
+    nodes: Nodes,
 ):
-    """Keep the N best: candidate order[r] becomes slot r of layer + 1 (r < min(n_win, N))."""
-    r = wp.tid()
-    n = wp.min(n_win[0], p.budget)
+    """Keep the N best of every cycle b (launch dim B N): candidate order[b pool + r] becomes slot r of layer + 1
+    (r < min(n_win[b], N))."""
+    g = wp.tid()
+    b = g / p.budget
+    r = g - b * p.budget
+    n = wp.min(n_win[b], p.budget)
+    nb = b * (p.horizon + 1)
     if r == 0:
-        nodes.count[layer + 1] = n
+        nodes.count[nb + layer + 1] = n
     if r >= n:
         return
-    i = order[r]
-    dst = (layer + 1) * p.budget + r
+    i = order[b * pool + r]
+    dst = (nb + layer + 1) * p.budget + r
     nodes.x[dst] = cand.x[i]
     nodes.y[dst] = cand.y[i]
     nodes.yaw[dst] = cand.yaw[i]
@@ -235,16 +287,20 @@ def gather_survivors(
 
 @wp.kernel(enable_backward=False)
 def backtrack(nodes: Nodes, p: PlanParams, paths: wp.array2d(dtype=int)):
-    """paths[r, t] = slot in layer t of the node on leaf r's path (t = 0 .. H), -1 for empty leaves."""
-    r = wp.tid()
+    """paths[b N + r, t] = slot in layer t of the node on cycle b's leaf r's path (t = 0 .. H), -1 for empty
+    leaves."""
+    g = wp.tid()
+    b = g / p.budget
+    r = g - b * p.budget
     horizon = p.horizon
-    if r >= nodes.count[horizon]:
+    nb = b * (horizon + 1)
+    if r >= nodes.count[nb + horizon]:
         for t in range(horizon + 1):
-            paths[r, t] = -1
+            paths[g, t] = -1
         return
     s = r
     for step in range(horizon):
         t = horizon - step
-        paths[r, t] = s
-        s = nodes.parent[t * p.budget + s]
-    paths[r, 0] = s
+        paths[g, t] = s
+        s = nodes.parent[(nb + t) * p.budget + s]
+    paths[g, 0] = s

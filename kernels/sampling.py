@@ -3,7 +3,8 @@ counter-based jitter inside each stratum. Twin: planner_warp/reference/sampling.
 
 import warp as wp
 
-from .layout import DYN_CYCLE, Candidates, CycleInputs, Nodes, PlanParams
+from .layout import DYN_CYCLE, N_DYN, Candidates, CycleInputs, Nodes, PlanParams
+from .pruning import step_size
 from .rng import GOLDEN, pcg_hash, unit_float
 
 STEADY_TIE = wp.constant(1.0e-3)
@@ -70,20 +71,24 @@ def sample_action(
 
 @wp.kernel(enable_backward=False)
 def sample_actions(nodes: Nodes, layer: int, inp: CycleInputs, p: PlanParams, cand: Candidates):
-    """cand.action of every (parent, action) of layer `layer` on its own (the expansion kernel fuses the
-    sampling; this one serves tests and benchmarks)."""
+    """cand.action of every (parent, action) of layer `layer` of every cycle of the batch on its own (the
+    expansion kernel fuses the sampling; this one serves tests and benchmarks)."""
     tid = wp.tid()
-    parent = tid / p.n_actions
-    if parent >= nodes.count[layer]:
+    m_t = step_size(layer, p)
+    b = tid / m_t
+    loc = tid - b * m_t
+    parent = loc / p.n_actions
+    nb = b * (p.horizon + 1)
+    if parent >= nodes.count[nb + layer]:
         return
-    src = layer * p.budget + parent
+    src = (nb + layer) * p.budget + parent
     cand.action[tid] = sample_action(
         nodes.v[src],
         nodes.a[src],
         nodes.delta[src],
         parent,
-        tid - parent * p.n_actions,
+        loc - parent * p.n_actions,
         layer,
-        int(inp.dyn[DYN_CYCLE]),
+        int(inp.dyn[b * N_DYN + DYN_CYCLE]),
         p,
     )

@@ -1,5 +1,5 @@
-"""The Warp planner: buffers allocated once, one planning cycle as a fixed sequence of launches
-(captured once as a CUDA graph on CUDA and replayed), results as a :class:`PolicySet`."""
+"""The Warp planner: buffers allocated once, one planning cycle (or a batch of B independent cycles) as a fixed
+sequence of launches (captured once as a CUDA graph on CUDA and replayed), results as :class:`PolicySet`."""
 
 from __future__ import annotations
 
@@ -162,7 +162,26 @@ def plan_params(cfg: Config, fmap: FeatureMap) -> PlanParams:
     p.inv_headway = 1.0 / fc.headway_s
     p.ttc = fc.ttc_s
     p.ignore_followers = int(cfg.traffic.ignore_followers)
+    p.batch = 1
+    p.upload = L.upload_size(pc.horizon_steps * pc.substeps, vehicle_room(cfg))
     return p
+
+
+MAX_BATCH = 1024
+"""The most cycles one launch sequence plans (the sort keys hold the cycle's index in 10 bits)."""
+
+
+@dataclass
+class CycleRequest:
+    """One cycle to plan (:meth:`Planner.plan_many`): the start state (world coordinates), the weights, the
+    scenario time of the start, the cycle index, the odometry to measure against and the other vehicles."""
+
+    start: dict
+    weights: np.ndarray
+    t0: float = 0.0
+    cycle: int = 0
+    odometry: Odometry | None = None
+    traffic: TrafficInputs | None = None
 
 
 def vehicle_room(cfg: Config) -> int:
@@ -205,20 +224,34 @@ def window_tiles(cfg: Config, resolution: float) -> int:
     return max(3, n | 1)
 
 
-def estimate_bytes(cfg: Config, fmap_cells: int) -> int:
-    """Device memory the planner allocates [bytes] (checked before anything is allocated)."""
+def estimate_bytes(cfg: Config, fmap_cells: int, batch: int = 1) -> int:
+    """Device memory the planner allocates [bytes] for ``batch`` cycles per launch sequence (checked before
+    anything is allocated); the map is shared by the batch."""
     pc = cfg.planner
     n_nodes = (pc.horizon_steps + 1) * pc.budget
     m = pc.budget * pc.actions
     node_bytes = n_nodes * (4 * 9 + 8 + 4 * K)  # 9 scalars (Nodes), the action (vec2), the features
     cand_bytes = m * (4 * 11 + 8 + 4 * K)  # 11 scalars (Candidates), the action (vec2), the features
-    sort_bytes = 2 * m * 4 * 6 + m * 4
+    sort_bytes = 2 * m * (8 + 4 * 5) + m * 4  # 64-bit value keys, five int32 key / order arrays
     pool = min(m, pc.diversity_pool * pc.budget)
     table_bytes = table_slots(m) * 12 + table_slots(pool) * 8
     path_bytes = pc.budget * (pc.horizon_steps + 1) * 4
     n_odo = pc.horizon_steps * pc.substeps
     traffic_bytes = vehicle_room(cfg) * (16 + 20 * n_odo) * 2  # device arrays and the packed upload
-    return int(node_bytes + cand_bytes + sort_bytes + table_bytes + fmap_cells * 2 * L.C + path_bytes + traffic_bytes)
+    per_cycle = node_bytes + cand_bytes + sort_bytes + table_bytes + path_bytes + traffic_bytes
+    return int(batch * per_cycle + fmap_cells * 2 * L.C)
+
+
+def auto_batch(cfg: Config, fmap_cells: int, device: wp.context.Device) -> int:
+    """Cycles per launch sequence when none is asked for: 1 on the CPU (one core works through the cycles one
+    after the other either way); on CUDA the largest power of two up to 256 whose buffers take at most half of
+    the free device memory."""
+    if not device.is_cuda:
+        return 1
+    b = 1
+    while b < 256 and estimate_bytes(cfg, fmap_cells, 2 * b) <= 0.5 * device.free_memory:
+        b *= 2
+    return b
 
 
 def odometry_samples(odometry: Odometry, t0: float, cfg: Config, origin=(0.0, 0.0)) -> np.ndarray:
@@ -264,8 +297,11 @@ def nodes_to_world(nodes: dict[str, np.ndarray], origin: np.ndarray) -> None:
 class Planner:
     """A planner for one configuration, map and set of stop lines on one device.
 
-    Every buffer is allocated in ``__init__`` for the configured budget and actions; :meth:`plan` allocates
-    nothing on the device and on CUDA replays one CUDA graph of the whole cycle."""
+    Every buffer is allocated in ``__init__`` for the configured budget and actions and ``batch`` cycles
+    (None: :func:`auto_batch`); :meth:`plan` and :meth:`plan_many` allocate nothing on the device and on CUDA
+    replay one CUDA graph of the whole cycle, which plans up to ``batch`` independent cycles at once (same map
+    and stop lines; any starts, times, weights, odometry and vehicles), each with exactly the policies it would
+    get alone."""
 
     def __init__(
         self,
@@ -275,6 +311,7 @@ class Planner:
         device: str = "cpu",
         use_graph: bool | None = None,
         memory_limit_bytes: int | None = None,
+        batch: int | None = 1,
     ):
         init_warp()
         try:
@@ -300,7 +337,14 @@ class Planner:
         """the map on the device (with a road: the window last uploaded)"""
         self.window_at: tuple[int, int] | None = None
         """first tile of the window on the device (with a road)"""
-        need = estimate_bytes(cfg, fmap.data.shape[0] * fmap.data.shape[1])
+        cells = fmap.data.shape[0] * fmap.data.shape[1]
+        if batch is None:
+            batch = auto_batch(cfg, cells, self.device)
+        if not 1 <= int(batch) <= MAX_BATCH:
+            raise InputError(f"batch must be 1 to {MAX_BATCH} cycles, got {batch}", key="--batch")
+        self.B = B = int(batch)
+        """cycles planned per launch sequence"""
+        need = estimate_bytes(cfg, cells, B)
         limit = memory_limit_bytes
         if limit is None:
             limit = int(self.device.free_memory * 0.9) if self.device.is_cuda else host_memory_available()
@@ -312,8 +356,10 @@ class Planner:
         self.origin = local_origin(fmap)
         """(2,) float64 [m] world position of the local frame the kernels compute in"""
         self.params = plan_params(cfg, fmap)
+        self.params.batch = B
         dev = self.device
-        n_nodes = (self.H + 1) * self.N
+        n_nodes = B * (self.H + 1) * self.N
+        m_all = B * self.M
         z = lambda n, dt=float: wp.zeros(n, dtype=dt, device=dev)  # noqa: E731
         self.nodes = Nodes()
         """the kept states of every layer (kernels.layout.Nodes)"""
@@ -321,56 +367,59 @@ class Planner:
         """the successors of one expansion step (kernels.layout.Candidates)"""
         for k in STATE_KEYS:
             setattr(self.nodes, k, z(n_nodes))
-            setattr(self.cand, k, z(self.M))
-        for arrays, n, extra in ((self.nodes, n_nodes, ("count",)), (self.cand, self.M, ("label", "slot"))):
+            setattr(self.cand, k, z(m_all))
+        for arrays, n, extra in ((self.nodes, n_nodes, ("count",)), (self.cand, m_all, ("label", "slot"))):
             arrays.parent = z(n, int)
             arrays.action = z(n, wp.vec2)
             arrays.feat = z(n, vecK)
             arrays.dist = z(n)
             arrays.value = z(n)
             for k in extra:
-                setattr(arrays, k, z(self.H + 1 if k == "count" else n, int))
+                setattr(arrays, k, z(B * (self.H + 1) if k == "count" else n, int))
         # sort buffers: radix_sort_pairs needs twice the sorted length
-        self.keys_f = z(2 * self.M)
-        self.keys_i = z(2 * self.M, int)
-        self.order2 = z(2 * self.M, int)
-        self.n_win = z(1, int)
-        self.pos = z(2 * self.M, int)
-        self.win_order = z(2 * self.M, int)
-        # cell hash table (insert_cells): a power of two >= 2 M slots, empty between steps
+        self.keys_u = wp.zeros(2 * m_all, dtype=wp.uint64, device=dev)
+        self.keys_i = z(2 * m_all, int)
+        self.order2 = z(2 * m_all, int)
+        self.n_win = z(B, int)
+        self.pos = z(2 * m_all, int)
+        self.win_order = z(2 * m_all, int)
+        # cell hash table (insert_cells): per cycle a power of two >= 2 M slots, empty between steps
         n_slots = table_slots(self.M)
-        self.table_keys = wp.full(n_slots, -1, dtype=int, device=dev)
-        self.table_best = wp.zeros(n_slots, dtype=wp.uint64, device=dev)
+        self.table_keys = wp.full(B * n_slots, -1, dtype=int, device=dev)
+        self.table_best = wp.zeros(B * n_slots, dtype=wp.uint64, device=dev)
         self.pool = pc.diversity_pool * self.N
-        # diversity-cell hash table (diversity_slots), empty between steps; run_start and rr_keys by slot / rank
-        n_div = table_slots(min(self.M, self.pool))
-        self.div_table = wp.full(n_div, -1, dtype=int, device=dev)
-        self.run_start = z(n_div, int)
-        self.rr_keys = z(2 * self.M, int)
-        self.n_valid = z(self.H, int)
-        self.paths = wp.zeros((self.N, self.H + 1), dtype=int, device=dev)
+        # diversity-cell hash table (diversity_slots), per cycle, empty between steps; run_start and rr_keys by
+        # slot / rank
+        self.n_div = table_slots(min(self.M, self.pool))
+        self.div_table = wp.full(B * self.n_div, -1, dtype=int, device=dev)
+        self.run_start = z(B * self.n_div, int)
+        self.rr_keys = z(2 * m_all, int)
+        self.n_valid = z(B * self.H, int)
+        self.paths = wp.zeros((B * self.N, self.H + 1), dtype=int, device=dev)
         self.n_odo = self.H * pc.substeps
         self.inp = CycleInputs()
         """map, stop lines, odometry, weights and per-cycle scalars (kernels.layout.CycleInputs)"""
         self.inp.fmap = wp.array(fmap.data.astype(np.float16), dtype=vecCh, device=dev)
         self.stop_lines = tuple(stop_lines)
         self.inp.stops = wp.array(stop_line_table(self.stop_lines, self.origin), dtype=float, device=dev)
-        self.inp.odo = z(self.n_odo, wp.vec3)
-        self.inp.weights = z(K)
-        self.inp.dyn = z(L.N_DYN)
+        self.inp.odo = z(B * self.n_odo, wp.vec3)
+        self.inp.weights = z(B * K)
+        self.inp.dyn = z(B * L.N_DYN)
         self.n_veh = vehicle_room(cfg)
-        self.inp.veh_size = z(self.n_veh, wp.vec4)
-        self.inp.veh_pose = z(self.n_odo * self.n_veh, wp.vec4)
-        self.inp.veh_speed = z(self.n_odo * self.n_veh)
-        # One upload per cycle (layout: drive_irl.layout UP_*), unpacked on the device inside the graph.
-        self.packed_host = np.zeros(L.upload_size(self.n_odo, self.n_veh), dtype=np.float32)
+        self.inp.veh_size = z(B * self.n_veh, wp.vec4)
+        self.inp.veh_pose = z(B * self.n_odo * self.n_veh, wp.vec4)
+        self.inp.veh_speed = z(B * self.n_odo * self.n_veh)
+        # One upload per launch sequence, a block per cycle (layout: drive_irl.layout UP_*), unpacked on the device
+        # inside the graph.
+        self.upload = L.upload_size(self.n_odo, self.n_veh)
+        self.packed_host = np.zeros(B * self.upload, dtype=np.float32)
         self.packed = wp.zeros(len(self.packed_host), dtype=float, device=dev)
         self.use_graph = dev.is_cuda if use_graph is None else (use_graph and dev.is_cuda)
         self.graph = None
 
     # ------------------------------------------------------------------------------------------------ cycle
     def _m(self, t: int) -> int:
-        """Candidates of expansion step t (one parent at t = 0)."""
+        """Candidates per cycle of expansion step t (one parent at t = 0)."""
         return self.A if t == 0 else self.M
 
     def launch_expand(self, t: int, insert: bool = False) -> None:
@@ -378,7 +427,7 @@ class Planner:
         candidate also enters the best-per-cell table (the first pruning stage, fused in a cycle)."""
         wp.launch(
             expansion.expand,
-            dim=self._m(t),
+            dim=self.B * self._m(t),
             device=self.device,
             inputs=[self.nodes, t, int(t == self.H - 1), self.inp, self.params, int(insert)],
             outputs=[self.cand, self.table_keys, self.table_best, self.n_valid, self.n_win],
@@ -388,7 +437,7 @@ class Planner:
         """Action sampling alone (fused into launch_expand in a cycle; for benchmarks and tests)."""
         wp.launch(
             sampling.sample_actions,
-            dim=self._m(t),
+            dim=self.B * self._m(t),
             device=self.device,
             inputs=[self.nodes, t, self.inp, self.params],
             outputs=[self.cand],
@@ -404,10 +453,11 @@ class Planner:
         """The launches of horizon step t in order, named (``drive-irl bench`` times each): the expansion, then
         pruning. ``fused``: the expansion also fills the best-per-cell table (as in a cycle); otherwise a
         launch of its own does, after it."""
-        dev, p, m_t, c = self.device, self.params, self._m(t), self.cand
+        dev, p, m_t, c, B = self.device, self.params, self._m(t), self.cand, self.B
         pool = min(m_t, self.pool)
-        last = self.div_table.shape[0] - 1
+        last = self.n_div - 1
         rank_bits = bit_length(pool)
+        batch_bits = (B - 1).bit_length()  # the cycle's index above every sort key
 
         def launch(kernel, dim, inputs, outputs):
             return lambda: wp.launch(kernel, dim=dim, device=dev, inputs=inputs, outputs=outputs)
@@ -415,63 +465,81 @@ class Planner:
         # Best per cell through a hash table, then one stable sort by value: win_order = winners in value order.
         # Diversity over the best `pool` winners: round-robin over coarse cells, each in value order. Both later
         # sorts run over short keys (hash-table slots, then ranks), so CUB needs two radix passes instead of four.
+        # Every sort orders all B cycles at once: the cycle's index sits above the key's bits.
         if fused:
             first = [("expand_and_insert", lambda: self.launch_expand(t, insert=True))]
         else:
             cells = [self.table_keys, self.table_best, self.n_valid, self.n_win]
             first = [
                 ("expand", lambda: self.launch_expand(t)),
-                ("insert_cells", launch(pruning.insert_cells, m_t, [c, p, t], cells)),
+                ("insert_cells", launch(pruning.insert_cells, B * m_t, [c, p, t], cells)),
             ]
         # The best-per-cell table is emptied again by diversity_slots (a strided pass over the candidates).
         return [
             *first,
             (
                 "winner_keys",
-                launch(pruning.winner_keys, m_t, [c, self.table_best], [self.keys_f, self.win_order, self.n_win]),
+                launch(
+                    pruning.winner_keys, B * m_t, [c, self.table_best, t, p], [self.keys_u, self.win_order, self.n_win]
+                ),
             ),
-            ("sort_by_value", lambda: wp.utils.radix_sort_pairs(self.keys_f, self.win_order, m_t)),
+            (
+                "sort_by_value",
+                lambda: wp.utils.radix_sort_pairs(self.keys_u, self.win_order, B * m_t, 0, 32 + batch_bits),
+            ),
             (
                 "diversity_slots",
                 launch(
                     pruning.diversity_slots,
-                    pool,
-                    [self.n_win, self.win_order, c, p, m_t, pool],
+                    B * pool,
+                    [self.n_win, self.win_order, c, p, t, pool],
                     [self.div_table, self.keys_i, self.pos, self.table_keys, self.table_best],
                 ),
             ),
-            ("sort_by_cell", lambda: wp.utils.radix_sort_pairs(self.keys_i, self.pos, pool, 0, bit_length(last))),
-            ("diversity_heads", launch(pruning.diversity_heads, pool, [self.keys_i, last], [self.run_start])),
+            (
+                "sort_by_cell",
+                lambda: wp.utils.radix_sort_pairs(self.keys_i, self.pos, B * pool, 0, bit_length(B * self.n_div - 1)),
+            ),
+            ("diversity_heads", launch(pruning.diversity_heads, B * pool, [self.keys_i, last], [self.run_start])),
             (
                 "round_robin_ranks",
                 launch(
                     pruning.round_robin_ranks,
-                    pool,
-                    [self.keys_i, self.pos, self.run_start, self.win_order, self.div_table, last, (1 << rank_bits) - 1],
+                    B * pool,
+                    [self.keys_i, self.pos, self.run_start, self.win_order, self.div_table, last, t, p, pool]
+                    + [rank_bits],
                     [self.rr_keys, self.order2],
                 ),
             ),
-            ("sort_by_rank", lambda: wp.utils.radix_sort_pairs(self.rr_keys, self.order2, pool, 0, rank_bits)),
+            (
+                "sort_by_rank",
+                lambda: wp.utils.radix_sort_pairs(self.rr_keys, self.order2, B * pool, 0, rank_bits + batch_bits),
+            ),
             (
                 "gather_survivors",
-                launch(pruning.gather_survivors, self.N, [self.order2, self.n_win, t, p, c], [self.nodes]),
+                launch(pruning.gather_survivors, B * self.N, [self.order2, self.n_win, t, p, pool, c], [self.nodes]),
             ),
         ]
 
     def launch_backtrack(self) -> None:
         wp.launch(
-            pruning.backtrack, dim=self.N, device=self.device, inputs=[self.nodes, self.params], outputs=[self.paths]
+            pruning.backtrack,
+            dim=self.B * self.N,
+            device=self.device,
+            inputs=[self.nodes, self.params],
+            outputs=[self.paths],
         )
 
     def _launch_cycle(self) -> None:
+        per = max(K, self.n_odo * self.n_veh)
         wp.launch(
             upload.load_inputs,
-            dim=max(K, self.n_odo * self.n_veh),
+            dim=self.B * per,
             device=self.device,
-            inputs=[self.packed, self.n_odo, self.n_veh],
+            inputs=[self.packed, self.n_odo, self.n_veh, per, self.params],
             outputs=[self.nodes, self.inp],
         )
-        wp.launch(upload.zero_int, dim=self.H, inputs=[self.n_valid], device=self.device)
+        wp.launch(upload.zero_int, dim=self.B * self.H, inputs=[self.n_valid], device=self.device)
         for t in range(self.H):
             for _name, op in self.step_ops(t):
                 op()
@@ -497,9 +565,31 @@ class Planner:
         odometry: Odometry | None = None,
         traffic: TrafficInputs | None = None,
     ) -> None:
-        w = np.asarray(weights, dtype=np.float32).reshape(-1)
+        """Upload one cycle (slot 0; the batch's other slots inactive)."""
+        self.set_batch([CycleRequest(start, weights, t0, cycle, odometry, traffic)])
+
+    def set_batch(self, requests: list[CycleRequest]) -> None:
+        """Upload up to B cycles, one per slot (the rest inactive); with a road, the window is moved for the
+        first start and must hold the others (:meth:`window_holds`)."""
+        if not 1 <= len(requests) <= self.B:
+            raise ValueError(f"a batch holds 1 to {self.B} cycles, got {len(requests)}")
+        for r in requests:
+            self._check(r)
+        if self.road is not None:
+            self.follow(float(requests[0].start["x"]), float(requests[0].start["y"]))
+            for r in requests[1:]:
+                if not self.window_holds(float(r.start["x"]), float(r.start["y"])):
+                    raise ValueError("the cycles of a batch must lie in one map window (window_holds)")
+        self.packed_host[:] = 0.0
+        for b, r in enumerate(requests):
+            self._fill(b, r)
+        self.packed.assign(self.packed_host)
+
+    def _check(self, r: CycleRequest) -> None:
+        w = np.asarray(r.weights, dtype=np.float32).reshape(-1)
         if w.shape != (K,) or not np.all(np.isfinite(w)) or np.any(np.abs(w) > WEIGHT_MAX):
             raise InputError(f"weights must be {K} finite numbers of magnitude <= {WEIGHT_MAX:g}")
+        start = r.start
         for k in STATE_KEYS:
             val = float(start[k])
             if not math.isfinite(val):
@@ -511,39 +601,52 @@ class Planner:
                 f"start position ({start['x']:.1f}, {start['y']:.1f}) is off the map "
                 f"[{x0:.1f}, {x1:.1f}] x [{y0:.1f}, {y1:.1f}]"
             )
-        if self.road is not None:
-            self.follow(float(start["x"]), float(start["y"]))
-        # Layer 0 holds the start state in slot 0; everything else is overwritten by the cycle.
-        h = self.packed_host
-        h[L.UP_START : L.UP_START + L.N_STATE] = to_local(start, self.origin)
-        h[L.UP_WEIGHTS : L.UP_WEIGHTS + K] = w
+
+    def _fill(self, b: int, r: CycleRequest) -> None:
+        """Slot b's block of the packed upload (layer 0 holds the start state in slot 0; everything else is
+        overwritten by the cycle)."""
+        h = self.packed_host[b * self.upload : (b + 1) * self.upload]
+        h[L.UP_START : L.UP_START + L.N_STATE] = to_local(r.start, self.origin)
+        h[L.UP_WEIGHTS : L.UP_WEIGHTS + K] = np.asarray(r.weights, dtype=np.float32).reshape(-1)
         dyn = [0.0] * L.N_DYN
-        dyn[L.DYN_T0], dyn[L.DYN_CYCLE], dyn[L.DYN_HAS_ODOMETRY] = t0, float(cycle), float(odometry is not None)
-        n_veh = 0 if traffic is None else min(traffic.n, self.cfg.traffic.max_vehicles)
+        dyn[L.DYN_T0], dyn[L.DYN_CYCLE] = r.t0, float(r.cycle)
+        dyn[L.DYN_HAS_ODOMETRY] = float(r.odometry is not None)
+        n_veh = 0 if r.traffic is None else min(r.traffic.n, self.cfg.traffic.max_vehicles)
         dyn[L.DYN_N_VEHICLES] = float(n_veh)
+        dyn[L.DYN_ACTIVE] = 1.0
         h[L.UP_DYN : L.UP_DYN + L.N_DYN] = dyn
-        if odometry is not None:
+        if r.odometry is not None:
             h[L.UP_ODOMETRY : L.UP_ODOMETRY + 3 * self.n_odo] = odometry_samples(
-                odometry, t0, self.cfg, self.origin
+                r.odometry, r.t0, self.cfg, self.origin
             ).reshape(-1)
         if n_veh:
-            sizes, poses, speeds = pack_traffic(traffic, self.n_veh, self.origin)
+            sizes, poses, speeds = pack_traffic(r.traffic, self.n_veh, self.origin)
             o_size, o_pose, o_speed = L.up_vehicles(self.n_odo, self.n_veh)
             h[o_size:o_pose], h[o_pose:o_speed], h[o_speed:] = sizes, poses, speeds
-        self.packed.assign(h)
 
-    def follow(self, x: float, y: float) -> None:
-        """With a road: keep everything the cycle from (x, y) can reach inside the window on the device. The window
-        (``window_n`` tiles square) is moved, and the local frame with it, only when the reach would leave it."""
+    def window_holds(self, x: float, y: float) -> bool:
+        """Whether everything a cycle from (x, y) can reach lies inside the map on the device (always without a
+        road; with one, inside the window last uploaded)."""
+        if self.road is None:
+            return True
+        if self.window_at is None:
+            return False
         road, n = self.road, self.window_n
         r = road.resolution
         reach = int(math.ceil(reach_m(self.cfg) / r)) + 2
         ci = int(math.floor((x - road.origin[0]) / r))
         cj = int(math.floor((y - road.origin[1]) / r))
-        if self.window_at is not None:
-            i0, j0 = (k * TILE for k in self.window_at)
-            if i0 <= ci - reach and ci + reach < i0 + n * TILE and j0 <= cj - reach and cj + reach < j0 + n * TILE:
-                return
+        i0, j0 = (k * TILE for k in self.window_at)
+        return i0 <= ci - reach and ci + reach < i0 + n * TILE and j0 <= cj - reach and cj + reach < j0 + n * TILE
+
+    def follow(self, x: float, y: float) -> None:
+        """With a road: keep everything the cycle from (x, y) can reach inside the window on the device. The window
+        (``window_n`` tiles square) is moved, and the local frame with it, only when the reach would leave it."""
+        if self.window_holds(x, y):
+            return
+        road, n = self.road, self.window_n
+        ci = int(math.floor((x - road.origin[0]) / road.resolution))
+        cj = int(math.floor((y - road.origin[1]) / road.resolution))
         at = (ci // TILE - n // 2, cj // TILE - n // 2)
         self.fmap = road.window(at[0], at[1], n, self.fmap.data)
         self.inp.fmap.assign(self.fmap.data)
@@ -568,38 +671,71 @@ class Planner:
         self.run_cycle()
         return self.read_policy_set(start, trajectories)
 
+    def plan_many(self, requests: list[CycleRequest], trajectories: bool = True) -> list[PolicySet]:
+        """Plan independent cycles, up to B per launch sequence (a batch ends early where the next start needs
+        another map window); each policy set is the one :meth:`plan` gives for its cycle alone."""
+        out: list[PolicySet] = []
+        i = 0
+        while i < len(requests):
+            if self.road is not None:
+                self.follow(float(requests[i].start["x"]), float(requests[i].start["y"]))
+            j = i + 1
+            while j < len(requests) and j - i < self.B:
+                if not self.window_holds(float(requests[j].start["x"]), float(requests[j].start["y"])):
+                    break
+                j += 1
+            chunk = requests[i:j]
+            self.set_batch(chunk)
+            self.run_cycle()
+            out += self.read_policy_sets([r.start for r in chunk], trajectories)
+            i = j
+        return out
+
     def read_policy_set(self, start: dict, trajectories: bool = True) -> PolicySet:
+        """The policy set of slot 0 after :meth:`run_cycle`."""
+        return self.read_policy_sets([start], trajectories)[0]
+
+    def read_policy_sets(self, starts: list[dict], trajectories: bool = True) -> list[PolicySet]:
+        """The policy sets of slots 0 .. len(starts) - 1 after :meth:`run_cycle`."""
         # Copies, never views: on the CPU backend .numpy() aliases device memory, which the next cycle
         # overwrites, and policy sets outlive their cycle (replay buffers, figures).
         cpu = not self.device.is_cuda
+        H, N = self.H, self.N
 
         def host(a):  # CUDA's .numpy() already copies to the host
             return a.numpy().copy() if cpu else a.numpy()
 
-        counts = host(self.nodes.count)
-        n = int(counts[self.H])
-        lo = self.H * self.N
-        feats = host(self.nodes.feat[lo : lo + n])
-        value = host(self.nodes.value[lo : lo + n])
-        dist = host(self.nodes.dist[lo : lo + n])
-        if trajectories:
-            nodes = {k: host(getattr(self.nodes, k)).reshape(self.H + 1, self.N) for k in STATE_KEYS}
-            act = host(self.nodes.action).reshape(self.H + 1, self.N, 2)
-            nodes["a1"], nodes["d1"] = act[..., 0], act[..., 1]
-            nodes_to_world(nodes, self.origin)
-            for k in STATE_KEYS:
-                nodes[k][0, 0] = float(start[k])
-            paths = host(self.paths)[:n]
-        else:
-            nodes, paths = {}, np.zeros((n, 0), dtype=np.int32)
-        cand = np.array([self.A] + [self.A * int(c) for c in counts[1 : self.H]])
-        ps = PolicySet(feats, value, dist, -1, n == 0, paths, nodes, counts, host(self.n_valid), cand)
-        if n == 0:
-            ps.fallback_states = braking_fallback(start, self.cfg)
-        else:
-            # Ties by index (the value-sorted order is stable): the first best.
-            ps.selected = int(np.argmax(value))
-        return ps
+        counts_all = host(self.nodes.count).reshape(self.B, H + 1)
+        valid_all = host(self.n_valid).reshape(self.B, H)
+        out = []
+        for b, start in enumerate(starts):
+            counts = counts_all[b]
+            n = int(counts[H])
+            base = b * (H + 1) * N
+            lo = base + H * N
+            feats = host(self.nodes.feat[lo : lo + n])
+            value = host(self.nodes.value[lo : lo + n])
+            dist = host(self.nodes.dist[lo : lo + n])
+            if trajectories:
+                hi = base + (H + 1) * N
+                nodes = {k: host(getattr(self.nodes, k)[base:hi]).reshape(H + 1, N) for k in STATE_KEYS}
+                act = host(self.nodes.action[base:hi]).reshape(H + 1, N, 2)
+                nodes["a1"], nodes["d1"] = act[..., 0], act[..., 1]
+                nodes_to_world(nodes, self.origin)
+                for k in STATE_KEYS:
+                    nodes[k][0, 0] = float(start[k])
+                paths = host(self.paths[b * N : b * N + n]) if n else np.zeros((0, H + 1), dtype=np.int32)
+            else:
+                nodes, paths = {}, np.zeros((n, 0), dtype=np.int32)
+            cand = np.array([self.A] + [self.A * int(c) for c in counts[1:H]])
+            ps = PolicySet(feats, value, dist, -1, n == 0, paths, nodes, counts.copy(), valid_all[b].copy(), cand)
+            if n == 0:
+                ps.fallback_states = braking_fallback(start, self.cfg)
+            else:
+                # Ties by index (the value-sorted order is stable): the first best.
+                ps.selected = int(np.argmax(value))
+            out.append(ps)
+        return out
 
 
 def braking_fallback(start: dict, cfg: Config) -> np.ndarray:

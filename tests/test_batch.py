@@ -1,0 +1,121 @@
+"""Batched planning: one launch sequence plans B independent cycles, each exactly as it is planned alone."""
+
+import numpy as np
+import pytest
+
+from drive_irl.config import configs_dir, load_weights, random_weights
+from drive_irl.errors import InputError
+from drive_irl.layout import STATE_KEYS
+from drive_irl.planner_warp.planner import CycleRequest, Planner, estimate_bytes
+from drive_irl.world.generators import make
+from drive_irl.world.maps import RoadMap, rasterize
+from drive_irl.world.traffic import traffic_inputs
+
+from .conftest import DEVICES, small_config
+
+EXPERT = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
+
+
+def assert_identical(a, b):
+    """Bit for bit: the same policies in the same order, with the same trajectories."""
+    assert (a.n, a.selected, a.fallback) == (b.n, b.selected, b.fallback)
+    for k in ("features", "value", "distance", "paths", "counts", "valid_candidates", "candidates"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
+    assert a.nodes.keys() == b.nodes.keys()
+    for k in a.nodes:
+        for t, n in enumerate(a.counts):
+            np.testing.assert_array_equal(a.nodes[k][t, :n], b.nodes[k][t, :n], err_msg=k)
+
+
+def requests_of(sc, cfg, times, weights):
+    out = []
+    for c, (t, w) in enumerate(zip(times, weights, strict=True)):
+        d = sc.demonstrations[c % len(sc.demonstrations)]
+        s = d.odometry.at(t)
+        start = {k: float(s[k][0]) for k in STATE_KEYS}
+        traffic = traffic_inputs(sc.vehicles, start, t, cfg, exclude=d.id) if sc.vehicles else None
+        out.append(CycleRequest(start, w, t, c, d.odometry, traffic))
+    return out
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_a_batch_plans_every_cycle_as_it_is_planned_alone(device):
+    """Five cycles of the highway (other vehicles, odometry, two weight sets, different times) through a planner of
+    batch 3 (a full batch, then one with an unused slot) give the policy sets of a planner of batch 1."""
+    sc = make("highway", 2, length_m=600.0)
+    cfg = small_config()
+    fmap = rasterize(sc)
+    rand = random_weights(7).as_array()
+    reqs = requests_of(sc, cfg, [3.0, 3.2, 9.0, 14.6, 20.0], [EXPERT, rand, EXPERT, rand, EXPERT])
+    assert any(r.traffic is not None and r.traffic.n > 0 for r in reqs)
+    one = Planner(cfg, fmap, sc.stop_lines, device)
+    alone = [one.plan(r.start, r.weights, r.t0, r.cycle, r.odometry, traffic=r.traffic) for r in reqs]
+    batched = Planner(cfg, fmap, sc.stop_lines, device, batch=3).plan_many(reqs)
+    assert len(batched) == len(reqs)
+    for a, b in zip(alone, batched, strict=True):
+        assert a.n > 10
+        assert_identical(a, b)
+    # learning's copy (no trajectories) is the same too, and an unused slot plans nothing that shows
+    light = Planner(cfg, fmap, sc.stop_lines, device, batch=4).plan_many(reqs[:2], trajectories=False)
+    for a, b in zip(alone[:2], light, strict=True):
+        np.testing.assert_array_equal(a.features, b.features)
+        np.testing.assert_array_equal(a.distance, b.distance)
+
+
+def test_a_batch_ends_where_the_next_start_needs_another_map_window(monkeypatch):
+    """On a road larger than the window, cycles far apart go to separate launch sequences (the window moves
+    between them), and each still plans as alone."""
+    sc = make("curvy", 1, length_m=500.0)
+    cfg = small_config(horizon_steps=2)
+    od = sc.demonstrations[0].odometry
+    reqs = requests_of(sc, cfg, [1.0, 2.0, float(od.t[-1]) - 3.0], [EXPERT] * 3)
+    one = Planner(cfg, RoadMap(sc, cfg.features), sc.stop_lines, "cpu")
+    alone = [one.plan(r.start, r.weights, r.t0, r.cycle, r.odometry) for r in reqs]
+    pl = Planner(cfg, RoadMap(sc, cfg.features), sc.stop_lines, "cpu", batch=4)
+    assert pl.road is not None
+    launches = []
+    run = pl.run_cycle
+    monkeypatch.setattr(pl, "run_cycle", lambda: (launches.append(pl.window_at), run())[1])
+    batched = pl.plan_many(reqs)
+    assert len(launches) == 2 and launches[0] != launches[1]
+    for a, b in zip(alone, batched, strict=True):
+        assert_identical(a, b)
+
+
+def test_batch_size_is_checked_and_memory_grows_with_it():
+    sc = make("straight", 0, length_m=100.0)
+    fmap = rasterize(sc)
+    cfg = small_config()
+    with pytest.raises(InputError, match="batch must be 1 to 1024"):
+        Planner(cfg, fmap, (), "cpu", batch=0)
+    assert Planner(cfg, fmap, (), "cpu", batch=None).B == 1  # the CPU plans one cycle at a time
+    cells = fmap.data.shape[0] * fmap.data.shape[1]
+    one, four = estimate_bytes(cfg, cells, 1), estimate_bytes(cfg, cells, 4)
+    assert four - one == 3 * (estimate_bytes(cfg, 0, 2) - estimate_bytes(cfg, 0, 1))
+
+
+def test_record_and_evaluate_give_the_same_results_for_any_batch(tmp_path):
+    """Two scenarios (one with other vehicles), several demonstrations of different lengths: the buffers and the
+    evaluation of a batched run equal those of the one-cycle-at-a-time run."""
+    from drive_irl.irl.buffer import read_buffer
+    from drive_irl.irl.evaluate import evaluate
+    from drive_irl.irl.record import record
+
+    cfg = small_config()
+    jobs = [(make("highway", 2, length_m=600.0), None), (make("curvy", 3, length_m=300.0), None)]
+    expert = load_weights(configs_dir() / "weights" / "expert.toml")
+    for b in (1, 4):
+        st = record(jobs, cfg, expert, str(tmp_path / f"b{b}.h5"), stride=4, max_cycles=6, batch=b)
+        assert st.cycles > 6
+    one, four = (read_buffer(tmp_path / f"b{b}.h5") for b in (1, 4))
+    assert one.n_cycles == st.cycles and one.sources == four.sources
+    keys = ("features", "distance", "value", "offset", "count", "demo_offset", "demo_count", "demo_index")
+    for k in (*keys, "selected", "start_state", "t", "source", "best_distance", "fallback"):
+        np.testing.assert_array_equal(getattr(one, k), getattr(four, k), err_msg=k)
+    ws = {"expert": expert, "random_7": random_weights(7)}
+    a = evaluate(jobs, cfg, ws, expert, stride=4, max_cycles=6, batch=1)
+    b = evaluate(jobs, cfg, ws, expert, stride=4, max_cycles=6, batch=3)
+    assert a.keys() == b.keys()
+    for name in a:
+        for k in a[name]:
+            np.testing.assert_array_equal(a[name][k], b[name][k], err_msg=f"{name} {k}")
