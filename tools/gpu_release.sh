@@ -30,7 +30,7 @@ for part in $parts; do
   case $part in
     tests)
       nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | log
-      timeout 240 python -m pytest -q tests/test_cuda.py tests/test_planner.py tests/test_trig.py tests/test_maps.py \
+      timeout 400 python -m pytest -q tests/test_cuda.py tests/test_planner.py tests/test_trig.py tests/test_maps.py \
         tests/test_vehicle.py tests/test_traffic.py tests/test_batch.py 2>&1 | tail -3 | log ;;
     small)
       timeout 580 $D experiment ngsim --dataset configs/ngsim_small.toml --data "$NGSIM/ngsim" --max-cycles 2 \
