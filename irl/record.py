@@ -17,7 +17,7 @@ from drive_irl.errors import InputError
 from drive_irl.planner_warp.planner import STATE_KEYS, CycleRequest, Planner, PolicySet
 from drive_irl.world.maps import RoadMap
 from drive_irl.world.scenario import Demonstration, Scenario, scenario_digest
-from drive_irl.world.traffic import TrafficInputs, overlapping_at, traffic_inputs
+from drive_irl.world.traffic import TrafficInputs, VehicleIndex, overlapping_at, traffic_inputs
 
 from .buffer import BufferWriter, CycleRecord
 
@@ -116,6 +116,7 @@ class Playback:
         self.sc, self.cfg = sc, cfg
         self.fmap = RoadMap(sc, cfg.features)
         self.planner = Planner(cfg, self.fmap, sc.stop_lines, device, batch=batch)
+        self.index = VehicleIndex(sc.vehicles, cfg.planner.horizon_s) if sc.vehicles else None
 
     def request(self, demo: Demonstration, t: float, c: int, weights: np.ndarray) -> tuple[CycleRequest, list[str]]:
         """The cycle from the odometry at t among the other vehicles (log replay: the demonstration's own car,
@@ -123,8 +124,8 @@ class Playback:
         start = start_from_odometry(demo, t)
         traffic, overlapping = None, []
         if self.sc.vehicles and self.cfg.traffic.max_vehicles > 0:
-            traffic = traffic_inputs(self.sc.vehicles, start, t, self.cfg, exclude=demo.id)
-            overlapping = overlapping_at(self.sc.vehicles, start, t, self.cfg, exclude=demo.id)
+            traffic = traffic_inputs(self.sc.vehicles, start, t, self.cfg, exclude=demo.id, index=self.index)
+            overlapping = overlapping_at(self.sc.vehicles, start, t, self.cfg, exclude=demo.id, index=self.index)
         return CycleRequest(start, weights, t, c, demo.odometry, traffic), overlapping
 
     def cycles(

@@ -14,7 +14,7 @@ from drive_irl.config import Config
 from drive_irl.layout import CH_DRIVABLE
 from drive_irl.world.maps import FeatureMap, RoadMap
 from drive_irl.world.scenario import Scenario
-from drive_irl.world.traffic import gaps, overlapping_at, traffic_inputs
+from drive_irl.world.traffic import VehicleIndex, gaps, overlapping_at, traffic_inputs
 from drive_irl.world.vehicle import integrate_transition
 
 from .frames import FrameLog
@@ -131,10 +131,11 @@ def drive_closed_loop(
     back = int(round(STALL_S / period))  # cycles in STALL_S
     ends: list[tuple[float, float]] = [(state["x"], state["y"])]
     ego_id = sc.demonstrations[0].id if sc.demonstrations else None  # its own recorded car is not traffic
+    index = VehicleIndex(sc.vehicles, cfg.planner.horizon_s) if sc.vehicles else None
     try:
         for c in range(max_cycles):
             t_wall = time.perf_counter()
-            traffic = traffic_inputs(sc.vehicles, state, t, cfg, exclude=ego_id) if sc.vehicles else None
+            traffic = traffic_inputs(sc.vehicles, state, t, cfg, exclude=ego_id, index=index) if sc.vehicles else None
             # (with [traffic] max_vehicles = 0 the planner sees none; the metrics still count what it hits)
             ps = planner.plan(state, weights, t0=t, cycle=c, traffic=traffic)
             ms = (time.perf_counter() - t_wall) * 1e3

@@ -252,3 +252,37 @@ def test_contact_check_of_a_driven_policy_matches_the_per_time_check(road):
     )
     s = summarize(res)["reward_functions"]["expert"]
     assert s["cycles"] == 3 and s["vehicle_collision_cycles"] == 0 and "follower_contact_cycles" in s
+
+
+def test_the_vehicle_index_passes_over_only_vehicles_out_of_reach():
+    """traffic_inputs and overlapping_at with a VehicleIndex give what they give without, at random egos and times
+    over a highway with many vehicles (and near vehicles' track ends, where log replay extrapolates)."""
+    from drive_irl.world.traffic import VehicleIndex
+
+    sc = make("highway", 4, length_m=800.0)
+    cfg = Config()
+    index = VehicleIndex(sc.vehicles, cfg.planner.horizon_s)
+    rng = np.random.default_rng(3)
+    d = sc.demonstrations[0]
+    ends = [float(v.track.t[-1]) for v in sc.vehicles]
+    seen, kept = 0, []
+    for t in [*rng.uniform(d.odometry.t[0], d.odometry.t[-1], 30), *rng.choice(ends, 10)]:
+        s = d.odometry.at(min(max(t, d.odometry.t[0]), d.odometry.t[-1]))
+        ego = {k: float(s[k][0]) for k in L.STATE_KEYS}
+        ego["x"] += rng.uniform(-30, 30)
+        a = traffic_inputs(sc.vehicles, ego, t, cfg)
+        b = traffic_inputs(sc.vehicles, ego, t, cfg, index=index)
+        assert a.ids == b.ids
+        for k in ("sizes", "poses", "speeds"):
+            np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
+        seen += a.n
+        for v in sc.vehicles[:: max(1, len(sc.vehicles) // 8)]:  # egos right on a vehicle: overlaps found
+            q = predict(v, np.array([t]), t, "log")[0]
+            if q[4] > 0:
+                at = {"x": q[0] + rng.uniform(-2, 2), "y": q[1] + rng.uniform(-1, 1), "yaw": q[2]}
+                over = overlapping_at(sc.vehicles, at, t, cfg)
+                assert over and over == overlapping_at(sc.vehicles, at, t, cfg, index=index)
+        near = index.near(ego["x"], ego["y"], t, t + cfg.planner.horizon_s, 100.0)
+        assert near is not None and set(a.ids) <= {v.id for v in near}
+        kept.append(len(near) / len(sc.vehicles))
+    assert seen > 100 and np.mean(kept) < 0.5, "the index passes over most of the road's vehicles"

@@ -69,26 +69,82 @@ def in_corridor(lateral: np.ndarray, half_width: np.ndarray, cfg: Config) -> np.
     return np.abs(lateral) < 0.5 * cfg.vehicle.width_m + half_width + cfg.traffic.corridor_m
 
 
-def traffic_inputs(vehicles, ego: dict, t0: float, cfg: Config, exclude: str | None = None) -> TrafficInputs:
+class VehicleIndex:
+    """A coarse index of a scenario's vehicles over time, for :func:`traffic_inputs` under log replay: each
+    vehicle's predicted position (log model) on a grid of ``step`` seconds over the scenario's time span and a
+    bound on its speed (recorded, and between samples), so a cycle passes over the vehicles that cannot come
+    within its reach without predicting them at every sub-step. Conservative: a vehicle within reach at some
+    sub-step time t is within vmax step of its position at the first grid time >= t, so the cycle's inputs are
+    the same as without the index."""
+
+    def __init__(self, vehicles, horizon_s: float, step: float = 1.0):
+        self.vehicles = list(vehicles)
+        self.step = float(step)
+        if not self.vehicles:
+            self.t_first = 0.0
+            self.pos = np.zeros((0, 1, 2))
+            self.present = np.zeros((0, 1), dtype=bool)
+            self.slack = np.zeros(0)
+            self.max_size = 0.0
+            return
+        lo = min(float(v.track.t[0]) for v in self.vehicles) - self.step
+        hi = max(float(v.track.t[-1]) for v in self.vehicles) + horizon_s + 2 * self.step
+        self.t_first = lo
+        grid = lo + self.step * np.arange(int(math.ceil((hi - lo) / self.step)) + 1)
+        pr = np.stack([predict(v, grid, lo, "log") for v in self.vehicles])  # (V, G, 5)
+        self.pos = pr[..., :2]
+        self.present = pr[..., 4] > 0
+        vmax = []
+        for v in self.vehicles:
+            tr = v.track
+            seg = np.hypot(np.diff(tr.x), np.diff(tr.y)) / np.maximum(np.diff(tr.t), 1e-9) if len(tr.t) > 1 else [0.0]
+            vmax.append(max(float(np.max(np.abs(tr.v))), float(np.max(seg))))
+        self.slack = np.asarray(vmax) * self.step + 0.5 * np.array([v.length_m for v in self.vehicles]) + 1e-6
+        self.max_size = max(v.length_m + v.width_m for v in self.vehicles)
+
+    def near(self, x: float, y: float, t0: float, t1: float, reach: float) -> list[Vehicle] | None:
+        """The vehicles that may come within ``reach`` + half their length of (x, y) at a time in [t0, t1]; None
+        when the window is outside the grid (then every vehicle is a candidate)."""
+        k0 = int(math.floor((t0 - self.t_first) / self.step)) - 1
+        k1 = int(math.ceil((t1 - self.t_first) / self.step)) + 1
+        if k0 < 0 or k1 >= self.pos.shape[1]:
+            return None
+        p = self.pos[:, k0 : k1 + 1]
+        d = np.where(self.present[:, k0 : k1 + 1], np.hypot(p[..., 0] - x, p[..., 1] - y), np.inf).min(axis=1)
+        return [self.vehicles[i] for i in np.flatnonzero(d <= reach + self.slack)]
+
+
+def traffic_inputs(
+    vehicles, ego: dict, t0: float, cfg: Config, exclude: str | None = None, index: VehicleIndex | None = None
+) -> TrafficInputs:
     """The at most ``[traffic] max_vehicles`` vehicles nearest the ego over the cycle's horizon (within its reach),
-    predicted by ``[traffic] prediction``; ``exclude``: the id of the ego's own recorded car."""
+    predicted by ``[traffic] prediction``; ``exclude``: the id of the ego's own recorded car; ``index``: a
+    :class:`VehicleIndex` of ``vehicles`` (the same result, sooner, under log replay)."""
     tc = cfg.traffic
     times = substep_times(t0, cfg)
     x0, y0, yaw0 = float(ego["x"]), float(ego["y"]), float(ego["yaw"])
     v0 = max(float(ego.get("v", 0.0)), 0.0)
     th = cfg.planner.horizon_s
     reach = min(cfg.vehicle.speed_max_mps * th, v0 * th + 0.5 * cfg.vehicle.accel_max_mps2 * th * th) + 20.0
+    log = tc.prediction == "log"
+    if index is not None and log:
+        near = index.near(x0, y0, float(times[0]), float(times[-1]), reach)
+        vehicles = vehicles if near is None else near
+    # under log replay one prediction serves the sub-step times and the pose at t0 (np.interp is element-wise)
+    ask = np.concatenate([[t0], times]) if log else times
     found = []
     for veh in vehicles:
         if veh.id == exclude:
             continue
-        pr = predict(veh, times, t0, tc.prediction)
+        pr = predict(veh, ask, t0, tc.prediction)
+        at_t0 = pr[0] if log else None
+        pr = pr[1:] if log else pr
         here = pr[:, 4] > 0
         if not here.any():
             continue
         d = np.hypot(pr[here, 0] - x0, pr[here, 1] - y0).min()
         if d <= reach + 0.5 * veh.length_m:
-            found.append((d, veh, pr))
+            found.append((d, veh, pr, at_t0))
     found.sort(key=lambda r: r[0])
     found = found[: tc.max_vehicles]
     n_odo = len(times)
@@ -96,8 +152,8 @@ def traffic_inputs(vehicles, ego: dict, t0: float, cfg: Config, exclude: str | N
     poses = np.zeros((n_odo, len(found), 4), np.float64)
     speeds = np.full((n_odo, len(found)), -1.0, np.float32)
     c0, s0 = math.cos(yaw0), math.sin(yaw0)
-    for i, (_, veh, pr) in enumerate(found):
-        start = predict(veh, np.array([t0]), t0, "log")[0]
+    for i, (_, veh, pr, at_t0) in enumerate(found):
+        start = at_t0 if at_t0 is not None else predict(veh, np.array([t0]), t0, "log")[0]
         lat = -(start[0] - x0) * s0 + (start[1] - y0) * c0
         other = start[4] == 0 or not bool(in_corridor(np.array([lat]), 0.5 * veh.width_m, cfg)[0])
         sizes[i] = (0.5 * veh.length_m, 0.5 * veh.width_m, float(other), 0.0)
@@ -174,12 +230,18 @@ def poses_at(vehicles, t: float, exclude: str | None = None) -> list[tuple[Vehic
     return out
 
 
-def overlapping_at(vehicles, pose: dict, t: float, cfg: Config, exclude: str | None = None) -> list[str]:
-    """Ids of the vehicles whose boxes (grown by the traffic margin) overlap the ego at ``pose`` at time t."""
+def overlapping_at(
+    vehicles, pose: dict, t: float, cfg: Config, exclude: str | None = None, index: VehicleIndex | None = None
+) -> list[str]:
+    """Ids of the vehicles whose boxes (grown by the traffic margin) overlap the ego at ``pose`` at time t
+    (``index``: a :class:`VehicleIndex` of ``vehicles``, the same result sooner)."""
     m = cfg.traffic.margin_m
     hl, hw = 0.5 * cfg.vehicle.length_m + m, 0.5 * cfg.vehicle.width_m + m
     c, s = math.cos(float(pose["yaw"])), math.sin(float(pose["yaw"]))
     ex, ey = float(pose["x"]), float(pose["y"])
+    if index is not None:
+        near = index.near(ex, ey, t, t, hl + hw + index.max_size + 2 * m)
+        vehicles = vehicles if near is None else near
     out = []
     for veh, x, y, yaw, _ in poses_at(vehicles, t, exclude):
         if math.hypot(x - ex, y - ey) > hl + hw + veh.length_m + veh.width_m + 2 * m:
