@@ -131,14 +131,44 @@ class Playback:
     def cycles(
         self, items: list[tuple[Demonstration, float, int]], weights: np.ndarray, trajectories: bool = False
     ) -> Iterator[PlaybackCycle]:
-        """The cycles (demonstration, t, cycle index) in order, planned ``planner.B`` at a time; results come as
-        each launch sequence finishes, so memory holds at most one batch of policy sets."""
+        """The cycles (demonstration, t, cycle index) in order, planned up to ``planner.B`` at a time; results come
+        as each launch sequence finishes, so memory holds at most two batches. Pipelined: while the device plans
+        one batch, the host prepares the next one's inputs and the caller works through the batch before."""
         B = self.planner.B
-        for i in range(0, len(items), B):
-            chunk = [self.request(d, float(t), c, weights) for d, t, c in items[i : i + B]]
-            sets = self.planner.plan_many([r for r, _ in chunk], trajectories=trajectories)
-            for (r, over), ps in zip(chunk, sets, strict=True):
+        todo = iter(items)
+        queue: list[tuple[CycleRequest, list[str]]] = []  # prepared, in order
+        failed: list[Exception] = []
+
+        def top_up(n: int) -> None:  # an error is kept until the cycles before it have been handed out
+            try:
+                while len(queue) < n and not failed:
+                    it = next(todo, None)
+                    if it is None:
+                        return
+                    d, t, c = it
+                    queue.append(self.request(d, float(t), c, weights))
+            except Exception as e:  # noqa: BLE001  (raised below, after the finished cycles)
+                failed.append(e)
+
+        def launch() -> int:
+            try:
+                return self.planner.launch_many([r for r, _ in queue]) if queue else 0
+            except Exception as e:  # noqa: BLE001  (raised below, after the finished cycles)
+                failed.append(e)
+                return 0
+
+        top_up(B)
+        n = launch()
+        top_up(n + B)
+        while n:
+            done, queue[:] = queue[:n], queue[n:]
+            sets = self.planner.read_policy_sets([r.start for r, _ in done], trajectories)
+            n = launch()
+            top_up(n + B)
+            for (r, over), ps in zip(done, sets, strict=True):
                 yield PlaybackCycle(ps, r.start, r.traffic, over)
+        if failed:
+            raise failed[0]
 
     def cycle(
         self, demo: Demonstration, t: float, c: int, weights: np.ndarray, trajectories: bool = False

@@ -672,24 +672,32 @@ class Planner:
         return self.read_policy_set(start, trajectories)
 
     def plan_many(self, requests: list[CycleRequest], trajectories: bool = True) -> list[PolicySet]:
-        """Plan independent cycles, up to B per launch sequence (a batch ends early where the next start needs
-        another map window); each policy set is the one :meth:`plan` gives for its cycle alone."""
+        """Plan independent cycles, up to B per launch sequence (:meth:`launch_many`); each policy set is the one
+        :meth:`plan` gives for its cycle alone."""
         out: list[PolicySet] = []
         i = 0
         while i < len(requests):
-            if self.road is not None:
-                self.follow(float(requests[i].start["x"]), float(requests[i].start["y"]))
-            j = i + 1
-            while j < len(requests) and j - i < self.B:
-                if not self.window_holds(float(requests[j].start["x"]), float(requests[j].start["y"])):
-                    break
-                j += 1
-            chunk = requests[i:j]
-            self.set_batch(chunk)
-            self.run_cycle()
-            out += self.read_policy_sets([r.start for r in chunk], trajectories)
-            i = j
+            j = self.launch_many(requests[i:])
+            out += self.read_policy_sets([r.start for r in requests[i : i + j]], trajectories)
+            i += j
         return out
+
+    def launch_many(self, requests: list[CycleRequest]) -> int:
+        """Upload and launch the first cycles of ``requests`` that one launch sequence plans: at most B, and with
+        a road those whose starts lie in the map window of the first. Returns how many; on CUDA the launch is
+        asynchronous, so the host can prepare the next cycles before :meth:`read_policy_sets` waits for these."""
+        if not requests:
+            raise ValueError("nothing to launch")
+        if self.road is not None:
+            self.follow(float(requests[0].start["x"]), float(requests[0].start["y"]))
+        j = 1
+        while j < len(requests) and j < self.B:
+            if not self.window_holds(float(requests[j].start["x"]), float(requests[j].start["y"])):
+                break
+            j += 1
+        self.set_batch(requests[:j])
+        self.run_cycle()
+        return j
 
     def read_policy_set(self, start: dict, trajectories: bool = True) -> PolicySet:
         """The policy set of slot 0 after :meth:`run_cycle`."""

@@ -119,3 +119,18 @@ def test_record_and_evaluate_give_the_same_results_for_any_batch(tmp_path):
     for name in a:
         for k in a[name]:
             np.testing.assert_array_equal(a[name][k], b[name][k], err_msg=f"{name} {k}")
+
+
+def test_batched_playback_hands_out_every_cycle_before_a_bad_one():
+    """An input error while the next batch is prepared comes after the cycles before it, as one at a time."""
+    from drive_irl.irl.record import Playback
+
+    sc = make("straight", 1, length_m=200.0)
+    d = sc.demonstrations[0]
+    pb = Playback(sc, small_config(horizon_steps=2), "cpu", batch=2)
+    items = [(d, 1.0, 0), (d, 1.2, 1), (d, 1.4, 2), (d, float(d.odometry.t[-1]) + 50.0, 3), (d, 1.6, 4)]
+    got = []
+    with pytest.raises(InputError, match="outside the record"):
+        for r in pb.cycles(items, EXPERT):
+            got.append(r.ps.n)
+    assert len(got) == 3 and min(got) > 0
