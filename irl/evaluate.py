@@ -30,7 +30,7 @@ def evaluate(
     progress: Callable[[int, int], None] | None = None,
     frames: FrameLog | None = None,
     frames_of: str | None = None,
-    batch: int | None = 1,
+    batch: int | None = None,
 ) -> dict[str, dict[str, np.ndarray]]:
     """Per reward function and cycle: distance of the optimal policy to the odometry, expected distance,
     expected value under the expert reward (all distances time-averaged over the horizon, metres), whether the
@@ -60,6 +60,7 @@ def evaluate(
             groups.append((sc, []))
         groups[-1][1].append((d, times))
     for sc, demos in groups:
+        pb = None  # the last scenario's device buffers go before the next one's are allocated
         pb = Playback(sc, cfg, device, batch)
         items = [(d, float(t), c) for d, times in demos for c, t in enumerate(times)]
         for d, times in demos:

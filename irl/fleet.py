@@ -64,7 +64,7 @@ def record_group(
     device: str,
     stride: int,
     max_cycles: int | None,
-    batch: int | None = 1,
+    batch: int | None = None,
 ) -> tuple[str, str, dict]:
     """One task: the group's demonstrations into a shard at ``path`` (built as ``path.PID.tmp``, the worker's
     process id in its name, then renamed). Returns (path, SHA-256, stats)."""
@@ -91,7 +91,7 @@ def record_fleet(
     stride: int = 1,
     max_cycles: int | None = None,
     progress: Callable[[int, int], None] | None = None,
-    batch: int | None = 1,
+    batch: int | None = None,
 ) -> RecordStats:
     """Record ``jobs`` on a Ray cluster (a local one of ``workers`` processes, or the one at ``address``) into
     shards beside ``out`` (``OUT.shards/``) and the manifest ``out``; each worker plans ``batch`` cycles per launch

@@ -112,7 +112,7 @@ class Playback:
     """Runs playback cycles over one scenario's demonstrations (one planner per scenario map, planning up to
     ``batch`` cycles per launch sequence; None: as many as the device's memory allows)."""
 
-    def __init__(self, sc: Scenario, cfg: Config, device: str = "cpu", batch: int | None = 1):
+    def __init__(self, sc: Scenario, cfg: Config, device: str = "cpu", batch: int | None = None):
         self.sc, self.cfg = sc, cfg
         self.fmap = RoadMap(sc, cfg.features)
         self.planner = Planner(cfg, self.fmap, sc.stop_lines, device, batch=batch)
@@ -189,7 +189,7 @@ def record(
     max_cycles: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     overwrite: bool = False,
-    batch: int | None = 1,
+    batch: int | None = None,
 ) -> RecordStats:
     """Record buffers for every (scenario, demo ids or None = all) into ``out``: a new file (an existing one is
     refused unless ``overwrite``), or the continuation of ``out`` with ``resume``. ``batch``: cycles planned per
@@ -254,6 +254,7 @@ def record(
             if pb is None or pb.sc is not sc:
                 if pending:
                     flush()
+                pb = None  # the last scenario's device buffers go before the next one's are allocated
                 pb = Playback(sc, cfg, device, batch)
             for c in range(skip, len(times)):
                 pending.append((src, d, c, float(times[c])))
