@@ -17,9 +17,9 @@ import numpy as np
 import warp as wp
 
 from drive_irl.config import Config, PlannerConfig, configs_dir, load_driver_style, load_weights
-from drive_irl.errors import InputError
+from drive_irl.errors import InputError, ResourceError
 from drive_irl.layout import STATE_KEYS, K
-from drive_irl.planner_warp.planner import Planner
+from drive_irl.planner_warp.planner import CycleRequest, Planner
 from drive_irl.planner_warp.reference import plan_reference
 from drive_irl.planner_warp.warp_init import init_warp
 from drive_irl.world.generators import make
@@ -155,6 +155,8 @@ def bench(
     for n, a in sizes:
         out["sizes"].append(_bench_size(n, a, dev, fmap, sc, theta, od, start, repeats, log))
     out["traffic"] = bench_traffic(dev, quick, log)
+    if dev.is_cuda or not quick:
+        out["batched_cycle"] = bench_batched(dev, fmap, sc, theta, od, start, repeats, log)
     out["record"] = bench_record(sc, dev, quick, log)
     out["train"] = bench_train(quick, log)
     if fleet:
@@ -266,6 +268,30 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, l
         + f", memory {r['memory']['measured_mib']:.0f} MiB (estimate {r['memory']['estimate_mib']:.0f})"
     )
     return r
+
+
+def bench_batched(dev, fmap, sc, theta, od, start, repeats: int, log) -> dict:
+    """The full cycle of one launch sequence planning B cycles (the same cycle in every slot; on CUDA a graph
+    replay) at paper scale on CUDA (B = 1, 8, 64, 256), 256 x 16 on the CPU (B = 1, 4): milliseconds per
+    launch sequence and per cycle."""
+    n, a = (4096, 64) if dev.is_cuda else (256, 16)
+    lon, lat = split_actions(a)
+    cfg = Config(PlannerConfig(budget=n, actions_lon=lon, actions_lat=lat))
+    res: dict = {"states": n, "actions": a, "batches": {}}
+    for b in (1, 8, 64, 256) if dev.is_cuda else (1, 4):
+        try:
+            pl = Planner(cfg, fmap, sc.stop_lines, str(dev), batch=b)
+        except ResourceError:
+            break  # more than the device's memory
+        pl.set_batch([CycleRequest(start, theta, 10.0, 0, od)] * b)
+        t = _timeit(pl.run_cycle, dev, max(3, repeats // 5))
+        t["per_cycle_ms"] = t["median_ms"] / b
+        res["batches"][str(b)] = t
+        log(
+            f"batched {n} x {a}: B = {b}, {t['median_ms']:.3f} ms a launch sequence, {t['per_cycle_ms']:.3f} ms a cycle"
+        )
+        del pl
+    return res
 
 
 def dense_traffic(sc, start: dict, t0: float, n: int):
