@@ -11,6 +11,7 @@
 #   styles drive-irl experiment styles (pairs of synthetic driving styles told apart)
 #   small  drive-irl experiment ngsim on configs/ngsim_small.toml (2 cycles per car, random seeds 7 and 8)
 #   traffic  drive-irl demo --segment traffic (the synthetic highway) and closed-loop plan on it
+#   batch  the CUDA tests of batched planning, then the batched cycle and recording at paper scale (a few minutes)
 # Prepare with tools/gpu_prepare.sh (base checkout, NGSIM JSON). Needs PYTHONPATH holding warp (WARP_SITE,
 # default /tmp/site) and this checkout. Usage: bash tools/gpu_release.sh PART... (default: all)
 set -uo pipefail
@@ -32,6 +33,26 @@ for part in $parts; do
       nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | log
       timeout 400 python -m pytest -q tests/test_cuda.py tests/test_planner.py tests/test_trig.py tests/test_maps.py \
         tests/test_vehicle.py tests/test_traffic.py tests/test_batch.py 2>&1 | tail -3 | log ;;
+    batch)  # the short check of batched planning: its CUDA tests, then the batched cycle and recording at paper scale
+      timeout 200 python -m pytest -q -k cuda tests/test_batch.py tests/test_cuda.py 2>&1 | tail -2 | log
+      timeout 300 python - "$OUT/bench_batch_cuda.json" <<'EOF' 2>&1 | log
+import json, sys
+import warp as wp
+from drive_irl.benchmarks.bench import _start, bench_batched, bench_record
+from drive_irl.config import configs_dir, load_weights
+from drive_irl.planner_warp.warp_init import init_warp
+from drive_irl.world.generators import make
+from drive_irl.world.maps import rasterize
+init_warp()
+dev = wp.get_device("cuda:0")
+sc = make("curvy", 5, length_m=600.0)
+theta = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
+out = {"device_name": dev.name, "warp_version": wp.config.version}
+out["batched_cycle"] = bench_batched(dev, rasterize(sc), sc, theta, sc.demonstrations[0].odometry, _start(sc), 50, print)
+out["record"] = bench_record(sc, dev, True, print)
+json.dump(out, open(sys.argv[1], "w"), indent=1)
+EOF
+      ;;
     small)
       timeout 580 $D experiment ngsim --dataset configs/ngsim_small.toml --data "$NGSIM/ngsim" --max-cycles 2 \
         --random-seed 7 --random-seed 8 --device cuda:0 "${CFG[@]}" --out "$OUT/ngsim_small_$(basename "${CFG[1]}" .toml)" \
