@@ -283,6 +283,24 @@ def test_the_vehicle_index_passes_over_only_vehicles_out_of_reach():
                 over = overlapping_at(sc.vehicles, at, t, cfg)
                 assert over and over == overlapping_at(sc.vehicles, at, t, cfg, index=index)
         near = index.near(ego["x"], ego["y"], t, t + cfg.planner.horizon_s, 100.0)
-        assert near is not None and set(a.ids) <= {v.id for v in near}
+        assert set(a.ids) <= {sc.vehicles[i].id for i in near}
         kept.append(len(near) / len(sc.vehicles))
     assert seen > 100 and np.mean(kept) < 0.5, "the index passes over most of the road's vehicles"
+
+
+def test_the_index_predicts_log_replay_as_predict_does_bit_for_bit():
+    """Irregular tracks, times on samples, between them, before a track's start and beyond its end."""
+    from drive_irl.world.traffic import VehicleIndex
+
+    rng = np.random.default_rng(5)
+    vehicles = []
+    for i in range(6):
+        t = np.cumsum(rng.uniform(0.05, 0.7, 40)) + rng.uniform(-5, 20)
+        cols = {"t": t, "x": np.cumsum(rng.uniform(0, 3, 40)), "y": rng.normal(0, 0.3, 40).cumsum()}
+        cols.update({"yaw": rng.normal(0, 0.05, 40).cumsum(), "v": rng.uniform(0, 25, 40)})
+        vehicles.append(Vehicle(f"c{i}", 4.5, 1.8, Odometry.from_columns(cols, f"c{i}")))
+    index = VehicleIndex(vehicles, 4.0)
+    times = np.sort(np.concatenate([rng.uniform(-10, 60, 200), vehicles[2].track.t[::3], [vehicles[0].track.t[-1]]]))
+    got = index.predict_log(np.arange(len(vehicles)), times)
+    for i, v in enumerate(vehicles):
+        np.testing.assert_array_equal(got[i], predict(v, times, 0.0, "log"))

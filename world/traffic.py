@@ -70,48 +70,86 @@ def in_corridor(lateral: np.ndarray, half_width: np.ndarray, cfg: Config) -> np.
 
 
 class VehicleIndex:
-    """A coarse index of a scenario's vehicles over time, for :func:`traffic_inputs` under log replay: each
-    vehicle's predicted position (log model) on a grid of ``step`` seconds over the scenario's time span and a
-    bound on its speed (recorded, and between samples), so a cycle passes over the vehicles that cannot come
-    within its reach without predicting them at every sub-step. Conservative: a vehicle within reach at some
-    sub-step time t is within vmax step of its position at the first grid time >= t, so the cycle's inputs are
-    the same as without the index."""
+    """A scenario's vehicles prepared for :func:`traffic_inputs` under log replay: every track concatenated (with
+    the slopes np.interp uses), so the predictions of many vehicles at many times are a few array operations
+    (:meth:`predict_log`, equal to :func:`predict` bit for bit), and a coarse index over time (each vehicle's
+    position on a grid of ``step`` seconds and a bound on its speed, recorded and between samples), so a cycle
+    passes over the vehicles that cannot come within its reach (:meth:`near`). Conservative: a vehicle within
+    reach at some sub-step time t is within vmax step of its position at the first grid time >= t, so the
+    cycle's inputs are the same as without the index."""
 
     def __init__(self, vehicles, horizon_s: float, step: float = 1.0):
         self.vehicles = list(vehicles)
         self.step = float(step)
+        tracks = [v.track for v in self.vehicles]
+        lens = np.array([len(tr.t) for tr in tracks], dtype=np.int64)
+        self.offset = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
+        self.last = self.offset + lens - 1
+        cat = lambda k: np.concatenate([getattr(tr, k) for tr in tracks]) if tracks else np.zeros(0)  # noqa: E731
+        self.t = cat("t").astype(np.float64)
+        self.f = {k: cat(k).astype(np.float64) for k in ("x", "y", "yaw", "v")}
+        # np.interp's slopes, (f[j+1] - f[j]) / (t[j+1] - t[j]); the last sample of each track has none (0)
+        dt = np.diff(self.t)
+        self.slope = {}
+        for k, f in self.f.items():
+            sl = np.zeros(len(self.t))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                sl[:-1] = np.diff(f) / dt
+            sl[self.last] = 0.0
+            self.slope[k] = sl
+        self.t_first = self.t[self.offset] if tracks else np.zeros(0)
+        self.t_last = self.t[self.last] if tracks else np.zeros(0)
+        self.max_size = max((v.length_m + v.width_m for v in self.vehicles), default=0.0)
         if not self.vehicles:
-            self.t_first = 0.0
+            self.grid0 = 0.0
             self.pos = np.zeros((0, 1, 2))
             self.present = np.zeros((0, 1), dtype=bool)
             self.slack = np.zeros(0)
-            self.max_size = 0.0
             return
-        lo = min(float(v.track.t[0]) for v in self.vehicles) - self.step
-        hi = max(float(v.track.t[-1]) for v in self.vehicles) + horizon_s + 2 * self.step
-        self.t_first = lo
+        lo = float(self.t_first.min()) - self.step
+        hi = float(self.t_last.max()) + horizon_s + 2 * self.step
+        self.grid0 = lo
         grid = lo + self.step * np.arange(int(math.ceil((hi - lo) / self.step)) + 1)
-        pr = np.stack([predict(v, grid, lo, "log") for v in self.vehicles])  # (V, G, 5)
+        pr = self.predict_log(np.arange(len(self.vehicles)), grid)  # (V, G, 5)
         self.pos = pr[..., :2]
         self.present = pr[..., 4] > 0
         vmax = []
-        for v in self.vehicles:
-            tr = v.track
+        for tr in tracks:
             seg = np.hypot(np.diff(tr.x), np.diff(tr.y)) / np.maximum(np.diff(tr.t), 1e-9) if len(tr.t) > 1 else [0.0]
             vmax.append(max(float(np.max(np.abs(tr.v))), float(np.max(seg))))
         self.slack = np.asarray(vmax) * self.step + 0.5 * np.array([v.length_m for v in self.vehicles]) + 1e-6
-        self.max_size = max(v.length_m + v.width_m for v in self.vehicles)
 
-    def near(self, x: float, y: float, t0: float, t1: float, reach: float) -> list[Vehicle] | None:
-        """The vehicles that may come within ``reach`` + half their length of (x, y) at a time in [t0, t1]; None
-        when the window is outside the grid (then every vehicle is a candidate)."""
-        k0 = int(math.floor((t0 - self.t_first) / self.step)) - 1
-        k1 = int(math.ceil((t1 - self.t_first) / self.step)) + 1
+    def predict_log(self, which: np.ndarray, times: np.ndarray) -> np.ndarray:
+        """(len(which), n, 5) :func:`predict` of the vehicles ``which`` (indices) at ``times`` under log replay,
+        with np.interp's arithmetic (the sample at t[j] where a time falls on it, else f[j] + slope (t - t[j])),
+        so the result equals predict's bit for bit."""
+        times = np.asarray(times, dtype=np.float64)
+        which = np.asarray(which, dtype=np.int64)
+        base = np.empty((len(which), len(times)))
+        j = np.empty((len(which), len(times)), dtype=np.int64)
+        for r, i in enumerate(which):
+            t = self.t[self.offset[i] : self.last[i] + 1]
+            base[r] = np.clip(times, t[0], t[-1])
+            j[r] = np.searchsorted(t, base[r], side="right") - 1 + self.offset[i]
+        tj = self.t[j]
+        exact = (tj == base) | (j >= self.last[which][:, None])
+        s = {k: np.where(exact, f[j], self.slope[k][j] * (base - tj) + f[j]) for k, f in self.f.items()}
+        ahead = np.maximum(times - base, 0.0)
+        x = s["x"] + s["v"] * np.cos(s["yaw"]) * ahead
+        y = s["y"] + s["v"] * np.sin(s["yaw"]) * ahead
+        present = (times[None, :] >= self.t_first[which][:, None]).astype(np.float64)
+        return np.stack([x, y, s["yaw"], s["v"], present], axis=-1)
+
+    def near(self, x: float, y: float, t0: float, t1: float, reach: float) -> np.ndarray:
+        """Indices of the vehicles that may come within ``reach`` + half their length of (x, y) at a time in
+        [t0, t1] (every vehicle where the window is outside the grid)."""
+        k0 = int(math.floor((t0 - self.grid0) / self.step)) - 1
+        k1 = int(math.ceil((t1 - self.grid0) / self.step)) + 1
         if k0 < 0 or k1 >= self.pos.shape[1]:
-            return None
+            return np.arange(len(self.vehicles))
         p = self.pos[:, k0 : k1 + 1]
         d = np.where(self.present[:, k0 : k1 + 1], np.hypot(p[..., 0] - x, p[..., 1] - y), np.inf).min(axis=1)
-        return [self.vehicles[i] for i in np.flatnonzero(d <= reach + self.slack)]
+        return np.flatnonzero(d <= reach + self.slack)
 
 
 def traffic_inputs(
@@ -127,16 +165,19 @@ def traffic_inputs(
     th = cfg.planner.horizon_s
     reach = min(cfg.vehicle.speed_max_mps * th, v0 * th + 0.5 * cfg.vehicle.accel_max_mps2 * th * th) + 20.0
     log = tc.prediction == "log"
-    if index is not None and log:
-        near = index.near(x0, y0, float(times[0]), float(times[-1]), reach)
-        vehicles = vehicles if near is None else near
     # under log replay one prediction serves the sub-step times and the pose at t0 (np.interp is element-wise)
     ask = np.concatenate([[t0], times]) if log else times
+    if index is not None and log:
+        near = [
+            i for i in index.near(x0, y0, float(times[0]), float(times[-1]), reach) if index.vehicles[i].id != exclude
+        ]
+        preds = zip(
+            (index.vehicles[i] for i in near), index.predict_log(np.array(near, dtype=np.int64), ask), strict=True
+        )
+    else:
+        preds = ((v, predict(v, ask, t0, tc.prediction)) for v in vehicles if v.id != exclude)
     found = []
-    for veh in vehicles:
-        if veh.id == exclude:
-            continue
-        pr = predict(veh, ask, t0, tc.prediction)
+    for veh, pr in preds:
         at_t0 = pr[0] if log else None
         pr = pr[1:] if log else pr
         here = pr[:, 4] > 0
@@ -239,11 +280,16 @@ def overlapping_at(
     hl, hw = 0.5 * cfg.vehicle.length_m + m, 0.5 * cfg.vehicle.width_m + m
     c, s = math.cos(float(pose["yaw"])), math.sin(float(pose["yaw"]))
     ex, ey = float(pose["x"]), float(pose["y"])
-    if index is not None:
-        near = index.near(ex, ey, t, t, hl + hw + index.max_size + 2 * m)
-        vehicles = vehicles if near is None else near
+    if index is None:
+        here = poses_at(vehicles, t, exclude)
+    else:
+        near = [
+            i for i in index.near(ex, ey, t, t, hl + hw + index.max_size + 2 * m) if index.vehicles[i].id != exclude
+        ]
+        pr = index.predict_log(np.array(near, dtype=np.int64), np.array([t]))[:, 0]
+        here = [(index.vehicles[i], *(float(q) for q in p[:4])) for i, p in zip(near, pr, strict=True) if p[4] > 0]
     out = []
-    for veh, x, y, yaw, _ in poses_at(vehicles, t, exclude):
+    for veh, x, y, yaw, _ in here:
         if math.hypot(x - ex, y - ey) > hl + hw + veh.length_m + veh.width_m + 2 * m:
             continue
         bhl, bhw = 0.5 * veh.length_m + m, 0.5 * veh.width_m + m
