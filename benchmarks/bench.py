@@ -18,7 +18,7 @@ import warp as wp
 
 from drive_irl.config import Config, PlannerConfig, configs_dir, load_driver_style, load_weights
 from drive_irl.errors import InputError, ResourceError
-from drive_irl.layout import STATE_KEYS, K
+from drive_irl.layout import K
 from drive_irl.planner_warp.planner import CycleRequest, Planner
 from drive_irl.planner_warp.reference import plan_reference
 from drive_irl.planner_warp.warp_init import init_warp
@@ -376,8 +376,8 @@ def _record_run(sc, cfg: Config, theta, dev, cycles: int, batch: int | None) -> 
     """One timed playback recording of ``cycles`` cycles of the scenario's first demonstration (its cycle times
     over and over) after a warm-up batch; ``digest``: SHA-256 of the recorded features, distances and
     demonstration sets."""
-    from drive_irl.irl.buffer import BufferWriter, CycleRecord
-    from drive_irl.irl.record import Playback, cycle_times, demo_set
+    from drive_irl.irl.buffer import BufferWriter
+    from drive_irl.irl.record import Playback, cycle_record, cycle_times
 
     demo = sc.demonstrations[0]
     times = cycle_times(demo, cfg)
@@ -392,23 +392,9 @@ def _record_run(sc, cfg: Config, theta, dev, cycles: int, batch: int | None) -> 
         with BufferWriter(p, {"recording_weights": "[]", "config": "{}"}) as buf:
             src = buf.source_index(sc.id, demo.id)
             for (_, t, _), r in zip(items, pb.cycles(items, theta), strict=True):
-                ps = r.ps
-                idx, best = demo_set(ps, cfg)
-                buf.append(
-                    CycleRecord(
-                        ps.features,
-                        ps.distance,
-                        ps.value,
-                        idx,
-                        ps.selected,
-                        np.array([r.start[k] for k in STATE_KEYS], dtype=np.float64),
-                        t,
-                        src,
-                        best,
-                        ps.fallback,
-                    )
-                )
-                for arr in (ps.features, ps.distance, idx):
+                rec = cycle_record(r, t, src, cfg)
+                buf.append(rec)
+                for arr in (rec.features, rec.distance, rec.demo_index):
                     h.update(np.ascontiguousarray(arr).tobytes())
         dt = time.perf_counter() - t0
         size = p.stat().st_size

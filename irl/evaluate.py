@@ -16,7 +16,7 @@ from drive_irl.world.scenario import Scenario
 from drive_irl.world.traffic import hits
 
 from .maxent import segment_softmax
-from .record import Playback, playback_plan
+from .record import Playback, by_scenario, playback_plan
 
 
 def evaluate(
@@ -54,12 +54,7 @@ def evaluate(
     feature_sum = {name: 0.0 for name in weights}  # mean feature integral over each cycle's policies, summed
     feature_cycles = dict.fromkeys(weights, 0)
     done = 0
-    groups: list[tuple[Scenario, list]] = []  # consecutive demonstrations of one scenario share a planner
-    for sc, d, times in plan:
-        if not groups or groups[-1][0] is not sc:
-            groups.append((sc, []))
-        groups[-1][1].append((d, times))
-    for sc, demos in groups:
+    for sc, demos in by_scenario(plan):  # consecutive demonstrations of one scenario share a planner
         pb = None  # the last scenario's device buffers go before the next one's are allocated
         pb = Playback(sc, cfg, device, batch)
         items = [(d, float(t), c) for d, times in demos for c, t in enumerate(times)]

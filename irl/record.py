@@ -178,6 +178,38 @@ class Playback:
         return r.ps, r.start
 
 
+def by_scenario(plan) -> list[tuple[Scenario, list[tuple[Demonstration, np.ndarray]]]]:
+    """A playback plan's consecutive entries of one scenario together: (scenario, [(demonstration, times)]), in
+    order (one map and planner per group)."""
+    groups: list[tuple[Scenario, list]] = []
+    for sc, d, times in plan:
+        if not groups or groups[-1][0] is not sc:
+            groups.append((sc, []))
+        groups[-1][1].append((d, times))
+    return groups
+
+
+def cycle_record(r: PlaybackCycle, t: float, source: int, cfg: Config) -> CycleRecord:
+    """A playback cycle as a buffer record, with its demonstration set (none when the recorded car overlaps
+    another vehicle at the start: the recording itself collides, there is nothing to learn from)."""
+    ps = r.ps
+    idx, best = demo_set(ps, cfg)
+    if r.overlapping:
+        idx, best = np.zeros(0, dtype=np.int32), float("inf")
+    return CycleRecord(
+        features=ps.features,
+        distance=ps.distance,
+        value=ps.value,
+        demo_index=idx,
+        selected=ps.selected,
+        start_state=np.array([r.start[k] for k in STATE_KEYS], dtype=np.float64),
+        t=t,
+        source=source,
+        best_distance=best if np.isfinite(best) else -1.0,
+        fallback=ps.fallback,
+    )
+
+
 def record(
     jobs: list[tuple[Scenario, list[str] | None]],
     cfg: Config,
@@ -206,60 +238,28 @@ def record(
     stats = RecordStats(short_demos=short)
     w = weights.as_array()
     done = 0
-    digests: dict[int, str] = {}
     with BufferWriter(out, attrs, resume=resume, overwrite=overwrite) as buf:
-        pb: Playback | None = None
-        pending: list[tuple[int, Demonstration, int, float]] = []  # (source, demonstration, cycle, t) of pb's scenario
-
-        def flush() -> None:
-            nonlocal done
-            results = pb.cycles([(d, t, c) for _, d, c, t in pending], w)
-            for (src, _, _, t), r in zip(pending, results, strict=True):
-                ps = r.ps
-                idx, best = demo_set(ps, cfg)
-                if r.overlapping:  # the recording itself collides: no demonstration to learn from
-                    idx, best = np.zeros(0, dtype=np.int32), float("inf")
-                    stats.overlaps += 1
-                buf.append(
-                    CycleRecord(
-                        features=ps.features,
-                        distance=ps.distance,
-                        value=ps.value,
-                        demo_index=idx,
-                        selected=ps.selected,
-                        start_state=np.array([r.start[k] for k in STATE_KEYS], dtype=np.float64),
-                        t=t,
-                        source=src,
-                        best_distance=best if np.isfinite(best) else -1.0,
-                        fallback=ps.fallback,
-                    )
-                )
+        for sc, demos in by_scenario(plan):
+            digest = scenario_digest(sc)  # once per scenario (it serializes the whole scenario)
+            work = []  # (source, demonstration, cycle, t) still to record
+            for d, times in demos:
+                src = buf.source_index(sc.id, d.id, digest)
+                skip = buf.cycles_of(src) if resume else 0
+                stats.skipped_resume += skip
+                done += skip
+                work += [(src, d, c, float(times[c])) for c in range(skip, len(times))]
+            if not work:
+                continue
+            pb = Playback(sc, cfg, device, batch)
+            for (src, _, _, t), r in zip(work, pb.cycles([(d, t, c) for _, d, c, t in work], w), strict=True):
+                rec = cycle_record(r, t, src, cfg)
+                buf.append(rec)
                 stats.cycles += 1
-                stats.without_demo += int(len(idx) == 0)
-                stats.fallbacks += int(ps.fallback)
+                stats.without_demo += int(len(rec.demo_index) == 0)
+                stats.fallbacks += int(rec.fallback)
+                stats.overlaps += int(bool(r.overlapping))
                 done += 1
                 if progress:
                     progress(done, total)
-            pending.clear()
-
-        for sc, d, times in plan:
-            if id(sc) not in digests:  # once per scenario (it serializes the whole scenario)
-                digests[id(sc)] = scenario_digest(sc)
-            src = buf.source_index(sc.id, d.id, digests[id(sc)])
-            skip = buf.cycles_of(src) if resume else 0
-            stats.skipped_resume += skip
-            done += skip
-            if skip >= len(times):
-                continue
-            if pb is None or pb.sc is not sc:
-                if pending:
-                    flush()
-                pb = None  # the last scenario's device buffers go before the next one's are allocated
-                pb = Playback(sc, cfg, device, batch)
-            for c in range(skip, len(times)):
-                pending.append((src, d, c, float(times[c])))
-                if len(pending) == pb.planner.B:
-                    flush()
-        if pending:
-            flush()
+            del pb  # its device buffers go before the next scenario's are allocated
     return stats

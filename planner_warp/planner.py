@@ -411,7 +411,7 @@ class Planner:
         self.inp.veh_speed = z(B * self.n_odo * self.n_veh)
         # One upload per launch sequence, a block per cycle (layout: drive_irl.layout UP_*), unpacked on the device
         # inside the graph.
-        self.upload = L.upload_size(self.n_odo, self.n_veh)
+        self.upload = self.params.upload
         self.packed_host = np.zeros(B * self.upload, dtype=np.float32)
         self.packed = wp.zeros(len(self.packed_host), dtype=float, device=dev)
         self.use_graph = dev.is_cuda if use_graph is None else (use_graph and dev.is_cuda)
@@ -580,9 +580,10 @@ class Planner:
             for r in requests[1:]:
                 if not self.window_holds(float(r.start["x"]), float(r.start["y"])):
                     raise ValueError("the cycles of a batch must lie in one map window (window_holds)")
-        self.packed_host[:] = 0.0
         for b, r in enumerate(requests):
             self._fill(b, r)
+        for b in range(len(requests), self.B):  # unused slots: no start node (the rest of their block is unread)
+            self.packed_host[b * self.upload + L.UP_DYN + L.DYN_ACTIVE] = 0.0
         self.packed.assign(self.packed_host)
 
     def _check(self, r: CycleRequest) -> None:
