@@ -208,9 +208,10 @@ POSE_COLUMNS: tuple[str, ...] = ("x", "y", "cos", "sin")
 in the scene at that time"""
 
 # Per-cycle scalars (the `dyn` array, one row per cycle of a batch): scenario time of the cycle start [s], cycle
-# index, has odometry (0 / 1), number of other vehicles uploaded, active (0: an unused slot of the batch).
-DYN_T0, DYN_CYCLE, DYN_HAS_ODOMETRY, DYN_N_VEHICLES, DYN_ACTIVE = range(5)
-N_DYN = 5
+# index, has odometry (0 / 1), number of other vehicles uploaded, active (0: an unused slot of the batch), the map
+# window the cycle plans in (its index among the planner's windows; its local frame is that window's).
+DYN_T0, DYN_CYCLE, DYN_HAS_ODOMETRY, DYN_N_VEHICLES, DYN_ACTIVE, DYN_MAP = range(6)
+N_DYN = 6
 
 # The packed host upload of one cycle (one copy per batch, the cycles one after the other, unpacked on the device
 # inside the CUDA graph):

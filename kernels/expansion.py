@@ -19,6 +19,7 @@ from .layout import (
     CH_TARGET_SPEED,
     DYN_CYCLE,
     DYN_HAS_ODOMETRY,
+    DYN_MAP,
     DYN_N_VEHICLES,
     DYN_T0,
     F_ACCELERATION_LAT,
@@ -279,6 +280,9 @@ def expand(
     cycle = int(inp.dyn[dyn + DYN_CYCLE])
     has_odo = inp.dyn[dyn + DYN_HAS_ODOMETRY] > 0.5
     n_veh = int(inp.dyn[dyn + DYN_N_VEHICLES])
+    window = int(inp.dyn[dyn + DYN_MAP])
+    fmap = inp.fmap[window]
+    stops = inp.stops[window]
 
     act = sample_action(v0, a0, d0, parent, action, layer, cycle, p)
     a1 = act[0]
@@ -329,8 +333,8 @@ def expand(
         disc = disc * disc_step
         pdisc = pdisc * pdisc_step
         w = disc * p.dt
-        m = sample_map(inp.fmap, p.map_ox, p.map_oy, p.map_inv_res, x, y)
-        v_stop = stop_speed(x, y, t_abs, inp.stops, p)
+        m = sample_map(fmap, p.map_ox, p.map_oy, p.map_inv_res, x, y)
+        v_stop = stop_speed(x, y, t_abs, stops, p)
         vt = wp.min(m[CH_TARGET_SPEED], v_stop)
         r = v / wp.max(wp.min(m[CH_SPEED_LIMIT], v_stop), p.v_creep)
         s_off = m[CH_LANE_OFFSET]
@@ -385,7 +389,7 @@ def expand(
             label = label | LABEL_COLLISION
         if wp.abs(alat) > p.a_lat_max * 1.05 or v > p.v_max:
             label = label | LABEL_DYNAMICS
-        if crosses_red(xp, yp, x, y, t_abs, inp.stops) == 1:
+        if crosses_red(xp, yp, x, y, t_abs, stops) == 1:
             label = label | LABEL_RED_LIGHT
         if has_odo:
             o = inp.odo[(b * p.horizon + layer) * p.n_sub + k]
@@ -402,7 +406,7 @@ def expand(
         # No steering at standstill: no feature sees it (every lateral term scales with v), so the wheel would
         # wander while the car waits and turn it off its lane when it starts again.
         d1 = d0
-    if cannot_stop_at_red(x, y, yaw, v, a_end, t0 + t_layer + p.big_t, inp.stops, p) == 1:
+    if cannot_stop_at_red(x, y, yaw, v, a_end, t0 + t_layer + p.big_t, stops, p) == 1:
         label = label | LABEL_RED_LIGHT
     cand.x[tid] = x
     cand.y[tid] = y

@@ -74,6 +74,7 @@ DYN_CYCLE = wp.constant(L.DYN_CYCLE)
 DYN_HAS_ODOMETRY = wp.constant(L.DYN_HAS_ODOMETRY)
 DYN_N_VEHICLES = wp.constant(L.DYN_N_VEHICLES)
 DYN_ACTIVE = wp.constant(L.DYN_ACTIVE)
+DYN_MAP = wp.constant(L.DYN_MAP)
 N_DYN = wp.constant(L.N_DYN)
 UP_START = wp.constant(L.UP_START)
 UP_WEIGHTS = wp.constant(L.UP_WEIGHTS)
@@ -190,14 +191,14 @@ class Candidates:
 
 @wp.struct
 class CycleInputs:
-    """What a cycle reads besides the nodes: the world (shared by the cycles of a batch) and the per-cycle upload
-    (one block per cycle, sizes below for one)."""
+    """What a cycle reads besides the nodes: the map windows (a cycle plans in the one its DYN_MAP names, in that
+    window's local frame) and the per-cycle upload (one block per cycle, sizes below for one)."""
 
-    fmap: wp.array2d(dtype=vecCh)  # (ny, nx) interleaved feature map, float16 channels
-    stops: wp.array2d(dtype=float)  # (S, 8) stop-line table (columns: drive_irl.layout.STOP_COLUMNS)
+    fmap: wp.array3d(dtype=vecCh)  # (W, ny, nx) interleaved feature maps, float16 channels, one per window
+    stops: wp.array3d(dtype=float)  # (W, S, 8) stop-line tables, each in its window's frame (layout.STOP_COLUMNS)
     odo: wp.array(dtype=wp.vec3)  # (H n_sub,) odometry (x [m], y [m], yaw [rad]) at every sub-step time
     weights: wp.array(dtype=float)  # (K,) theta
-    dyn: wp.array(dtype=float)  # (N_DYN,) t0 [s], cycle index, has odometry (0 / 1), number of vehicles
+    dyn: wp.array(dtype=float)  # (N_DYN,) t0 [s], cycle index, has odometry, vehicles, active, map window
     veh_size: wp.array(dtype=wp.vec4)  # (n_veh,) sizes (columns: drive_irl.layout.VEHICLE_COLUMNS)
     veh_pose: wp.array(dtype=wp.vec4)  # (H n_sub n_veh,) x [m], y [m], cos, sin at every sub-step, sub-step-major
     veh_speed: wp.array(dtype=float)  # (H n_sub n_veh,) [m/s], < 0: not in the scene

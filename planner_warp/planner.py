@@ -218,15 +218,32 @@ def reach_m(cfg: Config) -> float:
 
 
 def window_tiles(cfg: Config, resolution: float) -> int:
-    """Tiles on a side of the map window the planner keeps on the device for a road larger than it: the reach
-    each way and half a reach of slack (so the window moves about every half reach driven), odd, at least 3."""
+    """Tiles on a side of a map window the planner keeps on the device for a road larger than it: the reach
+    each way and half a reach of slack (so a drive moves to the next window about every reach driven), odd, at
+    least 3."""
     n = math.ceil(3.0 * reach_m(cfg) / (TILE * resolution)) + 1
     return max(3, n | 1)
 
 
+def reach_cells(cfg: Config, resolution: float) -> int:
+    """Cells around a start that a cycle from it may read: the reach, and two cells for the bilinear lookup."""
+    return int(math.ceil(reach_m(cfg) / resolution)) + 2
+
+
+def window_step(cfg: Config, resolution: float) -> int:
+    """Tiles between neighbouring windows of the lattice a road's windows lie on: the most for which every start
+    lies, with all it can reach, inside the window of its lattice cell (:meth:`Planner.window_of`)."""
+    n = window_tiles(cfg, resolution)
+    return max(1, (n * TILE - 2 * reach_cells(cfg, resolution)) // TILE)
+
+
+MAX_WINDOWS = 8
+"""Map windows a planner keeps on the device at most when none are asked for: a batch plans in as many."""
+
+
 def estimate_bytes(cfg: Config, fmap_cells: int, batch: int = 1) -> int:
-    """Device memory the planner allocates [bytes] for ``batch`` cycles per launch sequence (checked before
-    anything is allocated); the map is shared by the batch."""
+    """Device memory the planner allocates [bytes] for ``batch`` cycles per launch sequence and ``fmap_cells``
+    map cells (all its windows together; checked before anything is allocated)."""
     pc = cfg.planner
     n_nodes = (pc.horizon_steps + 1) * pc.budget
     m = pc.budget * pc.actions
@@ -299,9 +316,14 @@ class Planner:
 
     Every buffer is allocated in ``__init__`` for the configured budget and actions and ``batch`` cycles
     (None: :func:`auto_batch`); :meth:`plan` and :meth:`plan_many` allocate nothing on the device and on CUDA
-    replay one CUDA graph of the whole cycle, which plans up to ``batch`` independent cycles at once (same map
-    and stop lines; any starts, times, weights, odometry and vehicles), each with exactly the policies it would
-    get alone."""
+    replay one CUDA graph of the whole cycle, which plans up to ``batch`` independent cycles at once (any starts,
+    times, weights, odometry and vehicles), each with exactly the policies it would get alone.
+
+    A map that fits the memory of one window is on the device whole. On a larger road (a :class:`RoadMap`) the
+    device holds ``windows`` square windows of it (None: as many as the batch, at most :data:`MAX_WINDOWS`, as
+    memory allows), each on a fixed lattice: a cycle plans in the window of its start's lattice cell, in that
+    window's local frame, so its policies depend on its start alone, never on the cycles planned before it or
+    beside it. The cycles of one batch may lie in as many different windows as the device holds."""
 
     def __init__(
         self,
@@ -312,6 +334,7 @@ class Planner:
         use_graph: bool | None = None,
         memory_limit_bytes: int | None = None,
         batch: int | None = 1,
+        windows: int | None = None,
     ):
         init_warp()
         try:
@@ -324,19 +347,15 @@ class Planner:
         self.H, self.N, self.A = pc.horizon_steps, pc.budget, pc.actions
         self.M = self.N * self.A
         self.road: RoadMap | None = None
-        """the road the window follows the car on; None when the whole map is on the device"""
+        """the road the windows are cut from; None when the whole map is on the device"""
         if isinstance(fmap, RoadMap):
             n = window_tiles(cfg, fmap.resolution)
             if fmap.cells[0] * fmap.cells[1] <= (n * TILE) ** 2:
                 fmap = fmap.dense()  # the whole road fits in the window's memory: no window to move
             else:
                 self.road, self.window_n = fmap, n
-                fmap.max_tiles = max(fmap.max_tiles, 2 * n * n)
+                self.window_step = window_step(cfg, fmap.resolution)
                 fmap = FeatureMap(np.zeros((n * TILE, n * TILE, L.C), np.float16), fmap.origin, fmap.resolution)
-        self.fmap = fmap
-        """the map on the device (with a road: the window last uploaded)"""
-        self.window_at: tuple[int, int] | None = None
-        """first tile of the window on the device (with a road)"""
         cells = fmap.data.shape[0] * fmap.data.shape[1]
         if batch is None:
             batch = auto_batch(cfg, cells, self.device)
@@ -344,17 +363,41 @@ class Planner:
             raise InputError(f"batch must be 1 to {MAX_BATCH} cycles, got {batch}", key="--batch")
         self.B = B = int(batch)
         """cycles planned per launch sequence"""
-        need = estimate_bytes(cfg, cells, B)
         limit = memory_limit_bytes
         if limit is None:
             limit = int(self.device.free_memory * 0.9) if self.device.is_cuda else host_memory_available()
+        if self.road is None:
+            W = 1
+        elif windows is not None:
+            if not 1 <= int(windows) <= B:
+                raise InputError(f"windows must be 1 to the batch ({B}), got {windows}", key="windows")
+            W = int(windows)
+        else:  # as many as the batch, as memory allows
+            W = min(B, MAX_WINDOWS)
+            while W > 1 and limit is not None and estimate_bytes(cfg, W * cells, B) > limit:
+                W -= 1
+        self.W = W
+        """map windows on the device (1 without a road)"""
+        need = estimate_bytes(cfg, W * cells, B)
         if limit is not None and need > limit:
             raise ResourceError(
                 f"this configuration needs about {need / 2**20:.0f} MiB of device memory on "
                 f"{self.device}, {limit / 2**20:.0f} MiB are available; lower budget or actions"
             )
-        self.origin = local_origin(fmap)
-        """(2,) float64 [m] world position of the local frame the kernels compute in"""
+        if self.road is not None:
+            self.road.max_tiles = max(self.road.max_tiles, (W + 1) * self.window_n**2)
+        self.window_maps: list[FeatureMap] = [fmap] + [
+            FeatureMap(np.zeros_like(fmap.data), fmap.origin, fmap.resolution) for _ in range(W - 1)
+        ]
+        """the host copy of each window (without a road: the map)"""
+        self.window_tile: list[tuple[int, int] | None] = [None] * W
+        """first tile of each window on the device (None: empty, or no road)"""
+        self.window_origin = np.tile(local_origin(fmap), (W, 1))
+        """(W, 2) float64 [m] world position of each window's local frame (its cell (0, 0))"""
+        self._window_used = [-1] * W  # launch sequence that last used each window (the least recent is reused)
+        self._launches = 0
+        self.slot_window = [0] * B
+        """window each slot of the batch last uploaded plans in"""
         self.params = plan_params(cfg, fmap)
         self.params.batch = B
         dev = self.device
@@ -399,9 +442,13 @@ class Planner:
         self.n_odo = self.H * pc.substeps
         self.inp = CycleInputs()
         """map, stop lines, odometry, weights and per-cycle scalars (kernels.layout.CycleInputs)"""
-        self.inp.fmap = wp.array(fmap.data.astype(np.float16), dtype=vecCh, device=dev)
+        self.inp.fmap = wp.array(
+            np.stack([m.data.astype(np.float16) for m in self.window_maps]), dtype=vecCh, device=dev
+        )
         self.stop_lines = tuple(stop_lines)
-        self.inp.stops = wp.array(stop_line_table(self.stop_lines, self.origin), dtype=float, device=dev)
+        self.inp.stops = wp.array(
+            np.stack([stop_line_table(self.stop_lines, o) for o in self.window_origin]), dtype=float, device=dev
+        )
         self.inp.odo = z(B * self.n_odo, wp.vec3)
         self.inp.weights = z(B * K)
         self.inp.dyn = z(B * L.N_DYN)
@@ -569,19 +616,23 @@ class Planner:
         self.set_batch([CycleRequest(start, weights, t0, cycle, odometry, traffic)])
 
     def set_batch(self, requests: list[CycleRequest]) -> None:
-        """Upload up to B cycles, one per slot (the rest inactive); with a road, the window is moved for the
-        first start and must hold the others (:meth:`window_holds`)."""
+        """Upload up to B cycles, one per slot (the rest inactive), into at most W map windows
+        (:meth:`windows_for`); the windows they need and the device does not hold yet are cut from the road."""
         if not 1 <= len(requests) <= self.B:
             raise ValueError(f"a batch holds 1 to {self.B} cycles, got {len(requests)}")
         for r in requests:
             self._check(r)
-        if self.road is not None:
-            self.follow(float(requests[0].start["x"]), float(requests[0].start["y"]))
-            for r in requests[1:]:
-                if not self.window_holds(float(r.start["x"]), float(r.start["y"])):
-                    raise ValueError("the cycles of a batch must lie in one map window (window_holds)")
+        slots, loads = self.windows_for(requests)
+        if len(slots) < len(requests):
+            raise ValueError(f"the cycles of a batch must lie in at most {self.W} map windows (windows_for)")
+        for w, at in loads.items():
+            self._load_window(w, at)
+        self._launches += 1
+        for w in set(slots):
+            self._window_used[w] = self._launches
+        self.slot_window = slots + [0] * (self.B - len(slots))
         for b, r in enumerate(requests):
-            self._fill(b, r)
+            self._fill(b, r, slots[b])
         for b in range(len(requests), self.B):  # unused slots: no start node (the rest of their block is unread)
             self.packed_host[b * self.upload + L.UP_DYN + L.DYN_ACTIVE] = 0.0
         self.packed.assign(self.packed_host)
@@ -603,11 +654,12 @@ class Planner:
                 f"[{x0:.1f}, {x1:.1f}] x [{y0:.1f}, {y1:.1f}]"
             )
 
-    def _fill(self, b: int, r: CycleRequest) -> None:
-        """Slot b's block of the packed upload (layer 0 holds the start state in slot 0; everything else is
-        overwritten by the cycle)."""
+    def _fill(self, b: int, r: CycleRequest, window: int) -> None:
+        """Slot b's block of the packed upload, in the local frame of its map window (layer 0 holds the start
+        state in slot 0; everything else is overwritten by the cycle)."""
+        origin = self.window_origin[window]
         h = self.packed_host[b * self.upload : (b + 1) * self.upload]
-        h[L.UP_START : L.UP_START + L.N_STATE] = to_local(r.start, self.origin)
+        h[L.UP_START : L.UP_START + L.N_STATE] = to_local(r.start, origin)
         h[L.UP_WEIGHTS : L.UP_WEIGHTS + K] = np.asarray(r.weights, dtype=np.float32).reshape(-1)
         dyn = [0.0] * L.N_DYN
         dyn[L.DYN_T0], dyn[L.DYN_CYCLE] = r.t0, float(r.cycle)
@@ -615,45 +667,77 @@ class Planner:
         n_veh = 0 if r.traffic is None else min(r.traffic.n, self.cfg.traffic.max_vehicles)
         dyn[L.DYN_N_VEHICLES] = float(n_veh)
         dyn[L.DYN_ACTIVE] = 1.0
+        dyn[L.DYN_MAP] = float(window)
         h[L.UP_DYN : L.UP_DYN + L.N_DYN] = dyn
         if r.odometry is not None:
             h[L.UP_ODOMETRY : L.UP_ODOMETRY + 3 * self.n_odo] = odometry_samples(
-                r.odometry, r.t0, self.cfg, self.origin
+                r.odometry, r.t0, self.cfg, origin
             ).reshape(-1)
         if n_veh:
-            sizes, poses, speeds = pack_traffic(r.traffic, self.n_veh, self.origin)
+            sizes, poses, speeds = pack_traffic(r.traffic, self.n_veh, origin)
             o_size, o_pose, o_speed = L.up_vehicles(self.n_odo, self.n_veh)
             h[o_size:o_pose], h[o_pose:o_speed], h[o_speed:] = sizes, poses, speeds
 
-    def window_holds(self, x: float, y: float) -> bool:
-        """Whether everything a cycle from (x, y) can reach lies inside the map on the device (always without a
-        road; with one, inside the window last uploaded)."""
-        if self.road is None:
-            return True
-        if self.window_at is None:
-            return False
-        road, n = self.road, self.window_n
-        r = road.resolution
-        reach = int(math.ceil(reach_m(self.cfg) / r)) + 2
-        ci = int(math.floor((x - road.origin[0]) / r))
-        cj = int(math.floor((y - road.origin[1]) / r))
-        i0, j0 = (k * TILE for k in self.window_at)
-        return i0 <= ci - reach and ci + reach < i0 + n * TILE and j0 <= cj - reach and cj + reach < j0 + n * TILE
+    @property
+    def origin(self) -> np.ndarray:
+        """(2,) float64 [m] world position of the local frame slot 0 last planned in (its window's cell (0, 0))"""
+        return self.window_origin[self.slot_window[0]]
 
-    def follow(self, x: float, y: float) -> None:
-        """With a road: keep everything the cycle from (x, y) can reach inside the window on the device. The window
-        (``window_n`` tiles square) is moved, and the local frame with it, only when the reach would leave it."""
-        if self.window_holds(x, y):
-            return
-        road, n = self.road, self.window_n
+    @property
+    def fmap(self) -> FeatureMap:
+        """The map slot 0 last planned on (with a road: its window)."""
+        return self.window_maps[self.slot_window[0]]
+
+    @property
+    def window_at(self) -> tuple[int, int] | None:
+        """First tile of the window slot 0 last planned in (None without a road)."""
+        return self.window_tile[self.slot_window[0]]
+
+    def window_of(self, x: float, y: float) -> tuple[int, int] | None:
+        """First tile of the window a cycle from (x, y) plans in (None without a road): the window of the lattice
+        cell (``window_step`` tiles a side) that holds the start less its reach, so that the window holds
+        everything the cycle can reach (:func:`reach_cells` each way)."""
+        if self.road is None:
+            return None
+        road, step = self.road, self.window_step
+        reach = reach_cells(self.cfg, road.resolution)
         ci = int(math.floor((x - road.origin[0]) / road.resolution))
         cj = int(math.floor((y - road.origin[1]) / road.resolution))
-        at = (ci // TILE - n // 2, cj // TILE - n // 2)
-        self.fmap = road.window(at[0], at[1], n, self.fmap.data)
-        self.inp.fmap.assign(self.fmap.data)
-        self.origin = local_origin(self.fmap)
-        self.inp.stops.assign(stop_line_table(self.stop_lines, self.origin))
-        self.window_at = at
+        return ((ci - reach) // (step * TILE) * step, (cj - reach) // (step * TILE) * step)
+
+    def windows_for(self, requests: list[CycleRequest]) -> tuple[list[int], dict[int, tuple[int, int]]]:
+        """The window (0 .. W - 1) of each of the longest run of ``requests`` from the first whose windows the
+        device can hold at once (all of them without a road), and the windows to cut for them: {window: first
+        tile}, each taking the place of the one used least recently that this batch does not need."""
+        if self.road is None:
+            return [0] * len(requests), {}
+        held = list(self.window_tile)
+        pinned: dict[tuple[int, int], int] = {}
+        loads: dict[int, tuple[int, int]] = {}
+        slots: list[int] = []
+        for r in requests:
+            at = self.window_of(float(r.start["x"]), float(r.start["y"]))
+            if at not in pinned:
+                if len(pinned) == self.W:
+                    break
+                if at in held:
+                    w = held.index(at)
+                else:
+                    free = [w for w in range(self.W) if w not in pinned.values()]
+                    w = min(free, key=lambda k: self._window_used[k])
+                    held[w] = loads[w] = at
+                pinned[at] = w
+            slots.append(pinned[at])
+        return slots, loads
+
+    def _load_window(self, w: int, at: tuple[int, int]) -> None:
+        """Cut window w from the road at tile ``at`` and put it and the stop lines in its frame on the device."""
+        m = self.road.window(at[0], at[1], self.window_n, self.window_maps[w].data)
+        self.window_maps[w] = m
+        self.window_tile[w] = at
+        self.window_origin[w] = local_origin(m)
+        self.inp.fmap[w].assign(m.data)
+        self.inp.stops[w].assign(stop_line_table(self.stop_lines, self.window_origin[w]))
 
     def plan(
         self,
@@ -685,17 +769,11 @@ class Planner:
 
     def launch_many(self, requests: list[CycleRequest]) -> int:
         """Upload and launch the first cycles of ``requests`` that one launch sequence plans: at most B, and with
-        a road those whose starts lie in the map window of the first. Returns how many; on CUDA the launch is
+        a road as many as lie in W map windows (:meth:`windows_for`). Returns how many; on CUDA the launch is
         asynchronous, so the host can prepare the next cycles before :meth:`read_policy_sets` waits for these."""
         if not requests:
             raise ValueError("nothing to launch")
-        if self.road is not None:
-            self.follow(float(requests[0].start["x"]), float(requests[0].start["y"]))
-        j = 1
-        while j < len(requests) and j < self.B:
-            if not self.window_holds(float(requests[j].start["x"]), float(requests[j].start["y"])):
-                break
-            j += 1
+        j = len(self.windows_for(requests[: self.B])[0])
         self.set_batch(requests[:j])
         self.run_cycle()
         return j
@@ -705,7 +783,7 @@ class Planner:
         return self.read_policy_sets([start], trajectories)[0]
 
     def read_policy_sets(self, starts: list[dict], trajectories: bool = True) -> list[PolicySet]:
-        """The policy sets of slots 0 .. len(starts) - 1 after :meth:`run_cycle`."""
+        """The policy sets of slots 0 .. len(starts) - 1 after :meth:`run_cycle` (before the next upload)."""
         # Copies, never views: on the CPU backend .numpy() aliases device memory, which the next cycle
         # overwrites, and policy sets outlive their cycle (replay buffers, figures).
         cpu = not self.device.is_cuda
@@ -730,7 +808,7 @@ class Planner:
                 nodes = {k: host(getattr(self.nodes, k)[base:hi]).reshape(H + 1, N) for k in STATE_KEYS}
                 act = host(self.nodes.action[base:hi]).reshape(H + 1, N, 2)
                 nodes["a1"], nodes["d1"] = act[..., 0], act[..., 1]
-                nodes_to_world(nodes, self.origin)
+                nodes_to_world(nodes, self.window_origin[self.slot_window[b]])
                 for k in STATE_KEYS:
                     nodes[k][0, 0] = float(start[k])
                 paths = host(self.paths[b * N : b * N + n]) if n else np.zeros((0, H + 1), dtype=np.int32)

@@ -62,24 +62,35 @@ def test_a_batch_plans_every_cycle_as_it_is_planned_alone(device):
         np.testing.assert_array_equal(a.distance, b.distance)
 
 
-def test_a_batch_ends_where_the_next_start_needs_another_map_window(monkeypatch):
-    """On a road larger than the window, cycles far apart go to separate launch sequences (the window moves
-    between them), and each still plans as alone."""
+def test_cycles_in_different_map_windows_share_a_batch_and_plan_as_alone(monkeypatch):
+    """On a road larger than a window, cycles far apart plan in windows of their own within one launch sequence
+    (or, with one window on the device, in two), and each plans as alone, whatever was planned before it."""
     sc = make("curvy", 1, length_m=500.0)
     cfg = small_config(horizon_steps=2)
     od = sc.demonstrations[0].odometry
-    reqs = requests_of(sc, cfg, [1.0, 2.0, float(od.t[-1]) - 3.0], [EXPERT] * 3)
+    reqs = requests_of(sc, cfg, [1.0, float(od.t[-1]) - 3.0, 2.0], [EXPERT] * 3)
     one = Planner(cfg, RoadMap(sc, cfg.features), sc.stop_lines, "cpu")
     alone = [one.plan(r.start, r.weights, r.t0, r.cycle, r.odometry) for r in reqs]
-    pl = Planner(cfg, RoadMap(sc, cfg.features), sc.stop_lines, "cpu", batch=4)
-    assert pl.road is not None
-    launches = []
-    run = pl.run_cycle
-    monkeypatch.setattr(pl, "run_cycle", lambda: (launches.append(pl.window_at), run())[1])
-    batched = pl.plan_many(reqs)
-    assert len(launches) == 2 and launches[0] != launches[1]
-    for a, b in zip(alone, batched, strict=True):
+    # the window depends on the start alone: the same policies in the other order
+    back = [one.plan(r.start, r.weights, r.t0, r.cycle, r.odometry) for r in reqs[::-1]]
+    for a, b in zip(alone, back[::-1], strict=True):
         assert_identical(a, b)
+    for windows, n_launches in ((None, 1), (1, 3)):
+        pl = Planner(cfg, RoadMap(sc, cfg.features), sc.stop_lines, "cpu", batch=4, windows=windows)
+        assert pl.road is not None and pl.W == (4 if windows is None else 1)
+        launches: list[list[int]] = []
+        run = pl.run_cycle
+        monkeypatch.setattr(
+            pl, "run_cycle", lambda pl=pl, run=run, seen=launches: (seen.append(pl.slot_window[:]), run())[1]
+        )
+        batched = pl.plan_many(reqs)
+        assert len(launches) == n_launches
+        for a, b in zip(alone, batched, strict=True):
+            assert_identical(a, b)
+    assert launches[0][0] == launches[1][0] == launches[2][0] == 0
+    assert len({pl.window_of(float(r.start["x"]), float(r.start["y"])) for r in reqs}) == 2
+    with pytest.raises(InputError, match="windows must be 1 to the batch"):
+        Planner(cfg, RoadMap(sc, cfg.features), sc.stop_lines, "cpu", batch=2, windows=3)
 
 
 def test_batch_size_is_checked_and_memory_grows_with_it():

@@ -288,7 +288,7 @@ def one_transition(sc, start, device, t0=1.0, **cfg_kw):
     parents["feat"], parents["dist"] = np.zeros((1, K), np.float32), np.zeros(1, np.float32)
     local_map = replace(fmap, origin=(0.0, 0.0))
     p = plan_params(cfg, fmap)
-    ref = expand_reference(parents, 0, True, local_map, pl.inp.stops.numpy(), None, EXPERT, t0, 0, p)
+    ref = expand_reference(parents, 0, True, local_map, pl.inp.stops.numpy()[0], None, EXPERT, t0, 0, p)
     ref["x0"] = pl.origin[0]
     np.testing.assert_array_equal(got["label"], ref["label"])
     np.testing.assert_allclose(got["delta"], ref["delta"], atol=1e-6)
@@ -347,7 +347,7 @@ def test_no_fallback_where_a_cell_winner_could_not_stop_before_the_red_line():
     }
     ps = pl.plan(start, EXPERT, t0=30.6, cycle=153)
     assert not ps.fallback and ps.n >= 1
-    row = pl.inp.stops.numpy()[0]  # the line's middle and approach direction
+    row = pl.inp.stops.numpy()[0, 0]  # the line's middle and approach direction
     along = (ps.nodes["x"][-1, : ps.n] - row[0]) * row[2] + (ps.nodes["y"][-1, : ps.n] - row[1]) * row[3]
     assert np.all(along < 0)  # every policy stops before the line
 
