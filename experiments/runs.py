@@ -34,7 +34,7 @@ from drive_irl.irl.evaluate import bootstrap_reduction, evaluate, summarize, wri
 from drive_irl.irl.plots import evaluation_figures, training_figure
 from drive_irl.irl.record import record
 from drive_irl.irl.train import chosen_line, train
-from drive_irl.viz.report import contacts, evaluation_markdown, reduction_rows, write_report
+from drive_irl.viz.report import contacts, evaluation_markdown, metres, reduction_rows, write_report
 from drive_irl.world.generators import make
 from drive_irl.world.scenario import Scenario, read_scenario
 
@@ -250,14 +250,14 @@ def run_demo(
             f"Training segment `{train_sc.id}`, test segment `{test_sc.id}`.",
             "",
             "| reward function | cycles | mean optimal distance [m] | std [m] | mean expected distance [m] "
-            "| collisions / follower contacts |",
-            "|---|---|---|---|---|---|",
+            "| closest policy of its set [m] | collisions / follower contacts |",
+            "|---|---|---|---|---|---|---|",
         ]
         for n, r in s["reward_functions"].items():
             report.append(
                 f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | "
                 f"{r['std_optimal_distance']:.3f} | {r['mean_expected_distance']:.3f} | "
-                f"{contacts(r)} |"
+                f"{metres(r.get('mean_closest_distance'))} | {contacts(r)} |"
             )
         report.append("")
         for n, r in s["reductions"].items():

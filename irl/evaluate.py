@@ -32,11 +32,12 @@ def evaluate(
     frames_of: str | None = None,
     batch: int | None = None,
 ) -> dict[str, dict[str, np.ndarray]]:
-    """Per reward function and cycle: distance of the optimal policy to the odometry, expected distance,
-    expected value under the expert reward (all distances time-averaged over the horizon, metres), whether the
-    optimal policy, driven over the horizon at sub-step resolution, touches one of the cycle's vehicles
-    (``vehicle_collision``, 1 / 0) or only a replayed follower runs into it (``follower_contact``; world.traffic.hits
-    tells them apart), and which cycle it was (scenario, demonstration, cycle index, t). Every reward function
+    """Per reward function and cycle: distance of the optimal policy to the odometry, expected distance, the
+    distance of the closest policy of the reward's own policy set, expected value under the expert reward (all
+    distances time-averaged over the horizon, metres), whether the optimal policy, driven over the horizon at
+    sub-step resolution, touches one of the cycle's vehicles (``vehicle_collision``, 1 / 0) or only a replayed
+    follower runs into it (``follower_contact``; world.traffic.hits tells them apart), and which cycle it was
+    (scenario, demonstration, cycle index, t). Every reward function
     is reported on the same cycles: a cycle that any of them could not plan (no
     valid policy) is left out for all (counted in ``left_out``). ``frames``: every cycle of the reward function
     ``frames_of`` (default: the first) is kept for ``drive-irl render``. ``feature_mean`` (K,): each feature's
@@ -45,7 +46,14 @@ def evaluate(
     horizon = cfg.planner.horizon_s
     plan, _ = playback_plan(jobs, cfg, stride, max_cycles)
     total = sum(len(t) for *_, t in plan) * len(weights)
-    keys = ("optimal_distance", "expected_distance", "expected_expert_value", "vehicle_collision", "follower_contact")
+    keys = (
+        "optimal_distance",
+        "expected_distance",
+        "closest_distance",
+        "expected_expert_value",
+        "vehicle_collision",
+        "follower_contact",
+    )
     out = {name: {k: [] for k in keys} for name in weights}
     base = {name: [] for name in BASELINES}
     where: dict[str, list] = {"scenario": [], "demonstration": [], "cycle": [], "t": []}
@@ -54,51 +62,67 @@ def evaluate(
     feature_sum = {name: 0.0 for name in weights}  # mean feature integral over each cycle's policies, summed
     feature_cycles = dict.fromkeys(weights, 0)
     done = 0
-    for sc, demos in by_scenario(plan):  # consecutive demonstrations of one scenario share a planner
-        pb = None  # the last scenario's device buffers go before the next one's are allocated
-        pb = Playback(sc, cfg, device, batch)
+    groups = by_scenario(plan)
+    scenarios = []
+    for sc, _ in groups:
+        if not any(s is sc for s in scenarios):
+            scenarios.append(sc)
+    # One planner for every scenario, and one stream of cycles: each scenario's cycles under every reward
+    # function, scenario after scenario, so a batch holds cycles of several reward functions and scenarios.
+    names = list(weights)
+    arrays = {name: w.as_array() for name, w in weights.items()}
+    group_items, stream, meta = [], [], []
+    for g, (sc, demos) in enumerate(groups):
         items = [(d, float(t), c) for d, times in demos for c, t in enumerate(times)]
+        group_items.append(items)
         for d, times in demos:
             where["scenario"] += [sc.id] * len(times)
             where["demonstration"] += [d.id] * len(times)
             where["cycle"] += list(range(len(times)))
             where["t"] += [float(t) for t in times]
-        closest = np.full(len(items), np.inf)
-        among = bool(sc.vehicles) and cfg.traffic.max_vehicles > 0  # the optimal policies are checked for contact
-        for name, w in weights.items():
-            th = w.as_array()
-            r = out[name]
-            keep = frames is not None and name == frames_of
-            for k, ((d, t, _c), cyc) in enumerate(zip(items, pb.cycles(items, th, among or keep), strict=True)):
-                ps, start = cyc.ps, cyc.start
-                if keep:
-                    tt = t + cfg.planner.transition_s * np.arange(cfg.planner.horizon_steps + 1)
-                    o = d.odometry.at(np.minimum(tt, d.odometry.t[-1]))
-                    human = np.stack([o["x"], o["y"]], axis=1)
-                    frames.add(t, start, ps, human, d.id, name, horizon, sc.id)
-                done += 1
-                if progress:
-                    progress(done, total)
-                if ps.n == 0:
-                    for key in keys:
-                        r[key].append(np.nan)
-                    continue
-                dist = ps.distance.astype(np.float64) / horizon
-                feature_sum[name] = feature_sum[name] + ps.features.astype(np.float64).mean(axis=0)
-                feature_cycles[name] += 1
-                closest[k] = min(closest[k], float(dist.min()))
-                p, _ = segment_softmax(ps.value.astype(np.float64), np.array([0]))
-                r["optimal_distance"].append(float(dist[ps.selected]))
-                r["expected_distance"].append(float(p @ dist))
-                ev = np.nan if theta_e is None else float(p @ -(ps.features.astype(np.float64) @ theta_e))
-                r["expected_expert_value"].append(ev)
-                hit, rear = False, False
-                if among and cyc.traffic is not None:
-                    seg = execute(ps, start, horizon, cfg)  # index 0: the start, then the sub-step times
-                    hit, rear = (bool(h) for h in hits({q: seg[q][1:] for q in ("x", "y", "yaw")}, cyc.traffic, cfg))
-                r["vehicle_collision"].append(float(hit))
-                r["follower_contact"].append(float(rear))
-        base["oracle"] += closest.tolist()
+        for name in names:
+            stream += [(*it, arrays[name]) for it in items]
+            meta += [(g, name, k) for k in range(len(items))]
+    closest = [np.full(len(items), np.inf) for items in group_items]
+    # the optimal policies are checked for contact where vehicles are uploaded
+    among = [bool(sc.vehicles) and cfg.traffic.max_vehicles > 0 for sc, _ in groups]
+    pb = Playback(scenarios, cfg, device, batch) if stream else None
+    cycles = pb.cycles(stream, trajectories=frames is not None or any(among)) if pb else iter(())
+    for (g, name, k), cyc in zip(meta, cycles, strict=True):
+        sc = groups[g][0]
+        d, t, _c = group_items[g][k]
+        r = out[name]
+        ps, start = cyc.ps, cyc.start
+        if frames is not None and name == frames_of:
+            tt = t + cfg.planner.transition_s * np.arange(cfg.planner.horizon_steps + 1)
+            o = d.odometry.at(np.minimum(tt, d.odometry.t[-1]))
+            human = np.stack([o["x"], o["y"]], axis=1)
+            frames.add(t, start, ps, human, d.id, name, horizon, sc.id)
+        done += 1
+        if progress:
+            progress(done, total)
+        if ps.n == 0:
+            for key in keys:
+                r[key].append(np.nan)
+            continue
+        dist = ps.distance.astype(np.float64) / horizon
+        feature_sum[name] = feature_sum[name] + ps.features.astype(np.float64).mean(axis=0)
+        feature_cycles[name] += 1
+        closest[g][k] = min(closest[g][k], float(dist.min()))
+        p, _ = segment_softmax(ps.value.astype(np.float64), np.array([0]))
+        r["optimal_distance"].append(float(dist[ps.selected]))
+        r["expected_distance"].append(float(p @ dist))
+        r["closest_distance"].append(float(dist.min()))
+        ev = np.nan if theta_e is None else float(p @ -(ps.features.astype(np.float64) @ theta_e))
+        r["expected_expert_value"].append(ev)
+        hit, rear = False, False
+        if among[g] and cyc.traffic is not None:
+            seg = execute(ps, start, horizon, cfg)  # index 0: the start, then the sub-step times
+            hit, rear = (bool(h) for h in hits({q: seg[q][1:] for q in ("x", "y", "yaw")}, cyc.traffic, cfg))
+        r["vehicle_collision"].append(float(hit))
+        r["follower_contact"].append(float(rear))
+    for g, items in enumerate(group_items):
+        base["oracle"] += closest[g].tolist()
         for d, t, _c in items:
             base["constant_velocity"].append(extrapolation_distance(d.odometry, t, cfg, turn=False))
             base["ctrv"].append(extrapolation_distance(d.odometry, t, cfg, turn=True))
@@ -116,7 +140,7 @@ def evaluate(
         res[name]["feature_mean"] = np.asarray(feature_sum[name], dtype=np.float64) / max(feature_cycles[name], 1)
     for name, v in base.items():  # only the columns that have a meaning for a baseline
         res[name] = {"optimal_distance": np.asarray(v, dtype=np.float64).reshape(n)[ok]}
-        res[name]["expected_distance"] = res[name]["optimal_distance"]
+        res[name]["expected_distance"] = res[name]["closest_distance"] = res[name]["optimal_distance"]
         res[name]["expected_expert_value"] = np.zeros(0)
         res[name].update({k: np.asarray(v)[ok] for k, v in where.items()})
         res[name]["left_out"] = np.asarray(int(n - ok.sum()))
@@ -203,6 +227,8 @@ def summarize(results: dict[str, dict[str, np.ndarray]], pairs: dict[str, str] |
             "std_optimal_distance": float(od.std()) if len(od) else None,
             "mean_expected_distance": float(r["expected_distance"].mean()) if len(od) else None,
         }
+        if "closest_distance" in r:
+            rf[name]["mean_closest_distance"] = float(r["closest_distance"].mean()) if len(od) else None
         if "vehicle_collision" in r:
             rf[name]["vehicle_collision_cycles"] = int(np.sum(r["vehicle_collision"]))
             rf[name]["follower_contact_cycles"] = int(np.sum(r["follower_contact"]))

@@ -109,31 +109,53 @@ class PlaybackCycle:
 
 
 class Playback:
-    """Runs playback cycles over one scenario's demonstrations (one planner per scenario map, planning up to
-    ``batch`` cycles per launch sequence; None: as many as the device's memory allows)."""
+    """Runs playback cycles over the demonstrations of one scenario or several: one planner whose sites are the
+    scenarios' maps, planning up to ``batch`` cycles per launch sequence (None: as many as the device's memory
+    allows), the cycles of one batch from any of the scenarios."""
 
-    def __init__(self, sc: Scenario, cfg: Config, device: str = "cpu", batch: int | None = None):
-        self.sc, self.cfg = sc, cfg
-        self.fmap = RoadMap(sc, cfg.features)
-        self.planner = Planner(cfg, self.fmap, sc.stop_lines, device, batch=batch)
-        self.index = VehicleIndex(sc.vehicles, cfg.planner.horizon_s) if sc.vehicles else None
+    def __init__(
+        self, scenarios: Scenario | list[Scenario], cfg: Config, device: str = "cpu", batch: int | None = None
+    ):
+        self.scenarios = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
+        self.sc, self.cfg = self.scenarios[0], cfg
+        self.maps = [RoadMap(sc, cfg.features) for sc in self.scenarios]
+        self.fmap = self.maps[0]
+        sites = [(m, sc.stop_lines) for m, sc in zip(self.maps, self.scenarios, strict=True)]
+        self.planner = Planner(cfg, sites, device=device, batch=batch)
+        h = cfg.planner.horizon_s
+        self.index = [VehicleIndex(sc.vehicles, h) if sc.vehicles else None for sc in self.scenarios]
+        self._site = {id(d): i for i, sc in enumerate(self.scenarios) for d in sc.demonstrations}
+
+    def site_of(self, demo: Demonstration) -> int:
+        """The scenario (site) a demonstration belongs to."""
+        site = self._site.get(id(demo))
+        if site is None:
+            if len(self.scenarios) == 1:
+                return 0
+            raise ValueError(f"demonstration {demo.id!r} belongs to none of the playback's scenarios")
+        return site
 
     def request(self, demo: Demonstration, t: float, c: int, weights: np.ndarray) -> tuple[CycleRequest, list[str]]:
-        """The cycle from the odometry at t among the other vehicles (log replay: the demonstration's own car,
-        a vehicle of the same id, is left out), and the vehicles the recorded car overlaps at t."""
+        """The cycle from the odometry at t among the other vehicles of its scenario (log replay: the
+        demonstration's own car, a vehicle of the same id, is left out), and the vehicles the recorded car
+        overlaps at t."""
+        site = self.site_of(demo)
+        sc, index = self.scenarios[site], self.index[site]
         start = start_from_odometry(demo, t)
         traffic, overlapping = None, []
-        if self.sc.vehicles and self.cfg.traffic.max_vehicles > 0:
-            traffic = traffic_inputs(self.sc.vehicles, start, t, self.cfg, exclude=demo.id, index=self.index)
-            overlapping = overlapping_at(self.sc.vehicles, start, t, self.cfg, exclude=demo.id, index=self.index)
-        return CycleRequest(start, weights, t, c, demo.odometry, traffic), overlapping
+        if sc.vehicles and self.cfg.traffic.max_vehicles > 0:
+            traffic = traffic_inputs(sc.vehicles, start, t, self.cfg, exclude=demo.id, index=index)
+            overlapping = overlapping_at(sc.vehicles, start, t, self.cfg, exclude=demo.id, index=index)
+        return CycleRequest(start, weights, t, c, demo.odometry, traffic, site), overlapping
 
     def cycles(
-        self, items: list[tuple[Demonstration, float, int]], weights: np.ndarray, trajectories: bool = False
+        self, items: list[tuple], weights: np.ndarray | None = None, trajectories: bool = False
     ) -> Iterator[PlaybackCycle]:
-        """The cycles (demonstration, t, cycle index) in order, planned up to ``planner.B`` at a time; results come
-        as each launch sequence finishes, so memory holds at most two batches. Pipelined: while the device plans
-        one batch, the host prepares the next one's inputs and the caller works through the batch before."""
+        """The cycles (demonstration, t, cycle index), or (demonstration, t, cycle index, weights) each with its
+        own weights, in order, under ``weights`` unless an item brings its own; planned up to ``planner.B`` at a
+        time, results as each launch sequence finishes, so memory holds at most two batches. Pipelined: while the
+        device plans one batch, the host prepares the next one's inputs and the caller works through the batch
+        before."""
         B = self.planner.B
         todo = iter(items)
         queue: list[tuple[CycleRequest, list[str]]] = []  # prepared, in order
@@ -145,8 +167,8 @@ class Playback:
                     it = next(todo, None)
                     if it is None:
                         return
-                    d, t, c = it
-                    queue.append(self.request(d, float(t), c, weights))
+                    d, t, c = it[:3]
+                    queue.append(self.request(d, float(t), c, it[3] if len(it) > 3 else weights))
             except Exception as e:  # noqa: BLE001  (raised below, after the finished cycles)
                 failed.append(e)
 
@@ -239,18 +261,24 @@ def record(
     w = weights.as_array()
     done = 0
     with BufferWriter(out, attrs, resume=resume, overwrite=overwrite) as buf:
+        work = []  # (source, demonstration, cycle, t) still to record, scenario by scenario
+        scenarios = []
         for sc, demos in by_scenario(plan):
             digest = scenario_digest(sc)  # once per scenario (it serializes the whole scenario)
-            work = []  # (source, demonstration, cycle, t) still to record
+            todo = []
             for d, times in demos:
                 src = buf.source_index(sc.id, d.id, digest)
                 skip = buf.cycles_of(src) if resume else 0
                 stats.skipped_resume += skip
                 done += skip
-                work += [(src, d, c, float(times[c])) for c in range(skip, len(times))]
-            if not work:
-                continue
-            pb = Playback(sc, cfg, device, batch)
+                todo += [(src, d, c, float(times[c])) for c in range(skip, len(times))]
+            if todo:
+                work += todo
+                if not any(s is sc for s in scenarios):
+                    scenarios.append(sc)
+        if work:
+            # one planner for every scenario: a batch may hold cycles of several
+            pb = Playback(scenarios, cfg, device, batch)
             for (src, _, _, t), r in zip(work, pb.cycles([(d, t, c) for _, d, c, t in work], w), strict=True):
                 rec = cycle_record(r, t, src, cfg)
                 buf.append(rec)
@@ -261,5 +289,4 @@ def record(
                 done += 1
                 if progress:
                     progress(done, total)
-            del pb  # its device buffers go before the next scenario's are allocated
     return stats

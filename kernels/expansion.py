@@ -282,6 +282,8 @@ def expand(
     n_veh = int(inp.dyn[dyn + DYN_N_VEHICLES])
     window = int(inp.dyn[dyn + DYN_MAP])
     fmap = inp.fmap[window]
+    map_nx = inp.dims[window][0]
+    map_ny = inp.dims[window][1]
     stops = inp.stops[window]
 
     act = sample_action(v0, a0, d0, parent, action, layer, cycle, p)
@@ -333,7 +335,7 @@ def expand(
         disc = disc * disc_step
         pdisc = pdisc * pdisc_step
         w = disc * p.dt
-        m = sample_map(fmap, p.map_ox, p.map_oy, p.map_inv_res, x, y)
+        m = sample_map(fmap, map_nx, map_ny, p.map_ox, p.map_oy, p.map_inv_res, x, y)
         v_stop = stop_speed(x, y, t_abs, stops, p)
         vt = wp.min(m[CH_TARGET_SPEED], v_stop)
         r = v / wp.max(wp.min(m[CH_SPEED_LIMIT], v_stop), p.v_creep)

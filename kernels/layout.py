@@ -196,6 +196,7 @@ class CycleInputs:
 
     fmap: wp.array3d(dtype=vecCh)  # (W, ny, nx) interleaved feature maps, float16 channels, one per window
     stops: wp.array3d(dtype=float)  # (W, S, 8) stop-line tables, each in its window's frame (layout.STOP_COLUMNS)
+    dims: wp.array(dtype=wp.vec2i)  # (W,) cells (nx, ny) of each window's map (from its corner; the rest unread)
     odo: wp.array(dtype=wp.vec3)  # (H n_sub,) odometry (x [m], y [m], yaw [rad]) at every sub-step time
     weights: wp.array(dtype=float)  # (K,) theta
     dyn: wp.array(dtype=float)  # (N_DYN,) t0 [s], cycle index, has odometry, vehicles, active, map window

@@ -6,13 +6,14 @@ from .layout import vecC, vecCh
 
 
 @wp.func
-def sample_map(fmap: wp.array2d(dtype=vecCh), ox: float, oy: float, inv_res: float, x: float, y: float) -> vecC:
+def sample_map(
+    fmap: wp.array2d(dtype=vecCh), nx: int, ny: int, ox: float, oy: float, inv_res: float, x: float, y: float
+) -> vecC:
     """All C channels at world position (x, y) [m], bilinear between cell centres, clamped at the border.
 
-    fmap: (ny, nx) vecCh, cell (0, 0) centred at (ox, oy); inv_res = 1 / resolution [1/m]. Texels are stored
-    in half precision (22 bytes each) and interpolated in float32."""
-    nx = fmap.shape[1]
-    ny = fmap.shape[0]
+    fmap: vecCh cells, of which the map's (ny, nx) from the corner are read (an array may hold a smaller map),
+    cell (0, 0) centred at (ox, oy); inv_res = 1 / resolution [1/m]. Texels are stored in half precision (22
+    bytes each) and interpolated in float32."""
     fx = wp.clamp((x - ox) * inv_res, 0.0, float(nx - 1))
     fy = wp.clamp((y - oy) * inv_res, 0.0, float(ny - 1))
     i0 = wp.min(int(wp.floor(fx)), nx - 2)
@@ -39,4 +40,4 @@ def sample_map_points(
 ):
     """out[i] = sample_map(xs[i], ys[i]); used by tests and tools."""
     i = wp.tid()
-    out[i] = sample_map(fmap, ox, oy, inv_res, xs[i], ys[i])
+    out[i] = sample_map(fmap, fmap.shape[1], fmap.shape[0], ox, oy, inv_res, xs[i], ys[i])

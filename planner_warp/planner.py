@@ -174,7 +174,8 @@ MAX_BATCH = 1024
 @dataclass
 class CycleRequest:
     """One cycle to plan (:meth:`Planner.plan_many`): the start state (world coordinates), the weights, the
-    scenario time of the start, the cycle index, the odometry to measure against and the other vehicles."""
+    scenario time of the start, the cycle index, the odometry to measure against, the other vehicles and the
+    site (the index of the planner's map it plans on)."""
 
     start: dict
     weights: np.ndarray
@@ -182,6 +183,32 @@ class CycleRequest:
     cycle: int = 0
     odometry: Odometry | None = None
     traffic: TrafficInputs | None = None
+    site: int = 0
+
+
+@dataclass
+class Site:
+    """A map a planner plans on, with its stop lines: the whole map on the device (``dense``, rasterized when a
+    cycle first needs it) or, for a road larger than a window, windows cut from ``road``."""
+
+    area: FeatureMap | RoadMap
+    """what a start must lie on"""
+    stop_lines: tuple
+    road: RoadMap | None
+    """the road windows are cut from (None: the whole map is one window)"""
+    shape: tuple[int, int]
+    """(ny, nx) cells of the site on the device (the whole map, or one window)"""
+    dense: FeatureMap | None = None
+
+
+def make_site(cfg: Config, fmap: FeatureMap | RoadMap, stop_lines=()) -> Site:
+    """The site of a map: a road whose box has more cells than a window is planned on windows of it."""
+    if isinstance(fmap, RoadMap):
+        n = window_tiles(cfg, fmap.resolution)
+        if fmap.cells[0] * fmap.cells[1] > (n * TILE) ** 2:
+            return Site(fmap, tuple(stop_lines), fmap, (n * TILE, n * TILE))
+        return Site(fmap, tuple(stop_lines), None, (fmap.cells[1], fmap.cells[0]))
+    return Site(fmap, tuple(stop_lines), None, fmap.data.shape[:2], fmap)
 
 
 def vehicle_room(cfg: Config) -> int:
@@ -320,15 +347,18 @@ class Planner:
     times, weights, odometry and vehicles), each with exactly the policies it would get alone.
 
     A map that fits the memory of one window is on the device whole. On a larger road (a :class:`RoadMap`) the
-    device holds ``windows`` square windows of it (None: as many as the batch, at most :data:`MAX_WINDOWS`, as
-    memory allows), each on a fixed lattice: a cycle plans in the window of its start's lattice cell, in that
-    window's local frame, so its policies depend on its start alone, never on the cycles planned before it or
-    beside it. The cycles of one batch may lie in as many different windows as the device holds."""
+    device holds square windows of it, each on a fixed lattice: a cycle plans in the window of its start's
+    lattice cell, in that window's local frame, so its policies depend on its start alone, never on the cycles
+    planned before it or beside it. ``fmap`` may also be a list of (map, stop lines) pairs, the planner's sites:
+    each cycle names the site it plans on (:attr:`CycleRequest.site`). The device holds ``windows`` maps at once
+    (None: as many as the batch, at most :data:`MAX_WINDOWS`, as memory allows; 1 for one map that fits), the
+    least recently used giving way to the next one needed, and the cycles of one batch may lie in as many
+    windows, of one site or several."""
 
     def __init__(
         self,
         cfg: Config,
-        fmap: FeatureMap,
+        fmap: FeatureMap | RoadMap | list,
         stop_lines=(),
         device: str = "cpu",
         use_graph: bool | None = None,
@@ -346,17 +376,22 @@ class Planner:
         pc = cfg.planner
         self.H, self.N, self.A = pc.horizon_steps, pc.budget, pc.actions
         self.M = self.N * self.A
-        self.road: RoadMap | None = None
-        """the road the windows are cut from; None when the whole map is on the device"""
-        if isinstance(fmap, RoadMap):
-            n = window_tiles(cfg, fmap.resolution)
-            if fmap.cells[0] * fmap.cells[1] <= (n * TILE) ** 2:
-                fmap = fmap.dense()  # the whole road fits in the window's memory: no window to move
-            else:
-                self.road, self.window_n = fmap, n
-                self.window_step = window_step(cfg, fmap.resolution)
-                fmap = FeatureMap(np.zeros((n * TILE, n * TILE, L.C), np.float16), fmap.origin, fmap.resolution)
-        cells = fmap.data.shape[0] * fmap.data.shape[1]
+        pairs = list(fmap) if isinstance(fmap, list | tuple) else [(fmap, stop_lines)]
+        if not pairs:
+            raise ValueError("a planner needs at least one map")
+        self.sites = [make_site(cfg, m, sl) for m, sl in pairs]
+        """the maps the planner plans on (:class:`Site`)"""
+        res = {float(st.area.resolution) for st in self.sites}
+        if len(res) > 1:
+            raise InputError(f"the maps of one planner must share one resolution, got {sorted(res)} m")
+        resolution = res.pop()
+        self.window_n = window_tiles(cfg, resolution)
+        """tiles on a side of a road's window"""
+        self.window_step = window_step(cfg, resolution)
+        """tiles between neighbouring windows of a road's lattice"""
+        ny = max(st.shape[0] for st in self.sites)
+        nx = max(st.shape[1] for st in self.sites)
+        cells = ny * nx
         if batch is None:
             batch = auto_batch(cfg, cells, self.device)
         if not 1 <= int(batch) <= MAX_BATCH:
@@ -366,7 +401,8 @@ class Planner:
         limit = memory_limit_bytes
         if limit is None:
             limit = int(self.device.free_memory * 0.9) if self.device.is_cuda else host_memory_available()
-        if self.road is None:
+        whole = len(self.sites) == 1 and self.sites[0].road is None  # one map, always on the device
+        if whole:
             W = 1
         elif windows is not None:
             if not 1 <= int(windows) <= B:
@@ -377,27 +413,33 @@ class Planner:
             while W > 1 and limit is not None and estimate_bytes(cfg, W * cells, B) > limit:
                 W -= 1
         self.W = W
-        """map windows on the device (1 without a road)"""
+        """maps (windows) on the device at once"""
         need = estimate_bytes(cfg, W * cells, B)
         if limit is not None and need > limit:
             raise ResourceError(
                 f"this configuration needs about {need / 2**20:.0f} MiB of device memory on "
                 f"{self.device}, {limit / 2**20:.0f} MiB are available; lower budget or actions"
             )
-        if self.road is not None:
-            self.road.max_tiles = max(self.road.max_tiles, (W + 1) * self.window_n**2)
-        self.window_maps: list[FeatureMap] = [fmap] + [
-            FeatureMap(np.zeros_like(fmap.data), fmap.origin, fmap.resolution) for _ in range(W - 1)
-        ]
-        """the host copy of each window (without a road: the map)"""
-        self.window_tile: list[tuple[int, int] | None] = [None] * W
-        """first tile of each window on the device (None: empty, or no road)"""
-        self.window_origin = np.tile(local_origin(fmap), (W, 1))
+        for st in self.sites:
+            if st.road is not None:
+                st.road.max_tiles = max(st.road.max_tiles, (W + 1) * self.window_n**2)
+        first = self.sites[0]
+        if whole and first.dense is None:
+            first.dense = first.area.dense()
+        proto = first.dense if whole else FeatureMap(np.zeros((1, 1, L.C), np.float16), first.area.origin, resolution)
+        self.window_maps: list[FeatureMap] = [proto] * W
+        """the host copy of each window's map"""
+        self.window_key: list[tuple[int, tuple[int, int] | None] | None] = [(0, None) if whole else None] * W
+        """what each window on the device holds: (site, first tile of a road's window, or None: the whole map);
+        None: nothing yet"""
+        self.window_origin = np.tile(local_origin(proto), (W, 1))
         """(W, 2) float64 [m] world position of each window's local frame (its cell (0, 0))"""
         self._window_used = [-1] * W  # launch sequence that last used each window (the least recent is reused)
         self._launches = 0
         self.slot_window = [0] * B
         """window each slot of the batch last uploaded plans in"""
+        self.stop_rows = max(len(stop_line_table(st.stop_lines)) for st in self.sites)
+        fmap = proto
         self.params = plan_params(cfg, fmap)
         self.params.batch = B
         dev = self.device
@@ -442,13 +484,11 @@ class Planner:
         self.n_odo = self.H * pc.substeps
         self.inp = CycleInputs()
         """map, stop lines, odometry, weights and per-cycle scalars (kernels.layout.CycleInputs)"""
-        self.inp.fmap = wp.array(
-            np.stack([m.data.astype(np.float16) for m in self.window_maps]), dtype=vecCh, device=dev
-        )
-        self.stop_lines = tuple(stop_lines)
-        self.inp.stops = wp.array(
-            np.stack([stop_line_table(self.stop_lines, o) for o in self.window_origin]), dtype=float, device=dev
-        )
+        self.inp.fmap = wp.zeros((W, ny, nx), dtype=vecCh, device=dev)
+        self.inp.stops = wp.zeros((W, self.stop_rows, len(L.STOP_COLUMNS)), dtype=float, device=dev)
+        self.inp.dims = wp.zeros(W, dtype=wp.vec2i, device=dev)
+        if whole:
+            self._load_window(0, (0, None))
         self.inp.odo = z(B * self.n_odo, wp.vec3)
         self.inp.weights = z(B * K)
         self.inp.dyn = z(B * L.N_DYN)
@@ -646,7 +686,9 @@ class Planner:
             val = float(start[k])
             if not math.isfinite(val):
                 raise InputError(f"start state {k} is not finite")
-        area = self.road or self.fmap
+        if not 0 <= r.site < len(self.sites):
+            raise ValueError(f"site {r.site} of a planner of {len(self.sites)} map(s)")
+        area = self.sites[r.site].area
         if not area.contains(float(start["x"]), float(start["y"])):
             x0, x1, y0, y1 = area.extent()
             raise InputError(
@@ -689,55 +731,97 @@ class Planner:
         return self.window_maps[self.slot_window[0]]
 
     @property
-    def window_at(self) -> tuple[int, int] | None:
-        """First tile of the window slot 0 last planned in (None without a road)."""
-        return self.window_tile[self.slot_window[0]]
+    def road(self) -> RoadMap | None:
+        """The road of site 0 when it is planned on windows (None: its whole map is on the device)."""
+        return self.sites[0].road
 
-    def window_of(self, x: float, y: float) -> tuple[int, int] | None:
-        """First tile of the window a cycle from (x, y) plans in (None without a road): the window of the lattice
-        cell (``window_step`` tiles a side) that holds the start less its reach, so that the window holds
-        everything the cycle can reach (:func:`reach_cells` each way)."""
-        if self.road is None:
-            return None
-        road, step = self.road, self.window_step
+    @property
+    def window_at(self) -> tuple[int, int] | None:
+        """First tile of the road window slot 0 last planned in (None: a whole map)."""
+        key = self.window_key[self.slot_window[0]]
+        return None if key is None else key[1]
+
+    def window_of(self, x: float, y: float, site: int = 0) -> tuple[int, tuple[int, int] | None]:
+        """The map a cycle from (x, y) on ``site`` plans on: (site, None) for a map that is on the device whole;
+        on a road, (site, first tile of the window of the lattice cell (``window_step`` tiles a side) that holds
+        the start less its reach), a window that holds everything the cycle can reach (:func:`reach_cells` each
+        way)."""
+        if not 0 <= site < len(self.sites):
+            raise ValueError(f"site {site} of a planner of {len(self.sites)} map(s)")
+        road = self.sites[site].road
+        if road is None:
+            return (site, None)
+        step = self.window_step
         reach = reach_cells(self.cfg, road.resolution)
         ci = int(math.floor((x - road.origin[0]) / road.resolution))
         cj = int(math.floor((y - road.origin[1]) / road.resolution))
-        return ((ci - reach) // (step * TILE) * step, (cj - reach) // (step * TILE) * step)
+        return (site, ((ci - reach) // (step * TILE) * step, (cj - reach) // (step * TILE) * step))
 
-    def windows_for(self, requests: list[CycleRequest]) -> tuple[list[int], dict[int, tuple[int, int]]]:
-        """The window (0 .. W - 1) of each of the longest run of ``requests`` from the first whose windows the
-        device can hold at once (all of them without a road), and the windows to cut for them: {window: first
-        tile}, each taking the place of the one used least recently that this batch does not need."""
-        if self.road is None:
-            return [0] * len(requests), {}
-        held = list(self.window_tile)
-        pinned: dict[tuple[int, int], int] = {}
-        loads: dict[int, tuple[int, int]] = {}
+    def windows_for(self, requests: list[CycleRequest]) -> tuple[list[int], dict[int, tuple]]:
+        """The window (0 .. W - 1) of each of the longest run of ``requests`` from the first whose maps the
+        device can hold at once, and the maps to load for them: {window: :meth:`window_of` key}, each taking
+        the place of the one used least recently that this batch does not need."""
+        held = list(self.window_key)
+        pinned: dict[tuple, int] = {}
+        loads: dict[int, tuple] = {}
         slots: list[int] = []
         for r in requests:
-            at = self.window_of(float(r.start["x"]), float(r.start["y"]))
-            if at not in pinned:
+            key = self.window_of(float(r.start["x"]), float(r.start["y"]), r.site)
+            if key not in pinned:
                 if len(pinned) == self.W:
                     break
-                if at in held:
-                    w = held.index(at)
+                if key in held:
+                    w = held.index(key)
                 else:
                     free = [w for w in range(self.W) if w not in pinned.values()]
                     w = min(free, key=lambda k: self._window_used[k])
-                    held[w] = loads[w] = at
-                pinned[at] = w
-            slots.append(pinned[at])
+                    held[w] = loads[w] = key
+                pinned[key] = w
+            slots.append(pinned[key])
         return slots, loads
 
-    def _load_window(self, w: int, at: tuple[int, int]) -> None:
-        """Cut window w from the road at tile ``at`` and put it and the stop lines in its frame on the device."""
-        m = self.road.window(at[0], at[1], self.window_n, self.window_maps[w].data)
+    def _load_window(self, w: int, key: tuple) -> None:
+        """Put the map of ``key`` (:meth:`window_of`) into window w on the device, with its size and the stop
+        lines in its frame. A whole map that leaves the device is let go on the host too (rasterized again
+        when it is needed again)."""
+        old = self.window_key[w]
+        if old is not None and old[1] is None and old != key and len(self.sites) > 1:
+            gone = self.sites[old[0]]
+            if isinstance(gone.area, RoadMap):  # (a FeatureMap site keeps its map: it is the map)
+                gone.dense = None
+                gone.area.forget_dense()
+        site = self.sites[key[0]]
+        if key[1] is None:
+            if site.dense is None:
+                site.dense = site.area.dense()
+            m = site.dense
+        else:
+            n = self.window_n
+            buf = self.window_maps[w].data
+            if (
+                buf.shape != (n * TILE, n * TILE, L.C)
+                or buf.dtype != np.float16
+                or any(self.window_maps[v].data is buf for v in range(self.W) if v != w)
+            ):
+                buf = np.empty((n * TILE, n * TILE, L.C), np.float16)
+            m = site.road.window(key[1][0], key[1][1], n, buf)
         self.window_maps[w] = m
-        self.window_tile[w] = at
+        self.window_key[w] = key
         self.window_origin[w] = local_origin(m)
-        self.inp.fmap[w].assign(m.data)
-        self.inp.stops[w].assign(stop_line_table(self.stop_lines, self.window_origin[w]))
+        ny, nx = m.data.shape[:2]
+        dev_map = self.inp.fmap[w]
+        if (ny, nx) == tuple(dev_map.shape):
+            dev_map.assign(m.data.astype(np.float16, copy=False))
+        else:  # a smaller map in the corner of a larger window: only its own cells are read
+            padded = np.zeros((*dev_map.shape, L.C), np.float16)
+            padded[:ny, :nx] = m.data
+            dev_map.assign(padded)
+        table = np.zeros((self.stop_rows, len(L.STOP_COLUMNS)), np.float32)
+        rows = stop_line_table(site.stop_lines, self.window_origin[w])
+        table[:] = stop_line_table(())[0]  # rows beyond the site's own: never red
+        table[: len(rows)] = rows
+        self.inp.stops[w].assign(table)
+        self.inp.dims[w : w + 1].assign(np.array([[nx, ny]], dtype=np.int32))
 
     def plan(
         self,

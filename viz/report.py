@@ -78,6 +78,11 @@ def reduction_rows(reductions: dict, groups: str = "demonstrations") -> list[str
     return rows
 
 
+def metres(x: float | None) -> str:
+    """A distance for a table: 3 decimals, '-' where there is none."""
+    return "-" if x is None else f"{x:.3f}"
+
+
 def evaluation_markdown(summary: dict, figures: list[Path], title: str) -> str:
     """report.md of ``drive-irl evaluate``: every reward function and baseline, the reductions with their 95 %
     intervals, the figures."""
@@ -85,13 +90,13 @@ def evaluation_markdown(summary: dict, figures: list[Path], title: str) -> str:
         f"# {title}",
         "",
         "| reward function or baseline | cycles | mean optimal distance [m] | std [m] "
-        "| collisions / follower contacts |",
-        "|---|---|---|---|---|",
+        "| closest policy of its set [m] | collisions / follower contacts |",
+        "|---|---|---|---|---|---|",
     ]
     for n, r in summary["reward_functions"].items():
         lines.append(
             f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | {r['std_optimal_distance']:.3f} "
-            f"| {contacts(r)} |"
+            f"| {metres(r.get('mean_closest_distance'))} | {contacts(r)} |"
         )
     if summary["reductions"]:
         lines += ["", *reduction_rows(summary["reductions"])]
