@@ -95,11 +95,11 @@ def test_cycles_in_different_map_windows_share_a_batch_and_plan_as_alone(monkeyp
 
 def test_cycles_on_different_maps_share_a_batch_and_plan_as_alone():
     """Three scenarios as the sites of one planner (maps of different sizes, one with stop lines, one with
-    vehicles, one a road planned on windows), their cycles interleaved, batches of 4 over 2 windows: every cycle
-    plans as on a planner of its own map."""
+    vehicles, one a road planned on windows), their cycles interleaved, batches of 4 over 2 windows (so maps
+    leave the device and come back, rasterized again): every cycle plans as on a planner of its own map."""
     cfg = small_config(horizon_steps=2)
     scs = [make("urban", 1, length_m=200.0), make("highway", 2, length_m=300.0), make("curvy", 1, length_m=500.0)]
-    maps = [rasterize(scs[0]), rasterize(scs[1]), RoadMap(scs[2], cfg.features)]
+    maps = [RoadMap(scs[0], cfg.features), rasterize(scs[1]), RoadMap(scs[2], cfg.features)]
     per = [requests_of(sc, cfg, [1.0, 2.6], [EXPERT, random_weights(7).as_array()]) for sc in scs]
     alone = [
         [
@@ -108,6 +108,10 @@ def test_cycles_on_different_maps_share_a_batch_and_plan_as_alone():
         ]
         for m, sc, rs in zip(maps, scs, per, strict=True)
     ]
+    maps[0].forget_dense()
+    rasterized = [0]
+    dense = maps[0].dense
+    maps[0].dense = lambda: (rasterized.__setitem__(0, rasterized[0] + int(maps[0]._dense is None)), dense())[1]
     pl = Planner(cfg, [(m, sc.stop_lines) for m, sc in zip(maps, scs, strict=True)], device="cpu", batch=4, windows=2)
     assert pl.road is None and pl.sites[2].road is not None and pl.W == 2
     reqs = []
@@ -117,6 +121,7 @@ def test_cycles_on_different_maps_share_a_batch_and_plan_as_alone():
     got = pl.plan_many(reqs)
     for k, (c, i) in enumerate((c, i) for c in range(2) for i in range(3)):
         assert_identical(alone[i][c], got[k])
+    assert rasterized[0] >= 2  # the whole map left the device, was let go and came back
     with pytest.raises(ValueError, match="site 3 of a planner of 3"):
         pl.plan_many([CycleRequest(**{**vars(reqs[0]), "site": 3})])
 
