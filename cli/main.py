@@ -469,7 +469,9 @@ def plan_cmd(
     s = _write_plan_outputs(d, res, cfg, str(planner.device), sc, fmap)
     typer.echo(
         f"{s['cycles']} cycles ({res.stopped}): median "
-        f"{s['median_valid_policies']:.0f} policies, {s['fallback_cycles']} fallbacks, "
+        f"{s['median_valid_policies']:.0f} policies, {s['fallback_cycles']} fallbacks"
+        + (f" ({s['kept_plan_cycles']} drove on the previous plan)" if s["kept_plan_cycles"] else "")
+        + ", "
         f"{s['offroad_events']} off-road, {s['limit_events']} limit events, "
         + (
             f"{s['vehicle_collision_cycles']} vehicle collisions, min gap {_fmt(s['min_gap_m'], 'm')}, "

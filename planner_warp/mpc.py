@@ -1,5 +1,6 @@
 """Closed-loop driving (model-predictive control): plan, execute the selected policy for one period, plan again
-from the reached state (the previous policy initializes the next cycle)."""
+from the reached state (the previous policy initializes the next cycle). A cycle that finds no valid policy
+drives on along the plan it was following while that is still clear (:func:`rest_is_clear`), else brakes."""
 
 from __future__ import annotations
 
@@ -14,7 +15,8 @@ from drive_irl.config import Config
 from drive_irl.layout import CH_DRIVABLE
 from drive_irl.world.maps import FeatureMap, RoadMap
 from drive_irl.world.scenario import Scenario
-from drive_irl.world.traffic import VehicleIndex, gaps, overlapping_at, traffic_inputs
+from drive_irl.world.traffic import TrafficInputs, VehicleIndex, gaps, overlapping_at, traffic_inputs
+from drive_irl.world.traffic import hits as vehicle_hits
 from drive_irl.world.vehicle import integrate_transition
 
 from .frames import FrameLog
@@ -106,6 +108,42 @@ def execute(ps: PolicySet, state: dict, duration: float, cfg: Config) -> dict[st
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
+def plan_rest(plan: dict[str, np.ndarray], since: float) -> dict[str, np.ndarray]:
+    """The sub-step states of an executed plan (times from its cycle's start) from ``since`` seconds into it on,
+    times from then (index 0: the state at ``since``)."""
+    i = int(np.searchsorted(plan["t"], since - 1e-9))
+    out = {k: v[i:] for k, v in plan.items()}
+    out["t"] = out["t"] - since
+    return out
+
+
+def rest_is_clear(
+    rest: dict[str, np.ndarray],
+    t: float,
+    period: float,
+    sc: Scenario,
+    traffic: TrafficInputs | None,
+    fmap: FeatureMap,
+    cfg: Config,
+) -> bool:
+    """Whether the rest of an earlier plan (:func:`plan_rest`, from scenario time t) can still be driven when no
+    policy of the cycle at t is valid: it holds at least one period, stays on drivable cells, touches none of
+    the vehicles the planner sees (its rule, :func:`drive_irl.world.traffic.hits`) and no stop line is red
+    while it lasts. Its speed and steering stayed within the limits when it was planned."""
+    if rest["t"][-1] < period - 1e-9:
+        return False
+    if np.any(fmap.sample(rest["x"][1:], rest["y"][1:])[..., CH_DRIVABLE] < 0.5):
+        return False
+    t_end = t + float(rest["t"][-1])
+    if any(a <= t_end and b >= t for line in sc.stop_lines for a, b in line.red or ((-1e9, 1e9),)):
+        return False
+    if traffic is not None and traffic.n:
+        ego = {k: rest[k][1:] for k in ("x", "y", "yaw")}
+        collisions, _followers = vehicle_hits(ego, traffic, cfg)
+        return not collisions
+    return True
+
+
 def drive_closed_loop(
     sc: Scenario,
     fmap: FeatureMap | RoadMap,
@@ -132,6 +170,8 @@ def drive_closed_loop(
     ends: list[tuple[float, float]] = [(state["x"], state["y"])]
     ego_id = sc.demonstrations[0].id if sc.demonstrations else None  # its own recorded car is not traffic
     index = VehicleIndex(sc.vehicles, cfg.planner.horizon_s) if sc.vehicles else None
+    plan: dict[str, np.ndarray] | None = None  # the last selected policy's sub-step states, from its cycle at plan_t
+    plan_t = t
     try:
         for c in range(max_cycles):
             t_wall = time.perf_counter()
@@ -141,7 +181,16 @@ def drive_closed_loop(
             ms = (time.perf_counter() - t_wall) * 1e3
             if frames is not None:
                 frames.add(t, state, ps, human_at(sc, t, cfg), horizon_s=cfg.planner.horizon_s, scenario=sc.id)
-            seg = execute(ps, state, period, cfg)
+            kept = False  # no valid policy, but the rest of the plan driven so far is still clear: drive on it
+            if ps.fallback and plan is not None:
+                rest = plan_rest(plan, t - plan_t)
+                kept = rest_is_clear(rest, t, period, sc, traffic, planner.fmap, cfg)
+            if kept:
+                cut = int(np.searchsorted(rest["t"], period + 1e-9))
+                seg = {k: v[:cut] for k, v in rest.items()}
+            else:
+                seg = execute(ps, state, period, cfg)
+                plan, plan_t = (None, t) if ps.fallback else (execute(ps, state, cfg.planner.horizon_s, cfg), t)
             hits, gap, thw = [], math.inf, math.inf
             for i in range(1, len(seg["t"])) if sc.vehicles else ():
                 pose = {k: float(seg[k][i]) for k in STATE_KEYS}
@@ -167,6 +216,7 @@ def drive_closed_loop(
                     "valid_share": float(ps.valid_candidates[-1] / max(ps.candidates[-1], 1)),
                     "selected_value": float(ps.value[ps.selected]) if not ps.fallback else None,
                     "fallback": bool(ps.fallback),
+                    "kept_plan": kept,
                     "offroad": bool(np.any(drv < 0.5)),
                     "limit": limit,
                     "vehicle_collision": sorted(set(hits)),
@@ -213,6 +263,7 @@ def summarize(res: ClosedLoopResult, cfg: Config, device: str) -> dict:
         "median_valid_policies": float(np.median([c["policies"] for c in cyc])) if cyc else 0.0,
         "median_valid_share": float(np.median([c["valid_share"] for c in cyc])) if cyc else 0.0,
         "fallback_cycles": int(sum(c["fallback"] for c in cyc)),
+        "kept_plan_cycles": int(sum(c.get("kept_plan", False) for c in cyc)),
         "offroad_events": int(sum(c["offroad"] for c in cyc)),
         "limit_events": int(sum(c["limit"] for c in cyc)),
         "vehicle_collision_cycles": int(sum(bool(c["vehicle_collision"]) for c in cyc)),

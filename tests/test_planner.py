@@ -365,3 +365,55 @@ def test_a_drive_that_cannot_make_progress_ends_with_its_reason(tmp_path):
     traj = res.trajectory()
     assert traj[-1, 1] < 100.0  # still before the red line
     assert STALL_S <= traj[-1, 0] <= 400.0  # [s] waited at least STALL_S, far below the cycle limit
+
+
+def test_a_cycle_without_a_valid_policy_drives_on_the_previous_plan_while_it_is_clear(monkeypatch):
+    """Closed loop on a straight road: when a cycle finds no valid policy, the car drives on along the plan it
+    was following (the same states, not the braking fallback) while that plan stays on the road and clear of
+    the vehicles; once too little of it is left, the braking fallback takes over."""
+    from drive_irl.planner_warp import mpc
+    from drive_irl.planner_warp.planner import braking_fallback
+    from drive_irl.world.traffic import TrafficInputs
+
+    sc = make("straight", 0, length_m=400.0)
+    fmap = rasterize(sc)
+    cfg = small_config(budget=32, actions_lon=4, actions_lat=2)
+    pl = Planner(cfg, fmap, sc.stop_lines, "cpu")
+    plan = pl.plan
+    lost = {3, 4}  # cycles that find nothing
+
+    def planning(start, weights, t0=0.0, cycle=0, **kw):
+        ps = plan(start, weights, t0=t0, cycle=cycle, **kw)
+        if cycle in lost:
+            ps.fallback, ps.selected = True, -1
+            ps.fallback_states = braking_fallback(start, cfg)
+        return ps
+
+    monkeypatch.setattr(pl, "plan", planning)
+    res = mpc.drive_closed_loop(sc, fmap, cfg, EXPERT, pl, cycles=6)
+    kept = [c["kept_plan"] for c in res.cycles]
+    assert kept == [False, False, False, True, True, False]
+    assert [c["fallback"] for c in res.cycles] == [c in lost for c in range(6)]
+    assert mpc.summarize(res, cfg, "cpu")["kept_plan_cycles"] == 2
+    # the driven states of cycles 2 to 4 are those of cycle 2's plan
+    period, traj = cfg.planner.period_s, res.trajectory()
+    t2 = 2 * period
+    row = traj[np.argmin(np.abs(traj[:, 0] - t2))]
+    s2 = {k: float(v) for k, v in zip(STATE_KEYS, row[1:], strict=True)}
+    full = mpc.execute(plan(s2, EXPERT, t0=t2, cycle=2), s2, 3 * period, cfg)
+    drove = traj[(traj[:, 0] > t2 + 1e-9) & (traj[:, 0] <= t2 + 3 * period + 1e-9)]
+    np.testing.assert_allclose(drove[:, 1], full["x"][1:], atol=1e-9)
+    np.testing.assert_allclose(drove[:, 4], full["v"][1:], atol=1e-9)
+    # what it checks: the rest of a plan must hold a period, stay on the road and miss every vehicle
+    rest = mpc.plan_rest(full, period)
+    assert mpc.rest_is_clear(rest, t2 + period, period, sc, None, fmap, cfg)
+    assert not mpc.rest_is_clear(mpc.plan_rest(full, 2.5 * period), t2, period, sc, None, fmap, cfg)
+    n = cfg.planner.horizon_steps * cfg.planner.substeps
+    i = len(rest["x"]) // 2
+    poses = np.zeros((n, 1, 4))
+    poses[:, 0] = [rest["x"][i], rest["y"][i], np.cos(rest["yaw"][i]), np.sin(rest["yaw"][i])]
+    size = np.array([[2.4, 1.0, 0.0, 0.0]], np.float32)  # half length and width [m]
+    parked = TrafficInputs(["parked"], size, poses, np.zeros((n, 1), np.float32))
+    assert not mpc.rest_is_clear(rest, t2 + period, period, sc, parked, fmap, cfg)
+    off = {**rest, "y": rest["y"] + 50.0}
+    assert not mpc.rest_is_clear(off, t2 + period, period, sc, None, fmap, cfg)
