@@ -74,9 +74,11 @@ class FrameLog:
         weights: str = "",
         horizon_s: float = 1.0,
         scenario: str = "",
+        kept_xy: np.ndarray | None = None,
     ) -> None:
         """One cycle's frame; ``ps`` must hold trajectories; ``human_xy`` (H+1, 2): the odometry at the node
-        times."""
+        times; ``kept_xy`` (H+1, 2, NaN past its end): the previous plan a cycle without a valid policy drove
+        on (drawn instead of the braking fallback; ``fallback`` 2)."""
         H1 = self.H + 1
         nan = np.full((H1, 2), np.nan, np.float32)
         xy_all = ps.xy() if ps.n else np.zeros((0, H1, 2))
@@ -87,6 +89,8 @@ class FrameLog:
         pv[: len(keep)] = ps.value[keep]
         if ps.n:
             sel = xy_all[ps.selected]
+        elif kept_xy is not None:
+            sel = kept_xy
         else:
             sel = ps.fallback_states[:, :2]
         proj, dist = nan, np.nan
@@ -102,7 +106,7 @@ class FrameLog:
             "human_xy": nan if human_xy is None else human_xy,
             "projection_xy": proj,
             "n_policies": ps.n,
-            "fallback": int(ps.fallback),
+            "fallback": 2 if ps.fallback and kept_xy is not None else int(ps.fallback),
             "distance": dist,
             "scenario": scenario,
             "demonstration": demonstration,

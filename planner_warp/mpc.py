@@ -117,6 +117,15 @@ def plan_rest(plan: dict[str, np.ndarray], since: float) -> dict[str, np.ndarray
     return out
 
 
+def node_path(rest: dict[str, np.ndarray], cfg: Config) -> np.ndarray:
+    """(H+1, 2) positions of a plan's rest at the node times from now (NaN past its end), as a frame draws it."""
+    pc = cfg.planner
+    out = np.full((pc.horizon_steps + 1, 2), np.nan)
+    idx = np.arange(0, len(rest["x"]), pc.substeps)[: pc.horizon_steps + 1]
+    out[: len(idx), 0], out[: len(idx), 1] = rest["x"][idx], rest["y"][idx]
+    return out
+
+
 def rest_is_clear(
     rest: dict[str, np.ndarray],
     t: float,
@@ -179,8 +188,6 @@ def drive_closed_loop(
             # (with [traffic] max_vehicles = 0 the planner sees none; the metrics still count what it hits)
             ps = planner.plan(state, weights, t0=t, cycle=c, traffic=traffic)
             ms = (time.perf_counter() - t_wall) * 1e3
-            if frames is not None:
-                frames.add(t, state, ps, human_at(sc, t, cfg), horizon_s=cfg.planner.horizon_s, scenario=sc.id)
             kept = False  # no valid policy, but the rest of the plan driven so far is still clear: drive on it
             if ps.fallback and plan is not None:
                 rest = plan_rest(plan, t - plan_t)
@@ -191,6 +198,16 @@ def drive_closed_loop(
             else:
                 seg = execute(ps, state, period, cfg)
                 plan, plan_t = (None, t) if ps.fallback else (execute(ps, state, cfg.planner.horizon_s, cfg), t)
+            if frames is not None:
+                frames.add(
+                    t,
+                    state,
+                    ps,
+                    human_at(sc, t, cfg),
+                    horizon_s=cfg.planner.horizon_s,
+                    scenario=sc.id,
+                    kept_xy=node_path(rest, cfg) if kept else None,
+                )
             hits, gap, thw = [], math.inf, math.inf
             for i in range(1, len(seg["t"])) if sc.vehicles else ():
                 pose = {k: float(seg[k][i]) for k in STATE_KEYS}

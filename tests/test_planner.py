@@ -367,7 +367,7 @@ def test_a_drive_that_cannot_make_progress_ends_with_its_reason(tmp_path):
     assert STALL_S <= traj[-1, 0] <= 400.0  # [s] waited at least STALL_S, far below the cycle limit
 
 
-def test_a_cycle_without_a_valid_policy_drives_on_the_previous_plan_while_it_is_clear(monkeypatch):
+def test_a_cycle_without_a_valid_policy_drives_on_the_previous_plan_while_it_is_clear(monkeypatch, tmp_path):
     """Closed loop on a straight road: when a cycle finds no valid policy, the car drives on along the plan it
     was following (the same states, not the braking fallback) while that plan stays on the road and clear of
     the vehicles; once too little of it is left, the braking fallback takes over."""
@@ -390,7 +390,14 @@ def test_a_cycle_without_a_valid_policy_drives_on_the_previous_plan_while_it_is_
         return ps
 
     monkeypatch.setattr(pl, "plan", planning)
-    res = mpc.drive_closed_loop(sc, fmap, cfg, EXPERT, pl, cycles=6)
+    from drive_irl.planner_warp.frames import FrameLog, read_frames
+
+    log = FrameLog(tmp_path / "frames.h5", "plan", cfg.planner.horizon_steps)
+    res = mpc.drive_closed_loop(sc, fmap, cfg, EXPERT, pl, cycles=6, frames=log)
+    log.close()
+    fr = read_frames(tmp_path / "frames.h5")
+    assert fr.fallback.tolist() == [0, 0, 0, 2, 2, 0]  # frames draw the plan driven on, not the braking
+    np.testing.assert_allclose(fr.selected_xy[3, 0], fr.start[3, :2], atol=1e-4)
     kept = [c["kept_plan"] for c in res.cycles]
     assert kept == [False, False, False, True, True, False]
     assert [c["fallback"] for c in res.cycles] == [c in lost for c in range(6)]

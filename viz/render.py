@@ -152,8 +152,8 @@ class FrameDrawer:
             sel[:, 1],
             color="black",
             lw=2.6,
-            ls=":" if fr.fallback[i] else "-",
-            label="braking fallback" if fr.fallback[i] else "selected policy",
+            ls={0: "-", 1: ":"}.get(int(fr.fallback[i]), "--"),
+            label={0: "selected policy", 1: "braking fallback"}.get(int(fr.fallback[i]), "previous plan"),
         )
         hum = fr.human_xy[i]
         if np.isfinite(hum).all():
