@@ -339,7 +339,7 @@ def nodes_to_world(nodes: dict[str, np.ndarray], origin: np.ndarray) -> None:
 
 
 class Planner:
-    """A planner for one configuration, map and set of stop lines on one device.
+    """A planner for one configuration on one device, planning on one map with its stop lines or on several.
 
     Every buffer is allocated in ``__init__`` for the configured budget and actions and ``batch`` cycles
     (None: :func:`auto_batch`); :meth:`plan` and :meth:`plan_many` allocate nothing on the device and on CUDA
