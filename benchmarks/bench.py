@@ -369,7 +369,51 @@ def bench_record(sc, dev, quick: bool, log) -> dict:
             f"record {n} x {a}, {many['batch']} cycles per launch sequence: {many['cycles_per_s']:.1f} cycles/s "
             f"({res['batched']['speedup']:.2f}x; same buffer: {many['same_buffer']})"
         )
+        res["scenarios"] = bench_record_scenarios(cfg, dev, None if dev.is_cuda else 4, log)
     return res
+
+
+def bench_record_scenarios(cfg: Config, dev, batch: int | None, log, n_scenarios: int = 6) -> dict:
+    """``record`` of many short scenarios (as the NGSIM files are), with the same batch size two ways: one call
+    for all of them (one planner whose sites are the scenarios: a batch runs on from one scenario into the next)
+    and one call per scenario (a planner each: every scenario's last batch is partly empty); seconds include
+    the planners' set-up; ``same_buffer``: the recorded arrays of both ways are equal."""
+    from drive_irl.irl.buffer import read_buffer
+    from drive_irl.irl.record import record
+
+    scenarios = [make("curvy", 20 + i, length_m=200.0) for i in range(n_scenarios)]
+    max_cycles = 40 if dev.is_cuda else 6
+    w = load_weights(configs_dir() / "weights" / "expert.toml")
+    with tempfile.TemporaryDirectory() as d:
+        record([(scenarios[0], None)], cfg, w, f"{d}/warm.h5", str(dev), max_cycles=2, batch=batch)  # compilation
+        t0 = time.perf_counter()
+        jobs = [(sc, None) for sc in scenarios]
+        st = record(jobs, cfg, w, f"{d}/all.h5", str(dev), max_cycles=max_cycles, batch=batch)
+        together = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for i, sc in enumerate(scenarios):
+            record([(sc, None)], cfg, w, f"{d}/one_{i}.h5", str(dev), max_cycles=max_cycles, batch=batch)
+        apart = time.perf_counter() - t0
+        a = read_buffer(f"{d}/all.h5")
+        parts = [read_buffer(f"{d}/one_{i}.h5") for i in range(n_scenarios)]
+        same = all(
+            np.array_equal(getattr(a, k), np.concatenate([getattr(b, k) for b in parts]))
+            for k in ("features", "distance", "value", "count", "selected")
+        )
+    out = {
+        "scenarios": n_scenarios,
+        "cycles": st.cycles,
+        "batch": batch if batch else "from the free memory",
+        "together_cycles_per_s": st.cycles / together,
+        "apart_cycles_per_s": st.cycles / apart,
+        "speedup": apart / together,
+        "same_buffer": bool(same),
+    }
+    log(
+        f"record of {n_scenarios} scenarios ({st.cycles} cycles): one planner {out['together_cycles_per_s']:.1f} "
+        f"cycles/s, one per scenario {out['apart_cycles_per_s']:.1f} ({out['speedup']:.2f}x; same buffer: {same})"
+    )
+    return out
 
 
 def _record_run(sc, cfg: Config, theta, dev, cycles: int, batch: int | None) -> dict:
