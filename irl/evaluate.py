@@ -63,10 +63,6 @@ def evaluate(
     feature_cycles = dict.fromkeys(weights, 0)
     done = 0
     groups = by_scenario(plan)
-    scenarios = []
-    for sc, _ in groups:
-        if not any(s is sc for s in scenarios):
-            scenarios.append(sc)
     # One planner for every scenario, and one stream of cycles: each scenario's cycles under every reward
     # function, scenario after scenario, so a batch holds cycles of several reward functions and scenarios.
     names = list(weights)
@@ -86,7 +82,7 @@ def evaluate(
     closest = [np.full(len(items), np.inf) for items in group_items]
     # the optimal policies are checked for contact where vehicles are uploaded
     among = [bool(sc.vehicles) and cfg.traffic.max_vehicles > 0 for sc, _ in groups]
-    pb = Playback(scenarios, cfg, device, batch) if stream else None
+    pb = Playback([sc for sc, _ in groups], cfg, device, batch) if stream else None
     cycles = pb.cycles(stream, trajectories=frames is not None or any(among)) if pb else iter(())
     for (g, name, k), cyc in zip(meta, cycles, strict=True):
         sc = groups[g][0]

@@ -116,7 +116,9 @@ class Playback:
     def __init__(
         self, scenarios: Scenario | list[Scenario], cfg: Config, device: str = "cpu", batch: int | None = None
     ):
-        self.scenarios = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
+        given = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
+        self.scenarios = [sc for i, sc in enumerate(given) if not any(o is sc for o in given[:i])]
+        """each scenario once (a map and planner site each)"""
         self.sc, self.cfg = self.scenarios[0], cfg
         self.maps = [RoadMap(sc, cfg.features) for sc in self.scenarios]
         self.fmap = self.maps[0]
@@ -274,8 +276,7 @@ def record(
                 todo += [(src, d, c, float(times[c])) for c in range(skip, len(times))]
             if todo:
                 work += todo
-                if not any(s is sc for s in scenarios):
-                    scenarios.append(sc)
+                scenarios.append(sc)
         if work:
             # one planner for every scenario: a batch may hold cycles of several
             pb = Playback(scenarios, cfg, device, batch)

@@ -117,6 +117,12 @@ def plan_rest(plan: dict[str, np.ndarray], since: float) -> dict[str, np.ndarray
     return out
 
 
+def first_period(plan: dict[str, np.ndarray], period: float, cfg: Config) -> dict[str, np.ndarray]:
+    """The sub-step states of a plan (times from now) over one period, as :func:`execute` cuts it."""
+    n = max(1, int(round(period / (cfg.planner.transition_s / cfg.planner.substeps))))
+    return {k: v[: n + 1] for k, v in plan.items()}
+
+
 def node_path(rest: dict[str, np.ndarray], cfg: Config) -> np.ndarray:
     """(H+1, 2) positions of a plan's rest at the node times from now (NaN past its end), as a frame draws it."""
     pc = cfg.planner
@@ -193,11 +199,12 @@ def drive_closed_loop(
                 rest = plan_rest(plan, t - plan_t)
                 kept = rest_is_clear(rest, t, period, sc, traffic, planner.fmap, cfg)
             if kept:
-                cut = int(np.searchsorted(rest["t"], period + 1e-9))
-                seg = {k: v[:cut] for k, v in rest.items()}
-            else:
-                seg = execute(ps, state, period, cfg)
-                plan, plan_t = (None, t) if ps.fallback else (execute(ps, state, cfg.planner.horizon_s, cfg), t)
+                seg = first_period(rest, period, cfg)
+            elif ps.fallback:
+                seg, plan = execute(ps, state, period, cfg), None
+            else:  # the selected policy over its horizon: this period of it is driven, the rest kept
+                plan, plan_t = execute(ps, state, cfg.planner.horizon_s, cfg), t
+                seg = first_period(plan, period, cfg)
             if frames is not None:
                 frames.add(
                     t,

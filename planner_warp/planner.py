@@ -438,9 +438,9 @@ class Planner:
         self._launches = 0
         self.slot_window = [0] * B
         """window each slot of the batch last uploaded plans in"""
+        self._road_buffers: dict[int, np.ndarray] = {}  # window -> host buffer road windows are cut into
         self.stop_rows = max(len(stop_line_table(st.stop_lines)) for st in self.sites)
-        fmap = proto
-        self.params = plan_params(cfg, fmap)
+        self.params = plan_params(cfg, proto)
         self.params.batch = B
         dev = self.device
         n_nodes = B * (self.H + 1) * self.N
@@ -665,6 +665,10 @@ class Planner:
         slots, loads = self.windows_for(requests)
         if len(slots) < len(requests):
             raise ValueError(f"the cycles of a batch must lie in at most {self.W} map windows (windows_for)")
+        self._upload(requests, slots, loads)
+
+    def _upload(self, requests: list[CycleRequest], slots: list[int], loads: dict[int, tuple]) -> None:
+        """The checked cycles of a batch into their windows (:meth:`windows_for`), the windows loaded first."""
         for w, at in loads.items():
             self._load_window(w, at)
         self._launches += 1
@@ -797,13 +801,9 @@ class Planner:
             m = site.dense
         else:
             n = self.window_n
-            buf = self.window_maps[w].data
-            if (
-                buf.shape != (n * TILE, n * TILE, L.C)
-                or buf.dtype != np.float16
-                or any(self.window_maps[v].data is buf for v in range(self.W) if v != w)
-            ):
-                buf = np.empty((n * TILE, n * TILE, L.C), np.float16)
+            buf = self._road_buffers.get(w)
+            if buf is None:
+                buf = self._road_buffers[w] = np.empty((n * TILE, n * TILE, L.C), np.float16)
             m = site.road.window(key[1][0], key[1][1], n, buf)
         self.window_maps[w] = m
         self.window_key[w] = key
@@ -857,10 +857,12 @@ class Planner:
         asynchronous, so the host can prepare the next cycles before :meth:`read_policy_sets` waits for these."""
         if not requests:
             raise ValueError("nothing to launch")
-        j = len(self.windows_for(requests[: self.B])[0])
-        self.set_batch(requests[:j])
+        slots, loads = self.windows_for(requests[: self.B])
+        for r in requests[: len(slots)]:
+            self._check(r)
+        self._upload(requests[: len(slots)], slots, loads)
         self.run_cycle()
-        return j
+        return len(slots)
 
     def read_policy_set(self, start: dict, trajectories: bool = True) -> PolicySet:
         """The policy set of slot 0 after :meth:`run_cycle`."""
