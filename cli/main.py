@@ -827,7 +827,8 @@ def train_cmd(
         typer.Option(
             "--rerecord-every",
             min=0,
-            help="Re-play the demonstrations under the current weights every K epochs (needs --scenario).",
+            help="Add policy sets recorded under the weights learned so far every K epochs, 0: never (needs "
+            "--scenario) [train] rerecord_every: 15.",
         ),
     ] = None,
     scenario: Annotated[
@@ -844,7 +845,7 @@ def train_cmd(
     from drive_irl.config import configs_dir, load_train_config, load_weights, random_weights
     from drive_irl.irl.buffer import read_buffer
     from drive_irl.irl.plots import training_figure
-    from drive_irl.irl.record import record
+    from drive_irl.irl.record import rerecorder
     from drive_irl.irl.train import chosen_line, train
 
     tc = load_train_config(
@@ -868,17 +869,24 @@ def train_cmd(
         w0 = _weights_file(init, "--init")
     rerec = None
     d = _out_dir(out)
-    if tc.rerecord_every:
-        if not scenario:
-            fail("--rerecord-every needs --scenario (the scenarios the buffers were recorded on)", 2)
-        cfg = _load_cfg(config)
-        jobs = _jobs(scenario, None)
-
-        def rerec(w):
-            p = d / "rerecorded.h5"
-            p.unlink(missing_ok=True)
-            record(jobs, cfg, w, str(p), device, overwrite=True)
-            return [read_buffer(p)]
+    if tc.rerecord_every and scenario:
+        a = bufs[0].attrs  # played again as the (first) buffer was recorded: its stride and cycles per demonstration
+        most = int(a.get("max_cycles", -1))
+        rerec = rerecorder(
+            _jobs(scenario, None),
+            _load_cfg(config),
+            d / "rerecorded.h5",
+            device,
+            int(a.get("stride", 1)),
+            None if most < 0 else most,
+        )
+    elif rerecord_every:
+        fail("--rerecord-every needs --scenario (the scenarios the buffers were recorded on)", 2)
+    elif tc.rerecord_every:
+        typer.echo(
+            f"trained on the buffers as given: re-recording them every {tc.rerecord_every} epochs under the weights "
+            "learned so far needs --scenario (the scenarios they were recorded on)"
+        )
 
     with progress_bar(tc.epochs, "train") as cb:
         res = train(
@@ -1044,13 +1052,14 @@ def demo_cmd(
     quick: Annotated[bool, typer.Option("--quick", help="Short segments (about 70 s on 2 CPU cores).")] = False,
     device: DeviceOpt = "cpu",
     rerecord_every: Annotated[
-        int,
+        int | None,
         typer.Option(
             "--rerecord-every",
             min=0,
-            help="Re-record the buffers under the current weights every K epochs (the paper's future work).",
+            help="Add policy sets recorded under the weights learned so far every K epochs, 0: never "
+            "[train] rerecord_every: 15.",
         ),
-    ] = 0,
+    ] = None,
     config: Annotated[
         Path | None,
         typer.Option(
@@ -1080,7 +1089,9 @@ def demo_cmd(
     cfg = load_config(config) if config is not None else None
     d = _out_dir(out)
     st = DemoSettings.quick() if quick else DemoSettings()
-    st = replace(st, only=tuple(segment or ()), train=replace(st.train, rerecord_every=rerecord_every))
+    if rerecord_every is not None:
+        st = replace(st, train=replace(st.train, rerecord_every=rerecord_every))
+    st = replace(st, only=tuple(segment or ()))
     with stop_on_ctrl_c(d):
         s = run_demo(d, quick, device, cfg=cfg, settings=st, log=typer.echo)
     for kind, seg in s["segments"].items():

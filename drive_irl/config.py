@@ -241,12 +241,12 @@ class TrainConfig:
         1e-3, "", 0.0, 100.0, "stop once the epoch's mean gradient norm (normalized space) is below this"
     )
     rerecord_every: int = _f(
-        0,
+        15,
         "epochs",
         0,
         100_000,
-        "re-play the demonstrations under the current weights every K "
-        "epochs (the paper's future work; needs the scenarios; 0: never)",
+        "every K epochs play the training demonstrations again under the weights learned so far and add their "
+        "policy sets to the training cycles (the paper's future work; needs the scenarios; 0: never)",
     )
 
 

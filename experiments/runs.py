@@ -32,7 +32,7 @@ from drive_irl.irl.buffer import read_buffer
 from drive_irl.irl.diagnose import diagnose
 from drive_irl.irl.evaluate import bootstrap_reduction, evaluate, summarize, write_per_cycle
 from drive_irl.irl.plots import evaluation_figures, training_figure
-from drive_irl.irl.record import record
+from drive_irl.irl.record import record, rerecorder
 from drive_irl.irl.train import chosen_line, train
 from drive_irl.viz.report import contacts, evaluation_markdown, metres, reduction_rows, write_report
 from drive_irl.world.generators import make
@@ -212,17 +212,15 @@ def run_demo(
             buf = read_buffer(buf_path)
             bufs.append(buf)
 
-            def rerec(w, _p=buf_path.with_name(f"buffer_{init_name}_rerecorded.h5"), _jobs=jobs):
-                record(_jobs, cfg, w, str(_p), device, stride=st.stride, max_cycles=st.max_cycles, overwrite=True)
-                return [read_buffer(_p)]
-
             tdir = kdir / f"irl_{init_name}"
             res = train(
                 [buf],
                 init,
                 st.train,
                 out_dir=tdir,
-                rerecord=rerec if st.train.rerecord_every else None,
+                rerecord=rerecorder(
+                    jobs, cfg, buf_path.with_name(f"buffer_{init_name}_rerecorded.h5"), device, st.stride, st.max_cycles
+                ),
                 name=f"irl_{init_name}",
             )
             if res.interrupted:  # Ctrl-C inside training: the experiment stops too, and writes no summary
@@ -352,7 +350,17 @@ def run_transfer(
             vs = [(sc, None) for sc in validation_sets]
             record(vs, cfg, w, str(pv), device, stride=stride, max_cycles=max_cycles, overwrite=True)
             val = [read_buffer(pv)]
-        res = train([read_buffer(p)], w, train_cfg, out_dir=out / f"irl_{name}", name=f"irl_{name}", validation=val)
+        res = train(
+            [read_buffer(p)],
+            w,
+            train_cfg,
+            out_dir=out / f"irl_{name}",
+            rerecord=rerecorder(
+                [(sc, None) for sc in train_sets], cfg, out / f"buffer_{name}_rerecorded.h5", device, stride, max_cycles
+            ),
+            name=f"irl_{name}",
+            validation=val,
+        )
         if res.interrupted:
             raise KeyboardInterrupt
         training_figure(res.history, out / f"irl_{name}" / "training.png", f"IRL({name})")

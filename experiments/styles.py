@@ -18,7 +18,7 @@ from drive_irl.config import Config, DriverStyle, TrainConfig, configs_dir, load
 from drive_irl.errors import InputError
 from drive_irl.irl.buffer import read_buffer
 from drive_irl.irl.evaluate import BASELINES, evaluate
-from drive_irl.irl.record import record
+from drive_irl.irl.record import record, rerecorder
 from drive_irl.irl.train import train
 from drive_irl.viz.report import write_report
 from drive_irl.world.generators import make
@@ -129,7 +129,9 @@ def run_styles(
                 max_cycles=st.max_cycles,
                 overwrite=True,
             )
-            res = train([read_buffer(d / "buffer.h5")], init, st.train, out_dir=d / "irl", name=f"irl_{style.name}")
+            rerec = rerecorder(jobs, cfg, d / "buffer_rerecorded.h5", device, st.stride, st.max_cycles)
+            buf = read_buffer(d / "buffer.h5")
+            res = train([buf], init, st.train, out_dir=d / "irl", rerecord=rerec, name=f"irl_{style.name}")
             if res.interrupted:
                 raise KeyboardInterrupt
             learned[style.name] = replace(res.weights, name=style.name)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -291,3 +292,22 @@ def record(
                 if progress:
                     progress(done, total)
     return stats
+
+
+def rerecorder(
+    jobs: list[tuple[Scenario, list[str] | None]],
+    cfg: Config,
+    out: Path,
+    device: str = "cpu",
+    stride: int = 1,
+    max_cycles: int | None = None,
+) -> Callable[[Weights], list]:
+    """The ``rerecord`` of irl.train.train: plays ``jobs`` again under given weights into ``out`` (replaced
+    each time; the buffer read back stays in memory) and returns it."""
+    from .buffer import read_buffer
+
+    def rerecord(w: Weights) -> list:
+        record(jobs, cfg, w, str(out), device, stride=stride, max_cycles=max_cycles, overwrite=True)
+        return [read_buffer(out)]
+
+    return rerecord

@@ -208,7 +208,9 @@ def save_checkpoint(
     scales: np.ndarray,
     best: tuple[int, np.ndarray],
     l2: float = 0.0,
+    rerecorded: list[np.ndarray] | None = None,
 ) -> None:
+    """``rerecorded``: the learned weights (not normalized) each re-recording so far was played under."""
     tmp = out_dir / "checkpoint.tmp.npz"
     zeros = np.zeros_like(theta)
     np.savez(
@@ -222,6 +224,7 @@ def save_checkpoint(
         t=opt.t,
         scales=scales,
         l2=l2,
+        rerecorded=np.asarray(rerecorded or [], dtype=np.float64).reshape(-1, K),
     )
     tmp.replace(out_dir / "checkpoint.npz")
 
@@ -233,6 +236,7 @@ def load_checkpoint(out_dir: Path) -> dict:
             ck["best_epoch"] = z["best_epoch"] if "best_epoch" in z else ck["epoch"]
             ck["best_theta"] = z["best_theta"] if "best_theta" in z else ck["theta"]
             ck["l2"] = float(z["l2"]) if "l2" in z else 0.0
+            ck["rerecorded"] = z["rerecorded"] if "rerecorded" in z else np.zeros((0, K))
     except (OSError, ValueError, KeyError) as e:
         raise InputError(f"unreadable checkpoint: {e}", out_dir / "checkpoint.npz") from None
     if ck["theta"].shape != (K,) or not np.all(np.isfinite(ck["theta"])):
@@ -271,22 +275,35 @@ def check_resume_config(out_dir: Path, cfg: TrainConfig) -> None:
 
 
 def stale_epochs(history: list[dict], min_gain: float) -> int:
-    """Epochs since the training log-likelihood last rose by more than ``min_gain`` above its best so far."""
+    """Epochs since the training log-likelihood last rose by more than ``min_gain`` above its best so far; the
+    count starts again where the training cycles changed (a re-recording added policy sets: another
+    likelihood)."""
     best, stale = -math.inf, 0
-    for r in history:
-        if r["train_ll"] > best + min_gain:
+    for i, r in enumerate(history):
+        if i and r["train_cycles"] != history[i - 1]["train_cycles"]:
+            best, stale = r["train_ll"], 0
+        elif r["train_ll"] > best + min_gain:
             best, stale = r["train_ll"], 0
         else:
             stale += 1
     return stale
 
 
+def last_rerecord_epoch(cfg: TrainConfig) -> int:
+    """The epoch before which the last re-recording of the schedule runs (0: none)."""
+    every = cfg.rerecord_every
+    return 0 if every <= 0 or cfg.epochs <= every else 1 + ((cfg.epochs - 1) // every) * every
+
+
 def stop_reason(history: list[dict], cfg: TrainConfig) -> str:
     """The stopping rule after the last epoch of ``history`` ('' to go on): the epoch's mean gradient norm below
     grad_tol, or no rise of the log-likelihood by min_ll_gain for ``patience`` epochs (cf. imitation's
-    ``grad_l2_eps`` and ``linf_eps`` in mce_irl)."""
+    ``grad_l2_eps`` and ``linf_eps`` in mce_irl); with re-recording (cfg.rerecord_every), neither before the
+    schedule's last re-recording."""
     h = history[-1]
     if h["epoch"] == 0:
+        return ""
+    if h["epoch"] < last_rerecord_epoch(cfg):
         return ""
     if h["grad_norm"] < cfg.grad_tol:
         return f"converged: gradient norm {h['grad_norm']:.3g} < grad_tol {cfg.grad_tol:g}"
@@ -307,7 +324,7 @@ identified by the data (its weight rests on the prior)"""
 
 def prior_strengths(cfg: TrainConfig) -> tuple[float, ...]:
     """The L2 strengths a training tries: cfg.l2 alone, or 0, l2 / 10, l2, 10 l2 with l2_search."""
-    if not cfg.l2_search or cfg.l2 == 0 or cfg.rerecord_every:
+    if not cfg.l2_search or cfg.l2 == 0:
         return (cfg.l2,)
     return (0.0, cfg.l2 / 10, cfg.l2, cfg.l2 * 10)
 
@@ -326,38 +343,47 @@ def train(
     """Learn reward weights from buffers (:func:`train_once`) with an L2 prior whose strength is chosen among
     :func:`prior_strengths` by the lowest validation ED of each run's chosen epoch. The configured strength
     trains first, into ``out_dir``; the others train in memory, and where one of them wins it is trained again
-    into ``out_dir`` (the same seed gives the same weights). An interruption keeps the last complete files;
-    prior.csv lists every strength tried. Resuming continues the strength out_dir's checkpoint was written
-    under. Without validation cycles nothing is searched: the configured strength stays."""
+    into ``out_dir`` (the same seed gives the same weights). With ``rerecord`` the strengths are compared on the
+    buffers as given (in memory, without re-recording) and the winner alone trains with re-recording, into
+    ``out_dir``. An interruption keeps the last complete files; prior.csv lists every strength tried. Resuming
+    continues the strength out_dir's checkpoint was written under. Without validation cycles nothing is
+    searched: the configured strength stays."""
     cfg = cfg or TrainConfig()
+    if not cfg.rerecord_every:
+        rerecord = None
     strengths = prior_strengths(cfg)
     strengths = (cfg.l2, *[x for x in strengths if x != cfg.l2])
     if resume and out_dir is not None and (out_dir / "checkpoint.npz").is_file():
         was = load_checkpoint(out_dir)["l2"]
-        if was != cfg.l2:  # the search had finished and its winner was training again: finish that
+        if was != cfg.l2 or rerecord is not None:  # the search had finished and its winner was training: finish
             strengths = (was,)
     n = len(strengths)
+    search_first = rerecord is not None and n > 1
+    """compare the strengths without re-recording, then train the winner with it"""
+    runs = n + 1 if search_first else n
 
-    def run(i: int, l2: float, where: Path | None) -> TrainResult:
+    def run(i: int, l2: float, where: Path | None, rerec=rerecord) -> TrainResult:
         def prog(e: int, total: int) -> None:
             if progress:
-                progress(min(i, n - 1) * total + e, n * total)
+                progress(min(i, runs - 1) * total + e, runs * total)
 
         one = dataclasses.replace(cfg, l2=l2, l2_search=False)
-        return train_once(buffers, init, one, where, prog, rerecord, name, resume and i == 0, validation, cfg)
+        return train_once(buffers, init, one, where, prog, rerec, name, resume and i == 0, validation, cfg)
 
-    res = run(0, strengths[0], out_dir)
+    res = run(0, strengths[0], None if search_first else out_dir, None if search_first else rerecord)
     tried = [(strengths[0], res.history[res.chosen_epoch]["val_ed"])]
     if res.interrupted or n == 1 or math.isnan(tried[0][1]):  # no validation cycles: nothing to choose on
+        if search_first and not res.interrupted:
+            res = run(n, strengths[0], out_dir)
         return res
     for i, l2 in enumerate(strengths[1:], 1):
-        r = run(i, l2, None)
+        r = run(i, l2, None, None if search_first else rerecord)
         if r.interrupted:
             res.interrupted, res.stop_reason = True, "interrupted"
             return res
         tried.append((l2, r.history[r.chosen_epoch]["val_ed"]))
     best = min(tried, key=lambda t: t[1])[0]
-    if best != strengths[0]:
+    if best != strengths[0] or search_first:
         res = run(n, best, out_dir)
     res.prior_search = tried
     if out_dir is not None:
@@ -384,10 +410,15 @@ def train_once(
     ``resume`` continues from out_dir's checkpoint: the same buffers and seed give the same weights as an
     uninterrupted run (every epoch draws its mini-batches from its own seeded RNG; the stopping rule reads only
     the history).
-    ``rerecord`` re-plays the demonstrations under given weights (every cfg.rerecord_every epochs).
+    ``rerecord`` re-plays the training demonstrations under given weights: every cfg.rerecord_every epochs
+    under the weights chosen so far, its policy sets joining the training cycles (the sets of every reward
+    learning passed through, so the learned reward is fitted on policies it plans itself as well as on those
+    of the rewards before it); a resumed run re-records under the stored weights first.
     ``validation``: buffers of other cars (a dataset's validation split) to choose the epoch on, instead of
     holding out cfg.val_fraction of the training cars."""
     cfg = cfg or TrainConfig()
+    if rerecord is None and cfg.rerecord_every:
+        cfg = dataclasses.replace(cfg, rerecord_every=0)  # nothing to re-record with: train on the buffers given
     epochs, batch_size, seed, val_fraction = cfg.epochs, cfg.batch_size, cfg.seed, cfg.val_fraction
     cycles = collect_cycles(buffers)
     if not cycles:
@@ -412,13 +443,23 @@ def train_once(
                 f"{len(shared)} car(s) are in both the training and the validation buffers, e.g. {min(shared)}"
             )
 
-    def split(cyc: list, tag: int = 0) -> tuple[CycleSet, CycleSet]:
-        if held_out is not None:
-            return make_cycle_set(cyc, scales), make_cycle_set(held_out, scales)
-        t_idx, v_idx = split_by_car(cyc, val_fraction, seed, tag)
-        return make_cycle_set([cyc[i] for i in t_idx], scales), make_cycle_set([cyc[i] for i in v_idx], scales)
+    if held_out is None:
+        held_out = [cycles[i] for i in split_by_car(cycles, val_fraction, seed)[1]]
+    val_cars = {c[3] for c in held_out}
+    train_cycles = [c for c in cycles if c[3] not in val_cars]
+    tr, va = make_cycle_set(train_cycles, scales), make_cycle_set(held_out, scales)
+    rerecorded: list[np.ndarray] = []
+    """the weights each re-recording was played under: its policy sets join the training cycles (the validation
+    cars' cycles stay those first recorded, so validation ED compares every epoch on one set)"""
 
-    tr, va = split(cycles)
+    def add_rerecording(w: np.ndarray) -> None:
+        nonlocal tr
+        added = collect_cycles(rerecord(Weights.from_array(w, scales, name, init.feature_set)))
+        train_cycles.extend(c for c in added if c[3] not in val_cars)
+        tr = make_cycle_set(train_cycles, scales)
+        rerecorded.append(np.asarray(w, dtype=np.float64))
+        res.rerecords = len(rerecorded)
+
     fs = init.feature_set
     mask = set_mask(fs).astype(np.float64)
     """learning moves only the weights of the initial reward's feature set"""
@@ -437,6 +478,12 @@ def train_once(
         res.history = read_history(out_dir / "history.csv")[: int(ckpt["epoch"]) + 1]
         first = int(ckpt["epoch"]) + 1
         best = (int(ckpt["best_epoch"]), np.asarray(ckpt["best_theta"], dtype=np.float64))
+        if len(ckpt["rerecorded"]) and rerecord is None:
+            raise InputError(
+                "cannot resume: this training re-recorded its buffers; give the scenarios again", out_dir, "--resume"
+            )
+        for w in ckpt["rerecorded"]:  # recording is deterministic: the same policy sets as before the stop
+            add_rerecording(w)
 
     def log(epoch: int, gnorm: float) -> None:
         nonlocal best
@@ -481,7 +528,7 @@ def train_once(
         if out_dir is not None:  # every file replaced atomically: old or new, whole
             write_weights(out_dir / "weights.toml", res.weights)
             write_history(out_dir / "history.csv", res.history)
-            save_checkpoint(out_dir, epoch, theta, opt, scales, best, cfg.l2)
+            save_checkpoint(out_dir, epoch, theta, opt, scales, best, cfg.l2, rerecorded)
 
     if ckpt is None:
         log(0, float("nan"))
@@ -491,10 +538,7 @@ def train_once(
                 break  # a resumed run whose rule had already fired
             every = cfg.rerecord_every
             if rerecord is not None and every > 0 and epoch > 1 and (epoch - 1) % every == 0:
-                cycles = collect_cycles(rerecord(res.weights))
-                if cycles:
-                    tr, va = split(cycles, epoch)
-                    res.rerecords += 1
+                add_rerecording(res.weights.as_array())
             rng = np.random.default_rng([seed, epoch])
             nb = max(1, math.ceil(tr.n / batch_size))
             off = int(rng.integers(0, batch_size)) if tr.n > batch_size else 0

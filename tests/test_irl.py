@@ -180,6 +180,41 @@ def test_resumed_training_equals_an_uninterrupted_run(tmp_path, tiny_scenario):
         train([b], w, TrainConfig(epochs=2), out_dir=tmp_path / "empty", resume=True)
 
 
+def test_rerecording_adds_the_policy_sets_of_the_learned_reward_and_resumes_alike(tmp_path, tiny_scenario):
+    """Every rerecord_every epochs the demonstrations are played again under the weights chosen so far and their
+    policy sets join the training cycles (the patience count starts again there); a resumed run re-records
+    under the stored weights and ends with the uninterrupted run's weights."""
+    cfg = small_config()
+    w = random_weights(5)
+    jobs = [(tiny_scenario, None)]
+    record(jobs, cfg, w, str(tmp_path / "b.h5"), max_cycles=8)
+    b = read_buffer(tmp_path / "b.h5")
+    calls = []
+
+    def rerec(wt):
+        calls.append(wt.theta)
+        p = tmp_path / f"re{len(calls)}.h5"
+        record(jobs, cfg, wt, str(p), max_cycles=8, overwrite=True)
+        return [read_buffer(p)]
+
+    tc = TrainConfig(epochs=7, batch_size=3, seed=2, rerecord_every=3, patience=0, val_fraction=0.0)
+    full = train([b], w, tc, out_dir=tmp_path / "full", rerecord=rerec)
+    assert full.rerecords == 2 and len(calls) == 2  # before epochs 4 and 7
+    assert calls[0] != tuple(w.theta)
+    n = [h["train_cycles"] for h in full.history]
+    assert n[0] == n[3] < n[4] == n[6] < n[7] and n[4] - n[0] == n[7] - n[4] == b.has_demo.sum()
+    assert [h["stale_epochs"] for h in full.history][4] == 0 == full.history[7]["stale_epochs"]
+    train([b], w, replace(tc, epochs=5), out_dir=tmp_path / "part", rerecord=rerec)
+    resumed = train([b], w, tc, out_dir=tmp_path / "part", rerecord=rerec, resume=True)
+    assert resumed.weights.theta == full.weights.theta and resumed.rerecords == 2
+    with pytest.raises(InputError, match="re-recorded its buffers"):
+        train([b], w, tc, out_dir=tmp_path / "part", resume=True)
+    eager = train([b], w, replace(tc, patience=1, min_ll_gain=10.0), rerecord=rerec)  # no stop before the last
+    assert eager.rerecords == 2 and len(eager.history) - 1 == 7
+    alone = train([b], w, replace(tc, patience=1, min_ll_gain=10.0))  # nothing to re-record with
+    assert alone.rerecords == 0 and len(alone.history) - 1 == 1
+
+
 def test_buffer_holds_each_cycles_own_policy_set(tmp_path, tiny_scenario):
     """Cycles are written in groups after later cycles ran: each must still hold its own policy set."""
     from drive_irl.irl.record import Playback, cycle_times
