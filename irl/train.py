@@ -280,9 +280,8 @@ def stale_epochs(history: list[dict], min_gain: float) -> int:
     likelihood)."""
     best, stale = -math.inf, 0
     for i, r in enumerate(history):
-        if i and r["train_cycles"] != history[i - 1]["train_cycles"]:
-            best, stale = r["train_ll"], 0
-        elif r["train_ll"] > best + min_gain:
+        grew = i > 0 and r["train_cycles"] != history[i - 1]["train_cycles"]
+        if grew or r["train_ll"] > best + min_gain:
             best, stale = r["train_ll"], 0
         else:
             stale += 1
