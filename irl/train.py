@@ -96,6 +96,13 @@ def split_by_car(cycles: list, val_fraction: float, seed: int, tag: int = 0) -> 
     return [i for i, c in enumerate(cycles) if c[3] not in val], [i for i, c in enumerate(cycles) if c[3] in val]
 
 
+def has_validation(buffers: list[Buffer], validation: list[Buffer] | None, cfg: TrainConfig) -> bool:
+    """Whether training holds validation cycles to choose on (as :func:`train_once` finds them)."""
+    if validation:
+        return bool(collect_cycles(validation))
+    return bool(split_by_car(collect_cycles(buffers), cfg.val_fraction, cfg.seed)[1])
+
+
 def make_cycle_set(cycles: list, scales: np.ndarray) -> CycleSet:
     if not cycles:
         return CycleSet(
@@ -357,7 +364,7 @@ def train(
         if was != cfg.l2 or rerecord is not None:  # the search had finished and its winner was training: finish
             strengths = (was,)
     n = len(strengths)
-    search_first = rerecord is not None and n > 1
+    search_first = rerecord is not None and n > 1 and has_validation(buffers, validation, cfg)
     """compare the strengths without re-recording, then train the winner with it"""
     runs = n + 1 if search_first else n
 

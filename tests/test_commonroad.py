@@ -1,3 +1,5 @@
+import concurrent.futures as cf
+import multiprocessing as mp
 import tarfile
 
 import numpy as np
@@ -44,16 +46,19 @@ def test_not_commonroad(tmp_path):
         import_commonroad(p)
 
 
+def _demonstrations(path) -> int:
+    return len(import_commonroad(path).demonstrations)
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not (SHARED / "data/commonroad/ngsim.tar.xz").is_file(), reason="../shared/data absent")
 def test_ngsim_archive(tmp_path, capsys):
     with tarfile.open(SHARED / "data/commonroad/ngsim.tar.xz") as tf:
         members = [m for m in tf.getmembers() if m.name.endswith(".xml")]
         tf.extractall(tmp_path, members=members, filter="data")
-    counts = {}
-    for m in members:
-        sc = import_commonroad(tmp_path / m.name)
-        counts[m.name.split("/")[-1]] = len(sc.demonstrations)
+    with cf.ProcessPoolExecutor(2, mp_context=mp.get_context("fork")) as pool:  # the CI machine's two cores
+        n = pool.map(_demonstrations, [tmp_path / m.name for m in members])
+        counts = {m.name.split("/")[-1]: k for m, k in zip(members, n, strict=True)}
     total = sum(counts.values())
     with capsys.disabled():
         print(f"\nNGSIM: {len(counts)} scenarios, {total} demonstrations of at least 3 s")

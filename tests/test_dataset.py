@@ -74,19 +74,20 @@ def test_a_tiny_real_driver_experiment_from_a_manifest(tmp_path, capsys):
     tc = tmp_path / "t.toml"
     tc.write_text("[train]\nepochs = 4\n")
     args = ["experiment", "ngsim", "--dataset", str(m), "--out", str(tmp_path / "o"), "--max-cycles", "3"]
+    args += ["--random-seed", "7", "--random-seed", "9"]
     code, out, err = run_cli([*args, "--config", str(cfg), "--train-config", str(tc)], capsys)
     assert code == 0, err
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     loc = s["locations"]["us101"]
     assert loc["train_scenarios"] == ["USA_US101-4_1_T-1"] and loc["test_scenarios"] == ["USA_US101-5_1_T-1"]
     red = loc["test"]["reductions"]["irl_random_7"]
-    assert loc["test"]["random_seeds"]["seeds"] == [7, 8, 9, 10, 11]
+    assert loc["test"]["random_seeds"]["seeds"] == [7, 9]
     assert red["vs"] == "random_7" and len(red["optimal_distance_ci"]) == 2 and red["demonstrations"] >= 2
     assert s["cross"]["other"]["test_scenarios"] == ["USA_Lanker-9_1_T-1"]
     assert (tmp_path / "o" / "us101" / "per_cycle.csv").is_file() and (
         tmp_path / "o" / "other" / "per_cycle.csv"
     ).is_file()
-    assert "us101: irl_random over 5 random seeds" in out and "other: irl_expert" in out
+    assert "us101: irl_random over 2 random seeds" in out and "other: irl_expert" in out
     report = (tmp_path / "o" / "report.md").read_text()
     assert "## location us101" in report and "## cross other (weights of us101)" in report
     assert "| constant_velocity |" in report and "seeds pooled" in report

@@ -1,5 +1,6 @@
 """Whatever a user feeds the readers, they return a valid object or raise the project's own error type."""
 
+import inspect
 import json
 import os
 import signal
@@ -411,10 +412,10 @@ def test_repeated_kills_of_a_recording_lose_no_committed_cycle(tmp_path):
     time, and never holds fewer cycles than the writer had reported committed."""
     code = "\n".join(
         [
-            f"import sys; sys.path.insert(0, {str(ROOT)!r})",
+            f"import sys; sys.path.insert(0, {str(ROOT)!r})",  # the writer alone: no test module, no Warp
             "import numpy as np",
-            "from tests.test_reliability import _cycle",
             "from drive_irl.irl.buffer import BufferWriter",
+            *inspect.getsource(_cycle).splitlines(),
             "rng = np.random.default_rng(int(sys.argv[2]))",
             "with BufferWriter(sys.argv[1], {'recording_weights': '[]', 'config': '{}'}, resume=True) as w:",
             "    src, i = w.source_index('s', 'd'), w.cycles_of(0)",
