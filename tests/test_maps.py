@@ -65,6 +65,32 @@ def test_maps_mean_what_they_say():
     assert mid[CH_LANE_CENTER] == pytest.approx(0.5, abs=0.05)
 
 
+@pytest.mark.parametrize("kind", ["highway", "curvy"])
+def test_the_seam_between_neighbouring_lanes_is_road_without_a_curb(kind):
+    """Where two lanes meet, the map is drivable and far from a curb: a lane change crosses road, not a gap
+    (a cell owned by the other lane's sample was left undrivable, and its curb channel near 1)."""
+    from scipy.spatial import cKDTree
+
+    from drive_irl.world.generators import make
+    from drive_irl.world.maps import RoadMap
+
+    sc = make(kind, 3, length_m=300.0)
+    fmap = RoadMap(sc).dense()
+    seam = []
+    for i, la in enumerate(sc.lanes):
+        for lb in sc.lanes[i + 1 :]:
+            t = np.linspace(0, len(la.centerline) - 1, 10 * len(la.centerline))
+            a = np.stack([np.interp(t, np.arange(len(la.centerline)), la.centerline[:, k]) for k in (0, 1)], axis=1)
+            d, j = cKDTree(lb.centerline).query(a)
+            side = np.abs(d - 0.5 * (la.width_m[0] + lb.width_m[0])) < 0.2  # neighbours, side by side
+            seam.append(0.5 * (a[side] + lb.centerline[j[side]]))
+    seam = np.concatenate(seam)
+    assert len(seam) > 500
+    m = bilinear(fmap, seam[:, 0], seam[:, 1])
+    assert np.all(m[:, CH_DRIVABLE] >= 0.5)
+    assert np.mean(m[:, CH_CURB]) < 0.05
+
+
 def test_target_speed_follows_curvature():
     feat = FeatureConfig()
     r = 30.0

@@ -204,6 +204,7 @@ class RoadMap:
             if np.any(lane_of[hits] != lane_of[e]):
                 self._s["end"][e] = False
         self._s_ij = self._cells_of(self._s["p"])
+        self._tree = cKDTree(self._s["p"])
         self._edges = [self._cells_of(_densify(e, res / 2)) for e in sc.road_edges]
         wmax = float(self._s["w"].max())
         self.pad = int(np.ceil((wmax + feat.curb_range_m) / res)) + 8
@@ -212,6 +213,24 @@ class RoadMap:
         self._tiles: OrderedDict[tuple[int, int], np.ndarray | None] = OrderedDict()
         self.max_tiles = 1024
         """tiles kept (least recently used go first); float16 tiles of TILE^2 x C cells, 256 KiB each at TILE 128"""
+
+    def _in_a_lane(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """(n,) bool: whether each point lies within some lane, by the rule of a cell's own sample: at most half
+        the lane's width across a sample's tangent where the point lies beside that sample (within a cell along
+        it), at most half the width from the sample beyond a lane's end."""
+        s, res = self._s, self.resolution
+        pts = np.stack([x, y], axis=1)
+        near = self._tree.query_ball_point(pts, r=float(s["w"].max()) / 2 + res)
+        cell = np.repeat(np.arange(len(pts)), [len(h) for h in near])
+        smp = np.fromiter((i for h in near for i in h), dtype=np.int64, count=len(cell))
+        d = pts[cell] - s["p"][smp]
+        tx, ty = s["t"][smp, 0], s["t"][smp, 1]
+        along, lat = d[:, 0] * tx + d[:, 1] * ty, np.abs(tx * d[:, 1] - ty * d[:, 0])
+        half = s["w"][smp] / 2 + 1e-6
+        ok = np.where(s["end"][smp], np.hypot(d[:, 0], d[:, 1]) <= half, (np.abs(along) <= res) & (lat <= half))
+        out = np.zeros(len(pts), bool)
+        out[cell[ok]] = True
+        return out
 
     def _cells_of(self, p: np.ndarray) -> np.ndarray:
         """(n, 2) int64 global cell indices (ix, iy) of world points, nearest cell centre."""
@@ -281,6 +300,13 @@ class RoadMap:
             half = s["w"][nearest] / 2
             offset = np.clip(signed / half, -1.0, 1.0)
             drivable = dist <= half + 1e-6
+            # A cell is owned by the nearest sample's cell, which on the seam between two lanes can be the other
+            # lane's: the cells along the seam are drivable where they lie within any lane.
+            rim = ~drivable & ndimage.binary_dilation(drivable, np.ones((3, 3), bool))
+            if rim.any():
+                rj, ri = np.nonzero(rim)
+                inside = self._in_a_lane(gx[ri], gy[rj])
+                drivable[rj[inside], ri[inside]] = True
             # Curb: distance to the edge of the drivable area and to every explicit road edge.
             d_edge = ndimage.distance_transform_edt(drivable) * res
             edge_mask = np.zeros((pny, pnx), dtype=bool)
