@@ -1049,7 +1049,12 @@ def diagnose_cmd(
 @app.command("demo")
 def demo_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("demo_out"),
-    quick: Annotated[bool, typer.Option("--quick", help="Short segments (about 70 s on 2 CPU cores).")] = False,
+    quick: Annotated[
+        bool,
+        typer.Option(
+            "--quick", help="Short segments, two random seeds, the configured prior strength (no search): a first look."
+        ),
+    ] = False,
     device: DeviceOpt = "cpu",
     rerecord_every: Annotated[
         int | None,

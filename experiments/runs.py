@@ -71,7 +71,8 @@ class DemoSettings:
             max_cycles=40,
             eval_cycles=40,
             stride=2,
-            train=replace(TrainConfig(), epochs=40),
+            random_seeds=(7, 8),
+            train=replace(TrainConfig(), epochs=40, l2_search=False),
         )
 
 
