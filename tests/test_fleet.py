@@ -53,7 +53,8 @@ def test_two_workers_record_what_one_process_records_with_a_worker_killed(scenar
         [sys.executable, "-m", "drive_irl.cli.main", "record", *args, "--workers", "2", "--out", str(d / "two.h5")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    killed, deadline = None, time.time() + 240
+    # the workers start Ray, import and load the kernels before their first task: minutes on a loaded machine
+    killed, deadline = None, time.time() + 540
     while fleet.poll() is None and killed is None and time.time() < deadline:
         for f in (d / "two.h5.shards").glob("shard-*.h5.*.tmp") if (d / "two.h5.shards").is_dir() else ():
             m = re.search(r"\.h5\.(\d+)\.tmp$", f.name)
