@@ -954,7 +954,7 @@ def evaluate_cmd(
     from drive_irl.irl.evaluate import evaluate, summarize, write_per_cycle
     from drive_irl.irl.plots import evaluation_figures
     from drive_irl.planner_warp.frames import FrameLog
-    from drive_irl.viz.report import evaluation_markdown, metres, write_report
+    from drive_irl.viz.report import along_across, evaluation_markdown, metres, write_report
     from drive_irl.world.scenario import write_scenario
 
     ws = _named_weights(weights)
@@ -986,8 +986,9 @@ def evaluate_cmd(
     for n, r in summary["reward_functions"].items():
         typer.echo(
             f"{n}: {r['cycles']} cycles, optimal-policy distance {r['mean_optimal_distance']:.3f} "
-            f"+/- {r['std_optimal_distance']:.3f} m, expected {r['mean_expected_distance']:.3f} m, closest of its "
-            f"policies {metres(r.get('mean_closest_distance'))} m"
+            f"+/- {r['std_optimal_distance']:.3f} m ({along_across(r)} m along / across the human's heading), "
+            f"expected {r['mean_expected_distance']:.3f} m, closest of its policies "
+            f"{metres(r.get('mean_closest_distance'))} m"
             + (
                 f", {r['vehicle_collision_cycles']} colliding with a vehicle ({r['follower_contact_cycles']} more "
                 "only run into by a replayed follower)"

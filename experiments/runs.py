@@ -34,7 +34,7 @@ from drive_irl.irl.evaluate import bootstrap_reduction, evaluate, summarize, wri
 from drive_irl.irl.plots import evaluation_figures, training_figure
 from drive_irl.irl.record import record, rerecorder
 from drive_irl.irl.train import chosen_line, train
-from drive_irl.viz.report import contacts, evaluation_markdown, metres, reduction_rows, write_report
+from drive_irl.viz.report import along_across, contacts, evaluation_markdown, metres, reduction_rows, write_report
 from drive_irl.world.generators import make
 from drive_irl.world.scenario import Scenario, read_scenario
 
@@ -249,13 +249,14 @@ def run_demo(
             f"Training segment `{train_sc.id}`, test segment `{test_sc.id}`.",
             "",
             "| reward function | cycles | mean optimal distance [m] | std [m] | mean expected distance [m] "
-            "| closest policy of its set [m] | collisions / follower contacts |",
-            "|---|---|---|---|---|---|---|",
+            "| along / across the human's heading [m] | closest policy of its set [m] "
+            "| collisions / follower contacts |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for n, r in s["reward_functions"].items():
             report.append(
                 f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | "
-                f"{r['std_optimal_distance']:.3f} | {r['mean_expected_distance']:.3f} | "
+                f"{r['std_optimal_distance']:.3f} | {r['mean_expected_distance']:.3f} | {along_across(r)} | "
                 f"{metres(r.get('mean_closest_distance'))} | {contacts(r)} |"
             )
         report.append("")
@@ -542,11 +543,14 @@ def dataset_report(summary: dict) -> str:
         t = e["test"]
         lines += [f"## {title}", "", f"Test scenarios: {', '.join(e['test_scenarios'])}.", ""]
         lines += [
-            "| reward function or baseline | cycles | mean optimal distance [m] | collisions / follower contacts |",
-            "|---|---|---|---|",
+            "| reward function or baseline | cycles | mean optimal distance [m] | along / across the human's heading "
+            "[m] | collisions / follower contacts |",
+            "|---|---|---|---|---|",
         ]
         for n, r in t["reward_functions"].items():
-            lines.append(f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | {contacts(r)} |")
+            lines.append(
+                f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | {along_across(r)} | {contacts(r)} |"
+            )
         lines += ["", *reduction_rows(t["reductions"], "cars")]
         sp = t.get("random_seeds")
         if sp and sp.get("pooled"):

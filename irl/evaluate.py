@@ -34,7 +34,9 @@ def evaluate(
 ) -> dict[str, dict[str, np.ndarray]]:
     """Per reward function and cycle: distance of the optimal policy to the odometry, expected distance, the
     distance of the closest policy of the reward's own policy set, expected value under the expert reward (all
-    distances time-averaged over the horizon, metres), whether the optimal policy, driven over the horizon at
+    distances time-averaged over the horizon, metres), the optimal policy's position error split along and across
+    the human's heading (``optimal_along``, ``optimal_across``: :func:`error_split`), whether the optimal policy,
+    driven over the horizon at
     sub-step resolution, touches one of the cycle's vehicles (``vehicle_collision``, 1 / 0) or only a replayed
     follower runs into it (``follower_contact``; world.traffic.hits tells them apart), and which cycle it was
     (scenario, demonstration, cycle index, t). Every reward function
@@ -48,6 +50,8 @@ def evaluate(
     total = sum(len(t) for *_, t in plan) * len(weights)
     keys = (
         "optimal_distance",
+        "optimal_along",
+        "optimal_across",
         "expected_distance",
         "closest_distance",
         "expected_expert_value",
@@ -56,6 +60,7 @@ def evaluate(
     )
     out = {name: {k: [] for k in keys} for name in weights}
     base = {name: [] for name in BASELINES}
+    base_split = {name: ([], []) for name in ("constant_velocity", "ctrv")}
     where: dict[str, list] = {"scenario": [], "demonstration": [], "cycle": [], "t": []}
     theta_e = None if expert is None else expert.as_array().astype(np.float64)
     frames_of = frames_of or next(iter(weights), None)
@@ -83,7 +88,7 @@ def evaluate(
     # the optimal policies are checked for contact where vehicles are uploaded
     among = [bool(sc.vehicles) and cfg.traffic.max_vehicles > 0 for sc, _ in groups]
     pb = Playback([sc for sc, _ in groups], cfg, device, batch) if stream else None
-    cycles = pb.cycles(stream, trajectories=frames is not None or any(among)) if pb else iter(())
+    cycles = pb.cycles(stream, trajectories=True) if pb else iter(())
     for (g, name, k), cyc in zip(meta, cycles, strict=True):
         sc = groups[g][0]
         d, t, _c = group_items[g][k]
@@ -111,17 +116,23 @@ def evaluate(
         r["closest_distance"].append(float(dist.min()))
         ev = np.nan if theta_e is None else float(p @ -(ps.features.astype(np.float64) @ theta_e))
         r["expected_expert_value"].append(ev)
+        seg = execute(ps, start, horizon, cfg)  # index 0: the start, then the sub-step times
+        along, across = error_split(seg["x"][1:], seg["y"][1:], d.odometry, t, cfg)
+        r["optimal_along"].append(along)
+        r["optimal_across"].append(across)
         hit, rear = False, False
         if among[g] and cyc.traffic is not None:
-            seg = execute(ps, start, horizon, cfg)  # index 0: the start, then the sub-step times
             hit, rear = (bool(h) for h in hits({q: seg[q][1:] for q in ("x", "y", "yaw")}, cyc.traffic, cfg))
         r["vehicle_collision"].append(float(hit))
         r["follower_contact"].append(float(rear))
     for g, items in enumerate(group_items):
         base["oracle"] += closest[g].tolist()
         for d, t, _c in items:
-            base["constant_velocity"].append(extrapolation_distance(d.odometry, t, cfg, turn=False))
-            base["ctrv"].append(extrapolation_distance(d.odometry, t, cfg, turn=True))
+            for name, turn in (("constant_velocity", False), ("ctrv", True)):
+                base[name].append(extrapolation_distance(d.odometry, t, cfg, turn))
+                x, y, _ = extrapolate(d.odometry, t, cfg, turn)
+                for part, v in zip(base_split[name], error_split(x, y, d.odometry, t, cfg), strict=True):
+                    part.append(v)
     n = len(where["t"])
     ok = np.ones(n, dtype=bool)
     for r in out.values():
@@ -137,6 +148,9 @@ def evaluate(
     for name, v in base.items():  # only the columns that have a meaning for a baseline
         res[name] = {"optimal_distance": np.asarray(v, dtype=np.float64).reshape(n)[ok]}
         res[name]["expected_distance"] = res[name]["closest_distance"] = res[name]["optimal_distance"]
+        if name in base_split:
+            for k, part in zip(("optimal_along", "optimal_across"), base_split[name], strict=True):
+                res[name][k] = np.asarray(part, dtype=np.float64).reshape(n)[ok]
         res[name]["expected_expert_value"] = np.zeros(0)
         res[name].update({k: np.asarray(v)[ok] for k, v in where.items()})
         res[name]["left_out"] = np.asarray(int(n - ok.sum()))
@@ -150,13 +164,30 @@ v tan(delta) / L), scored by the planner's own projection distance; and the clos
 proposed in that cycle under any of the evaluated reward functions."""
 
 
-def extrapolation_distance(odometry: Odometry, t0: float, cfg: Config, turn: bool) -> float:
-    """Time-averaged projection distance [m] (the planner's: sum over sub-steps of alpha^t (position error + w_yaw
-    yaw error^2) dt, over the horizon) of the human's start state extrapolated with constant speed and heading,
-    or, with ``turn``, constant turn rate (CTRV)."""
+def substep_offsets(cfg: Config) -> np.ndarray:
+    """(H n_sub,) the sub-step times of a cycle after its start [s]."""
     pc = cfg.planner
-    dt = pc.transition_s / pc.substeps
-    tau = dt * np.arange(1, pc.horizon_steps * pc.substeps + 1)
+    return pc.transition_s / pc.substeps * np.arange(1, pc.horizon_steps * pc.substeps + 1)
+
+
+def error_split(x: np.ndarray, y: np.ndarray, odometry: Odometry, t0: float, cfg: Config) -> tuple[float, float]:
+    """A path's position error against the human (x, y [m] at the sub-step times of the cycle starting at t0),
+    split along and across the human's heading, each integrated like the projection distance (sum of alpha^t
+    |component| dt over the horizon, without the yaw term) and time-averaged [m]: along is the speed profile's
+    share, across the line's. The distance's position term lies between the larger of the two and their sum."""
+    pc = cfg.planner
+    tau = substep_offsets(cfg)
+    o = odometry.at(np.minimum(t0 + tau, odometry.t[-1]), ("x", "y", "yaw"))
+    ex, ey = np.asarray(x, dtype=np.float64) - o["x"], np.asarray(y, dtype=np.float64) - o["y"]
+    c, s = np.cos(o["yaw"]), np.sin(o["yaw"])
+    w = pc.projection_discount**tau * (pc.transition_s / pc.substeps) / pc.horizon_s
+    return float(w @ np.abs(ex * c + ey * s)), float(w @ np.abs(-ex * s + ey * c))
+
+
+def extrapolate(odometry: Odometry, t0: float, cfg: Config, turn: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, yaw) at the sub-step times of the human's start state extrapolated with constant speed and heading,
+    or, with ``turn``, constant turn rate (CTRV: v tan(delta) / L)."""
+    tau = substep_offsets(cfg)
     s0 = odometry.at(t0)
     x0, y0, yaw0, v0, d0 = (float(s0[k][0]) for k in ("x", "y", "yaw", "v", "delta"))
     w = v0 * np.tan(d0) / cfg.vehicle.wheelbase_m if turn else 0.0
@@ -166,6 +197,16 @@ def extrapolation_distance(odometry: Odometry, t0: float, cfg: Config, turn: boo
         y = y0 - v0 / w * (np.cos(yaw) - np.cos(yaw0))
     else:
         x, y = x0 + v0 * tau * np.cos(yaw0), y0 + v0 * tau * np.sin(yaw0)
+    return x, y, yaw
+
+
+def extrapolation_distance(odometry: Odometry, t0: float, cfg: Config, turn: bool) -> float:
+    """Time-averaged projection distance [m] (the planner's: sum over sub-steps of alpha^t (position error + w_yaw
+    yaw error^2) dt, over the horizon) of :func:`extrapolate`."""
+    pc = cfg.planner
+    dt = pc.transition_s / pc.substeps
+    tau = substep_offsets(cfg)
+    x, y, yaw = extrapolate(odometry, t0, cfg, turn)
     o = odometry.at(np.minimum(t0 + tau, odometry.t[-1]), ("x", "y", "yaw"))
     dyaw = (yaw - o["yaw"] + np.pi) % (2 * np.pi) - np.pi
     err = np.hypot(x - o["x"], y - o["y"]) + pc.projection_yaw_weight_m * dyaw**2
@@ -188,14 +229,16 @@ def bootstrap_reduction(
 
 
 def write_per_cycle(path: str | Path, results: dict[str, dict[str, np.ndarray]]) -> None:
-    """per_cycle.csv (docs/formats.md): where each cycle is, then every reward's optimal-policy distance;
-    replaced atomically."""
+    """per_cycle.csv (docs/formats.md): where each cycle is, then every reward's optimal-policy distance, then
+    its split along and across the human's heading where there is one; replaced atomically."""
     names = list(results)
+    split = [n for n in names if "optimal_along" in results[n]]
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     with tmp.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["scenario", "demonstration", "cycle", "t", *[f"{n}_distance" for n in names]])
+        parts = [f"{n}_{k}" for n in split for k in ("along", "across")]
+        w.writerow(["scenario", "demonstration", "cycle", "t", *[f"{n}_distance" for n in names], *parts])
         if names:
             first = results[names[0]]
             for i in range(len(first["t"])):
@@ -207,6 +250,7 @@ def write_per_cycle(path: str | Path, results: dict[str, dict[str, np.ndarray]])
                         round(float(first["t"][i]), 3),
                     ]
                     + [round(float(results[n]["optimal_distance"][i]), 6) for n in names]
+                    + [round(float(results[n][f"optimal_{k}"][i]), 6) for n in split for k in ("along", "across")]
                 )
     tmp.replace(path)
 
@@ -223,6 +267,9 @@ def summarize(results: dict[str, dict[str, np.ndarray]], pairs: dict[str, str] |
             "std_optimal_distance": float(od.std()) if len(od) else None,
             "mean_expected_distance": float(r["expected_distance"].mean()) if len(od) else None,
         }
+        if "optimal_along" in r:
+            rf[name]["mean_optimal_along"] = float(r["optimal_along"].mean()) if len(od) else None
+            rf[name]["mean_optimal_across"] = float(r["optimal_across"].mean()) if len(od) else None
         if "closest_distance" in r:
             rf[name]["mean_closest_distance"] = float(r["closest_distance"].mean()) if len(od) else None
         if "vehicle_collision" in r:

@@ -314,7 +314,7 @@ def test_killed_recording_leaves_a_readable_buffer_that_train_accepts(tmp_path):
 def test_evaluate_summarizes_reward_functions(tmp_path, tiny_scenario, capsys):
     from drive_irl.irl.evaluate import evaluate, summarize
 
-    cfg = small_config()
+    cfg = small_config(projection_yaw_weight_m=0.0)  # the distance is then the position term alone
     expert = load_weights(configs_dir() / "weights" / "expert.toml")
     ws = {"expert": expert, "random": random_weights(1), "irl_random": random_weights(2)}
     res = evaluate([(tiny_scenario, None)], cfg, ws, expert, max_cycles=5)
@@ -323,6 +323,13 @@ def test_evaluate_summarizes_reward_functions(tmp_path, tiny_scenario, capsys):
         r = s["reward_functions"][name]
         assert r["cycles"] == 5 and r["mean_optimal_distance"] >= 0 and r["std_optimal_distance"] >= 0
         assert r["mean_expected_distance"] > 0
+    # the error along and across the human's heading: the distance lies between the larger part and their sum
+    # (the parts from the selected policy driven again in float64, the distance from the kernels' float32)
+    for name in (*ws, "constant_velocity", "ctrv"):
+        d, al, ac = (res[name][k] for k in ("optimal_distance", "optimal_along", "optimal_across"))
+        assert np.all(np.maximum(al, ac) <= d * 1.001 + 1e-3) and np.all(d <= (al + ac) * 1.001 + 1e-3), name
+        assert s["reward_functions"][name]["mean_optimal_along"] == pytest.approx(al.mean())
+    assert "optimal_along" not in res["oracle"] and "mean_optimal_along" not in s["reward_functions"]["oracle"]
     assert s["reductions"]["irl_random"]["vs"] == "random"
     red = s["reductions"]["irl_random"]["optimal_distance"]
     want = (
@@ -350,7 +357,9 @@ def test_evaluate_summarizes_reward_functions(tmp_path, tiny_scenario, capsys):
     lines = (tmp_path / "per_cycle.csv").read_text().splitlines()
     assert lines[0] == (
         "scenario,demonstration,cycle,t,expert_distance,random_distance,irl_random_distance,"
-        "constant_velocity_distance,ctrv_distance,oracle_distance"
+        "constant_velocity_distance,ctrv_distance,oracle_distance,expert_along,expert_across,random_along,"
+        "random_across,irl_random_along,irl_random_across,constant_velocity_along,constant_velocity_across,"
+        "ctrv_along,ctrv_across"
     )
     assert len(lines) == 6
 
@@ -661,8 +670,8 @@ def test_validation_holds_out_whole_cars_and_the_weights_are_the_epoch_it_prefer
     np.testing.assert_allclose(back.theta, res.weights.theta, rtol=1e-6)
 
 
-def test_extrapolation_baselines_score_a_driver_who_keeps_speed_and_turn_rate_as_zero():
-    from drive_irl.irl.evaluate import extrapolation_distance
+def test_extrapolation_baselines_score_a_driver_who_keeps_speed_and_turn_rate_as_zero_and_split_the_error():
+    from drive_irl.irl.evaluate import error_split, extrapolate, extrapolation_distance
     from drive_irl.world.odometry import Odometry
 
     cfg = small_config()
@@ -671,7 +680,7 @@ def test_extrapolation_baselines_score_a_driver_who_keeps_speed_and_turn_rate_as
     yaw = 0.3 + w * t
     circle = {"t": t, "x": v / w * np.sin(yaw), "y": -v / w * np.cos(yaw), "yaw": yaw, "v": np.full_like(t, v)}
     circle["delta"] = np.full_like(t, np.arctan(w * cfg.vehicle.wheelbase_m / v))
-    od = Odometry.from_columns(circle, "circle")
+    od = od_circle = Odometry.from_columns(circle, "circle")
     assert extrapolation_distance(od, 2.0, cfg, turn=True) < 1e-3
     cv = extrapolation_distance(od, 2.0, cfg, turn=False)
     # straight on from the circle: the gap to the arc's point at the same time, plus the yaw term
@@ -679,12 +688,24 @@ def test_extrapolation_baselines_score_a_driver_who_keeps_speed_and_turn_rate_as
     tau = pc.transition_s / pc.substeps * np.arange(1, pc.horizon_steps * pc.substeps + 1)
     r = v / w
     gap = np.hypot(v * tau - r * np.sin(w * tau), r * (1 - np.cos(w * tau)))
-    gap += pc.projection_yaw_weight_m * (w * tau) ** 2
+    yaw_term = pc.projection_yaw_weight_m * (w * tau) ** 2
+    gap += yaw_term
     want = np.sum(pc.projection_discount**tau * gap) * pc.transition_s / pc.substeps / pc.horizon_s
+    want_yaw = np.sum(pc.projection_discount**tau * yaw_term) * pc.transition_s / pc.substeps / pc.horizon_s
     assert cv == pytest.approx(want, rel=1e-3)
     line = {k: (t if k == "t" else 5.0 * t if k == "x" else np.zeros_like(t)) for k in ("t", "x", "y", "yaw")}
     od = Odometry.from_columns({**line, "v": np.full_like(t, 5.0), "delta": np.zeros_like(t)}, "line")
     assert extrapolation_distance(od, 1.0, cfg, turn=False) < 1e-9
+    # a driver who brakes on a straight line: constant velocity is off along the heading only, by the
+    # integral of 0.5 b tau^2; around the circle CV's error splits into both parts
+    b = 1.0
+    brake = {"t": t, "x": 15.0 * t - 0.5 * b * t**2, "y": np.zeros_like(t), "yaw": np.zeros_like(t)}
+    od = Odometry.from_columns({**brake, "v": 15.0 - b * t, "delta": np.zeros_like(t)}, "brake")
+    along, across = error_split(*extrapolate(od, 2.0, cfg, turn=False)[:2], od, 2.0, cfg)
+    want = np.sum(pc.projection_discount**tau * 0.5 * b * tau**2) * pc.transition_s / pc.substeps / pc.horizon_s
+    assert along == pytest.approx(want, rel=1e-6) and across < 1e-9
+    along, across = error_split(*extrapolate(od_circle, 2.0, cfg, turn=False)[:2], od_circle, 2.0, cfg)
+    assert along > 0 and across > 0 and max(along, across) <= cv <= along + across + want_yaw
 
 
 def test_prior_chosen_on_validation_and_unidentified_weights_reported(tmp_path, tiny_scenario):

@@ -83,6 +83,11 @@ def metres(x: float | None) -> str:
     return "-" if x is None else f"{x:.3f}"
 
 
+def along_across(r: dict) -> str:
+    """The optimal policy's error along / across the human's heading for a table, '-' where there is none."""
+    return f"{metres(r.get('mean_optimal_along'))} / {metres(r.get('mean_optimal_across'))}"
+
+
 def evaluation_markdown(summary: dict, figures: list[Path], title: str) -> str:
     """report.md of ``drive-irl evaluate``: every reward function and baseline, the reductions with their 95 %
     intervals, the figures."""
@@ -90,13 +95,13 @@ def evaluation_markdown(summary: dict, figures: list[Path], title: str) -> str:
         f"# {title}",
         "",
         "| reward function or baseline | cycles | mean optimal distance [m] | std [m] "
-        "| closest policy of its set [m] | collisions / follower contacts |",
-        "|---|---|---|---|---|---|",
+        "| along / across the human's heading [m] | closest policy of its set [m] | collisions / follower contacts |",
+        "|---|---|---|---|---|---|---|",
     ]
     for n, r in summary["reward_functions"].items():
         lines.append(
             f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | {r['std_optimal_distance']:.3f} "
-            f"| {metres(r.get('mean_closest_distance'))} | {contacts(r)} |"
+            f"| {along_across(r)} | {metres(r.get('mean_closest_distance'))} | {contacts(r)} |"
         )
     if summary["reductions"]:
         lines += ["", *reduction_rows(summary["reductions"])]
