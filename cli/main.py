@@ -1053,7 +1053,9 @@ def demo_cmd(
     quick: Annotated[
         bool,
         typer.Option(
-            "--quick", help="Short segments, two random seeds, the configured prior strength (no search): a first look."
+            "--quick",
+            help="Short segments, two random seeds, the configured prior strength (no search): a first look "
+            "(676 s on a 2-core CPU).",
         ),
     ] = False,
     device: DeviceOpt = "cpu",
