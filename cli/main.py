@@ -1019,7 +1019,7 @@ def diagnose_cmd(
     iterations: Annotated[int, typer.Option("--iterations", min=0, max=1_000_000, help="Search steps.")] = 600,
     seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the search and of its held-out split.")] = 0,
     feature_set: Annotated[
-        str, typer.Option("--feature-set", help="The weights the search may move: base or style.")
+        str, typer.Option("--feature-set", help="The weights the search may move: base, style or traffic.")
     ] = "style",
     out: Annotated[Path | None, typer.Option("--out", help="Write the figures as JSON.")] = None,
 ):

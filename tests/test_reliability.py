@@ -232,13 +232,17 @@ def test_sigint_during_record_and_train_keeps_whole_files(tmp_path):
     buf = tmp_path / "b.h5"
     p = _cli(["record", "--scenario", sc, "--config", cfgp, "--out", buf], env)
     deadline = time.time() + 120
-    while time.time() < deadline:  # until the first cycles are flushed (however loaded the machine is)
+    while time.time() < deadline and p.poll() is None:  # until the first cycles are committed
+        # the committed counter alone: reading the whole growing buffer takes longer and longer on a loaded
+        # machine, and fails whenever it overlaps a flush, so the recording could end before one read succeeds
         try:
-            if read_buffer(buf).n_cycles >= 1:
-                break
-        except InputError:  # not there yet, or caught between two flushes
+            with h5py.File(buf, "r", locking=False) as f:
+                if int(f.attrs["n_cycles"]) >= 1:
+                    break
+        except (OSError, KeyError):  # not there yet, or caught in the middle of a flush
             pass
         time.sleep(0.1)
+    assert p.poll() is None, "the recording ended before it could be interrupted"
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130 and "--resume" in err and "Traceback" not in err
