@@ -1019,19 +1019,31 @@ def diagnose_cmd(
     iterations: Annotated[int, typer.Option("--iterations", min=0, max=1_000_000, help="Search steps.")] = 600,
     seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the search and of its held-out split.")] = 0,
     feature_set: Annotated[
-        str, typer.Option("--feature-set", help="The weights the search may move: base, style or traffic.")
-    ] = "style",
+        str | None,
+        typer.Option(
+            "--feature-set",
+            help="The weights the search may move: base, style or traffic (default: the [features] set the "
+            "buffers were recorded with, the widest where they differ).",
+        ),
+    ] = None,
     out: Annotated[Path | None, typer.Option("--out", help="Write the figures as JSON.")] = None,
 ):
     """How close can a linear reward bring the optimal policy to the human on these policy sets?"""
-    _feature_set(feature_set, "--feature-set")
+    if feature_set is not None:
+        _feature_set(feature_set, "--feature-set")
     if out:
         _out_file(out, (".json",))  # before the search runs
+    from drive_irl.config import FeatureConfig
     from drive_irl.irl.buffer import read_buffer
     from drive_irl.irl.diagnose import diagnose
+    from drive_irl.layout import FEATURE_SETS
 
     ws = _named_weights(weights or [])
     bufs = [read_buffer(b) for b in buffers]
+    if feature_set is None:
+        recorded = [json.loads(b.attrs["config"]).get("features", {}).get("set") for b in bufs]
+        known = [s for s in recorded if s in FEATURE_SETS] or [FeatureConfig().set]
+        feature_set = max(known, key=list(FEATURE_SETS).index)
     with progress_bar(iterations, "search") as cb:
         r = diagnose(bufs, ws, iterations, seed, cb, feature_set)
     c = r["linear_ceiling"]

@@ -732,3 +732,21 @@ def test_prior_chosen_on_validation_and_unidentified_weights_reported(tmp_path, 
     base = train([b], random_weights(0), TrainConfig(epochs=3, patience=0, l2_search=False))
     outside = [n for n in FEATURE_SETS["style"] if n not in FEATURE_SETS["base"]]
     assert all(base.weights.theta[FEATURE_INDEX[n]] == 0 for n in outside)
+
+
+def test_diagnose_searches_the_feature_set_the_buffers_were_recorded_with(tmp_path, tiny_scenario, capsys):
+    from drive_irl.config import FeatureConfig
+
+    from .conftest import run_cli
+
+    base = small_config(horizon_steps=4, substeps=5)
+    for name, fs in (("s.h5", "style"), ("t.h5", "traffic")):
+        cfg = replace(base, features=FeatureConfig(set=fs))
+        record([(tiny_scenario, None)], cfg, random_weights(3, fs), str(tmp_path / name), max_cycles=6)
+    runs = {"style": ["s.h5"], "traffic": ["s.h5", "t.h5"], "base": ["t.h5", "--feature-set", "base"]}
+    for want, args in runs.items():
+        out = tmp_path / f"{want}.json"
+        argv = [tmp_path / a if a.endswith(".h5") else a for a in args]
+        code, _, err = run_cli(["diagnose", *argv, "--iterations", "3", "--out", out], capsys)
+        assert code == 0, err
+        assert json.loads(out.read_text())["linear_ceiling"]["feature_set"] == want  # the widest where they differ
