@@ -1041,8 +1041,7 @@ def diagnose_cmd(
     ws = _named_weights(weights or [])
     bufs = [read_buffer(b) for b in buffers]
     if feature_set is None:
-        recorded = [json.loads(b.attrs["config"]).get("features", {}).get("set") for b in bufs]
-        known = [s for s in recorded if s in FEATURE_SETS] or [FeatureConfig().set]
+        known = [b.feature_set for b in bufs if b.feature_set in FEATURE_SETS] or [FeatureConfig().set]
         feature_set = max(known, key=list(FEATURE_SETS).index)
     with progress_bar(iterations, "search") as cb:
         r = diagnose(bufs, ws, iterations, seed, cb, feature_set)

@@ -414,6 +414,11 @@ class Buffer:
         planner = json.loads(self.attrs["config"])["planner"]
         return planner["horizon_steps"] * planner["transition_s"]
 
+    @property
+    def feature_set(self) -> str | None:
+        """The ``[features] set`` the recording planner's configuration named (None where it names none)."""
+        return json.loads(self.attrs["config"]).get("features", {}).get("set")
+
     def valid_cycles(self):
         """Per cycle with at least one policy: (features, projection distance, demonstration indices)."""
         for c in range(self.n_cycles):

@@ -129,10 +129,10 @@ def evaluate(
         base["oracle"] += closest[g].tolist()
         for d, t, _c in items:
             for name, turn in (("constant_velocity", False), ("ctrv", True)):
-                base[name].append(extrapolation_distance(d.odometry, t, cfg, turn))
-                x, y, _ = extrapolate(d.odometry, t, cfg, turn)
-                for part, v in zip(base_split[name], error_split(x, y, d.odometry, t, cfg), strict=True):
-                    part.append(v)
+                dist, along, across = extrapolation_scores(d.odometry, t, cfg, turn)
+                base[name].append(dist)
+                base_split[name][0].append(along)
+                base_split[name][1].append(across)
     n = len(where["t"])
     ok = np.ones(n, dtype=bool)
     for r in out.values():
@@ -170,18 +170,27 @@ def substep_offsets(cfg: Config) -> np.ndarray:
     return pc.transition_s / pc.substeps * np.arange(1, pc.horizon_steps * pc.substeps + 1)
 
 
+def _human_over_horizon(odometry: Odometry, t0: float, cfg: Config) -> tuple[dict, np.ndarray]:
+    """The human's (x, y, yaw) at the sub-step times of the cycle starting at t0 (the recording's last pose past
+    its end), and each sub-step's weight in a time-averaged projection integral (alpha^t dt / horizon)."""
+    pc = cfg.planner
+    tau = substep_offsets(cfg)
+    o = odometry.at(np.minimum(t0 + tau, odometry.t[-1]), ("x", "y", "yaw"))
+    return o, pc.projection_discount**tau * (pc.transition_s / pc.substeps) / pc.horizon_s
+
+
+def _split(x: np.ndarray, y: np.ndarray, o: dict, w: np.ndarray) -> tuple[float, float]:
+    ex, ey = np.asarray(x, dtype=np.float64) - o["x"], np.asarray(y, dtype=np.float64) - o["y"]
+    c, s = np.cos(o["yaw"]), np.sin(o["yaw"])
+    return float(w @ np.abs(ex * c + ey * s)), float(w @ np.abs(-ex * s + ey * c))
+
+
 def error_split(x: np.ndarray, y: np.ndarray, odometry: Odometry, t0: float, cfg: Config) -> tuple[float, float]:
     """A path's position error against the human (x, y [m] at the sub-step times of the cycle starting at t0),
     split along and across the human's heading, each integrated like the projection distance (sum of alpha^t
     |component| dt over the horizon, without the yaw term) and time-averaged [m]: along is the speed profile's
     share, across the line's. The distance's position term lies between the larger of the two and their sum."""
-    pc = cfg.planner
-    tau = substep_offsets(cfg)
-    o = odometry.at(np.minimum(t0 + tau, odometry.t[-1]), ("x", "y", "yaw"))
-    ex, ey = np.asarray(x, dtype=np.float64) - o["x"], np.asarray(y, dtype=np.float64) - o["y"]
-    c, s = np.cos(o["yaw"]), np.sin(o["yaw"])
-    w = pc.projection_discount**tau * (pc.transition_s / pc.substeps) / pc.horizon_s
-    return float(w @ np.abs(ex * c + ey * s)), float(w @ np.abs(-ex * s + ey * c))
+    return _split(x, y, *_human_over_horizon(odometry, t0, cfg))
 
 
 def extrapolate(odometry: Odometry, t0: float, cfg: Config, turn: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -200,17 +209,22 @@ def extrapolate(odometry: Odometry, t0: float, cfg: Config, turn: bool) -> tuple
     return x, y, yaw
 
 
-def extrapolation_distance(odometry: Odometry, t0: float, cfg: Config, turn: bool) -> float:
-    """Time-averaged projection distance [m] (the planner's: sum over sub-steps of alpha^t (position error + w_yaw
-    yaw error^2) dt, over the horizon) of :func:`extrapolate`."""
+def extrapolation_scores(odometry: Odometry, t0: float, cfg: Config, turn: bool) -> tuple[float, float, float]:
+    """Of :func:`extrapolate`: the time-averaged projection distance [m] (the planner's: sum over sub-steps of
+    alpha^t (position error + w_yaw yaw error^2) dt, over the horizon) and its :func:`error_split`."""
     pc = cfg.planner
-    dt = pc.transition_s / pc.substeps
     tau = substep_offsets(cfg)
     x, y, yaw = extrapolate(odometry, t0, cfg, turn)
-    o = odometry.at(np.minimum(t0 + tau, odometry.t[-1]), ("x", "y", "yaw"))
+    o, w = _human_over_horizon(odometry, t0, cfg)
     dyaw = (yaw - o["yaw"] + np.pi) % (2 * np.pi) - np.pi
     err = np.hypot(x - o["x"], y - o["y"]) + pc.projection_yaw_weight_m * dyaw**2
-    return float(np.sum(pc.projection_discount**tau * err) * dt / pc.horizon_s)
+    dist = float(np.sum(pc.projection_discount**tau * err) * (pc.transition_s / pc.substeps) / pc.horizon_s)
+    return (dist, *_split(x, y, o, w))
+
+
+def extrapolation_distance(odometry: Odometry, t0: float, cfg: Config, turn: bool) -> float:
+    """The time-averaged projection distance [m] of :func:`extrapolate` (:func:`extrapolation_scores`)."""
+    return extrapolation_scores(odometry, t0, cfg, turn)[0]
 
 
 def bootstrap_reduction(
