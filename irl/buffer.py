@@ -87,8 +87,9 @@ class BufferWriter:
     """Appends cycles to a new buffer, or continues an existing one (``resume``).
 
     Cycles are written in groups and flushed at least every ``flush_s`` seconds (and on close), so a killed
-    recording loses at most that much work; every flushed cycle stays readable. The writes (compression
-    included) run on a background thread, overlapping the next planning cycles on the device."""
+    recording loses at most that much work; every flushed cycle stays readable. The writes (checksums and the
+    compression of the per-cycle sets included) run on a background thread, overlapping the next planning
+    cycles on the device."""
 
     def __init__(
         self, path: str | Path, attrs: dict, resume: bool = False, overwrite: bool = True, flush_s: float = 0.5
@@ -176,8 +177,9 @@ class BufferWriter:
                 f.attrs[name] = 0
             g = f.create_group("policies")
             for name, (dt, shape) in POLICY_SETS.items():
-                # lzf: fast enough for hundreds of cycles per second (gzip costs milliseconds per cycle)
-                _growing(g, name, dt, shape, CHUNK_POLICIES, compression="lzf", shuffle=True)
+                # not compressed: lzf would shrink them by a quarter and cost ~7 ms a cycle of 4,096 policies on one
+                # core, where the uncompressed write costs ~1 ms (docs/formats.md); the writer would bound record
+                _growing(g, name, dt, shape, CHUNK_POLICIES)
             g = f.create_group("cycles")
             for name, (dt, shape) in CYCLE_SETS.items():
                 _growing(g, name, dt, shape, CHUNK_CYCLES, compression="gzip", compression_opts=4)
@@ -344,8 +346,8 @@ def _append(ds: h5py.Dataset, start: int, rows: np.ndarray, chunk: int, pad=0) -
 
 
 def _growing(group, name: str, dt, shape: tuple, chunk: int, **compression) -> None:
-    """An empty dataset that grows along its first axis, chunked, compressed and checksummed (Fletcher-32 per
-    chunk, verified on every read). Its fill value (what a chunk lost from the file's index reads as) is one no
+    """An empty dataset that grows along its first axis, chunked, compressed as ``compression`` asks and
+    checksummed (Fletcher-32 per chunk, verified on every read). Its fill value (what a chunk lost from the file's index reads as) is one no
     writer stores: NaN, or LOST for integers, so the reader's checks catch it."""
     fill = np.nan if np.issubdtype(dt, np.floating) else (LOST if np.issubdtype(dt, np.integer) else None)
     group.create_dataset(
