@@ -96,6 +96,7 @@ class BufferWriter:
     ):
         self.flush_s = flush_s
         self.pending: list[CycleRecord] = []
+        self._blocks: dict[str, np.ndarray] = {}  # the write block of each dataset, kept between writes
         self.last_flush = time.perf_counter()
         self._queue: queue.Queue = queue.Queue()
         self._error: BaseException | None = None
@@ -258,9 +259,9 @@ class BufferWriter:
         dcounts = np.array([len(r.demo_index) for r in recs])
         n, k = int(counts.sum()), len(recs)
         for name in POLICY_SETS:
-            _append(self.f["policies"][name], p0, np.concatenate([getattr(r, name) for r in recs]), CHUNK_POLICIES)
+            _append(self.f["policies"][name], p0, [getattr(r, name) for r in recs], CHUNK_POLICIES, 0, self._blocks)
         di = np.concatenate([r.demo_index for r in recs]).astype(np.int32)
-        rows_d = _append(self.f["demos/index"], d0, di, CHUNK_DEMOS)
+        rows_d = _append(self.f["demos/index"], d0, [di], CHUNK_DEMOS, 0, self._blocks)
         vals = {
             "offset": p0 + np.concatenate([[0], np.cumsum(counts)[:-1]]),
             "count": counts,
@@ -275,7 +276,9 @@ class BufferWriter:
         }
         for name, v in vals.items():
             pad = PAD_SOURCE if name == "source" else 0
-            rows_c = _append(self.f["cycles"][name], c0, np.asarray(v, dtype=CYCLE_SETS[name][0]), CHUNK_CYCLES, pad)
+            rows_c = _append(
+                self.f["cycles"][name], c0, [np.asarray(v, dtype=CYCLE_SETS[name][0])], CHUNK_CYCLES, pad, self._blocks
+            )
         rows_p = p0 + _padded(n, CHUNK_POLICIES)
         self.f.flush()
         # Commit last: readers trust these counters only.
@@ -333,13 +336,23 @@ def _padded(n: int, chunk: int) -> int:
     return -(-n // chunk) * chunk
 
 
-def _append(ds: h5py.Dataset, start: int, rows: np.ndarray, chunk: int, pad=0) -> int:
-    """Write rows at ``start`` (a chunk boundary) and pad them to whole chunks; returns the new row count."""
+def _append(
+    ds: h5py.Dataset, start: int, parts: list[np.ndarray], chunk: int, pad=0, scratch: dict | None = None
+) -> int:
+    """Write the rows of ``parts``, one after the other, at ``start`` (a chunk boundary), padded to whole chunks,
+    in one write; returns the new row count. ``scratch`` keeps the block of each dataset between calls (at 4,096
+    policies a cycle, filling fresh memory costs as much as the write)."""
     if start % chunk:
         raise ValueError(f"{ds.name}: append at row {start}, not a boundary of its {chunk}-row chunks")
-    end = start + _padded(len(rows), chunk)
-    block = np.full((end - start, *rows.shape[1:]), pad, dtype=ds.dtype)
-    block[: len(rows)] = rows
+    n = sum(len(p) for p in parts)
+    end = start + _padded(n, chunk)
+    scratch = {} if scratch is None else scratch
+    block = scratch.get(ds.name)
+    if block is None or len(block) < end - start:
+        block = scratch[ds.name] = np.empty((end - start, *ds.shape[1:]), dtype=ds.dtype)
+    block = block[: end - start]
+    np.concatenate(parts, out=block[:n], casting="same_kind")
+    block[n:] = pad
     ds.resize(end, axis=0)
     ds[start:end] = block
     return end
@@ -347,8 +360,8 @@ def _append(ds: h5py.Dataset, start: int, rows: np.ndarray, chunk: int, pad=0) -
 
 def _growing(group, name: str, dt, shape: tuple, chunk: int, **compression) -> None:
     """An empty dataset that grows along its first axis, chunked, compressed as ``compression`` asks and
-    checksummed (Fletcher-32 per chunk, verified on every read). Its fill value (what a chunk lost from the file's index reads as) is one no
-    writer stores: NaN, or LOST for integers, so the reader's checks catch it."""
+    checksummed (Fletcher-32 per chunk, verified on every read). Its fill value (what a chunk lost from the
+    file's index reads as) is one no writer stores: NaN, or LOST for integers, so the reader's checks catch it."""
     fill = np.nan if np.issubdtype(dt, np.floating) else (LOST if np.issubdtype(dt, np.integer) else None)
     group.create_dataset(
         name,

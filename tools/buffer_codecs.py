@@ -19,7 +19,12 @@ from drive_irl.irl.buffer import CHUNK_POLICIES, read_buffer
 FILTERS = {
     "none, Fletcher-32 (the buffer's)": {"fletcher32": True},
     "lzf + shuffle, Fletcher-32": {"compression": "lzf", "shuffle": True, "fletcher32": True},
-    "gzip 1 + shuffle, Fletcher-32": {"compression": "gzip", "compression_opts": 1, "shuffle": True, "fletcher32": True},
+    "gzip 1 + shuffle, Fletcher-32": {
+        "compression": "gzip",
+        "compression_opts": 1,
+        "shuffle": True,
+        "fletcher32": True,
+    },
 }
 
 
@@ -33,8 +38,14 @@ def main(path: str, n: int = 4096, cycles: int = 30) -> None:
         with tempfile.TemporaryDirectory() as d:
             p = Path(d) / "x.h5"
             with h5py.File(p, "w") as h:
-                ds = h.create_dataset("f", (0, x.shape[1]), np.float32, maxshape=(None, x.shape[1]),
-                                      chunks=(CHUNK_POLICIES, x.shape[1]), **opts)  # fmt: skip
+                ds = h.create_dataset(
+                    "f",
+                    (0, x.shape[1]),
+                    np.float32,
+                    maxshape=(None, x.shape[1]),
+                    chunks=(CHUNK_POLICIES, x.shape[1]),
+                    **opts,
+                )
                 t0 = time.perf_counter()
                 for c in range(cycles):
                     ds.resize((c + 1) * n, axis=0)
