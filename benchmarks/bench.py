@@ -357,13 +357,18 @@ def bench_record(sc, dev, quick: bool, log) -> dict:
     theta = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
     res: dict = {"states": n, "actions": a, "cycles": cycles}
     res["includes"] = "planning from the odometry, demonstration set, HDF5 append and final flush"
-    one = _record_run(sc, cfg, theta, dev, cycles, 1)
+    one = _record_run(sc, cfg, theta, dev, cycles, 1, keep=4)
     res.update({k: one[k] for k in ("seconds", "cycles_per_s", "file_bytes_per_cycle")})
     log(f"record {n} x {a}: {res['cycles_per_s']:.1f} cycles/s including the HDF5 write")
+    res["write"] = bench_buffer_write(one["kept"])
+    log(
+        f"buffer write of {res['write']['policies']} policies a cycle (the writer thread): "
+        f"{res['write']['ms_per_cycle']:.2f} ms a cycle, at most {res['write']['cycles_per_s']:.0f} cycles/s"
+    )
     if dev.is_cuda or not quick:
         many = _record_run(sc, cfg, theta, dev, cycles, None if dev.is_cuda else 4)
         many["same_buffer"] = bool(many.pop("digest") == one["digest"])
-        res["batched"] = {k: v for k, v in many.items() if k != "digest"}
+        res["batched"] = {k: v for k, v in many.items() if k not in ("digest", "kept")}
         res["batched"]["speedup"] = many["cycles_per_s"] / one["cycles_per_s"]
         log(
             f"record {n} x {a}, {many['batch']} cycles per launch sequence: {many['cycles_per_s']:.1f} cycles/s "
@@ -416,10 +421,47 @@ def bench_record_scenarios(cfg: Config, dev, batch: int | None, log, n_scenarios
     return out
 
 
-def _record_run(sc, cfg: Config, theta, dev, cycles: int, batch: int | None) -> dict:
+def bench_buffer_write(records: list, policies: int = 4096, cycles: int = 50, groups: int = 4) -> dict:
+    """What the buffer's writer thread costs per cycle: groups of ``cycles`` cycles written as ``record``'s
+    writer writes them (``BufferWriter._write``: chunks, padding, checksums, commit), each cycle's policy set
+    the given records' tiled to ``policies`` rows (the paper's budget whatever the planner benched); the median
+    over the groups after the first."""
+    from drive_irl.irl.buffer import BufferWriter, CycleRecord
+
+    recs = []
+    for i in range(cycles):
+        r = records[i % len(records)]
+        k = r.features.shape[1]
+        recs.append(
+            CycleRecord(
+                np.resize(r.features, (policies, k)),
+                np.resize(r.distance, policies),
+                np.resize(r.value, policies),
+                r.demo_index,
+                r.selected,
+                r.start_state,
+                r.t,
+                r.source,
+                r.best_distance,
+                r.fallback,
+            )
+        )
+    times = []
+    with tempfile.TemporaryDirectory() as d:
+        with BufferWriter(Path(d) / "w.h5", {"recording_weights": "[]", "config": "{}"}) as buf:
+            buf.source_index("bench", "bench")
+            for _ in range(groups + 1):
+                t0 = time.perf_counter()
+                buf._write(recs)
+                times.append((time.perf_counter() - t0) / cycles)
+    ms = 1e3 * float(np.median(times[1:]))
+    return {"policies": policies, "cycles_per_group": cycles, "ms_per_cycle": ms, "cycles_per_s": 1e3 / ms}
+
+
+def _record_run(sc, cfg: Config, theta, dev, cycles: int, batch: int | None, keep: int = 0) -> dict:
     """One timed playback recording of ``cycles`` cycles of the scenario's first demonstration (its cycle times
     over and over) after a warm-up batch; ``digest``: SHA-256 of the recorded features, distances and
-    demonstration sets."""
+    demonstration sets; ``kept``: the first ``keep`` cycle records."""
     from drive_irl.irl.buffer import BufferWriter
     from drive_irl.irl.record import Playback, cycle_record, cycle_times
 
@@ -430,6 +472,7 @@ def _record_run(sc, cfg: Config, theta, dev, cycles: int, batch: int | None) -> 
     for _ in pb.cycles(items[: pb.planner.B], theta):  # warm-up: compilation, graph capture
         pass
     h = hashlib.sha256()
+    kept: list = []
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "b.h5"
         t0 = time.perf_counter()
@@ -438,6 +481,8 @@ def _record_run(sc, cfg: Config, theta, dev, cycles: int, batch: int | None) -> 
             for (_, t, _), r in zip(items, pb.cycles(items, theta), strict=True):
                 rec = cycle_record(r, t, src, cfg)
                 buf.append(rec)
+                if len(kept) < keep:
+                    kept.append(rec)
                 for arr in (rec.features, rec.distance, rec.demo_index):
                     h.update(np.ascontiguousarray(arr).tobytes())
         dt = time.perf_counter() - t0
@@ -448,6 +493,7 @@ def _record_run(sc, cfg: Config, theta, dev, cycles: int, batch: int | None) -> 
         "cycles_per_s": cycles / dt,
         "file_bytes_per_cycle": size / cycles,
         "digest": h.hexdigest(),
+        "kept": kept,
     }
 
 
