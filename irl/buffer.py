@@ -37,6 +37,8 @@ RESUME_KEYS = ("recording_weights", "config", "stride", "max_cycles")
 CHUNK_POLICIES = 1024
 CHUNK_CYCLES = 64
 CHUNK_DEMOS = 1024
+GROUP_MAX = 256
+"""cycles a writer hands to its thread at once, at most (its write blocks hold one group: 100 MB at 4,096 policies)"""
 MANIFEST_SCHEMA = "drive-irl-replay-buffer-manifest"
 MANIFEST_VERSION = 1
 """a buffer recorded by a fleet (irl/fleet.py): shards listed in playback order with their SHA-256"""
@@ -86,10 +88,10 @@ def _open_error(path: Path, e: Exception) -> InputError:
 class BufferWriter:
     """Appends cycles to a new buffer, or continues an existing one (``resume``).
 
-    Cycles are written in groups and flushed at least every ``flush_s`` seconds (and on close), so a killed
-    recording loses at most that much work; every flushed cycle stays readable. The writes (checksums and the
-    compression of the per-cycle sets included) run on a background thread, overlapping the next planning
-    cycles on the device."""
+    Cycles are written in groups (at most GROUP_MAX cycles) and flushed at least every ``flush_s`` seconds (and
+    on close), so a killed recording loses at most that much work; every flushed cycle stays readable. The
+    writes (checksums and the compression of the per-cycle sets included) run on a background thread,
+    overlapping the next planning cycles on the device."""
 
     def __init__(
         self, path: str | Path, attrs: dict, resume: bool = False, overwrite: bool = True, flush_s: float = 0.5
@@ -213,7 +215,7 @@ class BufferWriter:
     def append(self, rec: CycleRecord) -> None:
         self._raise()
         self.pending.append(rec)
-        if time.perf_counter() - self.last_flush >= self.flush_s:
+        if len(self.pending) >= GROUP_MAX or time.perf_counter() - self.last_flush >= self.flush_s:
             self._hand_off()
 
     def _raise(self) -> None:
