@@ -12,6 +12,8 @@
 #   small  drive-irl experiment ngsim on configs/ngsim_small.toml (2 cycles per car, random seeds 7 and 8)
 #   traffic  drive-irl demo --segment traffic (the synthetic highway) and closed-loop plan on it
 #   batch  the CUDA tests of batched planning, then the batched cycle and recording at paper scale (a few minutes)
+#   e2e    the shipped NGSIM manifest end to end under two weight sets (random_7 and expert: recorded, trained,
+#          evaluated, both locations and the cross entry), its wall time in $OUT/e2e_seconds.txt
 # Prepare with tools/gpu_prepare.sh (base checkout, NGSIM JSON). Needs PYTHONPATH holding warp (WARP_SITE,
 # default /tmp/site) and this checkout. Usage: bash tools/gpu_release.sh PART... (default: all)
 set -uo pipefail
@@ -96,6 +98,12 @@ EOF
       loc=${part#real_}
       timeout 580 $D experiment ngsim --data "$NGSIM/ngsim" --location "$loc" --device cuda:0 "${CFG[@]}" \
         --out "$OUT/ngsim_$loc" 2>&1 | tail -14 | log ;;
+    e2e)
+      t0=$(date +%s)
+      timeout 580 $D experiment ngsim --data "$NGSIM/ngsim" --random-seed 7 --device cuda:0 "${CFG[@]}" \
+        --out "$OUT/ngsim_e2e" 2>&1 | tail -6 | log
+      rc=${PIPESTATUS[0]}
+      echo "end to end: $(( $(date +%s) - t0 )) s (exit $rc)" | tee "$OUT/e2e_seconds.txt" | log ;;
     checks)
       timeout 400 $D experiment planted --device cuda:0 --out "$OUT/planted" 2>&1 | tail -4 | log
       mkdir -p "$OUT/plan"
@@ -105,7 +113,8 @@ EOF
       done
       python -c "import json; json.dump({k: json.load(open(f'$OUT/plan/{k}/metrics.json'))['summary'] for k in \
         ('straight', 'curvy', 'urban')}, open('$OUT/plan_checks.json', 'w'), indent=1)" ;;
-    *) echo "unknown part $part (tests bench demo real_us101 real_lanker checks styles small traffic)" >&2; exit 2 ;;
+    *) echo "unknown part $part (tests bench demo real_us101 real_lanker checks styles small traffic batch e2e)" >&2
+       exit 2 ;;
   esac
 done
 # What comes back: the log, the JSON results (summaries, bench) in one archive; no buffers or checkpoints.
