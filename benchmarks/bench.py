@@ -5,6 +5,7 @@ synchronize; the full cycle is timed eagerly and as a CUDA-graph replay. Speed b
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import hashlib
 import platform
@@ -426,26 +427,13 @@ def bench_buffer_write(records: list, policies: int = 4096, cycles: int = 50, gr
     writer writes them (``BufferWriter._write``: chunks, padding, checksums, commit), each cycle's policy set
     the given records' tiled to ``policies`` rows (the paper's budget whatever the planner benched); the median
     over the groups after the first."""
-    from drive_irl.irl.buffer import BufferWriter, CycleRecord
+    from drive_irl.irl.buffer import POLICY_SETS, BufferWriter
 
     recs = []
     for i in range(cycles):
         r = records[i % len(records)]
-        k = r.features.shape[1]
-        recs.append(
-            CycleRecord(
-                np.resize(r.features, (policies, k)),
-                np.resize(r.distance, policies),
-                np.resize(r.value, policies),
-                r.demo_index,
-                r.selected,
-                r.start_state,
-                r.t,
-                r.source,
-                r.best_distance,
-                r.fallback,
-            )
-        )
+        tiled = {k: np.resize(getattr(r, k), (policies, *getattr(r, k).shape[1:])) for k in POLICY_SETS}
+        recs.append(dataclasses.replace(r, **tiled))
     times = []
     with tempfile.TemporaryDirectory() as d:
         with BufferWriter(Path(d) / "w.h5", {"recording_weights": "[]", "config": "{}"}) as buf:

@@ -180,7 +180,7 @@ class BufferWriter:
                 f.attrs[name] = 0
             g = f.create_group("policies")
             for name, (dt, shape) in POLICY_SETS.items():
-                # not compressed: lzf would shrink them by a quarter and cost ~7 ms a cycle of 4,096 policies on one
+                # not compressed: lzf would shrink them by a fifth and cost ~7 ms a cycle of 4,096 policies on one
                 # core, where the uncompressed write costs ~1 ms (docs/formats.md); the writer would bound record
                 _growing(g, name, dt, shape, CHUNK_POLICIES)
             g = f.create_group("cycles")
@@ -338,9 +338,7 @@ def _padded(n: int, chunk: int) -> int:
     return -(-n // chunk) * chunk
 
 
-def _append(
-    ds: h5py.Dataset, start: int, parts: list[np.ndarray], chunk: int, pad=0, scratch: dict | None = None
-) -> int:
+def _append(ds: h5py.Dataset, start: int, parts: list[np.ndarray], chunk: int, pad, scratch: dict) -> int:
     """Write the rows of ``parts``, one after the other, at ``start`` (a chunk boundary), padded to whole chunks,
     in one write; returns the new row count. ``scratch`` keeps the block of each dataset between calls (at 4,096
     policies a cycle, filling fresh memory costs as much as the write)."""
@@ -348,7 +346,6 @@ def _append(
         raise ValueError(f"{ds.name}: append at row {start}, not a boundary of its {chunk}-row chunks")
     n = sum(len(p) for p in parts)
     end = start + _padded(n, chunk)
-    scratch = {} if scratch is None else scratch
     block = scratch.get(ds.name)
     if block is None or len(block) < end - start:
         block = scratch[ds.name] = np.empty((end - start, *ds.shape[1:]), dtype=ds.dtype)
