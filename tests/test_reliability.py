@@ -208,6 +208,12 @@ def test_configuration_too_large_for_the_device_is_refused_before_allocating():
         Planner(cfg, fmap, (), "cpu", memory_limit_bytes=need // 2)
 
 
+def _default_sigint() -> None:
+    """In the child before it starts Python: Ctrl-C as at a terminal. A shell without job control starts
+    background jobs with SIGINT ignored, and Python installs no KeyboardInterrupt handler where it finds it so."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _cli(args, env):
     return subprocess.Popen(
         [sys.executable, "-m", "drive_irl.cli.main", *map(str, args)],
@@ -215,6 +221,7 @@ def _cli(args, env):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=_default_sigint,
     )
 
 
