@@ -14,7 +14,7 @@ from drive_irl.config import DriverStyle, VehicleConfig
 
 from .driver import as_demonstration
 from .scenario import Demonstration, Scenario
-from .traffic import poses_at
+from .traffic import VehicleIndex
 
 IDM_DELTA = 4.0  # the IDM's free-road exponent
 LANE_CHANGE_S = 4.0  # [s] duration of a lane change
@@ -74,6 +74,16 @@ def drive_traffic(
     change_from, change_t = d, -1.0  # the lateral position a change started at, and its start time
     n_off = n_v = 0.0
     rows, t, next_rec, prev = [], 0.0, 0.0, None
+    # every vehicle at every step time (the times the loop below reaches, summed as it sums them), in one call:
+    # the same poses as poses_at per step, bit for bit (VehicleIndex.predict_log)
+    times = []
+    while t <= max_time_s:
+        times.append(t)
+        t += dt
+    t = 0.0
+    index = VehicleIndex(sc.vehicles, 0.0)
+    poses = index.predict_log(np.arange(len(index.vehicles)), np.array(times))  # (V, steps, 5)
+    step = 0
     while t <= max_time_s and s < length - end_margin_m:
         k = dt / style.noise_tau_s
         n_off += -k * n_off + style.noise_offset_m * math.sqrt(2 * k) * rng.standard_normal()
@@ -81,7 +91,9 @@ def drive_traffic(
         v_des = style.speed_factor * v_limit + n_v
         # the others in road coordinates (along, lateral, speed, half length)
         others = []
-        for vh, qx, qy, qyaw, qv in poses_at(sc.vehicles, t):
+        for vh, (qx, qy, qyaw, qv, here) in zip(index.vehicles, poses[:, step].tolist(), strict=True):
+            if not here:
+                continue
             rx, ry = qx - o[0], qy - o[1]
             others.append((rx * c + ry * s_, -rx * s_ + ry * c, qv * math.cos(qyaw - road_yaw), 0.5 * vh.length_m))
 
@@ -132,6 +144,7 @@ def drive_traffic(
             next_rec += record_dt
         prev = (x, y, yaw)
         t += dt
+        step += 1
     arr = np.asarray(rows)
     yaw_rate = np.gradient(np.unwrap(arr[:, 3]), arr[:, 0])
     arr[:, 6] = np.arctan(veh.wheelbase_m * yaw_rate / np.maximum(arr[:, 4], 1.0))  # the wheel angle it took
