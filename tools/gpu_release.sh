@@ -13,7 +13,8 @@
 #   traffic  drive-irl demo --segment traffic (the synthetic highway) and closed-loop plan on it
 #   batch  the CUDA tests of batched planning, then the batched cycle and recording at paper scale (a few minutes)
 #   e2e    the shipped NGSIM manifest end to end under two weight sets (random_7 and expert: recorded, trained,
-#          evaluated, both locations and the cross entry), its wall time in $OUT/e2e_seconds.txt
+#          evaluated, both locations and the cross entry), its wall time in $OUT/e2e_seconds.txt, its output with the
+#          seconds elapsed in $OUT/e2e_log.txt (E2E_TIMEOUT: its limit in seconds, default 580)
 # Prepare with tools/gpu_prepare.sh (base checkout, NGSIM JSON). Needs PYTHONPATH holding warp (WARP_SITE,
 # default /tmp/site) and this checkout. Usage: bash tools/gpu_release.sh PART... (default: all)
 set -uo pipefail
@@ -100,8 +101,9 @@ EOF
         --out "$OUT/ngsim_$loc" 2>&1 | tail -14 | log ;;
     e2e)
       t0=$(date +%s)
-      timeout 580 $D experiment ngsim --data "$NGSIM/ngsim" --random-seed 7 --device cuda:0 "${CFG[@]}" \
-        --out "$OUT/ngsim_e2e" 2>&1 | tail -6 | log
+      PYTHONUNBUFFERED=1 timeout "${E2E_TIMEOUT:-580}" $D experiment ngsim --data "$NGSIM/ngsim" --random-seed 7 --device cuda:0 "${CFG[@]}" \
+        --out "$OUT/ngsim_e2e" 2>&1 | while IFS= read -r line; do echo "$(( $(date +%s) - t0 )) s: $line"; done \
+        | tee "$OUT/e2e_log.txt" | tail -6 | log
       rc=${PIPESTATUS[0]}
       echo "end to end: $(( $(date +%s) - t0 )) s (exit $rc)" | tee "$OUT/e2e_seconds.txt" | log ;;
     checks)
