@@ -304,3 +304,17 @@ def test_the_index_predicts_log_replay_as_predict_does_bit_for_bit():
     got = index.predict_log(np.arange(len(vehicles)), times)
     for i, v in enumerate(vehicles):
         np.testing.assert_array_equal(got[i], predict(v, times, 0.0, "log"))
+    # poses_at of many times in one call, and the plan metrics fed with them, as one time at a time
+    from drive_irl.world.traffic import poses_at
+
+    cfg = Config()
+    many = index.poses_at(times, exclude="c3")
+    for k, t in enumerate(times[::10]):
+        here = many[10 * k]
+        assert [(v.id, *p) for v, *p in here] == [(v.id, *p) for v, *p in poses_at(vehicles, float(t), "c3")]
+        src = vehicles[k % 6].track.at(np.clip(t, vehicles[k % 6].track.t[0], vehicles[k % 6].track.t[-1]))
+        pose = {q: float(src[q][0]) + 0.7 for q in ("x", "y", "yaw", "v")}
+        assert overlapping_at(vehicles, pose, float(t), cfg, "c3", here=here) == overlapping_at(
+            vehicles, pose, float(t), cfg, "c3"
+        )
+        assert gaps(vehicles, pose, float(t), cfg, "c3", here=here) == gaps(vehicles, pose, float(t), cfg, "c3")

@@ -75,14 +75,13 @@ def drive_traffic(
     n_off = n_v = 0.0
     rows, t, next_rec, prev = [], 0.0, 0.0, None
     # every vehicle at every step time (the times the loop below reaches, summed as it sums them), in one call:
-    # the same poses as poses_at per step, bit for bit (VehicleIndex.predict_log)
+    # the same poses as poses_at per step, bit for bit (VehicleIndex.poses_at)
     times = []
     while t <= max_time_s:
         times.append(t)
         t += dt
     t = 0.0
-    index = VehicleIndex(sc.vehicles, 0.0)
-    poses = index.predict_log(np.arange(len(index.vehicles)), np.array(times))  # (V, steps, 5)
+    poses = VehicleIndex(sc.vehicles, 0.0).poses_at(np.array(times))
     step = 0
     while t <= max_time_s and s < length - end_margin_m:
         k = dt / style.noise_tau_s
@@ -91,9 +90,7 @@ def drive_traffic(
         v_des = style.speed_factor * v_limit + n_v
         # the others in road coordinates (along, lateral, speed, half length)
         others = []
-        for vh, (qx, qy, qyaw, qv, here) in zip(index.vehicles, poses[:, step].tolist(), strict=True):
-            if not here:
-                continue
+        for vh, qx, qy, qyaw, qv in poses[step]:
             rx, ry = qx - o[0], qy - o[1]
             others.append((rx * c + ry * s_, -rx * s_ + ry * c, qv * math.cos(qyaw - road_yaw), 0.5 * vh.length_m))
 

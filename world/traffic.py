@@ -140,6 +140,18 @@ class VehicleIndex:
         present = (times[None, :] >= self.t_first[which][:, None]).astype(np.float64)
         return np.stack([x, y, s["yaw"], s["v"], present], axis=-1)
 
+    def poses_at(self, times: np.ndarray, exclude: str | None = None) -> list[list[tuple]]:
+        """:func:`poses_at` at each of ``times`` (the same poses bit for bit), from one :meth:`predict_log`."""
+        pr = self.predict_log(np.arange(len(self.vehicles)), times)  # (V, n, 5)
+        return [
+            [
+                (veh, *p[:4])
+                for veh, p in zip(self.vehicles, pr[:, k].tolist(), strict=True)
+                if p[4] > 0 and veh.id != exclude
+            ]
+            for k in range(pr.shape[1])
+        ]
+
     def near(self, x: float, y: float, t0: float, t1: float, reach: float) -> np.ndarray:
         """Indices of the vehicles that may come within ``reach`` + half their length of (x, y) at a time in
         [t0, t1] (every vehicle where the window is outside the grid)."""
@@ -272,15 +284,24 @@ def poses_at(vehicles, t: float, exclude: str | None = None) -> list[tuple[Vehic
 
 
 def overlapping_at(
-    vehicles, pose: dict, t: float, cfg: Config, exclude: str | None = None, index: VehicleIndex | None = None
+    vehicles,
+    pose: dict,
+    t: float,
+    cfg: Config,
+    exclude: str | None = None,
+    index: VehicleIndex | None = None,
+    here: list[tuple] | None = None,
 ) -> list[str]:
     """Ids of the vehicles whose boxes (grown by the traffic margin) overlap the ego at ``pose`` at time t
-    (``index``: a :class:`VehicleIndex` of ``vehicles``, the same result sooner)."""
+    (``index``: a :class:`VehicleIndex` of ``vehicles``, or ``here``: their :func:`poses_at` at t, exclude applied;
+    either gives the same result sooner)."""
     m = cfg.traffic.margin_m
     hl, hw = 0.5 * cfg.vehicle.length_m + m, 0.5 * cfg.vehicle.width_m + m
     c, s = math.cos(float(pose["yaw"])), math.sin(float(pose["yaw"]))
     ex, ey = float(pose["x"]), float(pose["y"])
-    if index is None:
+    if here is not None:
+        pass
+    elif index is None:
         here = poses_at(vehicles, t, exclude)
     else:
         near = [
@@ -298,13 +319,16 @@ def overlapping_at(
     return out
 
 
-def gaps(vehicles, pose: dict, t: float, cfg: Config, exclude: str | None = None) -> tuple[float, float]:
+def gaps(
+    vehicles, pose: dict, t: float, cfg: Config, exclude: str | None = None, here: list[tuple] | None = None
+) -> tuple[float, float]:
     """Bumper-to-bumper gap [m] to the nearest vehicle ahead in the ego's corridor at time t and its time headway
-    gap / v [s] (inf where there is none; metrics of ``plan``)."""
+    gap / v [s] (inf where there is none; metrics of ``plan``). ``here``: the vehicles' :func:`poses_at` at t,
+    exclude applied, where the caller has them."""
     x, y, yaw, v = (float(pose[k]) for k in ("x", "y", "yaw", "v"))
     c, s = math.cos(yaw), math.sin(yaw)
     best = math.inf
-    for veh, qx, qy, _, _ in poses_at(vehicles, t, exclude):
+    for veh, qx, qy, _, _ in poses_at(vehicles, t, exclude) if here is None else here:
         rx, ry = qx - x, qy - y
         along, lat = rx * c + ry * s, -rx * s + ry * c
         if along > 0 and bool(in_corridor(np.array([lat]), 0.5 * veh.width_m, cfg)[0]):
