@@ -318,8 +318,9 @@ def dense_traffic(sc, start: dict, t0: float, n: int):
 
 def bench_traffic(dev, quick: bool, log) -> dict:
     """The cost of other vehicles: the full cycle with 32 vehicles in dense traffic against the same cycle
-    without vehicles, on one planner (paper scale on CUDA, 512 x 32 on the CPU)."""
-    from drive_irl.world.traffic import traffic_inputs
+    without vehicles, on one planner (paper scale on CUDA, 512 x 32 on the CPU), and the host's time for a
+    playback cycle's vehicle inputs (traffic_inputs and the start's overlap check, log replay)."""
+    from drive_irl.world.traffic import VehicleIndex, overlapping_at, traffic_inputs
 
     n, a = (4096, 64) if dev.is_cuda else ((256, 16) if quick else (512, 32))
     lon, lat = split_actions(a)
@@ -339,9 +340,21 @@ def bench_traffic(dev, quick: bool, log) -> dict:
         res[f"cycle_{name}_vehicles"] = _timeit(pl.run_cycle, dev, repeats)
         res[f"valid_{name}_vehicles"] = pl.read_policy_set(start, trajectories=False).valid_candidates.tolist()
     res["ratio"] = res["cycle_with_vehicles"]["median_ms"] / res["cycle_without_vehicles"]["median_ms"]
+    # the host's share: a playback cycle's vehicle upload and start check, over 20 cycle starts 0.2 s apart
+    index = VehicleIndex(sc.vehicles, cfg.planner.horizon_s)
+    starts = [(10.0 + 0.2 * k, {**start, "x": start["x"] + 0.2 * k * start["v"]}) for k in range(20)]
+
+    def host() -> None:
+        for t, s in starts:
+            traffic_inputs(sc.vehicles, s, t, cfg, index=index)
+            overlapping_at(sc.vehicles, s, t, cfg, index=index)
+
+    h = _timeit(host, "cpu", repeats)
+    res["host_inputs_ms_per_cycle"] = h["median_ms"] / len(starts)
     log(
         f"traffic: {n} x {a} cycle with {traffic.n} vehicles {res['cycle_with_vehicles']['median_ms']:.3f} ms, "
-        f"without {res['cycle_without_vehicles']['median_ms']:.3f} ms ({res['ratio']:.2f}x)"
+        f"without {res['cycle_without_vehicles']['median_ms']:.3f} ms ({res['ratio']:.2f}x); the host's vehicle "
+        f"inputs {res['host_inputs_ms_per_cycle']:.3f} ms a cycle"
     )
     return res
 

@@ -18,6 +18,7 @@ def test_bench_quick_writes_json(tmp_path, capsys):
     assert ops[0] == "expand_and_insert" and ops[-1] == "gather_survivors" and "sort_by_value" in ops
     assert all(v["median_ms"] > 0 for v in s["step_ops"].values())
     assert r["record"]["cycles_per_s"] > 0 and r["train"]["cycle_gradients_per_s"] > 0
+    assert r["traffic"]["vehicles"] == 32 and r["traffic"]["host_inputs_ms_per_cycle"] > 0
     w = r["record"]["write"]  # the writer thread's cost at the paper's budget, whatever the planner benched
     assert w["policies"] == 4096 and w["ms_per_cycle"] > 0 and abs(w["cycles_per_s"] * w["ms_per_cycle"] - 1e3) < 1e-6
 

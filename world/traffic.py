@@ -97,6 +97,11 @@ class VehicleIndex:
                 sl[:-1] = np.diff(f) / dt
             sl[self.last] = 0.0
             self.slope[k] = sl
+        self.f4 = np.stack([self.f[k] for k in ("x", "y", "yaw", "v")])  # (4, samples)
+        self.slope4 = np.stack([self.slope[k] for k in ("x", "y", "yaw", "v")])
+        # (vehicle, time) keys in lexicographic order, as complex numbers (numpy orders them by real part, then
+        # imaginary part): one searchsorted finds every vehicle's sample interval, exactly
+        self.keys = np.repeat(np.arange(len(tracks), dtype=np.float64), lens) + 1j * self.t
         self.t_first = self.t[self.offset] if tracks else np.zeros(0)
         self.t_last = self.t[self.last] if tracks else np.zeros(0)
         self.max_size = max((v.length_m + v.width_m for v in self.vehicles), default=0.0)
@@ -125,20 +130,21 @@ class VehicleIndex:
         so the result equals predict's bit for bit."""
         times = np.asarray(times, dtype=np.float64)
         which = np.asarray(which, dtype=np.int64)
-        base = np.empty((len(which), len(times)))
-        j = np.empty((len(which), len(times)), dtype=np.int64)
-        for r, i in enumerate(which):
-            t = self.t[self.offset[i] : self.last[i] + 1]
-            base[r] = np.clip(times, t[0], t[-1])
-            j[r] = np.searchsorted(t, base[r], side="right") - 1 + self.offset[i]
+        base = np.minimum(np.maximum(times[None, :], self.t_first[which][:, None]), self.t_last[which][:, None])
+        # the last sample at or before base within the vehicle's own track
+        j = np.searchsorted(self.keys, which.astype(np.float64)[:, None] + 1j * base, side="right") - 1
         tj = self.t[j]
         exact = (tj == base) | (j >= self.last[which][:, None])
-        s = {k: np.where(exact, f[j], self.slope[k][j] * (base - tj) + f[j]) for k, f in self.f.items()}
+        fj = self.f4[:, j]  # (4, V, n) x, y, yaw, v at the samples
+        x, y, yaw, v = np.where(exact, fj, self.slope4[:, j] * (base - tj) + fj)
         ahead = np.maximum(times - base, 0.0)
-        x = s["x"] + s["v"] * np.cos(s["yaw"]) * ahead
-        y = s["y"] + s["v"] * np.sin(s["yaw"]) * ahead
-        present = (times[None, :] >= self.t_first[which][:, None]).astype(np.float64)
-        return np.stack([x, y, s["yaw"], s["v"], present], axis=-1)
+        out = np.empty((*base.shape, 5))
+        out[..., 0] = x + v * np.cos(yaw) * ahead
+        out[..., 1] = y + v * np.sin(yaw) * ahead
+        out[..., 2] = yaw
+        out[..., 3] = v
+        out[..., 4] = times[None, :] >= self.t_first[which][:, None]
+        return out
 
     def poses_at(self, times: np.ndarray, exclude: str | None = None) -> list[list[tuple]]:
         """:func:`poses_at` at each of ``times`` (the same poses bit for bit), from one :meth:`predict_log`."""
@@ -180,42 +186,40 @@ def traffic_inputs(
     # under log replay one prediction serves the sub-step times and the pose at t0 (np.interp is element-wise)
     ask = np.concatenate([[t0], times]) if log else times
     if index is not None and log:
-        near = [
-            i for i in index.near(x0, y0, float(times[0]), float(times[-1]), reach) if index.vehicles[i].id != exclude
-        ]
-        preds = zip(
-            (index.vehicles[i] for i in near), index.predict_log(np.array(near, dtype=np.int64), ask), strict=True
-        )
+        near = index.near(x0, y0, float(times[0]), float(times[-1]), reach)
+        near = np.array([i for i in near if index.vehicles[i].id != exclude], dtype=np.int64)
+        cands = [index.vehicles[i] for i in near]
+        pr_all = index.predict_log(near, ask)  # (V, len(ask), 5)
     else:
-        preds = ((v, predict(v, ask, t0, tc.prediction)) for v in vehicles if v.id != exclude)
-    found = []
-    for veh, pr in preds:
-        at_t0 = pr[0] if log else None
-        pr = pr[1:] if log else pr
-        here = pr[:, 4] > 0
-        if not here.any():
-            continue
-        d = np.hypot(pr[here, 0] - x0, pr[here, 1] - y0).min()
-        if d <= reach + 0.5 * veh.length_m:
-            found.append((d, veh, pr, at_t0))
-    found.sort(key=lambda r: r[0])
-    found = found[: tc.max_vehicles]
-    n_odo = len(times)
-    sizes = np.zeros((len(found), 4), np.float32)
-    poses = np.zeros((n_odo, len(found), 4), np.float64)
-    speeds = np.full((n_odo, len(found)), -1.0, np.float32)
+        cands = [v for v in vehicles if v.id != exclude]
+        pr_all = np.array([predict(v, ask, t0, tc.prediction) for v in cands]).reshape(len(cands), len(ask), 5)
+    at_t0 = pr_all[:, 0] if log else None
+    pr_all = pr_all[:, 1:] if log else pr_all
+    # each vehicle's closest approach to the ego's start over the horizon, where it is in the scene
+    here = pr_all[..., 4] > 0
+    d = np.where(here, np.hypot(pr_all[..., 0] - x0, pr_all[..., 1] - y0), np.inf).min(axis=1)
+    lengths = np.array([v.length_m for v in cands])
+    keep = np.flatnonzero(here.any(axis=1) & (d <= reach + 0.5 * lengths))
+    keep = keep[np.argsort(d[keep], kind="stable")][: tc.max_vehicles]  # nearest first, ties in scenario order
+    found = [cands[i] for i in keep]
+    pr = pr_all[keep]  # (F, n_odo, 5)
+    start = at_t0[keep] if log else np.array([predict(v, np.array([t0]), t0, "log")[0] for v in found]).reshape(-1, 5)
     c0, s0 = math.cos(yaw0), math.sin(yaw0)
-    for i, (_, veh, pr, at_t0) in enumerate(found):
-        start = at_t0 if at_t0 is not None else predict(veh, np.array([t0]), t0, "log")[0]
-        lat = -(start[0] - x0) * s0 + (start[1] - y0) * c0
-        other = start[4] == 0 or not bool(in_corridor(np.array([lat]), 0.5 * veh.width_m, cfg)[0])
-        sizes[i] = (0.5 * veh.length_m, 0.5 * veh.width_m, float(other), 0.0)
-        poses[:, i, 0] = pr[:, 0]
-        poses[:, i, 1] = pr[:, 1]
-        poses[:, i, 2] = np.cos(pr[:, 2])
-        poses[:, i, 3] = np.sin(pr[:, 2])
-        speeds[:, i] = np.where(pr[:, 4] > 0, pr[:, 3], -1.0)
-    return TrafficInputs([f[1].id for f in found], sizes, poses, speeds)
+    lat = -(start[:, 0] - x0) * s0 + (start[:, 1] - y0) * c0
+    half_w = np.array([0.5 * v.width_m for v in found])
+    other = (start[:, 4] == 0) | ~in_corridor(lat, half_w, cfg)
+    sizes = np.zeros((len(found), 4), np.float32)
+    sizes[:, 0] = [0.5 * v.length_m for v in found]
+    sizes[:, 1] = half_w
+    sizes[:, 2] = other
+    poses = np.empty((len(times), len(found), 4), np.float64)
+    poses[..., 0] = pr[..., 0].T
+    poses[..., 1] = pr[..., 1].T
+    for i in range(len(found)):  # per vehicle, as its own strided row: the same cos and sin to the last bit
+        poses[:, i, 2] = np.cos(pr[i, :, 2])
+        poses[:, i, 3] = np.sin(pr[i, :, 2])
+    speeds = np.where(pr[..., 4] > 0, pr[..., 3], -1.0).T.astype(np.float32)
+    return TrafficInputs([v.id for v in found], sizes, poses, speeds)
 
 
 def boxes_overlap(ax, ay, ac, as_, ahl, ahw, bx, by, bc, bs, bhl, bhw):
