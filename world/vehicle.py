@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .trig import sin_cos
@@ -48,15 +50,18 @@ def integrate_transition(
     dt = big_t / substeps
     x, y, yaw = float(state["x"]), float(state["y"]), float(state["yaw"])
     v0, a0, d0 = float(state["v"]), float(state["a"]), float(state["delta"])
-    out = {k: [float(state[k])] for k in ("x", "y", "yaw", "v", "a", "delta")}
-    out["t"] = [0.0]
+    rows = [(x, y, yaw, v0, a0, d0, 0.0)]
     stopped = False
     n = substeps if until is None else max(1, int(round(until / dt)))
     for k in range(n):
+        # bicycle_step's arithmetic on Python floats, without numpy scalars (math's cosine and sine gave numpy's
+        # values to the last bit on 150,000 random angles; its tangent did not, so that one stays numpy's)
         tau_m = (k + 0.5) * dt
         v_m = 0.0 if stopped else max(profile_speed(v0, a0, a1, big_t, tau_m), 0.0)
         d_m = d0 + (d1 - d0) * smoothstep(tau_m / big_t)
-        x, y, yaw = bicycle_step(x, y, yaw, v_m, d_m, wheelbase, dt)
+        yaw_rate = v_m * float(np.tan(d_m)) / wheelbase
+        yaw_mid = yaw + 0.5 * dt * yaw_rate
+        x, y, yaw = x + v_m * math.cos(yaw_mid) * dt, y + v_m * math.sin(yaw_mid) * dt, yaw + yaw_rate * dt
         tau = (k + 1) * dt
         u = min(tau / big_t, 1.0)
         v = profile_speed(v0, a0, a1, big_t, tau)
@@ -65,14 +70,6 @@ def integrate_transition(
             v, a = 0.0, 0.0
         else:
             a = a0 + (a1 - a0) * smoothstep(u)
-        for key, val in (
-            ("x", x),
-            ("y", y),
-            ("yaw", yaw),
-            ("v", v),
-            ("a", a),
-            ("delta", d0 + (d1 - d0) * smoothstep(u)),
-            ("t", tau),
-        ):
-            out[key].append(val)
-    return {k: np.asarray(v) for k, v in out.items()}
+        rows.append((x, y, yaw, v, a, d0 + (d1 - d0) * smoothstep(u), tau))
+    cols = np.ascontiguousarray(np.array(rows, dtype=np.float64).T)
+    return dict(zip(("x", "y", "yaw", "v", "a", "delta", "t"), cols, strict=True))
