@@ -55,7 +55,7 @@ def integrate_transition(
     n = substeps if until is None else max(1, int(round(until / dt)))
     for k in range(n):
         # bicycle_step's arithmetic on Python floats, without numpy scalars (math's cosine and sine gave numpy's
-        # values to the last bit on 150,000 random angles; its tangent did not, so that one stays numpy's)
+        # values to the last bit on 50,000 random angles; its tangent did not, so that one stays numpy's)
         tau_m = (k + 0.5) * dt
         v_m = 0.0 if stopped else max(profile_speed(v0, a0, a1, big_t, tau_m), 0.0)
         d_m = d0 + (d1 - d0) * smoothstep(tau_m / big_t)
