@@ -11,7 +11,8 @@
 #   styles drive-irl experiment styles (pairs of synthetic driving styles told apart)
 #   small  drive-irl experiment ngsim on configs/ngsim_small.toml (2 cycles per car, random seeds 7 and 8)
 #   traffic  drive-irl demo --segment traffic (the synthetic highway) and closed-loop plan on it
-#   batch  the CUDA tests of batched planning, then the batched cycle and recording at paper scale (a few minutes)
+#   batch  the CUDA tests of batched planning, then the batched cycle and recording at paper scale, also among the
+#          vehicles of the synthetic highway (a few minutes)
 #   e2e    the shipped NGSIM manifest end to end under two weight sets (random_7 and expert: recorded, trained,
 #          evaluated, both locations and the cross entry), its wall time in $OUT/e2e_seconds.txt, its output with the
 #          seconds elapsed in $OUT/e2e_log.txt (E2E_TIMEOUT: its limit in seconds, default 580)
@@ -53,6 +54,13 @@ theta = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
 out = {"device_name": dev.name, "warp_version": wp.config.version}
 out["batched_cycle"] = bench_batched(dev, rasterize(sc), sc, theta, sc.demonstrations[0].odometry, _start(sc), 50, print)
 out["record"] = bench_record(sc, dev, True, print)
+# among other vehicles (the synthetic highway): the host's vehicle inputs join every cycle
+from drive_irl.benchmarks.bench import _record_run
+from drive_irl.config import Config, PlannerConfig
+hw = make("highway", 5, length_m=800.0)
+r = _record_run(hw, Config(PlannerConfig(budget=4096, actions_lon=8, actions_lat=8)), theta, dev, 600, None)
+out["record_traffic_batched"] = {k: v for k, v in r.items() if k not in ("digest", "kept")}
+print(f"record among {len(hw.vehicles)} vehicles, B = {r['batch']}: {r['cycles_per_s']:.1f} cycles/s")
 json.dump(out, open(sys.argv[1], "w"), indent=1)
 EOF
       ;;
