@@ -12,7 +12,7 @@
 #   small  drive-irl experiment ngsim on configs/ngsim_small.toml (2 cycles per car, random seeds 7 and 8)
 #   traffic  drive-irl demo --segment traffic (the synthetic highway) and closed-loop plan on it
 #   batch  the CUDA tests of batched planning, then the batched cycle and recording at paper scale, also among the
-#          vehicles of the synthetic highway (a few minutes)
+#          vehicles of the synthetic highway (a few minutes; TESTS=0 skips the tests)
 #   e2e    the shipped NGSIM manifest end to end under two weight sets (random_7 and expert: recorded, trained,
 #          evaluated, both locations and the cross entry), its wall time in $OUT/e2e_seconds.txt, its output with the
 #          seconds elapsed in $OUT/e2e_log.txt (E2E_TIMEOUT: its limit in seconds, default 580)
@@ -38,7 +38,8 @@ for part in $parts; do
       timeout 400 python -m pytest -q tests/test_cuda.py tests/test_planner.py tests/test_trig.py tests/test_maps.py \
         tests/test_vehicle.py tests/test_traffic.py tests/test_batch.py 2>&1 | tail -3 | log ;;
     batch)  # the short check of batched planning: its CUDA tests, then the batched cycle and recording at paper scale
-      timeout 200 python -m pytest -q -k cuda tests/test_batch.py tests/test_cuda.py 2>&1 | tail -2 | log
+      [ "${TESTS:-1}" = 1 ] && timeout 200 python -m pytest -q -k cuda tests/test_batch.py tests/test_cuda.py 2>&1 \
+        | tail -2 | log
       timeout 300 python - "$OUT/bench_batch_cuda.json" <<'EOF' 2>&1 | log
 import json, sys
 import warp as wp
