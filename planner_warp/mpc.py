@@ -218,12 +218,12 @@ def drive_closed_loop(
             hits, gap, thw = [], math.inf, math.inf
             if sc.vehicles:  # every vehicle at the period's sample times, in one call
                 here = index.poses_at(t + seg["t"][1:].astype(np.float64), exclude=ego_id)
-            for i in range(1, len(seg["t"])) if sc.vehicles else ():
-                pose = {k: float(seg[k][i]) for k in STATE_KEYS}
-                ts = t + float(seg["t"][i])
-                hits += overlapping_at(sc.vehicles, pose, ts, cfg, here=here[i - 1])
-                g, h = gaps(sc.vehicles, pose, ts, cfg, here=here[i - 1])
-                gap, thw = min(gap, g), min(thw, h)
+                for i in range(1, len(seg["t"])):
+                    pose = {k: float(seg[k][i]) for k in STATE_KEYS}
+                    ts = t + float(seg["t"][i])
+                    hits += overlapping_at(sc.vehicles, pose, ts, cfg, here=here[i - 1])
+                    g, h = gaps(sc.vehicles, pose, ts, cfg, here=here[i - 1])
+                    gap, thw = min(gap, g), min(thw, h)
             # the executed period lies within the cycle's reach: on the map the planner holds (its window of a
             # large road), the same cells as the road's, with no rasterization in the loop
             drv = planner.fmap.sample(seg["x"][1:], seg["y"][1:])[..., CH_DRIVABLE]

@@ -43,8 +43,8 @@ for part in $parts; do
       timeout 300 python - "$OUT/bench_batch_cuda.json" <<'EOF' 2>&1 | log
 import json, sys
 import warp as wp
-from drive_irl.benchmarks.bench import _start, bench_batched, bench_record
-from drive_irl.config import configs_dir, load_weights
+from drive_irl.benchmarks.bench import _record_run, _start, bench_batched, bench_record
+from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
 from drive_irl.planner_warp.warp_init import init_warp
 from drive_irl.world.generators import make
 from drive_irl.world.maps import rasterize
@@ -56,8 +56,6 @@ out = {"device_name": dev.name, "warp_version": wp.config.version}
 out["batched_cycle"] = bench_batched(dev, rasterize(sc), sc, theta, sc.demonstrations[0].odometry, _start(sc), 50, print)
 out["record"] = bench_record(sc, dev, True, print)
 # among other vehicles (the synthetic highway): the host's vehicle inputs join every cycle
-from drive_irl.benchmarks.bench import _record_run
-from drive_irl.config import Config, PlannerConfig
 hw = make("highway", 5, length_m=800.0)
 r = _record_run(hw, Config(PlannerConfig(budget=4096, actions_lon=8, actions_lat=8)), theta, dev, 600, None)
 out["record_traffic_batched"] = {k: v for k, v in r.items() if k not in ("digest", "kept")}

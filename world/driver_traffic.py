@@ -76,11 +76,10 @@ def drive_traffic(
     rows, t, next_rec, prev = [], 0.0, 0.0, None
     # every vehicle at every step time (the times the loop below reaches, summed as it sums them), in one call:
     # the same poses as poses_at per step, bit for bit (VehicleIndex.poses_at)
-    times = []
-    while t <= max_time_s:
-        times.append(t)
-        t += dt
-    t = 0.0
+    times, tq = [], t
+    while tq <= max_time_s:
+        times.append(tq)
+        tq += dt
     poses = VehicleIndex(sc.vehicles, 0.0).poses_at(np.array(times))
     step = 0
     while t <= max_time_s and s < length - end_margin_m:

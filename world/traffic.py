@@ -87,18 +87,13 @@ class VehicleIndex:
         self.last = self.offset + lens - 1
         cat = lambda k: np.concatenate([getattr(tr, k) for tr in tracks]) if tracks else np.zeros(0)  # noqa: E731
         self.t = cat("t").astype(np.float64)
-        self.f = {k: cat(k).astype(np.float64) for k in ("x", "y", "yaw", "v")}
+        self.f = np.stack([cat(k).astype(np.float64) for k in ("x", "y", "yaw", "v")]).reshape(4, -1)
+        """(4, samples) x, y, yaw, v of every track, concatenated"""
         # np.interp's slopes, (f[j+1] - f[j]) / (t[j+1] - t[j]); the last sample of each track has none (0)
-        dt = np.diff(self.t)
-        self.slope = {}
-        for k, f in self.f.items():
-            sl = np.zeros(len(self.t))
-            with np.errstate(divide="ignore", invalid="ignore"):
-                sl[:-1] = np.diff(f) / dt
-            sl[self.last] = 0.0
-            self.slope[k] = sl
-        self.f4 = np.stack([self.f[k] for k in ("x", "y", "yaw", "v")])  # (4, samples)
-        self.slope4 = np.stack([self.slope[k] for k in ("x", "y", "yaw", "v")])
+        self.slope = np.zeros_like(self.f)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            self.slope[:, :-1] = np.diff(self.f, axis=1) / np.diff(self.t)
+        self.slope[:, self.last] = 0.0
         # (vehicle, time) keys in lexicographic order, as complex numbers (numpy orders them by real part, then
         # imaginary part): one searchsorted finds every vehicle's sample interval, exactly
         self.keys = np.repeat(np.arange(len(tracks), dtype=np.float64), lens) + 1j * self.t
@@ -135,8 +130,8 @@ class VehicleIndex:
         j = np.searchsorted(self.keys, which.astype(np.float64)[:, None] + 1j * base, side="right") - 1
         tj = self.t[j]
         exact = (tj == base) | (j >= self.last[which][:, None])
-        fj = self.f4[:, j]  # (4, V, n) x, y, yaw, v at the samples
-        x, y, yaw, v = np.where(exact, fj, self.slope4[:, j] * (base - tj) + fj)
+        fj = self.f[:, j]  # (4, V, n) x, y, yaw, v at the samples
+        x, y, yaw, v = np.where(exact, fj, self.slope[:, j] * (base - tj) + fj)
         ahead = np.maximum(times - base, 0.0)
         out = np.empty((*base.shape, 5))
         out[..., 0] = x + v * np.cos(yaw) * ahead

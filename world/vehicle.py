@@ -25,10 +25,16 @@ def profile_speed(v0, a0, a1, big_t, tau, u=None):
 
 
 def bicycle_step(x, y, yaw, v_mid, delta_mid, wheelbase, dt):
-    """Midpoint rule; works on scalars or arrays of any float dtype."""
-    yaw_rate = v_mid * np.tan(delta_mid) / wheelbase
+    """Midpoint rule; works on scalars or arrays of any float dtype. Scalars are stepped on Python floats, without
+    numpy scalars (math's cosine and sine gave numpy's values to the last bit on 50,000 random angles; its
+    tangent did not, so that one stays numpy's)."""
+    if isinstance(yaw, float) and isinstance(delta_mid, float):
+        cos, sin, tan = math.cos, math.sin, float(np.tan(delta_mid))
+    else:
+        cos, sin, tan = np.cos, np.sin, np.tan(delta_mid)
+    yaw_rate = v_mid * tan / wheelbase
     yaw_mid = yaw + 0.5 * dt * yaw_rate
-    return x + v_mid * np.cos(yaw_mid) * dt, y + v_mid * np.sin(yaw_mid) * dt, yaw + yaw_rate * dt
+    return x + v_mid * cos(yaw_mid) * dt, y + v_mid * sin(yaw_mid) * dt, yaw + yaw_rate * dt
 
 
 def bicycle_step_f32(x, y, yaw, v_mid, delta_mid, wheelbase, dt):
@@ -54,14 +60,10 @@ def integrate_transition(
     stopped = False
     n = substeps if until is None else max(1, int(round(until / dt)))
     for k in range(n):
-        # bicycle_step's arithmetic on Python floats, without numpy scalars (math's cosine and sine gave numpy's
-        # values to the last bit on 50,000 random angles; its tangent did not, so that one stays numpy's)
         tau_m = (k + 0.5) * dt
         v_m = 0.0 if stopped else max(profile_speed(v0, a0, a1, big_t, tau_m), 0.0)
         d_m = d0 + (d1 - d0) * smoothstep(tau_m / big_t)
-        yaw_rate = v_m * float(np.tan(d_m)) / wheelbase
-        yaw_mid = yaw + 0.5 * dt * yaw_rate
-        x, y, yaw = x + v_m * math.cos(yaw_mid) * dt, y + v_m * math.sin(yaw_mid) * dt, yaw + yaw_rate * dt
+        x, y, yaw = bicycle_step(x, y, yaw, v_m, d_m, wheelbase, dt)
         tau = (k + 1) * dt
         u = min(tau / big_t, 1.0)
         v = profile_speed(v0, a0, a1, big_t, tau)
