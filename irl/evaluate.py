@@ -68,8 +68,9 @@ def evaluate(
     feature_cycles = dict.fromkeys(weights, 0)
     done = 0
     groups = by_scenario(plan)
-    # One planner for every scenario, and one stream of cycles: each scenario's cycles under every reward
-    # function, scenario after scenario, so a batch holds cycles of several reward functions and scenarios.
+    # One planner for every scenario, and one stream of cycles: each cycle under every reward function in turn
+    # (they share the cycle's start and vehicle inputs), scenario after scenario, so a batch holds cycles of
+    # several reward functions and scenarios.
     names = list(weights)
     arrays = {name: w.as_array() for name, w in weights.items()}
     group_items, stream, meta = [], [], []
@@ -81,9 +82,8 @@ def evaluate(
             where["demonstration"] += [d.id] * len(times)
             where["cycle"] += list(range(len(times)))
             where["t"] += [float(t) for t in times]
-        for name in names:
-            stream += [(*it, arrays[name]) for it in items]
-            meta += [(g, name, k) for k in range(len(items))]
+        stream += [(*it, arrays[name]) for it in items for name in names]
+        meta += [(g, name, k) for k in range(len(items)) for name in names]
     closest = [np.full(len(items), np.inf) for items in group_items]
     # the optimal policies are checked for contact where vehicles are uploaded
     among = [bool(sc.vehicles) and cfg.traffic.max_vehicles > 0 for sc, _ in groups]

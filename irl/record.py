@@ -128,6 +128,9 @@ class Playback:
         h = cfg.planner.horizon_s
         self.index = [VehicleIndex(sc.vehicles, h) if sc.vehicles else None for sc in self.scenarios]
         self._site = {id(d): i for i, sc in enumerate(self.scenarios) for d in sc.demonstrations}
+        self._last: tuple | None = None
+        """the last cycle's inputs (site, demonstration, t), start, vehicles, overlaps: consecutive requests of
+        one cycle under several rewards (evaluate) share them (none of them is changed after it is made)"""
 
     def site_of(self, demo: Demonstration) -> int:
         """The scenario (site) a demonstration belongs to."""
@@ -141,15 +144,20 @@ class Playback:
     def request(self, demo: Demonstration, t: float, c: int, weights: np.ndarray) -> tuple[CycleRequest, list[str]]:
         """The cycle from the odometry at t among the other vehicles of its scenario (log replay: the
         demonstration's own car, a vehicle of the same id, is left out), and the vehicles the recorded car
-        overlaps at t."""
+        overlaps at t; the same cycle asked for again straight after (under other weights) shares the inputs."""
         site = self.site_of(demo)
-        sc, index = self.scenarios[site], self.index[site]
-        start = start_from_odometry(demo, t)
-        traffic, overlapping = None, []
-        if sc.vehicles and self.cfg.traffic.max_vehicles > 0:
-            traffic = traffic_inputs(sc.vehicles, start, t, self.cfg, exclude=demo.id, index=index)
-            overlapping = overlapping_at(sc.vehicles, start, t, self.cfg, exclude=demo.id, index=index)
-        return CycleRequest(start, weights, t, c, demo.odometry, traffic, site), overlapping
+        key = (site, id(demo), t)
+        if self._last is not None and self._last[0] == key:  # the same cycle under another reward
+            _, start, traffic, overlapping = self._last
+        else:
+            sc, index = self.scenarios[site], self.index[site]
+            start = start_from_odometry(demo, t)
+            traffic, overlapping = None, []
+            if sc.vehicles and self.cfg.traffic.max_vehicles > 0:
+                traffic = traffic_inputs(sc.vehicles, start, t, self.cfg, exclude=demo.id, index=index)
+                overlapping = overlapping_at(sc.vehicles, start, t, self.cfg, exclude=demo.id, index=index)
+            self._last = (key, start, traffic, overlapping)
+        return CycleRequest(start, weights, t, c, demo.odometry, traffic, site), list(overlapping)
 
     def cycles(
         self, items: list[tuple], weights: np.ndarray | None = None, trajectories: bool = False

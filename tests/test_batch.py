@@ -163,6 +163,24 @@ def test_record_and_evaluate_give_the_same_results_for_any_batch(tmp_path):
     for name in a:
         for k in a[name]:
             np.testing.assert_array_equal(a[name][k], b[name][k], err_msg=f"{name} {k}")
+    # the reward functions share each cycle's inputs: each evaluated alone gives its own columns unchanged
+    alone = evaluate(jobs, cfg, {"random_7": ws["random_7"]}, expert, stride=4, max_cycles=6, batch=3)
+    for k in alone["random_7"]:
+        np.testing.assert_array_equal(alone["random_7"][k], a["random_7"][k], err_msg=f"alone {k}")
+
+
+def test_evaluate_prepares_each_cycles_vehicle_inputs_once_for_all_reward_functions(monkeypatch):
+    from drive_irl.irl import record as rec
+    from drive_irl.irl.evaluate import evaluate
+
+    calls = []
+    real = rec.traffic_inputs
+    monkeypatch.setattr(rec, "traffic_inputs", lambda *a, **k: calls.append(a[2]) or real(*a, **k))
+    sc = make("highway", 2, length_m=400.0)
+    ws = {"expert": load_weights(configs_dir() / "weights" / "expert.toml"), "random_7": random_weights(7), "random_8": random_weights(8)}
+    res = evaluate([(sc, None)], small_config(), ws, None, stride=4, max_cycles=3)
+    n = len(res["expert"]["t"]) + int(res["expert"]["left_out"])
+    assert n >= 3 and len(calls) == n, "one preparation per cycle, not one per cycle and reward function"
 
 
 def test_batched_playback_hands_out_every_cycle_before_a_bad_one():
