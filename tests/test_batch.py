@@ -177,7 +177,11 @@ def test_evaluate_prepares_each_cycles_vehicle_inputs_once_for_all_reward_functi
     real = rec.traffic_inputs
     monkeypatch.setattr(rec, "traffic_inputs", lambda *a, **k: calls.append(a[2]) or real(*a, **k))
     sc = make("highway", 2, length_m=400.0)
-    ws = {"expert": load_weights(configs_dir() / "weights" / "expert.toml"), "random_7": random_weights(7), "random_8": random_weights(8)}
+    ws = {
+        "expert": load_weights(configs_dir() / "weights" / "expert.toml"),
+        "random_7": random_weights(7),
+        "random_8": random_weights(8),
+    }
     res = evaluate([(sc, None)], small_config(), ws, None, stride=4, max_cycles=3)
     n = len(res["expert"]["t"]) + int(res["expert"]["left_out"])
     assert n >= 3 and len(calls) == n, "one preparation per cycle, not one per cycle and reward function"
