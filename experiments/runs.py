@@ -32,7 +32,7 @@ from drive_irl.irl.buffer import read_buffer
 from drive_irl.irl.diagnose import diagnose
 from drive_irl.irl.evaluate import bootstrap_reduction, evaluate, summarize, write_per_cycle
 from drive_irl.irl.plots import evaluation_figures, training_figure
-from drive_irl.irl.record import record, rerecorder
+from drive_irl.irl.record import InputCache, record, rerecorder
 from drive_irl.irl.train import chosen_line, train
 from drive_irl.viz.report import along_across, contacts, evaluation_markdown, metres, reduction_rows, write_report
 from drive_irl.world.generators import make
@@ -205,10 +205,19 @@ def run_demo(
         learned = {}
         bufs = []
         summary["training"][kind] = {}
+        inputs = InputCache()  # the training cycles' inputs, for every initial reward and re-recording
         for init_name, init in inits.items():
             buf_path = kdir / f"buffer_{init_name}.h5"
             stats = record(
-                jobs, cfg, init, str(buf_path), device, stride=st.stride, max_cycles=st.max_cycles, overwrite=True
+                jobs,
+                cfg,
+                init,
+                str(buf_path),
+                device,
+                stride=st.stride,
+                max_cycles=st.max_cycles,
+                overwrite=True,
+                inputs=inputs,
             )
             buf = read_buffer(buf_path)
             bufs.append(buf)
@@ -220,7 +229,13 @@ def run_demo(
                 st.train,
                 out_dir=tdir,
                 rerecord=rerecorder(
-                    jobs, cfg, buf_path.with_name(f"buffer_{init_name}_rerecorded.h5"), device, st.stride, st.max_cycles
+                    jobs,
+                    cfg,
+                    buf_path.with_name(f"buffer_{init_name}_rerecorded.h5"),
+                    device,
+                    st.stride,
+                    st.max_cycles,
+                    inputs,
                 ),
                 name=f"irl_{init_name}",
             )
@@ -334,6 +349,7 @@ def run_transfer(
     out.mkdir(parents=True, exist_ok=True)
     expert = _lw(configs_dir() / "weights" / "expert.toml")
     learned, training = {}, {}
+    inputs = InputCache()  # the training and validation cycles' inputs, for every initial reward and re-recording
     for name, w in inits.items():
         p = out / f"buffer_{name}.h5"
         stats = record(
@@ -345,12 +361,13 @@ def run_transfer(
             stride=stride,
             max_cycles=max_cycles,
             overwrite=True,
+            inputs=inputs,
         )
         val = None
         if validation_sets:
             pv = out / f"validation_{name}.h5"
             vs = [(sc, None) for sc in validation_sets]
-            record(vs, cfg, w, str(pv), device, stride=stride, max_cycles=max_cycles, overwrite=True)
+            record(vs, cfg, w, str(pv), device, stride=stride, max_cycles=max_cycles, overwrite=True, inputs=inputs)
             val = [read_buffer(pv)]
         res = train(
             [read_buffer(p)],
@@ -358,7 +375,13 @@ def run_transfer(
             train_cfg,
             out_dir=out / f"irl_{name}",
             rerecord=rerecorder(
-                [(sc, None) for sc in train_sets], cfg, out / f"buffer_{name}_rerecorded.h5", device, stride, max_cycles
+                [(sc, None) for sc in train_sets],
+                cfg,
+                out / f"buffer_{name}_rerecorded.h5",
+                device,
+                stride,
+                max_cycles,
+                inputs,
             ),
             name=f"irl_{name}",
             validation=val,

@@ -18,7 +18,7 @@ from drive_irl.config import Config, DriverStyle, TrainConfig, configs_dir, load
 from drive_irl.errors import InputError
 from drive_irl.irl.buffer import read_buffer
 from drive_irl.irl.evaluate import BASELINES, evaluate
-from drive_irl.irl.record import record, rerecorder
+from drive_irl.irl.record import InputCache, record, rerecorder
 from drive_irl.irl.train import train
 from drive_irl.viz.report import write_report
 from drive_irl.world.generators import make
@@ -119,6 +119,7 @@ def run_styles(
             d = out / style.name
             d.mkdir(exist_ok=True)
             jobs = [(make("curvy", s, styles=(style,), **road), None) for s in st.train_seeds]
+            inputs = InputCache()  # the training cycles' inputs, for the recording and the re-recordings
             stats = record(
                 jobs,
                 cfg,
@@ -128,8 +129,9 @@ def run_styles(
                 stride=st.stride,
                 max_cycles=st.max_cycles,
                 overwrite=True,
+                inputs=inputs,
             )
-            rerec = rerecorder(jobs, cfg, d / "buffer_rerecorded.h5", device, st.stride, st.max_cycles)
+            rerec = rerecorder(jobs, cfg, d / "buffer_rerecorded.h5", device, st.stride, st.max_cycles, inputs)
             buf = read_buffer(d / "buffer.h5")
             res = train([buf], init, st.train, out_dir=d / "irl", rerecord=rerec, name=f"irl_{style.name}")
             if res.interrupted:

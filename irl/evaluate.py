@@ -16,7 +16,7 @@ from drive_irl.world.scenario import Scenario
 from drive_irl.world.traffic import hits
 
 from .maxent import segment_softmax
-from .record import Playback, by_scenario, playback_plan
+from .record import InputCache, Playback, by_scenario, playback_plan
 
 
 def evaluate(
@@ -31,6 +31,7 @@ def evaluate(
     frames: FrameLog | None = None,
     frames_of: str | None = None,
     batch: int | None = None,
+    inputs: InputCache | None = None,
 ) -> dict[str, dict[str, np.ndarray]]:
     """Per reward function and cycle: distance of the optimal policy to the odometry, expected distance, the
     distance of the closest policy of the reward's own policy set, expected value under the expert reward (all
@@ -44,7 +45,8 @@ def evaluate(
     valid policy) is left out for all (counted in ``left_out``). ``frames``: every cycle of the reward function
     ``frames_of`` (default: the first) is kept for ``drive-irl render``. ``feature_mean`` (K,): each feature's
     integral averaged over the policies of a cycle and over the cycles (what the weights plot scales by).
-    ``batch``: cycles planned per launch sequence (None: from the device's memory); the results are the same."""
+    ``batch``: cycles planned per launch sequence (None: from the device's memory); the results are the same.
+    ``inputs``: the cycle inputs of earlier playbacks (irl.record.InputCache); the results are the same."""
     horizon = cfg.planner.horizon_s
     plan, _ = playback_plan(jobs, cfg, stride, max_cycles)
     total = sum(len(t) for *_, t in plan) * len(weights)
@@ -87,7 +89,7 @@ def evaluate(
     closest = [np.full(len(items), np.inf) for items in group_items]
     # the optimal policies are checked for contact where vehicles are uploaded
     among = [bool(sc.vehicles) and cfg.traffic.max_vehicles > 0 for sc, _ in groups]
-    pb = Playback([sc for sc, _ in groups], cfg, device, batch) if stream else None
+    pb = Playback([sc for sc, _ in groups], cfg, device, batch, inputs) if stream else None
     cycles = pb.cycles(stream, trajectories=True) if pb else iter(())
     for (g, name, k), cyc in zip(meta, cycles, strict=True):
         sc = groups[g][0]

@@ -7,6 +7,7 @@ demonstration set is chosen (method.md section 5) and the cycle appended to the 
 from __future__ import annotations
 
 import json
+from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +52,46 @@ def demo_set(ps: PolicySet, cfg: Config) -> tuple[np.ndarray, float]:
 def start_from_odometry(demo: Demonstration, t: float) -> dict:
     s = demo.odometry.at(t)
     return {k: float(s[k][0]) for k in STATE_KEYS}
+
+
+class InputCache:
+    """A cycle's inputs apart from its weights (the start from the odometry, the vehicles uploaded, those the
+    recorded car overlaps), kept for the cycles played again: under another reward (evaluate), another initial
+    reward or a re-recording during training (the experiments). Least recently used first out beyond
+    ``max_bytes`` (the vehicle poses dominate: about 70 kB a cycle with 26 vehicles at the default horizon).
+    An entry holds its demonstration and the scenario's vehicles, so it is found only by those very objects,
+    and the planner, vehicle and traffic configuration it was made under."""
+
+    ENTRY_BYTES = 1024
+    """what an entry costs beside its arrays (the start, the ids, the key)"""
+
+    def __init__(self, max_bytes: int = 1 << 30):
+        self.max_bytes = int(max_bytes)
+        self.bytes = 0
+        self.hits = self.misses = 0
+        self._entries: OrderedDict[tuple, tuple] = OrderedDict()
+
+    def get(self, key: tuple, demo: Demonstration, vehicles) -> tuple | None:
+        e = self._entries.get(key)
+        if e is None or e[0] is not demo or e[1] is not vehicles:
+            self.misses += 1
+            return None
+        self._entries.move_to_end(key)
+        self.hits += 1
+        return e[2]
+
+    def put(self, key: tuple, demo: Demonstration, vehicles, value: tuple) -> None:
+        traffic = value[1]
+        size = self.ENTRY_BYTES + (
+            0 if traffic is None else traffic.poses.nbytes + traffic.speeds.nbytes + traffic.sizes.nbytes
+        )
+        old = self._entries.pop(key, None)
+        if old is not None:
+            self.bytes -= old[3]
+        self._entries[key] = (demo, vehicles, value, size)
+        self.bytes += size
+        while self.bytes > self.max_bytes and len(self._entries) > 1:
+            self.bytes -= self._entries.popitem(last=False)[1][3]
 
 
 @dataclass
@@ -115,7 +156,12 @@ class Playback:
     allows), the cycles of one batch from any of the scenarios."""
 
     def __init__(
-        self, scenarios: Scenario | list[Scenario], cfg: Config, device: str = "cpu", batch: int | None = None
+        self,
+        scenarios: Scenario | list[Scenario],
+        cfg: Config,
+        device: str = "cpu",
+        batch: int | None = None,
+        inputs: InputCache | None = None,
     ):
         given = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
         self.scenarios = [sc for i, sc in enumerate(given) if not any(o is sc for o in given[:i])]
@@ -128,9 +174,9 @@ class Playback:
         h = cfg.planner.horizon_s
         self.index = [VehicleIndex(sc.vehicles, h) if sc.vehicles else None for sc in self.scenarios]
         self._site = {id(d): i for i, sc in enumerate(self.scenarios) for d in sc.demonstrations}
-        self._last: tuple | None = None
-        """the last cycle's inputs (site, demonstration, t), start, vehicles, overlaps: consecutive requests of
-        one cycle under several rewards (evaluate) share them (none of them is changed after it is made)"""
+        self.inputs = InputCache(64 << 20) if inputs is None else inputs
+        """the inputs of cycles asked for before (none of them is changed after it is made)"""
+        self._fingerprint = (cfg.planner, cfg.vehicle, cfg.traffic)
 
     def site_of(self, demo: Demonstration) -> int:
         """The scenario (site) a demonstration belongs to."""
@@ -144,19 +190,21 @@ class Playback:
     def request(self, demo: Demonstration, t: float, c: int, weights: np.ndarray) -> tuple[CycleRequest, list[str]]:
         """The cycle from the odometry at t among the other vehicles of its scenario (log replay: the
         demonstration's own car, a vehicle of the same id, is left out), and the vehicles the recorded car
-        overlaps at t; the same cycle asked for again straight after (under other weights) shares the inputs."""
+        overlaps at t; a cycle asked for before (under other weights) is taken from :attr:`inputs`."""
         site = self.site_of(demo)
-        key = (site, id(demo), t)
-        if self._last is not None and self._last[0] == key:  # the same cycle under another reward
-            _, start, traffic, overlapping = self._last
+        sc = self.scenarios[site]
+        key = (self._fingerprint, id(demo), id(sc.vehicles), t)
+        got = self.inputs.get(key, demo, sc.vehicles)
+        if got is not None:  # the same cycle under another reward
+            start, traffic, overlapping = got
         else:
-            sc, index = self.scenarios[site], self.index[site]
             start = start_from_odometry(demo, t)
             traffic, overlapping = None, []
             if sc.vehicles and self.cfg.traffic.max_vehicles > 0:
+                index = self.index[site]
                 traffic = traffic_inputs(sc.vehicles, start, t, self.cfg, exclude=demo.id, index=index)
                 overlapping = overlapping_at(sc.vehicles, start, t, self.cfg, exclude=demo.id, index=index)
-            self._last = (key, start, traffic, overlapping)
+            self.inputs.put(key, demo, sc.vehicles, (start, traffic, overlapping))
         return CycleRequest(start, weights, t, c, demo.odometry, traffic, site), list(overlapping)
 
     def cycles(
@@ -255,10 +303,12 @@ def record(
     progress: Callable[[int, int], None] | None = None,
     overwrite: bool = False,
     batch: int | None = None,
+    inputs: InputCache | None = None,
 ) -> RecordStats:
     """Record buffers for every (scenario, demo ids or None = all) into ``out``: a new file (an existing one is
     refused unless ``overwrite``), or the continuation of ``out`` with ``resume``. ``batch``: cycles planned per
-    launch sequence (None: from the device's memory); the buffer is the same for any."""
+    launch sequence (None: from the device's memory); the buffer is the same for any. ``inputs``: the cycle
+    inputs of earlier playbacks of the same scenarios (the buffer is the same with or without)."""
     attrs = {
         "recording_weights": json.dumps(list(weights.theta)),
         "weights_name": weights.name,
@@ -288,7 +338,7 @@ def record(
                 scenarios.append(sc)
         if work:
             # one planner for every scenario: a batch may hold cycles of several
-            pb = Playback(scenarios, cfg, device, batch)
+            pb = Playback(scenarios, cfg, device, batch, inputs)
             for (src, _, _, t), r in zip(work, pb.cycles([(d, t, c) for _, d, c, t in work], w), strict=True):
                 rec = cycle_record(r, t, src, cfg)
                 buf.append(rec)
@@ -309,13 +359,17 @@ def rerecorder(
     device: str = "cpu",
     stride: int = 1,
     max_cycles: int | None = None,
+    inputs: InputCache | None = None,
 ) -> Callable[[Weights], list]:
     """The ``rerecord`` of irl.train.train: plays ``jobs`` again under given weights into ``out`` (replaced
-    each time; the buffer read back stays in memory) and returns it."""
+    each time; the buffer read back stays in memory) and returns it. The cycles' inputs are kept between the
+    re-recordings (in ``inputs``, else in a cache of its own)."""
     from .buffer import read_buffer
 
+    inputs = InputCache() if inputs is None else inputs
+
     def rerecord(w: Weights) -> list:
-        record(jobs, cfg, w, str(out), device, stride=stride, max_cycles=max_cycles, overwrite=True)
+        record(jobs, cfg, w, str(out), device, stride=stride, max_cycles=max_cycles, overwrite=True, inputs=inputs)
         return [read_buffer(out)]
 
     return rerecord

@@ -1,5 +1,7 @@
 """Batched planning: one launch sequence plans B independent cycles, each exactly as it is planned alone."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -200,3 +202,35 @@ def test_batched_playback_hands_out_every_cycle_before_a_bad_one():
         for r in pb.cycles(items, EXPERT):
             got.append(r.ps.n)
     assert len(got) == 3 and min(got) > 0
+
+
+def test_recordings_that_share_an_input_cache_prepare_each_cycle_once_and_write_the_same_buffers(tmp_path, monkeypatch):
+    from drive_irl.irl import record as rec
+    from drive_irl.irl.buffer import read_buffer
+
+    calls = []
+    real = rec.traffic_inputs
+    monkeypatch.setattr(rec, "traffic_inputs", lambda *a, **k: calls.append(a[2]) or real(*a, **k))
+    jobs = [(make("highway", 2, length_m=400.0), None)]
+    cfg, expert = small_config(), load_weights(configs_dir() / "weights" / "expert.toml")
+    st = rec.record(jobs, cfg, expert, str(tmp_path / "alone.h5"), stride=4, max_cycles=3)
+    inputs = rec.InputCache()
+    for i, w in enumerate((expert, random_weights(7), expert)):
+        rec.record(jobs, cfg, w, str(tmp_path / f"shared{i}.h5"), stride=4, max_cycles=3, inputs=inputs)
+    assert len(calls) == 2 * st.cycles, "the shared recordings prepared each cycle once"
+    assert inputs.hits == 2 * st.cycles and 0 < inputs.bytes <= inputs.max_bytes
+    alone, again = read_buffer(tmp_path / "alone.h5"), read_buffer(tmp_path / "shared2.h5")
+    for k in ("features", "distance", "value", "demo_index", "selected", "start_state", "t", "best_distance"):
+        np.testing.assert_array_equal(getattr(alone, k), getattr(again, k), err_msg=k)
+    # another configuration (a wider traffic margin) is another cycle: prepared anew, not taken from the cache
+    wider = dataclasses.replace(cfg, traffic=dataclasses.replace(cfg.traffic, margin_m=0.5))
+    rec.record(jobs, wider, expert, str(tmp_path / "wider.h5"), stride=4, max_cycles=3, inputs=inputs)
+    assert len(calls) == 3 * st.cycles
+    # bounded: least recently used entries leave first, the newest stays
+    small = rec.InputCache(max_bytes=3 * rec.InputCache.ENTRY_BYTES)
+    d = jobs[0][0].demonstrations[0]
+    for t in range(5):
+        small.put(("k", t), d, (), ({}, None, []))
+    assert small.bytes <= small.max_bytes and len(small._entries) == 3
+    assert small.get(("k", 4), d, ()) is not None and small.get(("k", 0), d, ()) is None
+    assert small.get(("k", 4), jobs[0][0].demonstrations[0], ("other vehicles",)) is None
