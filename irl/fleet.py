@@ -65,15 +65,28 @@ def record_group(
     stride: int,
     max_cycles: int | None,
     batch: int | None = None,
+    share: float = 1.0,
 ) -> tuple[str, str, dict]:
     """One task: the group's demonstrations into a shard at ``path`` (built as ``path.PID.tmp``, the worker's
-    process id in its name, then renamed). Returns (path, SHA-256, stats)."""
+    process id in its name, then renamed). Returns (path, SHA-256, stats). ``share``: of the device memory a
+    batch may take (planner_warp.planner.memory_share), where several workers plan on one GPU."""
+    from drive_irl.planner_warp.planner import memory_share
+
     p = Path(path)
     tmp = p.with_name(f"{p.name}.{os.getpid()}.tmp")
     tmp.unlink(missing_ok=True)
-    st = record(
-        [(sc, demos)], cfg, weights, str(tmp), device, stride=stride, max_cycles=max_cycles, overwrite=True, batch=batch
-    )
+    with memory_share(share):
+        st = record(
+            [(sc, demos)],
+            cfg,
+            weights,
+            str(tmp),
+            device,
+            stride=stride,
+            max_cycles=max_cycles,
+            overwrite=True,
+            batch=batch,
+        )
     digest = sha256(tmp)
     tmp.replace(p)
     return str(p), digest, st.__dict__
@@ -95,7 +108,8 @@ def record_fleet(
 ) -> RecordStats:
     """Record ``jobs`` on a Ray cluster (a local one of ``workers`` processes, or the one at ``address``) into
     shards beside ``out`` (``OUT.shards/``) and the manifest ``out``; each worker plans ``batch`` cycles per launch
-    sequence (None: from its device's memory)."""
+    sequence (None: from its device's memory; the local workers on one GPU size theirs for an equal share of
+    it)."""
     try:
         import ray
     except ImportError:
@@ -123,9 +137,22 @@ def record_fleet(
         ray.init(include_dashboard=False, logging_level="ERROR", log_to_driver=False, **kw)
     try:
         task = ray.remote(num_cpus=1, max_retries=3, retry_exceptions=False)(record_group)
+        # the local workers plan on one device: on a GPU each sizes its batch for its share of the memory
+        share = 1.0
+        if address is None and device.startswith("cuda"):
+            share = 1.0 / max(1, min(workers or os.cpu_count() or 1, len(todo)))
         pending = {
             task.remote(
-                jobs[g.scenario][0], g.demos, cfg, weights, str(folder / g.name), device, stride, max_cycles, batch
+                jobs[g.scenario][0],
+                g.demos,
+                cfg,
+                weights,
+                str(folder / g.name),
+                device,
+                stride,
+                max_cycles,
+                batch,
+                share,
             ): g
             for g in todo
         }

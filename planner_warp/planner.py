@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -286,14 +287,33 @@ def estimate_bytes(cfg: Config, fmap_cells: int, batch: int = 1) -> int:
     return int(batch * per_cycle + fmap_cells * 2 * L.C)
 
 
+_memory_share = [1.0]
+
+
+@contextmanager
+def memory_share(share: float):
+    """Within the block, :func:`auto_batch` sizes a batch for ``share`` (0 to 1] of the half of free device
+    memory it takes: the planners of N processes that start together on one GPU (a local recording fleet)
+    then fit beside each other, each measuring the memory free before the others have taken theirs."""
+    if not 0.0 < share <= 1.0:
+        raise ValueError(f"memory share must be in (0, 1], got {share}")
+    was = _memory_share[0]
+    _memory_share[0] = float(share)
+    try:
+        yield
+    finally:
+        _memory_share[0] = was
+
+
 def auto_batch(cfg: Config, fmap_cells: int, device: wp.context.Device) -> int:
     """Cycles per launch sequence when none is asked for: 1 on the CPU (one core works through the cycles one
     after the other either way); on CUDA the largest power of two up to 256 whose buffers take at most half of
-    the free device memory."""
+    the free device memory (times the :func:`memory_share` in force)."""
     if not device.is_cuda:
         return 1
+    room = 0.5 * _memory_share[0] * device.free_memory
     b = 1
-    while b < 256 and estimate_bytes(cfg, fmap_cells, 2 * b) <= 0.5 * device.free_memory:
+    while b < 256 and estimate_bytes(cfg, fmap_cells, 2 * b) <= room:
         b *= 2
     return b
 

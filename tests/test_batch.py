@@ -140,6 +140,24 @@ def test_batch_size_is_checked_and_memory_grows_with_it():
     assert four - one == 3 * (estimate_bytes(cfg, 0, 2) - estimate_bytes(cfg, 0, 1))
 
 
+def test_planners_that_share_a_gpu_size_their_batches_for_their_share_of_its_memory():
+    from types import SimpleNamespace
+
+    from drive_irl.planner_warp.planner import auto_batch, memory_share
+
+    cfg, cells = small_config(), 1024
+    gpu = SimpleNamespace(is_cuda=True, free_memory=2 * estimate_bytes(cfg, cells, 64))
+    quarter = SimpleNamespace(is_cuda=True, free_memory=gpu.free_memory / 4)
+    assert auto_batch(cfg, cells, gpu) == 64  # half the free memory
+    alone_on_a_quarter = auto_batch(cfg, cells, quarter)
+    with memory_share(0.25):
+        assert auto_batch(cfg, cells, gpu) == alone_on_a_quarter == 8
+    assert auto_batch(cfg, cells, gpu) == 64, "the share holds only within its block"
+    with pytest.raises(ValueError, match="memory share"):
+        with memory_share(0.0):
+            pass
+
+
 def test_record_and_evaluate_give_the_same_results_for_any_batch(tmp_path):
     """Two scenarios (one with other vehicles), several demonstrations of different lengths: the buffers and the
     evaluation of a batched run equal those of the one-cycle-at-a-time run."""
