@@ -499,42 +499,38 @@ def _record_run(sc, cfg: Config, theta, dev, cycles: int, batch: int | None, kee
 
 
 def bench_train(quick: bool, log) -> dict:
+    """Cycle-gradients per second of the IRL gradient at up to 4,096 policies per cycle (NumPy, CPU): every
+    cycle at the budget, and cycles of 2,048 to 4,096 policies (where traffic and road edges leave fewer valid
+    policies, as on urban NGSIM drives), both over the padded blocks training uses."""
     init_warp()
-    """Cycle-gradients per second of the IRL gradient at 4,096 policies per cycle (NumPy, CPU)."""
-    from drive_irl.irl.maxent import Batch, feature_blocks, gradient
+    from drive_irl.irl.maxent import gradient
+    from drive_irl.irl.train import make_cycle_set
 
     rng = np.random.default_rng(0)
     n_pol, n_cyc = 4096, (64 if quick else 256)
-    feats = rng.gamma(2.0, 1.0, (n_pol * n_cyc, K)).astype(np.float32)
-    dist = rng.uniform(0, 3, n_pol * n_cyc)
-    starts = np.arange(n_cyc) * n_pol
-    demo_rows = starts + rng.integers(0, n_pol, n_cyc)
     batch_size = 16
     theta = rng.uniform(0, 1, K)
-    blocks = feature_blocks(feats, starts)  # built once per training run, as train.make_cycle_set does
-    batches = [
-        Batch(
-            feats[c * n_pol : (c + batch_size) * n_pol],
-            dist[c * n_pol : (c + batch_size) * n_pol],
-            starts[c : c + batch_size] - c * n_pol,
-            demo_rows[c : c + batch_size] - c * n_pol,
-            np.arange(batch_size),
-            blocks[c * n_pol * K : (c + batch_size) * n_pol * K],
-        )
-        for c in range(0, n_cyc, batch_size)
-    ]
+    res: dict = {"policies_per_cycle": n_pol, "cycles_per_epoch": n_cyc, "batch_size": batch_size}
+    for case, low in (("full", n_pol), ("unequal", n_pol // 2)):
+        counts = rng.integers(low, n_pol + 1, n_cyc)
+        cycles = [
+            (rng.gamma(2.0, 1.0, (n, K)).astype(np.float32), rng.uniform(0, 3, n), rng.integers(0, n, 1), str(c))
+            for c, n in enumerate(counts)
+        ]
+        cs = make_cycle_set(cycles, np.ones(K))  # as a training run builds it
+        batches = [cs.batch(c, min(c + batch_size, n_cyc)) for c in range(0, n_cyc, batch_size)]
 
-    def epoch():
-        for b in batches:
-            gradient(theta, b)
+        def epoch(batches=batches):
+            for b in batches:
+                gradient(theta, b)
 
-    t = _timeit(epoch, "cpu", 3 if quick else 5, warmup=1)
-    res = {
-        "policies_per_cycle": n_pol,
-        "cycles_per_epoch": n_cyc,
-        "batch_size": batch_size,
-        "epoch": t,
-        "cycle_gradients_per_s": n_cyc / (t["median_ms"] * 1e-3),
-    }
-    log(f"train: {res['cycle_gradients_per_s']:.0f} cycle-gradients/s at {n_pol} policies per cycle")
+        t = _timeit(epoch, "cpu", 3 if quick else 5, warmup=1)
+        key = "" if case == "full" else "unequal_"
+        res[f"{key}epoch"] = t
+        res[f"{key}cycle_gradients_per_s"] = n_cyc / (t["median_ms"] * 1e-3)
+    res["unequal_policies_per_cycle"] = [n_pol // 2, n_pol]
+    log(
+        f"train: {res['cycle_gradients_per_s']:.0f} cycle-gradients/s at {n_pol} policies per cycle, "
+        f"{res['unequal_cycle_gradients_per_s']:.0f} at {n_pol // 2} to {n_pol}"
+    )
     return res

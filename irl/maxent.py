@@ -24,9 +24,12 @@ class Batch:
     """(D,) rows of demonstration policies (relative)"""
     demo_cycle: np.ndarray
     """(D,) cycle (0 .. C-1) of each demonstration row"""
-    blocks: np.ndarray | None = None
-    """optional (P * K,) the same features cycle by cycle as (K, n_c) blocks (feature-major): the fast path's
-    matrix products then run over contiguous rows (about 3x faster than over (n, K))"""
+    padded: np.ndarray | None = None
+    """optional (C, K, n) the same features cycle by cycle, feature-major, zero beyond each cycle's count
+    (:func:`padded_blocks`): the matrix products then run over contiguous rows of one shape, whatever the
+    cycles' sizes (about 3x faster than over (n, K), and 4 to 8x faster than segments of unequal sizes)"""
+    padded_distance: np.ndarray | None = None
+    """(C, n) the distances laid out as ``padded`` (with it)"""
 
     @property
     def n_cycles(self) -> int:
@@ -59,25 +62,30 @@ def sub_batch(b: Batch, c0: int, c1: int) -> Batch:
     r0 = int(b.starts[c0])
     r1 = int(b.starts[c1]) if c1 < b.n_cycles else n_rows
     d0, d1 = np.searchsorted(b.demo_cycle, [c0, c1])
-    k = b.features.shape[1]
+    padded = b.padded is not None
     return Batch(
         b.features[r0:r1],
         b.distance[r0:r1],
         b.starts[c0:c1] - r0,
         b.demo_rows[d0:d1] - r0,
         b.demo_cycle[d0:d1] - c0,
-        None if b.blocks is None else b.blocks[r0 * k : r1 * k],
+        b.padded[c0:c1] if padded else None,
+        b.padded_distance[c0:c1] if padded else None,
     )
 
 
-def feature_blocks(features: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    """The (P * K,) cycle-blocked, feature-major copy of ``features`` (see Batch.blocks)."""
-    ends = np.append(starts[1:], len(features)).astype(np.int64)
-    return (
-        np.concatenate([features[s:e].T.ravel() for s, e in zip(starts, ends, strict=True)])
-        if len(starts)
-        else np.zeros(0, dtype=features.dtype)
-    )
+def padded_blocks(features: np.ndarray, distance: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batch.padded and Batch.padded_distance of these cycles: (C, K, n) and (C, n), n the largest cycle."""
+    n_rows, k = features.shape
+    counts = np.diff(np.append(starts, n_rows)).astype(np.int64)
+    n = int(counts.max()) if len(counts) else 0
+    fb = np.zeros((len(starts), k, n), dtype=features.dtype)
+    dp = np.zeros((len(starts), n), dtype=distance.dtype)
+    cyc = np.repeat(np.arange(len(starts)), counts)
+    pos = np.arange(n_rows) - np.repeat(starts, counts)
+    fb[cyc, :, pos] = features
+    dp[cyc, pos] = distance
+    return fb, dp
 
 
 def _cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str, np.ndarray]:
@@ -87,11 +95,15 @@ def _cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str,
     counts = np.diff(np.append(b.starts, n_rows))
     d_starts = np.searchsorted(b.demo_cycle, np.arange(n_cyc))
     m = np.diff(np.append(d_starts, len(b.demo_cycle))).astype(np.float64)
-    if n_cyc and np.all(counts == counts[0]):
-        # Fast path: equally sized cycles are a (C, n, K) view; batched matrix products, exponentials in place.
-        f3 = feats.reshape(n_cyc, counts[0], -1)
-        fb = None if b.blocks is None else b.blocks.reshape(n_cyc, feats.shape[1], counts[0])
+    fb = b.padded
+    if n_cyc and (fb is not None or np.all(counts == counts[0])):
+        # Fast path: cycles of one shape, (C, K, n) padded blocks or equally sized cycles as a (C, n, K) view;
+        # batched matrix products, exponentials in place. A padded policy has logit -inf: weight exactly 0.
+        n = fb.shape[2] if fb is not None else int(counts[0])
+        f3 = None if fb is not None else feats.reshape(n_cyc, n, -1)
         logits = f3 @ -th if fb is None else -th @ fb
+        if fb is not None and np.any(counts != n):
+            logits[np.arange(n)[None, :] >= counts[:, None]] = -np.inf
         z = logits.copy() if metrics else logits
         mx = z.max(axis=1, keepdims=True)
         np.subtract(z, mx, out=z)
@@ -102,16 +114,19 @@ def _cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str,
         ]
         if not metrics:
             return {"e_f": e_f, "m": m}
-        ed = np.matmul(z[:, None, :], b.distance.reshape(n_cyc, counts[0], 1))[:, 0, 0] / s
+        dist = b.distance.reshape(n_cyc, n) if fb is None else b.padded_distance
+        ed = np.matmul(z[:, None, :], dist[:, :, None])[:, 0, 0] / s
         log_z = mx[:, 0] + np.log(s)
-        logits = logits.reshape(-1)
+        # the demonstrations' logits, at their places in the (C, n) layout
+        demo_at = b.demo_cycle * n + (b.demo_rows - b.starts[b.demo_cycle])
+        ll = np.add.reduceat(logits.reshape(-1)[demo_at], d_starts) - m * log_z
     else:
         logits = -(feats @ th)
         p, log_z = segment_softmax(logits, b.starts)
         e_f = np.add.reduceat(p[:, None] * feats, b.starts, axis=0)
         ed = np.add.reduceat(p * b.distance, b.starts)
+        ll = np.add.reduceat(logits[b.demo_rows], d_starts) - m * log_z
     f_d = np.add.reduceat(feats[b.demo_rows], d_starts, axis=0) / m[:, None]
-    ll = np.add.reduceat(logits[b.demo_rows], d_starts) - m * log_z
     evd = -(e_f @ th) + f_d @ th  # E_p[V] - mean V(demonstrations), V = -theta . f
     return {"e_f": e_f, "f_d": f_d, "m": m, "ll": ll, "evd": evd, "evd_abs": np.abs(evd), "ed": ed}
 

@@ -16,7 +16,7 @@ from drive_irl.errors import InputError
 from drive_irl.layout import FEATURE_NAMES, K
 
 from .buffer import Buffer
-from .maxent import Adam, Batch, cycle_stats, feature_blocks, fisher_diagonal, gradient, sub_batch
+from .maxent import Adam, Batch, cycle_stats, fisher_diagonal, gradient, padded_blocks, sub_batch
 
 HISTORY_COLUMNS = (
     "epoch",
@@ -51,14 +51,23 @@ class CycleSet:
     counts: np.ndarray  # (C,)
     demo_rows: np.ndarray  # (D,) absolute rows
     demo_cycle: np.ndarray  # (D,)
-    blocks: np.ndarray | None = None  # (P * K,) cycle-blocked feature-major copy (maxent.Batch.blocks)
+    padded: np.ndarray | None = None  # (C, K, n) the features padded to one shape (maxent.Batch.padded)
+    padded_distance: np.ndarray | None = None  # (C, n)
 
     @property
     def n(self) -> int:
         return len(self.starts)
 
     def all(self) -> Batch:
-        return Batch(self.features, self.distance, self.starts, self.demo_rows, self.demo_cycle, self.blocks)
+        return Batch(
+            self.features,
+            self.distance,
+            self.starts,
+            self.demo_rows,
+            self.demo_cycle,
+            self.padded,
+            self.padded_distance,
+        )
 
     def batch(self, c0: int, c1: int) -> Batch:
         """Cycles c0 .. c1-1 as a Batch (views, no copies of the features)."""
@@ -119,7 +128,14 @@ def make_cycle_set(cycles: list, scales: np.ndarray) -> CycleSet:
     dist = np.concatenate([c[1] for c in cycles]).astype(np.float64)
     demo_rows = np.concatenate([starts[i] + c[2] for i, c in enumerate(cycles)]).astype(np.int64)
     demo_cycle = np.concatenate([np.full(len(c[2]), i) for i, c in enumerate(cycles)]).astype(np.int64)
-    return CycleSet(feats, dist, starts, counts, demo_rows, demo_cycle, feature_blocks(feats, starts))
+    if len(cycles) * int(counts.max()) > PADDING_MAX * len(feats):  # cycles too unlike: segments instead
+        return CycleSet(feats, dist, starts, counts, demo_rows, demo_cycle)
+    return CycleSet(feats, dist, starts, counts, demo_rows, demo_cycle, *padded_blocks(feats, dist, starts))
+
+
+PADDING_MAX = 2.0
+"""a cycle set is padded to its largest cycle (maxent.Batch.padded) unless that takes more than this many times
+the memory of its policies"""
 
 
 def feature_scales(cycles: list) -> np.ndarray:

@@ -364,19 +364,32 @@ def test_evaluate_summarizes_reward_functions(tmp_path, tiny_scenario, capsys):
     assert len(lines) == 6
 
 
-def test_feature_major_blocks_give_the_same_statistics(rng):
-    """The fast path over cycle-blocked (K, n) features equals the (n, K) one; the gradient equals its
+@pytest.mark.parametrize("sizes", [(64,) * 20, (64, 3, 40, 64, 2, 17) * 3])
+def test_padded_feature_major_blocks_give_the_same_statistics(rng, sizes):
+    """The fast path over (K, n) blocks padded to one shape equals the (n, K) segments, for cycles of one size
+    and of unequal sizes (a padded policy weighs nothing); sub-batches of it too; the gradient equals its
     definition."""
     from drive_irl.irl import maxent
 
-    b = random_batch(rng, sizes=(64,) * 20)
+    b = random_batch(rng, sizes=sizes)
     b.features = b.features.astype(np.float32)
     theta = rng.uniform(0, 1, K)
     plain = cycle_stats(theta, b)
-    fb = Batch(b.features, b.distance, b.starts, b.demo_rows, b.demo_cycle, maxent.feature_blocks(b.features, b.starts))
+    fb = Batch(
+        b.features,
+        b.distance,
+        b.starts,
+        b.demo_rows,
+        b.demo_cycle,
+        *maxent.padded_blocks(b.features, b.distance, b.starts),
+    )
+    assert fb.padded.shape == (len(sizes), K, max(sizes))
     blocked = cycle_stats(theta, fb)
-    for k in ("e_f", "ll", "evd", "ed"):
-        np.testing.assert_allclose(blocked[k], plain[k], rtol=2e-5, atol=1e-6)
+    for k in ("e_f", "f_d", "ll", "evd", "ed"):
+        np.testing.assert_allclose(blocked[k], plain[k], rtol=2e-5, atol=1e-6, err_msg=k)
+    part, alone = maxent.sub_batch(fb, 4, 9), maxent.sub_batch(b, 4, 9)
+    for k in ("e_f", "ll", "ed"):
+        np.testing.assert_allclose(cycle_stats(theta, part)[k], cycle_stats(theta, alone)[k], rtol=2e-5, atol=1e-6)
     g, _ = gradient(theta, fb)
     st = cycle_stats(theta, fb)
     np.testing.assert_allclose(
