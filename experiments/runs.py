@@ -350,8 +350,11 @@ def run_transfer(
     expert = _lw(configs_dir() / "weights" / "expert.toml")
     learned, training = {}, {}
     inputs = InputCache()  # the training and validation cycles' inputs, for every initial reward and re-recording
+    seconds = {"record": 0.0, "train": 0.0, "evaluate": 0.0}
+    """wall time of each part (training includes its re-recordings)"""
     for name, w in inits.items():
         p = out / f"buffer_{name}.h5"
+        t0 = time.perf_counter()
         stats = record(
             [(sc, None) for sc in train_sets],
             cfg,
@@ -369,6 +372,8 @@ def run_transfer(
             vs = [(sc, None) for sc in validation_sets]
             record(vs, cfg, w, str(pv), device, stride=stride, max_cycles=max_cycles, overwrite=True, inputs=inputs)
             val = [read_buffer(pv)]
+        t1 = time.perf_counter()
+        seconds["record"] += t1 - t0
         res = train(
             [read_buffer(p)],
             w,
@@ -386,6 +391,7 @@ def run_transfer(
             name=f"irl_{name}",
             validation=val,
         )
+        seconds["train"] += time.perf_counter() - t1
         if res.interrupted:
             raise KeyboardInterrupt
         training_figure(res.history, out / f"irl_{name}" / "training.png", f"IRL({name})")
@@ -393,9 +399,11 @@ def run_transfer(
         training[f"irl_{name}"] = training_summary(res, stats)
         log(f"IRL({name}): {training_line(res, stats)}")
     weights = {**inits, **(extra or {}), **learned}
+    t0 = time.perf_counter()
     results = evaluate(
         [(sc, None) for sc in test_sets], cfg, weights, expert, device, stride=stride, max_cycles=max_cycles
     )
+    seconds["evaluate"] = time.perf_counter() - t0
     test = summarize(results)
     seeds = [int(n[7:]) for n in inits if n.startswith("random_") and n[7:].isdigit()]
     if seeds:
@@ -406,6 +414,7 @@ def run_transfer(
         "train_scenarios": [sc.id for sc in train_sets],
         "validation_scenarios": [sc.id for sc in validation_sets or ()],
         "test_scenarios": [sc.id for sc in test_sets],
+        "seconds": {k: round(v, 1) for k, v in seconds.items()},
     }
     figs = evaluation_figures(results, weights, out)
     write_per_cycle(out / "per_cycle.csv", results)
@@ -515,6 +524,7 @@ def run_dataset(
         scs = [read_scenario(p) for p in dataset_scenarios(manifest, files, work, cfg.planner.horizon_s)]
         return [sc for sc in scs if sc.demonstrations]
 
+    t_start = time.perf_counter()
     summary: dict = {"manifest": str(manifest.path), "locations": {}, "cross": {}}
     learned: dict[str, dict] = {}
     for loc in names:
@@ -537,6 +547,7 @@ def run_dataset(
             validation_sets=splits.get("validation"),
         )
         summary["locations"][loc] = s
+        log(f"{loc}: " + ", ".join(f"{k} {v:.0f} s" for k, v in s["seconds"].items()))
         names = [n for n in s["test"]["reward_functions"] if n not in s["test"]["baselines"]]
         learned[loc] = {n: load_weights(out / loc / f"weights_{n}.toml") for n in names}
     for name, c in manifest.cross.items():
@@ -551,6 +562,7 @@ def run_dataset(
             t["random_seeds"] = random_spread(t, random_seeds, res)
         summary["cross"][name] = {"train": c["train"], "test": t, "test_scenarios": [sc.id for sc in test]}
         log(f"{name}: weights of {c['train']} on {len(test)} files")
+    summary["elapsed_s"] = round(time.perf_counter() - t_start, 1)
     _write(out / "summary.json", json.dumps(summary, indent=2))
     write_report(out, dataset_report(summary))
     return summary
