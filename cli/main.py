@@ -898,6 +898,7 @@ def train_cmd(
             rerec,
             name=f"irl_{init if init in ('random', 'expert') else Path(init).stem}",
             resume=resume,
+            device=device,
         )
     training_figure(res.history, d / "training.png")
     h = res.history[-1]

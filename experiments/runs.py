@@ -238,6 +238,7 @@ def run_demo(
                     inputs,
                 ),
                 name=f"irl_{init_name}",
+                device=device,
             )
             if res.interrupted:  # Ctrl-C inside training: the experiment stops too, and writes no summary
                 raise KeyboardInterrupt
@@ -390,6 +391,7 @@ def run_transfer(
             ),
             name=f"irl_{name}",
             validation=val,
+            device=device,
         )
         seconds["train"] += time.perf_counter() - t1
         if res.interrupted:

@@ -133,7 +133,9 @@ def run_styles(
             )
             rerec = rerecorder(jobs, cfg, d / "buffer_rerecorded.h5", device, st.stride, st.max_cycles, inputs)
             buf = read_buffer(d / "buffer.h5")
-            res = train([buf], init, st.train, out_dir=d / "irl", rerecord=rerec, name=f"irl_{style.name}")
+            res = train(
+                [buf], init, st.train, out_dir=d / "irl", rerecord=rerec, name=f"irl_{style.name}", device=device
+            )
             if res.interrupted:
                 raise KeyboardInterrupt
             learned[style.name] = replace(res.weights, name=style.name)

@@ -181,11 +181,21 @@ def chosen_line(res) -> str:
     return f"weights of epoch {res.chosen_epoch} (lowest validation ED)"
 
 
-def _metrics(theta_n: np.ndarray, cs: CycleSet) -> tuple[float, float, float, float]:
-    """Mean signed EVD, mean ED, log-likelihood per demonstration, mean |EVD|."""
+def on_device(cs: CycleSet, device: str):
+    """``cs`` uploaded to a GPU (irl.device.DeviceCycles), or None where it stays in NumPy: no cycles, or cycles
+    too unlike in size to pad."""
+    if cs.n == 0 or cs.padded is None:
+        return None
+    from .device import DeviceCycles
+
+    return DeviceCycles(cs, device)
+
+
+def _metrics(theta_n: np.ndarray, cs: CycleSet, on=None) -> tuple[float, float, float, float]:
+    """Mean signed EVD, mean ED, log-likelihood per demonstration, mean |EVD| (``on``: ``cs`` on a GPU)."""
     if cs.n == 0:
         return float("nan"), float("nan"), float("nan"), float("nan")
-    st = cycle_stats(theta_n, cs.all())
+    st = cycle_stats(theta_n, cs.all()) if on is None else on.stats(theta_n, 0, cs.n)
     return (
         float(st["evd"].mean()),
         float(st["ed"].mean()),
@@ -361,6 +371,7 @@ def train(
     name: str = "irl",
     resume: bool = False,
     validation: list[Buffer] | None = None,
+    device: str = "cpu",
 ) -> TrainResult:
     """Learn reward weights from buffers (:func:`train_once`) with an L2 prior whose strength is chosen among
     :func:`prior_strengths` by the lowest validation ED of each run's chosen epoch. The configured strength
@@ -390,7 +401,7 @@ def train(
                 progress(min(i, runs - 1) * total + e, runs * total)
 
         one = dataclasses.replace(cfg, l2=l2, l2_search=False)
-        return train_once(buffers, init, one, where, prog, rerec, name, resume and i == 0, validation, cfg)
+        return train_once(buffers, init, one, where, prog, rerec, name, resume and i == 0, validation, cfg, device)
 
     res = run(0, strengths[0], None if search_first else out_dir, None if search_first else rerecord)
     tried = [(strengths[0], res.history[res.chosen_epoch]["val_ed"])]
@@ -426,6 +437,7 @@ def train_once(
     resume: bool = False,
     validation: list[Buffer] | None = None,
     table: TrainConfig | None = None,
+    device: str = "cpu",
 ) -> TrainResult:  # table: the [train] table asked for (train.toml), where it differs from cfg
     """Learn reward weights from buffers under ``cfg`` (its l2 fixed); writes weights.toml, history.csv and the
     optimizer state (checkpoint.npz) after every epoch, and stops by ``cfg``'s rule (:func:`stop_reason`).
@@ -437,7 +449,9 @@ def train_once(
     learning passed through, so the learned reward is fitted on policies it plans itself as well as on those
     of the rewards before it); a resumed run re-records under the stored weights first.
     ``validation``: buffers of other cars (a dataset's validation split) to choose the epoch on, instead of
-    holding out cfg.val_fraction of the training cars."""
+    holding out cfg.val_fraction of the training cars.
+    ``device``: on CUDA the cycle sets are uploaded and the likelihood's sums run there (irl/device.py: the same
+    figures up to float32 rounding, the same every run); on the CPU they run in NumPy."""
     cfg = cfg or TrainConfig()
     if rerecord is None and cfg.rerecord_every:
         cfg = dataclasses.replace(cfg, rerecord_every=0)  # nothing to re-record with: train on the buffers given
@@ -470,6 +484,9 @@ def train_once(
     val_cars = {c[3] for c in held_out}
     train_cycles = [c for c in cycles if c[3] not in val_cars]
     tr, va = make_cycle_set(train_cycles, scales), make_cycle_set(held_out, scales)
+    gpu = device.startswith("cuda")
+    on = {"tr": on_device(tr, device) if gpu else None, "va": on_device(va, device) if gpu else None}
+    """the cycle sets on the GPU (None: in NumPy)"""
     rerecorded: list[np.ndarray] = []
     """the weights each re-recording was played under: its policy sets join the training cycles (the validation
     cars' cycles stay those first recorded, so validation ED compares every epoch on one set)"""
@@ -479,6 +496,8 @@ def train_once(
         added = collect_cycles(rerecord(Weights.from_array(w, scales, name, init.feature_set)))
         train_cycles.extend(c for c in added if c[3] not in val_cars)
         tr = make_cycle_set(train_cycles, scales)
+        on["tr"] = None  # the old set's device memory goes before the new one is uploaded
+        on["tr"] = on_device(tr, device) if gpu else None
         rerecorded.append(np.asarray(w, dtype=np.float64))
         res.rerecords = len(rerecorded)
 
@@ -520,8 +539,8 @@ def train_once(
                 f"training diverged at epoch {epoch} (weights beyond {WEIGHT_MAX:g} or not finite){where}; "
                 "lower the learning rate"
             )
-        t_evd, t_ed, t_ll, t_abs = _metrics(theta, tr)
-        v_evd, v_ed, v_ll, v_abs = _metrics(theta, va)
+        t_evd, t_ed, t_ll, t_abs = _metrics(theta, tr, on["tr"])
+        v_evd, v_ed, v_ll, v_abs = _metrics(theta, va, on["va"])
         res.history.append(
             {
                 "epoch": epoch,
@@ -569,7 +588,7 @@ def train_once(
             gsum = np.zeros(K)
             for j in rng.permutation(len(pairs)):
                 c0, c1 = pairs[j]
-                g, _ = gradient(theta, tr.batch(c0, c1))
+                g = gradient(theta, tr.batch(c0, c1))[0] if on["tr"] is None else on["tr"].gradient(theta, c0, c1)
                 g = (g - cfg.l2 * theta) * mask  # ascent on the log-likelihood less l2 / 2 |theta|^2
                 gsum += g * (c1 - c0)
                 theta = opt.step(theta, g, cfg.nonnegative)
@@ -585,7 +604,7 @@ def train_once(
     if not res.stop_reason:
         res.stop_reason = stop_reason(res.history, cfg) or f"epoch limit ({epochs})"
     if tr.n:
-        fi = fisher_diagonal(best[1], tr.all())
+        fi = fisher_diagonal(best[1], tr.all()) if on["tr"] is None else on["tr"].fisher_diagonal(best[1])
         names = res.weights.names
         res.fisher = {n: float(fi[FEATURE_NAMES.index(n)]) for n in names}
         med = float(np.median(list(res.fisher.values())))

@@ -62,3 +62,21 @@ def test_the_memory_estimate_is_within_20_percent_of_what_a_cuda_planner_takes()
     for budget, actions in ((4096, 64), (65536, 64)):
         r = memory.measure(budget, actions, CUDA_DEVICES[0])
         assert 0.8 <= r["estimate_over_measured"] <= 1.2, r
+
+
+def test_training_on_the_gpu_learns_what_numpy_learns_and_the_same_every_run(tmp_path):
+    from drive_irl.config import TrainConfig, random_weights
+    from drive_irl.irl.buffer import read_buffer
+    from drive_irl.irl.record import record
+    from drive_irl.irl.train import train
+
+    from .conftest import small_config
+
+    w = random_weights(5)
+    record([(make("curvy", 3, length_m=300.0), None)], small_config(), w, str(tmp_path / "b.h5"), max_cycles=12)
+    b = read_buffer(tmp_path / "b.h5")
+    tc = TrainConfig(epochs=8, batch_size=3, seed=2, l2_search=False)
+    host = train([b], w, tc)
+    gpu, again = (train([b], w, tc, device=CUDA_DEVICES[0]) for _ in range(2))
+    np.testing.assert_allclose(gpu.weights.theta, host.weights.theta, rtol=1e-3, atol=1e-6)
+    assert gpu.weights.theta == again.weights.theta

@@ -20,7 +20,7 @@ from drive_irl.errors import InputError
 from drive_irl.irl.buffer import BufferWriter, CycleRecord, read_buffer
 from drive_irl.irl.evaluate import BASELINES
 from drive_irl.irl.maxent import Batch, cycle_stats, gradient, log_likelihood, segment_softmax
-from drive_irl.irl.record import record
+from drive_irl.irl.record import record, rerecorder
 from drive_irl.irl.train import split_by_car, train
 from drive_irl.layout import K
 from drive_irl.world.generators import make
@@ -763,3 +763,48 @@ def test_diagnose_searches_the_feature_set_the_buffers_were_recorded_with(tmp_pa
         code, _, err = run_cli(["diagnose", *argv, "--iterations", "3", "--out", out], capsys)
         assert code == 0, err
         assert json.loads(out.read_text())["linear_ceiling"]["feature_set"] == want  # the widest where they differ
+
+
+def test_likelihood_kernel_matches_numpy_on_cycles_of_unequal_sizes(rng):
+    """kernels/likelihood.py through irl.device (Warp's CPU backend) against maxent's NumPy statistics, the
+    gradient of a run of cycles and the Fisher diagonal; the same every launch."""
+    from drive_irl.irl.device import DeviceCycles
+    from drive_irl.irl.maxent import fisher_diagonal
+    from drive_irl.irl.train import make_cycle_set
+
+    sizes = (50, 7, 64, 33, 100, 12, 90)  # lanes without policies, with one and with two
+    cycles = [
+        (rng.gamma(2, 1, (n, K)).astype(np.float32), rng.uniform(0, 2, n), rng.choice(n, 2, replace=False), str(i))
+        for i, n in enumerate(sizes)
+    ]
+    cs = make_cycle_set(cycles, np.ones(K))
+    dc = DeviceCycles(cs, "cpu")
+    theta = rng.uniform(0, 1, K)
+    got, want = dc.stats(theta, 0, cs.n), cycle_stats(theta, cs.all())
+    for k in ("e_f", "f_d", "m", "ll", "evd", "evd_abs", "ed"):
+        np.testing.assert_allclose(got[k], want[k], rtol=2e-6, atol=1e-5, err_msg=k)
+    np.testing.assert_allclose(dc.gradient(theta, 2, 6), gradient(theta, cs.batch(2, 6))[0], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(dc.fisher_diagonal(theta), fisher_diagonal(theta, cs.all()), rtol=1e-5, atol=1e-6)
+    again = dc.stats(theta, 0, cs.n)
+    assert all(np.array_equal(again[k], got[k]) for k in got)
+
+
+def test_training_on_device_sums_learns_what_numpy_learns(tmp_path, tiny_scenario, monkeypatch):
+    """The training loop over irl.device's sums (here on Warp's CPU backend, standing in for a GPU), with a
+    re-recording that rebuilds the uploaded set: the weights of the NumPy run up to float32 rounding."""
+    from drive_irl.irl import train as tr
+
+    cfg = small_config()
+    w = random_weights(5)
+    jobs = [(tiny_scenario, None)]
+    record(jobs, cfg, w, str(tmp_path / "b.h5"), max_cycles=10)
+    b = read_buffer(tmp_path / "b.h5")
+    tc = TrainConfig(epochs=6, batch_size=3, seed=2, rerecord_every=3, l2_search=False)
+    rerec = rerecorder(jobs, cfg, tmp_path / "rr.h5", max_cycles=10)
+    host = train([b], w, tc, rerecord=rerec)
+    uploads, real = [], tr.on_device
+    monkeypatch.setattr(tr, "on_device", lambda cs, device: uploads.append(cs.n) or real(cs, "cpu"))
+    dev = train([b], w, tc, rerecord=rerec, device="cuda:0")
+    assert len(uploads) == 3 and uploads[2] > uploads[0], "training and validation sets, then the grown one"
+    np.testing.assert_allclose(dev.weights.theta, host.weights.theta, rtol=1e-3, atol=1e-6)
+    assert dev.chosen_epoch == host.chosen_epoch and dev.rerecords == host.rerecords == 1
