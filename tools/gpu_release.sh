@@ -13,6 +13,7 @@
 #   traffic  drive-irl demo --segment traffic (the synthetic highway) and closed-loop plan on it
 #   batch  the CUDA tests of batched planning, then the batched cycle and recording at paper scale, also among the
 #          vehicles of the synthetic highway (a few minutes; TESTS=0 skips the tests)
+#   train  training on the GPU against NumPy on US-101's training files (tools/gpu_train_check.py), $OUT/train_check.json
 #   e2e    the shipped NGSIM manifest end to end under two weight sets (random_7 and expert: recorded, trained,
 #          evaluated, both locations and the cross entry), its wall time in $OUT/e2e_seconds.txt, its output with the
 #          seconds elapsed in $OUT/e2e_log.txt (E2E_TIMEOUT: its limit in seconds, default 580)
@@ -113,6 +114,8 @@ EOF
         | tee "$OUT/e2e_log.txt" | tail -6 | log
       rc=${PIPESTATUS[0]}
       echo "end to end: $(( $(date +%s) - t0 )) s (exit $rc)" | tee "$OUT/e2e_seconds.txt" | log ;;
+    train)  # training's likelihood sums on the GPU against NumPy, on US-101's training files
+      timeout 300 python tools/gpu_train_check.py "$NGSIM/ngsim" "$OUT/train_check.json" 2>&1 | tail -4 | log ;;
     checks)
       timeout 400 $D experiment planted --device cuda:0 --out "$OUT/planted" 2>&1 | tail -4 | log
       mkdir -p "$OUT/plan"
@@ -122,12 +125,12 @@ EOF
       done
       python -c "import json; json.dump({k: json.load(open(f'$OUT/plan/{k}/metrics.json'))['summary'] for k in \
         ('straight', 'curvy', 'urban')}, open('$OUT/plan_checks.json', 'w'), indent=1)" ;;
-    *) echo "unknown part $part (tests bench demo real_us101 real_lanker checks styles small traffic batch e2e)" >&2
+    *) echo "unknown part $part (tests bench demo real_us101 real_lanker checks styles small traffic batch train e2e)" >&2
        exit 2 ;;
   esac
 done
 # What comes back: the log, the JSON results (summaries, bench) in one archive; no buffers or checkpoints.
 (cd "$OUT" && find . -name "summary.json" -o -name "metrics.json" -o -name "*.csv" -o -name "report.md" \
-  -o -name "bench_cuda*.json" -o -name "ab_cycle.json" -o -name "e2e_seconds.txt" -o -name "plan_checks.json" -o -name "weights*.toml" \
+  -o -name "bench_cuda*.json" -o -name "ab_cycle.json" -o -name "e2e_seconds.txt" -o -name "train_check.json" -o -name "plan_checks.json" -o -name "weights*.toml" \
   | tar czf results.tar.gz -T - 2>/dev/null)
 find "$OUT" -mindepth 1 -maxdepth 1 -type d -exec rm -rf {} +
