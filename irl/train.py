@@ -124,7 +124,9 @@ def make_cycle_set(cycles: list, scales: np.ndarray) -> CycleSet:
         )
     counts = np.array([len(c[1]) for c in cycles], dtype=np.int64)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    feats = (np.concatenate([c[0] for c in cycles]) / scales).astype(np.float32)
+    feats = np.empty((int(counts.sum()), K), np.float32)
+    for c, r in zip(cycles, starts, strict=True):  # f / scales in float64, rounded to float32, cycle by cycle
+        np.divide(c[0], scales, out=feats[r : r + len(c[0])], casting="same_kind")
     dist = np.concatenate([c[1] for c in cycles]).astype(np.float64)
     demo_rows = np.concatenate([starts[i] + c[2] for i, c in enumerate(cycles)]).astype(np.int64)
     demo_cycle = np.concatenate([np.full(len(c[2]), i) for i, c in enumerate(cycles)]).astype(np.int64)
@@ -179,6 +181,46 @@ def chosen_line(res) -> str:
     if not res.history or not res.history[-1]["val_cycles"]:
         return "weights of the last epoch (no car held out for validation)"
     return f"weights of epoch {res.chosen_epoch} (lowest validation ED)"
+
+
+@dataclass
+class TrainingSets:
+    """The cycles of a training's buffers, normalized and split into training and validation cycles, as every
+    run of a prior search uses them (built once, read only)."""
+
+    scales: np.ndarray
+    train_cycles: list
+    val_cars: set
+    tr: CycleSet
+    va: CycleSet
+    device: str
+    on: dict
+    """tr and va on the GPU (irl.device.DeviceCycles), or None"""
+
+    @staticmethod
+    def of(buffers, validation, cfg: TrainConfig, device: str = "cpu", scales: np.ndarray | None = None):
+        cycles = collect_cycles(buffers)
+        if not cycles:
+            raise InputError(
+                "the buffers hold no cycle with a valid demonstration (every human drive was out of the "
+                "planner's reach, or the buffers are empty); nothing to learn from"
+            )
+        scales = feature_scales(cycles) if scales is None else scales
+        held_out = collect_cycles(validation) if validation else None
+        if held_out is not None:
+            shared = {c[3] for c in held_out} & {c[3] for c in cycles}
+            if shared:
+                raise InputError(
+                    f"{len(shared)} car(s) are in both the training and the validation buffers, e.g. {min(shared)}"
+                )
+        if held_out is None:
+            held_out = [cycles[i] for i in split_by_car(cycles, cfg.val_fraction, cfg.seed)[1]]
+        val_cars = {c[3] for c in held_out}
+        train_cycles = [c for c in cycles if c[3] not in val_cars]
+        tr, va = make_cycle_set(train_cycles, scales), make_cycle_set(held_out, scales)
+        gpu = device.startswith("cuda")
+        on = {"tr": on_device(tr, device) if gpu else None, "va": on_device(va, device) if gpu else None}
+        return TrainingSets(scales, train_cycles, val_cars, tr, va, device, on)
 
 
 def on_device(cs: CycleSet, device: str):
@@ -395,13 +437,19 @@ def train(
     """compare the strengths without re-recording, then train the winner with it"""
     runs = n + 1 if search_first else n
 
+    sets = None if resume else TrainingSets.of(buffers, validation, cfg, device)
+    """every run's cycles (a resumed run builds its own, with its checkpoint's scales)"""
+
     def run(i: int, l2: float, where: Path | None, rerec=rerecord) -> TrainResult:
         def prog(e: int, total: int) -> None:
             if progress:
                 progress(min(i, runs - 1) * total + e, runs * total)
 
         one = dataclasses.replace(cfg, l2=l2, l2_search=False)
-        return train_once(buffers, init, one, where, prog, rerec, name, resume and i == 0, validation, cfg, device)
+        again = resume and i == 0
+        return train_once(
+            buffers, init, one, where, prog, rerec, name, again, validation, cfg, device, None if again else sets
+        )
 
     res = run(0, strengths[0], None if search_first else out_dir, None if search_first else rerecord)
     tried = [(strengths[0], res.history[res.chosen_epoch]["val_ed"])]
@@ -438,6 +486,7 @@ def train_once(
     validation: list[Buffer] | None = None,
     table: TrainConfig | None = None,
     device: str = "cpu",
+    sets: TrainingSets | None = None,
 ) -> TrainResult:  # table: the [train] table asked for (train.toml), where it differs from cfg
     """Learn reward weights from buffers under ``cfg`` (its l2 fixed); writes weights.toml, history.csv and the
     optimizer state (checkpoint.npz) after every epoch, and stops by ``cfg``'s rule (:func:`stop_reason`).
@@ -451,41 +500,25 @@ def train_once(
     ``validation``: buffers of other cars (a dataset's validation split) to choose the epoch on, instead of
     holding out cfg.val_fraction of the training cars.
     ``device``: on CUDA the cycle sets are uploaded and the likelihood's sums run there (irl/device.py: the same
-    figures up to float32 rounding, the same every run); on the CPU they run in NumPy."""
+    figures up to float32 rounding, the same every run); on the CPU they run in NumPy. ``sets``: the
+    buffers' cycle sets under ``cfg``'s split (:class:`TrainingSets`), where the caller has them."""
     cfg = cfg or TrainConfig()
     if rerecord is None and cfg.rerecord_every:
         cfg = dataclasses.replace(cfg, rerecord_every=0)  # nothing to re-record with: train on the buffers given
-    epochs, batch_size, seed, val_fraction = cfg.epochs, cfg.batch_size, cfg.seed, cfg.val_fraction
-    cycles = collect_cycles(buffers)
-    if not cycles:
-        raise InputError(
-            "the buffers hold no cycle with a valid demonstration (every human drive was out of the "
-            "planner's reach, or the buffers are empty); nothing to learn from"
-        )
-    scales = feature_scales(cycles)
+    epochs, batch_size, seed = cfg.epochs, cfg.batch_size, cfg.seed
     ckpt = None
     if resume:
         if out_dir is None or not (out_dir / "checkpoint.npz").is_file():
             raise InputError("nothing to resume: no checkpoint.npz in the output directory", out_dir, "--resume")
         ckpt = load_checkpoint(out_dir)
-        scales = ckpt["scales"]
         check_resume_config(out_dir, table or cfg)
-
-    held_out = collect_cycles(validation) if validation else None
-    if held_out is not None:
-        shared = {c[3] for c in held_out} & {c[3] for c in cycles}
-        if shared:
-            raise InputError(
-                f"{len(shared)} car(s) are in both the training and the validation buffers, e.g. {min(shared)}"
-            )
-
-    if held_out is None:
-        held_out = [cycles[i] for i in split_by_car(cycles, val_fraction, seed)[1]]
-    val_cars = {c[3] for c in held_out}
-    train_cycles = [c for c in cycles if c[3] not in val_cars]
-    tr, va = make_cycle_set(train_cycles, scales), make_cycle_set(held_out, scales)
-    gpu = device.startswith("cuda")
-    on = {"tr": on_device(tr, device) if gpu else None, "va": on_device(va, device) if gpu else None}
+        sets = None  # built with the checkpoint's scales
+    if sets is None:
+        sets = TrainingSets.of(buffers, validation, cfg, device, None if ckpt is None else ckpt["scales"])
+    scales, val_cars, tr, va = sets.scales, sets.val_cars, sets.tr, sets.va
+    train_cycles = list(sets.train_cycles)  # this run's own: re-recordings join it
+    gpu = sets.device.startswith("cuda")
+    on = dict(sets.on)
     """the cycle sets on the GPU (None: in NumPy)"""
     rerecorded: list[np.ndarray] = []
     """the weights each re-recording was played under: its policy sets join the training cycles (the validation
@@ -496,8 +529,8 @@ def train_once(
         added = collect_cycles(rerecord(Weights.from_array(w, scales, name, init.feature_set)))
         train_cycles.extend(c for c in added if c[3] not in val_cars)
         tr = make_cycle_set(train_cycles, scales)
-        on["tr"] = None  # the old set's device memory goes before the new one is uploaded
-        on["tr"] = on_device(tr, device) if gpu else None
+        on["tr"] = None  # this run's old set goes (its device memory too, unless the first, shared one)
+        on["tr"] = on_device(tr, sets.device) if gpu else None
         rerecorded.append(np.asarray(w, dtype=np.float64))
         res.rerecords = len(rerecorded)
 

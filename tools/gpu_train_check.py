@@ -1,6 +1,7 @@
 """Training on the GPU against NumPy on the host, on a real training split (tools/gpu_release.sh train):
 US-101's training files recorded at paper scale under random_7, then one training run (one prior strength, no
-re-recording) with the likelihood's sums in NumPy and on the GPU; wall times, epochs, the weights' difference.
+re-recording) with the likelihood's sums in NumPy and on the GPU (wall times, epochs, the weights' difference),
+and the experiments' default training on the GPU (prior search, re-recording).
 Usage: python tools/gpu_train_check.py NGSIM_JSON_DIR OUT.json"""
 
 import json
@@ -13,7 +14,7 @@ import numpy as np
 from drive_irl.config import TrainConfig, configs_dir, load_config, random_weights
 from drive_irl.experiments.dataset import read_manifest, scenarios
 from drive_irl.irl.buffer import read_buffer
-from drive_irl.irl.record import record
+from drive_irl.irl.record import record, rerecorder
 from drive_irl.irl.train import train
 from drive_irl.world.scenario import read_scenario
 
@@ -39,5 +40,15 @@ for device, rs in runs.items():
 g, h = runs["cuda:0"][0][1].weights.as_array(), runs["cpu"][0][1].weights.as_array()
 out["weights_max_rel_diff"] = float(np.max(np.abs(g - h)) / max(np.max(np.abs(h)), 1e-12))
 out["gpu_runs_identical"] = bool(np.array_equal(g, runs["cuda:0"][1][1].weights.as_array()))
+# the default training of the experiments (prior search, then re-recording every 15 epochs), on the GPU
+rerec = rerecorder([(s, None) for s in scs], cfg, Path("/tmp/gpu_train_check_rerecorded.h5"), "cuda:0")
+t0 = time.perf_counter()
+res = train([b], w, TrainConfig(), rerecord=rerec, device="cuda:0")
+out["default_train_cuda"] = {
+    "seconds": round(time.perf_counter() - t0, 2),
+    "epochs": len(res.history) - 1,
+    "rerecords": res.rerecords,
+    "prior_search": res.prior_search,
+}
 print(json.dumps(out), flush=True)
 json.dump(out, open(sys.argv[2], "w"), indent=1)
