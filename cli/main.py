@@ -673,11 +673,16 @@ def _scenario_paths(
 
 
 def _jobs(scenarios: list[Path], demo: list[str] | None):
+    """(scenario, demonstration ids) of every scenario file; those without demonstrations are passed over with a
+    note where others have some (a dataset split may hold a file whose cars are all shorter than a horizon)."""
     from drive_irl.world.scenario import read_scenario
 
-    jobs = []
+    jobs, empty = [], []
     for p in scenarios:
         sc = read_scenario(p)
+        if not sc.demonstrations and not demo:
+            empty.append((p, sc))
+            continue
         ids = demo or None
         if ids:
             ids = [i for i in ids if any(d.id == i for d in sc.demonstrations)]
@@ -685,6 +690,11 @@ def _jobs(scenarios: list[Path], demo: list[str] | None):
                 known = ", ".join(d.id for d in sc.demonstrations) or "none"
                 raise InputError(f"none of --demo {', '.join(demo)} is in this scenario; known: {known}", p)
         jobs.append((sc, ids))
+    if empty and not jobs:
+        raise InputError(f"scenario {empty[0][1].id!r} has no demonstrations to play back", empty[0][0])
+    if empty:
+        ids = ", ".join(sc.id for _, sc in empty)
+        typer.echo(f"passed over {len(empty)} scenario(s) without demonstrations: {ids}")
     return jobs
 
 

@@ -240,3 +240,24 @@ def test_scenario_show_around_a_time(tmp_path, capsys):
     code, out, err = run_cli(["scenario", "show", f, "--around", "500", "--out", tmp_path / "y.png"], capsys)
     assert code == 1 and "outside demonstration" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "y.png").exists()
+
+
+def test_record_passes_over_a_scenario_without_demonstrations_with_a_note(tmp_path, capsys):
+    from dataclasses import replace
+
+    from drive_irl.world.generators import make
+    from drive_irl.world.scenario import write_scenario
+
+    sc = make("straight", 1, length_m=150.0)
+    write_scenario(sc, tmp_path / "a.json")
+    write_scenario(replace(sc, id="empty", demonstrations=()), tmp_path / "empty.json")
+    cfgp = tmp_path / "p.toml"
+    cfgp.write_text("[planner]\nbudget = 64\nactions_lon = 4\nactions_lat = 4\nhorizon_steps = 4\nsubsteps = 5\n")
+    common = ["--config", str(cfgp), "--max-cycles", "2"]
+    both = ["--scenario", str(tmp_path / "a.json"), "--scenario", str(tmp_path / "empty.json")]
+    code, out, err = run_cli(["record", *both, "--out", str(tmp_path / "b.h5"), *common], capsys)
+    assert code == 0, err
+    assert "passed over 1 scenario(s) without demonstrations: empty" in out
+    alone = ["--scenario", str(tmp_path / "empty.json"), "--out", str(tmp_path / "c.h5")]
+    code, out, err = run_cli(["record", *alone, *common], capsys)
+    assert code == 1 and "has no demonstrations to play back" in err and not (tmp_path / "c.h5").exists()
