@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from drive_irl.config import Config, Weights
+from drive_irl.config import Config, FeatureConfig, Weights
 from drive_irl.errors import InputError
 from drive_irl.planner_warp.planner import STATE_KEYS, CycleRequest, Planner, PolicySet
-from drive_irl.world.maps import RoadMap
+from drive_irl.world.maps import C, RoadMap
 from drive_irl.world.scenario import Demonstration, Scenario, scenario_digest
 from drive_irl.world.traffic import TrafficInputs, VehicleIndex, overlapping_at, traffic_inputs
 
@@ -55,12 +55,13 @@ def start_from_odometry(demo: Demonstration, t: float) -> dict:
 
 
 class InputCache:
-    """A cycle's inputs apart from its weights (the start from the odometry, the vehicles uploaded, those the
-    recorded car overlaps), kept for the cycles played again: under another reward (evaluate), another initial
-    reward or a re-recording during training (the experiments). Least recently used first out beyond
-    ``max_bytes`` (the vehicle poses dominate: about 70 kB a cycle with 26 vehicles at the default horizon).
-    An entry holds its demonstration and the scenario's vehicles, so it is found only by those very objects,
-    and the planner, vehicle and traffic configuration it was made under."""
+    """What a cycle needs apart from its weights, kept for the cycles played again: under another reward
+    (evaluate), another initial reward or a re-recording during training (the experiments). Per cycle its start
+    from the odometry, the vehicles uploaded and those the recorded car overlaps; per scenario its feature map
+    (rasterized once: 0.4 to 1.3 s for an NGSIM file on a 2-core CPU, 22 to 39 MiB). Least recently used first
+    out beyond ``max_bytes`` (a cycle's vehicle poses take about 70 kB with 26 vehicles at the default horizon).
+    An entry holds the objects it was made of (the demonstration and the scenario's vehicles, or the scenario),
+    so it is found only by those very objects, and the configuration it was made under."""
 
     ENTRY_BYTES = 1024
     """what an entry costs beside its arrays (the start, the ids, the key)"""
@@ -71,27 +72,49 @@ class InputCache:
         self.hits = self.misses = 0
         self._entries: OrderedDict[tuple, tuple] = OrderedDict()
 
-    def get(self, key: tuple, demo: Demonstration, vehicles) -> tuple | None:
+    def _get(self, key: tuple, refs: tuple):
         e = self._entries.get(key)
-        if e is None or e[0] is not demo or e[1] is not vehicles:
+        if e is None or len(e[0]) != len(refs) or any(a is not b for a, b in zip(e[0], refs, strict=True)):
             self.misses += 1
             return None
         self._entries.move_to_end(key)
         self.hits += 1
-        return e[2]
+        return e[1]
+
+    def _put(self, key: tuple, refs: tuple, value, size: int) -> None:
+        old = self._entries.pop(key, None)
+        if old is not None:
+            self.bytes -= old[2]
+        self._entries[key] = (refs, value, size)
+        self.bytes += size
+        while self.bytes > self.max_bytes and len(self._entries) > 1:
+            _, (_, gone, n) = self._entries.popitem(last=False)
+            self.bytes -= n
+            if isinstance(gone, RoadMap):
+                gone.kept = False
+                gone.forget_dense()
+
+    def get(self, key: tuple, demo: Demonstration, vehicles) -> tuple | None:
+        """A cycle's (start, vehicles uploaded, overlaps), or None."""
+        return self._get(key, (demo, vehicles))
 
     def put(self, key: tuple, demo: Demonstration, vehicles, value: tuple) -> None:
         traffic = value[1]
         size = self.ENTRY_BYTES + (
             0 if traffic is None else traffic.poses.nbytes + traffic.speeds.nbytes + traffic.sizes.nbytes
         )
-        old = self._entries.pop(key, None)
-        if old is not None:
-            self.bytes -= old[3]
-        self._entries[key] = (demo, vehicles, value, size)
-        self.bytes += size
-        while self.bytes > self.max_bytes and len(self._entries) > 1:
-            self.bytes -= self._entries.popitem(last=False)[1][3]
+        self._put(key, (demo, vehicles), value, size)
+
+    def road_map(self, sc: Scenario, feat: FeatureConfig) -> RoadMap:
+        """The scenario's feature map, kept rasterized (RoadMap.kept) while it is in the cache."""
+        key = ("map", id(sc), feat)
+        m = self._get(key, (sc,))
+        if m is None:
+            m = RoadMap(sc, feat)
+            m.kept = True
+            nx, ny = m.cells
+            self._put(key, (sc,), m, self.ENTRY_BYTES + nx * ny * C * 4)
+        return m
 
 
 @dataclass
@@ -167,15 +190,15 @@ class Playback:
         self.scenarios = [sc for i, sc in enumerate(given) if not any(o is sc for o in given[:i])]
         """each scenario once (a map and planner site each)"""
         self.sc, self.cfg = self.scenarios[0], cfg
-        self.maps = [RoadMap(sc, cfg.features) for sc in self.scenarios]
+        self.inputs = InputCache(64 << 20) if inputs is None else inputs
+        """the inputs of cycles and the maps asked for before (none of them is changed after it is made)"""
+        self.maps = [self.inputs.road_map(sc, cfg.features) for sc in self.scenarios]
         self.fmap = self.maps[0]
         sites = [(m, sc.stop_lines) for m, sc in zip(self.maps, self.scenarios, strict=True)]
         self.planner = Planner(cfg, sites, device=device, batch=batch)
         h = cfg.planner.horizon_s
         self.index = [VehicleIndex(sc.vehicles, h) if sc.vehicles else None for sc in self.scenarios]
         self._site = {id(d): i for i, sc in enumerate(self.scenarios) for d in sc.demonstrations}
-        self.inputs = InputCache(64 << 20) if inputs is None else inputs
-        """the inputs of cycles asked for before (none of them is changed after it is made)"""
         self._fingerprint = (cfg.planner, cfg.vehicle, cfg.traffic)
 
     def site_of(self, demo: Demonstration) -> int:

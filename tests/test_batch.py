@@ -236,7 +236,9 @@ def test_recordings_that_share_an_input_cache_prepare_each_cycle_once_and_write_
     for i, w in enumerate((expert, random_weights(7), expert)):
         rec.record(jobs, cfg, w, str(tmp_path / f"shared{i}.h5"), stride=4, max_cycles=3, inputs=inputs)
     assert len(calls) == 2 * st.cycles, "the shared recordings prepared each cycle once"
-    assert inputs.hits == 2 * st.cycles and 0 < inputs.bytes <= inputs.max_bytes
+    assert inputs.hits == 2 * st.cycles + 2 and 0 < inputs.bytes <= inputs.max_bytes  # the cycles, then the map
+    kept = inputs.road_map(jobs[0][0], cfg.features)
+    assert kept.kept and kept._dense is not None, "the map is rasterized once for the three recordings"
     alone, again = read_buffer(tmp_path / "alone.h5"), read_buffer(tmp_path / "shared2.h5")
     for k in ("features", "distance", "value", "demo_index", "selected", "start_state", "t", "best_distance"):
         np.testing.assert_array_equal(getattr(alone, k), getattr(again, k), err_msg=k)

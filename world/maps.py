@@ -344,9 +344,13 @@ class RoadMap:
         data = data.astype(np.float16).astype(np.float32)
         return FeatureMap(np.ascontiguousarray(data), (gx0 + i0 * res, gy0 + j0 * res), res)
 
+    kept = False
+    """a map kept rasterized by its owner (irl.record.InputCache): :meth:`forget_dense` leaves it"""
+
     def forget_dense(self) -> None:
-        """Let the whole-scenario map go (:meth:`dense` rasterizes it again when asked)."""
-        self._dense = None
+        """Let the whole-scenario map go (:meth:`dense` rasterizes it again when asked), unless it is kept."""
+        if not self.kept:
+            self._dense = None
 
     def tile(self, ti: int, tj: int) -> np.ndarray | None:
         """Tile (ti, tj): global cells [ti, ti + 1) x [tj, tj + 1) times TILE, as float16 (TILE, TILE, C), or None
