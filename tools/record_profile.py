@@ -1,40 +1,50 @@
-"""Where a recording's time goes (host and device), on a dataset split: the split recorded twice under one weight
-set, the second time with the first's inputs cached (as a re-recording during training), each under cProfile (the
-main thread: the buffer writer's thread shows only as waits), the top entries by own time written to OUT.txt.
-Usage: python tools/record_profile.py DATA_DIR LOCATION/SPLIT DEVICE OUT.txt [MANIFEST]"""
+"""Where a recording's host time goes: ``drive-irl bench``'s record case (one curvy road, its first
+demonstration's cycles over and over, the expert weights) under cProfile, after a warm-up; prints cycles per
+second and the functions with the most own time and the most time including callees.
+
+Usage: python tools/record_profile.py [DEVICE (cuda:0 if present)] [CYCLES (300)] [BATCH (from memory)] [OUT.prof]"""
+
+from __future__ import annotations
 
 import cProfile
-import io
 import pstats
 import sys
-import time
-from pathlib import Path
 
-from drive_irl.config import configs_dir, load_config, random_weights
-from drive_irl.experiments.dataset import read_manifest, scenarios
-from drive_irl.irl.record import InputCache, record
-from drive_irl.world.scenario import read_scenario
+import warp as wp
 
-data, split, device, out = sys.argv[1:5]
-manifest = sys.argv[5] if len(sys.argv) > 5 else configs_dir() / "ngsim.toml"
-cfg = load_config(configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml"))
-m = read_manifest(manifest, data)
-loc, part = split.split("/")
-files = scenarios(m, m.locations[loc][part], Path("/tmp/record_profile"), cfg.planner.horizon_s)
-scs = [read_scenario(p) for p in files]
-jobs = [(s, None) for s in scs if s.demonstrations]
-w = random_weights(7, cfg.features.set)
-inputs = InputCache()
-text = io.StringIO()
-for name in ("first", "cached"):
-    pr = cProfile.Profile()
-    t0 = time.perf_counter()
-    pr.enable()
-    st = record(jobs, cfg, w, f"/tmp/record_profile_{name}.h5", device, overwrite=True, inputs=inputs)
-    pr.disable()
-    dt = time.perf_counter() - t0
-    line = f"{name}: {st.cycles} cycles in {dt:.1f} s, {st.cycles / dt:.0f} cycles/s"
-    print(line, flush=True)
-    text.write(f"== {line}\n")
-    pstats.Stats(pr, stream=text).sort_stats("tottime").print_stats(30)
-Path(out).write_text(text.getvalue())
+from drive_irl.benchmarks.bench import _record_run, split_actions
+from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
+from drive_irl.planner_warp.warp_init import init_warp
+from drive_irl.world.generators import make
+
+
+def main(device: str | None = None, cycles: int = 300, batch: int | None = None, out: str | None = None) -> None:
+    init_warp()
+    dev = wp.get_device(device or ("cuda:0" if wp.is_cuda_available() else "cpu"))
+    n, a = (4096, 64) if dev.is_cuda else (512, 32)
+    lon, lat = split_actions(a)
+    cfg = Config(PlannerConfig(budget=n, actions_lon=lon, actions_lat=lat))
+    sc = make("curvy", 5, length_m=600.0)
+    theta = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
+    _record_run(sc, cfg, theta, dev, 8, batch)  # compilation, graph capture
+    prof = cProfile.Profile()
+    prof.enable()
+    r = _record_run(sc, cfg, theta, dev, cycles, batch)
+    prof.disable()
+    print(f"{dev.name}: {n} x {a}, batch {r['batch']}: {r['cycles_per_s']:.1f} cycles/s, "
+          f"{r['file_bytes_per_cycle'] / 1e3:.0f} kB a cycle")  # fmt: skip
+    st = pstats.Stats(prof)
+    st.sort_stats("tottime").print_stats(25)
+    st.sort_stats("cumulative").print_stats(35)
+    if out:
+        st.dump_stats(out)
+
+
+if __name__ == "__main__":
+    args = sys.argv[1:]
+    main(
+        args[0] if args else None,
+        int(args[1]) if len(args) > 1 else 300,
+        int(args[2]) if len(args) > 2 and args[2] != "auto" else None,
+        args[3] if len(args) > 3 else None,
+    )
