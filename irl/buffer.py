@@ -94,9 +94,20 @@ class BufferWriter:
     overlapping the next planning cycles on the device."""
 
     def __init__(
-        self, path: str | Path, attrs: dict, resume: bool = False, overwrite: bool = True, flush_s: float = 0.5
+        self,
+        path: str | Path,
+        attrs: dict,
+        resume: bool = False,
+        overwrite: bool = True,
+        flush_s: float = 0.5,
+        keep: bool = False,
     ):
+        if keep and resume:
+            raise ValueError("a resumed buffer cannot be kept in memory (its earlier cycles are on disk only)")
         self.flush_s = flush_s
+        self.kept: list[CycleRecord] | None = [] if keep else None
+        """with ``keep``: every record written, for :meth:`buffer`"""
+        self._attrs_at_close: dict | None = None
         self.pending: list[CycleRecord] = []
         self._blocks: dict[str, np.ndarray] = {}  # the write block of each dataset, kept between writes
         self.last_flush = time.perf_counter()
@@ -215,6 +226,8 @@ class BufferWriter:
     def append(self, rec: CycleRecord) -> None:
         self._raise()
         self.pending.append(rec)
+        if self.kept is not None:
+            self.kept.append(rec)
         if len(self.pending) >= GROUP_MAX or time.perf_counter() - self.last_flush >= self.flush_s:
             self._hand_off()
 
@@ -301,8 +314,17 @@ class BufferWriter:
                     self._thread.join()
                     self._thread = None
             self.f.flush()
+            if self.kept is not None:
+                self._attrs_at_close = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in self.f.attrs.items()}
             self.f.close()
             self.f = None
+
+    def buffer(self) -> Buffer:
+        """After :meth:`close`, with ``keep``: what read_buffer of the file gives, built from the records in memory
+        instead of read back."""
+        if self.kept is None or self._attrs_at_close is None:
+            raise ValueError("buffer() needs keep=True and a closed writer")
+        return buffer_of(self.path, self._attrs_at_close, list(self.sources), self.kept)
 
     def __enter__(self) -> BufferWriter:
         return self
@@ -450,6 +472,32 @@ class Buffer:
         keys = [f"{s['scenario']}/{s['demo']}" for s in self.sources]
         car = lambda i: keys[i] if 0 <= i < len(keys) else f"{self.path.name}/source-{i}"  # noqa: E731
         return [car(int(self.source[c])) for c in range(self.n_cycles) if self.count[c] > 0]
+
+
+def buffer_of(path: Path, attrs: dict, sources: list, recs: list[CycleRecord]) -> Buffer:
+    """The loaded buffer of a file holding exactly ``recs`` (contiguous, no padding), with its attributes."""
+    counts = np.array([len(r.value) for r in recs], dtype=np.int64)
+    dcounts = np.array([len(r.demo_index) for r in recs], dtype=np.int64)
+
+    def cat(parts, dtype, shape):
+        return np.concatenate(parts).astype(dtype) if parts else np.zeros((0, *shape), dtype)
+
+    out = {name: cat([getattr(r, name) for r in recs], dt, sh) for name, (dt, sh) in POLICY_SETS.items()}
+    out["demo_index"] = cat([r.demo_index for r in recs], np.int32, ())
+    vals = {
+        "offset": np.concatenate([[0], np.cumsum(counts)[:-1]]) if recs else [],
+        "count": counts,
+        "demo_offset": np.concatenate([[0], np.cumsum(dcounts)[:-1]]) if recs else [],
+        "demo_count": dcounts,
+        "selected": [r.selected for r in recs],
+        "start_state": [r.start_state for r in recs] if recs else np.zeros((0, N_STATE)),
+        "t": [r.t for r in recs],
+        "source": [r.source for r in recs],
+        "best_distance": [r.best_distance for r in recs],
+        "fallback": [r.fallback for r in recs],
+    }
+    out.update({name: np.asarray(vals[name], dtype=dt).reshape(-1, *sh) for name, (dt, sh) in CYCLE_SETS.items()})
+    return Buffer(Path(path), attrs=attrs, sources=sources, **out)
 
 
 def read_buffer(path: str | Path) -> Buffer:

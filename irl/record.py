@@ -327,11 +327,13 @@ def record(
     overwrite: bool = False,
     batch: int | None = None,
     inputs: InputCache | None = None,
+    into: list | None = None,
 ) -> RecordStats:
     """Record buffers for every (scenario, demo ids or None = all) into ``out``: a new file (an existing one is
     refused unless ``overwrite``), or the continuation of ``out`` with ``resume``. ``batch``: cycles planned per
     launch sequence (None: from the device's memory); the buffer is the same for any. ``inputs``: the cycle
-    inputs of earlier playbacks of the same scenarios (the buffer is the same with or without)."""
+    inputs of earlier playbacks of the same scenarios (the buffer is the same with or without). ``into``: the
+    buffer, as read_buffer would load it, is appended to this list from memory (not read back)."""
     attrs = {
         "recording_weights": json.dumps(list(weights.theta)),
         "weights_name": weights.name,
@@ -344,7 +346,7 @@ def record(
     stats = RecordStats(short_demos=short)
     w = weights.as_array()
     done = 0
-    with BufferWriter(out, attrs, resume=resume, overwrite=overwrite) as buf:
+    with BufferWriter(out, attrs, resume=resume, overwrite=overwrite, keep=into is not None) as buf:
         work = []  # (source, demonstration, cycle, t) still to record, scenario by scenario
         scenarios = []
         for sc, demos in by_scenario(plan):
@@ -372,6 +374,8 @@ def record(
                 done += 1
                 if progress:
                     progress(done, total)
+    if into is not None:
+        into.append(buf.buffer())
     return stats
 
 
@@ -385,14 +389,14 @@ def rerecorder(
     inputs: InputCache | None = None,
 ) -> Callable[[Weights], list]:
     """The ``rerecord`` of irl.train.train: plays ``jobs`` again under given weights into ``out`` (replaced
-    each time; the buffer read back stays in memory) and returns it. The cycles' inputs are kept between the
+    each time) and returns the buffer, kept in memory as it is written. The cycles' inputs are kept between the
     re-recordings (in ``inputs``, else in a cache of its own)."""
-    from .buffer import read_buffer
-
     inputs = InputCache() if inputs is None else inputs
 
     def rerecord(w: Weights) -> list:
-        record(jobs, cfg, w, str(out), device, stride=stride, max_cycles=max_cycles, overwrite=True, inputs=inputs)
-        return [read_buffer(out)]
+        got: list = []
+        kw = {"stride": stride, "max_cycles": max_cycles, "overwrite": True, "inputs": inputs, "into": got}
+        record(jobs, cfg, w, str(out), device, **kw)
+        return got
 
     return rerecord

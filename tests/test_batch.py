@@ -254,3 +254,29 @@ def test_recordings_that_share_an_input_cache_prepare_each_cycle_once_and_write_
     assert small.bytes <= small.max_bytes and len(small._entries) == 3
     assert small.get(("k", 4), d, ()) is not None and small.get(("k", 0), d, ()) is None
     assert small.get(("k", 4), jobs[0][0].demonstrations[0], ("other vehicles",)) is None
+
+
+def test_a_buffer_kept_in_memory_equals_the_file_read_back(tmp_path):
+    """record(into=...) (what re-recording uses) gives what read_buffer gives of the file: every array with its
+    dtype, the attributes and the sources; empty too."""
+    from drive_irl.irl.buffer import BufferWriter, read_buffer
+    from drive_irl.irl.record import record
+
+    jobs = [(make("highway", 2, length_m=400.0), None), (make("curvy", 3, length_m=250.0), None)]
+    got: list = []
+    record(jobs, small_config(), random_weights(7), str(tmp_path / "b.h5"), stride=4, max_cycles=3, into=got)
+    back = read_buffer(tmp_path / "b.h5")
+    kept = got[0]
+    assert kept.n_cycles == back.n_cycles > 3 and kept.sources == back.sources and kept.attrs == back.attrs
+    for k in ("features", "distance", "value", "offset", "count", "demo_offset", "demo_count", "demo_index"):
+        a, b = getattr(kept, k), getattr(back, k)
+        assert a.dtype == b.dtype and np.array_equal(a, b), k
+    for k in ("selected", "start_state", "t", "source", "best_distance", "fallback"):
+        a, b = getattr(kept, k), getattr(back, k)
+        assert a.dtype == b.dtype and np.array_equal(a, b), k
+    with BufferWriter(tmp_path / "e.h5", {"config": "{}"}, keep=True) as w:
+        pass
+    empty, empty_back = w.buffer(), read_buffer(tmp_path / "e.h5")
+    assert empty.n_cycles == empty_back.n_cycles == 0 and empty.features.shape == empty_back.features.shape
+    with pytest.raises(ValueError, match="resumed"):
+        BufferWriter(tmp_path / "b.h5", {}, resume=True, keep=True)
