@@ -56,10 +56,15 @@ class DeviceCycles:
         z = (w * s[..., 0]).sum(axis=1)
         return top.max(axis=1), w, s, z
 
+    @staticmethod
+    def _mean(lanes: wp.array, w: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """(B, K) the expectation over each cycle's policies of what ``lanes`` summed per lane."""
+        return np.einsum("cl,clk->ck", w, lanes[: len(z)].numpy().astype(np.float64)) / z[:, None]
+
     def stats(self, theta: np.ndarray, c0: int, c1: int, metrics: bool = True) -> dict[str, np.ndarray]:
         """maxent.cycle_stats of cycles c0 .. c1 - 1."""
         mx, w, s, z = self._lanes(theta, c0, c1)
-        ef = np.einsum("cl,clk->ck", w, self.ef[: c1 - c0].numpy().astype(np.float64)) / z[:, None]
+        ef = self._mean(self.ef, w, z)
         m = self.m[c0:c1]
         if not metrics:
             return {"e_f": ef, "m": m}
@@ -85,6 +90,5 @@ class DeviceCycles:
     def fisher_diagonal(self, theta: np.ndarray) -> np.ndarray:
         """maxent.fisher_diagonal of every cycle."""
         _, w, _, z = self._lanes(theta, 0, self.n)
-        ef = np.einsum("cl,clk->ck", w, self.ef[: self.n].numpy().astype(np.float64)) / z[:, None]
-        ef2 = np.einsum("cl,clk->ck", w, self.ef2[: self.n].numpy().astype(np.float64)) / z[:, None]
+        ef, ef2 = self._mean(self.ef, w, z), self._mean(self.ef2, w, z)
         return self.m @ np.maximum(ef2 - ef * ef, 0.0) / max(self.m.sum(), 1.0)
