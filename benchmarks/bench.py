@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from drive_irl.config import Config, PlannerConfig, configs_dir, load_driver_style, load_weights
+from drive_irl.config import Config, PlannerConfig, TrainConfig, configs_dir, load_driver_style, load_weights
 from drive_irl.errors import InputError, ResourceError
 from drive_irl.layout import K
 from drive_irl.planner_warp.planner import CycleRequest, Planner
@@ -159,7 +159,7 @@ def bench(
     if dev.is_cuda or not quick:
         out["batched_cycle"] = bench_batched(dev, fmap, sc, theta, od, start, repeats, log)
     out["record"] = bench_record(sc, dev, quick, log)
-    out["train"] = bench_train(quick, log)
+    out["train"] = bench_train(quick, log, dev)
     if fleet:
         out["fleet"] = bench_fleet(str(dev), fleet, quick, log)
     return out
@@ -498,10 +498,12 @@ def _record_run(sc, cfg: Config, theta, dev, cycles: int, batch: int | None, kee
     }
 
 
-def bench_train(quick: bool, log) -> dict:
+def bench_train(quick: bool, log, dev=None) -> dict:
     """Cycle-gradients per second of the IRL gradient at up to 4,096 policies per cycle (NumPy, CPU): every
     cycle at the budget, and cycles of 2,048 to 4,096 policies (where traffic and road edges leave fewer valid
-    policies, as on urban NGSIM drives), both over the padded blocks training uses."""
+    policies, as on urban NGSIM drives), both over the padded blocks training uses. On a GPU (``dev``) also
+    the training's epoch there (irl.device: mini-batches of the default size, Adam on the device) and the
+    upload of the set, against the NumPy epoch over the same mini-batches."""
     init_warp()
     from drive_irl.irl.maxent import gradient
     from drive_irl.irl.train import make_cycle_set
@@ -532,5 +534,42 @@ def bench_train(quick: bool, log) -> dict:
     log(
         f"train: {res['cycle_gradients_per_s']:.0f} cycle-gradients/s at {n_pol} policies per cycle, "
         f"{res['unequal_cycle_gradients_per_s']:.0f} at {n_pol // 2} to {n_pol}"
+    )
+    if dev is not None and dev.is_cuda:
+        res["device"] = _bench_device_epoch(cycles, dev, quick, log)
+    return res
+
+
+def _bench_device_epoch(cycles: list, dev, quick: bool, log) -> dict:
+    """The training's epoch on ``dev`` (mini-batches of TrainConfig's size) against NumPy's over the same
+    cycles, and the set's upload."""
+    from drive_irl.irl.device import DeviceCycles
+    from drive_irl.irl.maxent import Adam
+    from drive_irl.irl.train import HostCycles
+
+    scales, bs = np.ones(K), TrainConfig().batch_size
+    pairs = [(c, min(c + bs, len(cycles))) for c in range(0, len(cycles), bs)]
+    theta, mask = np.full(K, 0.5), np.ones(K)
+    up = _timeit(lambda: DeviceCycles(cycles, scales, str(dev)), dev, 3, warmup=1)
+    dc, hc = DeviceCycles(cycles, scales, str(dev)), HostCycles(cycles, scales)
+    gpu = _timeit(lambda: dc.epoch(theta, Adam(0.05), pairs, 0.01, mask, True), dev, 3 if quick else 10)
+    host = _timeit(lambda: hc.epoch(theta, Adam(0.05), pairs, 0.01, mask, True), "cpu", 2, warmup=1)
+    lanes, means, step = dc._steps  # one step's launches, each timed on its own (synchronized)
+    ops = [("lane_sums", lanes.launch), ("cycle_means", means.launch), ("ascent_step", step.launch)]
+    res = {
+        "step_profile": profile_ops(ops, dev, 50),
+        "batch_size": bs,
+        "cycles": len(cycles),
+        "upload": up,
+        "epoch": gpu,
+        "numpy_epoch": host,
+        "steps_per_s": len(pairs) / (gpu["median_ms"] * 1e-3),
+        "speedup_over_numpy": host["median_ms"] / gpu["median_ms"],
+    }
+    log(
+        f"train on {dev.name}: {res['steps_per_s']:.0f} Adam steps/s of {bs} cycles, "
+        f"{res['speedup_over_numpy']:.1f}x the NumPy epoch; upload of {len(cycles)} cycles "
+        f"{up['median_ms']:.0f} ms; a step's launches "
+        + ", ".join(f"{k} {v['median_ms'] * 1e3:.0f} us" for k, v in res["step_profile"].items())
     )
     return res

@@ -28,7 +28,6 @@ from drive_irl.config import (
 )
 from drive_irl.config import random_weights as make_random
 from drive_irl.errors import InputError
-from drive_irl.irl.buffer import read_buffer
 from drive_irl.irl.diagnose import diagnose
 from drive_irl.irl.evaluate import bootstrap_reduction, evaluate, summarize, write_per_cycle
 from drive_irl.irl.plots import evaluation_figures, training_figure
@@ -218,9 +217,9 @@ def run_demo(
                 max_cycles=st.max_cycles,
                 overwrite=True,
                 inputs=inputs,
+                into=bufs,  # kept in memory as written
             )
-            buf = read_buffer(buf_path)
-            bufs.append(buf)
+            buf = bufs[-1]
 
             tdir = kdir / f"irl_{init_name}"
             res = train(
@@ -356,27 +355,16 @@ def run_transfer(
     for name, w in inits.items():
         p = out / f"buffer_{name}.h5"
         t0 = time.perf_counter()
-        stats = record(
-            [(sc, None) for sc in train_sets],
-            cfg,
-            w,
-            str(p),
-            device,
-            stride=stride,
-            max_cycles=max_cycles,
-            overwrite=True,
-            inputs=inputs,
-        )
-        val = None
+        kw = {"stride": stride, "max_cycles": max_cycles, "overwrite": True, "inputs": inputs}
+        buffers, val = [], None  # as written, kept in memory (not read back)
+        stats = record([(sc, None) for sc in train_sets], cfg, w, str(p), device, **kw, into=buffers)
         if validation_sets:
-            pv = out / f"validation_{name}.h5"
-            vs = [(sc, None) for sc in validation_sets]
-            record(vs, cfg, w, str(pv), device, stride=stride, max_cycles=max_cycles, overwrite=True, inputs=inputs)
-            val = [read_buffer(pv)]
+            vs, val = [(sc, None) for sc in validation_sets], []
+            record(vs, cfg, w, str(out / f"validation_{name}.h5"), device, **kw, into=val)
         t1 = time.perf_counter()
         seconds["record"] += t1 - t0
         res = train(
-            [read_buffer(p)],
+            buffers,
             w,
             train_cfg,
             out_dir=out / f"irl_{name}",

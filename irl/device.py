@@ -1,7 +1,9 @@
-"""Training's likelihood sums on a GPU: a padded cycle set (irl/train.py CycleSet) uploaded once, the per-cycle
-statistics of any run of its cycles from one launch of kernels/likelihood.py, and the kernel's lanes combined on
-the host in a fixed order (float64), so a training run gives the same weights every time on one device. The
-same statistics as irl/maxent.py up to float32 rounding (tests/test_irl.py compares them on the CPU backend)."""
+"""Training on a GPU: a training's cycles uploaded once, without padding (the flat store of kernels/likelihood.py),
+the per-cycle statistics of any run of its cycles from one launch of kernels/likelihood.py with the kernel's
+lanes combined on the host in a fixed order (float64), and whole epochs of mini-batch gradient ascent on the
+device (three launches a mini-batch, no copy back until the epoch ends). No atomics: a training run gives the
+same weights every time on one device; the same figures as the NumPy training (irl/train.py HostCycles) up to
+float32 rounding (tests/test_irl.py compares them on the CPU backend)."""
 
 from __future__ import annotations
 
@@ -9,60 +11,117 @@ import numpy as np
 import warp as wp
 
 from drive_irl.kernels.layout import vecK
-from drive_irl.kernels.likelihood import LANES, lane_sums
+from drive_irl.kernels.likelihood import LANES, ROW, ascent_step, cycle_means, lane_sums
 from drive_irl.planner_warp.warp_init import init_warp
+
+STAGING = 8 << 20
+"""feature values a chunk of cycles is normalized in (host memory, pinned on a GPU) before its upload"""
 
 
 class DeviceCycles:
-    """A cycle set on ``device`` with its demonstrations' feature sums on the host."""
+    """Cycles (irl/train.py collect_cycles: raw features, time-averaged distance, demonstration rows, car),
+    normalized by ``scales`` and uploaded to ``device``. ``base``: a DeviceCycles of this list's first cycles:
+    its store is copied on the device and only the rest are uploaded (a re-recording's cycles joining a
+    training set)."""
 
-    def __init__(self, cs, device: str):
-        if cs.padded is None:
-            raise ValueError("a cycle set without padded blocks (cycles too unlike in size) trains on the host")
+    def __init__(self, cycles: list, scales: np.ndarray, device: str, base: DeviceCycles | None = None):
         init_warp()
-        self.device = wp.get_device(device)
-        self.n = cs.n
-        k = cs.features.shape[1]
-        d_starts = np.searchsorted(cs.demo_cycle, np.arange(cs.n))
-        self.m = np.diff(np.append(d_starts, len(cs.demo_cycle))).astype(np.float64)
+        self.device = dev = wp.get_device(device)
+        self.n = n_cyc = len(cycles)
+        k = len(scales)
+        counts = np.array([len(c[1]) for c in cycles], dtype=np.int64)
+        if n_cyc == 0 or (base is not None and base.n > n_cyc):
+            raise ValueError("no cycles, or fewer than the base holds")
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        n_pol = int(counts.sum())
+        if n_pol >= 2**31:
+            raise ValueError(f"{n_pol} policies: more than a training set on the device holds (2^31)")
+        done = 0 if base is None else base.n
+        self.m = np.array([len(c[2]) for c in cycles], dtype=np.float64)
         """demonstrations of each cycle"""
-        demo = cs.features[cs.demo_rows].astype(np.float64)
-        self.f_demo = np.add.reduceat(demo, d_starts, axis=0) if cs.n else np.zeros((0, k))
+        f_demo = np.zeros((n_cyc, k))
+        if base is not None:
+            f_demo[:done] = base.f_demo
+        for i in range(done, n_cyc):  # the rows as the normalized float32 features hold them, summed in float64
+            f, _, rows, _ = cycles[i]
+            f_demo[i] = (f[rows] / scales).astype(np.float32).astype(np.float64).sum(axis=0)
+        self.f_demo = f_demo
         """(C, K) the sum of each cycle's demonstrations' features"""
-        dev = self.device
-        self.feats = wp.array(np.ascontiguousarray(cs.padded, dtype=np.float32), dtype=wp.float32, device=dev)
-        self.dist = wp.array(cs.padded_distance.astype(np.float32), dtype=wp.float32, device=dev)
-        self.counts = wp.array(cs.counts.astype(np.int32), dtype=wp.int32, device=dev)
+        self.feats = wp.zeros((-(-k * n_pol // ROW), ROW), dtype=wp.float32, device=dev)
+        self.dist = wp.zeros(n_pol, dtype=wp.float32, device=dev)
+        self.starts = wp.array(starts.astype(np.int32), dtype=wp.int32, device=dev)
+        self.counts = wp.array(counts.astype(np.int32), dtype=wp.int32, device=dev)
+        if done:
+            kept = int(starts[done]) if done < n_cyc else n_pol
+            wp.copy(self.feats, base.feats, count=k * kept)
+            wp.copy(self.dist, base.dist, count=kept)
+        self._upload(cycles, scales, starts, done)
+        self.demos = wp.array(self.m, dtype=wp.float64, device=dev)
+        self.f_demo_dev = wp.array(f_demo, dtype=wp.float64, device=dev)
         self.theta = wp.zeros(k, dtype=wp.float32, device=dev)
-        rows = max(cs.n, 1)
-        self.top = wp.zeros((rows, LANES), dtype=wp.float32, device=dev)
-        self.sums = wp.zeros((rows, LANES), dtype=wp.vec3, device=dev)
-        self.ef = wp.zeros((rows, LANES), dtype=vecK, device=dev)
+        self.theta64 = wp.zeros(k, dtype=wp.float64, device=dev)
+        self.adam_m, self.adam_v, self.gsum = (wp.zeros(k, dtype=wp.float64, device=dev) for _ in range(3))
+        self.mask = wp.zeros(k, dtype=wp.float64, device=dev)
+        self.top = wp.zeros((n_cyc, LANES), dtype=wp.float32, device=dev)
+        self.sums = wp.zeros((n_cyc, LANES), dtype=wp.vec3, device=dev)
+        self.ef = wp.zeros((n_cyc, LANES), dtype=vecK, device=dev)
         self.ef2 = wp.zeros_like(self.ef)
+        self.mean = wp.zeros((n_cyc, k), dtype=wp.float64, device=dev)
+        self._steps = None
+        """the recorded launches of an epoch's step (:meth:`epoch`)"""
+
+    def _upload(self, cycles: list, scales: np.ndarray, starts: np.ndarray, first: int) -> None:
+        """Cycles first .. of ``cycles`` normalized (f / scales in float64, rounded to float32, as
+        make_cycle_set), feature-major, a chunk of cycles at a time into staging memory, and copied into the
+        store."""
+        k = len(scales)
+        size = max(STAGING, k * max(len(c[1]) for c in cycles))
+        pinned = self.device.is_cuda
+        st_f = wp.zeros(size, dtype=wp.float32, device="cpu", pinned=pinned)
+        st_d = wp.zeros(size // k, dtype=wp.float32, device="cpu", pinned=pinned)
+        hf, hd = st_f.numpy(), st_d.numpy()  # views of the staging memory
+        col = scales[:, None]
+        i = first
+        while i < len(cycles):
+            p0, used = int(starts[i]), 0
+            while i < len(cycles) and used + k * len(cycles[i][1]) <= size:
+                f, d, _, _ = cycles[i]
+                c = len(d)
+                np.divide(f.T, col, out=hf[used : used + k * c].reshape(k, c), casting="same_kind")
+                hd[used // k : used // k + c] = d
+                used += k * c
+                i += 1
+            wp.copy(self.feats, st_f, dest_offset=k * p0, count=used)
+            wp.copy(self.dist, st_d, dest_offset=p0, count=used // k)
+            wp.synchronize_device(self.device)  # the staging memory is written again next
 
     def _lanes(self, theta: np.ndarray, c0: int, c1: int) -> tuple[np.ndarray, ...]:
         b = c1 - c0
         self.theta.assign(np.asarray(theta, dtype=np.float32))
-        wp.launch(
-            lane_sums,
-            dim=(b, LANES),
-            inputs=[self.feats, self.dist, self.counts, self.theta, int(c0)],
-            outputs=[self.top, self.sums, self.ef, self.ef2],
-            device=self.device,
-        )
+        self._launch_lanes(c0, b)
         top = self.top[:b].numpy().astype(np.float64)
         w = np.exp(top - top.max(axis=1, keepdims=True))  # each lane's share, relative to the cycle's largest logit
         s = self.sums[:b].numpy().astype(np.float64)
         z = (w * s[..., 0]).sum(axis=1)
         return top.max(axis=1), w, s, z
 
+    def _launch_lanes(self, c0: int, b: int) -> None:
+        wp.launch(
+            lane_sums,
+            dim=(b, LANES),
+            inputs=[self.feats, self.dist, self.starts, self.counts, self.theta, int(c0)],
+            outputs=[self.top, self.sums, self.ef, self.ef2],
+            device=self.device,
+        )
+
     @staticmethod
     def _mean(lanes: wp.array, w: np.ndarray, z: np.ndarray) -> np.ndarray:
         """(B, K) the expectation over each cycle's policies of what ``lanes`` summed per lane."""
         return np.einsum("cl,clk->ck", w, lanes[: len(z)].numpy().astype(np.float64)) / z[:, None]
 
-    def stats(self, theta: np.ndarray, c0: int, c1: int, metrics: bool = True) -> dict[str, np.ndarray]:
-        """maxent.cycle_stats of cycles c0 .. c1 - 1."""
+    def stats(self, theta: np.ndarray, c0: int = 0, c1: int | None = None, metrics: bool = True) -> dict:
+        """maxent.cycle_stats of cycles c0 .. c1 - 1 (all by default)."""
+        c1 = self.n if c1 is None else c1
         mx, w, s, z = self._lanes(theta, c0, c1)
         ef = self._mean(self.ef, w, z)
         m = self.m[c0:c1]
@@ -86,6 +145,71 @@ class DeviceCycles:
         """maxent.gradient of cycles c0 .. c1 - 1."""
         st = self.stats(theta, c0, c1, metrics=False)
         return (st["m"] @ st["e_f"] - self.f_demo[c0:c1].sum(axis=0)) / max(st["m"].sum(), 1.0)
+
+    def epoch(self, theta, opt, pairs, l2: float, mask: np.ndarray, nonnegative: bool):
+        """Adam ascent steps over the mini-batches ``pairs`` (cycles c0 .. c1 - 1 each, in order) on the device,
+        three launches a step (lane_sums, cycle_means, ascent_step; recorded once, their arguments set per step):
+        (the new weights, the sum of each step's gradient x its cycles); ``opt``'s moments and step count
+        follow, as irl/train.py HostCycles.epoch leaves them."""
+        k = len(theta)
+        self.theta64.assign(np.asarray(theta, dtype=np.float64))
+        self.theta.assign(np.asarray(theta, dtype=np.float32))
+        zeros = np.zeros(k)
+        self.adam_m.assign(zeros if opt.m is None else opt.m)
+        self.adam_v.assign(zeros if opt.v is None else opt.v)
+        self.gsum.zero_()
+        self.mask.assign(np.asarray(mask, dtype=np.float64))
+        if self._steps is None:
+            self._steps = self._record_step(k)
+        lanes, means, step = self._steps
+        hyper = (float(l2), float(opt.lr), float(opt.b1), float(opt.b2), float(opt.eps))
+        for i, v in enumerate(hyper):
+            step.set_param_at_index(6 + i, v)
+        step.set_param_at_index(13, int(bool(nonnegative)))
+        for c0, c1 in pairs:
+            b = c1 - c0
+            opt.t += 1
+            lanes.set_dim((b, LANES))
+            lanes.set_param_at_index(5, int(c0))
+            lanes.launch()
+            means.set_dim((b, k))
+            means.launch()
+            step.set_param_at_index(4, int(c0))
+            step.set_param_at_index(5, int(b))
+            step.set_param_at_index(11, 1.0 - opt.b1**opt.t)
+            step.set_param_at_index(12, 1.0 - opt.b2**opt.t)
+            step.launch()
+        opt.m, opt.v = self.adam_m.numpy().copy(), self.adam_v.numpy().copy()
+        return self.theta64.numpy().copy(), self.gsum.numpy().copy()
+
+    def _record_step(self, k: int):
+        """The three launches of a step, recorded (wp.Launch) with placeholder arguments."""
+        dev, f = self.device, 0.0
+        lanes = wp.launch(
+            lane_sums,
+            dim=(1, LANES),
+            inputs=[self.feats, self.dist, self.starts, self.counts, self.theta, 0],
+            outputs=[self.top, self.sums, self.ef, self.ef2],
+            device=dev,
+            record_cmd=True,
+        )
+        means = wp.launch(
+            cycle_means,
+            dim=(1, k),
+            inputs=[self.top, self.sums, self.ef],
+            outputs=[self.mean],
+            device=dev,
+            record_cmd=True,
+        )
+        step = wp.launch(
+            ascent_step,
+            dim=k,
+            inputs=[self.mean, self.demos, self.f_demo_dev, self.mask, 0, 1, f, f, f, f, f, 1.0, 1.0, 0],
+            outputs=[self.theta64, self.theta, self.adam_m, self.adam_v, self.gsum],
+            device=dev,
+            record_cmd=True,
+        )
+        return lanes, means, step
 
     def fisher_diagonal(self, theta: np.ndarray) -> np.ndarray:
         """maxent.fisher_diagonal of every cycle."""

@@ -16,7 +16,7 @@ from drive_irl.errors import InputError
 from drive_irl.layout import FEATURE_NAMES, K
 
 from .buffer import Buffer
-from .maxent import Adam, Batch, cycle_stats, fisher_diagonal, gradient, padded_blocks, sub_batch
+from .maxent import Adam, Batch, cycle_stats, fisher_diagonal, gradient, sub_batch
 
 HISTORY_COLUMNS = (
     "epoch",
@@ -112,6 +112,16 @@ def has_validation(buffers: list[Buffer], validation: list[Buffer] | None, cfg: 
     return bool(split_by_car(collect_cycles(buffers), cfg.val_fraction, cfg.seed)[1])
 
 
+def padded_width(cycles: list, padding_max: float) -> int:
+    """The padded block's width n (the largest cycle), or 0 where the cycles are too unlike in size for one
+    block (it would take more than ``padding_max`` times the memory of their policies)."""
+    counts = [len(c[1]) for c in cycles]
+    if not counts:
+        return 0
+    n = max(counts)
+    return 0 if len(counts) * n > padding_max * sum(counts) else n
+
+
 def make_cycle_set(cycles: list, scales: np.ndarray) -> CycleSet:
     if not cycles:
         return CycleSet(
@@ -130,9 +140,50 @@ def make_cycle_set(cycles: list, scales: np.ndarray) -> CycleSet:
     dist = np.concatenate([c[1] for c in cycles]).astype(np.float64)
     demo_rows = np.concatenate([starts[i] + c[2] for i, c in enumerate(cycles)]).astype(np.int64)
     demo_cycle = np.concatenate([np.full(len(c[2]), i) for i, c in enumerate(cycles)]).astype(np.int64)
-    if len(cycles) * int(counts.max()) > PADDING_MAX * len(feats):  # cycles too unlike: segments instead
+    n = padded_width(cycles, PADDING_MAX)
+    if not n:  # cycles too unlike: segments instead
         return CycleSet(feats, dist, starts, counts, demo_rows, demo_cycle)
-    return CycleSet(feats, dist, starts, counts, demo_rows, demo_cycle, *padded_blocks(feats, dist, starts))
+    fb = np.zeros((len(cycles), K, n), np.float32)  # maxent.padded_blocks, built cycle by cycle
+    dp = np.zeros((len(cycles), n))
+    for i, (r, c) in enumerate(zip(starts, counts, strict=True)):
+        fb[i, :, :c] = feats[r : r + c].T
+        dp[i, :c] = dist[r : r + c]
+    return CycleSet(feats, dist, starts, counts, demo_rows, demo_cycle, fb, dp)
+
+
+class HostCycles:
+    """A training's cycle set in NumPy (:class:`CycleSet`) with the operations training runs on it; the twin of
+    irl.device.DeviceCycles (the same methods on a GPU)."""
+
+    def __init__(self, cycles: list, scales: np.ndarray):
+        self.cs = make_cycle_set(cycles, scales)
+        self.n = self.cs.n
+
+    def stats(self, theta: np.ndarray) -> dict[str, np.ndarray]:
+        return cycle_stats(theta, self.cs.all())
+
+    def fisher_diagonal(self, theta: np.ndarray) -> np.ndarray:
+        return fisher_diagonal(theta, self.cs.all())
+
+    def epoch(self, theta, opt: Adam, pairs, l2: float, mask: np.ndarray, nonnegative: bool):
+        """Adam ascent steps over the mini-batches ``pairs`` (cycles c0 .. c1 - 1 each, in order): the new weights
+        and the sum of each step's gradient x its cycles."""
+        gsum = np.zeros(K)
+        for c0, c1 in pairs:
+            g = gradient(theta, self.cs.batch(c0, c1))[0]
+            g = (g - l2 * theta) * mask  # ascent on the log-likelihood less l2 / 2 |theta|^2
+            gsum += g * (c1 - c0)
+            theta = opt.step(theta, g, nonnegative)
+        return theta, gsum
+
+
+def cycle_set(cycles: list, scales: np.ndarray, device: str, base=None):
+    """The cycles as training runs on them: on a GPU (:func:`on_device`) where ``device`` is one, else in
+    NumPy (:class:`HostCycles`). ``base``: the set of the list's first cycles (a re-recording's cycles join
+    it)."""
+    if device.startswith("cuda") and cycles:
+        return on_device(cycles, scales, device, base)
+    return HostCycles(cycles, scales)
 
 
 PADDING_MAX = 2.0
@@ -191,11 +242,10 @@ class TrainingSets:
     scales: np.ndarray
     train_cycles: list
     val_cars: set
-    tr: CycleSet
-    va: CycleSet
+    tr: HostCycles
+    """the training cycles (on a GPU: irl.device.DeviceCycles)"""
+    va: HostCycles
     device: str
-    on: dict
-    """tr and va on the GPU (irl.device.DeviceCycles), or None"""
 
     @staticmethod
     def of(buffers, validation, cfg: TrainConfig, device: str = "cpu", scales: np.ndarray | None = None):
@@ -217,27 +267,24 @@ class TrainingSets:
             held_out = [cycles[i] for i in split_by_car(cycles, cfg.val_fraction, cfg.seed)[1]]
         val_cars = {c[3] for c in held_out}
         train_cycles = [c for c in cycles if c[3] not in val_cars]
-        tr, va = make_cycle_set(train_cycles, scales), make_cycle_set(held_out, scales)
-        gpu = device.startswith("cuda")
-        on = {"tr": on_device(tr, device) if gpu else None, "va": on_device(va, device) if gpu else None}
-        return TrainingSets(scales, train_cycles, val_cars, tr, va, device, on)
+        tr, va = cycle_set(train_cycles, scales, device), cycle_set(held_out, scales, device)
+        return TrainingSets(scales, train_cycles, val_cars, tr, va, device)
 
 
-def on_device(cs: CycleSet, device: str):
-    """``cs`` uploaded to a GPU (irl.device.DeviceCycles), or None where it stays in NumPy: no cycles, or cycles
-    too unlike in size to pad."""
-    if cs.n == 0 or cs.padded is None:
-        return None
+def on_device(cycles: list, scales: np.ndarray, device: str, base=None):
+    """The cycles uploaded to a GPU (irl.device.DeviceCycles); ``base``, a DeviceCycles of the list's first
+    cycles, is copied there and only the rest uploaded."""
     from .device import DeviceCycles
 
-    return DeviceCycles(cs, device)
+    return DeviceCycles(cycles, scales, device, base if isinstance(base, DeviceCycles) else None)
 
 
-def _metrics(theta_n: np.ndarray, cs: CycleSet, on=None) -> tuple[float, float, float, float]:
-    """Mean signed EVD, mean ED, log-likelihood per demonstration, mean |EVD| (``on``: ``cs`` on a GPU)."""
+def _metrics(theta_n: np.ndarray, cs: HostCycles) -> tuple[float, float, float, float]:
+    """Mean signed EVD, mean ED, log-likelihood per demonstration, mean |EVD| (``cs``: a HostCycles or a
+    DeviceCycles)."""
     if cs.n == 0:
         return float("nan"), float("nan"), float("nan"), float("nan")
-    st = cycle_stats(theta_n, cs.all()) if on is None else on.stats(theta_n, 0, cs.n)
+    st = cs.stats(theta_n)
     return (
         float(st["evd"].mean()),
         float(st["ed"].mean()),
@@ -499,8 +546,9 @@ def train_once(
     of the rewards before it); a resumed run re-records under the stored weights first.
     ``validation``: buffers of other cars (a dataset's validation split) to choose the epoch on, instead of
     holding out cfg.val_fraction of the training cars.
-    ``device``: on CUDA the cycle sets are uploaded and the likelihood's sums run there (irl/device.py: the same
-    figures up to float32 rounding, the same every run); on the CPU they run in NumPy. ``sets``: the
+    ``device``: on CUDA the cycle sets are uploaded and whole epochs run there (irl/device.py: the same
+    figures up to float32 rounding, the same every run; a re-recording uploads only its own cycles); on the CPU
+    they run in NumPy. ``sets``: the
     buffers' cycle sets under ``cfg``'s split (:class:`TrainingSets`), where the caller has them."""
     cfg = cfg or TrainConfig()
     if rerecord is None and cfg.rerecord_every:
@@ -517,9 +565,6 @@ def train_once(
         sets = TrainingSets.of(buffers, validation, cfg, device, None if ckpt is None else ckpt["scales"])
     scales, val_cars, tr, va = sets.scales, sets.val_cars, sets.tr, sets.va
     train_cycles = list(sets.train_cycles)  # this run's own: re-recordings join it
-    gpu = sets.device.startswith("cuda")
-    on = dict(sets.on)
-    """the cycle sets on the GPU (None: in NumPy)"""
     rerecorded: list[np.ndarray] = []
     """the weights each re-recording was played under: its policy sets join the training cycles (the validation
     cars' cycles stay those first recorded, so validation ED compares every epoch on one set)"""
@@ -528,9 +573,7 @@ def train_once(
         nonlocal tr
         added = collect_cycles(rerecord(Weights.from_array(w, scales, name, init.feature_set)))
         train_cycles.extend(c for c in added if c[3] not in val_cars)
-        tr = make_cycle_set(train_cycles, scales)
-        on["tr"] = None  # this run's old set goes (its device memory too, unless the first, shared one)
-        on["tr"] = on_device(tr, sets.device) if gpu else None
+        tr = cycle_set(train_cycles, scales, sets.device, tr)  # on a GPU the cycles so far are copied there
         rerecorded.append(np.asarray(w, dtype=np.float64))
         res.rerecords = len(rerecorded)
 
@@ -572,8 +615,8 @@ def train_once(
                 f"training diverged at epoch {epoch} (weights beyond {WEIGHT_MAX:g} or not finite){where}; "
                 "lower the learning rate"
             )
-        t_evd, t_ed, t_ll, t_abs = _metrics(theta, tr, on["tr"])
-        v_evd, v_ed, v_ll, v_abs = _metrics(theta, va, on["va"])
+        t_evd, t_ed, t_ll, t_abs = _metrics(theta, tr)
+        v_evd, v_ed, v_ll, v_abs = _metrics(theta, va)
         res.history.append(
             {
                 "epoch": epoch,
@@ -618,13 +661,8 @@ def train_once(
             off = int(rng.integers(0, batch_size)) if tr.n > batch_size else 0
             bounds = sorted({0, tr.n, *[min(tr.n, off + k * batch_size) for k in range(nb + 1)]})
             pairs = list(zip(bounds[:-1], bounds[1:], strict=True))
-            gsum = np.zeros(K)
-            for j in rng.permutation(len(pairs)):
-                c0, c1 = pairs[j]
-                g = gradient(theta, tr.batch(c0, c1))[0] if on["tr"] is None else on["tr"].gradient(theta, c0, c1)
-                g = (g - cfg.l2 * theta) * mask  # ascent on the log-likelihood less l2 / 2 |theta|^2
-                gsum += g * (c1 - c0)
-                theta = opt.step(theta, g, cfg.nonnegative)
+            order = [pairs[j] for j in rng.permutation(len(pairs))]
+            theta, gsum = tr.epoch(theta, opt, order, cfg.l2, mask, cfg.nonnegative)
             log(epoch, float(np.linalg.norm(gsum / max(tr.n, 1))))
             if progress:
                 progress(epoch, epochs)
@@ -637,7 +675,7 @@ def train_once(
     if not res.stop_reason:
         res.stop_reason = stop_reason(res.history, cfg) or f"epoch limit ({epochs})"
     if tr.n:
-        fi = fisher_diagonal(best[1], tr.all()) if on["tr"] is None else on["tr"].fisher_diagonal(best[1])
+        fi = tr.fisher_diagonal(best[1])
         names = res.weights.names
         res.fisher = {n: float(fi[FEATURE_NAMES.index(n)]) for n in names}
         med = float(np.median(list(res.fisher.values())))

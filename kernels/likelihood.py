@@ -1,9 +1,14 @@
 """The IRL likelihood's sums over a cycle's policies (method.md section 6), on the device: for every cycle of a
-padded cycle set (irl/maxent.py Batch.padded) and every one of LANES lanes, the lane's policies j = lane,
-lane + LANES, ... (neighbouring lanes read neighbouring policies) give their largest logit -theta . f and,
-relative to it, the sums of exp(logit - max) over 1, the distance, the features and the squared features.
-The host combines the lanes of a cycle in a fixed order (irl/device.py), so the result does not depend on
-thread timing: no atomics. Twin: irl/maxent.py cycle_stats and fisher_diagonal."""
+training's cycle set and every one of LANES lanes, the lane's policies j = lane, lane + LANES, ... (neighbouring
+lanes read neighbouring policies) give their largest logit -theta . f and, relative to it, the sums of
+exp(logit - max) over 1, the distance, the features and the squared features; the lanes of a cycle are combined
+in a fixed order (cycle_means on the device, irl/device.py on the host), so the result does not depend on thread
+timing: no atomics. Then training's Adam step on the device (ascent_step). Twin: irl/maxent.py cycle_stats,
+gradient and fisher_diagonal, irl/train.py HostCycles.epoch.
+
+The features are stored without padding, cycle after cycle, each cycle feature-major: policy j's feature k of
+cycle c (starting at policy row p_c, n_c policies) is element K p_c + k n_c + j of one flat store, kept as rows
+of ROW elements (so that a store of more than 2^31 elements is indexed with 32-bit indices per dimension)."""
 
 import warp as wp
 
@@ -13,12 +18,22 @@ LANES = wp.constant(64)
 """threads per cycle"""
 NO_LOGIT = wp.constant(-3.0e38)
 """the largest logit of a lane without policies"""
+ROW_BITS = 12
+ROW = wp.constant(1 << ROW_BITS)
+"""elements per row of the flat feature store"""
+
+
+@wp.func
+def stored(feats: wp.array2d(dtype=wp.float32), at: wp.int64) -> float:
+    """Element ``at`` of the flat feature store."""
+    return feats[wp.int32(at >> wp.int64(ROW_BITS)), wp.int32(at & wp.int64(ROW - 1))]
 
 
 @wp.kernel(enable_backward=False)
 def lane_sums(
-    feats: wp.array3d(dtype=wp.float32),  # (C, K, n) padded features, feature-major
-    dist: wp.array2d(dtype=wp.float32),  # (C, n) padded distances
+    feats: wp.array2d(dtype=wp.float32),  # (rows, ROW) the flat feature store
+    dist: wp.array(dtype=wp.float32),  # (P,) distances, policy rows
+    starts: wp.array(dtype=wp.int32),  # (C,) each cycle's first policy row
     counts: wp.array(dtype=wp.int32),  # (C,) policies of each cycle
     theta: wp.array(dtype=wp.float32),  # (K,)
     c0: int,  # the first cycle of the launch
@@ -30,12 +45,14 @@ def lane_sums(
     b, lane = wp.tid()
     c = c0 + b
     n = counts[c]
+    p0 = starts[c]
+    base = wp.int64(K) * wp.int64(p0)
     m = float(NO_LOGIT)
     j = lane
     while j < n:
         logit = float(0.0)
         for k in range(K):
-            logit -= theta[k] * feats[c, k, j]
+            logit -= theta[k] * stored(feats, base + wp.int64(k * n + j))
         m = wp.max(m, logit)
         j += LANES
     s = float(0.0)
@@ -47,11 +64,11 @@ def lane_sums(
         f = vecK()
         logit = float(0.0)
         for k in range(K):
-            f[k] = feats[c, k, j]
+            f[k] = stored(feats, base + wp.int64(k * n + j))
             logit -= theta[k] * f[k]
         z = wp.exp(logit - m)
         s += z
-        sd += z * dist[c, j]
+        sd += z * dist[p0 + j]
         acc += z * f
         acc2 += z * wp.cw_mul(f, f)
         j += LANES
@@ -59,3 +76,73 @@ def lane_sums(
     sums[b, lane] = wp.vec3(s, sd, 0.0)
     ef[b, lane] = acc
     ef2[b, lane] = acc2
+
+
+@wp.kernel(enable_backward=False)
+def cycle_means(
+    top: wp.array2d(dtype=wp.float32),  # (B, LANES) of lane_sums
+    sums: wp.array2d(dtype=wp.vec3),
+    ef: wp.array2d(dtype=vecK),
+    mean: wp.array2d(dtype=wp.float64),  # (B, K) E_p[f] of each cycle
+):
+    """Each cycle's expected features from its lanes, combined in lane order in float64, one thread per
+    (cycle, feature). Twin: irl/device.py DeviceCycles._mean."""
+    b, k = wp.tid()
+    mx = top[b, 0]
+    for lane in range(1, LANES):
+        mx = wp.max(mx, top[b, lane])
+    z = wp.float64(0.0)
+    e = wp.float64(0.0)
+    for lane in range(LANES):
+        w = wp.exp(wp.float64(top[b, lane]) - wp.float64(mx))
+        z += w * wp.float64(sums[b, lane][0])
+        e += w * wp.float64(ef[b, lane][k])
+    mean[b, k] = e / z
+
+
+@wp.kernel(enable_backward=False)
+def ascent_step(
+    mean: wp.array2d(dtype=wp.float64),  # (B, K) of cycle_means over cycles c0 .. c0 + B - 1
+    demos: wp.array(dtype=wp.float64),  # (C,) demonstrations of each cycle
+    f_demo: wp.array2d(dtype=wp.float64),  # (C, K) the sum of each cycle's demonstrations' features
+    mask: wp.array(dtype=wp.float64),  # (K,) 1 for a learned weight
+    c0: int,
+    n_batch: int,
+    l2: wp.float64,
+    lr: wp.float64,
+    b1: wp.float64,
+    b2: wp.float64,
+    eps: wp.float64,
+    bias1: wp.float64,  # 1 - b1^t
+    bias2: wp.float64,  # 1 - b2^t
+    nonnegative: int,
+    theta: wp.array(dtype=wp.float64),  # (K,) normalized weights, updated
+    theta32: wp.array(dtype=wp.float32),  # (K,) theta rounded, as lane_sums reads it
+    adam_m: wp.array(dtype=wp.float64),  # (K,) Adam's moments, updated
+    adam_v: wp.array(dtype=wp.float64),
+    gsum: wp.array(dtype=wp.float64),  # (K,) sum over the epoch's mini-batches of gradient x cycles
+):
+    """One mini-batch of training's gradient ascent, one thread per weight: the mean per-demonstration gradient
+    of the log-likelihood, less the L2 prior, masked, and an Adam step with the optional projection onto
+    theta >= 0. Twin: irl/train.py HostCycles.epoch (maxent.gradient and maxent.Adam)."""
+    k = wp.tid()
+    num = wp.float64(0.0)
+    m_sum = wp.float64(0.0)
+    fd = wp.float64(0.0)
+    for b in range(n_batch):
+        c = c0 + b
+        num += demos[c] * mean[b, k]
+        m_sum += demos[c]
+        fd += f_demo[c, k]
+    g = (num - fd) / wp.max(m_sum, wp.float64(1.0))
+    g = (g - l2 * theta[k]) * mask[k]
+    gsum[k] = gsum[k] + g * wp.float64(n_batch)
+    am = b1 * adam_m[k] + (wp.float64(1.0) - b1) * g
+    av = b2 * adam_v[k] + (wp.float64(1.0) - b2) * g * g
+    adam_m[k] = am
+    adam_v[k] = av
+    out = theta[k] + lr * (am / bias1) / (wp.sqrt(av / bias2) + eps)
+    if nonnegative != 0:
+        out = wp.max(out, wp.float64(0.0))
+    theta[k] = out
+    theta32[k] = wp.float32(out)

@@ -767,26 +767,47 @@ def test_diagnose_searches_the_feature_set_the_buffers_were_recorded_with(tmp_pa
 
 def test_likelihood_kernel_matches_numpy_on_cycles_of_unequal_sizes(rng):
     """kernels/likelihood.py through irl.device (Warp's CPU backend) against maxent's NumPy statistics, the
-    gradient of a run of cycles and the Fisher diagonal; the same every launch."""
+    gradient of a run of cycles, the Fisher diagonal and an epoch of Adam steps (L2 prior, mask, projection);
+    the same every launch; a set grown from a base holds what a fresh upload does."""
     from drive_irl.irl.device import DeviceCycles
-    from drive_irl.irl.maxent import fisher_diagonal
-    from drive_irl.irl.train import make_cycle_set
+    from drive_irl.irl.maxent import Adam, fisher_diagonal
+    from drive_irl.irl.train import HostCycles, make_cycle_set
 
     sizes = (50, 7, 64, 33, 100, 12, 90)  # lanes without policies, with one and with two
     cycles = [
         (rng.gamma(2, 1, (n, K)).astype(np.float32), rng.uniform(0, 2, n), rng.choice(n, 2, replace=False), str(i))
         for i, n in enumerate(sizes)
     ]
-    cs = make_cycle_set(cycles, np.ones(K))
-    dc = DeviceCycles(cs, "cpu")
+    scales = rng.uniform(0.5, 2.0, K)
+    cs = make_cycle_set(cycles, scales)
+    dc = DeviceCycles(cycles, scales, "cpu")
+    store = dc.feats.numpy().reshape(-1)
+    for i, n in enumerate(sizes):  # cycle after cycle, feature-major, as the padded blocks hold them
+        r = K * int(cs.starts[i])
+        np.testing.assert_array_equal(store[r : r + K * n].reshape(K, n), cs.padded[i, :, :n])
     theta = rng.uniform(0, 1, K)
-    got, want = dc.stats(theta, 0, cs.n), cycle_stats(theta, cs.all())
+    got, want = dc.stats(theta), cycle_stats(theta, cs.all())
     for k in ("e_f", "f_d", "m", "ll", "evd", "evd_abs", "ed"):
         np.testing.assert_allclose(got[k], want[k], rtol=2e-6, atol=1e-5, err_msg=k)
     np.testing.assert_allclose(dc.gradient(theta, 2, 6), gradient(theta, cs.batch(2, 6))[0], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(dc.fisher_diagonal(theta), fisher_diagonal(theta, cs.all()), rtol=1e-5, atol=1e-6)
-    again = dc.stats(theta, 0, cs.n)
+    again = dc.stats(theta)
     assert all(np.array_equal(again[k], got[k]) for k in got)
+    mask = np.ones(K)
+    mask[3] = 0.0
+    pairs = [(2, 5), (0, 2), (5, 7), (1, 4)]
+    runs, start = [], np.abs(theta - 0.5)
+    for cycles_of in (dc, HostCycles(cycles, scales)):
+        opt = Adam(0.05)
+        th, gs = cycles_of.epoch(start, opt, pairs, 0.01, mask, True)
+        runs.append((th, gs, opt.m, opt.v, opt.t))
+    for a, b in zip(*runs, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+    assert runs[0][0][3] == start[3] and np.all(runs[0][0] >= 0) and np.any(runs[0][0] == 0)  # masked, projected
+    base = DeviceCycles(cycles[:4], scales, "cpu")
+    grown = DeviceCycles(cycles, scales, "cpu", base)
+    for name in ("feats", "dist", "starts", "counts", "demos", "f_demo_dev"):
+        np.testing.assert_array_equal(getattr(grown, name).numpy(), getattr(dc, name).numpy(), err_msg=name)
 
 
 def test_training_on_device_sums_learns_what_numpy_learns(tmp_path, tiny_scenario, monkeypatch):
@@ -803,8 +824,14 @@ def test_training_on_device_sums_learns_what_numpy_learns(tmp_path, tiny_scenari
     rerec = rerecorder(jobs, cfg, tmp_path / "rr.h5", max_cycles=10)
     host = train([b], w, tc, rerecord=rerec)
     uploads, real = [], tr.on_device
-    monkeypatch.setattr(tr, "on_device", lambda cs, device: uploads.append(cs.n) or real(cs, "cpu"))
+
+    def on_cpu(cycles, scales, device, base=None):
+        uploads.append((len(cycles), base))
+        return real(cycles, scales, "cpu", base)
+
+    monkeypatch.setattr(tr, "on_device", on_cpu)
     dev = train([b], w, tc, rerecord=rerec, device="cuda:0")
-    assert len(uploads) == 3 and uploads[2] > uploads[0], "training and validation sets, then the grown one"
+    assert [n for n, _ in uploads] == [10, 20], "the training set (no car to validate on), then the grown one"
+    assert uploads[0][1] is None and uploads[1][1] is not None, "the grown set extends the first"
     np.testing.assert_allclose(dev.weights.theta, host.weights.theta, rtol=1e-3, atol=1e-6)
     assert dev.chosen_epoch == host.chosen_epoch and dev.rerecords == host.rerecords == 1
