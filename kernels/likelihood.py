@@ -21,6 +21,8 @@ NO_LOGIT = wp.constant(-3.0e38)
 ROW_BITS = 12
 ROW = wp.constant(1 << ROW_BITS)
 """elements per row of the flat feature store"""
+K64 = wp.constant(wp.int64(K))
+"""K as a 64-bit integer (store offsets)"""
 
 
 @wp.func
@@ -46,7 +48,7 @@ def lane_sums(
     c = c0 + b
     n = counts[c]
     p0 = starts[c]
-    base = wp.int64(K) * wp.int64(p0)
+    base = K64 * wp.int64(p0)
     m = float(NO_LOGIT)
     j = lane
     while j < n:
