@@ -11,7 +11,7 @@ import numpy as np
 import warp as wp
 
 from drive_irl.kernels.layout import vecK
-from drive_irl.kernels.likelihood import LANES, ROW, ascent_step, cycle_means, lane_sums
+from drive_irl.kernels.likelihood import LANES, ascent_step, cycle_means, lane_sums
 from drive_irl.planner_warp.warp_init import init_warp
 
 STAGING = 8 << 20
@@ -32,10 +32,14 @@ class DeviceCycles:
         counts = np.array([len(c[1]) for c in cycles], dtype=np.int64)
         if n_cyc == 0 or (base is not None and base.n > n_cyc):
             raise ValueError("no cycles, or fewer than the base holds")
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        n_pol = int(counts.sum())
-        if n_pol >= 2**31:
-            raise ValueError(f"{n_pol} policies: more than a training set on the device holds (2^31)")
+        q = -(-counts // LANES)  # rows of LANES policies a feature
+        drows = np.concatenate([[0], np.cumsum(q)[:-1]])
+        rows = k * drows
+        n_rows = int(q.sum())
+        if k * n_rows >= 2**31:
+            raise ValueError(f"{int(counts.sum())} policies: more than a training set on the device holds")
+        self.rows, self.drows, self.q = rows, drows, q
+        """first feature row, first distance row and rows a feature of each cycle (kernels/likelihood.py)"""
         done = 0 if base is None else base.n
         self.m = np.array([len(c[2]) for c in cycles], dtype=np.float64)
         """demonstrations of each cycle"""
@@ -43,19 +47,20 @@ class DeviceCycles:
         if base is not None:
             f_demo[:done] = base.f_demo
         for i in range(done, n_cyc):  # the rows as the normalized float32 features hold them, summed in float64
-            f, _, rows, _ = cycles[i]
-            f_demo[i] = (f[rows] / scales).astype(np.float32).astype(np.float64).sum(axis=0)
+            f, _, idx, _ = cycles[i]
+            f_demo[i] = (f[idx] / scales).astype(np.float32).astype(np.float64).sum(axis=0)
         self.f_demo = f_demo
         """(C, K) the sum of each cycle's demonstrations' features"""
-        self.feats = wp.zeros((-(-k * n_pol // ROW), ROW), dtype=wp.float32, device=dev)
-        self.dist = wp.zeros(n_pol, dtype=wp.float32, device=dev)
-        self.starts = wp.array(starts.astype(np.int32), dtype=wp.int32, device=dev)
+        self.feats = wp.zeros((k * n_rows, LANES), dtype=wp.float32, device=dev)
+        self.dist = wp.zeros((n_rows, LANES), dtype=wp.float32, device=dev)
+        self.rows_dev = wp.array(rows.astype(np.int32), dtype=wp.int32, device=dev)
+        self.drows_dev = wp.array(drows.astype(np.int32), dtype=wp.int32, device=dev)
         self.counts = wp.array(counts.astype(np.int32), dtype=wp.int32, device=dev)
         if done:
-            kept = int(starts[done]) if done < n_cyc else n_pol
-            wp.copy(self.feats, base.feats, count=k * kept)
-            wp.copy(self.dist, base.dist, count=kept)
-        self._upload(cycles, scales, starts, done)
+            kept = int(drows[done]) if done < n_cyc else n_rows
+            wp.copy(self.feats, base.feats, count=k * kept * LANES)
+            wp.copy(self.dist, base.dist, count=kept * LANES)
+        self._upload(cycles, scales, done)
         self.demos = wp.array(self.m, dtype=wp.float64, device=dev)
         self.f_demo_dev = wp.array(f_demo, dtype=wp.float64, device=dev)
         self.theta = wp.zeros(k, dtype=wp.float32, device=dev)
@@ -70,12 +75,11 @@ class DeviceCycles:
         self._steps = None
         """the recorded launches of an epoch's step (:meth:`epoch`)"""
 
-    def _upload(self, cycles: list, scales: np.ndarray, starts: np.ndarray, first: int) -> None:
+    def _upload(self, cycles: list, scales: np.ndarray, first: int) -> None:
         """Cycles first .. of ``cycles`` normalized (f / scales in float64, rounded to float32, as
-        make_cycle_set), feature-major, a chunk of cycles at a time into staging memory, and copied into the
-        store."""
-        k = len(scales)
-        size = max(STAGING, k * max(len(c[1]) for c in cycles))
+        make_cycle_set) into the store's layout, a chunk of cycles at a time in staging memory, and copied."""
+        k, w = len(scales), LANES
+        size = max(STAGING, k * int(self.q.max()) * w)
         pinned = self.device.is_cuda
         st_f = wp.zeros(size, dtype=wp.float32, device="cpu", pinned=pinned)
         st_d = wp.zeros(size // k, dtype=wp.float32, device="cpu", pinned=pinned)
@@ -83,16 +87,20 @@ class DeviceCycles:
         col = scales[:, None]
         i = first
         while i < len(cycles):
-            p0, used = int(starts[i]), 0
-            while i < len(cycles) and used + k * len(cycles[i][1]) <= size:
+            r0, used = int(self.drows[i]), 0  # distance rows; feature rows are k times as many
+            while i < len(cycles) and used + k * int(self.q[i]) * w <= size:
                 f, d, _, _ = cycles[i]
-                c = len(d)
-                np.divide(f.T, col, out=hf[used : used + k * c].reshape(k, c), casting="same_kind")
-                hd[used // k : used // k + c] = d
-                used += k * c
+                c, q = len(d), int(self.q[i])
+                block = hf[used : used + k * q * w].reshape(k, q * w)
+                np.divide(f.T, col, out=block[:, :c], casting="same_kind")
+                block[:, c:] = 0.0
+                dd = hd[used // k : used // k + q * w]
+                dd[:c] = d
+                dd[c:] = 0.0
+                used += k * q * w
                 i += 1
-            wp.copy(self.feats, st_f, dest_offset=k * p0, count=used)
-            wp.copy(self.dist, st_d, dest_offset=p0, count=used // k)
+            wp.copy(self.feats, st_f, dest_offset=k * r0 * w, count=used)
+            wp.copy(self.dist, st_d, dest_offset=r0 * w, count=used // k)
             wp.synchronize_device(self.device)  # the staging memory is written again next
 
     def _lanes(self, theta: np.ndarray, c0: int, c1: int) -> tuple[np.ndarray, ...]:
@@ -109,7 +117,7 @@ class DeviceCycles:
         wp.launch(
             lane_sums,
             dim=(b, LANES),
-            inputs=[self.feats, self.dist, self.starts, self.counts, self.theta, int(c0)],
+            inputs=[self.feats, self.dist, self.rows_dev, self.drows_dev, self.counts, self.theta, int(c0)],
             outputs=[self.top, self.sums, self.ef, self.ef2],
             device=self.device,
         )
@@ -170,7 +178,7 @@ class DeviceCycles:
             b = c1 - c0
             opt.t += 1
             lanes.set_dim((b, LANES))
-            lanes.set_param_at_index(5, int(c0))
+            lanes.set_param_at_index(6, int(c0))
             lanes.launch()
             means.set_dim((b, k))
             means.launch()
@@ -188,7 +196,7 @@ class DeviceCycles:
         lanes = wp.launch(
             lane_sums,
             dim=(1, LANES),
-            inputs=[self.feats, self.dist, self.starts, self.counts, self.theta, 0],
+            inputs=[self.feats, self.dist, self.rows_dev, self.drows_dev, self.counts, self.theta, 0],
             outputs=[self.top, self.sums, self.ef, self.ef2],
             device=dev,
             record_cmd=True,

@@ -6,9 +6,10 @@ in a fixed order (cycle_means on the device, irl/device.py on the host), so the 
 timing: no atomics. Then training's Adam step on the device (ascent_step). Twin: irl/maxent.py cycle_stats,
 gradient and fisher_diagonal, irl/train.py HostCycles.epoch.
 
-The features are stored without padding, cycle after cycle, each cycle feature-major: policy j's feature k of
-cycle c (starting at policy row p_c, n_c policies) is element K p_c + k n_c + j of one flat store, kept as rows
-of ROW elements (so that a store of more than 2^31 elements is indexed with 32-bit indices per dimension)."""
+The features are stored cycle after cycle, each cycle feature-major in rows of LANES policies: policy
+j = i LANES + lane of cycle c (n_c policies, q_c = ceil(n_c / LANES) rows a feature, its first row r_c) has its
+feature k at row r_c + k q_c + i, column lane (zero beyond n_c); its distance at row d_c + i of the distances.
+Every lane of a cycle reads one column: a warp's loads are whole rows."""
 
 import warp as wp
 
@@ -18,24 +19,14 @@ LANES = wp.constant(64)
 """threads per cycle"""
 NO_LOGIT = wp.constant(-3.0e38)
 """the largest logit of a lane without policies"""
-ROW_BITS = 12
-ROW = wp.constant(1 << ROW_BITS)
-"""elements per row of the flat feature store"""
-K64 = wp.constant(wp.int64(K))
-"""K as a 64-bit integer (store offsets)"""
-
-
-@wp.func
-def stored(feats: wp.array2d(dtype=wp.float32), at: wp.int64) -> float:
-    """Element ``at`` of the flat feature store."""
-    return feats[wp.int32(at >> wp.int64(ROW_BITS)), wp.int32(at & wp.int64(ROW - 1))]
 
 
 @wp.kernel(enable_backward=False)
 def lane_sums(
-    feats: wp.array2d(dtype=wp.float32),  # (rows, ROW) the flat feature store
-    dist: wp.array(dtype=wp.float32),  # (P,) distances, policy rows
-    starts: wp.array(dtype=wp.int32),  # (C,) each cycle's first policy row
+    feats: wp.array2d(dtype=wp.float32),  # (rows, LANES) the feature store
+    dist: wp.array2d(dtype=wp.float32),  # (rows, LANES) the distances, in rows of LANES policies
+    rows: wp.array(dtype=wp.int32),  # (C,) r_c, each cycle's first feature row
+    drows: wp.array(dtype=wp.int32),  # (C,) d_c, each cycle's first distance row
     counts: wp.array(dtype=wp.int32),  # (C,) policies of each cycle
     theta: wp.array(dtype=wp.float32),  # (K,)
     c0: int,  # the first cycle of the launch
@@ -47,33 +38,34 @@ def lane_sums(
     b, lane = wp.tid()
     c = c0 + b
     n = counts[c]
-    p0 = starts[c]
-    base = K64 * wp.int64(p0)
+    q = (n + LANES - 1) // LANES
+    r0 = rows[c]
     m = float(NO_LOGIT)
-    j = lane
-    while j < n:
+    i = int(0)
+    while i * LANES + lane < n:
         logit = float(0.0)
         for k in range(K):
-            logit -= theta[k] * stored(feats, base + wp.int64(k * n + j))
+            logit -= theta[k] * feats[r0 + k * q + i, lane]
         m = wp.max(m, logit)
-        j += LANES
+        i += 1
     s = float(0.0)
     sd = float(0.0)
     acc = vecK()
     acc2 = vecK()
-    j = lane
-    while j < n:
+    d0 = drows[c]
+    i = int(0)
+    while i * LANES + lane < n:
         f = vecK()
         logit = float(0.0)
         for k in range(K):
-            f[k] = stored(feats, base + wp.int64(k * n + j))
+            f[k] = feats[r0 + k * q + i, lane]
             logit -= theta[k] * f[k]
         z = wp.exp(logit - m)
         s += z
-        sd += z * dist[p0 + j]
+        sd += z * dist[d0 + i, lane]
         acc += z * f
         acc2 += z * wp.cw_mul(f, f)
-        j += LANES
+        i += 1
     top[b, lane] = m
     sums[b, lane] = wp.vec3(s, sd, 0.0)
     ef[b, lane] = acc

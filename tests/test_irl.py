@@ -781,10 +781,10 @@ def test_likelihood_kernel_matches_numpy_on_cycles_of_unequal_sizes(rng):
     scales = rng.uniform(0.5, 2.0, K)
     cs = make_cycle_set(cycles, scales)
     dc = DeviceCycles(cycles, scales, "cpu")
-    store = dc.feats.numpy().reshape(-1)
+    store = dc.feats.numpy()
     for i, n in enumerate(sizes):  # cycle after cycle, feature-major, as the padded blocks hold them
-        r = K * int(cs.starts[i])
-        np.testing.assert_array_equal(store[r : r + K * n].reshape(K, n), cs.padded[i, :, :n])
+        r, q = int(dc.rows[i]), int(dc.q[i])
+        np.testing.assert_array_equal(store[r : r + K * q].reshape(K, -1)[:, :n], cs.padded[i, :, :n])
     theta = rng.uniform(0, 1, K)
     got, want = dc.stats(theta), cycle_stats(theta, cs.all())
     for k in ("e_f", "f_d", "m", "ll", "evd", "evd_abs", "ed"):
@@ -806,7 +806,7 @@ def test_likelihood_kernel_matches_numpy_on_cycles_of_unequal_sizes(rng):
     assert runs[0][0][3] == start[3] and np.all(runs[0][0] >= 0) and np.any(runs[0][0] == 0)  # masked, projected
     base = DeviceCycles(cycles[:4], scales, "cpu")
     grown = DeviceCycles(cycles, scales, "cpu", base)
-    for name in ("feats", "dist", "starts", "counts", "demos", "f_demo_dev"):
+    for name in ("feats", "dist", "rows_dev", "drows_dev", "counts", "demos", "f_demo_dev"):
         np.testing.assert_array_equal(getattr(grown, name).numpy(), getattr(dc, name).numpy(), err_msg=name)
 
 
