@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from drive_irl.errors import InputError
 from drive_irl.kernels.layout import vecK
 from drive_irl.kernels.likelihood import LANES, ascent_step, cycle_means, lane_sums
 from drive_irl.planner_warp.warp_init import init_warp
@@ -36,8 +37,16 @@ class DeviceCycles:
         drows = np.concatenate([[0], np.cumsum(q)[:-1]])
         rows = k * drows
         n_rows = int(q.sum())
-        if k * n_rows >= 2**31:
-            raise ValueError(f"{int(counts.sum())} policies: more than a training set on the device holds")
+        need = 4 * (k + 1) * n_rows * LANES + n_cyc * (LANES * (4 + 12 + 8 * k) + 16 * k + 16)
+        free = dev.free_memory if dev.is_cuda else None
+        if k * n_rows >= 2**31 or (free is not None and need > 0.9 * free):
+            raise InputError(
+                f"the training set ({n_cyc} cycles, {int(counts.sum())} policies, {need / 2**30:.1f} GiB) does not "
+                f"fit on {dev}"
+                + (f" ({free / 2**30:.1f} GiB free)" if free is not None else "")
+                + ": train with --device cpu, or on fewer buffers",
+                key="--device",
+            )
         self.rows, self.drows, self.q = rows, drows, q
         """first feature row, first distance row and rows a feature of each cycle (kernels/likelihood.py)"""
         done = 0 if base is None else base.n

@@ -810,6 +810,21 @@ def test_likelihood_kernel_matches_numpy_on_cycles_of_unequal_sizes(rng):
         np.testing.assert_array_equal(getattr(grown, name).numpy(), getattr(dc, name).numpy(), err_msg=name)
 
 
+def test_a_training_set_larger_than_the_gpu_s_free_memory_is_a_clear_error(rng, monkeypatch):
+    """Before anything is allocated: the set's size, the free memory and the way out (--device cpu)."""
+    from types import SimpleNamespace
+
+    from drive_irl.irl import device as dv
+
+    cycles = [(rng.random((100, K)).astype(np.float32), rng.random(100), np.array([0]), "a") for _ in range(3)]
+    small = SimpleNamespace(is_cuda=True, free_memory=10_000, __str__=lambda self: "cuda:0")
+    monkeypatch.setattr(dv.wp, "get_device", lambda d: small)
+    with pytest.raises(
+        InputError, match=r"--device: the training set \(3 cycles, 300 policies.*train with --device cpu"
+    ):
+        dv.DeviceCycles(cycles, np.ones(K), "cuda:0")
+
+
 def test_training_on_device_sums_learns_what_numpy_learns(tmp_path, tiny_scenario, monkeypatch):
     """The training loop over irl.device's sums (here on Warp's CPU backend, standing in for a GPU), with a
     re-recording that rebuilds the uploaded set: the weights of the NumPy run up to float32 rounding."""
