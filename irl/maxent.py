@@ -75,16 +75,16 @@ def sub_batch(b: Batch, c0: int, c1: int) -> Batch:
 
 
 def padded_blocks(features: np.ndarray, distance: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Batch.padded and Batch.padded_distance of these cycles: (C, K, n) and (C, n), n the largest cycle."""
+    """Batch.padded and Batch.padded_distance of these cycles: (C, K, n) and (C, n), n the largest cycle (built
+    cycle by cycle: a transposed copy each, several times faster than one scattered assignment)."""
     n_rows, k = features.shape
     counts = np.diff(np.append(starts, n_rows)).astype(np.int64)
     n = int(counts.max()) if len(counts) else 0
     fb = np.zeros((len(starts), k, n), dtype=features.dtype)
     dp = np.zeros((len(starts), n), dtype=distance.dtype)
-    cyc = np.repeat(np.arange(len(starts)), counts)
-    pos = np.arange(n_rows) - np.repeat(starts, counts)
-    fb[cyc, :, pos] = features
-    dp[cyc, pos] = distance
+    for i, (r, c) in enumerate(zip(starts, counts, strict=True)):
+        fb[i, :, :c] = features[r : r + c].T
+        dp[i, :c] = distance[r : r + c]
     return fb, dp
 
 

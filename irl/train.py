@@ -16,7 +16,7 @@ from drive_irl.errors import InputError
 from drive_irl.layout import FEATURE_NAMES, K
 
 from .buffer import Buffer
-from .maxent import Adam, Batch, cycle_stats, fisher_diagonal, gradient, sub_batch
+from .maxent import Adam, Batch, cycle_stats, fisher_diagonal, gradient, padded_blocks, sub_batch
 
 HISTORY_COLUMNS = (
     "epoch",
@@ -143,12 +143,7 @@ def make_cycle_set(cycles: list, scales: np.ndarray) -> CycleSet:
     n = padded_width(cycles, PADDING_MAX)
     if not n:  # cycles too unlike: segments instead
         return CycleSet(feats, dist, starts, counts, demo_rows, demo_cycle)
-    fb = np.zeros((len(cycles), K, n), np.float32)  # maxent.padded_blocks, built cycle by cycle
-    dp = np.zeros((len(cycles), n))
-    for i, (r, c) in enumerate(zip(starts, counts, strict=True)):
-        fb[i, :, :c] = feats[r : r + c].T
-        dp[i, :c] = dist[r : r + c]
-    return CycleSet(feats, dist, starts, counts, demo_rows, demo_cycle, fb, dp)
+    return CycleSet(feats, dist, starts, counts, demo_rows, demo_cycle, *padded_blocks(feats, dist, starts))
 
 
 class HostCycles:
