@@ -318,8 +318,10 @@ def dense_traffic(sc, start: dict, t0: float, n: int):
 
 def bench_traffic(dev, quick: bool, log) -> dict:
     """The cost of other vehicles: the full cycle with 32 vehicles in dense traffic against the same cycle
-    without vehicles, on one planner (paper scale on CUDA, 512 x 32 on the CPU), and the host's time for a
-    playback cycle's vehicle inputs (traffic_inputs and the start's overlap check, log replay)."""
+    without vehicles, on one planner (paper scale on CUDA, 512 x 32 on the CPU), the same with B cycles a
+    launch sequence as playback plans them (``batched``, milliseconds a cycle; not in the CPU's quick run),
+    and the host's time for a playback cycle's vehicle inputs (traffic_inputs and the start's overlap check,
+    log replay)."""
     from drive_irl.world.traffic import VehicleIndex, overlapping_at, traffic_inputs
 
     n, a = (4096, 64) if dev.is_cuda else ((256, 16) if quick else (512, 32))
@@ -340,6 +342,25 @@ def bench_traffic(dev, quick: bool, log) -> dict:
         res[f"cycle_{name}_vehicles"] = _timeit(pl.run_cycle, dev, repeats)
         res[f"valid_{name}_vehicles"] = pl.read_policy_set(start, trajectories=False).valid_candidates.tolist()
     res["ratio"] = res["cycle_with_vehicles"]["median_ms"] / res["cycle_without_vehicles"]["median_ms"]
+    # as playback plans: B cycles a launch sequence (64 on CUDA, 4 on the CPU), where fixed costs are shared and
+    # the vehicles' share of a cycle shows whole
+    b = 64 if dev.is_cuda else 4
+    pb = None
+    if dev.is_cuda or not quick:
+        try:
+            pb = Planner(cfg, rasterize(sc), (), str(dev), batch=b)
+        except ResourceError:
+            pb = None
+    if pb is not None:
+        batched = {"batch": b}
+        for name, tr in (("without", None), ("with", traffic)):
+            pb.set_batch([CycleRequest(start, theta, 10.0, 0, od, tr)] * b)
+            pb.graph = None
+            t = _timeit(pb.run_cycle, dev, max(3, repeats // 5))
+            batched[f"{name}_vehicles_ms_per_cycle"] = t["median_ms"] / b
+        batched["ratio"] = batched["with_vehicles_ms_per_cycle"] / batched["without_vehicles_ms_per_cycle"]
+        res["batched"] = batched
+        del pb
     # the host's share: a playback cycle's vehicle upload and start check, over 20 cycle starts 0.2 s apart
     index = VehicleIndex(sc.vehicles, cfg.planner.horizon_s)
     starts = [(10.0 + 0.2 * k, {**start, "x": start["x"] + 0.2 * k * start["v"]}) for k in range(20)]
@@ -355,6 +376,12 @@ def bench_traffic(dev, quick: bool, log) -> dict:
         f"traffic: {n} x {a} cycle with {traffic.n} vehicles {res['cycle_with_vehicles']['median_ms']:.3f} ms, "
         f"without {res['cycle_without_vehicles']['median_ms']:.3f} ms ({res['ratio']:.2f}x); the host's vehicle "
         f"inputs {res['host_inputs_ms_per_cycle']:.3f} ms a cycle"
+        + (
+            f"; B = {res['batched']['batch']}: {res['batched']['with_vehicles_ms_per_cycle']:.3f} against "
+            f"{res['batched']['without_vehicles_ms_per_cycle']:.3f} ms a cycle ({res['batched']['ratio']:.2f}x)"
+            if "batched" in res
+            else ""
+        )
     )
     return res
 
