@@ -1,9 +1,10 @@
-"""Training on a GPU: a training's cycles uploaded once, without padding (the flat store of kernels/likelihood.py),
-the per-cycle statistics of any run of its cycles from one launch of kernels/likelihood.py with the kernel's
-lanes combined on the host in a fixed order (float64), and whole epochs of mini-batch gradient ascent on the
-device (three launches a mini-batch, no copy back until the epoch ends). No atomics: a training run gives the
-same weights every time on one device; the same figures as the NumPy training (irl/train.py HostCycles) up to
-float32 rounding (tests/test_irl.py compares them on the CPU backend)."""
+"""Training on a GPU: a training's cycles uploaded once, in rows of 64 policies without padding to the largest
+cycle (the store of kernels/likelihood.py), the per-cycle statistics of any run of its cycles from one launch
+of kernels/likelihood.py with the kernel's lanes combined on the host in a fixed order (float64), and whole
+epochs of mini-batch gradient ascent on the device (three launches a mini-batch, no copy back until the epoch
+ends). No atomics: a training run gives the same weights every time on one device; the same figures as the
+NumPy training (irl/train.py HostCycles) up to float32 rounding (tests/test_irl.py compares them on the CPU
+backend)."""
 
 from __future__ import annotations
 
