@@ -203,3 +203,12 @@ class CycleInputs:
     veh_size: wp.array(dtype=wp.vec4)  # (n_veh,) sizes (columns: drive_irl.layout.VEHICLE_COLUMNS)
     veh_pose: wp.array(dtype=wp.vec4)  # (H n_sub n_veh,) x [m], y [m], cos, sin at every sub-step, sub-step-major
     veh_speed: wp.array(dtype=float)  # (H n_sub n_veh,) [m/s], < 0: not in the scene
+    # (H n_sub n_veh,) x [m], y [m] and the lateral reach [m] in the ego's frame beyond which a vehicle neither
+    # overlaps the ego nor is in its corridor (-1: not in the scene): the first read of a vehicle a sub-step
+    veh_near: wp.array(dtype=wp.vec4)
+    # (H n_veh,) per horizon step and vehicle, over its sub-steps in the scene: the first and last position
+    # (x, y, x, y [m]); and the largest distance [m] of a position from the segment between them (-1: not in the
+    # scene in that step), the largest distance of its heading (a unit vector) from the first one, and that
+    # first heading (cos, sin): to leave a vehicle out of a whole transition (expansion.vehicles_in_reach)
+    veh_seg: wp.array(dtype=wp.vec4)
+    veh_seg_head: wp.array(dtype=wp.vec4)

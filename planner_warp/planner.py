@@ -282,7 +282,8 @@ def estimate_bytes(cfg: Config, fmap_cells: int, batch: int = 1) -> int:
     table_bytes = table_slots(m) * 12 + table_slots(pool) * 8
     path_bytes = pc.budget * (pc.horizon_steps + 1) * 4
     n_odo = pc.horizon_steps * pc.substeps
-    traffic_bytes = vehicle_room(cfg) * (16 + 20 * n_odo) * 2  # device arrays and the packed upload
+    # device arrays (sizes; poses, speeds and near records a sub-step; segments a step) and the packed upload
+    traffic_bytes = vehicle_room(cfg) * (2 * 16 + (36 + 20) * n_odo + 32 * pc.horizon_steps)
     per_cycle = node_bytes + cand_bytes + sort_bytes + table_bytes + path_bytes + traffic_bytes
     return int(batch * per_cycle + fmap_cells * 2 * L.C)
 
@@ -516,6 +517,9 @@ class Planner:
         self.inp.veh_size = z(B * self.n_veh, wp.vec4)
         self.inp.veh_pose = z(B * self.n_odo * self.n_veh, wp.vec4)
         self.inp.veh_speed = z(B * self.n_odo * self.n_veh)
+        self.inp.veh_near = z(B * self.n_odo * self.n_veh, wp.vec4)
+        self.inp.veh_seg = z(B * self.H * self.n_veh, wp.vec4)
+        self.inp.veh_seg_head = z(B * self.H * self.n_veh, wp.vec4)
         # One upload per launch sequence, a block per cycle (layout: drive_irl.layout UP_*), unpacked on the device
         # inside the graph.
         self.upload = self.params.upload

@@ -7,10 +7,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import warp as wp
 
 from drive_irl import layout as L
 from drive_irl.config import Config, TrafficConfig, configs_dir, load_weights
 from drive_irl.errors import InputError
+from drive_irl.kernels.expansion import vehicles_in_reach
+from drive_irl.kernels.layout import CycleInputs, PlanParams
 from drive_irl.planner_warp.planner import Planner
 from drive_irl.planner_warp.reference import plan_reference
 from drive_irl.world.generators import make
@@ -18,6 +21,7 @@ from drive_irl.world.maps import rasterize
 from drive_irl.world.odometry import Odometry
 from drive_irl.world.scenario import Vehicle, read_scenario, scenario_to_dict, write_scenario
 from drive_irl.world.traffic import boxes_overlap, gaps, overlapping_at, predict, traffic_inputs
+from drive_irl.world.vehicle import integrate_transition
 
 from .conftest import DEVICES, small_config
 from .test_planner import assert_same_policy_set
@@ -74,6 +78,136 @@ def test_traffic_kernel_matches_numpy_reference(road, device):
     assert f[:, L.F_HEADWAY_AHEAD].min() > 0 and f[:, L.F_CLOSING_AHEAD].max() > 0
     assert f[:, L.F_HEADWAY_BEHIND].max() > 0 and f[:, L.F_HEADWAY_BEHIND].min() == 0  # only those moving over
     assert np.all(free.features[:, L.F_HEADWAY_AHEAD :] == 0)
+
+
+def spread_traffic(start, t0, n=60, seed=4):
+    """n vehicles over five lanes (lateral -7.4 to 7.4 m), 60 m behind to 90 m ahead of the start, each at its
+    own speed and slightly off its lane's heading; none in the start's lane from 25 m behind to 35 m ahead."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        lane = rng.integers(-2, 3)
+        ahead = rng.uniform(-60, 90)
+        if lane == 0 and -25 < ahead < 35:
+            ahead += 60
+        v = along_lane(
+            f"v{i}",
+            start,
+            ahead,
+            3.7 * lane + rng.uniform(-0.6, 0.6),
+            rng.uniform(5.0, 25.0),
+            t0=t0,
+            length=rng.uniform(4.0, 6.0),
+            width=rng.uniform(1.6, 2.5),
+        )
+        o = v.track
+        yaw = o.yaw + rng.uniform(-0.03, 0.03)
+        out.append(replace(v, track=Odometry.from_columns({"t": o.t, "x": o.x, "y": o.y, "yaw": yaw, "v": o.v}, v.id)))
+    return tuple(out)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_many_vehicles_the_kernel_matches_numpy_reference(road, device):
+    """60 vehicles over five lanes, 36 of them uploaded (beyond the 32 that vehicles_in_reach can leave out of a
+    transition): the kernel's policy set equals the reference's, which looks at every vehicle at every sub-step."""
+    sc, demo, t0, start = road
+    sc = replace(sc, vehicles=spread_traffic(start, t0))
+    cfg = small_config()
+    cfg = replace(cfg, traffic=replace(cfg.traffic, max_vehicles=36))
+    fmap = rasterize(sc)
+    tr = traffic_inputs(sc.vehicles, start, t0, cfg)
+    assert tr.n == 36
+    pl = Planner(cfg, fmap, (), device)
+    ps = pl.plan(start, EXPERT, t0=t0, cycle=2, odometry=demo.odometry, traffic=tr)
+    ref = plan_reference(cfg, fmap, (), start, EXPERT, t0=t0, cycle=2, odometry=demo.odometry, traffic=tr)
+    np.testing.assert_array_equal(ps.valid_candidates, ref.valid_candidates)
+    assert_same_policy_set(ps, ref)
+    assert ps.features[:, L.F_HEADWAY_AHEAD].max() > 0
+
+
+@wp.kernel(enable_backward=False)
+def _masks(
+    tr: wp.array(dtype=float), layer: int, n_veh: int, inp: CycleInputs, p: PlanParams, out: wp.array(dtype=int)
+):
+    i = wp.tid()
+    o = 8 * i
+    m = vehicles_in_reach(
+        tr[o], tr[o + 1], tr[o + 2], tr[o + 3], tr[o + 4], tr[o + 5], tr[o + 6], tr[o + 7], 0, layer, n_veh, inp, p
+    )
+    out[i] = int(m)
+
+
+def test_vehicles_left_out_of_a_transition_stay_beyond_its_lateral_reach(road):
+    """vehicles_in_reach is a bound: for random transitions (speeds 0 to 30 m/s, braking to a stop, wheel
+    angles up to 0.3 rad) no vehicle it leaves out overlaps the ego (boxes grown by the margin) or is in its
+    corridor at any sub-step (the transition integrated in float64), and on highway-like transitions it leaves
+    out a good share of them."""
+    sc, demo, t0, start = road
+    sc = replace(sc, vehicles=spread_traffic(start, t0))
+    cfg = small_config()
+    tr = traffic_inputs(sc.vehicles, start, t0, cfg)
+    pl = Planner(cfg, rasterize(sc), (), "cpu")
+    pl.set_inputs(start, EXPERT, t0, 0, demo.odometry, tr)
+    pl.run_cycle()
+    n_veh, room, n_sub = tr.n, pl.n_veh, cfg.planner.substeps
+    ehl, ehw, m = 0.5 * cfg.vehicle.length_m, 0.5 * cfg.vehicle.width_m, cfg.traffic.margin_m
+    x0, y0, yaw0 = (float(getattr(pl.nodes, k).numpy()[0]) for k in ("x", "y", "yaw"))
+    poses, near = pl.inp.veh_pose.numpy(), pl.inp.veh_near.numpy()
+    rng = np.random.default_rng(11)
+    n = 400  # half of them anywhere in the ranges, half as on a highway (15 to 30 m/s, wheel within 0.02 rad)
+    t = np.stack(
+        [
+            x0 + rng.uniform(0, 60, n),
+            y0 + rng.uniform(-4, 4, n),
+            yaw0 + rng.uniform(-0.2, 0.2, n),
+            rng.uniform(0, 30, n),
+            rng.uniform(-6, 3, n),
+            rng.uniform(-6, 3, n),
+            rng.uniform(-0.3, 0.3, n),
+            rng.uniform(-0.3, 0.3, n),
+        ],
+        axis=1,
+    )
+    h = n // 2
+    t[h:, 1] = y0 + rng.uniform(-1, 1, n - h)
+    t[h:, 2] = yaw0 + rng.uniform(-0.02, 0.02, n - h)
+    t[h:, 3] = rng.uniform(15, 30, n - h)
+    t[h:, 4:6] = rng.uniform(-2, 2, (n - h, 2))
+    t[h:, 6:8] = rng.uniform(-0.02, 0.02, (n - h, 2))
+    left = kept = 0
+    for layer in (0, 2):
+        out = wp.zeros(n, dtype=int, device="cpu")
+        wp.launch(
+            _masks,
+            dim=n,
+            inputs=[wp.array(t.astype(np.float32).ravel(), device="cpu"), layer, n_veh, pl.inp, pl.params, out],
+            device="cpu",
+        )
+        masks = out.numpy().astype(np.int64) & 0xFFFFFFFF
+        for j in range(n):
+            st = dict(zip(("x", "y", "yaw", "v", "a", "delta"), t[j, [0, 1, 2, 3, 4, 6]], strict=True))
+            path = integrate_transition(st, t[j, 5], t[j, 7], cfg.planner.transition_s, n_sub, cfg.vehicle.wheelbase_m)
+            for i in range(min(n_veh, 32)):
+                if (masks[j] >> i) & 1:
+                    kept += j >= h
+                    continue
+                left += j >= h
+                hl, hw = tr.sizes[i, L.V_HALF_LENGTH], tr.sizes[i, L.V_HALF_WIDTH]
+                for k in range(n_sub):
+                    row = (layer * n_sub + k) * room + i
+                    if near[row, 2] < 0:
+                        continue
+                    q = poses[row]
+                    x, y, yaw = path["x"][k + 1], path["y"][k + 1], path["yaw"][k + 1]
+                    c, s_ = math.cos(yaw), math.sin(yaw)
+                    lat = -(q[0] - x) * s_ + (q[1] - y) * c
+                    assert abs(lat) >= ehw + hw + cfg.traffic.corridor_m - 1e-3, (layer, j, i, k, lat)
+                    grow = m + 1e-3
+                    hit = boxes_overlap(
+                        x, y, c, s_, ehl + grow, ehw + grow, q[0], q[1], q[2], q[3], hl + grow, hw + grow
+                    )
+                    assert not hit, (layer, j, i, k)
+    assert left > 0.45 * (left + kept) and kept > 0
 
 
 def test_boxes_overlap_is_exact_against_sampled_points():
