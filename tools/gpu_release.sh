@@ -13,6 +13,9 @@
 #   traffic  drive-irl demo --segment traffic (the synthetic highway) and closed-loop plan on it
 #   batch  the CUDA tests of batched planning, then the batched cycle and recording at paper scale, also among the
 #          vehicles of the synthetic highway (a few minutes; TESTS=0 skips the tests)
+#   probe  the vehicles' cost (tools/traffic_probe.py): the bench's traffic case with the kernel of BASE_FILE (or
+#          HEAD) and of this checkout, then this checkout's real playback of US-101's training split among its
+#          vehicles and without them, $OUT/traffic_probe*.json
 #   train  training on the GPU against NumPy on US-101's training files (tools/gpu_train_check.py), $OUT/train_check.json
 #   e2e    the shipped NGSIM manifest end to end under two weight sets (random_7 and expert: recorded, trained,
 #          evaluated, both locations and the cross entry), its wall time in $OUT/e2e_seconds.txt, its output with the
@@ -114,6 +117,10 @@ EOF
         | tee "$OUT/e2e_log.txt" | tail -6 | log
       rc=${PIPESTATUS[0]}
       echo "end to end: $(( $(date +%s) - t0 )) s (exit $rc)" | tee "$OUT/e2e_seconds.txt" | log ;;
+    probe)
+      timeout 280 python tools/traffic_probe.py "$OUT/traffic_probe.json" head 2>&1 | tail -1 | log
+      SPLIT="$NGSIM/ngsim:us101/train" SPLIT_ZERO=1 timeout 400 python tools/traffic_probe.py \
+        "$OUT/traffic_probe_this.json" this 2>&1 | tail -1 | log ;;
     train)  # training's likelihood sums on the GPU against NumPy, on US-101's training files
       timeout 300 python tools/gpu_train_check.py "$NGSIM/ngsim" "$OUT/train_check.json" 2>&1 | tail -4 | log ;;
     checks)

@@ -3,7 +3,8 @@ B cycles a launch sequence) with kernels/expansion.py of HEAD (BASE_REV: another
 of the working tree and of the working tree without its vehicle loop (the floor), each in a copy of this
 checkout. DEVICE: the Warp device (default cuda:0); SCENE=FILE.json: a recorded car's cycle among its traffic
 instead; SPLIT=DATA:LOCATION/SPLIT also records that split of configs/ngsim.toml among its vehicles (and with
-SPLIT_ZERO=1 without them). Usage: python tools/traffic_probe.py OUT.json [VARIANT...]"""
+SPLIT_ZERO=1 without them; SPLIT_FILES, SPLIT_CYCLES, SPLIT_CONFIG: fewer files, cycles a car, another
+planner). Usage: python tools/traffic_probe.py OUT.json [VARIANT...]"""
 
 import json
 import os
@@ -74,10 +75,11 @@ if os.environ.get("SPLIT"):  # real playback: a split recorded among its vehicle
     from drive_irl.irl.record import InputCache, record
     from drive_irl.world.scenario import read_scenario
     data, split = os.environ["SPLIT"].split(":")
-    cfg0 = load_config(configs_dir() / "planner.toml")
+    cfg0 = load_config(configs_dir() / os.environ.get("SPLIT_CONFIG", "planner.toml"))
     m = read_manifest(configs_dir() / "ngsim.toml", data)
     loc, part = split.split("/")
     files = scenarios(m, m.locations[loc][part], Path("/tmp/probe_scen"), cfg0.planner.horizon_s)
+    files = files[: int(os.environ.get("SPLIT_FILES", len(files)))]
     jobs = [(sc, None) for sc in map(read_scenario, files) if sc.demonstrations]
     w = random_weights(7, cfg0.features.set)
     inputs = InputCache()
@@ -85,7 +87,8 @@ if os.environ.get("SPLIT"):  # real playback: a split recorded among its vehicle
         cfg = replace(cfg0, traffic=replace(cfg0.traffic, max_vehicles=mv))
         for name in ("first", "cached"):
             t0 = time.perf_counter()
-            st = record(jobs, cfg, w, f"/tmp/probe_rec.h5", "cuda:0", overwrite=True, inputs=inputs)
+            st = record(jobs, cfg, w, "/tmp/probe_rec.h5", str(dev), overwrite=True, inputs=inputs,
+                        max_cycles=int(os.environ.get("SPLIT_CYCLES", 0)) or None)
             r[f"record_{mv}_{name}_cycles_per_s"] = st.cycles / (time.perf_counter() - t0)
             print(f"max_vehicles {mv} {name}: {r[f'record_{mv}_{name}_cycles_per_s']:.0f} cycles/s", file=sys.stderr)
 r["valid_digest"] = hashlib.sha1(json.dumps(r.pop("valid_with_vehicles")).encode()).hexdigest()[:12]
