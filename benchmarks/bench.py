@@ -569,7 +569,7 @@ def bench_train(quick: bool, log, dev=None) -> dict:
 
 def _bench_device_epoch(cycles: list, dev, quick: bool, log) -> dict:
     """The training's epoch on ``dev`` (mini-batches of TrainConfig's size) against NumPy's over the same
-    cycles, and the set's upload."""
+    cycles, four weight vectors side by side (a prior search) against one, and the set's upload."""
     from drive_irl.irl.device import DeviceCycles
     from drive_irl.irl.maxent import Adam
     from drive_irl.irl.train import HostCycles
@@ -581,6 +581,13 @@ def _bench_device_epoch(cycles: list, dev, quick: bool, log) -> dict:
     dc, hc = DeviceCycles(cycles, scales, str(dev)), HostCycles(cycles, scales)
     gpu = _timeit(lambda: dc.epoch(theta, Adam(0.05), pairs, 0.01, mask, True), dev, 3 if quick else 10)
     host = _timeit(lambda: hc.epoch(theta, Adam(0.05), pairs, 0.01, mask, True), "cpu", 2, warmup=1)
+    four = np.stack([theta] * 4)  # the prior search's four strengths side by side
+    side = _timeit(
+        lambda: dc.epochs(four, [Adam(0.05) for _ in range(4)], pairs, [0.0, 0.001, 0.01, 0.1], mask, True),
+        dev,
+        3 if quick else 10,
+    )
+    dc.epoch(theta, Adam(0.05), pairs, 0.01, mask, True)  # the step's launches as one vector records them
     lanes, means, step = dc._steps  # one step's launches, each timed on its own (synchronized)
     ops = [("lane_sums", lanes.launch), ("cycle_means", means.launch), ("ascent_step", step.launch)]
     res = {
@@ -592,11 +599,13 @@ def _bench_device_epoch(cycles: list, dev, quick: bool, log) -> dict:
         "numpy_epoch": host,
         "steps_per_s": len(pairs) / (gpu["median_ms"] * 1e-3),
         "speedup_over_numpy": host["median_ms"] / gpu["median_ms"],
+        "four_side_by_side": side,
+        "four_side_by_side_vs_one": side["median_ms"] / gpu["median_ms"],
     }
     log(
         f"train on {dev.name}: {res['steps_per_s']:.0f} Adam steps/s of {bs} cycles, "
         f"{res['speedup_over_numpy']:.1f}x the NumPy epoch; upload of {len(cycles)} cycles "
-        f"{up['median_ms']:.0f} ms; a step's launches "
-        + ", ".join(f"{k} {v['median_ms'] * 1e3:.0f} us" for k, v in res["step_profile"].items())
+        f"{up['median_ms']:.0f} ms; four weight vectors side by side {res['four_side_by_side_vs_one']:.2f}x one; "
+        "a step's launches " + ", ".join(f"{k} {v['median_ms'] * 1e3:.0f} us" for k, v in res["step_profile"].items())
     )
     return res

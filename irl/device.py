@@ -73,17 +73,41 @@ class DeviceCycles:
         self._upload(cycles, scales, done)
         self.demos = wp.array(self.m, dtype=wp.float64, device=dev)
         self.f_demo_dev = wp.array(f_demo, dtype=wp.float64, device=dev)
-        self.theta = wp.zeros(k, dtype=wp.float32, device=dev)
-        self.theta64 = wp.zeros(k, dtype=wp.float64, device=dev)
-        self.adam_m, self.adam_v, self.gsum = (wp.zeros(k, dtype=wp.float64, device=dev) for _ in range(3))
+        self.theta = wp.zeros((1, k), dtype=wp.float32, device=dev)
         self.mask = wp.zeros(k, dtype=wp.float64, device=dev)
-        self.top = wp.zeros((n_cyc, LANES), dtype=wp.float32, device=dev)
-        self.sums = wp.zeros((n_cyc, LANES), dtype=wp.vec3, device=dev)
-        self.ef = wp.zeros((n_cyc, LANES), dtype=vecK, device=dev)
-        self.ef2 = wp.zeros_like(self.ef)
-        self.mean = wp.zeros((n_cyc, k), dtype=wp.float64, device=dev)
+        self.top, self.sums, self.ef, self.ef2 = self._lane_arrays(n_cyc)
+        self._room = (0, 0)
+        """(weight vectors, rows of the per-lane arrays) the epoch's arrays hold (:meth:`_epoch_arrays`)"""
         self._steps = None
-        """the recorded launches of an epoch's step (:meth:`epoch`)"""
+        """the recorded launches of an epoch's step (:meth:`epochs`)"""
+
+    def _lane_arrays(self, rows: int) -> tuple[wp.array, ...]:
+        """lane_sums' outputs for ``rows`` (weight vector, cycle) rows."""
+        dev = self.device
+        ef = wp.zeros((rows, LANES), dtype=vecK, device=dev)
+        return (
+            wp.zeros((rows, LANES), dtype=wp.float32, device=dev),
+            wp.zeros((rows, LANES), dtype=wp.vec3, device=dev),
+            ef,
+            wp.zeros_like(ef),
+        )
+
+    def _epoch_arrays(self, n_vec: int, batch: int) -> None:
+        """The arrays of :meth:`epochs` for n_vec weight vectors and mini-batches of at most ``batch`` cycles (kept
+        while they fit; the step's launches are recorded again where they are made anew)."""
+        if n_vec <= self._room[0] and n_vec * batch <= self._room[1]:
+            return
+        dev, k = self.device, len(self.f_demo[0])
+        n_vec, rows = max(n_vec, self._room[0]), max(n_vec * batch, self._room[1])
+        self.theta_s = wp.zeros((n_vec, k), dtype=wp.float32, device=dev)
+        self.theta64, self.adam_m, self.adam_v, self.gsum = (
+            wp.zeros((n_vec, k), dtype=wp.float64, device=dev) for _ in range(4)
+        )
+        self.l2 = wp.zeros(n_vec, dtype=wp.float64, device=dev)
+        self.step_lanes = self._lane_arrays(rows)
+        self.mean = wp.zeros((rows, k), dtype=wp.float64, device=dev)
+        self._room = (n_vec, rows)
+        self._steps = None
 
     def _upload(self, cycles: list, scales: np.ndarray, first: int) -> None:
         """Cycles first .. of ``cycles`` normalized (f / scales in float64, rounded to float32, as
@@ -115,7 +139,7 @@ class DeviceCycles:
 
     def _lanes(self, theta: np.ndarray, c0: int, c1: int) -> tuple[np.ndarray, ...]:
         b = c1 - c0
-        self.theta.assign(np.asarray(theta, dtype=np.float32))
+        self.theta.assign(np.asarray(theta, dtype=np.float32)[None, :])
         self._launch_lanes(c0, b)
         top = self.top[:b].numpy().astype(np.float64)
         w = np.exp(top - top.max(axis=1, keepdims=True))  # each lane's share, relative to the cycle's largest logit
@@ -127,7 +151,7 @@ class DeviceCycles:
         wp.launch(
             lane_sums,
             dim=(b, LANES),
-            inputs=[self.feats, self.dist, self.rows_dev, self.drows_dev, self.counts, self.theta, int(c0)],
+            inputs=[self.feats, self.dist, self.rows_dev, self.drows_dev, self.counts, self.theta, int(c0), b],
             outputs=[self.top, self.sums, self.ef, self.ef2],
             device=self.device,
         )
@@ -165,65 +189,89 @@ class DeviceCycles:
         return (st["m"] @ st["e_f"] - self.f_demo[c0:c1].sum(axis=0)) / max(st["m"].sum(), 1.0)
 
     def epoch(self, theta, opt, pairs, l2: float, mask: np.ndarray, nonnegative: bool):
-        """Adam ascent steps over the mini-batches ``pairs`` (cycles c0 .. c1 - 1 each, in order) on the device,
-        three launches a step (lane_sums, cycle_means, ascent_step; recorded once, their arguments set per step):
+        """Adam ascent steps over the mini-batches ``pairs`` (cycles c0 .. c1 - 1 each, in order) on the device:
         (the new weights, the sum of each step's gradient x its cycles); ``opt``'s moments and step count
-        follow, as irl/train.py HostCycles.epoch leaves them."""
-        k = len(theta)
-        self.theta64.assign(np.asarray(theta, dtype=np.float64))
-        self.theta.assign(np.asarray(theta, dtype=np.float32))
+        follow, as irl/train.py HostCycles.epoch leaves them (:meth:`epochs` with one weight vector)."""
+        th, gs = self.epochs(np.asarray(theta, dtype=np.float64)[None, :], [opt], pairs, [l2], mask, nonnegative)
+        return th[0], gs[0]
+
+    def epochs(self, thetas: np.ndarray, opts: list, pairs, l2s, mask: np.ndarray, nonnegative: bool):
+        """:meth:`epoch` for S weight vectors side by side ((S, K) ``thetas``, an Adam and a prior strength each,
+        the same mini-batches; their Adams at one step count), three launches a step for all of them
+        (lane_sums, cycle_means, ascent_step; recorded once, their arguments set per step): ((S, K) new
+        weights, (S, K) sums of gradient x cycles), each as :meth:`epoch` alone would give it."""
+        n_vec, k = thetas.shape
+        if len({o.t for o in opts}) != 1:
+            raise ValueError("the weight vectors' Adams must be at one step count")
+        self._epoch_arrays(n_vec, max(c1 - c0 for c0, c1 in pairs))
+        room = self._room[0]
+
+        def rows(a: np.ndarray) -> np.ndarray:  # padded to the arrays' weight vectors
+            return np.concatenate([a, np.zeros((room - n_vec, k))]) if room > n_vec else a
+
+        self.theta64.assign(rows(np.asarray(thetas, dtype=np.float64)))
+        self.theta_s.assign(rows(np.asarray(thetas, dtype=np.float64)).astype(np.float32))
         zeros = np.zeros(k)
-        self.adam_m.assign(zeros if opt.m is None else opt.m)
-        self.adam_v.assign(zeros if opt.v is None else opt.v)
+        self.adam_m.assign(rows(np.stack([zeros if o.m is None else o.m for o in opts])))
+        self.adam_v.assign(rows(np.stack([zeros if o.v is None else o.v for o in opts])))
+        self.l2.assign(np.concatenate([np.asarray(l2s, dtype=np.float64), np.zeros(room - n_vec)]))
         self.gsum.zero_()
         self.mask.assign(np.asarray(mask, dtype=np.float64))
         if self._steps is None:
             self._steps = self._record_step(k)
         lanes, means, step = self._steps
-        hyper = (float(l2), float(opt.lr), float(opt.b1), float(opt.b2), float(opt.eps))
+        opt = opts[0]
+        hyper = (float(opt.lr), float(opt.b1), float(opt.b2), float(opt.eps))
         for i, v in enumerate(hyper):
-            step.set_param_at_index(6 + i, v)
+            step.set_param_at_index(7 + i, v)
         step.set_param_at_index(13, int(bool(nonnegative)))
         for c0, c1 in pairs:
             b = c1 - c0
-            opt.t += 1
-            lanes.set_dim((b, LANES))
+            t = opt.t + 1
+            for o in opts:
+                o.t = t
+            lanes.set_dim((n_vec * b, LANES))
             lanes.set_param_at_index(6, int(c0))
+            lanes.set_param_at_index(7, int(b))
             lanes.launch()
-            means.set_dim((b, k))
+            means.set_dim((n_vec * b, k))
             means.launch()
+            step.set_dim((n_vec, k))
             step.set_param_at_index(4, int(c0))
             step.set_param_at_index(5, int(b))
-            step.set_param_at_index(11, 1.0 - opt.b1**opt.t)
-            step.set_param_at_index(12, 1.0 - opt.b2**opt.t)
+            step.set_param_at_index(11, 1.0 - opt.b1**t)
+            step.set_param_at_index(12, 1.0 - opt.b2**t)
             step.launch()
-        opt.m, opt.v = self.adam_m.numpy().copy(), self.adam_v.numpy().copy()
-        return self.theta64.numpy().copy(), self.gsum.numpy().copy()
+        am, av = self.adam_m.numpy(), self.adam_v.numpy()
+        for i, o in enumerate(opts):
+            o.m, o.v = am[i].copy(), av[i].copy()
+        return self.theta64.numpy()[:n_vec].copy(), self.gsum.numpy()[:n_vec].copy()
 
     def _record_step(self, k: int):
         """The three launches of a step, recorded (wp.Launch) with placeholder arguments."""
         dev, f = self.device, 0.0
+        top, sums, ef, ef2 = self.step_lanes
         lanes = wp.launch(
             lane_sums,
             dim=(1, LANES),
-            inputs=[self.feats, self.dist, self.rows_dev, self.drows_dev, self.counts, self.theta, 0],
-            outputs=[self.top, self.sums, self.ef, self.ef2],
+            inputs=[self.feats, self.dist, self.rows_dev, self.drows_dev, self.counts, self.theta_s, 0, 1],
+            outputs=[top, sums, ef, ef2],
             device=dev,
             record_cmd=True,
         )
         means = wp.launch(
             cycle_means,
             dim=(1, k),
-            inputs=[self.top, self.sums, self.ef],
+            inputs=[top, sums, ef],
             outputs=[self.mean],
             device=dev,
             record_cmd=True,
         )
         step = wp.launch(
             ascent_step,
-            dim=k,
-            inputs=[self.mean, self.demos, self.f_demo_dev, self.mask, 0, 1, f, f, f, f, f, 1.0, 1.0, 0],
-            outputs=[self.theta64, self.theta, self.adam_m, self.adam_v, self.gsum],
+            dim=(1, k),
+            inputs=[self.mean, self.demos, self.f_demo_dev, self.mask, 0, 1, self.l2, f, f, f, f, 1.0, 1.0, 0],
+            outputs=[self.theta64, self.theta_s, self.adam_m, self.adam_v, self.gsum],
             device=dev,
             record_cmd=True,
         )

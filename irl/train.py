@@ -171,6 +171,12 @@ class HostCycles:
             theta = opt.step(theta, g, nonnegative)
         return theta, gsum
 
+    def epochs(self, thetas: np.ndarray, opts: list, pairs, l2s, mask: np.ndarray, nonnegative: bool):
+        """:meth:`epoch` for each of S weight vectors in turn ((S, K) ``thetas``, an Adam and a prior strength
+        each; irl.device.DeviceCycles.epochs runs them side by side): ((S, K) weights, (S, K) gradient sums)."""
+        out = [self.epoch(th, o, pairs, l2, mask, nonnegative) for th, o, l2 in zip(thetas, opts, l2s, strict=True)]
+        return np.stack([th for th, _ in out]), np.stack([g for _, g in out])
+
 
 def cycle_set(cycles: list, scales: np.ndarray, device: str, base=None):
     """The cycles as training runs on them: on a GPU (:func:`on_device`) where ``device`` is one, else in
@@ -438,6 +444,114 @@ UNIDENTIFIED = 0.01
 identified by the data (its weight rests on the prior)"""
 
 
+def check_finite(theta_n: np.ndarray, scales: np.ndarray, epoch: int, gnorm: float, out_dir: Path | None) -> None:
+    """A one-line error where training diverged (weights not finite or beyond WEIGHT_MAX) at ``epoch``."""
+    learned = theta_n / scales
+    if not (
+        np.all(np.isfinite(learned)) and np.all(np.abs(learned) <= WEIGHT_MAX) and (epoch == 0 or np.isfinite(gnorm))
+    ):
+        where = f"; {out_dir} keeps epoch {epoch - 1}" if out_dir is not None else ""
+        raise InputError(
+            f"training diverged at epoch {epoch} (weights beyond {WEIGHT_MAX:g} or not finite){where}; "
+            "lower the learning rate"
+        )
+
+
+def append_history(history: list[dict], theta_n: np.ndarray, tr, va, epoch: int, gnorm: float, cfg: TrainConfig):
+    """The row of history.csv for ``epoch`` (the metrics of the training and validation cycles under theta_n),
+    appended to ``history``."""
+    t_evd, t_ed, t_ll, t_abs = _metrics(theta_n, tr)
+    v_evd, v_ed, v_ll, v_abs = _metrics(theta_n, va)
+    history.append(
+        {
+            "epoch": epoch,
+            "train_evd": t_evd,
+            "train_ed": t_ed,
+            "train_ll": t_ll,
+            "val_evd": v_evd,
+            "val_ed": v_ed,
+            "val_ll": v_ll,
+            "grad_norm": gnorm,
+            "train_cycles": tr.n,
+            "val_cycles": va.n,
+            "train_evd_abs": t_abs,
+            "val_evd_abs": v_abs,
+            "evd_abs_change": float("nan"),
+            "stale_epochs": 0.0,
+        }
+    )
+    if len(history) > 1:
+        history[-1]["evd_abs_change"] = t_abs - history[-2]["train_evd_abs"]
+    history[-1]["stale_epochs"] = float(stale_epochs(history, cfg.min_ll_gain))
+
+
+def epoch_pairs(n: int, cfg: TrainConfig, epoch: int) -> list[tuple[int, int]]:
+    """The mini-batches (cycles c0 .. c1 - 1) of ``epoch`` over n training cycles, in the order they are taken:
+    from the epoch's own RNG (seeded by cfg.seed and the epoch), whatever ran before."""
+    bs = cfg.batch_size
+    rng = np.random.default_rng([cfg.seed, epoch])
+    nb = max(1, math.ceil(n / bs))
+    off = int(rng.integers(0, bs)) if n > bs else 0
+    bounds = sorted({0, n, *[min(n, off + k * bs) for k in range(nb + 1)]})
+    pairs = list(zip(bounds[:-1], bounds[1:], strict=True))
+    return [pairs[j] for j in rng.permutation(len(pairs))]
+
+
+def search_side_by_side(
+    init: Weights, cfg: TrainConfig, strengths: tuple[float, ...], sets: TrainingSets, name: str, progress=None
+) -> tuple[list[tuple[float, float]], bool]:
+    """The prior search's runs, each as :func:`train_once` would train it on ``sets`` without re-recording or
+    files, all in one loop over epochs: every epoch's mini-batches are the same for all, so one
+    ``epochs`` call of the training cycles steps every strength still training (on a GPU side by side, in one
+    set of launches). Returns ((strength, validation ED of its chosen epoch) each, None) or, where it was
+    interrupted, (the strengths' pairs so far, the first strength's TrainResult so far)."""
+    cfg = dataclasses.replace(cfg, l2_search=False, rerecord_every=0)
+    runs = [dataclasses.replace(cfg, l2=l2) for l2 in strengths]
+    scales, tr, va = sets.scales, sets.tr, sets.va
+    mask = set_mask(init.feature_set).astype(np.float64)
+    theta0 = np.asarray(init.theta, dtype=np.float64) * scales * mask
+    thetas = [theta0.copy() for _ in runs]
+    opts = [Adam(cfg.learning_rate) for _ in runs]
+    histories: list[list[dict]] = [[] for _ in runs]
+    best = [0 for _ in runs]
+    best_theta = [theta0.copy() for _ in runs]
+    going = list(range(len(runs)))
+
+    def log(i: int, epoch: int, gnorm: float) -> None:
+        check_finite(thetas[i], scales, epoch, gnorm, None)
+        append_history(histories[i], thetas[i], tr, va, epoch, gnorm, runs[i])
+        h = histories[i]
+        if va.n == 0 or epoch == 0 or h[-1]["val_ed"] < h[best[i]]["val_ed"]:
+            best[i], best_theta[i] = epoch, thetas[i].copy()
+
+    for i in going:
+        log(i, 0, float("nan"))
+    try:
+        for epoch in range(1, cfg.epochs + 1):
+            if not going:
+                break
+            pairs = epoch_pairs(tr.n, cfg, epoch)
+            th, gs = tr.epochs(
+                np.stack([thetas[i] for i in going]),
+                [opts[i] for i in going],
+                pairs,
+                [runs[i].l2 for i in going],
+                mask,
+                cfg.nonnegative,
+            )
+            for j, i in enumerate(going):
+                thetas[i] = th[j]
+                log(i, epoch, float(np.linalg.norm(gs[j] / max(tr.n, 1))))
+            if progress:
+                progress(epoch, cfg.epochs)
+            going = [i for i in going if not stop_reason(histories[i], runs[i])]
+    except KeyboardInterrupt:
+        w = Weights.from_array(best_theta[0] / scales, scales, name, init.feature_set)
+        first = TrainResult(w, histories[0], True, chosen_epoch=best[0], stop_reason="interrupted", l2=strengths[0])
+        return [(l2, histories[i][best[i]]["val_ed"]) for i, l2 in enumerate(strengths)], first
+    return [(l2, histories[i][best[i]]["val_ed"]) for i, l2 in enumerate(strengths)], None
+
+
 def prior_strengths(cfg: TrainConfig) -> tuple[float, ...]:
     """The L2 strengths a training tries: cfg.l2 alone, or 0, l2 / 10, l2, 10 l2 with l2_search."""
     if not cfg.l2_search or cfg.l2 == 0:
@@ -493,27 +607,43 @@ def train(
             buffers, init, one, where, prog, rerec, name, again, validation, cfg, device, None if again else sets
         )
 
-    res = run(0, strengths[0], None if search_first else out_dir, None if search_first else rerecord)
+    if search_first and not resume:  # the strengths side by side, then the winner with re-recording
+        tried, stopped = search_side_by_side(
+            init, cfg, strengths, sets, name, progress and (lambda e, total: progress(n * e, runs * total))
+        )
+        if stopped is not None:
+            return stopped
+        if math.isnan(tried[0][1]):
+            return run(n, strengths[0], out_dir)
+        best = min(tried, key=lambda t: t[1])[0]
+        res = run(n, best, out_dir)
+        res.prior_search = tried
+        write_prior(out_dir, tried, best)
+        return res
+    res = run(0, strengths[0], out_dir, rerecord)
     tried = [(strengths[0], res.history[res.chosen_epoch]["val_ed"])]
     if res.interrupted or n == 1 or math.isnan(tried[0][1]):  # no validation cycles: nothing to choose on
-        if search_first and not res.interrupted:
-            res = run(n, strengths[0], out_dir)
         return res
     for i, l2 in enumerate(strengths[1:], 1):
-        r = run(i, l2, None, None if search_first else rerecord)
+        r = run(i, l2, None, rerecord)
         if r.interrupted:
             res.interrupted, res.stop_reason = True, "interrupted"
             return res
         tried.append((l2, r.history[r.chosen_epoch]["val_ed"]))
     best = min(tried, key=lambda t: t[1])[0]
-    if best != strengths[0] or search_first:
+    if best != strengths[0]:
         res = run(n, best, out_dir)
     res.prior_search = tried
+    write_prior(out_dir, tried, best)
+    return res
+
+
+def write_prior(out_dir: Path | None, tried: list[tuple[float, float]], best: float) -> None:
+    """prior.csv: every strength tried, its validation ED, the chosen one."""
     if out_dir is not None:
         with (out_dir / "prior.csv").open("w") as fh:
             fh.write("l2,val_ed,chosen\n")
             fh.writelines(f"{a:g},{b:.6g},{int(a == best)}\n" for a, b in tried)
-    return res
 
 
 def train_once(
@@ -548,7 +678,7 @@ def train_once(
     cfg = cfg or TrainConfig()
     if rerecord is None and cfg.rerecord_every:
         cfg = dataclasses.replace(cfg, rerecord_every=0)  # nothing to re-record with: train on the buffers given
-    epochs, batch_size, seed = cfg.epochs, cfg.batch_size, cfg.seed
+    epochs = cfg.epochs
     ckpt = None
     if resume:
         if out_dir is None or not (out_dir / "checkpoint.npz").is_file():
@@ -599,40 +729,9 @@ def train_once(
 
     def log(epoch: int, gnorm: float) -> None:
         nonlocal best
-        learned = theta / scales
-        if not (
-            np.all(np.isfinite(learned))
-            and np.all(np.abs(learned) <= WEIGHT_MAX)
-            and (epoch == 0 or np.isfinite(gnorm))
-        ):
-            where = f"; {out_dir} keeps epoch {epoch - 1}" if out_dir is not None else ""
-            raise InputError(
-                f"training diverged at epoch {epoch} (weights beyond {WEIGHT_MAX:g} or not finite){where}; "
-                "lower the learning rate"
-            )
-        t_evd, t_ed, t_ll, t_abs = _metrics(theta, tr)
-        v_evd, v_ed, v_ll, v_abs = _metrics(theta, va)
-        res.history.append(
-            {
-                "epoch": epoch,
-                "train_evd": t_evd,
-                "train_ed": t_ed,
-                "train_ll": t_ll,
-                "val_evd": v_evd,
-                "val_ed": v_ed,
-                "val_ll": v_ll,
-                "grad_norm": gnorm,
-                "train_cycles": tr.n,
-                "val_cycles": va.n,
-                "train_evd_abs": t_abs,
-                "val_evd_abs": v_abs,
-                "evd_abs_change": float("nan"),
-                "stale_epochs": 0.0,
-            }
-        )
-        if len(res.history) > 1:
-            res.history[-1]["evd_abs_change"] = t_abs - res.history[-2]["train_evd_abs"]
-        res.history[-1]["stale_epochs"] = float(stale_epochs(res.history, cfg.min_ll_gain))
+        check_finite(theta, scales, epoch, gnorm, out_dir)
+        append_history(res.history, theta, tr, va, epoch, gnorm, cfg)
+        v_ed = res.history[-1]["val_ed"]
         if va.n == 0 or epoch == 0 or v_ed < res.history[best[0]]["val_ed"]:
             best = (epoch, theta.copy())
         res.chosen_epoch = best[0]
@@ -651,13 +750,7 @@ def train_once(
             every = cfg.rerecord_every
             if rerecord is not None and every > 0 and epoch > 1 and (epoch - 1) % every == 0:
                 add_rerecording(res.weights.as_array())
-            rng = np.random.default_rng([seed, epoch])
-            nb = max(1, math.ceil(tr.n / batch_size))
-            off = int(rng.integers(0, batch_size)) if tr.n > batch_size else 0
-            bounds = sorted({0, tr.n, *[min(tr.n, off + k * batch_size) for k in range(nb + 1)]})
-            pairs = list(zip(bounds[:-1], bounds[1:], strict=True))
-            order = [pairs[j] for j in rng.permutation(len(pairs))]
-            theta, gsum = tr.epoch(theta, opt, order, cfg.l2, mask, cfg.nonnegative)
+            theta, gsum = tr.epoch(theta, opt, epoch_pairs(tr.n, cfg, epoch), cfg.l2, mask, cfg.nonnegative)
             log(epoch, float(np.linalg.norm(gsum / max(tr.n, 1))))
             if progress:
                 progress(epoch, epochs)

@@ -747,6 +747,29 @@ def test_prior_chosen_on_validation_and_unidentified_weights_reported(tmp_path, 
     assert all(base.weights.theta[FEATURE_INDEX[n]] == 0 for n in outside)
 
 
+def test_the_prior_search_side_by_side_is_each_strength_trained_alone(tmp_path, tiny_scenario, monkeypatch):
+    """With re-recording the strengths train side by side (one epochs call an epoch for all still training):
+    each one's validation ED is that of its own train_once run, and the winner trains with re-recording."""
+    from drive_irl.irl import train as tr
+
+    cfg = small_config(horizon_steps=4, substeps=5)
+    w = random_weights(3)
+    jobs = [(tiny_scenario, None)]
+    record(jobs, cfg, w, str(tmp_path / "b.h5"), max_cycles=12)
+    record([(make("straight", 5, length_m=250.0), None)], cfg, w, str(tmp_path / "v.h5"))
+    b, val = read_buffer(tmp_path / "b.h5"), [read_buffer(tmp_path / "v.h5")]
+    tc = TrainConfig(epochs=8, batch_size=4, seed=1, l2=0.1, rerecord_every=4, min_ll_gain=1e-3, patience=2)
+    calls = []
+    epochs = tr.HostCycles.epochs
+    monkeypatch.setattr(tr.HostCycles, "epochs", lambda self, th, *a: calls.append(len(th)) or epochs(self, th, *a))
+    res = train([b], w, tc, rerecord=rerecorder(jobs, cfg, tmp_path / "rr.h5", max_cycles=12), validation=val)
+    assert calls[0] == 4 and res.rerecords == 1
+    for l2, ed in res.prior_search:
+        one = tr.train_once([b], w, replace(tc, l2=l2, l2_search=False), validation=val)
+        assert one.history[one.chosen_epoch]["val_ed"] == ed
+    assert res.l2 == min(res.prior_search, key=lambda t: t[1])[0]
+
+
 def test_diagnose_searches_the_feature_set_the_buffers_were_recorded_with(tmp_path, tiny_scenario, capsys):
     from drive_irl.config import FeatureConfig
 
@@ -804,6 +827,21 @@ def test_likelihood_kernel_matches_numpy_on_cycles_of_unequal_sizes(rng):
     for a, b in zip(*runs, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
     assert runs[0][0][3] == start[3] and np.all(runs[0][0] >= 0) and np.any(runs[0][0] == 0)  # masked, projected
+    # three weight vectors side by side: each as it trains alone, to the last bit
+    starts, l2s = np.stack([start, start[::-1], 0.5 * start]), [0.01, 0.0, 0.1]
+    opts = [Adam(0.05) for _ in l2s]
+    th3, gs3 = dc.epochs(starts, opts, pairs, l2s, mask, True)
+    for i, l2 in enumerate(l2s):
+        alone = Adam(0.05)
+        th, gs = dc.epoch(starts[i], alone, pairs, l2, mask, True)
+        np.testing.assert_array_equal(th3[i], th)
+        np.testing.assert_array_equal(gs3[i], gs)
+        np.testing.assert_array_equal(opts[i].m, alone.m)
+        assert opts[i].t == alone.t
+    th2, _ = dc.epochs(starts[1:], [Adam(0.05), Adam(0.05)], pairs, l2s[1:], mask, True)  # fewer than before
+    np.testing.assert_array_equal(th2, th3[1:])
+    host3, _ = HostCycles(cycles, scales).epochs(starts, [Adam(0.05) for _ in l2s], pairs, l2s, mask, True)
+    np.testing.assert_allclose(host3, th3, rtol=1e-5, atol=1e-7)
     base = DeviceCycles(cycles[:4], scales, "cpu")
     grown = DeviceCycles(cycles, scales, "cpu", base)
     for name in ("feats", "dist", "rows_dev", "drows_dev", "counts", "demos", "f_demo_dev"):
