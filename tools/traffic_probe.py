@@ -60,7 +60,9 @@ if os.environ.get("SCENE"):  # a recorded car's cycle among its NGSIM traffic in
         pl.set_inputs(st, theta, t0, 0, d.odometry, x)
         pl.graph = None
         r[f"cycle_{name}_vehicles"] = _timeit(pl.run_cycle, dev, 10)
-        r[f"valid_{name}_vehicles"] = pl.read_policy_set(st, trajectories=False).valid_candidates.tolist()
+        ps = pl.read_policy_set(st, trajectories=False)
+        r[f"valid_{name}_vehicles"] = ps.valid_candidates.tolist()
+        r[f"set_{name}_vehicles"] = hashlib.sha1(ps.features.tobytes() + ps.value.tobytes()).hexdigest()[:12]
     r["valid_digest"] = hashlib.sha1(json.dumps(r.pop("valid_with_vehicles")).encode()).hexdigest()[:12]
     r.pop("valid_without_vehicles")
     print(json.dumps(r))
