@@ -499,7 +499,7 @@ def epoch_pairs(n: int, cfg: TrainConfig, epoch: int) -> list[tuple[int, int]]:
 
 def search_side_by_side(
     init: Weights, cfg: TrainConfig, strengths: tuple[float, ...], sets: TrainingSets, name: str, progress=None
-) -> tuple[list[tuple[float, float]], bool]:
+) -> tuple[list[tuple[float, float]], TrainResult | None]:
     """The prior search's runs, each as :func:`train_once` would train it on ``sets`` without re-recording or
     files, all in one loop over epochs: every epoch's mini-batches are the same for all, so one
     ``epochs`` call of the training cycles steps every strength still training (on a GPU side by side, in one
@@ -526,6 +526,7 @@ def search_side_by_side(
 
     for i in going:
         log(i, 0, float("nan"))
+    first = None
     try:
         for epoch in range(1, cfg.epochs + 1):
             if not going:
@@ -548,8 +549,7 @@ def search_side_by_side(
     except KeyboardInterrupt:
         w = Weights.from_array(best_theta[0] / scales, scales, name, init.feature_set)
         first = TrainResult(w, histories[0], True, chosen_epoch=best[0], stop_reason="interrupted", l2=strengths[0])
-        return [(l2, histories[i][best[i]]["val_ed"]) for i, l2 in enumerate(strengths)], first
-    return [(l2, histories[i][best[i]]["val_ed"]) for i, l2 in enumerate(strengths)], None
+    return [(l2, histories[i][best[i]]["val_ed"]) for i, l2 in enumerate(strengths)], first
 
 
 def prior_strengths(cfg: TrainConfig) -> tuple[float, ...]:

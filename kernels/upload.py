@@ -78,11 +78,8 @@ def load_inputs(
         inp.veh_speed[b * n_veh * n_odo + i] = vi
         cut = float(-1.0)
         if vi >= 0.0:
-            cut = lateral_reach(
-                packed[sizes + 4 * (i - (i / n_veh) * n_veh) + V_HALF_LENGTH],
-                packed[sizes + 4 * (i - (i / n_veh) * n_veh) + V_HALF_WIDTH],
-                p,
-            )
+            sv = sizes + 4 * (i - (i / n_veh) * n_veh)  # vehicle i % n_veh
+            cut = lateral_reach(packed[sv + V_HALF_LENGTH], packed[sv + V_HALF_WIDTH], p)
         inp.veh_near[b * n_veh * n_odo + i] = wp.vec4(packed[o], packed[o + 1], cut, 0.0)
     if i < n_veh * p.horizon:  # step i / n_veh of vehicle i % n_veh: its segment
         layer = i / n_veh
