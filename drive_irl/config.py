@@ -158,6 +158,31 @@ class TrafficConfig:
         "a follower (behind the ego, in its corridor at the cycle start) does not label a collision: replayed, it "
         "cannot react to the ego braking (record, evaluate); drive-irl plan always labels it",
     )
+    infer_stop_lines: bool = _f(
+        True,
+        "",
+        None,
+        None,
+        "in playback (record, evaluate), a line is red ahead of where another recorded car stopped with nothing "
+        "ahead of it in its lane, while it waited (world/signals.py; never from the cycle's own car)",
+    )
+    max_stop_lines: int = _f(8, "", 0, 64, "inferred stop lines uploaded a cycle, at most (the nearest)")
+    stop_speed_mps: float = _f(0.5, "m/s", 0.0, 5.0, "a recorded car slower than this is stopped")
+    stop_min_s: float = _f(1.0, "s", 0.1, 60.0, "a stop that infers a line lasts at least this")
+    stop_clear_ahead_m: float = _f(
+        15.0, "m", 1.0, 200.0, "a stopped car heads its queue when no car going its way is this close ahead"
+    )
+    stop_lookback_s: float = _f(
+        8.0,
+        "s",
+        0.0,
+        60.0,
+        "an inferred line turns red this long before the car stopped (or when the last car "
+        "crossed it in its lane, if later)",
+    )
+    stop_span_m: float = _f(
+        6.0, "m", 1.6, 30.0, "an inferred line reaches this far to each side, unless another car crossed it nearer"
+    )
 
 
 @dataclass(frozen=True)

@@ -14,11 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from drive_irl.config import Config, FeatureConfig, Weights
+from drive_irl.config import Config, FeatureConfig, TrafficConfig, Weights
 from drive_irl.errors import InputError
 from drive_irl.planner_warp.planner import STATE_KEYS, CycleRequest, Planner, PolicySet
 from drive_irl.world.maps import C, RoadMap
 from drive_irl.world.scenario import Demonstration, Scenario, scenario_digest
+from drive_irl.world.signals import SignalEvidence
 from drive_irl.world.traffic import TrafficInputs, VehicleIndex, overlapping_at, traffic_inputs
 
 from .buffer import BufferWriter, CycleRecord
@@ -95,15 +96,26 @@ class InputCache:
                 gone.forget_dense()
 
     def get(self, key: tuple, demo: Demonstration, vehicles) -> tuple | None:
-        """A cycle's (start, vehicles uploaded, overlaps), or None."""
+        """A cycle's (start, vehicles uploaded, overlaps, inferred stop lines), or None."""
         return self._get(key, (demo, vehicles))
 
     def put(self, key: tuple, demo: Demonstration, vehicles, value: tuple) -> None:
         traffic = value[1]
-        size = self.ENTRY_BYTES + (
-            0 if traffic is None else traffic.poses.nbytes + traffic.speeds.nbytes + traffic.sizes.nbytes
+        size = (
+            self.ENTRY_BYTES
+            + (0 if traffic is None else traffic.poses.nbytes + traffic.speeds.nbytes + traffic.sizes.nbytes)
+            + (0 if value[3] is None else value[3].nbytes)
         )
         self._put(key, (demo, vehicles), value, size)
+
+    def signals(self, sc: Scenario, cfg: TrafficConfig) -> SignalEvidence:
+        """The head stops of the scenario's recorded vehicles (world/signals.py), found once."""
+        key = ("signals", id(sc), cfg)
+        ev = self._get(key, (sc,))
+        if ev is None:
+            ev = SignalEvidence(sc.vehicles, cfg)
+            self._put(key, (sc,), ev, self.ENTRY_BYTES * (1 + len(ev.stops)))
+        return ev
 
     def road_map(self, sc: Scenario, feat: FeatureConfig) -> RoadMap:
         """The scenario's feature map, kept rasterized (RoadMap.kept) while it is in the cache."""
@@ -195,7 +207,12 @@ class Playback:
         self.maps = [self.inputs.road_map(sc, cfg.features) for sc in self.scenarios]
         self.fmap = self.maps[0]
         sites = [(m, sc.stop_lines) for m, sc in zip(self.maps, self.scenarios, strict=True)]
-        self.planner = Planner(cfg, sites, device=device, batch=batch)
+        tc = cfg.traffic
+        infer = tc.infer_stop_lines and tc.max_stop_lines > 0
+        self.signals = [self.inputs.signals(sc, tc) if infer and sc.vehicles else None for sc in self.scenarios]
+        """per scenario the evidence its cycles' inferred stop lines come from (None: none inferred)"""
+        extra = tc.max_stop_lines if any(ev is not None and ev.stops for ev in self.signals) else 0
+        self.planner = Planner(cfg, sites, device=device, batch=batch, extra_stops=extra)
         h = cfg.planner.horizon_s
         self.index = [VehicleIndex(sc.vehicles, h) if sc.vehicles else None for sc in self.scenarios]
         self._site = {id(d): i for i, sc in enumerate(self.scenarios) for d in sc.demonstrations}
@@ -219,16 +236,24 @@ class Playback:
         key = (self._fingerprint, id(demo), id(sc.vehicles), t)
         got = self.inputs.get(key, demo, sc.vehicles)
         if got is not None:  # the same cycle under another reward
-            start, traffic, overlapping = got
+            start, traffic, overlapping, stops = got
         else:
             start = start_from_odometry(demo, t)
-            traffic, overlapping = None, []
+            traffic, overlapping, stops = None, [], None
             if sc.vehicles and self.cfg.traffic.max_vehicles > 0:
                 index = self.index[site]
                 traffic = traffic_inputs(sc.vehicles, start, t, self.cfg, exclude=demo.id, index=index)
                 overlapping = overlapping_at(sc.vehicles, start, t, self.cfg, exclude=demo.id, index=index)
-            self.inputs.put(key, demo, sc.vehicles, (start, traffic, overlapping))
-        return CycleRequest(start, weights, t, c, demo.odometry, traffic, site), list(overlapping)
+            ev = self.signals[site]
+            if ev is not None and ev.stops:
+                h = self.cfg.planner.horizon_s
+                reach = float(start["v"]) * h + 0.5 * self.cfg.vehicle.accel_max_mps2 * h * h + 10.0
+                stops = ev.lines(
+                    demo.id, t, t + h, (float(start["x"]), float(start["y"])), reach, self.cfg.traffic.max_stop_lines
+                )
+            self.inputs.put(key, demo, sc.vehicles, (start, traffic, overlapping, stops))
+        req = CycleRequest(start, weights, t, c, demo.odometry, traffic, site, stops)
+        return req, list(overlapping)
 
     def cycles(
         self, items: list[tuple], weights: np.ndarray | None = None, trajectories: bool = False

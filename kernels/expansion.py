@@ -375,7 +375,7 @@ def expand(
     fmap = inp.fmap[window]
     map_nx = inp.dims[window][0]
     map_ny = inp.dims[window][1]
-    stops = inp.stops[window]
+    stops = inp.stops[b]
 
     act = sample_action(v0, a0, d0, parent, action, layer, cycle, p)
     a1 = act[0]

@@ -195,7 +195,7 @@ class CycleInputs:
     window's local frame) and the per-cycle upload (one block per cycle, sizes below for one)."""
 
     fmap: wp.array3d(dtype=vecCh)  # (W, ny, nx) interleaved feature maps, float16 channels, one per window
-    stops: wp.array3d(dtype=float)  # (W, S, 8) stop-line tables, each in its window's frame (layout.STOP_COLUMNS)
+    stops: wp.array3d(dtype=float)  # (B, S, 8) each cycle's stop-line table, in its window's frame (STOP_COLUMNS)
     dims: wp.array(dtype=wp.vec2i)  # (W,) cells (nx, ny) of each window's map (from its corner; the rest unread)
     odo: wp.array(dtype=wp.vec3)  # (H n_sub,) odometry (x [m], y [m], yaw [rad]) at every sub-step time
     weights: wp.array(dtype=float)  # (K,) theta

@@ -99,6 +99,16 @@ def stop_line_table(stop_lines: tuple[StopLine, ...] | list[StopLine], origin=(0
     return np.asarray(rows, dtype=np.float32)
 
 
+def inferred_stop_table(rows: np.ndarray, origin=(0.0, 0.0)) -> np.ndarray:
+    """(n, 8) float32 table rows (drive_irl.layout.STOP_COLUMNS) in the local frame at ``origin`` of inferred stop
+    lines given as (n, 7) world rows x, y, cos, sin, half length, red start, red end
+    (:meth:`drive_irl.world.signals.SignalEvidence.lines`)."""
+    o = np.asarray(origin, dtype=np.float64)
+    return np.asarray([_stop_row(r[0] - o[0], r[1] - o[1], *r[2:7]) for r in rows], dtype=np.float32).reshape(
+        -1, len(L.STOP_COLUMNS)
+    )
+
+
 def _stop_row(x, y, c, s, half, red_start, red_end) -> list[float]:
     row = [0.0] * len(L.STOP_COLUMNS)
     row[L.S_X], row[L.S_Y], row[L.S_COS], row[L.S_SIN], row[L.S_HALF] = x, y, c, s, half
@@ -185,6 +195,9 @@ class CycleRequest:
     odometry: Odometry | None = None
     traffic: TrafficInputs | None = None
     site: int = 0
+    stops: np.ndarray | None = None
+    """(n, 7) float64 inferred stop lines of this cycle in world coordinates (x, y, cos, sin, half length, red
+    start, red end), besides its site's own; at most the planner's ``extra_stops``"""
 
 
 @dataclass
@@ -386,6 +399,7 @@ class Planner:
         memory_limit_bytes: int | None = None,
         batch: int | None = 1,
         windows: int | None = None,
+        extra_stops: int = 0,
     ):
         init_warp()
         try:
@@ -460,7 +474,13 @@ class Planner:
         self.slot_window = [0] * B
         """window each slot of the batch last uploaded plans in"""
         self._road_buffers: dict[int, np.ndarray] = {}  # window -> host buffer road windows are cut into
-        self.stop_rows = max(len(stop_line_table(st.stop_lines)) for st in self.sites)
+        self.extra_stops = int(extra_stops)
+        """room for a cycle's own (inferred) stop lines besides its site's (:attr:`CycleRequest.stops`)"""
+        self.stop_rows = max(len(stop_line_table(st.stop_lines)) for st in self.sites) + self.extra_stops
+        self.window_stops: list[np.ndarray] = [stop_line_table(())] * W
+        """each window's stop-line table in its frame (its site's lines)"""
+        self.stops_host = np.tile(stop_line_table(())[0], (B, self.stop_rows, 1))
+        """(B, S, 8) float32 each slot's stop lines: its window's, then its own"""
         self.params = plan_params(cfg, proto)
         self.params.batch = B
         dev = self.device
@@ -506,7 +526,7 @@ class Planner:
         self.inp = CycleInputs()
         """map, stop lines, odometry, weights and per-cycle scalars (kernels.layout.CycleInputs)"""
         self.inp.fmap = wp.zeros((W, ny, nx), dtype=vecCh, device=dev)
-        self.inp.stops = wp.zeros((W, self.stop_rows, len(L.STOP_COLUMNS)), dtype=float, device=dev)
+        self.inp.stops = wp.zeros((B, self.stop_rows, len(L.STOP_COLUMNS)), dtype=float, device=dev)
         self.inp.dims = wp.zeros(W, dtype=wp.vec2i, device=dev)
         if whole:
             self._load_window(0, (0, None))
@@ -704,6 +724,7 @@ class Planner:
         for b in range(len(requests), self.B):  # unused slots: no start node (the rest of their block is unread)
             self.packed_host[b * self.upload + L.UP_DYN + L.DYN_ACTIVE] = 0.0
         self.packed.assign(self.packed_host)
+        self.inp.stops.assign(self.stops_host)
 
     def _check(self, r: CycleRequest) -> None:
         w = np.asarray(r.weights, dtype=np.float32).reshape(-1)
@@ -743,6 +764,14 @@ class Planner:
             h[L.UP_ODOMETRY : L.UP_ODOMETRY + 3 * self.n_odo] = odometry_samples(
                 r.odometry, r.t0, self.cfg, origin
             ).reshape(-1)
+        table = self.stops_host[b]
+        own = self.window_stops[window]
+        table[:] = stop_line_table(())[0]  # rows beyond the cycle's own: never red
+        table[: len(own)] = own
+        if r.stops is not None and len(r.stops):
+            if len(r.stops) > self.extra_stops:
+                raise ValueError(f"{len(r.stops)} stop lines of a cycle, room for {self.extra_stops}")
+            table[len(own) : len(own) + len(r.stops)] = inferred_stop_table(r.stops, origin)
         if n_veh:
             sizes, poses, speeds = pack_traffic(r.traffic, self.n_veh, origin)
             o_size, o_pose, o_speed = L.up_vehicles(self.n_odo, self.n_veh)
@@ -840,11 +869,7 @@ class Planner:
             padded = np.zeros((*dev_map.shape, L.C), np.float16)
             padded[:ny, :nx] = m.data
             dev_map.assign(padded)
-        table = np.zeros((self.stop_rows, len(L.STOP_COLUMNS)), np.float32)
-        rows = stop_line_table(site.stop_lines, self.window_origin[w])
-        table[:] = stop_line_table(())[0]  # rows beyond the site's own: never red
-        table[: len(rows)] = rows
-        self.inp.stops[w].assign(table)
+        self.window_stops[w] = stop_line_table(site.stop_lines, self.window_origin[w])
         self.inp.dims[w : w + 1].assign(np.array([[nx, ny]], dtype=np.int32))
 
     def plan(

@@ -236,7 +236,8 @@ def test_recordings_that_share_an_input_cache_prepare_each_cycle_once_and_write_
     for i, w in enumerate((expert, random_weights(7), expert)):
         rec.record(jobs, cfg, w, str(tmp_path / f"shared{i}.h5"), stride=4, max_cycles=3, inputs=inputs)
     assert len(calls) == 2 * st.cycles, "the shared recordings prepared each cycle once"
-    assert inputs.hits == 2 * st.cycles + 2 and 0 < inputs.bytes <= inputs.max_bytes  # the cycles, then the map
+    # the cycles, then the map and the vehicles' head stops (world/signals.py) of each later recording
+    assert inputs.hits == 2 * st.cycles + 4 and 0 < inputs.bytes <= inputs.max_bytes
     kept = inputs.road_map(jobs[0][0], cfg.features)
     assert kept.kept and kept._dense is not None, "the map is rasterized once for the three recordings"
     alone, again = read_buffer(tmp_path / "alone.h5"), read_buffer(tmp_path / "shared2.h5")
@@ -250,7 +251,7 @@ def test_recordings_that_share_an_input_cache_prepare_each_cycle_once_and_write_
     small = rec.InputCache(max_bytes=3 * rec.InputCache.ENTRY_BYTES)
     d = jobs[0][0].demonstrations[0]
     for t in range(5):
-        small.put(("k", t), d, (), ({}, None, []))
+        small.put(("k", t), d, (), ({}, None, [], None))
     assert small.bytes <= small.max_bytes and len(small._entries) == 3
     assert small.get(("k", 4), d, ()) is not None and small.get(("k", 0), d, ()) is None
     assert small.get(("k", 4), jobs[0][0].demonstrations[0], ("other vehicles",)) is None

@@ -27,6 +27,7 @@ from drive_irl.layout import CH_DRIVABLE, CH_LANE_CENTER, STATE_KEYS  # noqa: E4
 from drive_irl.planner_warp.frames import Frames, read_frames  # noqa: E402
 from drive_irl.world.maps import RoadMap  # noqa: E402
 from drive_irl.world.scenario import Scenario, read_scenario  # noqa: E402
+from drive_irl.world.signals import SignalEvidence  # noqa: E402
 from drive_irl.world.traffic import poses_at, predict  # noqa: E402
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
@@ -95,6 +96,9 @@ class FrameDrawer:
             ov = RoadMap(sc, cfg.features).overview()
             on_road = ov.data[..., CH_DRIVABLE] > 0.5
             self.grounds[sid] = (np.where(on_road, ov.data[..., CH_LANE_CENTER], np.nan), ov.extent())
+        playback = run.frames.kind != "plan" and cfg.traffic.infer_stop_lines
+        self.signals = {sid: SignalEvidence(sc.vehicles, cfg.traffic) for sid, sc in run.scenarios.items() if playback}
+        """the recorded cars' head stops per scenario: the stop lines a playback cycle was given (docs/features.md)"""
         w = 16 * max(1, round(width_px / 16))
         h = 16 * max(1, round(0.75 * w / 16))
         self.fig = plt.figure(figsize=(9.6, 9.6 * h / w), dpi=w / 9.6)  # the layout of 960 px, scaled
@@ -122,6 +126,17 @@ class FrameDrawer:
             ax.plot(e[:, 0], e[:, 1], color="black", lw=1.2)
         for s in sc.stop_lines:
             ax.plot(s.points[:, 0], s.points[:, 1], color="red" if _red(s, t) else "limegreen", lw=3)
+        ev = self.signals.get(sid)
+        if ev is not None and ev.stops:  # inferred from the other cars: dashed, red now or later in the horizon
+            h = cfg.planner.horizon_s
+            for x, y, c, s, hl, a, _b in ev.lines(self.run.ego_id, t, t + h, (x0, y0), self.window):
+                ax.plot(
+                    [x + hl * s, x - hl * s],
+                    [y - hl * c, y + hl * c],
+                    color="red" if a <= t else "orange",
+                    lw=2.5,
+                    ls="--",
+                )
         ahead = t + np.linspace(0.0, cfg.planner.horizon_s, 9)
         for j, (veh, x, y, yaw, _) in enumerate(poses_at(sc.vehicles, t, self.run.ego_id)):
             if abs(x - cx) < half + 10 and abs(y - cy) < half + 10:

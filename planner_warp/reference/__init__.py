@@ -18,6 +18,7 @@ from drive_irl.world.traffic import TrafficInputs
 from ..planner import (
     PolicySet,
     braking_fallback,
+    inferred_stop_table,
     local_origin,
     nodes_to_world,
     odometry_samples,
@@ -45,13 +46,17 @@ def plan_reference(
     cycle: int = 0,
     odometry: Odometry | None = None,
     traffic: TrafficInputs | None = None,
+    stops: np.ndarray | None = None,
 ) -> PolicySet:
-    """One cycle of the planner in NumPy; returns the same PolicySet layout as Planner.plan."""
+    """One cycle of the planner in NumPy; returns the same PolicySet layout as Planner.plan (``stops``: the
+    cycle's own stop lines, CycleRequest.stops)."""
     p = plan_params(cfg, fmap)
     H, N = cfg.planner.horizon_steps, cfg.planner.budget
     origin = local_origin(fmap)  # the same local frame as the Warp planner
     local_map = replace(fmap, origin=(0.0, 0.0))
-    stops = stop_line_table(stop_lines, origin)
+    table = stop_line_table(stop_lines, origin)
+    if stops is not None and len(stops):
+        table = np.concatenate([table, inferred_stop_table(stops, origin)])
     odo = None if odometry is None else odometry_samples(odometry, t0, cfg, origin)
     veh = None
     if traffic is not None and traffic.n:
@@ -71,7 +76,7 @@ def plan_reference(
     n_valid, n_cand = [], []
     feats = value = dist = None
     for t in range(H):
-        c = expand_reference(layer, t, t == H - 1, local_map, stops, odo, w, t0, cycle, p, veh)
+        c = expand_reference(layer, t, t == H - 1, local_map, table, odo, w, t0, cycle, p, veh)
         n_cand.append(len(c["value"]))
         n_valid.append(int((c["label"] == 0).sum()))
         keep = prune_reference(c, N, p)
