@@ -129,13 +129,15 @@ class FrameDrawer:
         ev = self.signals.get(sid)
         if ev is not None and ev.stops:  # inferred from the other cars: dashed, red now or later in the horizon
             h = cfg.planner.horizon_s
-            for x, y, c, s, hl, a, _b in ev.lines(self.run.ego_id, t, t + h, (x0, y0), self.window):
+            rows = ev.lines(self.run.ego_id, t, t + h, (x0, y0), self.window)
+            for j, (x, y, c, s, hl, a, _b) in enumerate(rows):
                 ax.plot(
                     [x + hl * s, x - hl * s],
                     [y - hl * c, y + hl * c],
                     color="red" if a <= t else "orange",
                     lw=2.5,
                     ls="--",
+                    label="stop line the other cars imply" if j == 0 else None,
                 )
         ahead = t + np.linspace(0.0, cfg.planner.horizon_s, 9)
         for j, (veh, x, y, yaw, _) in enumerate(poses_at(sc.vehicles, t, self.run.ego_id)):
