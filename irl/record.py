@@ -249,7 +249,12 @@ class Playback:
                 h = self.cfg.planner.horizon_s
                 reach = float(start["v"]) * h + 0.5 * self.cfg.vehicle.accel_max_mps2 * h * h + 10.0
                 stops = ev.lines(
-                    demo.id, t, t + h, (float(start["x"]), float(start["y"])), reach, self.cfg.traffic.max_stop_lines
+                    demo.id,
+                    t,
+                    t + h,
+                    (float(start["x"]), float(start["y"]), float(start["yaw"])),
+                    reach,
+                    self.cfg.traffic.max_stop_lines,
                 )
             self.inputs.put(key, demo, sc.vehicles, (start, traffic, overlapping, stops))
         req = CycleRequest(start, weights, t, c, demo.odometry, traffic, site, stops)

@@ -107,11 +107,13 @@ def test_a_cycles_own_car_never_shapes_its_lines(junction):
 
 def test_lines_ahead_nearest_first_within_reach_and_time(junction):
     _, ev = junction
-    got = ev.lines("D", 0.0, 30.0, at=(50.0, 2.0), reach=60.0)
+    got = ev.lines("D", 0.0, 30.0, at=(50.0, 2.0, 0.0), reach=60.0)
     assert [r[0] for r in got] == pytest.approx([100.5, 100.7], abs=0.25), "nearest first"
-    assert len(ev.lines("D", 0.0, 30.0, at=(50.0, 2.0), reach=60.0, limit=1)) == 1
-    assert len(ev.lines("D", 0.0, 30.0, at=(50.0, 2.0), reach=50.6)) == 1, "B's line is beyond the reach"
-    assert len(ev.lines("D", 0.0, 30.0, at=(101.0, 0.0))) == 0, "both lie behind"
+    assert len(ev.lines("D", 0.0, 30.0, at=(50.0, 2.0, 0.0), reach=60.0, limit=1)) == 1
+    assert len(ev.lines("D", 0.0, 30.0, at=(50.0, 2.0, 0.0), reach=50.6)) == 1, "B's line is beyond the reach"
+    assert len(ev.lines("D", 0.0, 30.0, at=(101.0, 0.0, 0.0))) == 0, "both lie behind"
+    assert len(ev.lines("D", 0.0, 30.0, at=(50.0, 2.0, np.pi))) == 0, "for the other direction of travel"
+    assert len(ev.lines("D", 0.0, 30.0, at=(95.0, 2.0, 0.5 * np.pi))) == 0, "for a crossing street"
     assert len(ev.lines("D", 20.5, 26.0)) == 1 and len(ev.lines("D", 22.5, 26.0)) == 0, "green again"
     assert len(SignalEvidence((), TrafficConfig()).stops) == 0
 

@@ -129,7 +129,7 @@ class FrameDrawer:
         ev = self.signals.get(sid)
         if ev is not None and ev.stops:  # inferred from the other cars: dashed, red now or later in the horizon
             h = cfg.planner.horizon_s
-            rows = ev.lines(self.run.ego_id, t, t + h, (x0, y0), self.window)
+            rows = ev.lines(self.run.ego_id, t, t + h, (x0, y0, st["yaw"]), self.window)
             for j, (x, y, c, s, hl, a, _b) in enumerate(rows):
                 ax.plot(
                     [x + hl * s, x - hl * s],

@@ -62,16 +62,18 @@ class SignalEvidence:
         tracks = [_track(v) for v in vehicles]
         for v, tr in zip(vehicles, tracks, strict=True):
             for i0, i1 in _stopped_runs(tr["t"], tr["v"], cfg.stop_speed_mps, cfg.stop_min_s):
-                # where it stood last (a queue's head creeps up to the line), facing as it stood
-                c, s = np.cos(tr["yaw"][i1]), np.sin(tr["yaw"][i1])
-                half = 0.5 * v.length_m
-                fx, fy = tr["x"][i1] + half * c, tr["y"][i1] + half * s
                 t_stop, t_go = float(tr["t"][i0]), float(tr["t"][i1])
+                half = 0.5 * v.length_m
+                c, s = np.cos(tr["yaw"][i0]), np.sin(tr["yaw"][i0])
+                fx, fy = tr["x"][i0] + half * c, tr["y"][i0] + half * s
                 if any(
                     o.id != v.id and _is_ahead(ot, o.length_m, t_stop, fx, fy, c, s, cfg)
                     for o, ot in zip(vehicles, tracks, strict=True)
                 ):
                     continue  # a car ahead explains the stop (even the car a cycle plans for: no line is made)
+                # the line: ahead of where it stood last (a queue's head creeps up to it), facing as it stood
+                c, s = np.cos(tr["yaw"][i1]), np.sin(tr["yaw"][i1])
+                fx, fy = tr["x"][i1] + half * c, tr["y"][i1] + half * s
                 lx, ly = fx + LINE_AHEAD_M * c, fy + LINE_AHEAD_M * s
                 crossings = tuple(
                     (o.id, t, lat)
@@ -86,15 +88,15 @@ class SignalEvidence:
         exclude: str | None,
         t0: float,
         t1: float,
-        at: tuple[float, float] | None = None,
+        at: tuple[float, float, float] | None = None,
         reach: float = np.inf,
         limit: int | None = None,
     ) -> np.ndarray:
         """(n, 7) float64 rows (x, y, cos, sin, half length, red start, red end) of the lines red at some time in
         [t0, t1], inferred without the car ``exclude``: its own stops are left out and its crossings neither
         start a line's red later nor shorten it. (A stop behind it makes no line either: that stop is explained
-        by a car, whichever.) With ``at`` (a position): only lines still ahead of it within ``reach``, the
-        nearest ``limit``, nearest first."""
+        by a car, whichever.) With ``at`` (x, y, yaw of a pose): only lines for its direction of travel
+        (within 45 degrees) still ahead of it within ``reach``, the nearest ``limit``, nearest first."""
         cfg = self.cfg
         lane = LANE_HALF_M
         rows = []
@@ -117,7 +119,8 @@ class SignalEvidence:
         if at is not None and len(out):
             dx, dy = at[0] - out[:, 0], at[1] - out[:, 1]
             dist = np.hypot(dx, dy)
-            keep = np.flatnonzero((dx * out[:, 2] + dy * out[:, 3] < 0.0) & (dist <= reach))
+            same_way = out[:, 2] * np.cos(at[2]) + out[:, 3] * np.sin(at[2]) > SAME_WAY_COS
+            keep = np.flatnonzero((dx * out[:, 2] + dy * out[:, 3] < 0.0) & (dist <= reach) & same_way)
             out = out[keep[np.argsort(dist[keep], kind="stable")]]
         return out if limit is None else out[:limit]
 
