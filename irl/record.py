@@ -17,6 +17,7 @@ import numpy as np
 from drive_irl.config import Config, FeatureConfig, TrafficConfig, Weights
 from drive_irl.errors import InputError
 from drive_irl.planner_warp.planner import STATE_KEYS, CycleRequest, Planner, PolicySet
+from drive_irl.planner_warp.reference.expansion import stop_bound
 from drive_irl.world.maps import C, RoadMap
 from drive_irl.world.scenario import Demonstration, Scenario, scenario_digest
 from drive_irl.world.signals import SignalEvidence
@@ -248,14 +249,9 @@ class Playback:
             if ev is not None and ev.stops:
                 h = self.cfg.planner.horizon_s
                 reach = float(start["v"]) * h + 0.5 * self.cfg.vehicle.accel_max_mps2 * h * h + 10.0
-                stops = ev.lines(
-                    demo.id,
-                    t,
-                    t + h,
-                    (float(start["x"]), float(start["y"]), float(start["yaw"])),
-                    reach,
-                    self.cfg.traffic.max_stop_lines,
-                )
+                pose = (float(start["x"]), float(start["y"]), float(start["yaw"]))
+                stops = stoppable(ev.lines(demo.id, t, t + h, pose, reach), start, t, self.cfg)
+                stops = stops[: self.cfg.traffic.max_stop_lines]
             self.inputs.put(key, demo, sc.vehicles, (start, traffic, overlapping, stops))
         req = CycleRequest(start, weights, t, c, demo.odometry, traffic, site, stops)
         return req, list(overlapping)
@@ -310,6 +306,20 @@ class Playback:
         """One cycle from the odometry at t (:meth:`cycles` of one)."""
         r = next(self.cycles([(demo, t, c)], weights, trajectories))
         return r.ps, r.start
+
+
+def stoppable(lines: np.ndarray, start: dict, t: float, cfg: Config) -> np.ndarray:
+    """The inferred stop lines (rows of :meth:`SignalEvidence.lines`) less those red at t that a car in state
+    ``start`` can no longer stop before (the kernels' stopping bound): it drives through such a line, as at a
+    yellow light, where the planner would otherwise find no valid policy."""
+    if not len(lines):
+        return lines
+    vc = cfg.vehicle
+    dist, _ = stop_bound(np.float32(start["v"]), np.float32(start["a"]), vc.decel_max_mps2, vc.jerk_max_mps3)
+    along = (float(start["x"]) - lines[:, 0]) * lines[:, 2] + (float(start["y"]) - lines[:, 1]) * lines[:, 3]
+    ahead = np.cos(float(start["yaw"])) * lines[:, 2] + np.sin(float(start["yaw"])) * lines[:, 3]
+    red = (lines[:, 5] <= t) & (t <= lines[:, 6])
+    return lines[~(red & (float(dist) * ahead > -along))]
 
 
 def by_scenario(plan) -> list[tuple[Scenario, list[tuple[Demonstration, np.ndarray]]]]:

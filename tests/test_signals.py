@@ -161,3 +161,16 @@ def test_playback_gives_a_demonstration_the_lines_of_the_others():
     off = replace(cfg, traffic=replace(cfg.traffic, infer_stop_lines=False))
     req, _ = Playback(sc, off).request(demo, 4.0, 0, EXPERT)
     assert req.stops is None
+
+
+def test_a_line_red_at_the_start_that_cannot_be_stopped_for_is_driven_through():
+    """As at a yellow light: a cycle does not get a line red at its start that it can no longer stop before
+    (else no policy would be valid); one it can stop before, or that turns red later, it gets."""
+    from drive_irl.irl.record import stoppable
+
+    cfg = small_config()
+    line = np.array([[10.0, 0.0, 1.0, 0.0, 3.0, 0.0, 30.0], [10.0, 0.0, 1.0, 0.0, 3.0, 6.0, 30.0]])
+    fast = {"x": 5.0, "y": 0.0, "yaw": 0.0, "v": 15.0, "a": 0.0}
+    assert stoppable(line, fast, 5.0, cfg).tolist() == line[1:].tolist()
+    assert stoppable(line, {**fast, "v": 2.0}, 5.0, cfg).tolist() == line.tolist()
+    assert stoppable(line[:0], fast, 5.0, cfg).shape == (0, 7)
