@@ -174,3 +174,21 @@ def test_a_line_red_at_the_start_that_cannot_be_stopped_for_is_driven_through():
     assert stoppable(line, fast, 5.0, cfg).tolist() == line[1:].tolist()
     assert stoppable(line, {**fast, "v": 2.0}, 5.0, cfg).tolist() == line.tolist()
     assert stoppable(line[:0], fast, 5.0, cfg).shape == (0, 7)
+
+
+def test_each_slot_of_a_batch_keeps_its_own_lines():
+    """Two cycles in one launch, one with a line and one without: each policy set is the one planned alone."""
+    cfg = small_config()
+    sc = make("straight", 1, length_m=400.0)
+    demo = sc.demonstrations[0]
+    s = demo.odometry.at(5.0)
+    start = {**{k: float(s[k][0]) for k in L.STATE_KEYS}, "v": 6.0, "a": 0.0}
+    c, sn = np.cos(start["yaw"]), np.sin(start["yaw"])
+    line = np.array([[start["x"] + 12.5 * c, start["y"] + 12.5 * sn, c, sn, 6.0, 0.0, 60.0]])
+    fmap = rasterize(sc, cfg.features)
+    reqs = [CycleRequest(start, EXPERT, 5.0, 3, demo.odometry, None, 0, line), CycleRequest(start, EXPERT, 5.0, 3)]
+    both = Planner(cfg, fmap, sc.stop_lines, "cpu", batch=2, extra_stops=1).plan_many(reqs)
+    alone = Planner(cfg, fmap, sc.stop_lines, "cpu", extra_stops=1)
+    for r, ps in zip(reqs, both, strict=True):
+        assert_same_policy_set(ps, alone.plan_many([r])[0])
+    assert both[0].n != both[1].n or not np.array_equal(both[0].value, both[1].value)
