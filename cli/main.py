@@ -301,6 +301,14 @@ def scenario_show(
     scenario_figure(sc, fmap, _out_file(out, _image_suffixes()), around, window)
     (nx, ny), shown = road.cells, "" if fmap.resolution == road.resolution else f", drawn at {fmap.resolution:g} m"
     typer.echo(f"wrote {out}: {nx} x {ny} cells at {road.resolution} m{shown}")
+    if sc.vehicles and cfg.traffic.infer_stop_lines:
+        from drive_irl.world.signals import SignalEvidence
+
+        n = len(SignalEvidence(sc.vehicles, cfg.traffic).stops)
+        typer.echo(
+            f"{len(sc.vehicles)} vehicles; {n} of their stops head a queue with nothing ahead: each makes a stop line "
+            "red for the other cars' cycles in record and evaluate ([traffic] infer_stop_lines, docs/features.md)"
+        )
 
 
 @import_app.command("commonroad")

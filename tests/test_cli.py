@@ -237,6 +237,12 @@ def test_scenario_show_around_a_time(tmp_path, capsys):
     )
     assert code == 0, err
     assert (tmp_path / "z.png").stat().st_size > 10_000
+    import re
+
+    from drive_irl.world.scenario import read_scenario
+
+    got = re.search(r"(\d+) vehicles; (\d+) of their stops head a queue", out)
+    assert got and int(got[1]) == len(read_scenario(f).vehicles)
     code, out, err = run_cli(["scenario", "show", f, "--around", "500", "--out", tmp_path / "y.png"], capsys)
     assert code == 1 and "outside demonstration" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "y.png").exists()
