@@ -262,7 +262,7 @@ def test_sigint_during_record_and_train_keeps_whole_files(tmp_path):
     time.sleep(1.0)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
-    assert p.returncode == 130 and "Traceback" not in err
+    assert p.returncode == 130 and "Traceback" not in err, (p.returncode, err[-2000:])
     w = load_weights(out / "weights.toml")  # whole: the file is replaced atomically every epoch
     assert w.scales is not None
     hist = (out / "history.csv").read_text().splitlines()
