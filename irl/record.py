@@ -247,11 +247,7 @@ class Playback:
                 overlapping = overlapping_at(sc.vehicles, start, t, self.cfg, exclude=demo.id, index=index)
             ev = self.signals[site]
             if ev is not None and ev.stops:
-                h = self.cfg.planner.horizon_s
-                reach = float(start["v"]) * h + 0.5 * self.cfg.vehicle.accel_max_mps2 * h * h + 10.0
-                pose = (float(start["x"]), float(start["y"]), float(start["yaw"]))
-                stops = stoppable(ev.lines(demo.id, t, t + h, pose, reach), start, t, self.cfg)
-                stops = stops[: self.cfg.traffic.max_stop_lines]
+                stops = cycle_stop_lines(ev, demo.id, start, t, self.cfg)
             self.inputs.put(key, demo, sc.vehicles, (start, traffic, overlapping, stops))
         req = CycleRequest(start, weights, t, c, demo.odometry, traffic, site, stops)
         return req, list(overlapping)
@@ -306,6 +302,16 @@ class Playback:
         """One cycle from the odometry at t (:meth:`cycles` of one)."""
         r = next(self.cycles([(demo, t, c)], weights, trajectories))
         return r.ps, r.start
+
+
+def cycle_stop_lines(ev: SignalEvidence, own: str, start: dict, t: float, cfg: Config) -> np.ndarray:
+    """The inferred stop lines a playback cycle of car ``own`` from ``start`` at t is given: those for its
+    direction of travel within the horizon's reach, less the ones it drives through (:func:`stoppable`), the
+    nearest ``[traffic] max_stop_lines``."""
+    h = cfg.planner.horizon_s
+    reach = float(start["v"]) * h + 0.5 * cfg.vehicle.accel_max_mps2 * h * h + 10.0
+    pose = (float(start["x"]), float(start["y"]), float(start["yaw"]))
+    return stoppable(ev.lines(own, t, t + h, pose, reach), start, t, cfg)[: cfg.traffic.max_stop_lines]
 
 
 def stoppable(lines: np.ndarray, start: dict, t: float, cfg: Config) -> np.ndarray:

@@ -479,7 +479,9 @@ class Planner:
         self.stop_rows = max(len(stop_line_table(st.stop_lines)) for st in self.sites) + self.extra_stops
         self.window_stops: list[np.ndarray] = [stop_line_table(())] * W
         """each window's stop-line table in its frame (its site's lines)"""
-        self.stops_host = np.tile(stop_line_table(())[0], (B, self.stop_rows, 1))
+        self._never_red = stop_line_table(())[0]
+        """a stop-line row that is never red (fills a table beyond its lines)"""
+        self.stops_host = np.tile(self._never_red, (B, self.stop_rows, 1))
         """(B, S, 8) float32 each slot's stop lines: its window's, then its own"""
         self.params = plan_params(cfg, proto)
         self.params.batch = B
@@ -766,7 +768,7 @@ class Planner:
             ).reshape(-1)
         table = self.stops_host[b]
         own = self.window_stops[window]
-        table[:] = stop_line_table(())[0]  # rows beyond the cycle's own: never red
+        table[:] = self._never_red  # rows beyond the cycle's own
         table[: len(own)] = own
         if r.stops is not None and len(r.stops):
             if len(r.stops) > self.extra_stops:

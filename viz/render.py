@@ -23,6 +23,7 @@ from matplotlib.patches import Polygon  # noqa: E402
 
 from drive_irl.config import Config  # noqa: E402
 from drive_irl.errors import InputError  # noqa: E402
+from drive_irl.irl.record import cycle_stop_lines  # noqa: E402
 from drive_irl.layout import CH_DRIVABLE, CH_LANE_CENTER, STATE_KEYS  # noqa: E402
 from drive_irl.planner_warp.frames import Frames, read_frames  # noqa: E402
 from drive_irl.world.maps import RoadMap  # noqa: E402
@@ -127,9 +128,8 @@ class FrameDrawer:
         for s in sc.stop_lines:
             ax.plot(s.points[:, 0], s.points[:, 1], color="red" if _red(s, t) else "limegreen", lw=3)
         ev = self.signals.get(sid)
-        if ev is not None and ev.stops:  # inferred from the other cars: dashed, red now or later in the horizon
-            h = cfg.planner.horizon_s
-            rows = ev.lines(self.run.ego_id, t, t + h, (x0, y0, st["yaw"]), self.window)
+        if ev is not None and ev.stops:  # the cycle's lines inferred from the other cars: dashed, red now or later
+            rows = cycle_stop_lines(ev, self.run.ego_id, st, t, cfg)
             for j, (x, y, c, s, hl, a, _b) in enumerate(rows):
                 ax.plot(
                     [x + hl * s, x - hl * s],
