@@ -8,6 +8,11 @@ any weights theta is cheap to compute: argmin_pi theta . f(pi). Three figures pe
 - the best linear reward found by a direct, derivative-free search of theta (seeded hill climbing in log space)
   on half of the cycles, and its distance on the other half. Where this ceiling stays far above the best policy,
   the features cannot express what the human does on these roads; no IRL objective will close that gap.
+Beside them, per feature and averaged over the cycles, the integrals of the policy closest to the human, of the
+optimal policy under each weights, and the mean and spread within a policy set (``features``): where the optimal
+policy and the closest one part, the reward weighs that feature otherwise than the human's choice does (a
+MaxEnt reward matches the demonstrations' features in expectation over the set, and its optimum can lie far
+from that expectation, for example much smoother than the human).
 The policy set itself depends on the weights that pruned it, so this is an estimate for nearby weights."""
 
 from __future__ import annotations
@@ -56,6 +61,38 @@ class PolicySets:
 
     def best_distance(self) -> float:
         return float(np.where(self.pad, np.inf, self.d).min(axis=1).mean())
+
+    def _pick(self, score: np.ndarray) -> np.ndarray:
+        """(K,) the features of each cycle's policy of least ``score`` (ties: the first), averaged over cycles."""
+        i = np.argmin(np.where(self.pad, np.inf, score), axis=1)
+        return self.f[np.arange(self.n), i].mean(axis=0)
+
+    def optimal_features(self, theta: np.ndarray) -> np.ndarray:
+        """(K,) the feature integrals of each cycle's best-valued policy under theta, averaged over cycles."""
+        return self._pick(self.f @ theta)
+
+    def closest_features(self) -> np.ndarray:
+        """(K,) the feature integrals of each cycle's closest policy to the human, averaged over cycles."""
+        return self._pick(self.d)
+
+    def set_features(self) -> tuple[np.ndarray, np.ndarray]:
+        """(K,) each cycle's mean feature integrals over its policies and (K,) their standard deviation within
+        the cycle, both averaged over cycles."""
+        w = (~self.pad)[..., None].astype(np.float64)
+        n = w.sum(axis=1)
+        mean = (self.f * w).sum(axis=1) / n
+        var = (((self.f - mean[:, None, :]) ** 2) * w).sum(axis=1) / n
+        return mean.mean(axis=0), np.sqrt(var).mean(axis=0)
+
+
+def feature_gaps(profile: dict, name: str, top: int = 3) -> list[tuple[str, float, float, float]]:
+    """The ``top`` features in which the optimal policy of weights ``name`` differs most from the closest policy,
+    in units of the features' spread within a cycle: (feature, optimal, closest, set mean), largest first."""
+    opt, close = profile["optimal"][name], profile["closest_policy"]
+    spread, mean = profile["policy_set_spread"], profile["policy_set_mean"]
+    z = {k: abs(opt[k] - close[k]) / spread[k] for k in FEATURE_NAMES if spread[k] > 1e-9}
+    order = sorted(z, key=z.get, reverse=True)[:top]
+    return [(k, opt[k], close[k], mean[k]) for k in order if z[k] > 0]
 
 
 def search(
@@ -116,10 +153,18 @@ def diagnose(
         progress,
         feature_set,
     )
+    named = lambda v: dict(zip(FEATURE_NAMES, (float(x) for x in v), strict=True))  # noqa: E731
+    set_mean, set_spread = ps.set_features()
     return {
         "cycles": ps.n,
         "best_policy_distance": ps.best_distance(),
         "optimal_distance": {n: ps.optimal_distance(w.as_array().astype(np.float64)) for n, w in ws.items()},
+        "features": {
+            "closest_policy": named(ps.closest_features()),
+            "optimal": {n: named(ps.optimal_features(w.as_array().astype(np.float64))) for n, w in ws.items()},
+            "policy_set_mean": named(set_mean),
+            "policy_set_spread": named(set_spread),
+        },
         "linear_ceiling": {
             "fit_cycles": int(len(fit)),
             "fit_distance": ps.optimal_distance(theta, fit),

@@ -397,6 +397,36 @@ def test_padded_feature_major_blocks_give_the_same_statistics(rng, sizes):
     )
 
 
+def policy_set_buffer(features: np.ndarray, distance: np.ndarray, counts: list[int]):
+    """A buffer of policy sets alone (features (n, K), distances (n,), policies per cycle), for diagnose."""
+    from drive_irl.irl.buffer import Buffer
+
+    c = len(counts)
+    z = np.zeros(c)
+    return Buffer(
+        path=Path("fake.h5"),
+        features=features.astype(np.float32),
+        distance=distance.astype(np.float32),
+        value=np.zeros(len(distance), np.float32),
+        offset=np.cumsum([0, *counts[:-1]]),
+        count=np.array(counts),
+        demo_offset=np.zeros(c, np.int64),
+        demo_count=np.zeros(c, np.int64),
+        demo_index=np.zeros(0, np.int32),
+        selected=z,
+        start_state=np.zeros((c, 6)),
+        t=z,
+        source=z,
+        best_distance=z,
+        fallback=z,
+        attrs={
+            "config": json.dumps({"planner": {"horizon_steps": 1, "transition_s": 1.0}}),
+            "recording_weights": json.dumps([1.0] * K),
+        },
+        sources=[],
+    )
+
+
 def test_diagnose_finds_the_planted_reward_on_its_own_policy_sets(rng):
     """On synthetic policy sets where the human's policy is the optimum of hidden weights, the search reaches
     distance 0 on fitted and held-out cycles, and the figures order: best policy <= ceiling <= the others."""
@@ -410,40 +440,51 @@ def test_diagnose_finds_the_planted_reward_on_its_own_policy_sets(rng):
     dist = rng.uniform(0.5, 2.0, (n_cyc, n))
     dist[np.arange(n_cyc), best] = 0.0  # the human drove the hidden optimum
 
-    from drive_irl.irl.buffer import Buffer
-
-    def fake_buffer() -> Buffer:
-        z = np.zeros(n_cyc)
-        return Buffer(
-            path=Path("fake.h5"),
-            features=feats.reshape(-1, K).astype(np.float32),
-            distance=dist.reshape(-1).astype(np.float32),
-            value=np.zeros(n_cyc * n, np.float32),
-            offset=np.arange(n_cyc) * n,
-            count=np.full(n_cyc, n),
-            demo_offset=np.zeros(n_cyc, np.int64),
-            demo_count=np.zeros(n_cyc, np.int64),
-            demo_index=np.zeros(0, np.int32),
-            selected=z,
-            start_state=np.zeros((n_cyc, 6)),
-            t=z,
-            source=z,
-            best_distance=z,
-            fallback=z,
-            attrs={
-                "config": json.dumps({"planner": {"horizon_steps": 1, "transition_s": 1.0}}),
-                "recording_weights": json.dumps([1.0] * K),
-            },
-            sources=[],
-        )
-
-    ps = PolicySets([fake_buffer()])
+    buf = policy_set_buffer(feats.reshape(-1, K), dist.reshape(-1), [n] * n_cyc)
+    ps = PolicySets([buf])
     assert ps.best_distance() == 0.0
     assert ps.optimal_distance(hidden) == 0.0
-    r = diagnose([fake_buffer()], {}, iterations=1500, seed=0, feature_set="base")
+    r = diagnose([buf], {}, iterations=1500, seed=0, feature_set="base")
     c = r["linear_ceiling"]
     assert r["best_policy_distance"] <= c["all_distance"] <= r["optimal_distance"]["recording"]
     assert c["fit_distance"] < 0.25 * r["optimal_distance"]["recording"]
+
+
+def test_diagnose_profiles_the_features_of_the_optimal_and_the_closest_policy(rng):
+    """diagnose's feature profile: the closest policy's, each weights' optimal policy's and the set's mean features
+    (against a direct computation, padding never counted); a reward that overweighs jerk_lon picks policies
+    smoother than the human's, and feature_gaps names jerk_lon first."""
+    from drive_irl.irl.diagnose import PolicySets, diagnose, feature_gaps
+    from drive_irl.layout import FEATURE_INDEX, FEATURE_NAMES
+
+    counts = [7, 12, 9]
+    feats = [rng.gamma(2.0, 1.0, (n, K)) for n in counts]
+    dists = [rng.uniform(0.5, 2.0, n) for n in counts]
+    j = FEATURE_INDEX["jerk_lon"]
+    for f, d in zip(feats, dists, strict=True):
+        f[np.argmin(d), j] = 3.0 * f[:, j].max()  # the human's policy is the jerkiest of its set
+    buf = policy_set_buffer(np.concatenate(feats), np.concatenate(dists), counts)
+    smooth = np.zeros(K)
+    smooth[j] = 1.0
+    from drive_irl.config import Weights
+
+    r = diagnose([buf], {"smooth": Weights.from_array(smooth)}, iterations=0, seed=0, feature_set="base")
+    prof = r["features"]
+    f32 = [f.astype(np.float32).astype(np.float64) for f in feats]
+    d32 = [d.astype(np.float32) for d in dists]
+    closest = np.mean([f[np.argmin(d)] for f, d in zip(f32, d32, strict=True)], axis=0)
+    optimal = np.mean([f[np.argmin(f[:, j])] for f in f32], axis=0)
+    np.testing.assert_allclose([prof["closest_policy"][k] for k in FEATURE_NAMES], closest, rtol=1e-12)
+    np.testing.assert_allclose([prof["optimal"]["smooth"][k] for k in FEATURE_NAMES], optimal, rtol=1e-12)
+    np.testing.assert_allclose(
+        [prof["policy_set_mean"][k] for k in FEATURE_NAMES], np.mean([f.mean(0) for f in f32], axis=0), rtol=1e-12
+    )
+    np.testing.assert_allclose(
+        [prof["policy_set_spread"][k] for k in FEATURE_NAMES], np.mean([f.std(0) for f in f32], axis=0), rtol=1e-12
+    )
+    name, opt, close, _ = feature_gaps(prof, "smooth")[0]
+    assert name == "jerk_lon" and opt < close
+    assert PolicySets([buf]).n == len(counts)
 
 
 def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
