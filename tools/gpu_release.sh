@@ -6,7 +6,7 @@
 #   demo   drive-irl demo on CUDA (paper scale)
 #   real_us101, real_lanker   the shipped NGSIM manifest (configs/ngsim.toml), one location each (Lankershim with
 #          Lankershim -> Peachtree); scenario JSON of its files in $NGSIM/ngsim
-#   checks planted weights and closed-loop plan checks (straight, curvy, urban) with the expert
+#   checks planted weights and closed-loop plan checks (straight, curvy, urban, highway) with the expert
 # CONFIG=<planner TOML> runs demo, real_* and styles under it (default: configs/planner.toml).
 #   styles drive-irl experiment styles (pairs of synthetic driving styles told apart)
 #   small  drive-irl experiment ngsim on configs/ngsim_small.toml (2 cycles per car, random seeds 7 and 8)
@@ -123,15 +123,15 @@ EOF
         "$OUT/traffic_probe_this.json" this 2>&1 | tail -1 | log ;;
     train)  # training's likelihood sums on the GPU against NumPy, on US-101's training files
       timeout 300 python tools/gpu_train_check.py "$NGSIM/ngsim" "$OUT/train_check.json" 2>&1 | tail -4 | log ;;
-    checks)
-      timeout 400 $D experiment planted --device cuda:0 --out "$OUT/planted" 2>&1 | tail -4 | log
+    checks)  # PLANTED=0 skips the planted weights (the plan checks alone take about a minute)
+      [ "${PLANTED:-1}" = 1 ] && timeout 400 $D experiment planted --device cuda:0 --out "$OUT/planted" 2>&1 | tail -4 | log
       mkdir -p "$OUT/plan"
-      for k in straight curvy urban; do
+      for k in straight curvy urban highway; do
         $D scenario make $k --out "$OUT/plan/$k.json" >/dev/null 2>&1
         timeout 100 $D plan --scenario "$OUT/plan/$k.json" --device cuda:0 --out "$OUT/plan/$k" 2>&1 | tail -1 | log
       done
       python -c "import json; json.dump({k: json.load(open(f'$OUT/plan/{k}/metrics.json'))['summary'] for k in \
-        ('straight', 'curvy', 'urban')}, open('$OUT/plan_checks.json', 'w'), indent=1)" ;;
+        ('straight', 'curvy', 'urban', 'highway')}, open('$OUT/plan_checks.json', 'w'), indent=1)" ;;
     *) echo "unknown part $part (tests bench demo real_us101 real_lanker checks styles small traffic batch train e2e)" >&2
        exit 2 ;;
   esac
