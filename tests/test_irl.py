@@ -532,12 +532,14 @@ def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
         )
         fc = saved["feature_ceiling"][kind]
         assert fc["best_policy_distance"] <= fc["linear_ceiling"]["all_distance"] + 1e-9
+        assert set(fc["features"]["optimal"]) >= {"expert", "irl_expert"}
     assert s["elapsed_s"] > 0
     report = (tmp_path / "report.md").read_text()
     import re
 
     pics = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
     assert len(pics) >= 8 and all((tmp_path / p).is_file() for p in pics)
+    assert "irl_expert's optimal policy against the closest" in report
 
 
 def test_signed_evd_is_the_gradient_along_theta(rng):
