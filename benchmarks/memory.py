@@ -6,9 +6,19 @@ Usage: python -m drive_irl.benchmarks.memory BUDGET ACTIONS DEVICE   (one JSON l
 
 from __future__ import annotations
 
+import ctypes
+import gc
 import json
 import subprocess
 import sys
+
+
+def _trim() -> None:
+    """Return the C heap's free pages to the system (glibc's malloc_trim; nothing elsewhere)."""
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 def _rss() -> int:
@@ -36,6 +46,14 @@ def _measure(budget: int, actions: int, device: str) -> dict:
     theta = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
     lon, lat = split_actions(actions)
     cfg = Config(PlannerConfig(budget=budget, actions_lon=lon, actions_lat=lat))
+    # A small planner first: the kernels are compiled or loaded and the host's one-time allocations made before
+    # the count starts (compiling frees much memory that later allocations would reuse unseen in the RSS),
+    # then the heap's free pages go back to the system.
+    small = Planner(Config(PlannerConfig(budget=64, actions_lon=4, actions_lat=4)), fmap, sc.stop_lines, device)
+    small.plan(_start(sc), theta, 10.0, 0, sc.demonstrations[0].odometry, trajectories=False)
+    del small
+    gc.collect()
+    _trim()
     wp.synchronize_device(dev)
     used = (lambda: wp.get_mempool_used_mem_current(dev)) if dev.is_cuda else _rss
     before = used()
