@@ -1054,7 +1054,7 @@ def diagnose_cmd(
         _out_file(out, (".json",))  # before the search runs
     from drive_irl.config import FeatureConfig
     from drive_irl.irl.buffer import read_buffer
-    from drive_irl.irl.diagnose import diagnose, feature_gaps
+    from drive_irl.irl.diagnose import describe_gaps, diagnose
     from drive_irl.layout import FEATURE_SETS
 
     ws = _named_weights(weights or [])
@@ -1071,9 +1071,7 @@ def diagnose_cmd(
         f"was fitted to, {c['held_out_distance']:.3f} on the others"
     )
     for n, d in r["optimal_distance"].items():
-        gaps = "; ".join(
-            f"{k} {o:.3g} against {c:.3g} (set mean {m:.3g})" for k, o, c, m in feature_gaps(r["features"], n)
-        )
+        gaps = describe_gaps(r["features"], n)
         typer.echo(f"  {n}: {d:.3f}" + (f"; its optimal policy against the closest: {gaps}" if gaps else ""))
     if out:
         _write_json(out, r)

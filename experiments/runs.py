@@ -28,7 +28,7 @@ from drive_irl.config import (
 )
 from drive_irl.config import random_weights as make_random
 from drive_irl.errors import InputError
-from drive_irl.irl.diagnose import diagnose, feature_gaps
+from drive_irl.irl.diagnose import describe_gaps, diagnose
 from drive_irl.irl.evaluate import bootstrap_reduction, evaluate, summarize, write_per_cycle
 from drive_irl.irl.plots import evaluation_figures, training_figure
 from drive_irl.irl.record import InputCache, record, rerecorder
@@ -290,12 +290,9 @@ def run_demo(
             + " (`drive-irl diagnose`)"
         )
         for n in dg["optimal_distance"]:
-            gaps = feature_gaps(dg["features"], n) if n.startswith("irl_") else []
+            gaps = describe_gaps(dg["features"], n) if n.startswith("irl_") else ""
             if gaps:
-                report.append(
-                    f"- {n}'s optimal policy against the closest, the features that part most (set mean): "
-                    + "; ".join(f"{k} {o:.3g} against {c:.3g} ({m:.3g})" for k, o, c, m in gaps)
-                )
+                report.append(f"- {n}'s optimal policy against the closest, the features that part most: {gaps}")
         for n, tr in summary["training"][kind].items():
             report.append(
                 f"- {n} training: mean |EVD| {-100 * tr['evd_abs_reduction']:+.0f} % (signed EVD "

@@ -52,28 +52,29 @@ class PolicySets:
     def n(self) -> int:
         return len(self.f)
 
+    def least(self, score: np.ndarray, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """Each cycle's (of ``rows``) policy of least ``score`` ((cycles, n_max), padding never; ties: the first)."""
+        return np.argmin(np.where(self.pad[rows], np.inf, score), axis=1)
+
+    def optimal(self, theta: np.ndarray, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """Each cycle's best-valued policy under theta."""
+        return self.least(self.f[rows] @ theta, rows)
+
     def optimal_distance(self, theta: np.ndarray, rows: np.ndarray | slice = slice(None)) -> float:
-        """Mean distance [m] of each cycle's best-valued policy (ties: the first) under theta."""
-        cost = self.f[rows] @ theta
-        cost[self.pad[rows]] = np.inf
-        best = np.argmin(cost, axis=1)
+        """Mean distance [m] of each cycle's best-valued policy under theta."""
+        best = self.optimal(theta, rows)
         return float(self.d[rows][np.arange(len(best)), best].mean())
 
     def best_distance(self) -> float:
         return float(np.where(self.pad, np.inf, self.d).min(axis=1).mean())
 
-    def _pick(self, score: np.ndarray) -> np.ndarray:
-        """(K,) the features of each cycle's policy of least ``score`` (ties: the first), averaged over cycles."""
-        i = np.argmin(np.where(self.pad, np.inf, score), axis=1)
-        return self.f[np.arange(self.n), i].mean(axis=0)
+    def distance_of(self, policy: np.ndarray) -> float:
+        """Mean distance [m] of one policy per cycle (indices, every cycle)."""
+        return float(self.d[np.arange(self.n), policy].mean())
 
-    def optimal_features(self, theta: np.ndarray) -> np.ndarray:
-        """(K,) the feature integrals of each cycle's best-valued policy under theta, averaged over cycles."""
-        return self._pick(self.f @ theta)
-
-    def closest_features(self) -> np.ndarray:
-        """(K,) the feature integrals of each cycle's closest policy to the human, averaged over cycles."""
-        return self._pick(self.d)
+    def features_of(self, policy: np.ndarray) -> np.ndarray:
+        """(K,) the feature integrals of one policy per cycle (indices, every cycle), averaged over cycles."""
+        return self.f[np.arange(self.n), policy].mean(axis=0)
 
     def set_features(self) -> tuple[np.ndarray, np.ndarray]:
         """(K,) each cycle's mean feature integrals over its policies and (K,) their standard deviation within
@@ -93,6 +94,11 @@ def feature_gaps(profile: dict, name: str, top: int = 3) -> list[tuple[str, floa
     z = {k: abs(opt[k] - close[k]) / spread[k] for k in FEATURE_NAMES if spread[k] > 1e-9}
     order = sorted(z, key=z.get, reverse=True)[:top]
     return [(k, opt[k], close[k], mean[k]) for k in order if z[k] > 0]
+
+
+def describe_gaps(profile: dict, name: str) -> str:
+    """:func:`feature_gaps` in words ("" where there are none): feature, optimal against closest (set mean)."""
+    return "; ".join(f"{k} {o:.3g} against {c:.3g} (set mean {m:.3g})" for k, o, c, m in feature_gaps(profile, name))
 
 
 def search(
@@ -155,13 +161,14 @@ def diagnose(
     )
     named = lambda v: dict(zip(FEATURE_NAMES, (float(x) for x in v), strict=True))  # noqa: E731
     set_mean, set_spread = ps.set_features()
+    best = {n: ps.optimal(w.as_array().astype(np.float64)) for n, w in ws.items()}
     return {
         "cycles": ps.n,
         "best_policy_distance": ps.best_distance(),
-        "optimal_distance": {n: ps.optimal_distance(w.as_array().astype(np.float64)) for n, w in ws.items()},
+        "optimal_distance": {n: ps.distance_of(i) for n, i in best.items()},
         "features": {
-            "closest_policy": named(ps.closest_features()),
-            "optimal": {n: named(ps.optimal_features(w.as_array().astype(np.float64))) for n, w in ws.items()},
+            "closest_policy": named(ps.features_of(ps.least(ps.d))),
+            "optimal": {n: named(ps.features_of(i)) for n, i in best.items()},
             "policy_set_mean": named(set_mean),
             "policy_set_spread": named(set_spread),
         },
