@@ -1,6 +1,6 @@
 """The planner's memory estimate against what it really takes: a fresh process builds one planner, plans one
-cycle and reports the memory it took (CUDA: the device memory pool in use; CPU: the growth of the resident set
-size), beside :func:`drive_irl.planner_warp.planner.estimate_bytes`.
+cycle and reports the memory it took (CUDA: the device memory pool in use; CPU: the growth of the resident
+anonymous memory), beside :func:`drive_irl.planner_warp.planner.estimate_bytes`.
 
 Usage: python -m drive_irl.benchmarks.memory BUDGET ACTIONS DEVICE   (one JSON line)"""
 
@@ -21,15 +21,28 @@ def _trim() -> None:
         pass
 
 
+def _no_huge_pages() -> None:
+    """Turn transparent huge pages off for this process (Linux's PR_SET_THP_DISABLE): where they are on for
+    every allocation, each array's resident memory rounds up to 2 MiB pages and the count says more than was
+    allocated."""
+    try:
+        ctypes.CDLL("libc.so.6").prctl(41, 1, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
 def _rss() -> int:
+    """The resident anonymous memory (the heap): file-backed pages, such as the parts of shared libraries a
+    first call touches, count in the whole resident set as the page cache allows and would make it noisy."""
     with open("/proc/self/status") as f:
         for line in f:
-            if line.startswith("VmRSS:"):
+            if line.startswith("RssAnon:"):
                 return int(line.split()[1]) * 1024
-    raise OSError("no VmRSS in /proc/self/status")
+    raise OSError("no RssAnon in /proc/self/status")
 
 
 def _measure(budget: int, actions: int, device: str) -> dict:
+    _no_huge_pages()
     import warp as wp
 
     from drive_irl.benchmarks.bench import _start, split_actions
@@ -66,7 +79,7 @@ def _measure(budget: int, actions: int, device: str) -> dict:
         "states": budget,
         "actions": actions,
         "device": str(dev),
-        "what": "device memory pool in use" if dev.is_cuda else "resident set size growth",
+        "what": "device memory pool in use" if dev.is_cuda else "resident anonymous memory growth",
         "estimate_mib": estimate / 2**20,
         "measured_mib": measured / 2**20,
         "estimate_over_measured": estimate / max(measured, 1),
