@@ -59,12 +59,12 @@ def _measure(budget: int, actions: int, device: str) -> dict:
     theta = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
     lon, lat = split_actions(actions)
     cfg = Config(PlannerConfig(budget=budget, actions_lon=lon, actions_lat=lat))
-    # A small planner first: the kernels are compiled or loaded and the host's one-time allocations made before
-    # the count starts (compiling frees much memory that later allocations would reuse unseen in the RSS),
-    # then the heap's free pages go back to the system.
-    small = Planner(Config(PlannerConfig(budget=64, actions_lon=4, actions_lat=4)), fmap, sc.stop_lines, device)
-    small.plan(_start(sc), theta, 10.0, 0, sc.demonstrations[0].odometry, trajectories=False)
-    del small
+    # The same planner once before the count: the kernels are compiled or loaded and every one-time allocation of
+    # the process made (compiling frees much memory that later allocations would reuse unseen), then the heap's
+    # free pages go back to the system.
+    first = Planner(cfg, fmap, sc.stop_lines, device)
+    first.plan(_start(sc), theta, 10.0, 0, sc.demonstrations[0].odometry, trajectories=False)
+    del first
     gc.collect()
     _trim()
     wp.synchronize_device(dev)
