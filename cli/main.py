@@ -368,6 +368,8 @@ def import_commonroad_cmd(
                 typer.echo(f"error: {e}", err=True)
                 cb(i + 1, len(files))
                 continue
+            for line in sc.meta.get("traffic_lights_left_out", []):
+                typer.echo(f"warning: {line}", err=True)
             usable = [dm for dm in sc.demonstrations if dm.odometry.duration_s > horizon]
             cycles = sum(len(cycle_times(dm, cfg)) for dm in usable)
             if usable:

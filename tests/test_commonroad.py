@@ -124,3 +124,99 @@ def test_a_file_with_max_speed_signs_keeps_them():
     sc = import_commonroad(SHARED / "data" / "commonroad" / "bsd" / "USA_Lanker-1_1_T-1.xml")
     assert {round(ln.speed_limit_mps, 4) for ln in sc.lanes} == {11.176, 13.4112}  # 25 and 30 mph lanelets
     assert sc.meta["speed_limit_source"].startswith("the file")
+
+
+def _shapes():
+    """Rectangle and circle classes of the installed commonroad-io (renamed in 2026.1)."""
+    try:
+        from commonroad.geometry.obstacle_shapes.circle_obstacle_shape import CircleObstacleShape as Circle
+        from commonroad.geometry.obstacle_shapes.rect_obstacle_shape import RectObstacleShape as Rect
+    except ImportError:
+        from commonroad.geometry.shape import Circle
+        from commonroad.geometry.shape import Rectangle as Rect
+    return (lambda length, width: Rect(length=length, width=width)), (lambda r: Circle(radius=r))
+
+
+def test_static_obstacles_other_road_users_and_traffic_lights_are_imported(tmp_path):
+    """A parked car and a road user without a track become obstacles (off the drivable area); a pedestrian and a
+    truck are vehicles of their own size but no demonstrations; a traffic light is a stop line red while it is."""
+    from commonroad.common.file_reader import CommonRoadFileReader
+    from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
+    from commonroad.common.util import FileFormat
+    from commonroad.prediction.prediction import TrajectoryPrediction
+    from commonroad.scenario.obstacle import DynamicObstacle, ObstacleType, StaticObstacle
+    from commonroad.scenario.state import CustomState, InitialState
+    from commonroad.scenario.traffic_light import (
+        TrafficLight,
+        TrafficLightCycle,
+        TrafficLightCycleElement,
+        TrafficLightState,
+    )
+    from commonroad.scenario.trajectory import Trajectory
+
+    from drive_irl.world.maps import bilinear
+    from drive_irl.world.scenario import read_scenario, write_scenario
+
+    rect, circle = _shapes()
+    cr, pps = CommonRoadFileReader(str(DATA / "USA_US101-4_1_T-1.xml")).open()
+    recorded = {f"vehicle-{o.obstacle_id}" for o in cr.dynamic_obstacles}
+    ll = cr.lanelet_network.find_lanelet_by_id(2)
+    c = ll.center_vertices[len(ll.center_vertices) // 2]
+    at = lambda p, k=0: InitialState(position=np.asarray(p, float), orientation=0.0, velocity=0.0, time_step=k)  # noqa: E731
+    cr.add_objects(StaticObstacle(cr.generate_object_id(), ObstacleType.PARKED_VEHICLE, rect(4.0, 2.0), at(c)))
+    cr.add_objects(DynamicObstacle(cr.generate_object_id(), ObstacleType.CAR, rect(4.0, 1.8), at(c + [0.0, 30.0])))
+
+    def mover(kind, shape, offset):
+        states = [
+            CustomState(position=c + offset + [0.5 * k, 0.0], orientation=0.0, velocity=5.0, time_step=k)
+            for k in range(1, 60)
+        ]
+        pred = TrajectoryPrediction(Trajectory(1, states), shape)
+        return DynamicObstacle(cr.generate_object_id(), kind, shape, at(c + offset), pred)
+
+    cr.add_objects(mover(ObstacleType.PEDESTRIAN, circle(0.4), np.array([0.0, 3.0])))
+    cr.add_objects(mover(ObstacleType.TRUCK, rect(12.0, 2.5), np.array([0.0, -6.0])))
+    cycle = [
+        TrafficLightCycleElement(TrafficLightState.GREEN, 150),
+        TrafficLightCycleElement(TrafficLightState.RED, 300),
+    ]
+    cr.add_objects(TrafficLight(cr.generate_object_id(), c, TrafficLightCycle(cycle)), lanelet_ids={2})
+    path = tmp_path / "USA_US101-4_1_T-1.xml"
+    CommonRoadFileWriter(cr, pps, "test", "test", "test", file_format=FileFormat.XML).write_to_file(
+        str(path), OverwriteExistingFile.ALWAYS
+    )
+    sc = import_commonroad(path)
+    assert sorted(o.id.split("-")[0] for o in sc.obstacles) == ["standing", "static"]
+    static = next(o for o in sc.obstacles if o.id.startswith("static"))
+    ext = static.polygon.max(axis=0) - static.polygon.min(axis=0)
+    assert ext == pytest.approx([4.0, 2.0], abs=1e-3)
+    fmap = rasterize(sc)
+    assert bilinear(fmap, np.array([c[0]]), np.array([c[1]]))[0, 7] < 0  # not drivable
+    sizes = {v.id: (v.length_m, v.width_m) for v in sc.vehicles}
+    demos = {d.id for d in sc.demonstrations}
+    others = [vid for vid in sizes if vid not in recorded]
+    assert sorted(sizes[v] for v in others) == [pytest.approx((0.8, 0.8)), pytest.approx((12.0, 2.5))]
+    assert not set(others) & demos and len(demos) >= 15
+    # the light: green for 15 s, then red for 30 s, again and again; no recorded car crosses it while red
+    (line,) = sc.stop_lines
+    assert line.red[0] == pytest.approx((15.0, 45.0)) and line.red[1][0] == pytest.approx(60.0)
+    assert sc.meta["traffic_lights_left_out"] == []
+    write_scenario(sc, tmp_path / "s.json")
+    back = read_scenario(tmp_path / "s.json")
+    assert len(back.stop_lines) == 1 and back.stop_lines[0].red == line.red and len(back.obstacles) == 2
+
+
+@pytest.mark.skipif(not SHARED.is_dir(), reason="../shared not present")
+def test_a_traffic_light_the_recorded_cars_cross_while_red_is_left_out_with_a_warning(tmp_path, capsys):
+    from drive_irl.world.commonroad_import import red_crossings
+
+    from .conftest import run_cli
+
+    path = SHARED / "data" / "commonroad" / "bsd" / "USA_Peach-4_8_T-1.xml"
+    sc = import_commonroad(path)
+    (note,) = sc.meta["traffic_lights_left_out"]
+    assert "traffic light 43920: 3 recorded cars cross its stop line while red" in note
+    assert sorted({ln.id.split("-")[1] for ln in sc.stop_lines}) == ["43918", "43919", "43921"]
+    assert all(ln.red and not red_crossings(ln, sc.vehicles, 0.0) for ln in sc.stop_lines)
+    code, _, err = run_cli(["import", "commonroad", path, "--out", tmp_path / "o"], capsys)
+    assert code == 0 and "warning: USA_Peach-4_8_T-1.xml: traffic light 43920" in err

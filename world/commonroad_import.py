@@ -1,7 +1,8 @@
 """CommonRoad XML import (optional extra ``commonroad``): lanelets become lanes and road edges, every recorded
-vehicle becomes a moving vehicle of the scenario (its real length and width, its smoothed track), and each one
-with a long enough track also a demonstration (of the same id: its own car is left out of its cycles). NGSIM
-jitter is smoothed before derivatives."""
+road user becomes a moving vehicle of the scenario (its real length and width, its smoothed track), and each car
+with a long enough track also a demonstration (of the same id: its own car is left out of its cycles); static
+obstacles (and road users without a track) become obstacles, traffic lights stop lines red while they are.
+NGSIM jitter is smoothed before derivatives."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from scipy.signal import savgol_filter
 from drive_irl.errors import InputError
 
 from .odometry import WHEELBASE_M, Odometry
-from .scenario import Demonstration, Lane, Scenario, Vehicle
+from .scenario import Demonstration, Lane, Obstacle, Scenario, StopLine, Vehicle, _approach_yaw
 
 
 def _smooth(z: np.ndarray, window: int) -> np.ndarray:
@@ -56,6 +57,148 @@ def track_to_odometry(
 
 
 MPH = 0.44704  # [m/s]
+
+DEMONSTRATOR_TYPES = ("CAR", "TAXI")
+"""CommonRoad obstacle types whose tracks are demonstrations: the planner models a passenger car. Every other
+road user (truck, bus, motorcycle, bicycle, pedestrian, ...) is a moving vehicle the planner avoids."""
+RED_STATES = ("RED", "RED_YELLOW")
+"""traffic-light states in which a line must not be crossed (yellow may be crossed: humans do)"""
+RED_GRACE_S = 1.0
+"""[s] a car crossing a line within this of its turning red is not running the light (the dilemma zone)"""
+RED_RUNNERS = 2
+"""a traffic light whose lines at least this many recorded cars cross while red is not the light the recording
+drove by: it is left out (a single car may run a red light)"""
+
+
+def _footprint(shape, x: float, y: float, yaw: float):
+    """The shapely geometry a CommonRoad obstacle shape covers at a pose (None where the installed commonroad-io
+    cannot place it): ``compute_occupancy`` (commonroad-io 2026) or ``rotate_translate_local`` (before)."""
+    try:
+        if hasattr(shape, "radius"):  # a circle (commonroad-io 2026.1's own outline of it has half its radius)
+            from shapely.geometry import Point
+
+            cx, cy = np.asarray(getattr(shape, "center", (0.0, 0.0)), float)
+            c, s = math.cos(yaw), math.sin(yaw)
+            return Point(x + c * cx - s * cy, y + s * cx + c * cy).buffer(float(shape.radius), 8)
+        if hasattr(shape, "compute_occupancy"):
+            from commonroad.scenario.state import InitialState
+
+            occ = shape.compute_occupancy(InitialState(time_step=0, position=np.array([x, y]), orientation=yaw))
+            return occ.shapely_object
+        return shape.rotate_translate_local(np.array([x, y]), yaw).shapely_object
+    except Exception:  # an unknown or degenerate shape: the caller falls back
+        return None
+
+
+def shape_size(shape) -> tuple[float, float]:
+    """(length, width) [m] of a road user's shape: the extent of what it covers at heading 0 along and across
+    its heading (a rectangle's own length and width, a circle's diameter); 4.5 x 1.8 m where it has none."""
+    g = _footprint(shape, 0.0, 0.0, 0.0)
+    if g is None or g.is_empty:
+        return 4.5, 1.8
+    x0, y0, x1, y1 = g.bounds
+    return float(x1 - x0), float(y1 - y0)
+
+
+def _outline_at(shape, x: float, y: float, yaw: float) -> np.ndarray | None:
+    """(n, 2) outline (convex hull) of what a shape covers at a pose, None without one."""
+    g = _footprint(shape, x, y, yaw)
+    if g is None or g.is_empty or g.area <= 0.0:
+        return None
+    pts = np.asarray(g.convex_hull.exterior.coords, dtype=np.float64)[:-1]
+    return pts if len(pts) >= 3 and np.all(np.isfinite(pts)) else None
+
+
+def _standing(ob, kind: str) -> list[Obstacle]:
+    """The obstacle a CommonRoad obstacle that does not move is (``kind``-ID), at its initial state; none where
+    it has no usable position or shape."""
+    st = ob.initial_state
+    pos = np.asarray(getattr(st, "position", (np.nan, np.nan)), float)
+    poly = None if pos.shape != (2,) else _outline_at(ob.obstacle_shape, *pos, float(st.orientation or 0.0))
+    return [] if poly is None else [Obstacle(f"{kind}-{ob.obstacle_id}", poly)]
+
+
+def _red_windows(light, dt: float, t_end: float) -> list[tuple[float, float]]:
+    """[s] the time windows in [0, t_end] in which a CommonRoad traffic light is red (RED_STATES)."""
+    if not getattr(light, "active", True) or light.traffic_light_cycle is None:
+        return []
+    steps = int(math.ceil(t_end / dt)) + 1
+    red = [light.get_state_at_time_step(k).name in RED_STATES for k in range(steps)]
+    windows, start = [], None
+    for k, r in enumerate(red + [False]):
+        if r and start is None:
+            start = k
+        elif not r and start is not None:
+            windows.append((round(start * dt, 6), round(min(k * dt, t_end), 6)))
+            start = None
+    return windows
+
+
+def red_crossings(line: StopLine, vehicles, grace_s: float = RED_GRACE_S) -> list[tuple[str, float]]:
+    """(vehicle id, time) of every recorded vehicle that crosses ``line`` in its direction of travel while red,
+    more than ``grace_s`` after it turned red."""
+    a, b = line.points
+    d = b - a
+    n = np.array([-d[1], d[0]])
+    ahead = np.array([math.cos(line.approach_yaw), math.sin(line.approach_yaw)])
+    if n @ ahead < 0:
+        n = -n
+    found = []
+    for v in vehicles:
+        tr = v.track
+        p = np.stack([tr.x, tr.y], axis=1)
+        side = (p - a) @ n
+        along = ((p - a) @ d) / max(float(d @ d), 1e-9)
+        k = np.nonzero((side[:-1] < 0) & (side[1:] >= 0))[0]
+        for i in k:
+            t = float(tr.t[i])
+            heading = np.array([math.cos(tr.yaw[i]), math.sin(tr.yaw[i])])
+            if not (-0.25 <= along[i] <= 1.25) or heading @ ahead < 0.7:
+                continue
+            if any(w0 + grace_s < t <= w1 for w0, w1 in line.red):
+                found.append((v.id, t))
+                break
+    return found
+
+
+def traffic_light_lines(cr, lanes, vehicles, dt: float, t_end: float, path: Path) -> tuple[list[StopLine], list[str]]:
+    """Stop lines of the scenario's traffic lights (a lanelet's stop line, else its end, red in the windows its
+    lights are red), and a line of text for each light left out because the recording does not follow it
+    (:data:`RED_RUNNERS` recorded cars cross its lines while red)."""
+    net = cr.lanelet_network
+    lights = {tl.traffic_light_id: tl for tl in net.traffic_lights}
+    per_light: dict[int, list[StopLine]] = {}
+    for ll in net.lanelets:
+        for lid in sorted(ll.traffic_lights or ()):
+            if lid not in lights:
+                continue
+            red = _red_windows(lights[lid], dt, t_end)
+            if not red:
+                continue
+            sl = getattr(ll, "stop_line", None)
+            if sl is not None and sl.start is not None and sl.end is not None:
+                pts = np.array([sl.start, sl.end], dtype=np.float64)
+            else:
+                pts = np.array([ll.left_vertices[-1], ll.right_vertices[-1]], dtype=np.float64)
+            if not np.all(np.isfinite(pts)) or np.linalg.norm(pts[1] - pts[0]) < 0.1:
+                continue
+            line = StopLine(f"light-{lid}-lanelet-{ll.lanelet_id}", pts, tuple(red), _approach_yaw(pts, lanes))
+            per_light.setdefault(lid, []).append(line)
+    kept, left_out = [], []
+    for lid, lines in sorted(per_light.items()):
+        runners: dict[str, float] = {}
+        for line in lines:
+            for vid, t in red_crossings(line, vehicles):
+                runners.setdefault(vid, t)
+        if len(runners) >= RED_RUNNERS:
+            shown = ", ".join(f"{vid} at {t:.1f} s" for vid, t in sorted(runners.items(), key=lambda r: r[1])[:3])
+            left_out.append(
+                f"{path.name}: traffic light {lid}: {len(runners)} recorded cars cross its stop line while red "
+                f"({shown}); the recording does not follow it, left out"
+            )
+        else:
+            kept += lines
+    return kept, left_out
 
 
 def location_speed_limits() -> dict[str, dict]:
@@ -133,11 +276,14 @@ def import_commonroad(
     net = cr.lanelet_network
     if not net.lanelets:
         raise InputError("the scenario has no lanelets", p)
-    demos, vehicles = [], []
+    demos, vehicles, obstacles = [], [], []
+    for ob in sorted(cr.static_obstacles, key=lambda o: o.obstacle_id):
+        obstacles += _standing(ob, "static")
     for ob in sorted(cr.dynamic_obstacles, key=lambda o: o.obstacle_id):
         traj = getattr(ob.prediction, "trajectory", None)  # None for a parked car without a prediction
         states = [ob.initial_state] + list(getattr(traj, "state_list", []) or [])
-        if len(states) < 2:
+        if len(states) < 2:  # a road user without a track stands where it is
+            obstacles += _standing(ob, "standing")
             continue
         t = np.array([s.time_step * dt for s in states], dtype=np.float64)
         pos = np.array([s.position for s in states], dtype=np.float64)
@@ -152,11 +298,11 @@ def import_commonroad(
         if len(t) < 2:
             continue
         odo = track_to_odometry(t, pos[:, 0], pos[:, 1], yaw, np.abs(v), dt, f"{p.name}: vehicle {ob.obstacle_id}")
-        length = float(getattr(ob.obstacle_shape, "length", 4.5) or 4.5)
-        width = float(getattr(ob.obstacle_shape, "width", 1.8) or 1.8)
+        length, width = shape_size(ob.obstacle_shape)
         vid = f"vehicle-{ob.obstacle_id}"
-        vehicles.append(Vehicle(vid, float(np.clip(length, 0.5, 30.0)), float(np.clip(width, 0.3, 5.0)), odo))
-        if len(t) >= 3 and t[-1] - t[0] >= min_duration_s:
+        vehicles.append(Vehicle(vid, float(np.clip(length, 0.3, 30.0)), float(np.clip(width, 0.3, 5.0)), odo))
+        car = getattr(ob.obstacle_type, "name", "CAR") in DEMONSTRATOR_TYPES
+        if car and len(t) >= 3 and t[-1] - t[0] >= min_duration_s:
             demos.append(Demonstration(vid, odo, "ngsim"))
     if max_demos is not None:
         demos = demos[:max_demos]
@@ -199,10 +345,14 @@ def import_commonroad(
         )
         for ln in lanes
     ]
+    t_end = max([float(vh.track.t[-1]) for vh in vehicles] + [0.0]) + 60.0
+    stops, left_out = traffic_light_lines(cr, tuple(lanes), vehicles, dt, t_end, p)
     return Scenario(
         str(cr.scenario_id),
         tuple(lanes),
         tuple(edges),
+        stop_lines=tuple(stops),
+        obstacles=tuple(obstacles),
         demonstrations=tuple(demos),
         vehicles=tuple(vehicles),
         meta={
@@ -213,5 +363,6 @@ def import_commonroad(
             "speed_limit_mps": sorted(set(limits.values())),
             "speed_limit_source": source,
             "recorded_vehicles": len(cr.dynamic_obstacles),
+            "traffic_lights_left_out": left_out,
         },
     )

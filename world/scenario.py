@@ -293,7 +293,7 @@ def _vehicle(d: Any, src: object, key: str, base: Path | None) -> Vehicle:
     if "id" not in d:
         raise InputError("missing 'id'", src, key)
     vid = _id(d, src, key, key)
-    length = _num(d, "length_m", src, f"{key} ({vid})", None, 0.5, 30.0)
+    length = _num(d, "length_m", src, f"{key} ({vid})", None, 0.3, 30.0)
     width = _num(d, "width_m", src, f"{key} ({vid})", None, 0.3, 5.0)
     return Vehicle(vid, length, width, _track(d, src, f"{key} ({vid})", base, "track"))
 
