@@ -440,6 +440,15 @@ def plan_cmd(
     ] = None,
     period: Annotated[float | None, typer.Option("--period", min=0.01, max=5.0, help="MPC period [s].")] = None,
     figure_cycle: Annotated[int | None, typer.Option("--figure-cycle", min=0, help="Cycle drawn in plan.png.")] = None,
+    demo: Annotated[
+        str | None,
+        typer.Option(
+            "--demo",
+            metavar="ID",
+            help="Start from this demonstration's first state, its recorded car out of the traffic (default: the "
+            "first).",
+        ),
+    ] = None,
     config: ConfigOpt = None,
 ):
     """Drive a scenario closed-loop (model-predictive control) with a reward function. Plans at the paper's scale
@@ -454,6 +463,13 @@ def plan_cmd(
     cfg = _load_cfg(config)
     w = _load_weights(weights)
     sc = read_scenario(scenario)
+    if demo is not None:  # the chosen demonstration first: the drive starts from it
+        ids = [dm.id for dm in sc.demonstrations]
+        if demo not in ids:
+            shown = ", ".join(ids[:8]) + (", ..." if len(ids) > 8 else "")
+            raise InputError(f"no demonstration {demo!r} in {scenario}; it has {shown or 'none'}", key="--demo")
+        first = sc.demonstrations[ids.index(demo)]
+        sc = dataclasses.replace(sc, demonstrations=(first, *(dm for dm in sc.demonstrations if dm.id != demo)))
     d = _out_dir(out)
     fmap = RoadMap(sc, cfg.features)
     # closed loop: a follower that hits the ego counts (the ego could have moved away)
@@ -475,6 +491,9 @@ def plan_cmd(
         finally:
             frames.close()
         bar(total, total)
+    if res.agents is not None:  # the reactive vehicles where they drove (the ego's own recorded car as it was)
+        driven = {v.id: v for v in res.agents.driven()}
+        sc = dataclasses.replace(sc, vehicles=tuple(driven.get(v.id, v) for v in sc.vehicles))
     write_scenario(sc, d / "scenario.json")  # what drive-irl render draws the frames on
     s = _write_plan_outputs(d, res, cfg, str(planner.device), sc, fmap)
     typer.echo(
@@ -486,6 +505,11 @@ def plan_cmd(
         + (
             f"{s['vehicle_collision_cycles']} vehicle collisions, min gap {_fmt(s['min_gap_m'], 'm')}, "
             f"min headway {_fmt(s['min_thw_s'], 's')}, "
+            + (
+                f"{s['agents_held_back']} vehicles held back (at most {s['max_agent_delay_s']:.1f} s), "
+                if "agents_held_back" in s
+                else ""
+            )
             if sc.vehicles
             else ""
         )

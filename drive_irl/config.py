@@ -143,6 +143,22 @@ class TrafficConfig:
             "constant_velocity: from its pose at the cycle start",
         },
     )
+    agents: str = field(
+        default="log",
+        metadata={
+            "unit": "",
+            "min": None,
+            "max": None,
+            "choices": ("log", "idm"),
+            "doc": "how the other vehicles move in closed-loop plan: log: on their recorded tracks (constant velocity "
+            "beyond the end), whatever the ego does; idm: each replays its track, held back by the intelligent driver "
+            "model behind the ego, or behind a vehicle held back more than itself, on its path (world/agents.py)",
+        },
+    )
+    agent_time_gap_s: float = _f(1.0, "s", 0.1, 5.0, "agents = idm: the time gap an agent keeps behind the ego")
+    agent_min_gap_m: float = _f(2.0, "m", 0.0, 20.0, "agents = idm: the gap an agent keeps at standstill")
+    agent_accel_mps2: float = _f(1.5, "m/s^2", 0.1, 10.0, "agents = idm: an agent's acceleration back to its replay")
+    agent_decel_mps2: float = _f(2.0, "m/s^2", 0.1, 10.0, "agents = idm: an agent's comfortable deceleration")
     max_vehicles: int = _f(32, "", 0, 256, "the vehicles nearest the ego within the horizon's reach, at most")
     margin_m: float = _f(
         0.1, "m", 0.0, 5.0, "both boxes grow by this for the collision check (NGSIM drivers keep little more)"

@@ -13,6 +13,7 @@ import numpy as np
 
 from drive_irl.config import Config
 from drive_irl.layout import CH_DRIVABLE
+from drive_irl.world.agents import ReactiveTraffic
 from drive_irl.world.maps import FeatureMap, RoadMap
 from drive_irl.world.scenario import Scenario
 from drive_irl.world.traffic import TrafficInputs, VehicleIndex, gaps, overlapping_at, traffic_inputs
@@ -40,6 +41,8 @@ class ClosedLoopResult:
     reached_end: bool = False
     stopped: str = ""
     """why the drive ended: 'end of the road', 'left the map', 'no progress', 'cycle limit', 'interrupted'"""
+    agents: ReactiveTraffic | None = None
+    """the other vehicles as they drove, with ``[traffic] agents = "idm"``"""
 
     def trajectory(self) -> np.ndarray:
         return np.asarray(self.rows, dtype=np.float64).reshape(-1, 7)
@@ -185,12 +188,18 @@ def drive_closed_loop(
     ends: list[tuple[float, float]] = [(state["x"], state["y"])]
     ego_id = sc.demonstrations[0].id if sc.demonstrations else None  # its own recorded car is not traffic
     index = VehicleIndex(sc.vehicles, cfg.planner.horizon_s) if sc.vehicles else None
+    agents = ReactiveTraffic(sc.vehicles, cfg, ego_id) if sc.vehicles and cfg.traffic.agents == "idm" else None
+    res.agents = agents
     plan: dict[str, np.ndarray] | None = None  # the last selected policy's sub-step states, from its cycle at plan_t
     plan_t = t
     try:
         for c in range(max_cycles):
             t_wall = time.perf_counter()
-            traffic = traffic_inputs(sc.vehicles, state, t, cfg, exclude=ego_id, index=index) if sc.vehicles else None
+            traffic = None
+            if agents is not None:  # the reactive agents as they are now
+                traffic = traffic_inputs(agents.vehicles(t), state, t, cfg, exclude=ego_id)
+            elif sc.vehicles:
+                traffic = traffic_inputs(sc.vehicles, state, t, cfg, exclude=ego_id, index=index)
             # (with [traffic] max_vehicles = 0 the planner sees none; the metrics still count what it hits)
             ps = planner.plan(state, weights, t0=t, cycle=c, traffic=traffic)
             ms = (time.perf_counter() - t_wall) * 1e3
@@ -216,8 +225,11 @@ def drive_closed_loop(
                     kept_xy=node_path(rest, cfg) if kept else None,
                 )
             hits, gap, thw = [], math.inf, math.inf
-            if sc.vehicles:  # every vehicle at the period's sample times, in one call
-                here = index.poses_at(t + seg["t"][1:].astype(np.float64), exclude=ego_id)
+            if sc.vehicles:  # every vehicle at the period's sample times, in one call (agents: as they react)
+                if agents is not None:
+                    here = agents.advance(t, seg)
+                else:
+                    here = index.poses_at(t + seg["t"][1:].astype(np.float64), exclude=ego_id)
                 for i in range(1, len(seg["t"])):
                     pose = {k: float(seg[k][i]) for k in STATE_KEYS}
                     ts = t + float(seg["t"][i])
@@ -300,7 +312,12 @@ def summarize(res: ClosedLoopResult, cfg: Config, device: str) -> dict:
         "reached_end": res.reached_end,
         "interrupted": res.interrupted,
         "stopped": res.stopped,
+        "agents": cfg.traffic.agents,
     }
+    if res.agents is not None:
+        delays = [ag.tau for ag in res.agents.agents]
+        out["agents_held_back"] = int(sum(d > 0.0 for d in delays))
+        out["max_agent_delay_s"] = round(max(delays, default=0.0), 3)
     if len(traj) > 3:
         t, v, a, d = traj[:, 0], traj[:, 4], traj[:, 5], traj[:, 6]
         dt = np.maximum(np.diff(t), 1e-9)

@@ -14,7 +14,7 @@ from drive_irl.config import DriverStyle, VehicleConfig
 
 from .driver import as_demonstration
 from .scenario import Demonstration, Scenario
-from .traffic import VehicleIndex
+from .traffic import VehicleIndex, idm_acceleration
 
 IDM_DELTA = 4.0  # the IDM's free-road exponent
 LANE_CHANGE_S = 4.0  # [s] duration of a lane change
@@ -23,11 +23,7 @@ SAFE_DECEL_MPS2 = 2.0  # [m/s^2] a change may make the new follower brake at mos
 
 def _idm(v: float, v_des: float, gap: float, v_lead: float, style: DriverStyle) -> float:
     a, b = style.accel_comfort_mps2, style.decel_comfort_mps2
-    acc = a * (1.0 - (max(v, 0.0) / max(v_des, 0.5)) ** IDM_DELTA)
-    if math.isfinite(gap):
-        s_star = style.min_gap_m + max(v * style.time_gap_s + v * (v - v_lead) / (2 * math.sqrt(a * b)), 0.0)
-        acc -= a * (s_star / max(gap, 0.1)) ** 2
-    return acc
+    return idm_acceleration(v, v_des, gap, v_lead, a, b, style.time_gap_s, style.min_gap_m, IDM_DELTA)
 
 
 def _nearest(others, lateral: float, s: float, length: float, behind: bool = False) -> tuple[float, float]:

@@ -57,6 +57,27 @@ class TrafficInputs:
         return len(self.ids)
 
 
+def idm_acceleration(
+    v: float,
+    v_des: float,
+    gap: float,
+    v_lead: float,
+    accel: float,
+    decel: float,
+    time_gap: float,
+    min_gap: float,
+    delta: float = 4.0,
+) -> float:
+    """The intelligent driver model's acceleration [m/s^2] at speed v towards v_des [m/s] behind a leader ``gap``
+    [m] ahead (bumper to bumper, inf for none) driving at v_lead, with comfortable acceleration and deceleration,
+    time gap [s] and standstill gap [m] (Treiber, Hennecke and Helbing 2000)."""
+    acc = accel * (1.0 - (max(v, 0.0) / max(v_des, 0.5)) ** delta)
+    if math.isfinite(gap):
+        s_star = min_gap + max(v * time_gap + v * (v - v_lead) / (2 * math.sqrt(accel * decel)), 0.0)
+        acc -= accel * (s_star / max(gap, 0.1)) ** 2
+    return acc
+
+
 def substep_times(t0: float, cfg: Config) -> np.ndarray:
     """The H n_sub sub-step end times of a cycle starting at t0 (the times the odometry is sampled at)."""
     pc = cfg.planner
