@@ -18,7 +18,7 @@ from scipy.signal import savgol_filter
 from drive_irl.errors import InputError
 
 from .odometry import WHEELBASE_M, Odometry
-from .scenario import Demonstration, Lane, Obstacle, Scenario, StopLine, Vehicle, _approach_yaw
+from .scenario import Demonstration, Lane, Obstacle, Scenario, StopLine, Vehicle, approach_yaw
 
 
 def _smooth(z: np.ndarray, window: int) -> np.ndarray:
@@ -182,7 +182,7 @@ def traffic_light_lines(cr, lanes, vehicles, dt: float, t_end: float, path: Path
                 pts = np.array([ll.left_vertices[-1], ll.right_vertices[-1]], dtype=np.float64)
             if not np.all(np.isfinite(pts)) or np.linalg.norm(pts[1] - pts[0]) < 0.1:
                 continue
-            line = StopLine(f"light-{lid}-lanelet-{ll.lanelet_id}", pts, tuple(red), _approach_yaw(pts, lanes))
+            line = StopLine(f"light-{lid}-lanelet-{ll.lanelet_id}", pts, tuple(red), approach_yaw(pts, lanes))
             per_light.setdefault(lid, []).append(line)
     kept, left_out = [], []
     for lid, lines in sorted(per_light.items()):

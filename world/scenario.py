@@ -364,7 +364,7 @@ def scenario_from_dict(data: Any, src: object = "<scenario>", base: Path | None 
             ):
                 raise InputError("each red window is [t_start, t_end] with t_start <= t_end", src, f"{k}.red[{j}]")
             red.append((float(win[0]), float(win[1])))
-        stops.append(StopLine(str(s.get("id", i)), pts, tuple(red), _approach_yaw(pts, lanes)))
+        stops.append(StopLine(str(s.get("id", i)), pts, tuple(red), approach_yaw(pts, lanes)))
     obstacles = []
     for i, o in enumerate(_list(data, "obstacles", src)):
         _check_keys(o, {"id", "polygon"}, src, f"obstacles[{i}]")
@@ -400,7 +400,7 @@ def _list(data: dict, name: str, src: object) -> list:
     return v
 
 
-def _approach_yaw(pts: np.ndarray, lanes: tuple[Lane, ...]) -> float:
+def approach_yaw(pts: np.ndarray, lanes: tuple[Lane, ...]) -> float:
     mid = pts.mean(axis=0)
     best, yaw = math.inf, 0.0
     for ln in lanes:
