@@ -368,7 +368,7 @@ def import_commonroad_cmd(
                 typer.echo(f"error: {e}", err=True)
                 cb(i + 1, len(files))
                 continue
-            for line in sc.meta.get("traffic_lights_left_out", []):
+            for line in sc.meta.get("import_warnings", []):
                 typer.echo(f"warning: {line}", err=True)
             usable = [dm for dm in sc.demonstrations if dm.odometry.duration_s > horizon]
             cycles = sum(len(cycle_times(dm, cfg)) for dm in usable)
@@ -379,7 +379,7 @@ def import_commonroad_cmd(
                 typer.echo(
                     f"warning: {f}: no recorded car longer than the {horizon:g} s horizon; not written", err=True
                 )
-            rows.append((f.name, sc.meta.get("recorded_vehicles", len(sc.demonstrations)), len(usable), cycles))
+            rows.append((f.name, sc.meta.get("recorded_cars", len(sc.demonstrations)), len(usable), cycles))
             cb(i + 1, len(files))
     width = max([len("file"), *(len(r[0]) for r in rows)])
     typer.echo(f"{'file':<{width}}  {'cars':>5}  {'usable':>6}  {'cycles':>7}")

@@ -1,4 +1,5 @@
 import concurrent.futures as cf
+import math
 import multiprocessing as mp
 import tarfile
 
@@ -200,10 +201,62 @@ def test_static_obstacles_other_road_users_and_traffic_lights_are_imported(tmp_p
     # the light: green for 15 s, then red for 30 s, again and again; no recorded car crosses it while red
     (line,) = sc.stop_lines
     assert line.red[0] == pytest.approx((15.0, 45.0)) and line.red[1][0] == pytest.approx(60.0)
-    assert sc.meta["traffic_lights_left_out"] == []
+    assert sc.meta["import_warnings"] == []
     write_scenario(sc, tmp_path / "s.json")
     back = read_scenario(tmp_path / "s.json")
     assert len(back.stop_lines) == 1 and back.stop_lines[0].red == line.red and len(back.obstacles) == 2
+
+
+def test_road_users_of_any_state_type_are_imported(tmp_path, capsys):
+    """A pedestrian of point-mass states (velocity components, no heading) and a bicycle of states with only a
+    position get their speed and heading from the states or the motion; one whose states have no exact
+    position is left out with a warning."""
+    from commonroad.common.file_reader import CommonRoadFileReader
+    from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
+    from commonroad.common.util import FileFormat
+    from commonroad.prediction.prediction import TrajectoryPrediction
+    from commonroad.scenario.obstacle import DynamicObstacle, ObstacleType
+    from commonroad.scenario.state import CustomState, InitialState, PMState
+    from commonroad.scenario.trajectory import Trajectory
+
+    rect, circle = _shapes()
+    cr, pps = CommonRoadFileReader(str(DATA / "USA_US101-4_1_T-1.xml")).open()
+    c = np.array([10.0, 5.0])
+
+    def user(kind, shape, states):
+        init = InitialState(position=states[0].position - [0.1, 0.0], orientation=0.0, velocity=3.0, time_step=0)
+        pred = TrajectoryPrediction(Trajectory(1, states), shape)
+        oid = cr.generate_object_id()
+        cr.add_objects(DynamicObstacle(oid, kind, shape, init, pred))
+        return f"vehicle-{oid}"
+
+    walker = user(
+        ObstacleType.PEDESTRIAN,
+        circle(0.3),
+        [PMState(position=c + [0.3 * k, 0.4 * k], velocity=3.0, velocity_y=4.0, time_step=k) for k in range(1, 40)],
+    )
+    cyclist = user(
+        ObstacleType.BICYCLE,
+        rect(1.8, 0.6),
+        [CustomState(position=c + [0.0, 0.5 * k], time_step=k) for k in range(1, 40)],
+    )
+    path = tmp_path / "USA_US101-4_1_T-1.xml"
+    CommonRoadFileWriter(cr, pps, "test", "test", "test", file_format=FileFormat.XML).write_to_file(
+        str(path), OverwriteExistingFile.ALWAYS
+    )
+    sc = import_commonroad(path)
+    v = {x.id: x for x in sc.vehicles}
+    assert v[walker].track.v[10:-5] == pytest.approx(5.0, abs=1e-6)  # |(3, 4)| m/s
+    assert v[walker].track.yaw[10:-5] == pytest.approx(math.atan2(4.0, 3.0), abs=3e-3)  # from the motion
+    assert v[cyclist].track.v[10:-5] == pytest.approx(5.0, abs=1e-3)  # 0.5 m a 0.1 s step
+    assert v[cyclist].track.yaw[10:-5] == pytest.approx(math.pi / 2, abs=3e-3)
+    assert (v[cyclist].length_m, v[cyclist].width_m) == pytest.approx((1.8, 0.6))
+    assert walker not in {d.id for d in sc.demonstrations} and sc.meta["recorded_cars"] == 22
+    assert sc.meta["import_warnings"] == []
+    # a road user whose states carry no exact position (set-valued, as a set-based prediction's)
+    from drive_irl.world.commonroad_import import _track_arrays
+
+    assert _track_arrays([CustomState(position=rect(1.0, 1.0), time_step=k) for k in range(5)], 0.1) is None
 
 
 @pytest.mark.skipif(not SHARED.is_dir(), reason="../shared not present")
@@ -214,7 +267,7 @@ def test_a_traffic_light_the_recorded_cars_cross_while_red_is_left_out_with_a_wa
 
     path = SHARED / "data" / "commonroad" / "bsd" / "USA_Peach-4_8_T-1.xml"
     sc = import_commonroad(path)
-    (note,) = sc.meta["traffic_lights_left_out"]
+    (note,) = sc.meta["import_warnings"]
     assert "traffic light 43920: 3 recorded cars cross its stop line while red" in note
     assert sorted({ln.id.split("-")[1] for ln in sc.stop_lines}) == ["43918", "43919", "43921"]
     assert all(ln.red and not red_crossings(ln, sc.vehicles, 0.0) for ln in sc.stop_lines)

@@ -118,6 +118,46 @@ def _standing(ob, kind: str) -> list[Obstacle]:
     return [] if poly is None else [Obstacle(f"{kind}-{ob.obstacle_id}", poly)]
 
 
+def _is_car(ob) -> bool:
+    return getattr(ob.obstacle_type, "name", "CAR") in DEMONSTRATOR_TYPES
+
+
+def _exact(value) -> float:
+    """A state attribute as a float (NaN where it is missing or set-valued, e.g. an interval)."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _track_arrays(states, dt: float):
+    """t, positions (n, 2), heading and speed of a road user's states, sorted by time, one per time step; None
+    without two exact positions. Any state type: a point-mass state's speed is the norm of its velocity
+    components, and a heading or speed a state does not hold comes from the motion between positions."""
+    rows = []
+    for st in states:
+        try:  # a set-valued position (a shape) is no exact one
+            pos = np.asarray(getattr(st, "position", None), dtype=np.float64).reshape(2)
+        except (TypeError, ValueError):
+            continue
+        vel = _exact(getattr(st, "velocity", None))
+        if "velocity_y" in getattr(st, "attributes", ()):  # a point-mass state: velocity components
+            vel = math.hypot(vel, _exact(st.velocity_y))
+        rows.append((_exact(getattr(st, "time_step", None)) * dt, *pos, _exact(getattr(st, "orientation", None)), vel))
+    r = np.array([row for row in rows if np.all(np.isfinite(row[:3]))], dtype=np.float64).reshape(-1, 5)
+    r = r[np.argsort(r[:, 0], kind="stable")]
+    r = r[np.concatenate([[True], np.diff(r[:, 0]) > 0])] if len(r) else r
+    if len(r) < 2:
+        return None
+    t, pos = r[:, 0], r[:, 1:3]
+    vx, vy = np.gradient(pos[:, 0], t), np.gradient(pos[:, 1], t)
+    yaw, v = r[:, 3], r[:, 4]
+    moving = np.unwrap(np.arctan2(vy, vx))
+    yaw = np.where(np.isfinite(yaw), yaw, moving)
+    v = np.where(np.isfinite(v), np.abs(v), np.hypot(vx, vy))
+    return t, pos, yaw, v
+
+
 def _red_windows(light, dt: float, t_end: float) -> list[tuple[float, float]]:
     """[s] the time windows in [0, t_end] in which a CommonRoad traffic light is red (RED_STATES)."""
     if not getattr(light, "active", True) or light.traffic_light_cycle is None:
@@ -276,7 +316,7 @@ def import_commonroad(
     net = cr.lanelet_network
     if not net.lanelets:
         raise InputError("the scenario has no lanelets", p)
-    demos, vehicles, obstacles = [], [], []
+    demos, vehicles, obstacles, notes = [], [], [], []
     for ob in sorted(cr.static_obstacles, key=lambda o: o.obstacle_id):
         obstacles += _standing(ob, "static")
     for ob in sorted(cr.dynamic_obstacles, key=lambda o: o.obstacle_id):
@@ -285,24 +325,16 @@ def import_commonroad(
         if len(states) < 2:  # a road user without a track stands where it is
             obstacles += _standing(ob, "standing")
             continue
-        t = np.array([s.time_step * dt for s in states], dtype=np.float64)
-        pos = np.array([s.position for s in states], dtype=np.float64)
-        yaw = np.array([float(s.orientation) for s in states])
-        v = np.array([float(getattr(s, "velocity", 0.0) or 0.0) for s in states])
-        order = np.argsort(t)
-        t, pos, yaw, v = t[order], pos[order], yaw[order], v[order]
-        keep = np.concatenate([[True], np.diff(t) > 0])
-        t, pos, yaw, v = t[keep], pos[keep], yaw[keep], v[keep]
-        if not np.all(np.isfinite(pos)) or not np.all(np.isfinite(v)):
+        arrays = _track_arrays(states, dt)
+        if arrays is None:
+            notes.append(f"{p.name}: road user {ob.obstacle_id}: its states hold no usable exact position; left out")
             continue
-        if len(t) < 2:
-            continue
+        t, pos, yaw, v = arrays
         odo = track_to_odometry(t, pos[:, 0], pos[:, 1], yaw, np.abs(v), dt, f"{p.name}: vehicle {ob.obstacle_id}")
         length, width = shape_size(ob.obstacle_shape)
         vid = f"vehicle-{ob.obstacle_id}"
         vehicles.append(Vehicle(vid, float(np.clip(length, 0.3, 30.0)), float(np.clip(width, 0.3, 5.0)), odo))
-        car = getattr(ob.obstacle_type, "name", "CAR") in DEMONSTRATOR_TYPES
-        if car and len(t) >= 3 and t[-1] - t[0] >= min_duration_s:
+        if _is_car(ob) and len(t) >= 3 and t[-1] - t[0] >= min_duration_s:
             demos.append(Demonstration(vid, odo, "ngsim"))
     if max_demos is not None:
         demos = demos[:max_demos]
@@ -347,6 +379,7 @@ def import_commonroad(
     ]
     t_end = max([float(vh.track.t[-1]) for vh in vehicles] + [0.0]) + 60.0
     stops, left_out = traffic_light_lines(cr, tuple(lanes), vehicles, dt, t_end, p)
+    notes += left_out
     return Scenario(
         str(cr.scenario_id),
         tuple(lanes),
@@ -363,6 +396,9 @@ def import_commonroad(
             "speed_limit_mps": sorted(set(limits.values())),
             "speed_limit_source": source,
             "recorded_vehicles": len(cr.dynamic_obstacles),
-            "traffic_lights_left_out": left_out,
+            "recorded_cars": sum(
+                getattr(o.obstacle_type, "name", "CAR") in DEMONSTRATOR_TYPES for o in cr.dynamic_obstacles
+            ),
+            "import_warnings": notes,
         },
     )
