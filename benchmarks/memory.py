@@ -1,6 +1,7 @@
-"""The planner's memory estimate against what it really takes: a fresh process builds one planner, plans one
-cycle and reports the memory it took (CUDA: the device memory pool in use; CPU: the growth of the resident
-anonymous memory), beside :func:`drive_irl.planner_warp.planner.estimate_bytes`.
+"""The planner's memory estimate against what it really takes: a fresh process builds a planner, plans one cycle and
+reports the memory it took (the median of three such planners, one after the other) (CUDA: the device memory pool
+in use; CPU: the growth of the resident anonymous memory), beside
+:func:`drive_irl.planner_warp.planner.estimate_bytes`.
 
 Usage: python -m drive_irl.benchmarks.memory BUDGET ACTIONS DEVICE   (one JSON line)"""
 
@@ -11,6 +12,11 @@ import gc
 import json
 import subprocess
 import sys
+
+import numpy as np
+
+REPEATS = 3
+"""planners counted, one after the other, in one measurement"""
 
 
 def _trim() -> None:
@@ -65,15 +71,21 @@ def _measure(budget: int, actions: int, device: str) -> dict:
     first = Planner(cfg, fmap, sc.stop_lines, device)
     first.plan(_start(sc), theta, 10.0, 0, sc.demonstrations[0].odometry, trajectories=False)
     del first
-    gc.collect()
-    _trim()
-    wp.synchronize_device(dev)
     used = (lambda: wp.get_mempool_used_mem_current(dev)) if dev.is_cuda else _rss
-    before = used()
-    pl = Planner(cfg, fmap, sc.stop_lines, device)
-    pl.plan(_start(sc), theta, 10.0, 0, sc.demonstrations[0].odometry, trajectories=False)
-    wp.synchronize_device(dev)
-    measured = used() - before
+    # then REPEATS planners one after the other, each counted from a trimmed heap: the median of their counts
+    # (the system's own bookkeeping, a page the allocator keeps or another thread's, can disturb one count)
+    counts = []
+    for _ in range(REPEATS):
+        gc.collect()
+        _trim()
+        wp.synchronize_device(dev)
+        before = used()
+        pl = Planner(cfg, fmap, sc.stop_lines, device)
+        pl.plan(_start(sc), theta, 10.0, 0, sc.demonstrations[0].odometry, trajectories=False)
+        wp.synchronize_device(dev)
+        counts.append(used() - before)
+        del pl
+    measured = float(np.median(counts))
     estimate = estimate_bytes(cfg, fmap.data.shape[0] * fmap.data.shape[1])
     return {
         "states": budget,
@@ -83,6 +95,7 @@ def _measure(budget: int, actions: int, device: str) -> dict:
         "estimate_mib": estimate / 2**20,
         "measured_mib": measured / 2**20,
         "estimate_over_measured": estimate / max(measured, 1),
+        "counts_mib": [c / 2**20 for c in counts],
     }
 
 

@@ -197,7 +197,7 @@ def drive_closed_loop(
             t_wall = time.perf_counter()
             traffic = None
             if agents is not None:  # the reactive agents as they are now
-                traffic = traffic_inputs(agents.vehicles(t), state, t, cfg, exclude=ego_id)
+                traffic = agents.inputs(state, t)
             elif sc.vehicles:
                 traffic = traffic_inputs(sc.vehicles, state, t, cfg, exclude=ego_id, index=index)
             # (with [traffic] max_vehicles = 0 the planner sees none; the metrics still count what it hits)
@@ -224,10 +224,12 @@ def drive_closed_loop(
                     scenario=sc.id,
                     kept_xy=node_path(rest, cfg) if kept else None,
                 )
-            hits, gap, thw = [], math.inf, math.inf
+            hits, gap, thw, agents_ms = [], math.inf, math.inf, None
             if sc.vehicles:  # every vehicle at the period's sample times, in one call (agents: as they react)
                 if agents is not None:
+                    t_agents = time.perf_counter()
                     here = agents.advance(t, seg)
+                    agents_ms = (time.perf_counter() - t_agents) * 1e3
                 else:
                     here = index.poses_at(t + seg["t"][1:].astype(np.float64), exclude=ego_id)
                 for i in range(1, len(seg["t"])):
@@ -261,6 +263,7 @@ def drive_closed_loop(
                     "min_gap_m": round(gap, 3) if math.isfinite(gap) else None,
                     "min_thw_s": round(thw, 3) if math.isfinite(thw) else None,
                     "plan_ms": round(ms, 3),
+                    "agents_ms": None if agents_ms is None else round(agents_ms, 3),
                 }
             )
             if c == fig_c:
@@ -318,6 +321,7 @@ def summarize(res: ClosedLoopResult, cfg: Config, device: str) -> dict:
         delays = [ag.tau for ag in res.agents.agents]
         out["agents_held_back"] = int(sum(d > 0.0 for d in delays))
         out["max_agent_delay_s"] = round(max(delays, default=0.0), 3)
+        out["median_agents_ms"] = float(np.median([c["agents_ms"] for c in cyc if c["agents_ms"] is not None] or [0.0]))
     if len(traj) > 3:
         t, v, a, d = traj[:, 0], traj[:, 4], traj[:, 5], traj[:, 6]
         dt = np.maximum(np.diff(t), 1e-9)

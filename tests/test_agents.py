@@ -15,7 +15,7 @@ from drive_irl.world.generators import make
 from drive_irl.world.maps import RoadMap
 from drive_irl.world.odometry import Odometry
 from drive_irl.world.scenario import Vehicle
-from drive_irl.world.traffic import boxes_overlap, predict
+from drive_irl.world.traffic import boxes_overlap, predict, traffic_inputs
 
 from .conftest import small_config
 from .test_traffic import along_lane
@@ -52,6 +52,11 @@ def test_vehicles_no_one_disturbs_drive_exactly_as_recorded():
             assert [x, y, yaw, v] == predict(ag.veh, np.array([ts]), ts, "log")[0, :4].tolist()
     assert all(ag.tau == 0.0 and ag.v is None for ag in tr.agents)
     assert tr.vehicles(t) == cars  # the planner sees the recordings themselves
+    ego = {"x": -5.0, "y": 0.0, "yaw": 0.0, "v": 10.0}
+    fast, plain = tr.inputs(ego, t), traffic_inputs(cars, ego, t, Config())
+    assert (
+        fast.ids == plain.ids and np.array_equal(fast.poses, plain.poses) and np.array_equal(fast.speeds, plain.speeds)
+    )
 
 
 def test_followers_stop_behind_a_standing_ego_and_behind_one_another_then_recover():

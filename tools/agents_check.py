@@ -3,7 +3,8 @@ reacting (``"idm"``), side by side (figures in docs/results.md).
 
 From every EVERY-th demonstration of each scenario, ``drive-irl plan``'s loop drives CYCLES cycles with the expert
 weights on the demo's CPU planner (configs/demo.toml), once per agent model, and prints per model: drives,
-cycles, cycles with a vehicle collision, fallbacks, vehicles held back, the largest delay, the ego's mean speed.
+cycles, cycles with a vehicle collision, fallbacks, vehicles held back, the largest delay, the ego's mean speed
+and (idm) the host time of moving the vehicles.
 
 Usage: python tools/agents_check.py SCENARIO.json... [--every 8] [--cycles 25] [--device cpu]"""
 
@@ -57,6 +58,11 @@ def main() -> None:
                 f"{sum(s.get('agents_held_back', 0) for s in ss)} vehicles held back "
                 f"(at most {max((s.get('max_agent_delay_s', 0.0) for s in ss), default=0.0):.2f} s), "
                 f"ego's mean speed {np.mean([s.get('mean_speed_mps', 0.0) for s in ss]):.2f} m/s"
+                + (
+                    f", moving them {np.median([s['median_agents_ms'] for s in ss]):.1f} ms a cycle (median)"
+                    if model == "idm"
+                    else ""
+                )
             )
 
 

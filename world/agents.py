@@ -20,7 +20,7 @@ from drive_irl.config import Config
 
 from .odometry import Odometry
 from .scenario import Vehicle
-from .traffic import idm_acceleration, predict
+from .traffic import TrafficInputs, VehicleIndex, idm_acceleration, predict, traffic_inputs
 
 LATERAL_SLACK_M = 0.5
 """[m] a body is on an agent's path when the lateral gap between the two is below this"""
@@ -76,11 +76,42 @@ class ReactiveTraffic:
             tr = veh.track
             s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(tr.x), np.diff(tr.y)))])
             self.agents.append(_Agent(veh, s))
+        self.index = VehicleIndex([ag.veh for ag in self.agents], cfg.planner.horizon_s)
+        self.hl = np.array([0.5 * ag.veh.length_m for ag in self.agents])
+        self.hw = np.array([0.5 * ag.veh.width_m for ag in self.agents])
 
-    def _pose(self, ag: _Agent, t: float) -> tuple[float, float, float, float, float]:
-        """x, y, yaw, v, presence of an agent at scenario time t (its recording at t - tau)."""
-        x, y, yaw, v, here = predict(ag.veh, np.array([t - ag.tau]), t - ag.tau, "log")[0]
-        return float(x), float(y), float(yaw), float(v if ag.v is None else ag.v), float(here)
+    def _poses(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(n, 5) x, y, yaw, v, presence of every agent at scenario time t (its recording at t - delay; the speed
+        its own where it does not replay), and the (n,) delays."""
+        tau = np.array([ag.tau for ag in self.agents])
+        pr = self.index.predict_log(np.arange(len(self.agents)), (t - tau)[:, None])[:, 0]
+        for i, ag in enumerate(self.agents):
+            if ag.v is not None:
+                pr[i, 3] = ag.v
+        return pr, tau
+
+    def _leaders(self, pr: np.ndarray, tau: np.ndarray, ego: tuple[float, float, float, float]):
+        """Per agent: the bumper-to-bumper gap [m] to the nearest leader on its path (the ego, or an agent held
+        back more than itself; inf for none) and that leader's speed along the agent's heading."""
+        c = self.cfg.vehicle
+        here = pr[:, 4] > 0
+        x, y, yaw, v = pr[:, 0], pr[:, 1], pr[:, 2], pr[:, 3]
+        cy, sy = np.cos(yaw), np.sin(yaw)
+
+        def on_path(rx, ry, lead_hl, lead_hw, ok):
+            along, lat = rx * cy + ry * sy, -rx * sy + ry * cy
+            ok = ok & (along > 0) & (along < LOOK_AHEAD_M) & (np.abs(lat) < self.hw + lead_hw + LATERAL_SLACK_M)
+            return np.where(ok, along - self.hl - lead_hl, np.inf)
+
+        ex, ey, eyaw, ev = ego
+        gap = on_path(ex - x, ey - y, 0.5 * c.length_m, 0.5 * c.width_m, here)
+        v_lead = ev * np.cos(eyaw - yaw)
+        for j in np.flatnonzero(here & (tau > 0.0)):  # the agents held back, a few
+            g = on_path(x[j] - x, y[j] - y, self.hl[j], self.hw[j], here & (tau[j] > tau + 1e-9))
+            nearer = g < gap
+            gap = np.where(nearer, g, gap)
+            v_lead = np.where(nearer, v[j] * np.cos(yaw[j] - yaw), v_lead)
+        return gap, v_lead
 
     def vehicles(self, t_now: float) -> list[Vehicle]:
         """Each agent as the planner sees it at scenario time ``t_now``: its recording delayed by its current
@@ -98,56 +129,39 @@ class ReactiveTraffic:
             out.append(replace(ag.veh, track=Odometry(t_now + dt, q[:, 0], q[:, 1], yaw, np.full(len(dt), ag.v))))
         return out
 
+    def inputs(self, ego: dict, t_now: float) -> TrafficInputs:
+        """The planner's vehicle inputs for a cycle from ``ego`` at scenario time ``t_now``
+        (:func:`~.traffic.traffic_inputs` of :meth:`vehicles`; through the index while no agent is disturbed)."""
+        if all(ag.tau == 0.0 and ag.v is None for ag in self.agents):
+            return traffic_inputs(self.index.vehicles, ego, t_now, self.cfg, index=self.index)
+        return traffic_inputs(self.vehicles(t_now), ego, t_now, self.cfg)
+
     def advance(self, t_now: float, ego: dict[str, np.ndarray]) -> list[list[tuple]]:
         """Drive every agent from scenario time ``t_now`` along with the ego's executed sub-step states ``ego``
         (times from t_now, index 0 then): each step reacts to the ego and the agents at its start. Returns, per
         sample time after index 0, the (vehicle, x, y, yaw, v) of the agents in the scene, as
         :func:`~.traffic.poses_at` gives them."""
-        c = self.cfg
-        ego_hl, ego_hw = 0.5 * c.vehicle.length_m, 0.5 * c.vehicle.width_m
+        if not self.agents:
+            return [[] for _ in range(len(ego["t"]) - 1)]
+        pr, tau = self._poses(t_now)
+        for ag, p in zip(self.agents, pr, strict=True):  # where each agent starts the drive
+            if not ag.rows and p[4] > 0:
+                ag.rows.append((t_now, *(float(q) for q in p[:4])))
         out = []
-        for ag in self.agents:  # where each agent starts the drive
-            if not ag.rows:
-                x, y, yw, v, pr = self._pose(ag, t_now)
-                if pr > 0:
-                    ag.rows.append((t_now, x, y, yw, v))
-        for k in range(1, len(ego["t"])):
-            t0, dt = t_now + float(ego["t"][k - 1]), float(ego["t"][k] - ego["t"][k - 1])
-            poses = [self._pose(ag, t0) for ag in self.agents]
-            here = np.array([p[4] > 0 for p in poses], dtype=bool)
-            xy = np.array([[p[0], p[1]] for p in poses]).reshape(-1, 2)
-            yaw = np.array([p[2] for p in poses])
-            vel = np.array([p[3] for p in poses])
-            hl = np.array([0.5 * ag.veh.length_m for ag in self.agents])
-            hw = np.array([0.5 * ag.veh.width_m for ag in self.agents])
-            tau = np.array([ag.tau for ag in self.agents])
-            ex, ey, eyaw, ev = (float(ego[q][k - 1]) for q in ("x", "y", "yaw", "v"))
-            for i, ag in enumerate(self.agents):
-                if not here[i]:
-                    continue
-                ci, si = math.cos(yaw[i]), math.sin(yaw[i])
-                # leaders: the ego, and the agents held back more than this one
-                cand = np.flatnonzero(here & (tau > ag.tau + 1e-9))
-                lx = np.concatenate([[ex], xy[cand, 0]]) - xy[i, 0]
-                ly = np.concatenate([[ey], xy[cand, 1]]) - xy[i, 1]
-                along = lx * ci + ly * si
-                lat = -lx * si + ly * ci
-                lhl = np.concatenate([[ego_hl], hl[cand]])
-                lhw = np.concatenate([[ego_hw], hw[cand]])
-                lv = np.concatenate([[ev * math.cos(eyaw - yaw[i])], vel[cand] * np.cos(yaw[cand] - yaw[i])])
-                on_path = (along > 0) & (along < LOOK_AHEAD_M) & (np.abs(lat) < hw[i] + lhw + LATERAL_SLACK_M)
-                gap, v_lead = math.inf, 0.0
-                if on_path.any():
-                    g = along - hl[i] - lhl
-                    j = int(np.argmin(np.where(on_path, g, np.inf)))
-                    gap, v_lead = float(g[j]), float(lv[j])
-                self._step(ag, t0, dt, gap, v_lead)
+        times = [t_now + float(q) for q in ego["t"]]
+        for k in range(1, len(times)):
+            t0, dt = times[k - 1], times[k] - times[k - 1]
+            gap, v_lead = self._leaders(pr, tau, tuple(float(ego[q][k - 1]) for q in ("x", "y", "yaw", "v")))
+            for i in np.flatnonzero(
+                (pr[:, 4] > 0) & (np.isfinite(gap) | np.array([a.v is not None for a in self.agents]))
+            ):
+                self._step(self.agents[i], t0, dt, float(gap[i]), float(v_lead[i]))
+            pr, tau = self._poses(times[k])  # the next step's start
             now = []
-            for ag in self.agents:
-                x, y, yw, v, pr = self._pose(ag, t0 + dt)
-                if pr > 0:
-                    ag.rows.append((t0 + dt, x, y, yw, v))
-                    now.append((ag.veh, x, y, yw, v))
+            for ag, p in zip(self.agents, pr.tolist(), strict=True):
+                if p[4] > 0:
+                    ag.rows.append((times[k], *p[:4]))
+                    now.append((ag.veh, *p[:4]))
             out.append(now)
         return out
 

@@ -143,10 +143,12 @@ class VehicleIndex:
     def predict_log(self, which: np.ndarray, times: np.ndarray) -> np.ndarray:
         """(len(which), n, 5) :func:`predict` of the vehicles ``which`` (indices) at ``times`` under log replay,
         with np.interp's arithmetic (the sample at t[j] where a time falls on it, else f[j] + slope (t - t[j])),
-        so the result equals predict's bit for bit."""
+        so the result equals predict's bit for bit. ``times``: (n,) for every vehicle, or (len(which), n) each
+        its own."""
         times = np.asarray(times, dtype=np.float64)
+        times = times if times.ndim == 2 else times[None, :]
         which = np.asarray(which, dtype=np.int64)
-        base = np.minimum(np.maximum(times[None, :], self.t_first[which][:, None]), self.t_last[which][:, None])
+        base = np.minimum(np.maximum(times, self.t_first[which][:, None]), self.t_last[which][:, None])
         # the last sample at or before base within the vehicle's own track
         j = np.searchsorted(self.keys, which.astype(np.float64)[:, None] + 1j * base, side="right") - 1
         tj = self.t[j]
@@ -159,7 +161,7 @@ class VehicleIndex:
         out[..., 1] = y + v * np.sin(yaw) * ahead
         out[..., 2] = yaw
         out[..., 3] = v
-        out[..., 4] = times[None, :] >= self.t_first[which][:, None]
+        out[..., 4] = times >= self.t_first[which][:, None]
         return out
 
     def poses_at(self, times: np.ndarray, exclude: str | None = None) -> list[list[tuple]]:
