@@ -379,12 +379,15 @@ def import_commonroad_cmd(
                 typer.echo(
                     f"warning: {f}: no recorded car longer than the {horizon:g} s horizon; not written", err=True
                 )
-            rows.append((f.name, sc.meta.get("recorded_cars", len(sc.demonstrations)), len(usable), cycles))
+            others = len(sc.vehicles) - sc.meta.get("recorded_cars", len(sc.vehicles))
+            row = (sc.meta.get("recorded_cars", len(sc.demonstrations)), len(usable), cycles, others)
+            rows.append((f.name, *row, len(sc.stop_lines), len(sc.obstacles)))
             cb(i + 1, len(files))
     width = max([len("file"), *(len(r[0]) for r in rows)])
-    typer.echo(f"{'file':<{width}}  {'cars':>5}  {'usable':>6}  {'cycles':>7}")
-    for name, cars, usable, cycles in rows:
-        typer.echo(f"{name:<{width}}  {cars:>5}  {usable:>6}  {cycles:>7}")
+    heads = ("cars", "usable", "cycles", "other road users", "stop lines", "obstacles")
+    typer.echo(f"{'file':<{width}}  " + "  ".join(heads))
+    for name, *vals in rows:
+        typer.echo(f"{name:<{width}}  " + "  ".join(f"{v:>{len(h)}}" for v, h in zip(vals, heads, strict=True)))
     typer.echo(f"wrote {len(rows) - skipped} of {len(files)} scenario(s) to {d}")
     if broken:
         fail(f"{len(broken)} of {len(files)} file(s) could not be read (listed above); the others were imported")

@@ -67,8 +67,8 @@ def test_ngsim_archive(tmp_path, capsys):
 
 
 def test_import_takes_files_folders_and_globs_and_tables_what_it_kept(tmp_path, capsys):
-    """One output folder, a table (file, cars, usable cars, cycles) and a warning for each file without a car
-    longer than the planning horizon (such files are not written)."""
+    """One output folder, a table (file, cars, usable cars, cycles, other road users, stop lines, obstacles) and a
+    warning for each file without a car longer than the planning horizon (such files are not written)."""
     import shutil
 
     from .conftest import run_cli
@@ -81,8 +81,8 @@ def test_import_takes_files_folders_and_globs_and_tables_what_it_kept(tmp_path, 
     assert code == 0, err
     table = [ln.split() for ln in out.splitlines() if ln.split() and ln.split()[0].endswith(".xml")]
     assert sorted(r[0] for r in table) == ["a.xml", "b.xml"] and table[0][1:] == table[1][1:]
-    cars, usable, cycles = map(int, table[0][1:])
-    assert cars == 22 and 0 < usable < cars and cycles > 0
+    cars, usable, cycles, others, lines, obstacles = map(int, table[0][1:])
+    assert cars == 22 and 0 < usable < cars and cycles > 0 and others == lines == obstacles == 0
     assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["a.json", "b.json"]
     # a horizon no recorded car covers: warnings, nothing written, exit 1
     cfg = tmp_path / "long.toml"
