@@ -709,6 +709,35 @@ def _scenario_paths(
     return paths
 
 
+def _evaluate_closed_loop(jobs, cfg, ws: dict, device: str, max_cycles: int | None, d: Path) -> None:
+    """evaluate --closed-loop: the drives, summary.json, per_drive.csv and a line per reward."""
+    import csv
+
+    from drive_irl.irl.closed_loop import DRIVE_KEYS, evaluate_closed_loop, summarize_drives
+
+    with progress_bar(1, "evaluate") as cb:
+        rows = evaluate_closed_loop(jobs, cfg, ws, device, max_cycles=max_cycles, progress=cb)
+    if not rows:
+        fail("no demonstration recorded for at least 1 s to drive")
+    with open(d / "per_drive.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=DRIVE_KEYS)
+        w.writeheader()
+        w.writerows({k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()} for r in rows)
+    summary = {
+        "kind": "closed-loop",
+        "agents": cfg.traffic.agents,
+        "reward_functions": summarize_drives(rows, list(ws)),
+    }
+    _write_json(d / "summary.json", summary)
+    for n, r in summary["reward_functions"].items():
+        typer.echo(
+            f"{n}: {r['drives']} drives ({r['seconds']:.0f} s), {r['mean_distance_m']:.3f} m from the human on "
+            f"average, {r['mean_final_distance_m']:.3f} m at the end; {r['collision_drives']} drives touching a "
+            f"vehicle, {r['fallback_cycles']} fallback cycles, {r['offroad_events']} off-road"
+        )
+    typer.echo(f"wrote {d / 'summary.json'} and {d / 'per_drive.csv'}")
+
+
 def _jobs(scenarios: list[Path], demo: list[str] | None):
     """(scenario, demonstration ids) of every scenario file; those without demonstrations are passed over with a
     note where others have some (a dataset split may hold a file whose cars are all shorter than a horizon)."""
@@ -996,9 +1025,18 @@ def evaluate_cmd(
         typer.Option("--frames", help="Reward function whose test drives frames.h5 keeps for render (default: first)."),
     ] = None,
     batch: BatchOpt = None,
+    closed_loop: Annotated[
+        bool,
+        typer.Option(
+            "--closed-loop",
+            help="Each reward drives each demonstration itself, from the human's first state for as long as the "
+            "human was recorded (plan's loop, [traffic] agents), scored against the human's drive at the same times: "
+            "summary.json and per_drive.csv.",
+        ),
+    ] = False,
     config: ConfigOpt = None,
 ):
-    """Compare reward functions in playback on held-out segments (the paper's Fig. 4)."""
+    """Compare reward functions in playback on held-out segments (the paper's Fig. 4), or closed-loop."""
     from drive_irl.irl.evaluate import evaluate, summarize, write_per_cycle
     from drive_irl.irl.plots import evaluation_figures
     from drive_irl.planner_warp.frames import FrameLog
@@ -1013,6 +1051,9 @@ def evaluate_cmd(
     if frames is not None and frames not in ws:
         raise InputError(f"{frames!r} is none of the --weights names ({', '.join(ws)})", key="--frames")
     d = _out_dir(out)
+    if closed_loop:
+        _evaluate_closed_loop(jobs, cfg, ws, device, max_cycles, d)
+        return
     log = FrameLog(d / "frames.h5", "evaluate", cfg.planner.horizon_steps)
     with progress_bar(1, "evaluate") as cb:
         try:

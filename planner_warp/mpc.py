@@ -16,12 +16,14 @@ from drive_irl.layout import CH_DRIVABLE
 from drive_irl.world.agents import ReactiveTraffic
 from drive_irl.world.maps import FeatureMap, RoadMap
 from drive_irl.world.scenario import Scenario
+from drive_irl.world.signals import SignalEvidence
 from drive_irl.world.traffic import TrafficInputs, VehicleIndex, gaps, overlapping_at, traffic_inputs
 from drive_irl.world.traffic import hits as vehicle_hits
 from drive_irl.world.vehicle import integrate_transition
 
 from .frames import FrameLog
-from .planner import STATE_KEYS, Planner, PolicySet
+from .planner import STATE_KEYS, CycleRequest, Planner, PolicySet
+from .stop_lines import cycle_stop_lines
 
 MAX_CYCLES = 5000
 """cycles a drive without --cycles runs at most (1,000 s at the default 0.2 s period)"""
@@ -174,7 +176,11 @@ def drive_closed_loop(
     progress: Callable[[int, int], None] | None = None,
     t_start: float = 0.0,
     frames: FrameLog | None = None,
+    signals: SignalEvidence | None = None,
 ) -> ClosedLoopResult:
+    """Drive ``sc`` from its first demonstration's state at ``t_start`` (its recorded car out of the traffic).
+    ``signals``: the stop lines the other recorded cars imply join each cycle, as in playback (the planner needs
+    ``extra_stops`` for them)."""
     period = period_s or cfg.planner.period_s
     lane = min(sc.lanes, key=lambda ln: ln.cost)
     end = lane.centerline[-1]
@@ -201,7 +207,11 @@ def drive_closed_loop(
             elif sc.vehicles:
                 traffic = traffic_inputs(sc.vehicles, state, t, cfg, exclude=ego_id, index=index)
             # (with [traffic] max_vehicles = 0 the planner sees none; the metrics still count what it hits)
-            ps = planner.plan(state, weights, t0=t, cycle=c, traffic=traffic)
+            if signals is not None and signals.stops:
+                stops = cycle_stop_lines(signals, ego_id or "", state, t, cfg)
+                ps = planner.plan_many([CycleRequest(state, weights, t, c, None, traffic, 0, stops)])[0]
+            else:
+                ps = planner.plan(state, weights, t0=t, cycle=c, traffic=traffic)
             ms = (time.perf_counter() - t_wall) * 1e3
             kept = False  # no valid policy, but the rest of the plan driven so far is still clear: drive on it
             if ps.fallback and plan is not None:

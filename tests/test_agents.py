@@ -199,3 +199,41 @@ def test_an_agent_that_waits_where_its_recording_waited_falls_no_further_behind(
     t_end, samples = _drive(tr, t_end, 5.0, lambda _t: ego_x)
     gap = ego_x - 0.5 * Config().vehicle.length_m - samples[-1][2][0][1] - 2.25
     assert ag.tau > 4.0 and Config().traffic.agent_min_gap_m - 0.1 < gap < 2.5  # it closes up to the standstill gap
+
+
+def test_closed_loop_evaluation_scores_a_drive_against_the_human(tmp_path, capsys):
+    """A "human" that is the planner itself under the expert weights: driven again under them, the closed-loop
+    evaluation finds it where the human was (0 m); a random reward drives elsewhere. The CLI writes a row per
+    (demonstration, reward)."""
+    import csv
+    import json
+
+    from drive_irl.irl.closed_loop import DRIVE_KEYS
+    from drive_irl.world.scenario import Demonstration, write_scenario
+
+    from .conftest import run_cli
+
+    sc = make("straight", 0, length_m=300.0, lanes=1)
+    cfg = small_config()
+    weights = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
+    fmap = RoadMap(sc, cfg.features)
+    res = drive_closed_loop(sc, fmap, cfg, weights, Planner(cfg, fmap, sc.stop_lines, "cpu"), cycles=20)
+    tr = res.trajectory()
+    cols = dict(zip(("t", "x", "y", "yaw", "v", "a", "delta"), tr.T, strict=True))
+    planner_drive = Demonstration("planner", Odometry.from_columns(cols), "planner")
+    sc = replace(sc, demonstrations=(planner_drive,))
+    f = tmp_path / "s.json"
+    write_scenario(sc, f)
+    cfgp = tmp_path / "p.toml"
+    cfgp.write_text("[planner]\nbudget = 64\nactions_lon = 4\nactions_lat = 4\nhorizon_steps = 4\nsubsteps = 5\n")
+    args = ["evaluate", "--closed-loop", "--scenario", f, "--config", cfgp, "--weights", "expert"]
+    code, out, err = run_cli([*args, "--weights", "random_7", "--out", tmp_path / "o"], capsys)
+    assert code == 0, err
+    rows = list(csv.DictReader(open(tmp_path / "o" / "per_drive.csv")))
+    assert [r["reward"] for r in rows] == ["expert", "random_7"] and list(rows[0]) == list(DRIVE_KEYS)
+    by = {r["reward"]: r for r in rows}
+    assert float(by["expert"]["max_distance_m"]) < 1e-3 and float(by["expert"]["seconds"]) > 3.5
+    assert float(by["random_7"]["mean_distance_m"]) > 0.05
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["kind"] == "closed-loop" and s["reward_functions"]["expert"]["drives"] == 1
+    assert "expert: 1 drives" in out

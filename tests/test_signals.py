@@ -166,7 +166,7 @@ def test_playback_gives_a_demonstration_the_lines_of_the_others():
 def test_a_line_red_at_the_start_that_cannot_be_stopped_for_is_driven_through():
     """As at a yellow light: a cycle does not get a line red at its start that it can no longer stop before
     (else no policy would be valid); one it can stop before, or that turns red later, it gets."""
-    from drive_irl.irl.record import stoppable
+    from drive_irl.planner_warp.stop_lines import stoppable
 
     cfg = small_config()
     line = np.array([[10.0, 0.0, 1.0, 0.0, 3.0, 0.0, 30.0], [10.0, 0.0, 1.0, 0.0, 3.0, 6.0, 30.0]])

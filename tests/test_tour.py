@@ -24,10 +24,12 @@ def tour_commands() -> list[list[str]]:
 
 def small(args: list[str], cfg: Path) -> list[str]:
     """The same command at test size: --config demo -> a 64-state planner, a closed-loop drive of 6 cycles, the
-    quick bench at one small size."""
+    quick bench at one small size, closed-loop evaluation of 6 cycles."""
     out = [str(cfg) if a == "demo" and i > 0 and args[i - 1] == "--config" else a for i, a in enumerate(args)]
     if out[1] == "plan":
         out += ["--cycles", "6"]
+    if "--closed-loop" in out:
+        out += ["--max-cycles", "6"]
     if out[1] == "bench":
         out += ["--sizes", "64x8"]
     return out
@@ -46,6 +48,6 @@ def test_readme_tour_runs_verbatim_in_an_empty_folder(tmp_path, monkeypatch, cap
         code, out, err = run_cli(small(c, cfg)[1:], capsys)
         assert code == 0, f"{shlex.join(c)}: {err.strip().splitlines()[-1:] if err.strip() else out[-300:]}"
     for f in ("c.json", "test.json", "c.png", "real/USA_US101-4_1_T-1.json", "run/metrics.json", "run/frames.h5",
-              "drive.gif", "expert.h5", "irl/weights.toml", "eval/summary.json", "eval/report.html", "r.toml",
-              "bench.json"):  # fmt: skip
+              "drive.gif", "expert.h5", "irl/weights.toml", "eval/summary.json", "eval/report.html",
+              "closed/per_drive.csv", "r.toml", "bench.json"):  # fmt: skip
         assert (work / f).is_file(), f"{f} was not written"

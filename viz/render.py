@@ -23,9 +23,9 @@ from matplotlib.patches import Polygon  # noqa: E402
 
 from drive_irl.config import Config  # noqa: E402
 from drive_irl.errors import InputError  # noqa: E402
-from drive_irl.irl.record import cycle_stop_lines  # noqa: E402
 from drive_irl.layout import CH_DRIVABLE, CH_LANE_CENTER, STATE_KEYS  # noqa: E402
 from drive_irl.planner_warp.frames import Frames, read_frames  # noqa: E402
+from drive_irl.planner_warp.stop_lines import cycle_stop_lines  # noqa: E402
 from drive_irl.world.maps import RoadMap  # noqa: E402
 from drive_irl.world.scenario import Scenario, read_scenario  # noqa: E402
 from drive_irl.world.signals import SignalEvidence  # noqa: E402

@@ -1,0 +1,133 @@
+"""Closed-loop evaluation (``drive-irl evaluate --closed-loop``): each reward drives each test demonstration
+itself, from the human's first recorded state for as long as the human was recorded, replanning every period
+(``plan``'s loop), among the other vehicles (``[traffic] agents``: replayed or reacting) and, as in playback, the
+stop lines the other recorded cars imply; the drive is scored against the human's own drive at the same times.
+Where playback asks how close each cycle's plan comes to the next 4 s of the human, this asks where the reward
+takes the car when nobody puts it back on the human's track."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import replace
+
+import numpy as np
+
+from drive_irl.config import Config, Weights
+from drive_irl.planner_warp.mpc import drive_closed_loop, summarize
+from drive_irl.planner_warp.planner import Planner
+from drive_irl.world.maps import RoadMap
+from drive_irl.world.scenario import Demonstration, Scenario
+from drive_irl.world.signals import SignalEvidence
+
+DRIVE_KEYS = (
+    "scenario",
+    "demonstration",
+    "reward",
+    "seconds",
+    "mean_distance_m",
+    "final_distance_m",
+    "max_distance_m",
+    "collision_cycles",
+    "fallback_cycles",
+    "offroad_events",
+    "agents_held_back",
+    "stopped",
+)
+"""per_drive.csv's columns: the drive's seconds against the human, its distance to the human's position at the
+same times (mean, at the end, largest), the cycles in which it touched a vehicle, the cycles without a valid
+policy, the cycles it left the road, the vehicles it held back (agents = idm) and why the drive ended"""
+
+
+def drive_against_human(
+    sc: Scenario,
+    demo: Demonstration,
+    planner: Planner,
+    fmap: RoadMap,
+    cfg: Config,
+    weights: np.ndarray,
+    signals: SignalEvidence | None,
+    max_cycles: int | None = None,
+) -> dict:
+    """One closed-loop drive from ``demo``'s first state for its recorded duration, scored against it."""
+    od = demo.odometry
+    period = cfg.planner.period_s
+    cycles = max(1, int((float(od.t[-1]) - float(od.t[0])) / period + 1e-9))
+    if max_cycles is not None:
+        cycles = min(cycles, max_cycles)
+    one = replace(sc, demonstrations=(demo, *(d for d in sc.demonstrations if d.id != demo.id)))
+    res = drive_closed_loop(one, fmap, cfg, weights, planner, cycles=cycles, t_start=float(od.t[0]), signals=signals)
+    s = summarize(res, cfg, str(planner.device))
+    tr = res.trajectory()
+    inside = tr[:, 0] <= float(od.t[-1]) + 1e-9
+    h = od.at(tr[inside, 0], ("x", "y"))
+    d = np.hypot(tr[inside, 1] - h["x"], tr[inside, 2] - h["y"])
+    return {
+        "scenario": sc.id,
+        "demonstration": demo.id,
+        "seconds": float(tr[inside, 0][-1] - tr[0, 0]),
+        "mean_distance_m": float(d.mean()),
+        "final_distance_m": float(d[-1]),
+        "max_distance_m": float(d.max()),
+        "collision_cycles": s["vehicle_collision_cycles"],
+        "fallback_cycles": s["fallback_cycles"],
+        "offroad_events": s["offroad_events"],
+        "agents_held_back": s.get("agents_held_back", 0),
+        "stopped": res.stopped,
+    }
+
+
+def evaluate_closed_loop(
+    jobs: list[tuple[Scenario, list[str] | None]],
+    cfg: Config,
+    weights: dict[str, Weights],
+    device: str = "cpu",
+    min_seconds: float = 1.0,
+    max_cycles: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[dict]:
+    """Every reward's closed-loop drive of every demonstration recorded for at least ``min_seconds`` (``jobs``:
+    (scenario, demonstration ids or None for all)); one row per drive (:data:`DRIVE_KEYS`). A follower that runs
+    into the ego counts as a collision, as in ``plan``."""
+    cfg = replace(cfg, traffic=replace(cfg.traffic, ignore_followers=False))
+    tc = cfg.traffic
+    todo = []
+    for sc, ids in jobs:
+        demos = [d for d in sc.demonstrations if (ids is None or d.id in ids)]
+        todo.append((sc, [d for d in demos if d.odometry.duration_s >= min_seconds]))
+    total = sum(len(ds) for _, ds in todo) * len(weights)
+    rows: list[dict] = []
+    for sc, demos in todo:
+        if not demos:
+            continue
+        signals = (
+            SignalEvidence(sc.vehicles, tc) if tc.infer_stop_lines and tc.max_stop_lines > 0 and sc.vehicles else None
+        )
+        extra = tc.max_stop_lines if signals is not None and signals.stops else 0
+        fmap = RoadMap(sc, cfg.features)
+        planner = Planner(cfg, fmap, sc.stop_lines, device, extra_stops=extra)
+        for demo in demos:
+            for name, w in weights.items():
+                row = drive_against_human(sc, demo, planner, fmap, cfg, w.as_array(), signals, max_cycles)
+                rows.append({"reward": name, **row})
+                if progress:
+                    progress(len(rows), total)
+    return rows
+
+
+def summarize_drives(rows: list[dict], names: list[str]) -> dict:
+    """Per reward: drives, the mean of each drive's mean and final distance to the human, and the sums of the
+    counts; the same drives for every reward."""
+    out = {}
+    for n in names:
+        r = [x for x in rows if x["reward"] == n]
+        out[n] = {
+            "drives": len(r),
+            "seconds": float(sum(x["seconds"] for x in r)),
+            "mean_distance_m": float(np.mean([x["mean_distance_m"] for x in r])) if r else float("nan"),
+            "mean_final_distance_m": float(np.mean([x["final_distance_m"] for x in r])) if r else float("nan"),
+            "collision_drives": int(sum(x["collision_cycles"] > 0 for x in r)),
+            "fallback_cycles": int(sum(x["fallback_cycles"] for x in r)),
+            "offroad_events": int(sum(x["offroad_events"] for x in r)),
+            "agents_held_back": int(sum(x["agents_held_back"] for x in r)),
+        }
+    return out
