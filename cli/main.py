@@ -1050,6 +1050,9 @@ def evaluate_cmd(
         jobs = _jobs(_scenario_paths(scenario, dataset, split, data, cfg, Path(work)), demo)
     if frames is not None and frames not in ws:
         raise InputError(f"{frames!r} is none of the --weights names ({', '.join(ws)})", key="--frames")
+    if closed_loop and (frames is not None or stride != 1):
+        flag = "--frames" if frames is not None else "--stride"
+        raise InputError("closed-loop drives keep no frames and plan every period (plan --demo ID draws one)", key=flag)
     d = _out_dir(out)
     if closed_loop:
         _evaluate_closed_loop(jobs, cfg, ws, device, max_cycles, d)

@@ -237,3 +237,5 @@ def test_closed_loop_evaluation_scores_a_drive_against_the_human(tmp_path, capsy
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["kind"] == "closed-loop" and s["reward_functions"]["expert"]["drives"] == 1
     assert "expert: 1 drives" in out
+    code, _out, err = run_cli([*args, "--stride", "2", "--out", tmp_path / "p"], capsys)
+    assert code == 1 and "--stride: closed-loop drives keep no frames and plan every period" in err
