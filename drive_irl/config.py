@@ -150,9 +150,10 @@ class TrafficConfig:
             "min": None,
             "max": None,
             "choices": ("log", "idm"),
-            "doc": "how the other vehicles move in closed-loop plan: log: on their recorded tracks (constant velocity "
-            "beyond the end), whatever the ego does; idm: each replays its track, held back by the intelligent driver "
-            "model behind the ego, or behind a vehicle held back more than itself, on its path (world/agents.py)",
+            "doc": "how the other vehicles move in closed-loop drives (plan, evaluate --closed-loop): log: on their "
+            "recorded tracks (constant velocity beyond the end), whatever the ego does; idm: each replays its track, "
+            "held back by the intelligent driver model behind the ego, or behind a vehicle held back more than "
+            "itself, on its path (world/agents.py)",
         },
     )
     agent_time_gap_s: float = _f(1.0, "s", 0.1, 5.0, "agents = idm: the time gap an agent keeps behind the ego")

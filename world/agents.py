@@ -1,4 +1,4 @@
-"""Reactive other vehicles for closed-loop ``plan`` (``[traffic] agents = "idm"``).
+"""Reactive other vehicles for closed-loop drives (`plan`, `evaluate --closed-loop`; ``[traffic] agents = "idm"``).
 
 Each vehicle replays its recorded track on its recorded path, with a delay that starts at zero. At every sub-step
 it drives at its replay's speed unless the intelligent driver model (:func:`~.traffic.idm_acceleration`) asks for
