@@ -145,17 +145,21 @@ def rest_is_clear(
     traffic: TrafficInputs | None,
     fmap: FeatureMap,
     cfg: Config,
+    stops: np.ndarray | None = None,
 ) -> bool:
-    """Whether the rest of an earlier plan (:func:`plan_rest`, from scenario time t) can still be driven when no
-    policy of the cycle at t is valid: it holds at least one period, stays on drivable cells, touches none of
-    the vehicles the planner sees (its rule, :func:`drive_irl.world.traffic.hits`) and no stop line is red
-    while it lasts. Its speed and steering stayed within the limits when it was planned."""
+    """Whether the rest of an earlier plan (:func:`plan_rest`, from scenario time t) can still be driven when no policy
+    of the cycle at t is valid: it holds at least one period, stays on drivable cells, touches none of the vehicles
+    the planner sees (its rule, :func:`drive_irl.world.traffic.hits`) and no stop line (the scenario's, or one of
+    the cycle's inferred ``stops``) is red while it lasts. Its speed and steering stayed within the limits when it
+    was planned."""
     if rest["t"][-1] < period - 1e-9:
         return False
     if np.any(fmap.sample(rest["x"][1:], rest["y"][1:])[..., CH_DRIVABLE] < 0.5):
         return False
     t_end = t + float(rest["t"][-1])
     if any(a <= t_end and b >= t for line in sc.stop_lines for a, b in line.red or ((-1e9, 1e9),)):
+        return False
+    if stops is not None and np.any((stops[:, 5] <= t_end) & (stops[:, 6] >= t)):  # the cycle's inferred lines
         return False
     if traffic is not None and traffic.n:
         ego = {k: rest[k][1:] for k in ("x", "y", "yaw")}
@@ -207,6 +211,7 @@ def drive_closed_loop(
             elif sc.vehicles:
                 traffic = traffic_inputs(sc.vehicles, state, t, cfg, exclude=ego_id, index=index)
             # (with [traffic] max_vehicles = 0 the planner sees none; the metrics still count what it hits)
+            stops = None
             if signals is not None and signals.stops:
                 stops = cycle_stop_lines(signals, ego_id or "", state, t, cfg)
                 ps = planner.plan_many([CycleRequest(state, weights, t, c, None, traffic, 0, stops)])[0]
@@ -216,7 +221,7 @@ def drive_closed_loop(
             kept = False  # no valid policy, but the rest of the plan driven so far is still clear: drive on it
             if ps.fallback and plan is not None:
                 rest = plan_rest(plan, t - plan_t)
-                kept = rest_is_clear(rest, t, period, sc, traffic, planner.fmap, cfg)
+                kept = rest_is_clear(rest, t, period, sc, traffic, planner.fmap, cfg, stops)
             if kept:
                 seg = first_period(rest, period, cfg)
             elif ps.fallback:
