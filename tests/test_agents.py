@@ -239,3 +239,39 @@ def test_closed_loop_evaluation_scores_a_drive_against_the_human(tmp_path, capsy
     assert "expert: 1 drives" in out
     code, _out, err = run_cli([*args, "--stride", "2", "--out", tmp_path / "p"], capsys)
     assert code == 1 and "--stride: closed-loop drives keep no frames and plan every period" in err
+
+
+def test_closed_loop_drives_stop_at_the_lines_the_other_cars_imply():
+    """A car in the next lane waits at the head of its lane with nothing ahead: given the signals, the closed-loop
+    drive stops before the line it implies while the car waits; without them it drives through."""
+    from drive_irl.planner_warp.stop_lines import cycle_stop_lines
+    from drive_irl.world.signals import SignalEvidence
+
+    from .test_signals import stopping
+
+    sc = make("straight", 0, length_m=400.0)
+    lane = min(sc.lanes, key=lambda ln: ln.cost).centerline
+    o, d = lane[0], (lane[1] - lane[0]) / np.hypot(*(lane[1] - lane[0]))
+    side = np.array([-d[1], d[0]])
+    b = stopping("B", 0.0, 100.0, 8.0, 20.0).track  # along +x: stands with its front at 100 m from 8 to 20 s
+    xy = o + np.outer(b.x, d) + np.outer(np.full(len(b.x), 3.5), side)
+    yaw = np.full(len(b.x), math.atan2(d[1], d[0]))
+    waiting = Vehicle(
+        "B", 4.5, 1.8, Odometry.from_columns({"t": b.t, "x": xy[:, 0], "y": xy[:, 1], "yaw": yaw, "v": b.v})
+    )
+    sc = replace(sc, vehicles=(waiting,))
+    cfg = small_config()
+    weights = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
+    fmap = RoadMap(sc, cfg.features)
+    ev = SignalEvidence(sc.vehicles, cfg.traffic)
+    start = {k: float(v) for k, v in zip(("x", "y", "yaw", "v", "a", "delta"), (*o, yaw[0], 15.0, 0, 0), strict=True)}
+    assert len(cycle_stop_lines(ev, "ego", {**start, "x": o[0] + 70 * d[0], "y": o[1] + 70 * d[1]}, 3.0, cfg)) == 1
+    along = {}
+    for name, signals, extra in (("with", ev, cfg.traffic.max_stop_lines), ("without", None, 0)):
+        planner = Planner(cfg, fmap, sc.stop_lines, "cpu", extra_stops=extra)
+        res = drive_closed_loop(sc, fmap, cfg, weights, planner, cycles=60, signals=signals)
+        tr = res.trajectory()
+        waits = tr[:, 0] < 19.0
+        along[name] = float(np.max((tr[waits, 1:3] - o) @ d))
+    line = 100.5  # B's front bumper at 100 m, the line half a metre ahead (as inferred: within a few cm)
+    assert along["with"] < line + 0.1 and along["without"] > line + 50.0, along  # the ego's centre stays behind it
