@@ -716,7 +716,10 @@ def _evaluate_closed_loop(jobs, cfg, ws: dict, device: str, max_cycles: int | No
     from drive_irl.irl.closed_loop import DRIVE_KEYS, evaluate_closed_loop, summarize_drives
 
     with progress_bar(1, "evaluate") as cb:
-        rows = evaluate_closed_loop(jobs, cfg, ws, device, max_cycles=max_cycles, progress=cb)
+        rows, left_out = evaluate_closed_loop(jobs, cfg, ws, device, max_cycles=max_cycles, progress=cb)
+    if left_out:
+        shown = ", ".join(left_out[:5]) + (", ..." if len(left_out) > 5 else "")
+        typer.echo(f"left out {len(left_out)} demonstration(s) whose recorded car starts overlapping another: {shown}")
     if not rows:
         fail("no demonstration recorded for at least 1 s to drive")
     with open(d / "per_drive.csv", "w", newline="") as f:
@@ -727,6 +730,7 @@ def _evaluate_closed_loop(jobs, cfg, ws: dict, device: str, max_cycles: int | No
         "kind": "closed-loop",
         "agents": cfg.traffic.agents,
         "reward_functions": summarize_drives(rows, list(ws)),
+        "left_out": left_out,
     }
     _write_json(d / "summary.json", summary)
     for n, r in summary["reward_functions"].items():

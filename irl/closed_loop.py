@@ -13,11 +13,13 @@ from dataclasses import replace
 import numpy as np
 
 from drive_irl.config import Config, Weights
+from drive_irl.irl.record import start_from_odometry
 from drive_irl.planner_warp.mpc import drive_closed_loop, summarize
 from drive_irl.planner_warp.planner import Planner
 from drive_irl.world.maps import RoadMap
 from drive_irl.world.scenario import Demonstration, Scenario
 from drive_irl.world.signals import SignalEvidence
+from drive_irl.world.traffic import overlapping_at
 
 DRIVE_KEYS = (
     "scenario",
@@ -84,10 +86,11 @@ def evaluate_closed_loop(
     min_seconds: float = 1.0,
     max_cycles: int | None = None,
     progress: Callable[[int, int], None] | None = None,
-) -> list[dict]:
+) -> tuple[list[dict], list[str]]:
     """Every reward's closed-loop drive of every demonstration recorded for at least ``min_seconds`` (``jobs``:
-    (scenario, demonstration ids or None for all)); one row per drive (:data:`DRIVE_KEYS`). A follower that runs
-    into the ego counts as a collision, as in ``plan``."""
+    (scenario, demonstration ids or None for all)): one row per drive (:data:`DRIVE_KEYS`), and the
+    demonstrations left out (SCENARIO/ID) because their recorded car starts overlapping another vehicle. A
+    follower that runs into the ego counts as a collision, as in ``plan``."""
     cfg = replace(cfg, traffic=replace(cfg.traffic, ignore_followers=False))
     tc = cfg.traffic
     todo = []
@@ -96,7 +99,16 @@ def evaluate_closed_loop(
         todo.append((sc, [d for d in demos if d.odometry.duration_s >= min_seconds]))
     total = sum(len(ds) for _, ds in todo) * len(weights)
     rows: list[dict] = []
+    left_out: list[str] = []
     for sc, demos in todo:
+        # a recorded car that starts overlapping another vehicle (NGSIM's tracking) collides whatever it does:
+        # left out, as playback records such a cycle without demonstration
+        for d in list(demos):
+            t0 = float(d.odometry.t[0])
+            if sc.vehicles and overlapping_at(sc.vehicles, start_from_odometry(d, t0), t0, cfg, exclude=d.id):
+                left_out.append(f"{sc.id}/{d.id}")
+                demos.remove(d)
+                total -= len(weights)
         if not demos:
             continue
         signals = (
@@ -111,7 +123,7 @@ def evaluate_closed_loop(
                 rows.append({"reward": name, **row})
                 if progress:
                     progress(len(rows), total)
-    return rows
+    return rows, left_out
 
 
 def summarize_drives(rows: list[dict], names: list[str]) -> dict:

@@ -235,7 +235,18 @@ def test_closed_loop_evaluation_scores_a_drive_against_the_human(tmp_path, capsy
     assert float(by["expert"]["max_distance_m"]) < 1e-3 and float(by["expert"]["seconds"]) > 3.5
     assert float(by["random_7"]["mean_distance_m"]) > 0.05
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
-    assert s["kind"] == "closed-loop" and s["reward_functions"]["expert"]["drives"] == 1
+    assert s["kind"] == "closed-loop" and s["reward_functions"]["expert"]["drives"] == 1 and s["left_out"] == []
+    # a recorded car that starts overlapping another vehicle is left out, as playback leaves out such cycles
+    from drive_irl.irl.closed_loop import evaluate_closed_loop
+
+    od = planner_drive.odometry
+    on_it = along_lane("on_it", {"x": od.x[0], "y": od.y[0], "yaw": od.yaw[0]}, 1.0, 0.0, 0.0)
+    rows, left_out = evaluate_closed_loop(
+        [(replace(sc, vehicles=(on_it,)), None)],
+        cfg,
+        {"expert": load_weights(configs_dir() / "weights" / "expert.toml")},
+    )
+    assert rows == [] and left_out == [f"{sc.id}/planner"]
     assert "expert: 1 drives" in out
     code, _out, err = run_cli([*args, "--stride", "2", "--out", tmp_path / "p"], capsys)
     assert code == 1 and "--stride: closed-loop drives keep no frames and plan every period" in err
