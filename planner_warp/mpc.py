@@ -197,8 +197,8 @@ def drive_closed_loop(
     back = int(round(STALL_S / period))  # cycles in STALL_S
     ends: list[tuple[float, float]] = [(state["x"], state["y"])]
     ego_id = sc.demonstrations[0].id if sc.demonstrations else None  # its own recorded car is not traffic
-    index = VehicleIndex(sc.vehicles, cfg.planner.horizon_s) if sc.vehicles else None
     agents = ReactiveTraffic(sc.vehicles, cfg, ego_id) if sc.vehicles and cfg.traffic.agents == "idm" else None
+    index = VehicleIndex(sc.vehicles, cfg.planner.horizon_s) if sc.vehicles and agents is None else None
     res.agents = agents
     plan: dict[str, np.ndarray] | None = None  # the last selected policy's sub-step states, from its cycle at plan_t
     plan_t = t
