@@ -133,7 +133,8 @@ def feature_table() -> str:
     return "\n".join(rows) + "\n"
 
 
-# Channels of the interleaved feature map: one bilinear lookup reads all of them (float16 texels, 22 bytes).
+# Channels of the interleaved feature map: one bilinear lookup reads all of them (float16 texels; on the device
+# padded to TEXEL_WORDS 8-byte words, so that a texel is read in a few wide loads).
 MAP_CHANNELS: tuple[str, ...] = (
     "lane_center",  # 0 on a centerline, 1 at half a lane width and beyond
     "curb",  # 1 at a road edge, falling to 0 at curb_range_m
@@ -148,6 +149,8 @@ MAP_CHANNELS: tuple[str, ...] = (
     "curve",  # the nearest lane's signed curvature (left +) times curve_radius_m, in [-1, 1]
 )
 C: int = len(MAP_CHANNELS)
+TEXEL_WORDS: int = -(-C // 4)
+"""8-byte words of one device texel: C float16 channels, padded with zeros to 4 TEXEL_WORDS"""
 (
     CH_LANE_CENTER,
     CH_CURB,

@@ -8,12 +8,16 @@ import warp as wp
 from drive_irl import layout as L
 
 K = wp.constant(L.K)
+N_CHANNELS = wp.constant(L.C)
 vecK = wp.types.vector(length=L.K, dtype=wp.float32)
 """the feature vector f (K float32)"""
 vecC = wp.types.vector(length=L.C, dtype=wp.float32)
 """all channels of the feature map at one point (C float32)"""
-vecCh = wp.types.vector(length=L.C, dtype=wp.float16)
-"""one texel of the feature map (C float16)"""
+vecCh = wp.types.vector(length=4 * L.TEXEL_WORDS, dtype=wp.float16)
+"""one texel of the feature map: C float16 channels, then zeros (TEXEL_WORDS 8-byte words)"""
+texel = wp.types.vector(length=L.TEXEL_WORDS, dtype=wp.uint64)
+"""one texel as the device stores it: vecCh's bits in 8-byte words (read in TEXEL_WORDS wide loads; a vector of
+float16 alone is read one 2-byte channel at a time)"""
 
 F_VELOCITY_DEVIATION = wp.constant(L.F_VELOCITY_DEVIATION)
 F_ACCELERATION_LON = wp.constant(L.F_ACCELERATION_LON)
@@ -194,7 +198,7 @@ class CycleInputs:
     """What a cycle reads besides the nodes: the map windows (a cycle plans in the one its DYN_MAP names, in that
     window's local frame) and the per-cycle upload (one block per cycle, sizes below for one)."""
 
-    fmap: wp.array3d(dtype=vecCh)  # (W, ny, nx) interleaved feature maps, float16 channels, one per window
+    fmap: wp.array3d(dtype=texel)  # (W, ny, nx) interleaved feature maps (float16 channels), one per window
     stops: wp.array3d(dtype=float)  # (B, S, 8) each cycle's stop-line table, in its window's frame (STOP_COLUMNS)
     dims: wp.array(dtype=wp.vec2i)  # (W,) cells (nx, ny) of each window's map (from its corner; the rest unread)
     odo: wp.array(dtype=wp.vec3)  # (H n_sub,) odometry (x [m], y [m], yaw [rad]) at every sub-step time

@@ -2,35 +2,41 @@
 
 import warp as wp
 
-from .layout import vecC, vecCh
+from .layout import N_CHANNELS, texel, vecC, vecCh
 
 
 @wp.func
 def sample_map(
-    fmap: wp.array2d(dtype=vecCh), nx: int, ny: int, ox: float, oy: float, inv_res: float, x: float, y: float
+    fmap: wp.array2d(dtype=texel), nx: int, ny: int, ox: float, oy: float, inv_res: float, x: float, y: float
 ) -> vecC:
     """All C channels at world position (x, y) [m], bilinear between cell centres, clamped at the border.
 
-    fmap: vecCh cells, of which the map's (ny, nx) from the corner are read (an array may hold a smaller map),
-    cell (0, 0) centred at (ox, oy); inv_res = 1 / resolution [1/m]. Texels are stored in half precision (22
-    bytes each) and interpolated in float32."""
+    fmap: texels, of which the map's (ny, nx) from the corner are read (an array may hold a smaller map), cell
+    (0, 0) centred at (ox, oy); inv_res = 1 / resolution [1/m]. Texels hold the channels in half precision,
+    read as 8-byte words and interpolated in float32 (each channel's four corners weighed in this order)."""
     fx = wp.clamp((x - ox) * inv_res, 0.0, float(nx - 1))
     fy = wp.clamp((y - oy) * inv_res, 0.0, float(ny - 1))
     i0 = wp.min(int(wp.floor(fx)), nx - 2)
     j0 = wp.min(int(wp.floor(fy)), ny - 2)
     wx = fx - float(i0)
     wy = fy - float(j0)
-    return (
-        vecC(fmap[j0, i0]) * ((1.0 - wx) * (1.0 - wy))
-        + vecC(fmap[j0, i0 + 1]) * (wx * (1.0 - wy))
-        + vecC(fmap[j0 + 1, i0]) * ((1.0 - wx) * wy)
-        + vecC(fmap[j0 + 1, i0 + 1]) * (wx * wy)
-    )
+    h00 = wp.cast(fmap[j0, i0], vecCh)
+    h01 = wp.cast(fmap[j0, i0 + 1], vecCh)
+    h10 = wp.cast(fmap[j0 + 1, i0], vecCh)
+    h11 = wp.cast(fmap[j0 + 1, i0 + 1], vecCh)
+    w00 = (1.0 - wx) * (1.0 - wy)
+    w01 = wx * (1.0 - wy)
+    w10 = (1.0 - wx) * wy
+    w11 = wx * wy
+    out = vecC()
+    for c in range(N_CHANNELS):
+        out[c] = float(h00[c]) * w00 + float(h01[c]) * w01 + float(h10[c]) * w10 + float(h11[c]) * w11
+    return out
 
 
 @wp.kernel(enable_backward=False)
 def sample_map_points(
-    fmap: wp.array2d(dtype=vecCh),
+    fmap: wp.array2d(dtype=texel),
     ox: float,
     oy: float,
     inv_res: float,

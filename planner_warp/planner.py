@@ -15,7 +15,7 @@ from drive_irl import layout as L
 from drive_irl.config import WEIGHT_MAX, Config
 from drive_irl.errors import InputError, ResourceError
 from drive_irl.kernels import expansion, pruning, sampling, upload
-from drive_irl.kernels.layout import Candidates, CycleInputs, Nodes, PlanParams, vecCh, vecK
+from drive_irl.kernels.layout import Candidates, CycleInputs, Nodes, PlanParams, texel, vecK
 from drive_irl.layout import STATE_KEYS, K
 from drive_irl.world.maps import TILE, FeatureMap, RoadMap
 from drive_irl.world.odometry import Odometry
@@ -282,6 +282,16 @@ MAX_WINDOWS = 8
 """Map windows a planner keeps on the device at most when none are asked for: a batch plans in as many."""
 
 
+def device_texels(data: np.ndarray, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """(ny, nx, C) map channels -> (ny', nx', TEXEL_WORDS) uint64 device texels (kernels.layout.texel: the
+    channels in float16, zeros after them), the map in the corner of a (ny', nx') = ``shape`` array (default:
+    its own size)."""
+    ny, nx = data.shape[:2]
+    texels = np.zeros((*(shape or (ny, nx)), 4 * L.TEXEL_WORDS), np.float16)
+    texels[:ny, :nx, : L.C] = data
+    return texels.view(np.uint64)
+
+
 def estimate_bytes(cfg: Config, fmap_cells: int, batch: int = 1) -> int:
     """Device memory the planner allocates [bytes] for ``batch`` cycles per launch sequence and ``fmap_cells``
     map cells (all its windows together; checked before anything is allocated)."""
@@ -298,7 +308,7 @@ def estimate_bytes(cfg: Config, fmap_cells: int, batch: int = 1) -> int:
     # device arrays (sizes; poses, speeds and near records a sub-step; segments a step) and the packed upload
     traffic_bytes = vehicle_room(cfg) * (2 * 16 + (36 + 20) * n_odo + 32 * pc.horizon_steps)
     per_cycle = node_bytes + cand_bytes + sort_bytes + table_bytes + path_bytes + traffic_bytes
-    return int(batch * per_cycle + fmap_cells * 2 * L.C)
+    return int(batch * per_cycle + fmap_cells * 8 * L.TEXEL_WORDS)
 
 
 _memory_share = [1.0]
@@ -527,7 +537,7 @@ class Planner:
         self.n_odo = self.H * pc.substeps
         self.inp = CycleInputs()
         """map, stop lines, odometry, weights and per-cycle scalars (kernels.layout.CycleInputs)"""
-        self.inp.fmap = wp.zeros((W, ny, nx), dtype=vecCh, device=dev)
+        self.inp.fmap = wp.zeros((W, ny, nx), dtype=texel, device=dev)
         self.inp.stops = wp.zeros((B, self.stop_rows, len(L.STOP_COLUMNS)), dtype=float, device=dev)
         self.inp.dims = wp.zeros(W, dtype=wp.vec2i, device=dev)
         if whole:
@@ -865,12 +875,8 @@ class Planner:
         self.window_origin[w] = local_origin(m)
         ny, nx = m.data.shape[:2]
         dev_map = self.inp.fmap[w]
-        if (ny, nx) == tuple(dev_map.shape):
-            dev_map.assign(m.data.astype(np.float16, copy=False))
-        else:  # a smaller map in the corner of a larger window: only its own cells are read
-            padded = np.zeros((*dev_map.shape, L.C), np.float16)
-            padded[:ny, :nx] = m.data
-            dev_map.assign(padded)
+        # a smaller map goes in the corner of a larger window: only its own cells are read
+        dev_map.assign(device_texels(m.data, tuple(dev_map.shape)))
         self.window_stops[w] = stop_line_table(site.stop_lines, self.window_origin[w])
         self.inp.dims[w : w + 1].assign(np.array([[nx, ny]], dtype=np.int32))
 

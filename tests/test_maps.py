@@ -3,9 +3,10 @@ import pytest
 import warp as wp
 
 from drive_irl.config import FeatureConfig
-from drive_irl.kernels.layout import vecC, vecCh
+from drive_irl.kernels.layout import texel, vecC
 from drive_irl.kernels.maps import sample_map_points
 from drive_irl.layout import CH_COS, CH_CURB, CH_DRIVABLE, CH_LANE_CENTER, CH_SIN, CH_TARGET_SPEED
+from drive_irl.planner_warp.planner import device_texels
 from drive_irl.world.maps import bilinear, rasterize, speed_profile
 from drive_irl.world.scenario import Lane, Scenario
 
@@ -29,7 +30,7 @@ def test_warp_lookup_matches_numpy(device, rng):
     fmap = rasterize(arc_scenario())
     xs = rng.uniform(fmap.extent()[0] - 3, fmap.extent()[1] + 3, 500).astype(np.float32)
     ys = rng.uniform(fmap.extent()[2] - 3, fmap.extent()[3] + 3, 500).astype(np.float32)
-    m = wp.array(fmap.data.astype(np.float16), dtype=vecCh, device=device)
+    m = wp.array(device_texels(fmap.data), dtype=texel, device=device)
     out = wp.zeros(500, dtype=vecC, device=device)
     wp.launch(
         sample_map_points,
