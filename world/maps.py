@@ -339,7 +339,7 @@ class RoadMap:
         for ob in self.scenario.obstacles:
             m = _polygon_mask(ob.polygon, gx0, gy0, res, i0, j0, nx, ny)
             data[..., CH_DRIVABLE] = np.where(m > 0, -1.0, data[..., CH_DRIVABLE])
-        # The device stores the map in half precision (22 bytes a texel); round here so that the NumPy
+        # The device stores the map in half precision (24-byte texels); round here so that the NumPy
         # twin and every device read exactly the same values.
         data = data.astype(np.float16).astype(np.float32)
         return FeatureMap(np.ascontiguousarray(data), (gx0 + i0 * res, gy0 + j0 * res), res)
