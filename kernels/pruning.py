@@ -36,10 +36,13 @@ def cell_key(x: float, y: float, yaw: float, v: float, p: PlanParams) -> int:
 
 @wp.func
 def step_size(layer: int, p: PlanParams) -> int:
-    """Candidates per cycle in expansion step `layer`: A from the one start state, N A after it."""
-    if layer == 0:
-        return p.n_actions
-    return p.budget * p.n_actions
+    """Candidates per cycle in expansion step `layer`: A for each state layer `layer` can hold, at most
+    min(N, A^layer) (one start state, each state's A successors). Twin: planner_warp.planner.step_sizes."""
+    parents = int(1)
+    for _ in range(layer):
+        if parents < p.budget:
+            parents = wp.min(parents * p.n_actions, p.budget)
+    return parents * p.n_actions
 
 
 @wp.func

@@ -243,6 +243,16 @@ def host_memory_available() -> int | None:
     return None
 
 
+def step_sizes(n: int, a: int, h: int) -> list[int]:
+    """Candidates per cycle of each expansion step: A for each state its layer can hold, at most min(N, A^t) (one
+    start state, A successors each), so the first steps' launches and sorts cover no more than can be filled."""
+    out, parents = [], 1
+    for _ in range(h):
+        out.append(parents * a)
+        parents = min(parents * a, n)
+    return out
+
+
 def bit_length(n: int) -> int:
     """Bits that hold every integer 0 .. n (at least 1): the radix-sort key width."""
     return max(1, int(n).bit_length())
@@ -562,8 +572,8 @@ class Planner:
 
     # ------------------------------------------------------------------------------------------------ cycle
     def _m(self, t: int) -> int:
-        """Candidates per cycle of expansion step t (one parent at t = 0)."""
-        return self.A if t == 0 else self.M
+        """Candidates per cycle of expansion step t: A for each state layer t can hold (kernels.pruning.step_size)."""
+        return step_sizes(self.N, self.A, self.H)[t]
 
     def launch_expand(self, t: int, insert: bool = False) -> None:
         """Sample and integrate every (state, action) of layer t into the candidate buffers; ``insert``: each

@@ -1,8 +1,11 @@
 import numpy as np
 import pytest
+import warp as wp
 
 from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
 from drive_irl.errors import InputError
+from drive_irl.kernels.layout import PlanParams
+from drive_irl.kernels.pruning import step_size
 from drive_irl.layout import STATE_KEYS, K
 from drive_irl.planner_warp.compare import twin_share
 from drive_irl.planner_warp.planner import Planner
@@ -161,9 +164,10 @@ def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(small_cfg, dev
     for k in ("x", "y", "yaw", "v", "value", "label"):
         getattr(pl.cand, k).assign(c[k])
     pl.cand.parent.assign(np.arange(m, dtype=np.int32))
-    pl.launch_prune(1)
-    n = int(pl.nodes.count.numpy()[2])
-    got = pl.nodes.parent.numpy()[2 * pl.N : 2 * pl.N + n]
+    t = next(t for t in range(pl.H) if pl._m(t) == m)  # the first step whose layer can hold N states
+    pl.launch_prune(t)
+    n = int(pl.nodes.count.numpy()[t + 1])
+    got = pl.nodes.parent.numpy()[(t + 1) * pl.N : (t + 1) * pl.N + n]
     want = prune_reference(c, pl.N, plan_params(small_cfg, fmap))
     assert 20 <= len(want) <= pl.N
     np.testing.assert_array_equal(got, want)
@@ -206,16 +210,17 @@ def test_every_state_draws_the_steady_action_exactly(urban, device):
     a0 = rng.uniform(-5.0, 2.5, n).astype(np.float32) * (rng.random(n) < 0.7)  # a0 = 0: the steady on a border
     bound = np.arctan(p.wheelbase * p.a_lat_max / np.maximum(v0.astype(np.float64) ** 2, 1e-3))  # the wheel can hold
     d0 = (rng.uniform(-0.5, 0.5, n) * np.minimum(bound, p.delta_max) * (rng.random(n) < 0.8)).astype(np.float32)
+    t = next(t for t in range(pl.H) if pl._m(t) == pl.M)  # the first layer that can hold N states
     for k, val in (("v", v0), ("a", a0), ("delta", d0)):
         arr = np.zeros((pl.H + 1) * n, np.float32)
-        arr[n : 2 * n] = val
+        arr[t * n : (t + 1) * n] = val
         getattr(pl.nodes, k).assign(arr)
     cnt = pl.nodes.count.numpy()
-    cnt[1] = n
+    cnt[t] = n
     pl.nodes.count.assign(cnt)
-    pl.launch_sample(1)
+    pl.launch_sample(t)
     got = pl.cand.action.numpy().reshape(n, p.n_actions, 2)
-    a1, d1 = sample_actions(v0, a0, d0, np.arange(n), 1, int(pl.inp.dyn.numpy()[1]), p)
+    a1, d1 = sample_actions(v0, a0, d0, np.arange(n), t, int(pl.inp.dyn.numpy()[1]), p)
     np.testing.assert_allclose(got[..., 0], a1, rtol=0, atol=1e-6)  # CUDA contracts to fused multiply-adds
     np.testing.assert_allclose(got[..., 1], d1, rtol=0, atol=1e-7)  # atan: one float32 ulp apart
     np.testing.assert_array_equal(got[..., 1] == d0[:, None], d1 == d0[:, None])
@@ -424,3 +429,31 @@ def test_a_cycle_without_a_valid_policy_drives_on_the_previous_plan_while_it_is_
     assert not mpc.rest_is_clear(rest, t2 + period, period, sc, parked, fmap, cfg)
     off = {**rest, "y": rest["y"] + 50.0}
     assert not mpc.rest_is_clear(off, t2 + period, period, sc, None, fmap, cfg)
+
+
+@wp.kernel(enable_backward=False)
+def _step_sizes_kernel(p: PlanParams, out: wp.array(dtype=int)):
+    t = wp.tid()
+    out[t] = step_size(t, p)
+
+
+@pytest.mark.parametrize("budget, lon, lat", [(64, 4, 4), (100, 3, 3), (4096, 8, 8)])
+def test_step_sizes_bound_each_layer_and_the_kernels_agree(budget, lon, lat):
+    """Step t launches A for each state layer t can hold, min(N, A^t): the host's sizes and the kernels' agree,
+    and a planned cycle never keeps more states in a layer than its step allows."""
+    from drive_irl.planner_warp.planner import plan_params, step_sizes
+
+    cfg = small_config(budget=budget, actions_lon=lon, actions_lat=lat)
+    pc = cfg.planner
+    fmap = rasterize(make("straight", 0, with_demo=False, length_m=100.0))
+    sizes = step_sizes(pc.budget, pc.actions, pc.horizon_steps)
+    a = pc.actions
+    assert sizes == [min(pc.budget, a**t) * a for t in range(pc.horizon_steps)]
+    out = wp.zeros(pc.horizon_steps, dtype=int, device="cpu")
+    wp.launch(_step_sizes_kernel, dim=pc.horizon_steps, inputs=[plan_params(cfg, fmap)], outputs=[out], device="cpu")
+    assert out.numpy().tolist() == sizes
+    if budget <= 100:
+        ps = Planner(cfg, fmap, (), "cpu").plan(
+            {"x": 20.0, "y": 0.0, "yaw": 0.0, "v": 8.0, "a": 0.0, "delta": 0.0}, EXPERT
+        )
+        assert all(int(c) * a <= s for c, s in zip(ps.counts[:-1], sizes, strict=True))
