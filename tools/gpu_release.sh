@@ -17,6 +17,8 @@
 #          HEAD) and of this checkout, then this checkout's real playback of US-101's training split among its
 #          vehicles and without them, $OUT/traffic_probe*.json
 #   train  training on the GPU against NumPy on US-101's training files (tools/gpu_train_check.py), $OUT/train_check.json
+#   closed evaluate --closed-loop on US-101's first test file among cars that react (configs/planner.toml with
+#          [traffic] agents = "idm"): expert, random_7 and the rewards of WEIGHTS (NAME=FILE, space-separated)
 #   e2e    the shipped NGSIM manifest end to end under two weight sets (random_7 and expert: recorded, trained,
 #          evaluated, both locations and the cross entry), its wall time in $OUT/e2e_seconds.txt, its output with the
 #          seconds elapsed in $OUT/e2e_log.txt (E2E_TIMEOUT: its limit in seconds, default 580)
@@ -121,6 +123,12 @@ EOF
       timeout 280 python tools/traffic_probe.py "$OUT/traffic_probe.json" head 2>&1 | tail -1 | log
       SPLIT="$NGSIM/ngsim:us101/train" SPLIT_ZERO=1 timeout 400 python tools/traffic_probe.py \
         "$OUT/traffic_probe_this.json" this 2>&1 | tail -1 | log ;;
+    closed)
+      python -c "import sys; s = open('configs/planner.toml').read(); open(sys.argv[1], 'w').write(s.replace('[traffic]', \
+        '[traffic]\nagents = \"idm\"', 1))" "$OUT/planner_idm.toml"
+      w=(--weights expert --weights random_7); for x in ${WEIGHTS:-}; do w+=(--weights "$x"); done
+      timeout 500 $D evaluate --closed-loop --device cuda:0 --scenario "$NGSIM/ngsim/USA_US101-11_1_T-1.json" \
+        --config "$OUT/planner_idm.toml" "${w[@]}" --out "$OUT/closed_us101" 2>&1 | tail -5 | log ;;
     train)  # training's likelihood sums on the GPU against NumPy, on US-101's training files
       timeout 300 python tools/gpu_train_check.py "$NGSIM/ngsim" "$OUT/train_check.json" 2>&1 | tail -4 | log ;;
     checks)  # PLANTED=0 skips the planted weights (the plan checks alone take about a minute)
@@ -132,7 +140,7 @@ EOF
       done
       python -c "import json; json.dump({k: json.load(open(f'$OUT/plan/{k}/metrics.json'))['summary'] for k in \
         ('straight', 'curvy', 'urban', 'highway')}, open('$OUT/plan_checks.json', 'w'), indent=1)" ;;
-    *) echo "unknown part $part (tests bench demo real_us101 real_lanker checks styles small traffic batch train e2e)" >&2
+    *) echo "unknown part $part (tests bench demo real_us101 real_lanker checks styles small traffic batch probe train closed e2e)" >&2
        exit 2 ;;
   esac
 done
