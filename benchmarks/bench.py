@@ -225,6 +225,8 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, l
         "horizon": cfg.planner.horizon_steps,
         "substeps": cfg.planner.substeps,
         "kept_per_layer": counts.tolist(),
+        # the candidates each step launches and sorts: A for each state its layer can hold
+        "candidates_per_step": [pl.step_candidates(t) for t in range(cfg.planner.horizon_steps)],
     }
     r["sample_actions"] = _timeit(lambda: pl.launch_sample(mid), dev, repeats)
     r["expand"] = _timeit(lambda: pl.launch_expand(mid), dev, repeats)

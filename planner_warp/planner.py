@@ -571,7 +571,7 @@ class Planner:
         self.graph = None
 
     # ------------------------------------------------------------------------------------------------ cycle
-    def _m(self, t: int) -> int:
+    def step_candidates(self, t: int) -> int:
         """Candidates per cycle of expansion step t: A for each state layer t can hold (kernels.pruning.step_size)."""
         return step_sizes(self.N, self.A, self.H)[t]
 
@@ -580,7 +580,7 @@ class Planner:
         candidate also enters the best-per-cell table (the first pruning stage, fused in a cycle)."""
         wp.launch(
             expansion.expand,
-            dim=self.B * self._m(t),
+            dim=self.B * self.step_candidates(t),
             device=self.device,
             inputs=[self.nodes, t, int(t == self.H - 1), self.inp, self.params, int(insert)],
             outputs=[self.cand, self.table_keys, self.table_best, self.n_valid, self.n_win],
@@ -590,7 +590,7 @@ class Planner:
         """Action sampling alone (fused into launch_expand in a cycle; for benchmarks and tests)."""
         wp.launch(
             sampling.sample_actions,
-            dim=self.B * self._m(t),
+            dim=self.B * self.step_candidates(t),
             device=self.device,
             inputs=[self.nodes, t, self.inp, self.params],
             outputs=[self.cand],
@@ -606,7 +606,7 @@ class Planner:
         """The launches of horizon step t in order, named (``drive-irl bench`` times each): the expansion, then
         pruning. ``fused``: the expansion also fills the best-per-cell table (as in a cycle); otherwise a
         launch of its own does, after it."""
-        dev, p, m_t, c, B = self.device, self.params, self._m(t), self.cand, self.B
+        dev, p, m_t, c, B = self.device, self.params, self.step_candidates(t), self.cand, self.B
         pool = min(m_t, self.pool)
         last = self.n_div - 1
         rank_bits = bit_length(pool)

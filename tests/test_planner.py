@@ -164,7 +164,7 @@ def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(small_cfg, dev
     for k in ("x", "y", "yaw", "v", "value", "label"):
         getattr(pl.cand, k).assign(c[k])
     pl.cand.parent.assign(np.arange(m, dtype=np.int32))
-    t = next(t for t in range(pl.H) if pl._m(t) == m)  # the first step whose layer can hold N states
+    t = next(t for t in range(pl.H) if pl.step_candidates(t) == m)  # the first step whose layer can hold N states
     pl.launch_prune(t)
     n = int(pl.nodes.count.numpy()[t + 1])
     got = pl.nodes.parent.numpy()[(t + 1) * pl.N : (t + 1) * pl.N + n]
@@ -210,7 +210,7 @@ def test_every_state_draws_the_steady_action_exactly(urban, device):
     a0 = rng.uniform(-5.0, 2.5, n).astype(np.float32) * (rng.random(n) < 0.7)  # a0 = 0: the steady on a border
     bound = np.arctan(p.wheelbase * p.a_lat_max / np.maximum(v0.astype(np.float64) ** 2, 1e-3))  # the wheel can hold
     d0 = (rng.uniform(-0.5, 0.5, n) * np.minimum(bound, p.delta_max) * (rng.random(n) < 0.8)).astype(np.float32)
-    t = next(t for t in range(pl.H) if pl._m(t) == pl.M)  # the first layer that can hold N states
+    t = next(t for t in range(pl.H) if pl.step_candidates(t) == pl.M)  # the first layer that can hold N states
     for k, val in (("v", v0), ("a", a0), ("delta", d0)):
         arr = np.zeros((pl.H + 1) * n, np.float32)
         arr[t * n : (t + 1) * n] = val
