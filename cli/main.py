@@ -316,7 +316,11 @@ def import_commonroad_cmd(
     out: Annotated[Path, typer.Option("--out", help="Folder for the scenario JSON (one per file).")],
     paths: Annotated[
         list[str] | None,
-        typer.Argument(metavar="PATH", help="CommonRoad XML files, folders (searched for *.xml) or globs."),
+        typer.Argument(
+            metavar="PATH",
+            help="CommonRoad files (2020a XML, or a 2024 scenario NAME-SC.pb with its map and dynamic files beside "
+            "it), folders (searched for both) or globs.",
+        ),
     ] = None,
     sample: Annotated[
         bool,
@@ -339,22 +343,23 @@ def import_commonroad_cmd(
 ):
     """Import CommonRoad scenarios: lanelets become lanes and edges, recorded cars vehicles and demonstrations."""
     from drive_irl.irl.record import cycle_times
-    from drive_irl.world.commonroad_import import import_commonroad
+    from drive_irl.world.commonroad_import import SCENARIO_PB, import_commonroad, scenario_name
     from drive_irl.world.scenario import write_scenario
 
     cfg = _load_cfg(config)
     if not paths and not sample:
         fail("give CommonRoad files, folders or globs (PATH...), or --sample for the packaged one", 2)
-    files = _expand_paths(paths, ".xml") if paths else []
+    files = _expand_paths(paths, (".xml", SCENARIO_PB)) if paths else []
     if sample:
         import importlib.resources
 
         files.append(Path(str(importlib.resources.files("drive_irl.world"))) / "data" / "USA_US101-4_1_T-1.xml")
     stems: dict[str, Path] = {}
     for f in files:
-        if f.stem in stems:
-            raise InputError(f"two inputs would both be written as {f.stem}.json: {stems[f.stem]} and {f}", key="PATHS")
-        stems[f.stem] = f
+        name = scenario_name(f)
+        if name in stems:
+            raise InputError(f"two inputs would both be written as {name}.json: {stems[name]} and {f}", key="PATHS")
+        stems[name] = f
     d = _out_dir(out)
     horizon = cfg.planner.horizon_s
     shortest = horizon if min_duration is None else min_duration
@@ -373,7 +378,7 @@ def import_commonroad_cmd(
             usable = [dm for dm in sc.demonstrations if dm.odometry.duration_s > horizon]
             cycles = sum(len(cycle_times(dm, cfg)) for dm in usable)
             if usable:
-                write_scenario(sc, d / (f.stem + ".json"))
+                write_scenario(sc, d / (scenario_name(f) + ".json"))
             else:
                 skipped += 1
                 typer.echo(
@@ -395,25 +400,28 @@ def import_commonroad_cmd(
         fail(f"{d}: no file had a recorded car longer than the {horizon:g} s horizon")
 
 
-def _expand_paths(paths: list[str], suffix: str) -> list[Path]:
-    """Files, folders (searched recursively for ``suffix``) and glob patterns, sorted naturally, no duplicates."""
+def _expand_paths(paths: list[str], endings: tuple[str, ...]) -> list[Path]:
+    """Files, folders (searched recursively for names with one of ``endings``) and glob patterns (the same
+    filter), sorted naturally, no duplicates."""
     import glob
     import re
+
+    def wanted(h: Path) -> bool:
+        return h.is_file() and h.name.lower().endswith(tuple(e.lower() for e in endings))
 
     found: list[Path] = []
     for arg in paths:
         p = Path(arg)
         if any(ch in arg for ch in "*?["):
-            hits = [Path(h) for h in glob.glob(arg, recursive=True)]
-            hits = [h for h in hits if h.is_file() and h.suffix.lower() == suffix]
+            hits = [h for h in map(Path, glob.glob(arg, recursive=True)) if wanted(h)]
         elif p.is_dir():
-            hits = [h for h in p.rglob(f"*{suffix}") if h.is_file()]
+            hits = [h for h in p.rglob("*") if wanted(h)]
         elif p.is_file():
             hits = [p]
         else:
             raise InputError("not found", p)
         if not hits:
-            raise InputError(f"no {suffix} file here", p)
+            raise InputError(f"no {' or '.join(endings)} file here", p)
         found += hits
 
     def natural(q: Path):  # US101-2 before US101-10

@@ -107,6 +107,59 @@ def test_import_of_a_folder_with_a_broken_file_imports_the_rest(tmp_path, capsys
     assert "Traceback" not in err
 
 
+def _write_2024(xml, folder):
+    """The 2020a XML scenario written as a CommonRoad 2024 scenario: NAME-SC.pb, its map and dynamic files."""
+    from commonroad.common.file_reader import CommonRoadFileReader
+    from commonroad.common.file_writer import CommonRoadFileWriter
+    from commonroad.common.writer.file_writer_interface import OverwriteExistingFile
+
+    folder.mkdir(parents=True, exist_ok=True)
+    cr, pps = CommonRoadFileReader(str(xml)).open()
+    w = CommonRoadFileWriter(cr, pps)
+    always = OverwriteExistingFile.ALWAYS
+    w.write_map_to_file(
+        str(folder / f"{cr.scenario_id.country_id}_{cr.scenario_id.map_name}-{cr.scenario_id.map_id}.pb"), always
+    )
+    w.write_scenario_to_file(str(folder / f"{cr.scenario_id}-SC.pb"), always)
+    w.write_dynamic_to_file(str(folder / f"{cr.scenario_id}.pb"), always)
+    return sorted(folder.glob("*.pb"))
+
+
+def test_a_commonroad_2024_scenario_imports_as_its_2020a_file_does(tmp_path, capsys):
+    """The 2024 format (protobuf: a scenario file NAME-SC.pb naming its map and dynamic files) gives the same
+    scenario as the 2020a XML it was written from, whether the folder or the scenario file is given; a map or
+    dynamic file alone, or a scenario file without its dynamic file, is a one-line error."""
+    import json
+    import shutil
+
+    from .conftest import run_cli
+
+    files = _write_2024(DATA / "USA_US101-4_1_T-1.xml", tmp_path / "pb")
+    assert len(files) == 3
+    code, out, err = run_cli(["import", "commonroad", DATA / "USA_US101-4_1_T-1.xml", "--out", tmp_path / "x"], capsys)
+    assert code == 0, err
+    code, out, err = run_cli(["import", "commonroad", tmp_path / "pb", "--out", tmp_path / "o"], capsys)
+    assert code == 0, err
+    assert [p.name for p in (tmp_path / "o").iterdir()] == ["USA_US101-4_1_T-1.json"]
+    a = json.loads((tmp_path / "o" / "USA_US101-4_1_T-1.json").read_text())
+    b = json.loads((tmp_path / "x" / "USA_US101-4_1_T-1.json").read_text())
+    assert a.pop("meta")["source"] == "USA_US101-4_1_T-1-SC.pb"
+    b.pop("meta")
+    assert a == b
+    # a map or dynamic file alone
+    for f in files:
+        if not f.name.endswith("-SC.pb"):
+            code, _, err = run_cli(["import", "commonroad", f, "--out", tmp_path / "m"], capsys)
+            assert code == 1 and "give its scenario file (NAME-SC.pb)" in err and "Traceback" not in err
+    # the scenario file without its dynamic file beside it
+    lone = tmp_path / "lone"
+    lone.mkdir()
+    sc_file = next(f for f in files if f.name.endswith("-SC.pb"))
+    shutil.copy(sc_file, lone / sc_file.name)
+    code, _, err = run_cli(["import", "commonroad", lone / sc_file.name, "--out", tmp_path / "n"], capsys)
+    assert code == 1 and "file USA_US101-4" in err and "is not beside it" in err and "Traceback" not in err
+
+
 def test_speed_limits_come_from_the_file_the_location_table_or_the_flag_never_from_recorded_speeds(tmp_path):
     sc = import_commonroad(DATA / "USA_US101-4_1_T-1.xml")  # no limit in the file: US-101 from the table
     assert all(ln.speed_limit_mps == pytest.approx(65 * 0.44704) for ln in sc.lanes)

@@ -296,6 +296,39 @@ def lanelet_speed_limits(cr, path: Path, override_mps: float | None = None) -> t
     return limits, f"configs/speed_limits.toml [{key}] ({row['source']})" + (" and the file" if signs else "")
 
 
+SCENARIO_PB = "-SC.pb"
+"""the file name ending of a CommonRoad 2024 scenario (protobuf), which names its map and dynamic files"""
+
+
+def commonroad_files(path: Path) -> dict[str, Path]:
+    """The files one CommonRoad scenario is read from: an XML file (2020a) itself; for the 2024 format (protobuf),
+    the scenario file NAME-SC.pb and the map and dynamic files it names, beside it. A map or dynamic file given
+    alone, or one that is not there, is a one-line error."""
+    if path.suffix.lower() != ".pb":
+        return {"2020a": path}
+    if not path.name.endswith(SCENARIO_PB):
+        raise InputError(f"a CommonRoad 2024 map or dynamic file; give its scenario file (NAME{SCENARIO_PB})", path)
+    from commonroad.common.file_reader import CommonRoadFileReader
+
+    try:
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            si = CommonRoadFileReader(filename_scenario=str(path)).open_scenario()
+    except Exception as e:  # protobuf's parser raises several types
+        raise InputError(f"not a readable CommonRoad 2024 scenario file: {type(e).__name__}: {e}", path) from None
+    out = {"scenario": path}
+    for kind, name in (("map", si.map_id), ("dynamic", si.dynamic_id)):
+        f = path.parent / f"{name}.pb"
+        if not f.is_file():
+            raise InputError(f"its {kind} file {f.name} is not beside it", path)
+        out[kind] = f
+    return out
+
+
+def scenario_name(path: Path) -> str:
+    """The name a CommonRoad file's scenario is written under: its stem, without a 2024 scenario file's -SC."""
+    return path.name[: -len(SCENARIO_PB)] if path.name.endswith(SCENARIO_PB) else path.stem
+
+
 def import_commonroad(
     path: str | Path, min_duration_s: float = 3.0, speed_limit_mps: float | None = None, max_demos: int | None = None
 ) -> Scenario:
@@ -307,10 +340,14 @@ def import_commonroad(
         raise InputError("CommonRoad import needs the extra: pip install -e '.[commonroad]'") from None
     if not p.is_file():
         raise InputError("file not found", p)
+    parts = commonroad_files(p)
     try:
         with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-            cr, _ = CommonRoadFileReader(str(p)).open()
-    except Exception as e:  # the reader raises many types on malformed XML
+            if p.suffix.lower() == ".pb":
+                cr = CommonRoadFileReader(**{f"filename_{k}": str(f) for k, f in parts.items()}).open_all()[0]
+            else:
+                cr, _ = CommonRoadFileReader(str(p)).open()
+    except Exception as e:  # the reader raises many types on malformed files
         raise InputError(f"not a readable CommonRoad scenario: {type(e).__name__}: {e}", p) from None
     dt = float(cr.dt)
     net = cr.lanelet_network
@@ -390,7 +427,7 @@ def import_commonroad(
         vehicles=tuple(vehicles),
         meta={
             "source": p.name,
-            "source_sha256": hashlib.sha256(p.read_bytes()).hexdigest(),
+            "source_sha256": hashlib.sha256(b"".join(f.read_bytes() for f in parts.values())).hexdigest(),
             "importer": "commonroad",
             "dt_s": dt,
             "speed_limit_mps": sorted(set(limits.values())),
