@@ -744,7 +744,8 @@ def _evaluate_closed_loop(jobs, cfg, ws: dict, device: str, max_cycles: int | No
     for n, r in summary["reward_functions"].items():
         typer.echo(
             f"{n}: {r['drives']} drives ({r['seconds']:.0f} s), {r['mean_distance_m']:.3f} m from the human on "
-            f"average, {r['mean_final_distance_m']:.3f} m at the end; {r['collision_drives']} drives touching a "
+            f"average ({r['mean_common_distance_m']:.3f} m over the {r['common_seconds']:.0f} s every reward drove), "
+            f"{r['mean_final_distance_m']:.3f} m at the end; {r['collision_drives']} drives touching a "
             f"vehicle, {r['fallback_cycles']} fallback cycles, {r['offroad_events']} off-road"
         )
     typer.echo(f"wrote {d / 'summary.json'} and {d / 'per_drive.csv'}")

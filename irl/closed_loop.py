@@ -29,6 +29,8 @@ DRIVE_KEYS = (
     "mean_distance_m",
     "final_distance_m",
     "max_distance_m",
+    "common_seconds",
+    "common_mean_distance_m",
     "collision_cycles",
     "fallback_cycles",
     "offroad_events",
@@ -36,8 +38,10 @@ DRIVE_KEYS = (
     "stopped",
 )
 """per_drive.csv's columns: the drive's seconds against the human, its distance to the human's position at the
-same times (mean, at the end, largest), the cycles in which it touched a vehicle, the cycles without a valid
-policy, the cycles it left the road, the vehicles it held back (agents = idm) and why the drive ended"""
+same times (mean, at the end, largest), the seconds every reward drove this demonstration (the shortest of its
+drives: one that reaches the end of the road sooner ends sooner) and the mean distance over them, the cycles in
+which it touched a vehicle, the cycles without a valid policy, the cycles it left the road, the vehicles it held
+back (agents = idm) and why the drive ended"""
 
 
 def drive_against_human(
@@ -50,7 +54,8 @@ def drive_against_human(
     signals: SignalEvidence | None,
     max_cycles: int | None = None,
 ) -> dict:
-    """One closed-loop drive from ``demo``'s first state for its recorded duration, scored against it."""
+    """One closed-loop drive from ``demo``'s first state for its recorded duration, scored against it (``_t``,
+    ``_d``: the scored times [s] from the start and the distances [m] at them)."""
     od = demo.odometry
     period = cfg.planner.period_s
     cycles = max(1, int((float(od.t[-1]) - float(od.t[0])) / period + 1e-9))
@@ -66,6 +71,8 @@ def drive_against_human(
     return {
         "scenario": sc.id,
         "demonstration": demo.id,
+        "_t": tr[inside, 0] - tr[0, 0],
+        "_d": d,
         "seconds": float(tr[inside, 0][-1] - tr[0, 0]),
         "mean_distance_m": float(d.mean()),
         "final_distance_m": float(d[-1]),
@@ -118,17 +125,36 @@ def evaluate_closed_loop(
         fmap = RoadMap(sc, cfg.features)
         planner = Planner(cfg, fmap, sc.stop_lines, device, extra_stops=extra)
         for demo in demos:
+            drives = []
             for name, w in weights.items():
-                row = drive_against_human(sc, demo, planner, fmap, cfg, w.as_array(), signals, max_cycles)
-                rows.append({"reward": name, **row})
+                drives.append(
+                    {
+                        "reward": name,
+                        **drive_against_human(sc, demo, planner, fmap, cfg, w.as_array(), signals, max_cycles),
+                    }
+                )
                 if progress:
-                    progress(len(rows), total)
+                    progress(len(rows) + len(drives), total)
+            rows += common_span(drives)
     return rows, left_out
 
 
+def common_span(drives: list[dict]) -> list[dict]:
+    """One demonstration's drives (one per reward, with ``_t`` and ``_d``) scored also over the time all of them
+    drove (``common_seconds``, ``common_mean_distance_m``), in DRIVE_KEYS order."""
+    common = min(float(r["_t"][-1]) for r in drives)
+    out = []
+    for r in drives:
+        mean = float(r["_d"][r["_t"] <= common + 1e-9].mean())
+        r = {**r, "common_seconds": common, "common_mean_distance_m": mean}
+        out.append({k: r[k] for k in DRIVE_KEYS})
+    return out
+
+
 def summarize_drives(rows: list[dict], names: list[str]) -> dict:
-    """Per reward: drives, the mean of each drive's mean and final distance to the human, and the sums of the
-    counts; the same drives for every reward."""
+    """Per reward: drives, the mean of each drive's mean and final distance to the human and of its mean over the
+    time every reward drove (with those seconds' sum), and the sums of the counts; the same drives for every
+    reward."""
     out = {}
     for n in names:
         r = [x for x in rows if x["reward"] == n]
@@ -137,6 +163,8 @@ def summarize_drives(rows: list[dict], names: list[str]) -> dict:
             "seconds": float(sum(x["seconds"] for x in r)),
             "mean_distance_m": float(np.mean([x["mean_distance_m"] for x in r])) if r else float("nan"),
             "mean_final_distance_m": float(np.mean([x["final_distance_m"] for x in r])) if r else float("nan"),
+            "common_seconds": float(sum(x["common_seconds"] for x in r)),
+            "mean_common_distance_m": float(np.mean([x["common_mean_distance_m"] for x in r])) if r else float("nan"),
             "collision_drives": int(sum(x["collision_cycles"] > 0 for x in r)),
             "fallback_cycles": int(sum(x["fallback_cycles"] for x in r)),
             "offroad_events": int(sum(x["offroad_events"] for x in r)),

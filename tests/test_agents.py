@@ -234,6 +234,9 @@ def test_closed_loop_evaluation_scores_a_drive_against_the_human(tmp_path, capsy
     by = {r["reward"]: r for r in rows}
     assert float(by["expert"]["max_distance_m"]) < 1e-3 and float(by["expert"]["seconds"]) > 3.5
     assert float(by["random_7"]["mean_distance_m"]) > 0.05
+    shortest = min(float(r["seconds"]) for r in rows)  # both scored over the time both drove too
+    assert all(abs(float(r["common_seconds"]) - shortest) < 1e-3 for r in rows)
+    assert float(by["expert"]["common_mean_distance_m"]) < 1e-3
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["kind"] == "closed-loop" and s["reward_functions"]["expert"]["drives"] == 1 and s["left_out"] == []
     # a recorded car that starts overlapping another vehicle is left out, as playback leaves out such cycles
@@ -286,3 +289,17 @@ def test_closed_loop_drives_stop_at_the_lines_the_other_cars_imply():
         along[name] = float(np.max((tr[waits, 1:3] - o) @ d))
     line = 100.5  # B's front bumper at 100 m, the line half a metre ahead (as inferred: within a few cm)
     assert along["with"] < line + 0.1 and along["without"] > line + 50.0, along  # the ego's centre stays behind it
+
+
+def test_drives_of_one_demonstration_are_also_scored_over_the_time_all_of_them_drove():
+    """A drive that ends sooner (at the end of the road) sets the span every reward of that demonstration is
+    also scored over; each drive's own figures stay as they are."""
+    from drive_irl.irl.closed_loop import DRIVE_KEYS, common_span
+
+    base = {k: 0 for k in DRIVE_KEYS}
+    long = {**base, "reward": "a", "_t": np.array([0.0, 1.0, 2.0, 3.0]), "_d": np.array([0.0, 1.0, 2.0, 3.0])}
+    short = {**base, "reward": "b", "_t": np.array([0.0, 0.5, 1.0]), "_d": np.array([5.0, 5.0, 5.0])}
+    a, b = common_span([long, short])
+    assert list(a) == list(DRIVE_KEYS) and a["reward"] == "a" and b["reward"] == "b"
+    assert a["common_seconds"] == b["common_seconds"] == 1.0
+    assert a["common_mean_distance_m"] == 0.5 and b["common_mean_distance_m"] == 5.0
