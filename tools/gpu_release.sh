@@ -17,6 +17,8 @@
 #          HEAD) and of this checkout, then this checkout's real playback of US-101's training split among its
 #          vehicles and without them, $OUT/traffic_probe*.json
 #   train  training on the GPU against NumPy on US-101's training files (tools/gpu_train_check.py), $OUT/train_check.json
+#   profile  Nsight Compute's profile of one expansion launch at 65,536 x 64 (tools/expand_profile.py), its
+#          summary sections in $OUT/expand_ncu.txt (needs ncu on the PATH or in /usr/local/cuda/bin)
 #   closed evaluate --closed-loop on US-101's first test file among cars that react (configs/planner.toml with
 #          [traffic] agents = "idm"): expert, random_7 and the rewards of WEIGHTS (NAME=FILE, space-separated)
 #   e2e    the shipped NGSIM manifest end to end under two weight sets (random_7 and expert: recorded, trained,
@@ -123,6 +125,13 @@ EOF
       timeout 280 python tools/traffic_probe.py "$OUT/traffic_probe.json" head 2>&1 | tail -1 | log
       SPLIT="$NGSIM/ngsim:us101/train" SPLIT_ZERO=1 timeout 400 python tools/traffic_probe.py \
         "$OUT/traffic_probe_this.json" this 2>&1 | tail -1 | log ;;
+    profile)
+      NCU=$(command -v ncu || echo /usr/local/cuda/bin/ncu)
+      python tools/expand_profile.py >/dev/null 2>&1  # compile first, outside the profiler
+      timeout 300 "$NCU" --kernel-name regex:expand --launch-skip 14 --launch-count 1 --section SpeedOfLight \
+        --section Occupancy --section LaunchStats --section WarpStateStats --section ComputeWorkloadAnalysis \
+        python tools/expand_profile.py > "$OUT/expand_ncu.txt" 2>&1
+      grep -E "Duration|Registers Per|Achieved Occupancy|Executed Ipc A" "$OUT/expand_ncu.txt" | log ;;
     closed)
       python -c "import sys; s = open('configs/planner.toml').read(); open(sys.argv[1], 'w').write(s.replace('[traffic]', \
         '[traffic]\nagents = \"idm\"', 1))" "$OUT/planner_idm.toml"
@@ -140,12 +149,12 @@ EOF
       done
       python -c "import json; json.dump({k: json.load(open(f'$OUT/plan/{k}/metrics.json'))['summary'] for k in \
         ('straight', 'curvy', 'urban', 'highway')}, open('$OUT/plan_checks.json', 'w'), indent=1)" ;;
-    *) echo "unknown part $part (tests bench demo real_us101 real_lanker checks styles small traffic batch probe train closed e2e)" >&2
+    *) echo "unknown part $part (tests bench demo real_us101 real_lanker checks styles small traffic batch probe train profile closed e2e)" >&2
        exit 2 ;;
   esac
 done
 # What comes back: the log, the JSON results (summaries, bench) in one archive; no buffers or checkpoints.
 (cd "$OUT" && find . -name "summary.json" -o -name "metrics.json" -o -name "*.csv" -o -name "report.md" \
-  -o -name "bench_cuda*.json" -o -name "ab_cycle.json" -o -name "e2e_seconds.txt" -o -name "train_check.json" -o -name "plan_checks.json" -o -name "weights*.toml" \
+  -o -name "bench_cuda*.json" -o -name "expand_ncu.txt" -o -name "ab_cycle.json" -o -name "e2e_seconds.txt" -o -name "train_check.json" -o -name "plan_checks.json" -o -name "weights*.toml" \
   | tar czf results.tar.gz -T - 2>/dev/null)
 find "$OUT" -mindepth 1 -maxdepth 1 -type d -exec rm -rf {} +
