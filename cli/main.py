@@ -723,24 +723,41 @@ def _evaluate_closed_loop(jobs, cfg, ws: dict, device: str, max_cycles: int | No
 
     from drive_irl.irl.closed_loop import DRIVE_KEYS, evaluate_closed_loop, summarize_drives
 
-    with progress_bar(1, "evaluate") as cb:
-        rows, left_out = evaluate_closed_loop(jobs, cfg, ws, device, max_cycles=max_cycles, progress=cb)
+    rows: list[dict] = []
+    left_out: list[str] = []
+
+    def write(interrupted: bool) -> dict:
+        with open(d / "per_drive.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=DRIVE_KEYS)
+            w.writeheader()
+            w.writerows({k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()} for r in rows)
+        summary = {
+            "kind": "closed-loop",
+            "agents": cfg.traffic.agents,
+            "reward_functions": summarize_drives(rows, list(ws)),
+            "left_out": left_out,
+            **({"interrupted": True} if interrupted else {}),
+        }
+        _write_json(d / "summary.json", summary)
+        return summary
+
+    try:
+        with progress_bar(1, "evaluate") as cb:
+            evaluate_closed_loop(
+                jobs, cfg, ws, device, max_cycles=max_cycles, progress=cb, rows=rows, left_out=left_out
+            )
+    except KeyboardInterrupt:
+        if rows:
+            write(True)
+        n = len({(r["scenario"], r["demonstration"]) for r in rows})
+        typer.echo(f"interrupted; {d} holds the drives of the {n} demonstration(s) every reward finished", err=True)
+        raise typer.Exit(130) from None
     if left_out:
         shown = ", ".join(left_out[:5]) + (", ..." if len(left_out) > 5 else "")
         typer.echo(f"left out {len(left_out)} demonstration(s) whose recorded car starts overlapping another: {shown}")
     if not rows:
         fail("no demonstration recorded for at least 1 s to drive")
-    with open(d / "per_drive.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=DRIVE_KEYS)
-        w.writeheader()
-        w.writerows({k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()} for r in rows)
-    summary = {
-        "kind": "closed-loop",
-        "agents": cfg.traffic.agents,
-        "reward_functions": summarize_drives(rows, list(ws)),
-        "left_out": left_out,
-    }
-    _write_json(d / "summary.json", summary)
+    summary = write(False)
     for n, r in summary["reward_functions"].items():
         typer.echo(
             f"{n}: {r['drives']} drives ({r['seconds']:.0f} s), {r['mean_distance_m']:.3f} m from the human on "

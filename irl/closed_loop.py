@@ -93,11 +93,15 @@ def evaluate_closed_loop(
     min_seconds: float = 1.0,
     max_cycles: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    rows: list[dict] | None = None,
+    left_out: list[str] | None = None,
 ) -> tuple[list[dict], list[str]]:
     """Every reward's closed-loop drive of every demonstration recorded for at least ``min_seconds`` (``jobs``:
     (scenario, demonstration ids or None for all)): one row per drive (:data:`DRIVE_KEYS`), and the
     demonstrations left out (SCENARIO/ID) because their recorded car starts overlapping another vehicle. A
-    follower that runs into the ego counts as a collision, as in ``plan``."""
+    follower that runs into the ego counts as a collision, as in ``plan``. ``rows`` and ``left_out``, when
+    given, are filled as the work goes (a demonstration's rows once all its rewards have driven it), so that a
+    caller interrupted keeps what was finished."""
     cfg = replace(cfg, traffic=replace(cfg.traffic, ignore_followers=False))
     tc = cfg.traffic
     todo = []
@@ -105,8 +109,8 @@ def evaluate_closed_loop(
         demos = [d for d in sc.demonstrations if (ids is None or d.id in ids)]
         todo.append((sc, [d for d in demos if d.odometry.duration_s >= min_seconds]))
     total = sum(len(ds) for _, ds in todo) * len(weights)
-    rows: list[dict] = []
-    left_out: list[str] = []
+    rows = [] if rows is None else rows
+    left_out = [] if left_out is None else left_out
     for sc, demos in todo:
         # a recorded car that starts overlapping another vehicle (NGSIM's tracking) collides whatever it does:
         # left out, as playback records such a cycle without demonstration

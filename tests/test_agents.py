@@ -303,3 +303,42 @@ def test_drives_of_one_demonstration_are_also_scored_over_the_time_all_of_them_d
     assert list(a) == list(DRIVE_KEYS) and a["reward"] == "a" and b["reward"] == "b"
     assert a["common_seconds"] == b["common_seconds"] == 1.0
     assert a["common_mean_distance_m"] == 0.5 and b["common_mean_distance_m"] == 5.0
+
+
+def test_an_interrupted_closed_loop_evaluation_keeps_the_demonstrations_every_reward_finished(
+    tmp_path, capsys, monkeypatch
+):
+    """Ctrl-C during the third drive (the second demonstration's first reward): per_drive.csv and summary.json
+    hold the first demonstration's two drives, the summary says it was interrupted, the exit status is 130."""
+    import csv
+    import json
+
+    import drive_irl.irl.closed_loop as cl
+    from drive_irl.world.scenario import write_scenario
+
+    from .conftest import run_cli
+
+    sc = make("straight", 0, length_m=300.0, lanes=2)
+    d0 = sc.demonstrations[0]
+    second = replace(d0, id="again")
+    f = tmp_path / "s.json"
+    write_scenario(replace(sc, demonstrations=(d0, second)), f)
+    cfgp = tmp_path / "p.toml"
+    cfgp.write_text("[planner]\nbudget = 64\nactions_lon = 4\nactions_lat = 4\nhorizon_steps = 4\nsubsteps = 5\n")
+    real, calls = cl.drive_against_human, []
+
+    def drive(*a, **k):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(cl, "drive_against_human", drive)
+    args = ["evaluate", "--closed-loop", "--scenario", f, "--config", cfgp, "--max-cycles", "4"]
+    code, _out, err = run_cli([*args, "--weights", "expert", "--weights", "random_7", "--out", tmp_path / "o"], capsys)
+    assert code == 130 and "holds the drives of the 1 demonstration(s) every reward finished" in err
+    rows = list(csv.DictReader(open(tmp_path / "o" / "per_drive.csv")))
+    assert [(r["demonstration"], r["reward"]) for r in rows] == [(d0.id, "expert"), (d0.id, "random_7")]
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["interrupted"] is True and s["reward_functions"]["expert"]["drives"] == 1
+    assert "Traceback" not in err
