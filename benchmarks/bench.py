@@ -205,18 +205,24 @@ def bench_fleet(device: str, workers: tuple[int, ...], quick: bool, log) -> dict
     return out
 
 
-def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, log) -> dict:
-    lon, lat = split_actions(a)
-    cfg = Config(PlannerConfig(budget=n, actions_lon=lon, actions_lat=lat))
+def planned_once(cfg: Config, fmap, sc, theta, od, start, dev) -> tuple[Planner, np.ndarray, int]:
+    """A planner after one eager cycle from ``start`` at t = 10 s: the planner, its states kept per layer and the
+    first layer that holds the whole budget (the last where none does), where single steps are timed."""
     pl = Planner(cfg, fmap, sc.stop_lines, str(dev))
     pl.set_inputs(start, theta, 10.0, 0, od)
     pl.use_graph = False
     pl.run_cycle()
     wp.synchronize_device(dev)
     counts = pl.nodes.count.numpy()
+    full = [t for t in range(cfg.planner.horizon_steps) if counts[t] == cfg.planner.budget]
+    return pl, counts, full[0] if full else cfg.planner.horizon_steps - 1
+
+
+def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, log) -> dict:
+    lon, lat = split_actions(a)
+    cfg = Config(PlannerConfig(budget=n, actions_lon=lon, actions_lat=lat))
     # time single steps on the first full layer (the tree fills the budget after a few steps)
-    full = [t for t in range(cfg.planner.horizon_steps) if counts[t] == n]
-    mid = full[0] if full else cfg.planner.horizon_steps - 1
+    pl, counts, mid = planned_once(cfg, fmap, sc, theta, od, start, dev)
     n_par = int(counts[mid])
     substeps_step = n_par * a * cfg.planner.substeps
     r = {

@@ -40,8 +40,9 @@ def step_size(layer: int, p: PlanParams) -> int:
     min(N, A^layer) (one start state, each state's A successors). Twin: planner_warp.planner.step_sizes."""
     parents = int(1)
     for _ in range(layer):
-        if parents < p.budget:
-            parents = wp.min(parents * p.n_actions, p.budget)
+        parents = parents * p.n_actions
+        if parents >= p.budget:  # full from here on (after a few steps): N A
+            return p.budget * p.n_actions
     return parents * p.n_actions
 
 

@@ -22,7 +22,7 @@ from drive_irl.world.traffic import hits as vehicle_hits
 from drive_irl.world.vehicle import integrate_transition
 
 from .frames import FrameLog
-from .planner import STATE_KEYS, CycleRequest, Planner, PolicySet
+from .planner import STATE_KEYS, Planner, PolicySet
 from .stop_lines import cycle_stop_lines
 
 MAX_CYCLES = 5000
@@ -214,9 +214,7 @@ def drive_closed_loop(
             stops = None
             if signals is not None and signals.stops:
                 stops = cycle_stop_lines(signals, ego_id or "", state, t, cfg)
-                ps = planner.plan_many([CycleRequest(state, weights, t, c, None, traffic, 0, stops)])[0]
-            else:
-                ps = planner.plan(state, weights, t0=t, cycle=c, traffic=traffic)
+            ps = planner.plan(state, weights, t0=t, cycle=c, traffic=traffic, stops=stops)
             ms = (time.perf_counter() - t_wall) * 1e3
             kept = False  # no valid policy, but the rest of the plan driven so far is still clear: drive on it
             if ps.fallback and plan is not None:

@@ -431,6 +431,8 @@ class Planner:
         pc = cfg.planner
         self.H, self.N, self.A = pc.horizon_steps, pc.budget, pc.actions
         self.M = self.N * self.A
+        self.steps = step_sizes(self.N, self.A, self.H)
+        """candidates per cycle of each expansion step (:func:`step_sizes`)"""
         pairs = list(fmap) if isinstance(fmap, list | tuple) else [(fmap, stop_lines)]
         if not pairs:
             raise ValueError("a planner needs at least one map")
@@ -573,7 +575,7 @@ class Planner:
     # ------------------------------------------------------------------------------------------------ cycle
     def step_candidates(self, t: int) -> int:
         """Candidates per cycle of expansion step t: A for each state layer t can hold (kernels.pruning.step_size)."""
-        return step_sizes(self.N, self.A, self.H)[t]
+        return self.steps[t]
 
     def launch_expand(self, t: int, insert: bool = False) -> None:
         """Sample and integrate every (state, action) of layer t into the candidate buffers; ``insert``: each
@@ -717,9 +719,10 @@ class Planner:
         cycle: int = 0,
         odometry: Odometry | None = None,
         traffic: TrafficInputs | None = None,
+        stops: np.ndarray | None = None,
     ) -> None:
         """Upload one cycle (slot 0; the batch's other slots inactive)."""
-        self.set_batch([CycleRequest(start, weights, t0, cycle, odometry, traffic)])
+        self.set_batch([CycleRequest(start, weights, t0, cycle, odometry, traffic, 0, stops)])
 
     def set_batch(self, requests: list[CycleRequest]) -> None:
         """Upload up to B cycles, one per slot (the rest inactive), into at most W map windows
@@ -899,11 +902,12 @@ class Planner:
         odometry: Odometry | None = None,
         trajectories: bool = True,
         traffic: TrafficInputs | None = None,
+        stops: np.ndarray | None = None,
     ) -> PolicySet:
         """Plan from ``start`` (x, y, yaw, v, a, delta) at scenario time t0 with weights theta (K,), among the
-        other vehicles ``traffic`` (world coordinates). ``trajectories=False`` copies back only what learning needs
-        (features, values, distances)."""
-        self.set_inputs(start, weights, t0, cycle, odometry, traffic)
+        other vehicles ``traffic`` (world coordinates), with the inferred stop lines ``stops`` (CycleRequest).
+        ``trajectories=False`` copies back only what learning needs (features, values, distances)."""
+        self.set_inputs(start, weights, t0, cycle, odometry, traffic, stops)
         self.run_cycle()
         return self.read_policy_set(start, trajectories)
 

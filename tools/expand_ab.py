@@ -17,7 +17,7 @@ CODE = r"""
 import hashlib, json, sys
 import numpy as np
 import warp as wp
-from drive_irl.benchmarks.bench import _start, _timeit, bench_traffic
+from drive_irl.benchmarks.bench import _start, _timeit, bench_traffic, planned_once
 from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
 from drive_irl.planner_warp.planner import Planner
 from drive_irl.planner_warp.warp_init import init_warp
@@ -33,13 +33,7 @@ od, start = sc.demonstrations[0].odometry, _start(sc)
 out = {}
 for n in [int(x) for x in os.environ.get("SIZES", "4096,65536").split(",")]:
     cfg = Config(PlannerConfig(budget=n, actions_lon=8, actions_lat=8))
-    pl = Planner(cfg, fmap, sc.stop_lines, str(dev))
-    pl.set_inputs(start, theta, 10.0, 0, od)
-    pl.use_graph = False
-    pl.run_cycle()
-    wp.synchronize_device(dev)
-    counts = pl.nodes.count.numpy()
-    mid = [t for t in range(cfg.planner.horizon_steps) if counts[t] == n][0]
+    pl, _, mid = planned_once(cfg, fmap, sc, theta, od, start, dev)
     e = _timeit(lambda: pl.launch_expand(mid), dev, 20)
     pl.set_inputs(start, theta, 10.0, 0, od)
     pl.use_graph = dev.is_cuda
