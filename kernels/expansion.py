@@ -335,21 +335,16 @@ def expand(
     cand: Candidates,
     table_keys: wp.array(dtype=int),
     table_best: wp.array(dtype=wp.uint64),
-    n_valid: wp.array(dtype=int),
-    n_win: wp.array(dtype=int),
 ):
     """Sample action (loc % A) of parent (loc / A) of layer `layer` of cycle b = tid / M_t (loc = tid - b M_t)
     within its feasible bounds, integrate it over n_sub sub-steps and write candidate tid. is_last: 1 in the last
     step (adds the end-of-policy terms). insert: 1 in a planning cycle, where each thread then enters its
-    candidate into the best-per-cell table (kernels.pruning.insert_cell, the first pruning stage; n_win reset),
-    so pruning needs no pass of its own for it; 0 leaves the table alone (the expansion timed or tested by
-    itself)."""
+    candidate into the best-per-cell table (kernels.pruning.insert_cell, the first pruning stage), so pruning
+    needs no pass of its own for it; 0 leaves the table alone (the expansion timed or tested by itself)."""
     tid = wp.tid()
     m_t = step_size(layer, p)
     b = tid / m_t
     loc = tid - b * m_t
-    if insert == 1 and loc == 0:
-        n_win[b] = 0
     parent = loc / p.n_actions
     action = loc - parent * p.n_actions
     nb = b * (p.horizon + 1)
@@ -520,4 +515,4 @@ def expand(
     cand.value[tid] = val
     cand.label[tid] = label
     if insert == 1 and label == 0:
-        insert_cell(cand, tid, loc, b, p, layer, table_keys, table_best, n_valid)
+        insert_cell(cand, tid, loc, b, p, layer, table_keys, table_best)

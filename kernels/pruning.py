@@ -73,15 +73,13 @@ def insert_cell(
     layer: int,
     table_keys: wp.array(dtype=int),
     table_best: wp.array(dtype=wp.uint64),
-    n_valid: wp.array(dtype=int),
 ):
     """Candidate i (unlabelled; candidate loc of cycle b) into the best-per-cell table: an open-addressing hash
     table (linear probing in cycle b's region, slots claimed by compare-and-swap) keeps per cell the atomic
-    maximum of ranked_value, which is the same winner for any order of the threads. n_valid[b H + layer] counts
-    the unlabelled candidates; cand.slot gets i's slot.
+    maximum of ranked_value, which is the same winner for any order of the threads; cand.slot gets i's slot.
+    (No counter here: every thread of a step adding to one address serializes them; diversity_slots counts.)
 
     table_keys, table_best: (B slots,), slots a power of two per cycle, empty (-1, 0) between steps."""
-    wp.atomic_add(n_valid, b * p.horizon + layer, 1)
     k = cell_key(cand.x[i], cand.y[i], cand.yaw[i], cand.v[i], p)
     n = table_keys.shape[0] / p.batch
     mask = n - 1
@@ -103,18 +101,14 @@ def insert_cells(
     layer: int,
     table_keys: wp.array(dtype=int),
     table_best: wp.array(dtype=wp.uint64),
-    n_valid: wp.array(dtype=int),
-    n_win: wp.array(dtype=int),
 ):
-    """Best candidate per (x, y, yaw, v) cell without sorting (insert_cell for every unlabelled candidate);
-    n_win is reset. In a planning cycle the expansion kernel does the same at the end of each thread."""
+    """Best candidate per (x, y, yaw, v) cell without sorting (insert_cell for every unlabelled candidate). In a
+    planning cycle the expansion kernel does the same at the end of each thread."""
     i = wp.tid()
     m = step_size(layer, p)
     b = i / m
-    if i - b * m == 0:
-        n_win[b] = 0
     if cand.label[i] == 0:
-        insert_cell(cand, i, i - b * m, b, p, layer, table_keys, table_best, n_valid)
+        insert_cell(cand, i, i - b * m, b, p, layer, table_keys, table_best)
 
 
 @wp.kernel(enable_backward=False)
@@ -125,21 +119,34 @@ def winner_keys(
     p: PlanParams,
     keys: wp.array(dtype=wp.uint64),
     order: wp.array(dtype=int),
-    n_win: wp.array(dtype=int),
 ):
-    """keys = (cycle, -value) for the best candidate of each cell, (cycle, +BIG) for every other (sortable(key)
-    in the low word); order = identity. A stable sort then lists cycle b's winners in value order (ties by
-    index) in order[b M_t : b M_t + n_win[b]]."""
+    """keys = (cycle, -value) for the best candidate of each cell, (cycle, +BIG) for every other unlabelled one
+    (sortable(key) in the low word), (cycle, all ones) for a labelled one; order = identity. A stable sort then
+    lists cycle b's winners in value order (ties by index) first in order[b M_t : (b + 1) M_t], then the other
+    unlabelled candidates, then the labelled ones, and diversity_slots counts both kinds where they end."""
     i = wp.tid()
     m = step_size(layer, p)
     b = i / m
     order[i] = i
-    key = float(BIG)
+    low = U32_ONES
     if cand.label[i] == 0:
+        key = float(BIG)
         if table_best[cand.slot[i]] == ranked_value(cand.value[i], i - b * m):
             key = 0.0 - cand.value[i]
-            wp.atomic_add(n_win, b, 1)
-    keys[i] = (wp.uint64(b) << wp.uint64(32)) | wp.uint64(sortable(key))
+        low = sortable(key)
+    keys[i] = (wp.uint64(b) << wp.uint64(32)) | wp.uint64(low)
+
+
+@wp.func
+def is_winner(key: wp.uint64) -> bool:
+    """A winner_keys key of a cell's best candidate (the others' low words are sortable(BIG) or all ones)."""
+    return (key & U64_LOW) < wp.uint64(sortable(BIG))
+
+
+@wp.func
+def is_labelled(key: wp.uint64) -> bool:
+    """A winner_keys key of a labelled candidate."""
+    return (key & U64_LOW) == U64_LOW
 
 
 @wp.func
@@ -157,7 +164,7 @@ def diversity_key(x: float, y: float, v: float, p: PlanParams) -> int:
 
 @wp.kernel(enable_backward=False)
 def diversity_slots(
-    n_win: wp.array(dtype=int),
+    sorted_keys: wp.array(dtype=wp.uint64),
     win_order: wp.array(dtype=int),
     cand: Candidates,
     p: PlanParams,
@@ -168,12 +175,16 @@ def diversity_slots(
     pos: wp.array(dtype=int),
     table_keys: wp.array(dtype=int),
     table_best: wp.array(dtype=wp.uint64),
+    n_win: wp.array(dtype=int),
+    n_valid: wp.array(dtype=int),
 ):
     """For the first `pool` value-sorted winners of every cycle (launch dim B pool): a slot of the cycle's region
     of the diversity-cell hash table, one per distinct cell (slots claimed by compare-and-swap; the region's last
     slot is never used and marks "no winner"), as a short sort key (region base + slot); pos = the winner's
     place b pool + value rank. Which slot a cell gets depends on thread order, but only the grouping matters:
-    ranks within a cell come from the stable sort, in value order.
+    ranks within a cell come from the stable sort, in value order. n_win[b] = cycle b's winners, at most pool,
+    and n_valid[b H + layer] = its unlabelled candidates: where their runs end in the sorted keys, written by
+    the run's last thread (no counter: every thread adding to one address serializes them).
     Also empties the slots of the best-per-cell table this step used (candidates g, g + B pool, ... of the
     B M_t), which winner_keys has read by now: the table starts empty at every step."""
     g = wp.tid()
@@ -185,12 +196,29 @@ def diversity_slots(
         if cand.label[c] == 0:
             table_keys[cand.slot[c]] = EMPTY_CELL
             table_best[cand.slot[c]] = wp.uint64(0)
+        cb = c / m
+        cr = c - cb * m
+        if not is_labelled(sorted_keys[c]):
+            if cr == m - 1:
+                n_valid[cb * p.horizon + layer] = m
+            elif is_labelled(sorted_keys[c + 1]):
+                n_valid[cb * p.horizon + layer] = cr + 1
+        elif cr == 0:
+            n_valid[cb * p.horizon + layer] = 0
         c += p.batch * pool
     pos[g] = g
     n_div = table.shape[0] / p.batch
     last = n_div - 1
     base = b * n_div
-    if r >= n_win[b]:
+    won = is_winner(sorted_keys[b * m + r])
+    if won:
+        if r == pool - 1:
+            n_win[b] = pool
+        elif not is_winner(sorted_keys[b * m + r + 1]):
+            n_win[b] = r + 1
+    else:
+        if r == 0:
+            n_win[b] = 0
         keys[g] = base + last
         return
     i = win_order[b * m + r]

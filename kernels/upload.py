@@ -124,8 +124,3 @@ def load_inputs(
             head = wp.vec4(e, hr, gx, gy)
         inp.veh_seg[b * n_veh * p.horizon + i] = seg
         inp.veh_seg_head[b * n_veh * p.horizon + i] = head
-
-
-@wp.kernel(enable_backward=False)
-def zero_int(a: wp.array(dtype=int)):
-    a[wp.tid()] = 0

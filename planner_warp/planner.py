@@ -585,7 +585,7 @@ class Planner:
             dim=self.B * self.step_candidates(t),
             device=self.device,
             inputs=[self.nodes, t, int(t == self.H - 1), self.inp, self.params, int(insert)],
-            outputs=[self.cand, self.table_keys, self.table_best, self.n_valid, self.n_win],
+            outputs=[self.cand, self.table_keys, self.table_best],
         )
 
     def launch_sample(self, t: int) -> None:
@@ -624,7 +624,7 @@ class Planner:
         if fused:
             first = [("expand_and_insert", lambda: self.launch_expand(t, insert=True))]
         else:
-            cells = [self.table_keys, self.table_best, self.n_valid, self.n_win]
+            cells = [self.table_keys, self.table_best]
             first = [
                 ("expand", lambda: self.launch_expand(t)),
                 ("insert_cells", launch(pruning.insert_cells, B * m_t, [c, p, t], cells)),
@@ -634,9 +634,7 @@ class Planner:
             *first,
             (
                 "winner_keys",
-                launch(
-                    pruning.winner_keys, B * m_t, [c, self.table_best, t, p], [self.keys_u, self.win_order, self.n_win]
-                ),
+                launch(pruning.winner_keys, B * m_t, [c, self.table_best, t, p], [self.keys_u, self.win_order]),
             ),
             (
                 "sort_by_value",
@@ -647,8 +645,8 @@ class Planner:
                 launch(
                     pruning.diversity_slots,
                     B * pool,
-                    [self.n_win, self.win_order, c, p, t, pool],
-                    [self.div_table, self.keys_i, self.pos, self.table_keys, self.table_best],
+                    [self.keys_u, self.win_order, c, p, t, pool],
+                    [self.div_table, self.keys_i, self.pos, self.table_keys, self.table_best, self.n_win, self.n_valid],
                 ),
             ),
             (
@@ -694,7 +692,6 @@ class Planner:
             inputs=[self.packed, self.n_odo, self.n_veh, per, self.params],
             outputs=[self.nodes, self.inp],
         )
-        wp.launch(upload.zero_int, dim=self.B * self.H, inputs=[self.n_valid], device=self.device)
         for t in range(self.H):
             for _name, op in self.step_ops(t):
                 op()

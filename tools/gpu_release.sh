@@ -19,6 +19,8 @@
 #   train  training on the GPU against NumPy on US-101's training files (tools/gpu_train_check.py), $OUT/train_check.json
 #   profile  Nsight Compute's profile of one expansion launch at 65,536 x 64 (tools/expand_profile.py), its
 #          summary sections in $OUT/expand_ncu.txt (needs ncu on the PATH or in /usr/local/cuda/bin)
+#   kernels  each kernel's device time in an eager cycle at 4,096 and 65,536 states (ncu, tools/cycle_kernels.py),
+#          $OUT/cycle_kernels_*.json
 #   closed evaluate --closed-loop on US-101's first test file among cars that react (configs/planner.toml with
 #          [traffic] agents = "idm"): expert, random_7 and the rewards of WEIGHTS (NAME=FILE, space-separated)
 #   e2e    the shipped NGSIM manifest end to end under two weight sets (random_7 and expert: recorded, trained,
@@ -132,6 +134,14 @@ EOF
         --section Occupancy --section LaunchStats --section WarpStateStats --section ComputeWorkloadAnalysis \
         python tools/expand_profile.py > "$OUT/expand_ncu.txt" 2>&1
       grep -E "Duration|Registers Per|Achieved Occupancy|Executed Ipc A" "$OUT/expand_ncu.txt" | log ;;
+    kernels)  # each kernel's device time in an eager cycle (Nsight Compute's duration), 4,096 and 65,536 states
+      NCU=$(command -v ncu || echo /usr/local/cuda/bin/ncu)
+      for n in 4096 65536; do
+        STATES=$n python tools/expand_profile.py >/dev/null 2>&1
+        STATES=$n timeout 250 "$NCU" --csv --metrics gpu__time_duration.sum python tools/expand_profile.py \
+          > "$OUT/cycle_ncu_$n.csv" 2>&1
+        python tools/cycle_kernels.py "$OUT/cycle_ncu_$n.csv" "$OUT/cycle_kernels_$n.json" | head -14 | log
+      done ;;
     closed)
       python -c "import sys; s = open('configs/planner.toml').read(); open(sys.argv[1], 'w').write(s.replace('[traffic]', \
         '[traffic]\nagents = \"idm\"', 1))" "$OUT/planner_idm.toml"
