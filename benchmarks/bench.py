@@ -402,7 +402,7 @@ def bench_record(sc, dev, quick: bool, log) -> dict:
     n, a = (4096, 64) if dev.is_cuda else ((256, 16) if quick else (512, 32))
     lon, lat = split_actions(a)
     cfg = Config(PlannerConfig(budget=n, actions_lon=lon, actions_lat=lat))
-    cycles = 600 if dev.is_cuda else (20 if quick else 30)
+    cycles = 2048 if dev.is_cuda else (20 if quick else 30)  # on CUDA 8 launch sequences of 256: steady state
     theta = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
     res: dict = {"states": n, "actions": a, "cycles": cycles}
     res["includes"] = "planning from the odometry, demonstration set, HDF5 append and final flush"
@@ -507,8 +507,7 @@ def _record_run(sc, cfg: Config, theta, dev, cycles: int, batch: int | None, kee
     items = [(demo, float(times[c % len(times)]), c) for c in range(cycles)]
     for _ in pb.cycles(items[: pb.planner.B], theta):  # warm-up: compilation, graph capture
         pass
-    h = hashlib.sha256()
-    kept: list = []
+    recs: list = []
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "b.h5"
         t0 = time.perf_counter()
@@ -517,12 +516,14 @@ def _record_run(sc, cfg: Config, theta, dev, cycles: int, batch: int | None, kee
             for (_, t, _), r in zip(items, pb.cycles(items, theta), strict=True):
                 rec = cycle_record(r, t, src, cfg)
                 buf.append(rec)
-                if len(kept) < keep:
-                    kept.append(rec)
-                for arr in (rec.features, rec.distance, rec.demo_index):
-                    h.update(np.ascontiguousarray(arr).tobytes())
+                recs.append(rec)
         dt = time.perf_counter() - t0
         size = p.stat().st_size
+    h = hashlib.sha256()  # after the clock: hashing is no part of recording
+    for rec in recs:
+        for arr in (rec.features, rec.distance, rec.demo_index):
+            h.update(np.ascontiguousarray(arr).tobytes())
+    kept = recs[:keep]
     return {
         "batch": pb.planner.B,
         "seconds": dt,

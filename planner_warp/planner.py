@@ -181,6 +181,10 @@ def plan_params(cfg: Config, fmap: FeatureMap) -> PlanParams:
 MAX_BATCH = 1024
 """The most cycles one launch sequence plans (the sort keys hold the cycle's index in 10 bits)."""
 
+EXPAND_BLOCK = 128
+"""Threads a block of the expansion (CUDA; Warp's default is 256): at 128 registers a thread both give the same
+occupancy, yet 128 took 9 to 10 % less time on an H100 (docs/benchmarks.md), the policy sets the same."""
+
 
 @dataclass
 class CycleRequest:
@@ -584,6 +588,7 @@ class Planner:
             expansion.expand,
             dim=self.B * self.step_candidates(t),
             device=self.device,
+            block_dim=EXPAND_BLOCK,
             inputs=[self.nodes, t, int(t == self.H - 1), self.inp, self.params, int(insert)],
             outputs=[self.cand, self.table_keys, self.table_best],
         )
