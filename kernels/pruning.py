@@ -10,7 +10,7 @@ Twin: planner_warp/reference/pruning.py."""
 
 import warp as wp
 
-from .layout import BIG, EMPTY_CELL, INVALID_KEY, Candidates, Nodes, PlanParams
+from .layout import BIG, EMPTY_CELL, INVALID_KEY, Candidates, Nodes, PlanParams, vecK
 from .rng import GOLDEN, pcg_hash
 from .trig import wrap
 
@@ -336,3 +336,17 @@ def backtrack(nodes: Nodes, p: PlanParams, paths: wp.array2d(dtype=int)):
         paths[g, t] = s
         s = nodes.parent[(nb + t) * p.budget + s]
     paths[g, 0] = s
+
+
+@wp.kernel(enable_backward=False)
+def leaf_rows(
+    nodes: Nodes, p: PlanParams, feat: wp.array(dtype=vecK), value: wp.array(dtype=float), dist: wp.array(dtype=float)
+):
+    """The leaf layer of every cycle b side by side: row b N + r = node r of cycle b's layer H (its features,
+    value and projection distance), so one copy per array brings a batch's policy sets to the host."""
+    g = wp.tid()
+    b = g / p.budget
+    src = (b * (p.horizon + 1) + p.horizon) * p.budget + g - b * p.budget
+    feat[g] = nodes.feat[src]
+    value[g] = nodes.value[src]
+    dist[g] = nodes.dist[src]

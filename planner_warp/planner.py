@@ -953,15 +953,18 @@ class Planner:
 
         counts_all = host(self.nodes.count).reshape(self.B, H + 1)
         valid_all = host(self.n_valid).reshape(self.B, H)
+        # The leaf layers side by side in the candidate buffers (free until the next cycle is launched): three
+        # copies a batch instead of three a cycle.
+        rows = len(starts) * N
+        leaves = (self.cand.feat, self.cand.value, self.cand.dist)
+        wp.launch(pruning.leaf_rows, dim=rows, device=self.device, inputs=[self.nodes, self.params], outputs=leaves)
+        feat_all, value_all, dist_all = (host(a[:rows]) for a in leaves)
         out = []
         for b, start in enumerate(starts):
             counts = counts_all[b]
             n = int(counts[H])
             base = b * (H + 1) * N
-            lo = base + H * N
-            feats = host(self.nodes.feat[lo : lo + n])
-            value = host(self.nodes.value[lo : lo + n])
-            dist = host(self.nodes.dist[lo : lo + n])
+            feats, value, dist = (a[b * N : b * N + n] for a in (feat_all, value_all, dist_all))
             if trajectories:
                 hi = base + (H + 1) * N
                 nodes = {k: host(getattr(self.nodes, k)[base:hi]).reshape(H + 1, N) for k in STATE_KEYS}
