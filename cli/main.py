@@ -1067,7 +1067,7 @@ def evaluate_cmd(
     config: ConfigOpt = None,
 ):
     """Compare reward functions in playback on held-out segments (the paper's Fig. 4), or closed-loop."""
-    from drive_irl.irl.evaluate import evaluate, summarize, write_per_cycle
+    from drive_irl.irl.evaluate import Interrupted, evaluate, summarize, write_per_cycle
     from drive_irl.irl.plots import evaluation_figures
     from drive_irl.planner_warp.frames import FrameLog
     from drive_irl.viz.report import along_across, evaluation_markdown, metres, write_report
@@ -1088,11 +1088,18 @@ def evaluate_cmd(
         _evaluate_closed_loop(jobs, cfg, ws, device, max_cycles, d)
         return
     log = FrameLog(d / "frames.h5", "evaluate", cfg.planner.horizon_steps)
+    interrupted = False
     with progress_bar(1, "evaluate") as cb:
         try:
             res = evaluate(jobs, cfg, ws, ex, device, stride, max_cycles, cb, log, frames, batch)
+        except Interrupted as e:  # Ctrl-C: the summary of the cycles every reward function finished
+            res, interrupted = e.partial, True
         finally:
             log.close()
+    n_done = len(next(iter(res.values()))["t"]) if res else 0
+    if interrupted and n_done == 0:
+        typer.echo(f"interrupted with no finished cycle to summarize; {d} holds frames.h5 only", err=True)
+        raise typer.Exit(130)
     if len(jobs) == 1:
         write_scenario(jobs[0][0], d / "scenario.json")  # what drive-irl render draws the frames on
     else:
@@ -1101,10 +1108,19 @@ def evaluate_cmd(
         for sc, _ in jobs:
             write_scenario(sc, scenarios / f"{sc.id}.json")
     summary = summarize(res)
+    if interrupted:
+        summary["interrupted"] = True
     _write_json(d / "summary.json", summary)
     write_per_cycle(d / "per_cycle.csv", res)
     figs = evaluation_figures(res, ws, d)
     write_report(d, evaluation_markdown(summary, figs, f"drive-irl evaluate: {d.name}"))
+    if interrupted:
+        typer.echo(
+            f"interrupted; {d} holds the summary, per_cycle.csv and report of the {n_done} cycle(s) every reward "
+            "function finished, and their frames",
+            err=True,
+        )
+        raise typer.Exit(130)
     for n, r in summary["reward_functions"].items():
         typer.echo(
             f"{n}: {r['cycles']} cycles, optimal-policy distance {r['mean_optimal_distance']:.3f} "

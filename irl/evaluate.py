@@ -91,44 +91,56 @@ def evaluate(
     among = [bool(sc.vehicles) and cfg.traffic.max_vehicles > 0 for sc, _ in groups]
     pb = Playback([sc for sc, _ in groups], cfg, device, batch, inputs) if stream else None
     cycles = pb.cycles(stream, trajectories=True) if pb else iter(())
-    for (g, name, k), cyc in zip(meta, cycles, strict=True):
-        sc = groups[g][0]
-        d, t, _c = group_items[g][k]
-        r = out[name]
-        ps, start = cyc.ps, cyc.start
-        if frames is not None and name == frames_of:
-            tt = t + cfg.planner.transition_s * np.arange(cfg.planner.horizon_steps + 1)
-            o = d.odometry.at(np.minimum(tt, d.odometry.t[-1]))
-            human = np.stack([o["x"], o["y"]], axis=1)
-            frames.add(t, start, ps, human, d.id, name, horizon, sc.id)
-        done += 1
-        if progress:
-            progress(done, total)
-        if ps.n == 0:
-            for key in keys:
-                r[key].append(np.nan)
-            continue
-        dist = ps.distance.astype(np.float64) / horizon
-        feature_sum[name] = feature_sum[name] + ps.features.astype(np.float64).mean(axis=0)
-        feature_cycles[name] += 1
-        closest[g][k] = min(closest[g][k], float(dist.min()))
-        p, _ = segment_softmax(ps.value.astype(np.float64), np.array([0]))
-        r["optimal_distance"].append(float(dist[ps.selected]))
-        r["expected_distance"].append(float(p @ dist))
-        r["closest_distance"].append(float(dist.min()))
-        ev = np.nan if theta_e is None else float(p @ -(ps.features.astype(np.float64) @ theta_e))
-        r["expected_expert_value"].append(ev)
-        seg = execute(ps, start, horizon, cfg)  # index 0: the start, then the sub-step times
-        along, across = error_split(seg["x"][1:], seg["y"][1:], d.odometry, t, cfg)
-        r["optimal_along"].append(along)
-        r["optimal_across"].append(across)
-        hit, rear = False, False
-        if among[g] and cyc.traffic is not None:
-            hit, rear = (bool(h) for h in hits({q: seg[q][1:] for q in ("x", "y", "yaw")}, cyc.traffic, cfg))
-        r["vehicle_collision"].append(float(hit))
-        r["follower_contact"].append(float(rear))
+    interrupted = False
+    try:
+        for (g, name, k), cyc in zip(meta, cycles, strict=True):
+            sc = groups[g][0]
+            d, t, _c = group_items[g][k]
+            r = out[name]
+            ps, start = cyc.ps, cyc.start
+            if frames is not None and name == frames_of:
+                tt = t + cfg.planner.transition_s * np.arange(cfg.planner.horizon_steps + 1)
+                o = d.odometry.at(np.minimum(tt, d.odometry.t[-1]))
+                human = np.stack([o["x"], o["y"]], axis=1)
+                frames.add(t, start, ps, human, d.id, name, horizon, sc.id)
+            done += 1
+            if progress:
+                progress(done, total)
+            if ps.n == 0:
+                for key in keys:
+                    r[key].append(np.nan)
+                continue
+            dist = ps.distance.astype(np.float64) / horizon
+            feature_sum[name] = feature_sum[name] + ps.features.astype(np.float64).mean(axis=0)
+            feature_cycles[name] += 1
+            closest[g][k] = min(closest[g][k], float(dist.min()))
+            p, _ = segment_softmax(ps.value.astype(np.float64), np.array([0]))
+            r["optimal_distance"].append(float(dist[ps.selected]))
+            r["expected_distance"].append(float(p @ dist))
+            r["closest_distance"].append(float(dist.min()))
+            ev = np.nan if theta_e is None else float(p @ -(ps.features.astype(np.float64) @ theta_e))
+            r["expected_expert_value"].append(ev)
+            seg = execute(ps, start, horizon, cfg)  # index 0: the start, then the sub-step times
+            along, across = error_split(seg["x"][1:], seg["y"][1:], d.odometry, t, cfg)
+            r["optimal_along"].append(along)
+            r["optimal_across"].append(across)
+            hit, rear = False, False
+            if among[g] and cyc.traffic is not None:
+                hit, rear = (bool(h) for h in hits({q: seg[q][1:] for q in ("x", "y", "yaw")}, cyc.traffic, cfg))
+            r["vehicle_collision"].append(float(hit))
+            r["follower_contact"].append(float(rear))
+    except KeyboardInterrupt:  # keep the cycles every reward function finished
+        interrupted = True
+    n_done = min((len(v) for r in out.values() for v in r.values()), default=0)
+    for r in out.values():
+        for v in r.values():
+            del v[n_done:]
+    for v in where.values():
+        del v[n_done:]
+    left = n_done
     for g, items in enumerate(group_items):
-        base["oracle"] += closest[g].tolist()
+        items, left = items[:left], left - min(left, len(items))
+        base["oracle"] += closest[g][: len(items)].tolist()
         for d, t, _c in items:
             for name, turn in (("constant_velocity", False), ("ctrv", True)):
                 dist, along, across = extrapolation_scores(d.odometry, t, cfg, turn)
@@ -156,7 +168,18 @@ def evaluate(
         res[name]["expected_expert_value"] = np.zeros(0)
         res[name].update({k: np.asarray(v)[ok] for k, v in where.items()})
         res[name]["left_out"] = np.asarray(int(n - ok.sum()))
+    if interrupted:
+        raise Interrupted(res)
     return res
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`evaluate`: ``partial`` holds what it returns, over the cycles (in playback order)
+    that every reward function had finished."""
+
+    def __init__(self, partial: dict[str, dict[str, np.ndarray]]):
+        super().__init__()
+        self.partial = partial
 
 
 BASELINES = ("constant_velocity", "ctrv", "oracle")

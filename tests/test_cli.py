@@ -267,3 +267,39 @@ def test_record_passes_over_a_scenario_without_demonstrations_with_a_note(tmp_pa
     alone = ["--scenario", str(tmp_path / "empty.json"), "--out", str(tmp_path / "c.h5")]
     code, out, err = run_cli(["record", *alone, *common], capsys)
     assert code == 1 and "has no demonstrations to play back" in err and not (tmp_path / "c.h5").exists()
+
+
+def test_an_interrupted_evaluation_keeps_the_cycles_every_reward_finished(tmp_path, capsys, monkeypatch):
+    """Ctrl-C in playback `evaluate` while the third cycle's first reward is scored (two rewards): summary.json,
+    per_cycle.csv and the report hold the first two cycles, as a whole run scores them, the summary says it was
+    interrupted, the exit status is 130, no traceback."""
+    import csv
+
+    import drive_irl.irl.evaluate as ev
+
+    f = tmp_path / "s.json"
+    run_cli(["scenario", "make", "straight", "--length", "200", "--out", f], capsys)
+    cfgp = tmp_path / "p.toml"
+    cfgp.write_text("[planner]\nbudget = 64\nactions_lon = 4\nactions_lat = 4\nhorizon_steps = 4\nsubsteps = 5\n")
+    args = ["evaluate", "--scenario", f, "--config", cfgp, "--max-cycles", "4", "--weights", "expert"]
+    args += ["--weights", "random_7"]
+    code, _out, err = run_cli([*args, "--out", tmp_path / "whole"], capsys)
+    assert code == 0, err
+    real, calls = ev.execute, []
+
+    def execute(*a, **k):  # the optimal policy driven out: after a cycle's first scores, before the rest
+        calls.append(1)
+        if len(calls) == 5:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(ev, "execute", execute)
+    code, _out, err = run_cli([*args, "--out", tmp_path / "cut"], capsys)
+    assert code == 130 and "of the 2 cycle(s) every reward function finished" in err, err
+    assert "Traceback" not in err
+    cut = list(csv.DictReader(open(tmp_path / "cut" / "per_cycle.csv")))
+    whole = list(csv.DictReader(open(tmp_path / "whole" / "per_cycle.csv")))
+    assert len(whole) > len(cut) == 2 and cut == whole[:2]  # one row a cycle, every reward's columns
+    s = json.loads((tmp_path / "cut" / "summary.json").read_text())
+    assert s["interrupted"] is True and s["reward_functions"]["expert"]["cycles"] == 2
+    assert (tmp_path / "cut" / "report.md").exists()
