@@ -409,6 +409,18 @@ def bench_record(sc, dev, quick: bool, log) -> dict:
     one = _record_run(sc, cfg, theta, dev, cycles, 1, keep=4)
     res.update({k: one[k] for k in ("seconds", "cycles_per_s", "file_bytes_per_cycle")})
     log(f"record {n} x {a}: {res['cycles_per_s']:.1f} cycles/s including the HDF5 write")
+    if not dev.is_cuda:
+        many = _record_run(sc, cfg, theta, dev, cycles, 1, threads=None)
+        res["threads"] = {
+            "planners": many["planners"],
+            "cycles_per_s": many["cycles_per_s"],
+            "speedup": many["cycles_per_s"] / one["cycles_per_s"],
+            "same_buffer": bool(many["digest"] == one["digest"]),
+        }
+        log(
+            f"record {n} x {a} with {many['planners']} CPU planners in threads: {many['cycles_per_s']:.1f} cycles/s "
+            f"({res['threads']['speedup']:.2f}x; same buffer: {res['threads']['same_buffer']})"
+        )
     res["write"] = bench_buffer_write(one["kept"])
     log(
         f"buffer write of {res['write']['policies']} policies a cycle (the writer thread): "
@@ -494,18 +506,21 @@ def bench_buffer_write(records: list, policies: int = 4096, cycles: int = 50, gr
     return {"policies": policies, "cycles_per_group": cycles, "ms_per_cycle": ms, "cycles_per_s": 1e3 / ms}
 
 
-def _record_run(sc, cfg: Config, theta, dev, cycles: int, batch: int | None, keep: int = 0) -> dict:
+def _record_run(
+    sc, cfg: Config, theta, dev, cycles: int, batch: int | None, keep: int = 0, threads: int | None = 1
+) -> dict:
     """One timed playback recording of ``cycles`` cycles of the scenario's first demonstration (its cycle times
     over and over) after a warm-up batch; ``digest``: SHA-256 of the recorded features, distances and
-    demonstration sets; ``kept``: the first ``keep`` cycle records."""
+    demonstration sets; ``kept``: the first ``keep`` cycle records; ``threads``: CPU planners (None: one a
+    core, as `record` plans)."""
     from drive_irl.irl.buffer import BufferWriter
     from drive_irl.irl.record import Playback, cycle_record, cycle_times
 
     demo = sc.demonstrations[0]
     times = cycle_times(demo, cfg)
-    pb = Playback(sc, cfg, str(dev), batch)
+    pb = Playback(sc, cfg, str(dev), batch, threads=threads)
     items = [(demo, float(times[c % len(times)]), c) for c in range(cycles)]
-    for _ in pb.cycles(items[: pb.planner.B], theta):  # warm-up: compilation, graph capture
+    for _ in pb.cycles(items[: pb.planner.B * (1 + len(pb.helpers))], theta):  # warm-up: compilation, graph capture
         pass
     recs: list = []
     with tempfile.TemporaryDirectory() as d:
@@ -526,6 +541,7 @@ def _record_run(sc, cfg: Config, theta, dev, cycles: int, batch: int | None, kee
     kept = recs[:keep]
     return {
         "batch": pb.planner.B,
+        "planners": 1 + len(pb.helpers),
         "seconds": dt,
         "cycles_per_s": cycles / dt,
         "file_bytes_per_cycle": size / cycles,

@@ -86,6 +86,7 @@ def record_group(
             max_cycles=max_cycles,
             overwrite=True,
             batch=batch,
+            threads=1,  # a worker a core already
         )
     digest = sha256(tmp)
     tmp.replace(p)

@@ -7,15 +7,18 @@ demonstration set is chosen (method.md section 5) and the cycle appended to the 
 from __future__ import annotations
 
 import json
-from collections import OrderedDict
+import os
+import queue
+from collections import OrderedDict, deque
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from drive_irl.config import Config, FeatureConfig, TrafficConfig, Weights
-from drive_irl.errors import InputError
+from drive_irl.errors import InputError, ResourceError
 from drive_irl.planner_warp.planner import STATE_KEYS, CycleRequest, Planner, PolicySet
 from drive_irl.planner_warp.stop_lines import cycle_stop_lines
 from drive_irl.world.maps import C, RoadMap
@@ -186,10 +189,22 @@ class PlaybackCycle:
     overlapping: list[str] = field(default_factory=list)
 
 
+def cpu_threads() -> int:
+    """The CPU cores this process may run on (Warp's CPU kernels run on the calling thread and release the
+    GIL while they run, so one planner a core in threads of one process plans that many cycles at once)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 class Playback:
     """Runs playback cycles over the demonstrations of one scenario or several: one planner whose sites are the
     scenarios' maps, planning up to ``batch`` cycles per launch sequence (None: as many as the device's memory
-    allows), the cycles of one batch from any of the scenarios."""
+    allows), the cycles of one batch from any of the scenarios. On the CPU, ``threads`` planners (None: one a
+    core, :func:`cpu_threads`, at most 8, as memory allows) plan launch sequences side by side in threads;
+    every policy set is the one a single planner gives (each cycle's inputs, map window and random draws are
+    its own)."""
 
     def __init__(
         self,
@@ -198,6 +213,7 @@ class Playback:
         device: str = "cpu",
         batch: int | None = None,
         inputs: InputCache | None = None,
+        threads: int | None = None,
     ):
         given = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
         self.scenarios = [sc for i, sc in enumerate(given) if not any(o is sc for o in given[:i])]
@@ -214,6 +230,14 @@ class Playback:
         """per scenario the evidence its cycles' inferred stop lines come from (None: none inferred)"""
         extra = tc.max_stop_lines if any(ev is not None and ev.stops for ev in self.signals) else 0
         self.planner = Planner(cfg, sites, device=device, batch=batch, extra_stops=extra)
+        n = 1 if self.planner.device.is_cuda else (min(cpu_threads(), 8) if threads is None else max(1, int(threads)))
+        self.helpers: list[Planner] = []
+        """the planners beside :attr:`planner` (CPU threads), as many as memory allows"""
+        for _ in range(n - 1):
+            try:
+                self.helpers.append(Planner(cfg, sites, device=device, batch=batch, extra_stops=extra))
+            except ResourceError:
+                break
         h = cfg.planner.horizon_s
         self.index = [VehicleIndex(sc.vehicles, h) if sc.vehicles else None for sc in self.scenarios]
         self._site = {id(d): i for i, sc in enumerate(self.scenarios) for d in sc.demonstrations}
@@ -260,6 +284,9 @@ class Playback:
         time, results as each launch sequence finishes, so memory holds at most two batches. Pipelined: while the
         device plans one batch, the host prepares the next one's inputs and the caller works through the batch
         before."""
+        if self.helpers:
+            yield from self._threaded_cycles(items, weights, trajectories)
+            return
         B = self.planner.B
         todo = iter(items)
         queue: list[tuple[CycleRequest, list[str]]] = []  # prepared, in order
@@ -295,6 +322,53 @@ class Playback:
                 yield PlaybackCycle(ps, r.start, r.traffic, over)
         if failed:
             raise failed[0]
+
+    def _threaded_cycles(
+        self, items: list[tuple], weights: np.ndarray | None, trajectories: bool
+    ) -> Iterator[PlaybackCycle]:
+        """:meth:`cycles` with a planner a thread: the host prepares each launch sequence's cycles (inputs,
+        cache) and hands them to the next free planner; results in order, at most two sequences a planner in
+        flight; an error is raised after the cycles before it, as in :meth:`cycles`."""
+        planners = [self.planner, *self.helpers]
+        free: queue.SimpleQueue = queue.SimpleQueue()
+        for p in planners:
+            free.put(p)
+        B = self.planner.B
+
+        def run(batch: list[tuple[CycleRequest, list[str]]]) -> list[PlaybackCycle]:
+            p = free.get()
+            try:
+                sets = p.plan_many([r for r, _ in batch], trajectories)
+            finally:
+                free.put(p)
+            return [PlaybackCycle(ps, r.start, r.traffic, over) for (r, over), ps in zip(batch, sets, strict=True)]
+
+        todo = iter(items)
+        pending: deque = deque()
+        failed: list[Exception] = []
+        pool = ThreadPoolExecutor(len(planners), thread_name_prefix="playback")
+        try:
+            while True:
+                while len(pending) < 2 * len(planners) and not failed:
+                    batch = []
+                    try:
+                        for it in todo:
+                            d, t, c = it[:3]
+                            batch.append(self.request(d, float(t), c, it[3] if len(it) > 3 else weights))
+                            if len(batch) == B:
+                                break
+                    except Exception as e:  # noqa: BLE001  (raised below, after the finished cycles)
+                        failed.append(e)
+                    if not batch:
+                        break
+                    pending.append(pool.submit(run, batch))
+                if not pending:
+                    break
+                yield from pending.popleft().result()
+            if failed:
+                raise failed[0]
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
 
     def cycle(
         self, demo: Demonstration, t: float, c: int, weights: np.ndarray, trajectories: bool = False
@@ -350,12 +424,14 @@ def record(
     batch: int | None = None,
     inputs: InputCache | None = None,
     into: list | None = None,
+    threads: int | None = None,
 ) -> RecordStats:
     """Record buffers for every (scenario, demo ids or None = all) into ``out``: a new file (an existing one is
     refused unless ``overwrite``), or the continuation of ``out`` with ``resume``. ``batch``: cycles planned per
     launch sequence (None: from the device's memory); the buffer is the same for any. ``inputs``: the cycle
     inputs of earlier playbacks of the same scenarios (the buffer is the same with or without). ``into``: the
-    buffer, as read_buffer would load it, is appended to this list from memory (not read back)."""
+    buffer, as read_buffer would load it, is appended to this list from memory (not read back). ``threads``: CPU
+    planners side by side (:class:`Playback`; the buffer is the same for any)."""
     attrs = {
         "recording_weights": json.dumps(list(weights.theta)),
         "weights_name": weights.name,
@@ -385,7 +461,7 @@ def record(
                 scenarios.append(sc)
         if work:
             # one planner for every scenario: a batch may hold cycles of several
-            pb = Playback(scenarios, cfg, device, batch, inputs)
+            pb = Playback(scenarios, cfg, device, batch, inputs, threads)
             for (src, _, _, t), r in zip(work, pb.cycles([(d, t, c) for _, d, c, t in work], w), strict=True):
                 rec = cycle_record(r, t, src, cfg)
                 buf.append(rec)

@@ -281,3 +281,23 @@ def test_a_buffer_kept_in_memory_equals_the_file_read_back(tmp_path):
     assert empty.n_cycles == empty_back.n_cycles == 0 and empty.features.shape == empty_back.features.shape
     with pytest.raises(ValueError, match="resumed"):
         BufferWriter(tmp_path / "b.h5", {}, resume=True, keep=True)
+
+
+def test_cpu_planners_in_threads_plan_every_cycle_as_one_planner_does():
+    """Playback on the CPU with three planners in threads (cycles handed to whichever is free): the same
+    policy sets, in the same order, as one planner, among the vehicles of the synthetic highway."""
+    from drive_irl.irl.record import Playback, cycle_times
+
+    sc = make("highway", 2, length_m=400.0)
+    cfg = small_config()
+    items = [(d, float(t), c) for d in sc.demonstrations for c, t in enumerate(cycle_times(d, cfg)[::4][:6])]
+    one = list(Playback(sc, cfg, "cpu", threads=1).cycles(items, EXPERT))
+    pb = Playback(sc, cfg, "cpu", threads=3)
+    assert len(pb.helpers) == 2
+    many = list(pb.cycles(items, EXPERT))
+    assert len(one) == len(many) == len(items) > 3
+    assert any(r.traffic is not None for r in one), "the cycles should have vehicles"
+    for a, b in zip(one, many, strict=True):
+        for k in ("features", "value", "distance", "counts", "valid_candidates"):
+            np.testing.assert_array_equal(getattr(a.ps, k), getattr(b.ps, k))
+        assert a.ps.selected == b.ps.selected and a.start == b.start
