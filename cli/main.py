@@ -1205,7 +1205,7 @@ def demo_cmd(
         typer.Option(
             "--quick",
             help="Short segments, two random seeds, the configured prior strength (no search): a first look "
-            "(676 s on a 2-core CPU).",
+            "(225 s on a 2-core CPU).",
         ),
     ] = False,
     device: DeviceOpt = "cpu",
