@@ -7,13 +7,15 @@ takes the car when nobody puts it back on the human's track."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
+from queue import SimpleQueue
 
 import numpy as np
 
 from drive_irl.config import Config, Weights
-from drive_irl.irl.record import start_from_odometry
+from drive_irl.irl.record import side_planners, start_from_odometry
 from drive_irl.planner_warp.mpc import drive_closed_loop, summarize
 from drive_irl.planner_warp.planner import Planner
 from drive_irl.world.maps import RoadMap
@@ -95,13 +97,16 @@ def evaluate_closed_loop(
     progress: Callable[[int, int], None] | None = None,
     rows: list[dict] | None = None,
     left_out: list[str] | None = None,
+    threads: int | None = None,
 ) -> tuple[list[dict], list[str]]:
     """Every reward's closed-loop drive of every demonstration recorded for at least ``min_seconds`` (``jobs``:
     (scenario, demonstration ids or None for all)): one row per drive (:data:`DRIVE_KEYS`), and the
     demonstrations left out (SCENARIO/ID) because their recorded car starts overlapping another vehicle. A
     follower that runs into the ego counts as a collision, as in ``plan``. ``rows`` and ``left_out``, when
     given, are filled as the work goes (a demonstration's rows once all its rewards have driven it), so that a
-    caller interrupted keeps what was finished."""
+    caller interrupted keeps what was finished. On the CPU the drives run side by side in ``threads`` threads
+    (None: one a core, irl.record.side_planners), a planner each; every drive is the one a single planner
+    drives."""
     cfg = replace(cfg, traffic=replace(cfg.traffic, ignore_followers=False))
     tc = cfg.traffic
     todo = []
@@ -126,21 +131,54 @@ def evaluate_closed_loop(
             SignalEvidence(sc.vehicles, tc) if tc.infer_stop_lines and tc.max_stop_lines > 0 and sc.vehicles else None
         )
         extra = tc.max_stop_lines if signals is not None and signals.stops else 0
-        fmap = RoadMap(sc, cfg.features)
-        planner = Planner(cfg, fmap, sc.stop_lines, device, extra_stops=extra)
-        for demo in demos:
-            drives = []
-            for name, w in weights.items():
-                drives.append(
-                    {
-                        "reward": name,
-                        **drive_against_human(sc, demo, planner, fmap, cfg, w.as_array(), signals, max_cycles),
-                    }
-                )
-                if progress:
-                    progress(len(rows) + len(drives), total)
+        fmap, planners = scenario_planners(sc, cfg, device, extra, threads)
+        for drives in drive_all(sc, demos, fmap, planners, cfg, weights, signals, max_cycles):
             rows += common_span(drives)
+            if progress:
+                progress(len(rows), total)
     return rows, left_out
+
+
+def scenario_planners(
+    sc: Scenario, cfg: Config, device: str, extra: int, threads: int | None
+) -> tuple[RoadMap, list[Planner]]:
+    """The scenario's map, a planner for it and, on the CPU, one more a thread (irl.record.side_planners)."""
+    fmap = RoadMap(sc, cfg.features)
+    first = Planner(cfg, fmap, sc.stop_lines, device, extra_stops=extra)
+    more = side_planners(first, lambda: Planner(cfg, fmap, sc.stop_lines, device, extra_stops=extra), threads)
+    return fmap, [first, *more]
+
+
+def drive_all(
+    sc: Scenario,
+    demos: list[Demonstration],
+    fmap: RoadMap,
+    planners: list[Planner],
+    cfg: Config,
+    weights: dict[str, Weights],
+    signals: SignalEvidence | None,
+    max_cycles: int | None,
+) -> Iterator[list[dict]]:
+    """Every reward's drive of every demonstration, handed to the next free planner in threads (a planner
+    each); yields each demonstration's drives, in order, once all its rewards have driven it."""
+    free: SimpleQueue = SimpleQueue()
+    for p in planners:
+        free.put(p)
+
+    def drive(demo: Demonstration, name: str, w: np.ndarray) -> dict:
+        p = free.get()
+        try:
+            return {"reward": name, **drive_against_human(sc, demo, p, fmap, cfg, w, signals, max_cycles)}
+        finally:
+            free.put(p)
+
+    pool = ThreadPoolExecutor(len(planners), thread_name_prefix="closed-loop")
+    try:
+        futures = [[pool.submit(drive, d, n, w.as_array()) for n, w in weights.items()] for d in demos]
+        for demo_futures in futures:
+            yield [f.result() for f in demo_futures]
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def common_span(drives: list[dict]) -> list[dict]:

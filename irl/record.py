@@ -198,6 +198,21 @@ def cpu_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def side_planners(first: Planner, make: Callable[[], Planner], threads: int | None) -> list[Planner]:
+    """The planners to run beside ``first`` in threads: none on CUDA; on the CPU ``threads`` - 1 (None: one a
+    core, at most 8, :func:`cpu_threads`) from ``make``, as many as memory allows."""
+    if first.device.is_cuda:
+        return []
+    n = min(cpu_threads(), 8) if threads is None else max(1, int(threads))
+    out: list[Planner] = []
+    for _ in range(n - 1):
+        try:
+            out.append(make())
+        except ResourceError:
+            break
+    return out
+
+
 class Playback:
     """Runs playback cycles over the demonstrations of one scenario or several: one planner whose sites are the
     scenarios' maps, planning up to ``batch`` cycles per launch sequence (None: as many as the device's memory
@@ -230,14 +245,10 @@ class Playback:
         """per scenario the evidence its cycles' inferred stop lines come from (None: none inferred)"""
         extra = tc.max_stop_lines if any(ev is not None and ev.stops for ev in self.signals) else 0
         self.planner = Planner(cfg, sites, device=device, batch=batch, extra_stops=extra)
-        n = 1 if self.planner.device.is_cuda else (min(cpu_threads(), 8) if threads is None else max(1, int(threads)))
-        self.helpers: list[Planner] = []
-        """the planners beside :attr:`planner` (CPU threads), as many as memory allows"""
-        for _ in range(n - 1):
-            try:
-                self.helpers.append(Planner(cfg, sites, device=device, batch=batch, extra_stops=extra))
-            except ResourceError:
-                break
+        self.helpers = side_planners(
+            self.planner, lambda: Planner(cfg, sites, device=device, batch=batch, extra_stops=extra), threads
+        )
+        """the planners beside :attr:`planner` (CPU threads)"""
         h = cfg.planner.horizon_s
         self.index = [VehicleIndex(sc.vehicles, h) if sc.vehicles else None for sc in self.scenarios]
         self._site = {id(d): i for i, sc in enumerate(self.scenarios) for d in sc.demonstrations}

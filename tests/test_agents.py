@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from drive_irl.config import Config, TrafficConfig, configs_dir, load_weights
+from drive_irl.config import Config, TrafficConfig, configs_dir, load_weights, random_weights
 from drive_irl.planner_warp.mpc import drive_closed_loop, summarize
 from drive_irl.planner_warp.planner import Planner
 from drive_irl.world.agents import ReactiveTraffic
@@ -342,3 +342,19 @@ def test_an_interrupted_closed_loop_evaluation_keeps_the_demonstrations_every_re
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["interrupted"] is True and s["reward_functions"]["expert"]["drives"] == 1
     assert "Traceback" not in err
+
+
+def test_closed_loop_drives_in_threads_are_the_drives_of_one_planner():
+    """evaluate_closed_loop on the CPU with two planners in threads (drives handed to whichever is free): the
+    same rows, in the same order, as with one planner; among cars that react."""
+    from drive_irl.irl.closed_loop import evaluate_closed_loop
+
+    sc = make("highway", 3, length_m=500.0)
+    d0 = sc.demonstrations[0]
+    sc = replace(sc, demonstrations=(d0, replace(d0, id="again")))
+    cfg = small_config(horizon_steps=4, substeps=5)
+    cfg = replace(cfg, traffic=replace(cfg.traffic, agents="idm"))
+    ws = {"expert": load_weights(configs_dir() / "weights" / "expert.toml"), "random_7": random_weights(7)}
+    one, _ = evaluate_closed_loop([(sc, None)], cfg, ws, max_cycles=6, threads=1)
+    two, _ = evaluate_closed_loop([(sc, None)], cfg, ws, max_cycles=6, threads=2)
+    assert len(one) == 4 and one == two

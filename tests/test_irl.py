@@ -279,7 +279,7 @@ def test_killed_recording_leaves_a_readable_buffer_that_train_accepts(tmp_path):
     buf = tmp_path / "b.h5"
     proc = subprocess.Popen(
         [sys.executable, "-m", "drive_irl.cli.main", "record", "--scenario", sc_path, "--config", cfgp, "--out", buf]
-        + ["--max-cycles", "60"],
+        + ["--max-cycles", "150"],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -292,11 +292,11 @@ def test_killed_recording_leaves_a_readable_buffer_that_train_accepts(tmp_path):
                 break
         except Exception:  # noqa: BLE001  (the writer holds the file; try again)
             pass
-    time.sleep(1.0)  # a few more cycles into the recording
+    time.sleep(0.2)  # a few more cycles into the recording (on the CPU a planner a core plans them)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     b = read_buffer(buf)
-    assert 1 <= b.n_cycles < 60, "the recording should have been killed mid-way"
+    assert 1 <= b.n_cycles < 150, "the recording should have been killed mid-way"
     res = train([b], random_weights(0), TrainConfig(epochs=2))
     assert len(res.history) == 3
     resume = [sys.executable, "-m", "drive_irl.cli.main", "record", "--scenario", sc_path, "--config", cfgp]
@@ -306,9 +306,9 @@ def test_killed_recording_leaves_a_readable_buffer_that_train_accepts(tmp_path):
     assert r.returncode == 1 and "cannot resume: its max_cycles differs" in r.stderr
     assert read_buffer(buf).n_cycles == b.n_cycles
     # --resume with the same parameters continues where it stopped
-    r = subprocess.run([*resume, "--max-cycles", "60"], env=env, capture_output=True, text=True)
+    r = subprocess.run([*resume, "--max-cycles", "150"], env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert read_buffer(buf).n_cycles == 60
+    assert read_buffer(buf).n_cycles == 150
 
 
 def test_evaluate_summarizes_reward_functions(tmp_path, tiny_scenario, capsys):
