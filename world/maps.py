@@ -255,8 +255,10 @@ class RoadMap:
         )
 
     def dense(self) -> FeatureMap:
-        """The whole scenario as one map (cached); an InputError over MAX_MAP_CELLS."""
-        if self._dense is None:
+        """The whole scenario as one map (cached); an InputError over MAX_MAP_CELLS. Safe beside planners in other
+        threads that let it go (:meth:`forget_dense`): the map is returned from a local name."""
+        d = self._dense
+        if d is None:
             nx, ny = self.cells
             if nx * ny > MAX_MAP_CELLS:
                 raise InputError(
@@ -264,8 +266,8 @@ class RoadMap:
                     f"{self.resolution} m, more than the {MAX_MAP_CELLS / 1e6:.0f} M cells allowed; use a coarser "
                     f"map_resolution_m or a smaller scenario"
                 )
-            self._dense = self.region(0, 0, nx, ny)
-        return self._dense
+            d = self._dense = self.region(0, 0, nx, ny)
+        return d
 
     def region(self, i0: int, j0: int, nx: int, ny: int) -> FeatureMap:
         """Cells [i0, i0 + nx) x [j0, j0 + ny) of the global grid (any integers: cells beyond the bounding box are
@@ -386,8 +388,8 @@ class RoadMap:
         j0 = int(np.clip(np.floor((y0 - self.origin[1]) / r), 0, ny - 2))
         i1 = int(np.clip(np.ceil((x1 - self.origin[0]) / r), i0 + 1, nx - 1))
         j1 = int(np.clip(np.ceil((y1 - self.origin[1]) / r), j0 + 1, ny - 1))
-        if self._dense is not None:
-            d = self._dense
+        d = self._dense  # once: another thread may let it go (forget_dense)
+        if d is not None:
             return FeatureMap(d.data[j0 : j1 + 1, i0 : i1 + 1], (d.origin[0] + i0 * r, d.origin[1] + j0 * r), r)
         return self.region(i0, j0, i1 - i0 + 1, j1 - j0 + 1)
 
