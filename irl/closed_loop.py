@@ -8,14 +8,12 @@ takes the car when nobody puts it back on the human's track."""
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
-from queue import SimpleQueue
 
 import numpy as np
 
 from drive_irl.config import Config, Weights
-from drive_irl.irl.record import side_planners, start_from_odometry
+from drive_irl.irl.record import PlannerPool, side_planners, start_from_odometry
 from drive_irl.planner_warp.mpc import drive_closed_loop, summarize
 from drive_irl.planner_warp.planner import Planner
 from drive_irl.world.maps import RoadMap
@@ -161,24 +159,14 @@ def drive_all(
 ) -> Iterator[list[dict]]:
     """Every reward's drive of every demonstration, handed to the next free planner in threads (a planner
     each); yields each demonstration's drives, in order, once all its rewards have driven it."""
-    free: SimpleQueue = SimpleQueue()
-    for p in planners:
-        free.put(p)
 
-    def drive(demo: Demonstration, name: str, w: np.ndarray) -> dict:
-        p = free.get()
-        try:
-            return {"reward": name, **drive_against_human(sc, demo, p, fmap, cfg, w, signals, max_cycles)}
-        finally:
-            free.put(p)
+    def drive(p: Planner, demo: Demonstration, name: str, w: np.ndarray) -> dict:
+        return {"reward": name, **drive_against_human(sc, demo, p, fmap, cfg, w, signals, max_cycles)}
 
-    pool = ThreadPoolExecutor(len(planners), thread_name_prefix="closed-loop")
-    try:
+    with PlannerPool(planners, "closed-loop") as pool:
         futures = [[pool.submit(drive, d, n, w.as_array()) for n, w in weights.items()] for d in demos]
         for demo_futures in futures:
             yield [f.result() for f in demo_futures]
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def common_span(drives: list[dict]) -> list[dict]:

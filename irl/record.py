@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 from collections import OrderedDict, deque
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from queue import SimpleQueue
 
 import numpy as np
 
@@ -213,6 +213,35 @@ def side_planners(first: Planner, make: Callable[[], Planner], threads: int | No
     return out
 
 
+class PlannerPool:
+    """Planners that work side by side in threads: each task submitted runs on whichever planner is free. A
+    context manager; leaving it cancels the tasks not started and waits for the running ones."""
+
+    def __init__(self, planners: list[Planner], name: str):
+        self._free: SimpleQueue = SimpleQueue()
+        for p in planners:
+            self._free.put(p)
+        self._pool = ThreadPoolExecutor(len(planners), thread_name_prefix=name)
+
+    def submit(self, fn: Callable, *args) -> Future:
+        """``fn(planner, *args)`` on the next free planner."""
+
+        def task():
+            p = self._free.get()
+            try:
+                return fn(p, *args)
+            finally:
+                self._free.put(p)
+
+        return self._pool.submit(task)
+
+    def __enter__(self) -> PlannerPool:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
 class Playback:
     """Runs playback cycles over the demonstrations of one scenario or several: one planner whose sites are the
     scenarios' maps, planning up to ``batch`` cycles per launch sequence (None: as many as the device's memory
@@ -340,27 +369,19 @@ class Playback:
         """:meth:`cycles` with a planner a thread: the host prepares each launch sequence's cycles (inputs,
         cache) and hands them to the next free planner; results in order, at most two sequences a planner in
         flight; an error is raised after the cycles before it, as in :meth:`cycles`."""
-        planners = [self.planner, *self.helpers]
-        free: queue.SimpleQueue = queue.SimpleQueue()
-        for p in planners:
-            free.put(p)
         B = self.planner.B
 
-        def run(batch: list[tuple[CycleRequest, list[str]]]) -> list[PlaybackCycle]:
-            p = free.get()
-            try:
-                sets = p.plan_many([r for r, _ in batch], trajectories)
-            finally:
-                free.put(p)
+        def run(p: Planner, batch: list[tuple[CycleRequest, list[str]]]) -> list[PlaybackCycle]:
+            sets = p.plan_many([r for r, _ in batch], trajectories)
             return [PlaybackCycle(ps, r.start, r.traffic, over) for (r, over), ps in zip(batch, sets, strict=True)]
 
         todo = iter(items)
         pending: deque = deque()
         failed: list[Exception] = []
-        pool = ThreadPoolExecutor(len(planners), thread_name_prefix="playback")
-        try:
+        n = 1 + len(self.helpers)
+        with PlannerPool([self.planner, *self.helpers], "playback") as pool:
             while True:
-                while len(pending) < 2 * len(planners) and not failed:
+                while len(pending) < 2 * n and not failed:
                     batch = []
                     try:
                         for it in todo:
@@ -376,10 +397,8 @@ class Playback:
                 if not pending:
                     break
                 yield from pending.popleft().result()
-            if failed:
-                raise failed[0]
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+        if failed:
+            raise failed[0]
 
     def cycle(
         self, demo: Demonstration, t: float, c: int, weights: np.ndarray, trajectories: bool = False
