@@ -111,6 +111,17 @@ def insert_cells(
         insert_cell(cand, i, i - b * m, b, p, layer, table_keys, table_best)
 
 
+@wp.func
+def cell_winner(cand: Candidates, table_best: wp.array(dtype=wp.uint64), i: int, p: PlanParams, layer: int) -> int:
+    """2 when candidate i is its cell's best, 1 when it is another unlabelled one, 0 when it is labelled."""
+    if cand.label[i] != 0:
+        return 0
+    m = step_size(layer, p)
+    if table_best[cand.slot[i]] == ranked_value(cand.value[i], i - (i / m) * m):
+        return 2
+    return 1
+
+
 @wp.kernel(enable_backward=False)
 def winner_keys(
     cand: Candidates,
@@ -125,16 +136,75 @@ def winner_keys(
     lists cycle b's winners in value order (ties by index) first in order[b M_t : (b + 1) M_t], then the other
     unlabelled candidates, then the labelled ones, and diversity_slots counts both kinds where they end."""
     i = wp.tid()
+    order[i] = i
+    kind = cell_winner(cand, table_best, i, p, layer)
+    low = U32_ONES
+    if kind == 2:
+        low = sortable(0.0 - cand.value[i])
+    elif kind == 1:
+        low = sortable(BIG)
+    keys[i] = (wp.uint64(i / step_size(layer, p)) << wp.uint64(32)) | wp.uint64(low)
+
+
+@wp.kernel(enable_backward=False)
+def winner_flags(
+    cand: Candidates,
+    table_best: wp.array(dtype=wp.uint64),
+    layer: int,
+    p: PlanParams,
+    flags: wp.array(dtype=wp.vec2i),
+):
+    """flags[i] = (1 if candidate i is its cell's best, 1 if it is unlabelled): their exclusive prefix sums place
+    every winner in one compact list (compact_winners) and count each cycle's winners and unlabelled candidates."""
+    i = wp.tid()
+    kind = cell_winner(cand, table_best, i, p, layer)
+    flags[i] = wp.vec2i(kind / 2, wp.min(kind, 1))
+
+
+@wp.kernel(enable_backward=False)
+def compact_winners(
+    cand: Candidates,
+    flags: wp.array(dtype=wp.vec2i),
+    prefix: wp.array(dtype=wp.vec2i),
+    layer: int,
+    p: PlanParams,
+    room: int,
+    keys: wp.array(dtype=wp.uint64),
+    order: wp.array(dtype=int),
+    start: wp.array(dtype=int),
+    count: wp.array(dtype=int),
+    n_valid: wp.array(dtype=int),
+    overflow: wp.array(dtype=int),
+):
+    """After the exclusive prefix sums of winner_flags: start[b] = cycle b's first place in the compact list of all
+    cycles' winners, count[b] its winners, n_valid[b H + layer] its unlabelled candidates. Where all winners fit
+    in `room` places, each writes its winner_keys key and index at its place (in index order, so the stable sort
+    of these `room` keys gives every cycle's winners in the order the sort of all candidates would) and the
+    places after the last winner get keys that sort after every winner; overflow[layer] = 1 where they do not
+    fit (the step then sorts all candidates, winner_keys)."""
+    i = wp.tid()
     m = step_size(layer, p)
     b = i / m
-    order[i] = i
-    low = U32_ONES
-    if cand.label[i] == 0:
-        key = float(BIG)
-        if table_best[cand.slot[i]] == ranked_value(cand.value[i], i - b * m):
-            key = 0.0 - cand.value[i]
-        low = sortable(key)
-    keys[i] = (wp.uint64(b) << wp.uint64(32)) | wp.uint64(low)
+    loc = i - b * m
+    last = p.batch * m - 1
+    total = prefix[last][0] + flags[last][0]
+    if i == 0:
+        overflow[layer] = int(total > room)
+    f = flags[i]
+    q = prefix[i]
+    if loc == 0:
+        start[b] = q[0]
+    if loc == m - 1:
+        s = prefix[b * m]
+        count[b] = q[0] + f[0] - s[0]
+        n_valid[b * p.horizon + layer] = q[1] + f[1] - s[1]
+    if total <= room:
+        if f[0] == 1:
+            keys[q[0]] = (wp.uint64(b) << wp.uint64(32)) | wp.uint64(sortable(0.0 - cand.value[i]))
+            order[q[0]] = i
+        if i >= total and i < room:
+            keys[i] = wp.uint64(0xFFFFFFFFFFFFFFFF)
+            order[i] = -1
 
 
 @wp.func
@@ -147,6 +217,17 @@ def is_winner(key: wp.uint64) -> bool:
 def is_labelled(key: wp.uint64) -> bool:
     """A winner_keys key of a labelled candidate."""
     return (key & U64_LOW) == U64_LOW
+
+
+@wp.func
+def winners_start(
+    b: int, m: int, compact: int, overflow: wp.array(dtype=int), start: wp.array(dtype=int), layer: int
+) -> int:
+    """Where cycle b's winners begin in the value-sorted order: b M_t where the sort ordered all candidates,
+    start[b] where it ordered the compact list of winners."""
+    if compact == 1 and overflow[layer] == 0:
+        return start[b]
+    return b * m
 
 
 @wp.func
@@ -170,6 +251,10 @@ def diversity_slots(
     p: PlanParams,
     layer: int,
     pool: int,
+    compact: int,
+    overflow: wp.array(dtype=int),
+    start: wp.array(dtype=int),
+    count: wp.array(dtype=int),
     table: wp.array(dtype=int),
     keys: wp.array(dtype=int),
     pos: wp.array(dtype=int),
@@ -182,9 +267,12 @@ def diversity_slots(
     of the diversity-cell hash table, one per distinct cell (slots claimed by compare-and-swap; the region's last
     slot is never used and marks "no winner"), as a short sort key (region base + slot); pos = the winner's
     place b pool + value rank. Which slot a cell gets depends on thread order, but only the grouping matters:
-    ranks within a cell come from the stable sort, in value order. n_win[b] = cycle b's winners, at most pool,
-    and n_valid[b H + layer] = its unlabelled candidates: where their runs end in the sorted keys, written by
-    the run's last thread (no counter: every thread adding to one address serializes them).
+    ranks within a cell come from the stable sort, in value order. n_win[b] = cycle b's winners, at most pool.
+    compact = 0 (a step with no more candidates than the pool): the sort ordered all candidates, cycle b's from
+    b M_t, and n_win and n_valid[b H + layer] (its unlabelled candidates) are read where their runs end in the
+    sorted keys, written by the run's last thread (no counter: every thread adding to one address serializes
+    them). compact = 1: compact_winners counted both, and the sort ordered the compact list of winners (cycle
+    b's from start[b]) unless overflow[layer] says it sorted all candidates.
     Also empties the slots of the best-per-cell table this step used (candidates g, g + B pool, ... of the
     B M_t), which winner_keys has read by now: the table starts empty at every step."""
     g = wp.tid()
@@ -196,32 +284,40 @@ def diversity_slots(
         if cand.label[c] == 0:
             table_keys[cand.slot[c]] = EMPTY_CELL
             table_best[cand.slot[c]] = wp.uint64(0)
-        cb = c / m
-        cr = c - cb * m
-        if not is_labelled(sorted_keys[c]):
-            if cr == m - 1:
-                n_valid[cb * p.horizon + layer] = m
-            elif is_labelled(sorted_keys[c + 1]):
-                n_valid[cb * p.horizon + layer] = cr + 1
-        elif cr == 0:
-            n_valid[cb * p.horizon + layer] = 0
+        if compact == 0:
+            cb = c / m
+            cr = c - cb * m
+            if not is_labelled(sorted_keys[c]):
+                if cr == m - 1:
+                    n_valid[cb * p.horizon + layer] = m
+                elif is_labelled(sorted_keys[c + 1]):
+                    n_valid[cb * p.horizon + layer] = cr + 1
+            elif cr == 0:
+                n_valid[cb * p.horizon + layer] = 0
         c += p.batch * pool
     pos[g] = g
     n_div = table.shape[0] / p.batch
     last = n_div - 1
     base = b * n_div
-    won = is_winner(sorted_keys[b * m + r])
-    if won:
-        if r == pool - 1:
-            n_win[b] = pool
-        elif not is_winner(sorted_keys[b * m + r + 1]):
-            n_win[b] = r + 1
-    else:
+    first = winners_start(b, m, compact, overflow, start, layer)
+    won = bool(False)
+    if compact == 1:
+        won = r < count[b]
         if r == 0:
+            n_win[b] = wp.min(count[b], pool)
+    else:
+        won = is_winner(sorted_keys[b * m + r])
+        if won:
+            if r == pool - 1:
+                n_win[b] = pool
+            elif not is_winner(sorted_keys[b * m + r + 1]):
+                n_win[b] = r + 1
+        elif r == 0:
             n_win[b] = 0
+    if not won:
         keys[g] = base + last
         return
-    i = win_order[b * m + r]
+    i = win_order[first + r]
     k = diversity_key(cand.x[i], cand.y[i], cand.v[i], p)
     s = k & last
     if s == last:
@@ -261,6 +357,9 @@ def round_robin_ranks(
     p: PlanParams,
     pool: int,
     rank_bits: int,
+    compact: int,
+    overflow: wp.array(dtype=int),
+    start: wp.array(dtype=int),
     rr_keys: wp.array(dtype=int),
     rr_order: wp.array(dtype=int),
 ):
@@ -272,12 +371,13 @@ def round_robin_ranks(
     k = keys[q]
     g = pos[q]
     b = g / pool
-    rr_order[g] = win_order[b * step_size(layer, p) + g - b * pool]
     high = b << rank_bits
     if (k & last) != last:
+        rr_order[g] = win_order[winners_start(b, step_size(layer, p), compact, overflow, start, layer) + g - b * pool]
         rr_keys[g] = high | (q - run_start[k])
         table[k] = EMPTY_CELL
     else:
+        rr_order[g] = -1
         rr_keys[g] = high | ((1 << rank_bits) - 1)
 
 

@@ -3,6 +3,7 @@ sequence of launches (captured once as a CUDA graph on CUDA and replayed), resul
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -314,7 +315,8 @@ def estimate_bytes(cfg: Config, fmap_cells: int, batch: int = 1) -> int:
     m = pc.budget * pc.actions
     node_bytes = n_nodes * (4 * 9 + 8 + 4 * K)  # 9 scalars (Nodes), the action (vec2), the features
     cand_bytes = m * (4 * 11 + 8 + 4 * K)  # 11 scalars (Candidates), the action (vec2), the features
-    sort_bytes = 2 * m * (8 + 4 * 5) + m * 4  # 64-bit value keys, five int32 key / order arrays
+    sort_bytes = 2 * m * (8 + 4 * 5) + m * 4 + 2 * m * 8  # 64-bit value keys, five int32 key / order arrays,
+    # the winners' flags and their prefix sums
     pool = min(m, pc.diversity_pool * pc.budget)
     table_bytes = table_slots(m) * 12 + table_slots(pool) * 8
     path_bytes = pc.budget * (pc.horizon_steps + 1) * 4
@@ -537,6 +539,18 @@ class Planner:
         self.n_win = z(B, int)
         self.pos = z(2 * m_all, int)
         self.win_order = z(2 * m_all, int)
+        # a step's winners in one compact list (pruning.compact_winners): flags, their prefix sums, each cycle's
+        # first place and count, and per step whether they overflowed the list
+        self.flags = z(m_all, wp.vec2i)
+        self.prefix = z(m_all, wp.vec2i)
+        self.win_start = z(B, int)
+        self.win_count = z(B, int)
+        self.overflow = z(self.H, int)
+        self.scan_storage = {}
+        """the scan's temporary memory, where this Warp takes it (else each scan allocates its own)"""
+        if dev.is_cuda and "temp_storage" in inspect.signature(wp.utils.array_scan).parameters:
+            n_bytes = wp.utils.array_scan_temp_storage_size(m_all, wp.vec2i, dev)
+            self.scan_storage["temp_storage"] = wp.empty(max(int(n_bytes), 1), dtype=wp.uint8, device=dev)
         # cell hash table (insert_cells): per cycle a power of two >= 2 M slots, empty between steps
         n_slots = table_slots(self.M)
         self.table_keys = wp.full(B * n_slots, -1, dtype=int, device=dev)
@@ -623,6 +637,9 @@ class Planner:
             return lambda: wp.launch(kernel, dim=dim, device=dev, inputs=inputs, outputs=outputs)
 
         # Best per cell through a hash table, then one stable sort by value: win_order = winners in value order.
+        # Where a step has more candidates than the pool, only the winners are sorted (a few percent of the
+        # candidates): their prefix sums place them in one compact list of B pool places, and only if they do not
+        # fit (overflow, read on the device: a conditional node in a graph) are all candidates sorted instead.
         # Diversity over the best `pool` winners: round-robin over coarse cells, each in value order. Both later
         # sorts run over short keys (hash-table slots, then ranks), so CUB needs two radix passes instead of four.
         # Every sort orders all B cycles at once: the cycle's index sits above the key's bits.
@@ -634,23 +651,51 @@ class Planner:
                 ("expand", lambda: self.launch_expand(t)),
                 ("insert_cells", launch(pruning.insert_cells, B * m_t, [c, p, t], cells)),
             ]
+        value_bits = 32 + batch_bits
+        all_keys = launch(pruning.winner_keys, B * m_t, [c, self.table_best, t, p], [self.keys_u, self.win_order])
+
+        def sort_all():
+            all_keys()
+            wp.utils.radix_sort_pairs(self.keys_u, self.win_order, B * m_t, 0, value_bits)
+
+        compact = int(m_t > pool)
+        if compact:
+            room = B * pool
+            counts = [self.win_start, self.win_count, self.n_valid, self.overflow]
+            to_sort = [
+                ("winner_flags", launch(pruning.winner_flags, B * m_t, [c, self.table_best, t, p], [self.flags])),
+                ("winner_scan", lambda: wp.utils.array_scan(self.flags, self.prefix, False, **self.scan_storage)),
+                (
+                    "compact_winners",
+                    launch(
+                        pruning.compact_winners,
+                        B * m_t,
+                        [c, self.flags, self.prefix, t, p, room],
+                        [self.keys_u, self.win_order, *counts],
+                    ),
+                ),
+                (
+                    "sort_by_value",
+                    lambda: wp.capture_if(
+                        self.overflow[t : t + 1],
+                        on_true=sort_all,
+                        on_false=lambda: wp.utils.radix_sort_pairs(self.keys_u, self.win_order, room, 0, value_bits),
+                    ),
+                ),
+            ]
+        else:
+            to_sort = [("winner_keys", all_keys), ("sort_by_value", sort_all)]
+        where = [compact, self.overflow, self.win_start]
         # The best-per-cell table is emptied again by diversity_slots (a strided pass over the candidates).
         return [
             *first,
-            (
-                "winner_keys",
-                launch(pruning.winner_keys, B * m_t, [c, self.table_best, t, p], [self.keys_u, self.win_order]),
-            ),
-            (
-                "sort_by_value",
-                lambda: wp.utils.radix_sort_pairs(self.keys_u, self.win_order, B * m_t, 0, 32 + batch_bits),
-            ),
+            *to_sort,
             (
                 "diversity_slots",
                 launch(
                     pruning.diversity_slots,
                     B * pool,
-                    [self.keys_u, self.win_order, c, p, t, pool],
+                    [self.keys_u, self.win_order, c, p, t, pool, *where, self.win_count],
                     [self.div_table, self.keys_i, self.pos, self.table_keys, self.table_best, self.n_win, self.n_valid],
                 ),
             ),
@@ -665,7 +710,7 @@ class Planner:
                     pruning.round_robin_ranks,
                     B * pool,
                     [self.keys_i, self.pos, self.run_start, self.win_order, self.div_table, last, t, p, pool]
-                    + [rank_bits],
+                    + [rank_bits, *where],
                     [self.rr_keys, self.order2],
                 ),
             ),
@@ -706,6 +751,9 @@ class Planner:
         """Launch (or replay) one cycle on the inputs already on the device; no host synchronization."""
         if self.use_graph:
             if self.graph is None:
+                # The radix sort's temporary memory, grown to the largest sort before the capture: a conditional
+                # node's branch (sort_by_value) may not allocate.
+                wp.utils.radix_sort_pairs(self.keys_u, self.win_order, self.B * self.M)
                 with wp.ScopedCapture(device=self.device, force_module_load=True) as cap:
                     self._launch_cycle()
                 self.graph = cap.graph

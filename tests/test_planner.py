@@ -144,17 +144,21 @@ def test_same_seed_same_policy_set_and_seed_changes_it():
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(small_cfg, device, rng):
+@pytest.mark.parametrize("pool, columns", [(8, 6), (1, 60)])
+def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(device, rng, pool, columns):
     """The kernels' pruning (hash table of cells, atomics, sorts) keeps exactly the reference's candidates in
-    the same order, with many equal values and many candidates per cell; the table is empty afterwards."""
+    the same order, with many equal values and many candidates per cell; the table is empty afterwards. With
+    a pool of 8 x budget the winners (at most 72 cells) fit the compact list and only they are sorted; with a
+    pool of 1 x budget and up to 720 cells they do not, and the step sorts every candidate."""
 
     from drive_irl.planner_warp.planner import plan_params
 
+    cfg = small_config(diversity_pool=pool)
     fmap = rasterize(make("straight", 0, with_demo=False, length_m=100.0))
-    pl = Planner(small_cfg, fmap, (), device)
+    pl = Planner(cfg, fmap, (), device)
     m = pl.M
     c = {
-        "x": rng.integers(0, 6, m).astype(np.float32) * 0.5 + 0.1,
+        "x": rng.integers(0, columns, m).astype(np.float32) * 0.5 + 0.1,
         "y": rng.integers(0, 4, m).astype(np.float32),
         "yaw": np.zeros(m, np.float32),
         "v": rng.integers(0, 3, m).astype(np.float32) + 0.2,
@@ -168,10 +172,13 @@ def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(small_cfg, dev
     pl.launch_prune(t)
     n = int(pl.nodes.count.numpy()[t + 1])
     got = pl.nodes.parent.numpy()[(t + 1) * pl.N : (t + 1) * pl.N + n]
-    want = prune_reference(c, pl.N, plan_params(small_cfg, fmap))
+    want = prune_reference(c, pl.N, plan_params(cfg, fmap))
     assert 20 <= len(want) <= pl.N
     np.testing.assert_array_equal(got, want)
     assert np.all(pl.table_keys.numpy() == -1) and np.all(pl.table_best.numpy() == 0)
+    assert pl.overflow.numpy()[t] == int(pool == 1)
+    valid = c["label"] == 0
+    assert pl.n_valid.numpy()[t] == valid.sum()
 
 
 def test_strata_cover_the_feasible_box_with_one_sample_each(urban):
