@@ -482,12 +482,15 @@ def bench_record_scenarios(cfg: Config, dev, batch: int | None, log, n_scenarios
     return out
 
 
-def bench_buffer_write(records: list, policies: int = 4096, cycles: int = 50, groups: int = 4) -> dict:
-    """What the buffer's writer thread costs per cycle: groups of ``cycles`` cycles written as ``record``'s
-    writer writes them (``BufferWriter._write``: chunks, padding, checksums, commit), each cycle's policy set
-    the given records' tiled to ``policies`` rows (the paper's budget whatever the planner benched); the median
-    over the groups after the first."""
-    from drive_irl.irl.buffer import POLICY_SETS, BufferWriter
+def bench_buffer_write(records: list, policies: int = 4096, cycles: int | None = None, groups: int = 4) -> dict:
+    """What the buffer's writer thread costs per cycle: groups of ``cycles`` cycles (default GROUP_MAX, the group
+    ``record`` hands over wherever it plans more than GROUP_MAX cycles in a flush period) written as its writer
+    writes them (``BufferWriter._write``: chunks, padding, checksums, commit), each cycle's policy set the given
+    records' tiled to ``policies`` rows (the paper's budget whatever the planner benched); the median over the
+    groups after the first."""
+    from drive_irl.irl.buffer import GROUP_MAX, POLICY_SETS, BufferWriter
+
+    cycles = cycles or GROUP_MAX
 
     recs = []
     for i in range(cycles):

@@ -1,7 +1,9 @@
 """Pruning (method.md section 4) and backtracking: drop labelled successors, keep the best per (x, y, yaw, v)
 cell through a hash table and atomics, sort the winners by value, keep N of them by a round-robin over coarse
 diversity cells, then follow parents back from every leaf. Deterministic for any thread order: the best of a
-cell is the atomic maximum of a 64-bit (value, -index) key, and the sorts are stable.
+cell is the atomic maximum of a 64-bit (value, -index) key, the sorts are stable, and the winners sorted by
+value are gathered in index order first (prefix sums, not atomics: winner_flags, compact_winners), so that
+sorting only them orders them as the sort of every candidate would.
 
 Every kernel serves a batch of B independent cycles (PlanParams.batch): each cycle has its own block of every
 array and its own region of each hash table, and every sort key carries the cycle's index in its high bits, so
