@@ -588,6 +588,9 @@ class Planner:
         self.packed_host = np.zeros(B * self.upload, dtype=np.float32)
         self.packed = wp.zeros(len(self.packed_host), dtype=float, device=dev)
         self.use_graph = dev.is_cuda if use_graph is None else (use_graph and dev.is_cuda)
+        conditional = getattr(wp, "is_conditional_graph_supported", lambda: False)
+        self.compact_sorts = not dev.is_cuda or conditional()
+        """sort only a step's winners (pruning.compact_winners); on CUDA where graphs have conditional nodes"""
         self.graph = None
 
     # ------------------------------------------------------------------------------------------------ cycle
@@ -658,7 +661,7 @@ class Planner:
             all_keys()
             wp.utils.radix_sort_pairs(self.keys_u, self.win_order, B * m_t, 0, value_bits)
 
-        compact = int(m_t > pool)
+        compact = int(m_t > pool and self.compact_sorts)
         if compact:
             room = B * pool
             counts = [self.win_start, self.win_count, self.n_valid, self.overflow]
