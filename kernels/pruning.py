@@ -275,13 +275,22 @@ def diversity_slots(
     sorted keys, written by the run's last thread (no counter: every thread adding to one address serializes
     them). compact = 1: compact_winners counted both, and the sort ordered the compact list of winners (cycle
     b's from start[b]) unless overflow[layer] says it sorted all candidates.
-    Also empties the slots of the best-per-cell table this step used (candidates g, g + B pool, ... of the
-    B M_t), which winner_keys has read by now: the table starts empty at every step."""
+    Also empties the slots of the best-per-cell table this step used, which winner_keys or winner_flags has read
+    by now, so that the table starts empty at every step: the slot of the winner in place g of the compact list
+    where it was sorted, else those of candidates g, g + B pool, ... of the B M_t."""
     g = wp.tid()
     b = g / pool
     r = g - b * pool
     m = step_size(layer, p)
     c = g
+    if compact == 1 and overflow[layer] == 0:
+        # every used slot holds exactly one winner, and the compact list holds every winner (B pool places, -1
+        # after the last): this thread's place empties its winner's slot
+        w = win_order[g]
+        if w >= 0:
+            table_keys[cand.slot[w]] = EMPTY_CELL
+            table_best[cand.slot[w]] = wp.uint64(0)
+        c = p.batch * m  # no pass over the candidates
     while c < p.batch * m:
         if cand.label[c] == 0:
             table_keys[cand.slot[c]] = EMPTY_CELL
