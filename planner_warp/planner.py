@@ -182,6 +182,12 @@ def plan_params(cfg: Config, fmap: FeatureMap) -> PlanParams:
 MAX_BATCH = 1024
 """The most cycles one launch sequence plans (the sort keys hold the cycle's index in 10 bits)."""
 
+COMPACT_MIN_CUDA = 1 << 20
+"""On CUDA, the fewest candidates of a step (all cycles of a batch together) for which it sorts only its winners:
+the three launches that gather them cost more than the shorter sort saves at 262,144 (the paper's scale, one
+cycle: 1.74 against 1.63 ms a cycle) and far less at 4,194,304 (65,536 x 64: 5.01 against 5.59 ms; H100,
+docs/benchmarks.md). On the CPU every step with more candidates than the pool does."""
+
 EXPAND_BLOCK = 128
 """Threads a block of the expansion (CUDA; Warp's default is 256): at 128 registers a thread both give the same
 occupancy, yet 128 took 9 to 10 % less time on an H100 (docs/benchmarks.md), the policy sets the same."""
@@ -589,8 +595,9 @@ class Planner:
         self.packed = wp.zeros(len(self.packed_host), dtype=float, device=dev)
         self.use_graph = dev.is_cuda if use_graph is None else (use_graph and dev.is_cuda)
         conditional = getattr(wp, "is_conditional_graph_supported", lambda: False)
-        self.compact_sorts = not dev.is_cuda or conditional()
-        """sort only a step's winners (pruning.compact_winners); on CUDA where graphs have conditional nodes"""
+        self.compact_min = 0 if not dev.is_cuda else (COMPACT_MIN_CUDA if conditional() else None)
+        """the fewest candidates (all B cycles') a step sorts its winners alone at (pruning.compact_winners); None:
+        never (CUDA graphs without conditional nodes)"""
         self.graph = None
 
     # ------------------------------------------------------------------------------------------------ cycle
@@ -661,7 +668,7 @@ class Planner:
             all_keys()
             wp.utils.radix_sort_pairs(self.keys_u, self.win_order, B * m_t, 0, value_bits)
 
-        compact = int(m_t > pool and self.compact_sorts)
+        compact = int(m_t > pool and self.compact_min is not None and B * m_t >= self.compact_min)
         if compact:
             room = B * pool
             counts = [self.win_start, self.win_count, self.n_valid, self.overflow]

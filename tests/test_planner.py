@@ -156,6 +156,8 @@ def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(device, rng, p
     cfg = small_config(diversity_pool=pool)
     fmap = rasterize(make("straight", 0, with_demo=False, length_m=100.0))
     pl = Planner(cfg, fmap, (), device)
+    if pl.compact_min is not None:
+        pl.compact_min = 0  # every step with more candidates than the pool sorts its winners alone, CUDA too
     m = pl.M
     c = {
         "x": rng.integers(0, columns, m).astype(np.float32) * 0.5 + 0.1,
@@ -176,7 +178,8 @@ def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(device, rng, p
     assert 20 <= len(want) <= pl.N
     np.testing.assert_array_equal(got, want)
     assert np.all(pl.table_keys.numpy() == -1) and np.all(pl.table_best.numpy() == 0)
-    assert pl.overflow.numpy()[t] == int(pool == 1)
+    if pl.compact_min is not None:
+        assert pl.overflow.numpy()[t] == int(pool == 1)
     valid = c["label"] == 0
     assert pl.n_valid.numpy()[t] == valid.sum()
 

@@ -2,7 +2,8 @@
 ``:R`` a copy of it whose `expand` kernel carries ``cuda_max_registers=R``) the expansion alone (the first full
 layer), the full cycle as a CUDA graph at 4,096 x 64 and 65,536 x 64, and the bench's traffic case (32
 vehicles), each variant in a process of its own, alternating over ROUNDS; the policy sets' features and
-distances are hashed, so the variants can be checked to plan the same.
+distances are hashed, so the variants can be checked to plan the same; BATCHES=8,64,256 adds the batched cycle
+at 4,096 x 64 for those B (each slot its own start time and cycle index).
 Usage: python tools/expand_ab.py OUT.json VARIANT[,VARIANT...] [ROUNDS=2], e.g. .gpu/b/base,.,.:80"""
 
 import json
@@ -57,6 +58,18 @@ ps = pl.read_policy_set(s0, trajectories=False)
 h = hashlib.sha256(np.ascontiguousarray(ps.features).tobytes() + np.ascontiguousarray(ps.distance).tobytes())
 out["traffic_digest"] = h.hexdigest()[:16]
 del pl
+# batched cycles at 4,096 x 64 (BATCHES, e.g. 8,64,256): a launch sequence's time per cycle, the sets hashed
+from drive_irl.planner_warp.planner import CycleRequest
+for b in [int(x) for x in os.environ.get("BATCHES", "").split(",") if x]:
+    cfg = Config(PlannerConfig(budget=4096, actions_lon=8, actions_lat=8))
+    pl = Planner(cfg, fmap, sc.stop_lines, str(dev), batch=b)
+    pl.set_batch([CycleRequest(start, theta, 10.0 + 0.2 * i, i, od) for i in range(b)])
+    g = _timeit(pl.run_cycle, dev, 10)
+    h = hashlib.sha256()
+    for ps in pl.read_policy_sets([start] * b, trajectories=False):
+        h.update(np.ascontiguousarray(ps.features).tobytes() + np.ascontiguousarray(ps.distance).tobytes())
+    out[f"batch_{b}"] = {"ms_per_cycle": g["median_ms"] / b, "digest": h.hexdigest()[:16]}
+    del pl
 tr = bench_traffic(dev, True, lambda s: None)
 out["traffic"] = {
     "with_ms": tr["cycle_with_vehicles"]["median_ms"],
