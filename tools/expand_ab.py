@@ -43,21 +43,22 @@ for n in [int(x) for x in os.environ.get("SIZES", "4096,65536").split(",")]:
     h = hashlib.sha256(np.ascontiguousarray(ps.features).tobytes() + np.ascontiguousarray(ps.distance).tobytes())
     out[str(n)] = {"expand_ms": e["median_ms"], "cycle_graph_ms": g["median_ms"], "digest": h.hexdigest()[:16]}
     del pl
-# the policy set among the bench's 32 vehicles, hashed
+# the policy set among the bench's 32 vehicles, hashed (TRAFFIC=0 leaves the vehicles out)
 from drive_irl.benchmarks.bench import dense_traffic
 from drive_irl.world.traffic import traffic_inputs
-n = int(os.environ.get("SIZES", "4096,65536").split(",")[0])
-cfg = Config(PlannerConfig(budget=n, actions_lon=8, actions_lat=8))
-hw = make("highway", 5, length_m=800.0)
-s0 = _start(hw)
-hw = dense_traffic(hw, s0, 10.0, cfg.traffic.max_vehicles)
-pl = Planner(cfg, rasterize(hw), (), str(dev))
-pl.set_inputs(s0, theta, 10.0, 0, hw.demonstrations[0].odometry, traffic_inputs(hw.vehicles, s0, 10.0, cfg))
-pl.run_cycle()
-ps = pl.read_policy_set(s0, trajectories=False)
-h = hashlib.sha256(np.ascontiguousarray(ps.features).tobytes() + np.ascontiguousarray(ps.distance).tobytes())
-out["traffic_digest"] = h.hexdigest()[:16]
-del pl
+if os.environ.get("TRAFFIC", "1") == "1":
+    n = int(os.environ.get("SIZES", "4096,65536").split(",")[0])
+    cfg = Config(PlannerConfig(budget=n, actions_lon=8, actions_lat=8))
+    hw = make("highway", 5, length_m=800.0)
+    s0 = _start(hw)
+    hw = dense_traffic(hw, s0, 10.0, cfg.traffic.max_vehicles)
+    pl = Planner(cfg, rasterize(hw), (), str(dev))
+    pl.set_inputs(s0, theta, 10.0, 0, hw.demonstrations[0].odometry, traffic_inputs(hw.vehicles, s0, 10.0, cfg))
+    pl.run_cycle()
+    ps = pl.read_policy_set(s0, trajectories=False)
+    h = hashlib.sha256(np.ascontiguousarray(ps.features).tobytes() + np.ascontiguousarray(ps.distance).tobytes())
+    out["traffic_digest"] = h.hexdigest()[:16]
+    del pl
 # batched cycles at 4,096 x 64 (BATCHES, e.g. 8,64,256): a launch sequence's time per cycle, the sets hashed
 from drive_irl.planner_warp.planner import CycleRequest
 for b in [int(x) for x in os.environ.get("BATCHES", "").split(",") if x]:
@@ -70,13 +71,14 @@ for b in [int(x) for x in os.environ.get("BATCHES", "").split(",") if x]:
         h.update(np.ascontiguousarray(ps.features).tobytes() + np.ascontiguousarray(ps.distance).tobytes())
     out[f"batch_{b}"] = {"ms_per_cycle": g["median_ms"] / b, "digest": h.hexdigest()[:16]}
     del pl
-tr = bench_traffic(dev, True, lambda s: None)
-out["traffic"] = {
-    "with_ms": tr["cycle_with_vehicles"]["median_ms"],
-    "without_ms": tr["cycle_without_vehicles"]["median_ms"],
-    "ratio": tr["ratio"],
-    "batched_ratio": tr.get("batched", {}).get("ratio"),
-}
+if os.environ.get("TRAFFIC", "1") == "1":
+    tr = bench_traffic(dev, True, lambda s: None)
+    out["traffic"] = {
+        "with_ms": tr["cycle_with_vehicles"]["median_ms"],
+        "without_ms": tr["cycle_without_vehicles"]["median_ms"],
+        "ratio": tr["ratio"],
+        "batched_ratio": tr.get("batched", {}).get("ratio"),
+    }
 print("RESULT " + json.dumps(out))
 """
 
