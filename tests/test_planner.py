@@ -184,6 +184,31 @@ def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(device, rng, p
     assert pl.n_valid.numpy()[t] == valid.sum()
 
 
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("pool", [8, 1])
+def test_cycles_that_sort_only_the_winners_plan_what_sorting_every_candidate_plans(device, pool):
+    """Whole cycles (on CUDA graph replays, the overflow read by a conditional node) whose full steps sort only
+    their winners, which fit the compact list with a pool of 8 x budget and overflow it with 1 x budget, plan
+    the very policy sets of the same planner sorting every candidate."""
+    sc = make("curvy", 3, length_m=400.0)
+    fmap = rasterize(sc)
+    cfg = Config(PlannerConfig(budget=256, actions_lon=4, actions_lat=4, diversity_pool=pool))
+    alone, every = (Planner(cfg, fmap, sc.stop_lines, device) for _ in range(2))
+    if alone.compact_min is None:
+        pytest.skip("this CUDA has no conditional graph nodes")
+    alone.compact_min, every.compact_min = 0, None
+    demo = sc.demonstrations[0]
+    for c, t in enumerate((2.0, 10.0, 20.0)):
+        s = demo.odometry.at(t)
+        start = {k: float(s[k][0]) for k in ("x", "y", "yaw", "v", "a", "delta")}
+        kw = dict(start=start, weights=EXPERT, t0=t, cycle=c, odometry=demo.odometry)
+        a, b = alone.plan(**kw), every.plan(**kw)
+        for got, want in ((a.features, b.features), (a.distance, b.distance), (a.paths, b.paths)):
+            np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(a.valid_candidates, b.valid_candidates)
+        assert np.all(alone.overflow.numpy()[2:] == int(pool == 1))  # the full steps, each by the branch meant
+
+
 def test_strata_cover_the_feasible_box_with_one_sample_each(urban):
     """Every stratum of the (a1, delta1) box holds its sample, and the samples span the whole box."""
     from drive_irl.planner_warp.planner import plan_params
