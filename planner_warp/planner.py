@@ -696,7 +696,8 @@ class Planner:
         else:
             to_sort = [("winner_keys", all_keys), ("sort_by_value", sort_all)]
         where = [compact, self.overflow, self.win_start]
-        # The best-per-cell table is emptied again by diversity_slots (a strided pass over the candidates).
+        # The best-per-cell table is emptied again by diversity_slots (from the compact list of winners where it
+        # was sorted, else by a strided pass over the candidates).
         return [
             *first,
             *to_sort,

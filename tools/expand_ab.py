@@ -43,6 +43,18 @@ for n in [int(x) for x in os.environ.get("SIZES", "4096,65536").split(",")]:
     h = hashlib.sha256(np.ascontiguousarray(ps.features).tobytes() + np.ascontiguousarray(ps.distance).tobytes())
     out[str(n)] = {"expand_ms": e["median_ms"], "cycle_graph_ms": g["median_ms"], "digest": h.hexdigest()[:16]}
     del pl
+# batched cycles at 4,096 x 64 (BATCHES, e.g. 8,64,256): a launch sequence's time per cycle, the sets hashed
+from drive_irl.planner_warp.planner import CycleRequest
+for b in [int(x) for x in os.environ.get("BATCHES", "").split(",") if x]:
+    cfg = Config(PlannerConfig(budget=4096, actions_lon=8, actions_lat=8))
+    pl = Planner(cfg, fmap, sc.stop_lines, str(dev), batch=b)
+    pl.set_batch([CycleRequest(start, theta, 10.0 + 0.2 * i, i, od) for i in range(b)])
+    g = _timeit(pl.run_cycle, dev, 10)
+    h = hashlib.sha256()
+    for ps in pl.read_policy_sets([start] * b, trajectories=False):
+        h.update(np.ascontiguousarray(ps.features).tobytes() + np.ascontiguousarray(ps.distance).tobytes())
+    out[f"batch_{b}"] = {"ms_per_cycle": g["median_ms"] / b, "digest": h.hexdigest()[:16]}
+    del pl
 # the policy set among the bench's 32 vehicles, hashed (TRAFFIC=0 leaves the vehicles out)
 from drive_irl.benchmarks.bench import dense_traffic
 from drive_irl.world.traffic import traffic_inputs
@@ -59,19 +71,6 @@ if os.environ.get("TRAFFIC", "1") == "1":
     h = hashlib.sha256(np.ascontiguousarray(ps.features).tobytes() + np.ascontiguousarray(ps.distance).tobytes())
     out["traffic_digest"] = h.hexdigest()[:16]
     del pl
-# batched cycles at 4,096 x 64 (BATCHES, e.g. 8,64,256): a launch sequence's time per cycle, the sets hashed
-from drive_irl.planner_warp.planner import CycleRequest
-for b in [int(x) for x in os.environ.get("BATCHES", "").split(",") if x]:
-    cfg = Config(PlannerConfig(budget=4096, actions_lon=8, actions_lat=8))
-    pl = Planner(cfg, fmap, sc.stop_lines, str(dev), batch=b)
-    pl.set_batch([CycleRequest(start, theta, 10.0 + 0.2 * i, i, od) for i in range(b)])
-    g = _timeit(pl.run_cycle, dev, 10)
-    h = hashlib.sha256()
-    for ps in pl.read_policy_sets([start] * b, trajectories=False):
-        h.update(np.ascontiguousarray(ps.features).tobytes() + np.ascontiguousarray(ps.distance).tobytes())
-    out[f"batch_{b}"] = {"ms_per_cycle": g["median_ms"] / b, "digest": h.hexdigest()[:16]}
-    del pl
-if os.environ.get("TRAFFIC", "1") == "1":
     tr = bench_traffic(dev, True, lambda s: None)
     out["traffic"] = {
         "with_ms": tr["cycle_with_vehicles"]["median_ms"],
