@@ -394,16 +394,24 @@ def bench_traffic(dev, quick: bool, log) -> dict:
     return res
 
 
-def bench_record(sc, dev, quick: bool, log) -> dict:
-    """Steady-state playback cycles per second (plan from the odometry with projection, demonstration set,
-    HDF5 append including the final flush), at paper scale on CUDA, smaller on the CPU; one cycle per launch
-    sequence (the top-level figures) and, under ``batched``, B cycles per launch sequence (on CUDA B from the
-    device's free memory, on the CPU 4) with the buffer checked equal to the one-at-a-time buffer."""
+def record_case(dev, quick: bool = False) -> tuple[Config, np.ndarray]:
+    """The recording case's planner (paper scale, 4,096 x 64, on CUDA; 512 x 32 on the CPU, 256 x 16 quick) and
+    weights (the expert's)."""
     n, a = (4096, 64) if dev.is_cuda else ((256, 16) if quick else (512, 32))
     lon, lat = split_actions(a)
-    cfg = Config(PlannerConfig(budget=n, actions_lon=lon, actions_lat=lat))
-    cycles = 2048 if dev.is_cuda else (20 if quick else 30)  # on CUDA 8 launch sequences of 256: steady state
     theta = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
+    return Config(PlannerConfig(budget=n, actions_lon=lon, actions_lat=lat)), theta
+
+
+def bench_record(sc, dev, quick: bool, log) -> dict:
+    """Steady-state playback cycles per second (plan from the odometry with projection, demonstration set,
+    HDF5 append including the final flush), at paper scale on CUDA, smaller on the CPU (:func:`record_case`);
+    one cycle per launch sequence (the top-level figures) and, under ``batched``, B cycles per launch sequence
+    (on CUDA B from the device's free memory, on the CPU 4) with the buffer checked equal to the one-at-a-time
+    buffer."""
+    cfg, theta = record_case(dev, quick)
+    n, a = cfg.planner.budget, cfg.planner.actions
+    cycles = 2048 if dev.is_cuda else (20 if quick else 30)  # on CUDA 8 launch sequences of 256: steady state
     res: dict = {"states": n, "actions": a, "cycles": cycles}
     res["includes"] = "planning from the odometry, demonstration set, HDF5 append and final flush"
     one = _record_run(sc, cfg, theta, dev, cycles, 1, keep=4)

@@ -368,6 +368,14 @@ def _append(ds: h5py.Dataset, start: int, parts: list[np.ndarray], chunk: int, p
         raise ValueError(f"{ds.name}: append at row {start}, not a boundary of its {chunk}-row chunks")
     n = sum(len(p) for p in parts)
     end = start + _padded(n, chunk)
+    whole = _rows_of_one_array(parts, ds.dtype)
+    if whole is not None and n >= chunk:  # the whole chunks straight from the caller's memory, the rest below
+        k = n // chunk * chunk
+        ds.resize(end, axis=0)
+        ds[start : start + k] = whole[:k]
+        if k == n:
+            return end
+        start, n, parts = start + k, n - k, [whole[k:]]
     block = scratch.get(ds.name)
     if block is None or len(block) < end - start:
         block = scratch[ds.name] = np.empty((end - start, *ds.shape[1:]), dtype=ds.dtype)
@@ -377,6 +385,27 @@ def _append(ds: h5py.Dataset, start: int, parts: list[np.ndarray], chunk: int, p
     ds.resize(end, axis=0)
     ds[start:end] = block
     return end
+
+
+def _rows_of_one_array(parts: list[np.ndarray], dtype) -> np.ndarray | None:
+    """The rows of ``parts`` as one view, where they are consecutive rows of one C-contiguous array of ``dtype``
+    (a batch's policy sets, as the planner reads them); else None."""
+    base = parts[0].base if parts else None
+    if not isinstance(base, np.ndarray) or base.dtype != dtype or not base.flags.c_contiguous or base.ndim == 0:
+        return None
+    row = base.strides[0]
+    lo = base.__array_interface__["data"][0]
+    at = parts[0].__array_interface__["data"][0]
+    if (at - lo) % row:
+        return None
+    first = (at - lo) // row
+    for p in parts:
+        if p.base is not base or p.shape[1:] != base.shape[1:] or not p.flags.c_contiguous:
+            return None
+        if p.__array_interface__["data"][0] != at:
+            return None
+        at += p.shape[0] * row
+    return base[first : (at - lo) // row]
 
 
 def _growing(group, name: str, dt, shape: tuple, chunk: int, **compression) -> None:

@@ -19,7 +19,7 @@ import numpy as np
 
 from drive_irl.config import Config, FeatureConfig, TrafficConfig, Weights
 from drive_irl.errors import InputError, ResourceError
-from drive_irl.planner_warp.planner import STATE_KEYS, CycleRequest, Planner, PolicySet
+from drive_irl.planner_warp.planner import STAGES, STATE_KEYS, CycleRequest, Planner, PolicySet
 from drive_irl.planner_warp.stop_lines import cycle_stop_lines
 from drive_irl.world.maps import C, RoadMap
 from drive_irl.world.scenario import Demonstration, Scenario, scenario_digest
@@ -321,15 +321,18 @@ class Playback:
     ) -> Iterator[PlaybackCycle]:
         """The cycles (demonstration, t, cycle index), or (demonstration, t, cycle index, weights) each with its
         own weights, in order, under ``weights`` unless an item brings its own; planned up to ``planner.B`` at a
-        time, results as each launch sequence finishes, so memory holds at most two batches. Pipelined: while the
-        device plans one batch, the host prepares the next one's inputs and the caller works through the batch
-        before."""
+        time, results as each launch sequence finishes, so memory holds at most three batches. Pipelined: while
+        the device plans one batch, the host prepares the next one's inputs and the caller works through the
+        batch before; on CUDA without trajectories the next sequence is queued behind the one planned
+        (planner.STAGES), so the device plans it while the host copies and hands out the one before."""
         if self.helpers:
             yield from self._threaded_cycles(items, weights, trajectories)
             return
         B = self.planner.B
+        ahead = STAGES if self.planner.device.is_cuda and not trajectories else 1
         todo = iter(items)
-        queue: list[tuple[CycleRequest, list[str]]] = []  # prepared, in order
+        queue: list[tuple[CycleRequest, list[str]]] = []  # prepared, in order; the first sum(inflight) launched
+        inflight: deque[int] = deque()  # cycles of each launch sequence not read yet, oldest first
         failed: list[Exception] = []
 
         def top_up(n: int) -> None:  # an error is kept until the cycles before it have been handed out
@@ -343,23 +346,29 @@ class Playback:
             except Exception as e:  # noqa: BLE001  (raised below, after the finished cycles)
                 failed.append(e)
 
-        def launch() -> int:
-            try:
-                return self.planner.launch_many([r for r, _ in queue]) if queue else 0
-            except Exception as e:  # noqa: BLE001  (raised below, after the finished cycles)
-                failed.append(e)
-                return 0
+        def launch() -> None:  # up to ``ahead`` sequences in flight
+            while len(inflight) < ahead and not failed:
+                first = sum(inflight)
+                top_up(first + B)
+                if len(queue) <= first:
+                    return
+                try:
+                    inflight.append(self.planner.launch_many([r for r, _ in queue[first:]]))
+                except Exception as e:  # noqa: BLE001  (raised below, after the finished cycles)
+                    failed.append(e)
 
-        top_up(B)
-        n = launch()
-        top_up(n + B)
-        while n:
-            done, queue[:] = queue[:n], queue[n:]
-            sets = self.planner.read_policy_sets([r.start for r, _ in done], trajectories)
-            n = launch()
-            top_up(n + B)
-            for (r, over), ps in zip(done, sets, strict=True):
-                yield PlaybackCycle(ps, r.start, r.traffic, over)
+        try:
+            launch()
+            while inflight:
+                n = inflight.popleft()
+                done, queue[:] = queue[:n], queue[n:]
+                sets = self.planner.read_policy_sets([r.start for r, _ in done], trajectories)
+                launch()
+                top_up(sum(inflight) + B)
+                for (r, over), ps in zip(done, sets, strict=True):
+                    yield PlaybackCycle(ps, r.start, r.traffic, over)
+        finally:
+            self.planner.drop_staged()
         if failed:
             raise failed[0]
 

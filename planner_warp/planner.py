@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import inspect
 import math
+from collections import deque
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -599,6 +600,10 @@ class Planner:
         """the fewest candidates (all B cycles') a step sorts its winners alone at (pruning.compact_winners); None:
         never (CUDA graphs without conditional nodes)"""
         self.graph = None
+        self._stages: list[_Stage] = []
+        self._staged: deque[_Stage] = deque()
+        """on CUDA, the launch sequences whose policy sets are on their way to the host (:meth:`launch_many`),
+        oldest first"""
 
     # ------------------------------------------------------------------------------------------------ cycle
     def step_candidates(self, t: int) -> int:
@@ -792,6 +797,7 @@ class Planner:
             raise ValueError(f"a batch holds 1 to {self.B} cycles, got {len(requests)}")
         for r in requests:
             self._check(r)
+        self.drop_staged()  # launch sequences left unread are given up: results are read from here on
         slots, loads = self.windows_for(requests)
         if len(slots) < len(requests):
             raise ValueError(f"the cycles of a batch must lie in at most {self.W} map windows (windows_for)")
@@ -994,7 +1000,39 @@ class Planner:
             self._check(r)
         self._upload(requests[: len(slots)], slots, loads)
         self.run_cycle()
+        if self.device.is_cuda:
+            self._stage(len(slots))
         return len(slots)
+
+    def _stage(self, n: int) -> None:
+        """Queue the copies of the launched sequence's leaf layers (n cycles) and layer counts into page-locked
+        host memory behind it on the stream: the host does not wait, and the next sequence can be launched before
+        these are read (at most STAGES sequences unread)."""
+        if len(self._staged) == STAGES:
+            raise RuntimeError(f"{STAGES} launch sequences unread: read_policy_sets before launching another")
+        busy = {id(st) for st in self._staged}
+        free = [st for st in self._stages if id(st) not in busy]
+        if free:
+            st = free[0]
+        else:
+            st = _Stage(self.B, self.N, self.H, self.device)
+            self._stages.append(st)
+        rows = n * self.N
+        leaves = (self.cand.feat, self.cand.value, self.cand.dist)
+        wp.launch(pruning.leaf_rows, dim=rows, device=self.device, inputs=[self.nodes, self.params], outputs=leaves)
+        for dst, src in zip((st.feat, st.value, st.dist), leaves, strict=True):
+            wp.copy(dst, src, count=rows)
+        wp.copy(st.count, self.nodes.count, count=n * (self.H + 1))
+        wp.copy(st.n_valid, self.n_valid, count=n * self.H)
+        self.device.stream.record_event(st.event)
+        st.n = n
+        self._staged.append(st)
+
+    def drop_staged(self) -> None:
+        """Give up the launch sequences not read yet (a caller that stops early); waits for their copies."""
+        if self._staged:
+            wp.synchronize_device(self.device)
+            self._staged.clear()
 
     def read_policy_set(self, start: dict, trajectories: bool = True) -> PolicySet:
         """The policy set of slot 0 after :meth:`run_cycle`."""
@@ -1010,14 +1048,26 @@ class Planner:
         def host(a):  # CUDA's .numpy() already copies to the host
             return a.numpy().copy() if cpu else a.numpy()
 
-        counts_all = host(self.nodes.count).reshape(self.B, H + 1)
-        valid_all = host(self.n_valid).reshape(self.B, H)
-        # The leaf layers side by side in the candidate buffers (free until the next cycle is launched): three
-        # copies a batch instead of three a cycle.
         rows = len(starts) * N
-        leaves = (self.cand.feat, self.cand.value, self.cand.dist)
-        wp.launch(pruning.leaf_rows, dim=rows, device=self.device, inputs=[self.nodes, self.params], outputs=leaves)
-        feat_all, value_all, dist_all = (host(a[:rows]) for a in leaves)
+        st = self._staged.popleft() if self._staged else None
+        if st is not None:  # copied behind the launch (launch_many): wait for those copies alone
+            if st.n != len(starts):
+                raise ValueError(f"the oldest unread launch sequence planned {st.n} cycles, {len(starts)} asked for")
+            if trajectories and self._staged:
+                raise ValueError("trajectories are read before the next launch sequence (it overwrites them)")
+            wp.synchronize_event(st.event)
+            # copies out of the page-locked stage, which the launch after next overwrites
+            counts_all = st.count.numpy().reshape(self.B, H + 1).copy()
+            valid_all = st.n_valid.numpy().reshape(self.B, H).copy()
+            feat_all, value_all, dist_all = (a.numpy()[:rows].copy() for a in (st.feat, st.value, st.dist))
+        else:
+            counts_all = host(self.nodes.count).reshape(self.B, H + 1)
+            valid_all = host(self.n_valid).reshape(self.B, H)
+            # The leaf layers side by side in the candidate buffers (free until the next cycle is launched):
+            # three copies a batch instead of three a cycle.
+            leaves = (self.cand.feat, self.cand.value, self.cand.dist)
+            wp.launch(pruning.leaf_rows, dim=rows, device=self.device, inputs=[self.nodes, self.params], outputs=leaves)
+            feat_all, value_all, dist_all = (host(a[:rows]) for a in leaves)
         out = []
         for b, start in enumerate(starts):
             counts = counts_all[b]
@@ -1044,6 +1094,21 @@ class Planner:
                 ps.selected = int(np.argmax(value))
             out.append(ps)
         return out
+
+
+STAGES = 2
+"""launch sequences whose policy sets can be on their way to the host at once (CUDA)"""
+
+
+class _Stage:
+    """Page-locked host memory one launch sequence's leaf layers and layer counts are copied into."""
+
+    def __init__(self, B: int, N: int, H: int, device):
+        pin = lambda n, dt=float: wp.empty(n, dtype=dt, device="cpu", pinned=True)  # noqa: E731
+        self.feat, self.value, self.dist = pin(B * N, vecK), pin(B * N), pin(B * N)
+        self.count, self.n_valid = pin(B * (H + 1), int), pin(B * H, int)
+        self.event = wp.Event(device)
+        self.n = 0
 
 
 def braking_fallback(start: dict, cfg: Config) -> np.ndarray:

@@ -207,13 +207,49 @@ def test_evaluate_prepares_each_cycles_vehicle_inputs_once_for_all_reward_functi
     assert n >= 3 and len(calls) == n, "one preparation per cycle, not one per cycle and reward function"
 
 
-def test_batched_playback_hands_out_every_cycle_before_a_bad_one():
+@pytest.mark.parametrize("device", DEVICES)
+def test_playback_with_sequences_queued_ahead_plans_every_cycle_as_alone(device):
+    """Seven cycles of the highway in batches of 2: on CUDA the next launch sequence is queued before the one
+    before is read (its results copied behind it); every policy set is the one its cycle gives alone, also after
+    a caller that stopped half-way, and with trajectories (read before the next launch)."""
+    from drive_irl.irl.record import Playback
+
+    sc = make("highway", 2, length_m=600.0)
+    cfg = small_config()
+    d = sc.demonstrations[0]
+    items = [(d, 3.0 + 1.7 * c, c) for c in range(7)]
+    pb = Playback(sc, cfg, device, batch=2)
+    one = Planner(cfg, rasterize(sc), sc.stop_lines, device)
+
+    def alone(c):
+        r, _ = pb.request(d, items[c][1], c, EXPERT)
+        return one.plan(r.start, r.weights, r.t0, r.cycle, r.odometry, traffic=r.traffic, stops=r.stops)
+
+    gen = pb.cycles(items[:5], EXPERT)  # a caller that stops after two of five cycles
+    next(gen), next(gen)
+    assert len(pb.planner._staged) == (2 if pb.planner.device.is_cuda else 0)  # the next two sequences unread
+    gen.close()
+    assert not pb.planner._staged
+    for c, r in enumerate(pb.cycles(items, EXPERT)):
+        a = alone(c)
+        assert a.n > 10
+        np.testing.assert_array_equal(r.ps.features, a.features)
+        np.testing.assert_array_equal(r.ps.distance, a.distance)
+        np.testing.assert_array_equal(r.ps.counts, a.counts)
+        np.testing.assert_array_equal(r.ps.valid_candidates, a.valid_candidates)
+    assert not pb.planner._staged
+    for c, r in enumerate(pb.cycles(items[:3], EXPERT, trajectories=True)):
+        assert_identical(r.ps, alone(c))
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_batched_playback_hands_out_every_cycle_before_a_bad_one(device):
     """An input error while the next batch is prepared comes after the cycles before it, as one at a time."""
     from drive_irl.irl.record import Playback
 
     sc = make("straight", 1, length_m=200.0)
     d = sc.demonstrations[0]
-    pb = Playback(sc, small_config(horizon_steps=2), "cpu", batch=2)
+    pb = Playback(sc, small_config(horizon_steps=2), device, batch=2)
     items = [(d, 1.0, 0), (d, 1.2, 1), (d, 1.4, 2), (d, float(d.odometry.t[-1]) + 50.0, 3), (d, 1.6, 4)]
     got = []
     with pytest.raises(InputError, match="outside the record"):

@@ -256,7 +256,9 @@ def test_sigint_during_record_and_train_keeps_whole_files(tmp_path):
     n = read_buffer(buf).n_cycles
     assert n >= 1
     out = tmp_path / "t"
-    p = _cli(["train", buf, "--epochs", "100000", "--patience", "0", "--out", out], env)
+    never = tmp_path / "train.toml"  # a buffer of a cycle or two converges within a second: train on regardless
+    never.write_text("[train]\ngrad_tol = 0\n")
+    p = _cli(["train", buf, "--epochs", "100000", "--patience", "0", "--train-config", never, "--out", out], env)
     while not (out / "weights.toml").exists():
         time.sleep(0.05)
     time.sleep(1.0)
@@ -283,7 +285,12 @@ def test_sigkill_during_train_then_resume(tmp_path):
         max_cycles=12,
     )
     out = tmp_path / "t"
-    p = _cli(["train", tmp_path / "b.h5", "--epochs", "100000", "--patience", "0", "--out", out], env)
+    never = tmp_path / "train.toml"  # no convergence before the kill, nor before the resumed epochs
+    never.write_text("[train]\ngrad_tol = 0\n")
+    p = _cli(
+        ["train", tmp_path / "b.h5", "--epochs", "100000", "--patience", "0", "--train-config", never, "--out", out],
+        env,
+    )
     while not (out / "checkpoint.npz").exists():
         time.sleep(0.05)
     time.sleep(1.0)
@@ -303,6 +310,8 @@ def test_sigkill_during_train_then_resume(tmp_path):
             str(done + 3),
             "--patience",
             "0",
+            "--train-config",
+            never,
             "--resume",
             "--out",
             out,
@@ -403,6 +412,44 @@ def test_committed_chunks_are_never_written_again(tmp_path):
         assert b.t[c] == r.t
     with h5py.File(p, "r") as f:
         assert f.attrs["n_cycles"] == len(sent)
+
+
+def test_policy_sets_read_as_one_batch_are_written_straight_from_it_as_separate_arrays_are(tmp_path):
+    """Cycles whose policy sets are consecutive rows of one array (a batch as the planner reads it) are written
+    from that array without a copy (whole chunks, then the padded rest) and read back as the same cycles written
+    from arrays of their own; a gap or another array among them takes the copying path."""
+    from drive_irl.irl.buffer import CHUNK_POLICIES, CycleRecord, _rows_of_one_array
+    from drive_irl.layout import K
+
+    rng = np.random.default_rng(5)
+    counts = [CHUNK_POLICIES, 700, CHUNK_POLICIES + 300, 5]
+    n = sum(counts)
+    feats = rng.normal(size=(n + 9, K)).astype(np.float32)
+    dist, val = (rng.uniform(0, 5, n + 9).astype(np.float32) for _ in range(2))
+    at = np.concatenate([[0], np.cumsum(counts)])
+    views = [slice(int(a), int(b)) for a, b in zip(at[:-1], at[1:], strict=True)]
+    assert _rows_of_one_array([feats[v] for v in views], feats.dtype) is not None
+    assert _rows_of_one_array([feats[v] for v in (views[0], views[2])], feats.dtype) is None  # a gap
+    assert _rows_of_one_array([feats[views[0]], feats[views[1]].copy()], feats.dtype) is None
+    assert _rows_of_one_array([dist[views[0]]], np.float64) is None
+    gap = [slice(v.start + (c == 3) * 9, v.stop + (c == 3) * 9) for c, v in enumerate(views)]  # the last apart
+    attrs = {"recording_weights": "[]", "config": "{}"}
+    got = {}
+    for name, rows, own in (("views", views, False), ("copies", views, True), ("gap", gap, False)):
+        with BufferWriter(tmp_path / f"{name}.h5", attrs, flush_s=1e9) as w:
+            src = w.source_index("s", "d")
+            for c, v in enumerate(rows):
+                arrays = [a[v].copy() if own else a[v] for a in (feats, dist, val)]
+                w.append(CycleRecord(*arrays, np.arange(c, dtype=np.int32), 0, np.full(6, c), float(c), src, 0.1))
+        got[name] = read_buffer(tmp_path / f"{name}.h5")
+    for k in ("features", "distance", "value", "offset", "count", "demo_index"):
+        np.testing.assert_array_equal(getattr(got["views"], k), getattr(got["copies"], k), err_msg=k)
+    for name, rows in (("copies", views), ("gap", gap)):
+        b = got[name]
+        for c, v in enumerate(rows):
+            sl = slice(int(b.offset[c]), int(b.offset[c] + b.count[c]))
+            for k, a in (("features", feats), ("distance", dist), ("value", val)):
+                np.testing.assert_array_equal(getattr(b, k)[sl], a[v], err_msg=f"{name} {k} {c}")
 
 
 def test_buffers_of_older_schemas_are_refused_in_one_line(tmp_path):

@@ -12,8 +12,7 @@ import sys
 
 import warp as wp
 
-from drive_irl.benchmarks.bench import _record_run, split_actions
-from drive_irl.config import Config, PlannerConfig, configs_dir, load_weights
+from drive_irl.benchmarks.bench import _record_run, record_case
 from drive_irl.planner_warp.warp_init import init_warp
 from drive_irl.world.generators import make
 
@@ -21,11 +20,9 @@ from drive_irl.world.generators import make
 def main(device: str | None = None, cycles: int = 300, batch: int | None = None, out: str | None = None) -> None:
     init_warp()
     dev = wp.get_device(device or ("cuda:0" if wp.is_cuda_available() else "cpu"))
-    n, a = (4096, 64) if dev.is_cuda else (512, 32)
-    lon, lat = split_actions(a)
-    cfg = Config(PlannerConfig(budget=n, actions_lon=lon, actions_lat=lat))
+    cfg, theta = record_case(dev)
+    n, a = cfg.planner.budget, cfg.planner.actions
     sc = make("curvy", 5, length_m=600.0)
-    theta = load_weights(configs_dir() / "weights" / "expert.toml").as_array()
     _record_run(sc, cfg, theta, dev, 8, batch)  # compilation, graph capture
     prof = cProfile.Profile()
     prof.enable()
