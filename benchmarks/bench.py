@@ -496,7 +496,7 @@ def bench_buffer_write(records: list, policies: int = 4096, cycles: int | None =
     writes them (``BufferWriter._write``: chunks, padding, checksums, commit), each cycle's policy set the given
     records' tiled to ``policies`` rows (the paper's budget whatever the planner benched); the median over the
     groups after the first."""
-    from drive_irl.irl.buffer import GROUP_MAX, POLICY_SETS, BufferWriter
+    from drive_irl.irl.buffer import GROUP_MAX, POLICY_SETS, BufferWriter, policy_chunk
 
     cycles = cycles or GROUP_MAX
 
@@ -507,7 +507,8 @@ def bench_buffer_write(records: list, policies: int = 4096, cycles: int | None =
         recs.append(dataclasses.replace(r, **tiled))
     times = []
     with tempfile.TemporaryDirectory() as d:
-        with BufferWriter(Path(d) / "w.h5", {"recording_weights": "[]", "config": "{}"}) as buf:
+        attrs = {"recording_weights": "[]", "config": "{}"}
+        with BufferWriter(Path(d) / "w.h5", attrs, chunk_policies=policy_chunk(policies)) as buf:
             buf.source_index("bench", "bench")
             for _ in range(groups + 1):
                 t0 = time.perf_counter()
@@ -524,7 +525,7 @@ def _record_run(
     over and over) after a warm-up batch; ``digest``: SHA-256 of the recorded features, distances and
     demonstration sets; ``kept``: the first ``keep`` cycle records; ``threads``: CPU planners (None: one a
     core, as `record` plans)."""
-    from drive_irl.irl.buffer import BufferWriter
+    from drive_irl.irl.buffer import BufferWriter, policy_chunk
     from drive_irl.irl.record import Playback, cycle_record, cycle_times
 
     demo = sc.demonstrations[0]
@@ -537,7 +538,8 @@ def _record_run(
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "b.h5"
         t0 = time.perf_counter()
-        with BufferWriter(p, {"recording_weights": "[]", "config": "{}"}) as buf:
+        attrs = {"recording_weights": "[]", "config": "{}"}
+        with BufferWriter(p, attrs, chunk_policies=policy_chunk(cfg.planner.budget)) as buf:
             src = buf.source_index(sc.id, demo.id)
             for (_, t, _), r in zip(items, pb.cycles(items, theta), strict=True):
                 rec = cycle_record(r, t, src, cfg)

@@ -35,6 +35,9 @@ OLD_VERSIONS = {1: "the 12 base features", 2: "the 12 base features", 3: "19 fea
 RESUME_KEYS = ("recording_weights", "config", "stride", "max_cycles")
 """attributes a resumed recording must share with the first run"""
 CHUNK_POLICIES = 1024
+CHUNK_POLICIES_MAX = 4096
+"""policy rows a chunk holds: those of one full cycle (the planner's budget) within these bounds
+(:func:`policy_chunk`)"""
 CHUNK_CYCLES = 64
 CHUNK_DEMOS = 1024
 GROUP_MAX = 256
@@ -78,6 +81,14 @@ class CycleRecord:
     fallback: bool = False
 
 
+def policy_chunk(budget: int) -> int:
+    """Policy rows a chunk holds for a planner of ``budget`` policies a cycle: one full cycle, 1,024 to 4,096
+    rows. Every group of cycles pads its last chunk, so a chunk larger than a cycle would waste more where a
+    flush holds few cycles (on the CPU); at the paper's 4,096 the writer is 15 % faster than with 1,024-row
+    chunks (docs/benchmarks.md)."""
+    return min(max(int(budget), CHUNK_POLICIES), CHUNK_POLICIES_MAX)
+
+
 def _open_error(path: Path, e: Exception) -> InputError:
     msg = str(e)
     if "lock" in msg.lower():
@@ -101,7 +112,12 @@ class BufferWriter:
         overwrite: bool = True,
         flush_s: float = 0.5,
         keep: bool = False,
+        chunk_policies: int = CHUNK_POLICIES,
     ):
+        if not 1 <= chunk_policies <= CHUNK_POLICIES_MAX:
+            raise ValueError(f"chunk_policies must be 1 to {CHUNK_POLICIES_MAX}, got {chunk_policies}")
+        self.chunk_policies = int(chunk_policies)
+        """policy rows a chunk of a new file holds (a resumed file's are rewritten so too)"""
         if keep and resume:
             raise ValueError("a resumed buffer cannot be kept in memory (its earlier cycles are on disk only)")
         self.flush_s = flush_s
@@ -193,7 +209,7 @@ class BufferWriter:
             for name, (dt, shape) in POLICY_SETS.items():
                 # not compressed: lzf would shrink them by a fifth and cost ~7 ms a cycle of 4,096 policies on one
                 # core, where the uncompressed write costs ~1 ms (docs/formats.md); the writer would bound record
-                _growing(g, name, dt, shape, CHUNK_POLICIES)
+                _growing(g, name, dt, shape, self.chunk_policies)
             g = f.create_group("cycles")
             for name, (dt, shape) in CYCLE_SETS.items():
                 _growing(g, name, dt, shape, CHUNK_CYCLES, compression="gzip", compression_opts=4)
@@ -273,8 +289,9 @@ class BufferWriter:
         counts = np.array([len(r.value) for r in recs])
         dcounts = np.array([len(r.demo_index) for r in recs])
         n, k = int(counts.sum()), len(recs)
+        chunk = self.f["policies/features"].chunks[0]
         for name in POLICY_SETS:
-            _append(self.f["policies"][name], p0, [getattr(r, name) for r in recs], CHUNK_POLICIES, 0, self._blocks)
+            _append(self.f["policies"][name], p0, [getattr(r, name) for r in recs], chunk, 0, self._blocks)
         di = np.concatenate([r.demo_index for r in recs]).astype(np.int32)
         rows_d = _append(self.f["demos/index"], d0, [di], CHUNK_DEMOS, 0, self._blocks)
         vals = {
@@ -294,7 +311,7 @@ class BufferWriter:
             rows_c = _append(
                 self.f["cycles"][name], c0, [np.asarray(v, dtype=CYCLE_SETS[name][0])], CHUNK_CYCLES, pad, self._blocks
             )
-        rows_p = p0 + _padded(n, CHUNK_POLICIES)
+        rows_p = p0 + _padded(n, chunk)
         self.f.flush()
         # Commit last: readers trust these counters only.
         self.rows_p, self.rows_c, self.rows_d = rows_p, rows_c, rows_d

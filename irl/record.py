@@ -26,7 +26,7 @@ from drive_irl.world.scenario import Demonstration, Scenario, scenario_digest
 from drive_irl.world.signals import SignalEvidence
 from drive_irl.world.traffic import TrafficInputs, VehicleIndex, overlapping_at, traffic_inputs
 
-from .buffer import BufferWriter, CycleRecord
+from .buffer import BufferWriter, CycleRecord, policy_chunk
 
 
 def cycle_times(demo: Demonstration, cfg: Config, stride: int = 1) -> np.ndarray:
@@ -483,7 +483,8 @@ def record(
     stats = RecordStats(short_demos=short)
     w = weights.as_array()
     done = 0
-    with BufferWriter(out, attrs, resume=resume, overwrite=overwrite, keep=into is not None) as buf:
+    chunk = policy_chunk(cfg.planner.budget)
+    with BufferWriter(out, attrs, resume, overwrite, keep=into is not None, chunk_policies=chunk) as buf:
         work = []  # (source, demonstration, cycle, t) still to record, scenario by scenario
         scenarios = []
         for sc, demos in by_scenario(plan):

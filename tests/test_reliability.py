@@ -376,7 +376,8 @@ def _chunks(f):
     return out
 
 
-def test_committed_chunks_are_never_written_again(tmp_path):
+@pytest.mark.parametrize("chunk", [None, 300])
+def test_committed_chunks_are_never_written_again(tmp_path, chunk):
     """A chunk holding committed rows is never rewritten or moved by later groups of cycles: a kill at any moment
     cannot damage what was committed (HDF5 moves a rewritten compressed chunk and reuses the space it frees). A
     resumed recording never writes into the old file at all: it copies the committed cycles into a new one that
@@ -387,7 +388,8 @@ def test_committed_chunks_are_never_written_again(tmp_path):
     for run in range(2):
         seen = []  # each run's own file
         inode = p.stat().st_ino if run > 0 else None
-        with BufferWriter(p, attrs, resume=run > 0, flush_s=1e9) as w:
+        kw = {} if chunk is None else {"chunk_policies": chunk}
+        with BufferWriter(p, attrs, resume=run > 0, flush_s=1e9, **kw) as w:
             src = w.source_index("s", "d")
             for _group in range(6):
                 for _ in range(int(rng.integers(1, 4))):
@@ -412,6 +414,7 @@ def test_committed_chunks_are_never_written_again(tmp_path):
         assert b.t[c] == r.t
     with h5py.File(p, "r") as f:
         assert f.attrs["n_cycles"] == len(sent)
+        assert f["policies/features"].chunks[0] == (chunk or 1024)
 
 
 def test_policy_sets_read_as_one_batch_are_written_straight_from_it_as_separate_arrays_are(tmp_path):
@@ -450,6 +453,21 @@ def test_policy_sets_read_as_one_batch_are_written_straight_from_it_as_separate_
             sl = slice(int(b.offset[c]), int(b.offset[c] + b.count[c]))
             for k, a in (("features", feats), ("distance", dist), ("value", val)):
                 np.testing.assert_array_equal(getattr(b, k)[sl], a[v], err_msg=f"{name} {k} {c}")
+
+
+def test_a_recording_chunks_its_policy_rows_by_its_planners_budget(tmp_path):
+    """One full cycle a chunk, 1,024 to 4,096 rows; a recording at the small test budget gets 1,024."""
+    from drive_irl.config import configs_dir
+    from drive_irl.irl.buffer import policy_chunk
+    from drive_irl.irl.record import record
+    from drive_irl.world.generators import make
+
+    assert [policy_chunk(n) for n in (64, 1024, 2500, 4096, 65536)] == [1024, 1024, 2500, 4096, 4096]
+    cfg = small_config(horizon_steps=2)
+    weights = load_weights(configs_dir() / "weights" / "expert.toml")
+    record([(make("straight", 1, length_m=150.0), None)], cfg, weights, str(tmp_path / "b.h5"), max_cycles=2)
+    with h5py.File(tmp_path / "b.h5", "r") as f:
+        assert f["policies/features"].chunks[0] == policy_chunk(cfg.planner.budget)
 
 
 def test_buffers_of_older_schemas_are_refused_in_one_line(tmp_path):

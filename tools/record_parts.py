@@ -15,7 +15,7 @@ from pathlib import Path
 import warp as wp
 
 from drive_irl.benchmarks.bench import _record_run, record_case
-from drive_irl.irl.buffer import GROUP_MAX, BufferWriter
+from drive_irl.irl.buffer import GROUP_MAX, BufferWriter, policy_chunk
 from drive_irl.irl.record import Playback, cycle_record, cycle_times
 from drive_irl.planner_warp.warp_init import init_warp
 from drive_irl.world.generators import make
@@ -37,7 +37,8 @@ def main(device: str | None = None, cycles: int = 2048, batch: int = 256, out: s
     recs = [cycle_record(r, t, 0, cfg) for (_, t, _), r in zip(items, pb.cycles(items, theta), strict=True)]
     planning = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as d:
-        with BufferWriter(Path(d) / "w.h5", {"recording_weights": "[]", "config": "{}"}) as buf:
+        attrs = {"recording_weights": "[]", "config": "{}"}
+        with BufferWriter(Path(d) / "w.h5", attrs, chunk_policies=policy_chunk(n)) as buf:
             buf.source_index(sc.id, demo.id)
             t0 = time.perf_counter()
             for lo in range(0, len(recs), GROUP_MAX):
