@@ -90,7 +90,9 @@ def evaluate(
     # the optimal policies are checked for contact where vehicles are uploaded
     among = [bool(sc.vehicles) and cfg.traffic.max_vehicles > 0 for sc, _ in groups]
     pb = Playback([sc for sc, _ in groups], cfg, device, batch, inputs) if stream else None
-    cycles = pb.cycles(stream, trajectories=True) if pb else iter(())
+    # executing the optimal policy needs its actions alone; a figure of the cycles needs every policy's path
+    want = {"trajectories": True} if frames is not None else {"selected": True}
+    cycles = pb.cycles(stream, **want) if pb else iter(())
     interrupted = False
     try:
         for (g, name, k), cyc in zip(meta, cycles, strict=True):

@@ -317,19 +317,20 @@ class Playback:
         return req, list(overlapping)
 
     def cycles(
-        self, items: list[tuple], weights: np.ndarray | None = None, trajectories: bool = False
+        self, items: list[tuple], weights: np.ndarray | None = None, trajectories: bool = False, selected: bool = False
     ) -> Iterator[PlaybackCycle]:
         """The cycles (demonstration, t, cycle index), or (demonstration, t, cycle index, weights) each with its
         own weights, in order, under ``weights`` unless an item brings its own; planned up to ``planner.B`` at a
         time, results as each launch sequence finishes, so memory holds at most three batches. Pipelined: while
         the device plans one batch, the host prepares the next one's inputs and the caller works through the
         batch before; on CUDA without trajectories the next sequence is queued behind the one planned
-        (planner.STAGES), so the device plans it while the host copies and hands out the one before."""
+        (planner.STAGES), so the device plans it while the host copies and hands out the one before.
+        ``trajectories``, ``selected``: what is read of each policy set (Planner.read_policy_sets)."""
         if self.helpers:
-            yield from self._threaded_cycles(items, weights, trajectories)
+            yield from self._threaded_cycles(items, weights, trajectories, selected)
             return
         B = self.planner.B
-        ahead = STAGES if self.planner.device.is_cuda and not trajectories else 1
+        ahead = STAGES if self.planner.device.is_cuda and not (trajectories or selected) else 1
         todo = iter(items)
         queue: list[tuple[CycleRequest, list[str]]] = []  # prepared, in order; the first sum(inflight) launched
         inflight: deque[int] = deque()  # cycles of each launch sequence not read yet, oldest first
@@ -362,7 +363,7 @@ class Playback:
             while inflight:
                 n = inflight.popleft()
                 done, queue[:] = queue[:n], queue[n:]
-                sets = self.planner.read_policy_sets([r.start for r, _ in done], trajectories)
+                sets = self.planner.read_policy_sets([r.start for r, _ in done], trajectories, selected)
                 launch()
                 top_up(sum(inflight) + B)
                 for (r, over), ps in zip(done, sets, strict=True):
@@ -373,7 +374,7 @@ class Playback:
             raise failed[0]
 
     def _threaded_cycles(
-        self, items: list[tuple], weights: np.ndarray | None, trajectories: bool
+        self, items: list[tuple], weights: np.ndarray | None, trajectories: bool, selected: bool
     ) -> Iterator[PlaybackCycle]:
         """:meth:`cycles` with a planner a thread: the host prepares each launch sequence's cycles (inputs,
         cache) and hands them to the next free planner; results in order, at most two sequences a planner in
@@ -381,7 +382,7 @@ class Playback:
         B = self.planner.B
 
         def run(p: Planner, batch: list[tuple[CycleRequest, list[str]]]) -> list[PlaybackCycle]:
-            sets = p.plan_many([r for r, _ in batch], trajectories)
+            sets = p.plan_many([r for r, _ in batch], trajectories, selected)
             return [PlaybackCycle(ps, r.start, r.traffic, over) for (r, over), ps in zip(batch, sets, strict=True)]
 
         todo = iter(items)

@@ -461,3 +461,20 @@ def leaf_rows(
     feat[g] = nodes.feat[src]
     value[g] = nodes.value[src]
     dist[g] = nodes.dist[src]
+
+
+@wp.kernel(enable_backward=False)
+def selected_actions(
+    nodes: Nodes, paths: wp.array2d(dtype=int), sel: wp.array(dtype=int), p: PlanParams, out: wp.array(dtype=wp.vec2)
+):
+    """out[b H + t - 1] = the action (a1, delta1) of transition t (1 .. H) on the path of cycle b's policy
+    sel[b] (zeros where sel[b] < 0: no policy), so one copy brings a batch's selected policies to the host."""
+    g = wp.tid()
+    b = g / p.horizon
+    t = g - b * p.horizon + 1
+    s = sel[b]
+    if s < 0:
+        out[g] = wp.vec2(0.0, 0.0)
+        return
+    slot = paths[b * p.budget + s, t]
+    out[g] = nodes.action[(b * (p.horizon + 1) + t) * p.budget + slot]

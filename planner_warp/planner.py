@@ -53,6 +53,9 @@ class PolicySet:
     """(H,) successors per expansion step"""
     fallback_states: np.ndarray | None = None
     """(H+1, 6) braking fallback path when ``fallback``"""
+    selected_actions: np.ndarray | None = None
+    """(H, 2) float32 the selected policy's actions (a1, delta1) where the set was read without trajectories but
+    with its selected policy (``read_policy_sets(selected=True)``)"""
 
     @property
     def n(self) -> int:
@@ -73,6 +76,10 @@ class PolicySet:
         return float(self.nodes["a1"][1, s]), float(self.nodes["d1"][1, s])
 
     def actions(self, i: int) -> list[tuple[float, float]]:
+        if not self.nodes:
+            if self.selected_actions is None or i != self.selected:
+                raise ValueError(f"policy {i}'s actions were not read (a policy set without trajectories)")
+            return [(float(a), float(d)) for a, d in self.selected_actions]
         return [
             (float(self.nodes["a1"][t, s]), float(self.nodes["d1"][t, s])) for t, s in enumerate(self.paths[i]) if t > 0
         ]
@@ -571,6 +578,9 @@ class Planner:
         self.rr_keys = z(2 * m_all, int)
         self.n_valid = z(B * self.H, int)
         self.paths = wp.zeros((B * self.N, self.H + 1), dtype=int, device=dev)
+        self.sel = z(B, int)
+        self.sel_actions = z(B * self.H, wp.vec2)
+        """each cycle's selected policy and its actions, for :meth:`read_policy_sets` with ``selected``"""
         self.n_odo = self.H * pc.substeps
         self.inp = CycleInputs()
         """map, stop lines, odometry, weights and per-cycle scalars (kernels.layout.CycleInputs)"""
@@ -978,14 +988,16 @@ class Planner:
         self.run_cycle()
         return self.read_policy_set(start, trajectories)
 
-    def plan_many(self, requests: list[CycleRequest], trajectories: bool = True) -> list[PolicySet]:
+    def plan_many(
+        self, requests: list[CycleRequest], trajectories: bool = True, selected: bool = False
+    ) -> list[PolicySet]:
         """Plan independent cycles, up to B per launch sequence (:meth:`launch_many`); each policy set is the one
-        :meth:`plan` gives for its cycle alone."""
+        :meth:`plan` gives for its cycle alone (``trajectories``, ``selected``: :meth:`read_policy_sets`)."""
         out: list[PolicySet] = []
         i = 0
         while i < len(requests):
             j = self.launch_many(requests[i:])
-            out += self.read_policy_sets([r.start for r in requests[i : i + j]], trajectories)
+            out += self.read_policy_sets([r.start for r in requests[i : i + j]], trajectories, selected)
             i += j
         return out
 
@@ -1038,8 +1050,13 @@ class Planner:
         """The policy set of slot 0 after :meth:`run_cycle`."""
         return self.read_policy_sets([start], trajectories)[0]
 
-    def read_policy_sets(self, starts: list[dict], trajectories: bool = True) -> list[PolicySet]:
-        """The policy sets of slots 0 .. len(starts) - 1 after :meth:`run_cycle` (before the next upload)."""
+    def read_policy_sets(
+        self, starts: list[dict], trajectories: bool = True, selected: bool = False
+    ) -> list[PolicySet]:
+        """The policy sets of slots 0 .. len(starts) - 1 after :meth:`run_cycle` (before the next upload).
+        ``trajectories=False`` copies back only what learning needs (features, values, distances); with
+        ``selected`` also the selected policy's actions (PolicySet.selected_actions: what executing it needs),
+        one copy a batch, read before the next launch."""
         # Copies, never views: on the CPU backend .numpy() aliases device memory, which the next cycle
         # overwrites, and policy sets outlive their cycle (replay buffers, figures).
         cpu = not self.device.is_cuda
@@ -1053,7 +1070,7 @@ class Planner:
         if st is not None:  # copied behind the launch (launch_many): wait for those copies alone
             if st.n != len(starts):
                 raise ValueError(f"the oldest unread launch sequence planned {st.n} cycles, {len(starts)} asked for")
-            if trajectories and self._staged:
+            if (trajectories or selected) and self._staged:
                 raise ValueError("trajectories are read before the next launch sequence (it overwrites them)")
             wp.synchronize_event(st.event)
             # copies out of the page-locked stage, which the launch after next overwrites
@@ -1093,6 +1110,20 @@ class Planner:
                 # Ties by index (the value-sorted order is stable): the first best.
                 ps.selected = int(np.argmax(value))
             out.append(ps)
+        if selected and not trajectories:
+            sel = np.array([ps.selected for ps in out] + [-1] * (self.B - len(out)), dtype=np.int32)
+            self.sel.assign(sel)
+            rows = len(out) * H
+            wp.launch(
+                pruning.selected_actions,
+                dim=rows,
+                device=self.device,
+                inputs=[self.nodes, self.paths, self.sel, self.params],
+                outputs=[self.sel_actions],
+            )
+            acts = self.sel_actions[:rows].numpy().reshape(len(out), H, 2)
+            for b, ps in enumerate(out):
+                ps.selected_actions = acts[b].copy()
         return out
 
 

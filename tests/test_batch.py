@@ -183,6 +183,15 @@ def test_record_and_evaluate_give_the_same_results_for_any_batch(tmp_path):
     for name in a:
         for k in a[name]:
             np.testing.assert_array_equal(a[name][k], b[name][k], err_msg=f"{name} {k}")
+    # read with every policy's trajectory (for the figures of the cycles) instead of the selected actions alone
+    from drive_irl.planner_warp.frames import FrameLog
+
+    log = FrameLog(tmp_path / "frames.h5", "evaluate", cfg.planner.horizon_steps)
+    with_frames = evaluate(jobs, cfg, ws, expert, stride=4, max_cycles=6, batch=3, frames=log)
+    log.close()
+    for name in a:
+        for k in a[name]:
+            np.testing.assert_array_equal(with_frames[name][k], b[name][k], err_msg=f"frames {name} {k}")
     # the reward functions share each cycle's inputs: each evaluated alone gives its own columns unchanged
     alone = evaluate(jobs, cfg, {"random_7": ws["random_7"]}, expert, stride=4, max_cycles=6, batch=3)
     for k in alone["random_7"]:
@@ -240,6 +249,14 @@ def test_playback_with_sequences_queued_ahead_plans_every_cycle_as_alone(device)
     assert not pb.planner._staged
     for c, r in enumerate(pb.cycles(items[:3], EXPERT, trajectories=True)):
         assert_identical(r.ps, alone(c))
+    # what executing the selected policy needs (evaluate): its actions alone, as read with every trajectory
+    for c, r in enumerate(pb.cycles(items, EXPERT, selected=True)):
+        a = alone(c)
+        assert r.ps.selected == a.selected >= 0 and not r.ps.nodes
+        assert r.ps.actions(r.ps.selected) == a.actions(a.selected)
+        np.testing.assert_array_equal(r.ps.features, a.features)
+        with pytest.raises(ValueError, match="not read"):
+            r.ps.actions(r.ps.selected + 1)
 
 
 @pytest.mark.parametrize("device", DEVICES)
