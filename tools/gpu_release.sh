@@ -13,6 +13,9 @@
 #   traffic  drive-irl demo --segment traffic (the synthetic highway) and closed-loop plan on it
 #   batch  the CUDA tests of batched planning, then the batched cycle and recording at paper scale, also among the
 #          vehicles of the synthetic highway (a few minutes; TESTS=0 skips the tests)
+#   record where a recording's time goes (tools/record_parts.py: planning, the writer, both), $OUT/record_parts.json;
+#          with BASE=<older checkout> also record and evaluate timed against it, alternating
+#          (tools/record_ab.py, tools/evaluate_ab.py on US-101's test files), $OUT/record_ab.json, $OUT/evaluate_ab.json
 #   probe  the vehicles' cost (tools/traffic_probe.py): the bench's traffic case with the kernel of BASE_FILE (or
 #          HEAD) and of this checkout, then this checkout's real playback of US-101's training split among its
 #          vehicles and without them, $OUT/traffic_probe*.json
@@ -123,6 +126,14 @@ EOF
         | tee "$OUT/e2e_log.txt" | tail -6 | log
       rc=${PIPESTATUS[0]}
       echo "end to end: $(( $(date +%s) - t0 )) s (exit $rc)" | tee "$OUT/e2e_seconds.txt" | log ;;
+    record)
+      timeout 120 python tools/record_parts.py cuda:0 2048 256 "$OUT/record_parts.json" 2>&1 | tail -12 | log
+      if [ -n "${BASE:-}" ]; then
+        timeout 240 python tools/record_ab.py "$OUT/record_ab.json" "$BASE,." 2 2048 256 2>&1 | tail -4 | log
+        MAX_CYCLES=6 timeout 240 python tools/evaluate_ab.py "$OUT/evaluate_ab.json" "$BASE,." 2 \
+          "$NGSIM"/ngsim/USA_US101-1[1-6]_1_T-1.json 2>&1 | tail -4 | log
+      fi
+      ;;
     probe)
       timeout 280 python tools/traffic_probe.py "$OUT/traffic_probe.json" head 2>&1 | tail -1 | log
       SPLIT="$NGSIM/ngsim:us101/train" SPLIT_ZERO=1 timeout 400 python tools/traffic_probe.py \
