@@ -1,6 +1,8 @@
 """Where a recording's host time goes: ``drive-irl bench``'s record case (one curvy road, its first
 demonstration's cycles over and over, the expert weights) under cProfile, after a warm-up; prints cycles per
-second and the functions with the most own time and the most time including callees.
+second and the functions with the most own time and the most time including callees. The profile covers the
+main thread (the writer thread's share shows mixed into it, and cProfile's overhead inflates the small host
+functions): tools/record_parts.py times the planning and the writer each alone.
 
 Usage: python tools/record_profile.py [DEVICE (cuda:0 if present)] [CYCLES (300)] [BATCH (from memory)] [OUT.prof]"""
 
