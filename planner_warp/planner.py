@@ -1027,7 +1027,7 @@ class Planner:
         if free:
             st = free[0]
         else:
-            st = _Stage(self.B, self.N, self.H, self.device)
+            st = self._new_stage()
             self._stages.append(st)
         rows = n * self.N
         leaves = (self.cand.feat, self.cand.value, self.cand.dist)
@@ -1039,6 +1039,18 @@ class Planner:
         self.device.stream.record_event(st.event)
         st.n = n
         self._staged.append(st)
+
+    def _new_stage(self) -> _Stage:
+        """Page-locked host memory for one launch sequence's policy sets; a clear error where the host cannot lock
+        that much."""
+        try:
+            return _Stage(self.B, self.N, self.H, self.device)
+        except RuntimeError:
+            n_bytes = self.B * self.N * (K + 2) * 4
+            raise ResourceError(
+                f"cannot lock {n_bytes / 2**20:.0f} MiB of host memory for the policy sets of a batch of {self.B} "
+                "cycles; lower --batch"
+            ) from None
 
     def drop_staged(self) -> None:
         """Give up the launch sequences not read yet (a caller that stops early); waits for their copies."""

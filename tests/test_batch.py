@@ -128,6 +128,22 @@ def test_cycles_on_different_maps_share_a_batch_and_plan_as_alone():
         pl.plan_many([CycleRequest(**{**vars(reqs[0]), "site": 3})])
 
 
+def test_a_host_that_cannot_lock_a_batchs_policy_sets_gets_a_clear_error(monkeypatch):
+    """The page-locked memory a launch sequence's policy sets are copied into (CUDA) is refused in one line."""
+    from drive_irl.errors import ResourceError
+    from drive_irl.planner_warp import planner as pl
+
+    sc = make("straight", 1, length_m=200.0)
+    p = Planner(small_config(horizon_steps=2), rasterize(sc), sc.stop_lines, "cpu", batch=3)
+
+    def refuse(*a, **k):
+        raise RuntimeError("Failed to allocate")
+
+    monkeypatch.setattr(pl.wp, "empty", refuse)
+    with pytest.raises(ResourceError, match="cannot lock .* MiB of host memory .* batch of 3 cycles; lower --batch"):
+        p._new_stage()
+
+
 def test_batch_size_is_checked_and_memory_grows_with_it():
     sc = make("straight", 0, length_m=100.0)
     fmap = rasterize(sc)
