@@ -408,7 +408,7 @@ def run_transfer(
         "train_scenarios": [sc.id for sc in train_sets],
         "validation_scenarios": [sc.id for sc in validation_sets or ()],
         "test_scenarios": [sc.id for sc in test_sets],
-        "seconds": {k: round(v, 1) for k, v in seconds.items()},
+        "seconds": {k: round(v, 3) for k, v in seconds.items()},
     }
     figs = evaluation_figures(results, weights, out)
     write_per_cycle(out / "per_cycle.csv", results)
