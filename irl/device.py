@@ -145,7 +145,7 @@ class DeviceCycles:
         w = np.exp(top - top.max(axis=1, keepdims=True))  # each lane's share, relative to the cycle's largest logit
         s = self.sums[:b].numpy().astype(np.float64)
         z = (w * s[..., 0]).sum(axis=1)
-        return top.max(axis=1), w, s, z
+        return top.max(axis=1), w, s, z, top
 
     def _launch_lanes(self, c0: int, b: int) -> None:
         wp.launch(
@@ -164,7 +164,7 @@ class DeviceCycles:
     def stats(self, theta: np.ndarray, c0: int = 0, c1: int | None = None, metrics: bool = True) -> dict:
         """maxent.cycle_stats of cycles c0 .. c1 - 1 (all by default)."""
         c1 = self.n if c1 is None else c1
-        mx, w, s, z = self._lanes(theta, c0, c1)
+        mx, w, s, z, top = self._lanes(theta, c0, c1)
         ef = self._mean(self.ef, w, z)
         m = self.m[c0:c1]
         if not metrics:
@@ -181,6 +181,7 @@ class DeviceCycles:
             "evd": evd,
             "evd_abs": np.abs(evd),
             "ed": (w * s[..., 1]).sum(axis=1) / z,
+            "od": s[np.arange(len(top)), np.argmax(top, axis=1), 2],  # the optimal policy's distance
         }
 
     def gradient(self, theta: np.ndarray, c0: int, c1: int) -> np.ndarray:
@@ -279,6 +280,6 @@ class DeviceCycles:
 
     def fisher_diagonal(self, theta: np.ndarray) -> np.ndarray:
         """maxent.fisher_diagonal of every cycle."""
-        _, w, _, z = self._lanes(theta, 0, self.n)
+        _, w, _, z, _ = self._lanes(theta, 0, self.n)
         ef, ef2 = self._mean(self.ef, w, z), self._mean(self.ef2, w, z)
         return self.m @ np.maximum(ef2 - ef * ef, 0.0) / max(self.m.sum(), 1.0)

@@ -45,12 +45,21 @@ def segment_softmax(logits: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray,
     return z / s[seg], mx + np.log(s)
 
 
+def segment_argmax(values: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """The row of each segment's largest value (ties: the first row), for segments that are not empty."""
+    mx = np.maximum.reduceat(values, starts)
+    seg = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, len(values))))
+    rows = np.where(values == mx[seg], np.arange(len(values)), len(values))
+    return np.minimum.reduceat(rows, starts)
+
+
 def cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str, np.ndarray]:
     """Per cycle: E_p[f] (C, K), demo mean features (C, K), log-likelihood, EVD, ED, m_c.
 
     p_c(pi | theta) = exp(-theta . f_pi) / Z_c;  ln p = -theta . f - ln Z;
     EVD_c = E_p[V] - mean_{pi in D} V(pi) with V = -theta . f (signed, method.md section 7; ``evd_abs`` is its
-    magnitude);  ED_c = sum_pi p(pi) d(pi).
+    magnitude);  ED_c = sum_pi p(pi) d(pi); ``od``: the distance of the cycle's optimal policy (the largest
+    value; ties: the first).
     Every cycle of the batch must hold at least one demonstration (demo_cycle sorted). ``metrics=False``: only
     E_p[f] and m_c (what the gradient needs)."""
     return _cycle_stats(theta, b, metrics)
@@ -116,6 +125,7 @@ def _cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str,
             return {"e_f": e_f, "m": m}
         dist = b.distance.reshape(n_cyc, n) if fb is None else b.padded_distance
         ed = np.matmul(z[:, None, :], dist[:, :, None])[:, 0, 0] / s
+        od = dist[np.arange(n_cyc), np.argmax(logits, axis=1)]  # the optimal policy's (ties: the first)
         log_z = mx[:, 0] + np.log(s)
         # the demonstrations' logits, at their places in the (C, n) layout
         demo_at = b.demo_cycle * n + (b.demo_rows - b.starts[b.demo_cycle])
@@ -126,9 +136,10 @@ def _cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str,
         e_f = np.add.reduceat(p[:, None] * feats, b.starts, axis=0)
         ed = np.add.reduceat(p * b.distance, b.starts)
         ll = np.add.reduceat(logits[b.demo_rows], d_starts) - m * log_z
+        od = b.distance[segment_argmax(logits, b.starts)]
     f_d = np.add.reduceat(feats[b.demo_rows], d_starts, axis=0) / m[:, None]
     evd = -(e_f @ th) + f_d @ th  # E_p[V] - mean V(demonstrations), V = -theta . f
-    return {"e_f": e_f, "f_d": f_d, "m": m, "ll": ll, "evd": evd, "evd_abs": np.abs(evd), "ed": ed}
+    return {"e_f": e_f, "f_d": f_d, "m": m, "ll": ll, "evd": evd, "evd_abs": np.abs(evd), "ed": ed, "od": od}
 
 
 def gradient(theta: np.ndarray, b: Batch) -> tuple[np.ndarray, dict[str, np.ndarray]]:

@@ -16,16 +16,21 @@ from drive_irl.world.plots import save  # noqa: E402
 
 
 def training_figure(history: list[dict], path: str | Path, title: str = "") -> None:
-    """EVD and ED over epochs, train and validation (Fig. 3)."""
+    """EVD and ED over epochs, train and validation (Fig. 3), and beside ED the distance of the optimal policy."""
     ep = [h["epoch"] for h in history]
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for ax, key, label in ((axes[0], "evd", "expected value difference"), (axes[1], "ed", "expected distance [m]")):
+    for ax, key, label in ((axes[0], "evd", "expected value difference"), (axes[1], "ed", "distance to the human [m]")):
         ax.plot(ep, [h[f"train_{key}"] for h in history], label="train", color="tab:blue")
         if any(np.isfinite(h[f"val_{key}"]) for h in history):
             ax.plot(ep, [h[f"val_{key}"] for h in history], label="validation", color="tab:orange", ls="--")
         if key == "evd" and any(np.isfinite(h.get("train_evd_abs", np.nan)) for h in history):
             ax.plot(ep, [h["train_evd_abs"] for h in history], label="train, mean |EVD|", color="tab:gray", ls=":")
             ax.axhline(0.0, color="black", lw=0.6)
+        for part, color in (("train", "tab:blue"), ("val", "tab:orange")):  # the optimal policy's distance
+            od = [h.get(f"{part}_od", np.nan) for h in history]
+            if key == "ed" and any(np.isfinite(od)):
+                name = "train" if part == "train" else "validation"
+                ax.plot(ep, od, label=f"{name}, optimal policy", color=color, ls=":")
         ax.set_xlabel("epoch")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)

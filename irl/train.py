@@ -33,12 +33,17 @@ HISTORY_COLUMNS = (
     "val_evd_abs",
     "evd_abs_change",
     "stale_epochs",
+    "train_od",
+    "val_od",
 )
 """train_evd / val_evd: the mean over cycles of the signed EVD (method.md section 7, the paper's Eq. EVD); at the
 likelihood optimum its mean weighted by the demonstrations per cycle is zero (the gradient's condition, also with
 the non-negativity projection). *_evd_abs: the mean of its per-cycle magnitude, which need not go to zero.
 evd_abs_change: train_evd_abs minus the previous epoch's; stale_epochs: epochs since the training log-likelihood last
-rose by TrainConfig.min_ll_gain (the patience counter of the stopping rule)."""
+rose by TrainConfig.min_ll_gain (the patience counter of the stopping rule). train_od / val_od: the mean distance
+to the human of each cycle's optimal policy among its recorded set under the epoch's weights (what `evaluate`
+scores after planning anew; ED is its expectation under the MaxEnt distribution, which training lowers even where
+the optimal policy moves away)."""
 
 
 @dataclass
@@ -280,17 +285,18 @@ def on_device(cycles: list, scales: np.ndarray, device: str, base=None):
     return DeviceCycles(cycles, scales, device, base if isinstance(base, DeviceCycles) else None)
 
 
-def _metrics(theta_n: np.ndarray, cs: HostCycles) -> tuple[float, float, float, float]:
-    """Mean signed EVD, mean ED, log-likelihood per demonstration, mean |EVD| (``cs``: a HostCycles or a
-    DeviceCycles)."""
+def _metrics(theta_n: np.ndarray, cs: HostCycles) -> tuple[float, float, float, float, float]:
+    """Mean signed EVD, mean ED, log-likelihood per demonstration, mean |EVD|, mean distance of the optimal
+    policy (``cs``: a HostCycles or a DeviceCycles)."""
     if cs.n == 0:
-        return float("nan"), float("nan"), float("nan"), float("nan")
+        return float("nan"), float("nan"), float("nan"), float("nan"), float("nan")
     st = cs.stats(theta_n)
     return (
         float(st["evd"].mean()),
         float(st["ed"].mean()),
         float(st["ll"].sum() / max(st["m"].sum(), 1)),
         float(st["evd_abs"].mean()),
+        float(st["od"].mean()),
     )
 
 
@@ -460,8 +466,8 @@ def check_finite(theta_n: np.ndarray, scales: np.ndarray, epoch: int, gnorm: flo
 def append_history(history: list[dict], theta_n: np.ndarray, tr, va, epoch: int, gnorm: float, cfg: TrainConfig):
     """The row of history.csv for ``epoch`` (the metrics of the training and validation cycles under theta_n),
     appended to ``history``."""
-    t_evd, t_ed, t_ll, t_abs = _metrics(theta_n, tr)
-    v_evd, v_ed, v_ll, v_abs = _metrics(theta_n, va)
+    t_evd, t_ed, t_ll, t_abs, t_od = _metrics(theta_n, tr)
+    v_evd, v_ed, v_ll, v_abs, v_od = _metrics(theta_n, va)
     history.append(
         {
             "epoch": epoch,
@@ -478,6 +484,8 @@ def append_history(history: list[dict], theta_n: np.ndarray, tr, va, epoch: int,
             "val_evd_abs": v_abs,
             "evd_abs_change": float("nan"),
             "stale_epochs": 0.0,
+            "train_od": t_od,
+            "val_od": v_od,
         }
     )
     if len(history) > 1:

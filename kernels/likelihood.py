@@ -1,7 +1,8 @@
 """The IRL likelihood's sums over a cycle's policies (method.md section 6), on the device: for every cycle of a
 training's cycle set and every one of LANES lanes, the lane's policies j = lane, lane + LANES, ... (neighbouring
 lanes read neighbouring policies) give their largest logit -theta . f and, relative to it, the sums of
-exp(logit - max) over 1, the distance, the features and the squared features; the lanes of a cycle are combined
+exp(logit - max) over 1, the distance, the features and the squared features, and the distance of its
+policy of the largest logit (the first of the lane's on ties); the lanes of a cycle are combined
 in a fixed order (cycle_means on the device, irl/device.py on the host), so the result does not depend on thread
 timing: no atomics. Then training's Adam step on the device (ascent_step). Several weight vectors (the prior's
 strengths of a search, trained side by side) share a launch: row s B + b of the per-lane and per-cycle arrays
@@ -34,7 +35,7 @@ def lane_sums(
     c0: int,  # the first cycle of the launch
     nb: int,  # its cycles B (launch dim: (S B, LANES))
     top: wp.array2d(dtype=wp.float32),  # (S B, LANES) the lane's largest logit
-    sums: wp.array2d(dtype=wp.vec3),  # (S B, LANES) sums of z, z d, 0 (z = exp(logit - top))
+    sums: wp.array2d(dtype=wp.vec3),  # (S B, LANES) sums of z, z d (z = exp(logit - top)), d of the lane's top
     ef: wp.array2d(dtype=vecK),  # (S B, LANES) sums of z f
     ef2: wp.array2d(dtype=vecK),  # (S B, LANES) sums of z f^2
 ):
@@ -45,18 +46,21 @@ def lane_sums(
     q = (n + LANES - 1) // LANES
     r0 = rows[c]
     m = float(NO_LOGIT)
+    d0 = drows[c]
+    d_top = float(0.0)
     i = int(0)
     while i * LANES + lane < n:
         logit = float(0.0)
         for k in range(K):
             logit -= theta[w, k] * feats[r0 + k * q + i, lane]
-        m = wp.max(m, logit)
+        if logit > m:
+            m = logit
+            d_top = dist[d0 + i, lane]
         i += 1
     s = float(0.0)
     sd = float(0.0)
     acc = vecK()
     acc2 = vecK()
-    d0 = drows[c]
     i = int(0)
     while i * LANES + lane < n:
         f = vecK()
@@ -71,7 +75,7 @@ def lane_sums(
         acc2 += z * wp.cw_mul(f, f)
         i += 1
     top[b, lane] = m
-    sums[b, lane] = wp.vec3(s, sd, 0.0)
+    sums[b, lane] = wp.vec3(s, sd, d_top)
     ef[b, lane] = acc
     ef2[b, lane] = acc2
 

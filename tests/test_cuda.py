@@ -80,3 +80,5 @@ def test_training_on_the_gpu_learns_what_numpy_learns_and_the_same_every_run(tmp
     gpu, again = (train([b], w, tc, device=CUDA_DEVICES[0]) for _ in range(2))
     np.testing.assert_allclose(gpu.weights.theta, host.weights.theta, rtol=1e-3, atol=1e-6)
     assert gpu.weights.theta == again.weights.theta
+    np.testing.assert_allclose([h["train_ed"] for h in gpu.history], [h["train_ed"] for h in host.history], rtol=1e-3)
+    assert gpu.history[0]["train_od"] == pytest.approx(host.history[0]["train_od"], rel=1e-5)  # the same weights

@@ -385,8 +385,12 @@ def test_padded_feature_major_blocks_give_the_same_statistics(rng, sizes):
     )
     assert fb.padded.shape == (len(sizes), K, max(sizes))
     blocked = cycle_stats(theta, fb)
-    for k in ("e_f", "f_d", "ll", "evd", "ed"):
+    for k in ("e_f", "f_d", "ll", "evd", "ed", "od"):
         np.testing.assert_allclose(blocked[k], plain[k], rtol=2e-5, atol=1e-6, err_msg=k)
+    values = -(b.features @ theta.astype(np.float32))
+    ends = np.append(b.starts[1:], len(values))
+    best = [b.distance[r + np.argmax(values[r:e])] for r, e in zip(b.starts, ends, strict=True)]
+    np.testing.assert_array_equal(plain["od"], best)  # the distance of each cycle's optimal policy
     part, alone = maxent.sub_batch(fb, 4, 9), maxent.sub_batch(b, 4, 9)
     for k in ("e_f", "ll", "ed"):
         np.testing.assert_allclose(cycle_stats(theta, part)[k], cycle_stats(theta, alone)[k], rtol=2e-5, atol=1e-6)
@@ -563,7 +567,7 @@ def test_history_of_an_older_build_reads_with_nan_for_the_new_columns(tmp_path):
     (tmp_path / "history.csv").write_text(old)
     rows = read_history(tmp_path / "history.csv")
     assert rows[0]["train_evd"] == 1.5 and rows[0]["train_cycles"] == 10
-    assert np.isnan(rows[0]["train_evd_abs"]) and np.isnan(rows[0]["val_evd_abs"])
+    assert np.isnan(rows[0]["train_evd_abs"]) and np.isnan(rows[0]["val_evd_abs"]) and np.isnan(rows[0]["val_od"])
 
 
 def test_training_stops_by_its_logged_rule(tmp_path, tiny_scenario):
@@ -579,6 +583,12 @@ def test_training_stops_by_its_logged_rule(tmp_path, tiny_scenario):
     rows = read_history(tmp_path / "p" / "history.csv")
     assert [r["stale_epochs"] for r in rows] == [0.0, 1.0, 2.0, 3.0]
     assert np.isnan(rows[0]["evd_abs_change"])
+    # the optimal policy's distance: at epoch 0 the distance of the closest-valued policy under the initial weights
+    cycles = [(f, d / b.horizon_s) for f, d, di in b.valid_cycles() if len(di)]
+    assert rows[0]["val_cycles"] == 0 and rows[0]["train_cycles"] == len(cycles)  # one car: every cycle trains
+    od0 = np.mean([d[np.argmax(-(f.astype(np.float64) @ w.theta))] for f, d in cycles])
+    assert rows[0]["train_od"] == pytest.approx(od0, rel=1e-4) and np.isnan(rows[0]["val_od"])
+    assert all(np.isfinite(r["train_od"]) and r["train_od"] >= 0 for r in rows)
     np.testing.assert_allclose(
         rows[2]["evd_abs_change"], rows[2]["train_evd_abs"] - rows[1]["train_evd_abs"], rtol=1e-4, atol=1e-6
     )
@@ -853,8 +863,10 @@ def test_likelihood_kernel_matches_numpy_on_cycles_of_unequal_sizes(rng):
         np.testing.assert_array_equal(store[r : r + K * q].reshape(K, -1)[:, :n], cs.padded[i, :, :n])
     theta = rng.uniform(0, 1, K)
     got, want = dc.stats(theta), cycle_stats(theta, cs.all())
-    for k in ("e_f", "f_d", "m", "ll", "evd", "evd_abs", "ed"):
+    for k in ("e_f", "f_d", "m", "ll", "evd", "evd_abs", "ed", "od"):
         np.testing.assert_allclose(got[k], want[k], rtol=2e-6, atol=1e-5, err_msg=k)
+    best = [c[1][np.argmax(-((c[0] / scales).astype(np.float32) @ theta))] for c in cycles]  # the optimal policy's
+    np.testing.assert_allclose(want["od"], best, rtol=1e-6)
     np.testing.assert_allclose(dc.gradient(theta, 2, 6), gradient(theta, cs.batch(2, 6))[0], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(dc.fisher_diagonal(theta), fisher_diagonal(theta, cs.all()), rtol=1e-5, atol=1e-6)
     again = dc.stats(theta)
