@@ -1012,8 +1012,9 @@ def train_cmd(
         f"{len(res.history) - 1} epochs ({res.stop_reason}): mean |EVD| "
         f"{res.history[0]['train_evd_abs']:.4g} -> {h['train_evd_abs']:.4g} ({-100 * res.evd_abs_reduction:+.0f} %;"
         f" signed EVD {-100 * res.evd_reduction:+.0f} %), ED "
-        f"{res.history[0]['train_ed']:.4g} -> {h['train_ed']:.4g} m ({-100 * res.ed_reduction:+.0f} %); "
-        f"wrote {d / 'weights.toml'}: {chosen_line(res)}"
+        f"{res.history[0]['train_ed']:.4g} -> {h['train_ed']:.4g} m ({-100 * res.ed_reduction:+.0f} %), optimal "
+        f"policy {res.history[0]['train_od']:.4g} -> {h['train_od']:.4g} m; wrote {d / 'weights.toml'}: "
+        f"{chosen_line(res)}"
     )
     tried = ", ".join(f"{a:g} (validation ED {b:.3f} m)" for a, b in res.prior_search)
     typer.echo(f"L2 prior {res.l2:g}" + (f", chosen among {tried}" if tried else ""))

@@ -125,6 +125,7 @@ def training_summary(res, stats) -> dict:
         "evd_reduction": res.evd_reduction,
         "ed_reduction": res.ed_reduction,
         "evd_abs_reduction": res.evd_abs_reduction,
+        "optimal_distance_m": [res.history[0]["train_od"], res.history[-1]["train_od"]],
         "cycles": stats.cycles,
         "cycles_without_demo": stats.without_demo,
         "cycles_overlapping": stats.overlaps,
@@ -297,7 +298,8 @@ def run_demo(
             report.append(
                 f"- {n} training: mean |EVD| {-100 * tr['evd_abs_reduction']:+.0f} % (signed EVD "
                 f"{-100 * tr['evd_reduction']:+.0f} %), ED "
-                f"{-100 * tr['ed_reduction']:+.0f} % ({tr['cycles']} cycles, {tr['cycles_without_demo']} "
+                f"{-100 * tr['ed_reduction']:+.0f} %, optimal policy {tr['optimal_distance_m'][0]:.3f} -> "
+                f"{tr['optimal_distance_m'][1]:.3f} m ({tr['cycles']} cycles, {tr['cycles_without_demo']} "
                 "without a valid demonstration)"
             )
         report.append("")

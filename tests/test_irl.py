@@ -522,6 +522,10 @@ def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
         red = saved["segments"][kind]["reductions"]
         assert set(red) == {"irl_random_3", "irl_random_4", "irl_expert"}
         assert set(saved["training"][kind]) == set(red)
+        assert all(
+            len(t["optimal_distance_m"]) == 2 and min(t["optimal_distance_m"]) >= 0
+            for t in saved["training"][kind].values()
+        )
         sp = saved["segments"][kind]["random_seeds"]
         assert sp["seeds"] == [3, 4]
         d = [rf["random_3"]["mean_optimal_distance"], rf["random_4"]["mean_optimal_distance"]]
