@@ -20,9 +20,10 @@ def training_figure(history: list[dict], path: str | Path, title: str = "") -> N
     ep = [h["epoch"] for h in history]
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     for ax, key, label in ((axes[0], "evd", "expected value difference"), (axes[1], "ed", "distance to the human [m]")):
-        ax.plot(ep, [h[f"train_{key}"] for h in history], label="train", color="tab:blue")
+        what = ", expected (ED)" if key == "ed" else ""
+        ax.plot(ep, [h[f"train_{key}"] for h in history], label=f"train{what}", color="tab:blue")
         if any(np.isfinite(h[f"val_{key}"]) for h in history):
-            ax.plot(ep, [h[f"val_{key}"] for h in history], label="validation", color="tab:orange", ls="--")
+            ax.plot(ep, [h[f"val_{key}"] for h in history], label=f"validation{what}", color="tab:orange", ls="--")
         if key == "evd" and any(np.isfinite(h.get("train_evd_abs", np.nan)) for h in history):
             ax.plot(ep, [h["train_evd_abs"] for h in history], label="train, mean |EVD|", color="tab:gray", ls=":")
             ax.axhline(0.0, color="black", lw=0.6)
