@@ -46,21 +46,20 @@ def lane_sums(
     q = (n + LANES - 1) // LANES
     r0 = rows[c]
     m = float(NO_LOGIT)
-    d0 = drows[c]
-    d_top = float(0.0)
     i = int(0)
     while i * LANES + lane < n:
         logit = float(0.0)
         for k in range(K):
             logit -= theta[w, k] * feats[r0 + k * q + i, lane]
-        if logit > m:
-            m = logit
-            d_top = dist[d0 + i, lane]
+        m = wp.max(m, logit)
         i += 1
     s = float(0.0)
     sd = float(0.0)
     acc = vecK()
     acc2 = vecK()
+    d0 = drows[c]
+    m_top = float(NO_LOGIT)  # the largest logit again, where the distances are read anyway
+    d_top = float(0.0)
     i = int(0)
     while i * LANES + lane < n:
         f = vecK()
@@ -69,8 +68,12 @@ def lane_sums(
             f[k] = feats[r0 + k * q + i, lane]
             logit -= theta[w, k] * f[k]
         z = wp.exp(logit - m)
+        d = dist[d0 + i, lane]
+        if logit > m_top:
+            m_top = logit
+            d_top = d
         s += z
-        sd += z * dist[d0 + i, lane]
+        sd += z * d
         acc += z * f
         acc2 += z * wp.cw_mul(f, f)
         i += 1

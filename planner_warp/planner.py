@@ -1030,8 +1030,7 @@ class Planner:
             st = self._new_stage()
             self._stages.append(st)
         rows = n * self.N
-        leaves = (self.cand.feat, self.cand.value, self.cand.dist)
-        wp.launch(pruning.leaf_rows, dim=rows, device=self.device, inputs=[self.nodes, self.params], outputs=leaves)
+        leaves = self._gather_leaves(rows)
         for dst, src in zip((st.feat, st.value, st.dist), leaves, strict=True):
             wp.copy(dst, src, count=rows)
         wp.copy(st.count, self.nodes.count, count=n * (self.H + 1))
@@ -1039,6 +1038,13 @@ class Planner:
         self.device.stream.record_event(st.event)
         st.n = n
         self._staged.append(st)
+
+    def _gather_leaves(self, rows: int) -> tuple[wp.array, wp.array, wp.array]:
+        """The first ``rows`` leaf-layer rows (n cycles' N policies each) side by side in the candidate buffers'
+        features, values and distances (free until the next launch): three copies a batch, not three a cycle."""
+        leaves = (self.cand.feat, self.cand.value, self.cand.dist)
+        wp.launch(pruning.leaf_rows, dim=rows, device=self.device, inputs=[self.nodes, self.params], outputs=leaves)
+        return leaves
 
     def _new_stage(self) -> _Stage:
         """Page-locked host memory for one launch sequence's policy sets; a clear error where the host cannot lock
@@ -1092,11 +1098,7 @@ class Planner:
         else:
             counts_all = host(self.nodes.count).reshape(self.B, H + 1)
             valid_all = host(self.n_valid).reshape(self.B, H)
-            # The leaf layers side by side in the candidate buffers (free until the next cycle is launched):
-            # three copies a batch instead of three a cycle.
-            leaves = (self.cand.feat, self.cand.value, self.cand.dist)
-            wp.launch(pruning.leaf_rows, dim=rows, device=self.device, inputs=[self.nodes, self.params], outputs=leaves)
-            feat_all, value_all, dist_all = (host(a[:rows]) for a in leaves)
+            feat_all, value_all, dist_all = (host(a[:rows]) for a in self._gather_leaves(rows))
         out = []
         for b, start in enumerate(starts):
             counts = counts_all[b]

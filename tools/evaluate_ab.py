@@ -7,10 +7,10 @@ Usage: python tools/evaluate_ab.py OUT.json VARIANT[,VARIANT...] ROUNDS SCENARIO
 (DEVICE: cuda:0 where present, else cpu; MAX_CYCLES: per demonstration, default 20; CONFIG: a planner TOML)"""
 
 import json
-import os
-import subprocess
 import sys
 from pathlib import Path
+
+from ab_run import run_variant
 
 CODE = r"""
 import hashlib, json, os, sys, time
@@ -47,14 +47,7 @@ def main(out: str, variants: str, rounds: int, scenarios: list[str]) -> None:
     files = [str(Path(s).resolve()) for s in scenarios]
     for rnd in range(rounds):
         for v in variants.split(","):
-            root = str(Path(v).resolve())
-            paths = [root, os.environ.get("WARP_SITE", "")]
-            env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in paths if p)}
-            p = subprocess.run([sys.executable, "-c", CODE, *files], cwd=root, env=env, capture_output=True, text=True)
-            if p.returncode:
-                print(p.stderr[-3000:], file=sys.stderr)
-                raise SystemExit(f"{v}: exit {p.returncode}")
-            r = json.loads(p.stdout.strip().splitlines()[-1])
+            r = run_variant(v, CODE, files)
             res.setdefault(v, []).append(r)
             rate = f"{r['cycles_per_s']:.1f} reward-cycles/s"
             print(f"round {rnd} {v}: {r['seconds']:.1f} s, {rate}, digest {r['digest'][:16]}")

@@ -6,10 +6,10 @@ Usage: python tools/record_ab.py OUT.json VARIANT[,VARIANT...] [ROUNDS=2] [CYCLE
 (DEVICE: cuda:0 where present, else cpu; on the CPU 512 x 32, else 4,096 x 64)"""
 
 import json
-import os
-import subprocess
 import sys
 from pathlib import Path
+
+from ab_run import run_variant
 
 CODE = r"""
 import json, os, sys
@@ -34,15 +34,7 @@ def main(out: str, variants: str, rounds: int = 2, cycles: int = 2048, batch: in
     res: dict = {}
     for rnd in range(rounds):
         for v in variants.split(","):
-            root = str(Path(v).resolve())
-            paths = [root, os.environ.get("WARP_SITE", "")]
-            env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in paths if p)}
-            p = subprocess.run([sys.executable, "-c", CODE, str(cycles), str(batch)], cwd=root, env=env,
-                               capture_output=True, text=True)  # fmt: skip
-            if p.returncode:
-                print(p.stderr[-3000:], file=sys.stderr)
-                raise SystemExit(f"{v}: exit {p.returncode}")
-            r = json.loads(p.stdout.strip().splitlines()[-1])
+            r = run_variant(v, CODE, [str(cycles), str(batch)])
             res.setdefault(v, []).append(r)
             print(f"round {rnd} {v}: {r['cycles_per_s']:.1f} cycles/s (B = {r['batch']}), digest {r['digest'][:16]}")
     Path(out).write_text(json.dumps(res, indent=1))
