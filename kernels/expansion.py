@@ -191,7 +191,7 @@ def traffic_terms(
     headway_ahead, closing_ahead and headway_behind, and 1 in the last component when a vehicle's box overlaps
     the ego's, both grown by the margin, unless it is a follower (its centre behind the ego's rear and in the
     ego's corridor at the cycle start). b: the cycle of the batch, step: the sub-step of the cycle; vmask: the
-    vehicles below 32 to look at (vehicles_in_reach: the others cannot count in this transition), in order,
+    vehicles below 32 to look at (Nodes.reach: the others cannot count in this transition), in order,
     then every vehicle from 32 on. Twin: planner_warp/reference/expansion.traffic_terms."""
     gap_ahead = BIG
     v_ahead = float(0.0)
@@ -261,69 +261,6 @@ def traffic_terms(
     return out
 
 
-@wp.func
-def vehicles_in_reach(
-    x: float,
-    y: float,
-    yaw: float,
-    v0: float,
-    a0: float,
-    a1: float,
-    d0: float,
-    d1: float,
-    b: int,
-    layer: int,
-    n_veh: int,
-    inp: CycleInputs,
-    p: PlanParams,
-) -> wp.uint32:
-    """Bit i set for each vehicle i < 32 that may overlap the ego or enter its corridor in some sub-step of the
-    transition from (x, y, yaw) [m, m, rad] at speed v0 [m/s], acceleration a0 -> a1 [m/s^2] and wheel angle
-    d0 -> d1 [rad]; traffic_terms looks at no other vehicle below 32 in it. A bound, in the ego's frame at the
-    start: the ego drives at most s = (v0 + max(a0, a1, 0) T) T and turns by at most dpsi = s (|tan d0| +
-    |tan d1|) / 2L (|tan| is convex, the smoothstep's mean 1/2); the vehicle stays within e of the segment of
-    its step and its heading within hr of its first (CycleInputs.veh_seg, veh_seg_head). Its lateral offset is
-    then at least the segment's distance from the ego's axis less s dpsi (the ego's own lateral motion) and
-    dpsi (D + e + s) (the frame's rotation; D: the segment's farther end), and boxes_overlap's lateral axis
-    separates the boxes beyond ehw + m + (hl + m) sin(rel) + hw + m, |sin(rel)| at most |sin| of the first
-    headings' angle + dpsi + hr; beyond ehw + hw + corridor the vehicle is outside the corridor."""
-    s = (v0 + wp.max(wp.max(a0, a1), 0.0) * p.big_t) * p.big_t
-    t0 = sin_cos(d0)
-    t1 = sin_cos(d1)
-    dpsi = s * (wp.abs(t0[0] / t0[1]) + wp.abs(t1[0] / t1[1])) * 0.5 * p.inv_wheelbase * 1.0001
-    h = sin_cos(yaw)
-    m = p.veh_margin
-    ehw = p.ego_half_width
-    mask = wp.uint32(0)
-    row = (b * p.horizon + layer) * p.n_veh
-    for i in range(wp.min(n_veh, 32)):
-        g = inp.veh_seg_head[row + i]
-        if g[0] >= 0.0:
-            seg = inp.veh_seg[row + i]
-            size = inp.veh_size[b * p.n_veh + i]
-            hw = size[V_HALF_WIDTH]
-            ax = seg[0] - x
-            ay = seg[1] - y
-            bx = seg[2] - x
-            by = seg[3] - y
-            la = -ax * h[0] + ay * h[1]
-            lb = -bx * h[0] + by * h[1]
-            lo = wp.min(la, lb) - g[0]
-            hi = wp.max(la, lb) + g[0]
-            dz = float(0.0)
-            if lo > 0.0:
-                dz = lo
-            elif hi < 0.0:
-                dz = -hi
-            far = wp.max(wp.sqrt(ax * ax + ay * ay), wp.sqrt(bx * bx + by * by))
-            sin_rel = wp.min(wp.abs(h[1] * g[3] - h[0] * g[2]) + dpsi + g[1], 1.0)
-            sat = ehw + m + (size[V_HALF_LENGTH] + m) * sin_rel + hw + m
-            cut = wp.max(sat, ehw + hw + p.corridor) * 1.00001 + 0.011  # 1 mm, 1 cm for this bound's rounding
-            if dz - s * dpsi - dpsi * (far + g[0] + s) < cut:
-                mask = mask | (wp.uint32(1) << wp.uint32(i))
-    return mask
-
-
 @wp.kernel(enable_backward=False)
 def expand(
     nodes: Nodes,
@@ -377,7 +314,7 @@ def expand(
     d1 = act[1]
     vmask = wp.uint32(0)
     if n_veh > 0:
-        vmask = vehicles_in_reach(x, y, yaw, v0, a0, a1, d0, d1, b, layer, n_veh, inp, p)
+        vmask = nodes.reach[src]  # the vehicles any action of this state may reach (kernels/reach.py)
 
     label = int(0)
     stopped = int(0)

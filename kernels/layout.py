@@ -169,6 +169,7 @@ class Nodes:
     feat: wp.array(dtype=vecK)  # ((H+1) N,) discounted feature integrals f
     dist: wp.array(dtype=float)  # ((H+1) N,) [m s] projection distance to the odometry
     value: wp.array(dtype=float)  # ((H+1) N,) V = -theta . f
+    reach: wp.array(dtype=wp.uint32)  # ((H+1) N,) vehicles below 32 its next transition may reach (kernels/reach.py)
     count: wp.array(dtype=int)  # (H+1,) states kept per layer (cycle b: [b (H + 1), (b + 1) (H + 1)))
 
 
@@ -213,6 +214,6 @@ class CycleInputs:
     # (H n_veh,) per horizon step and vehicle, over its sub-steps in the scene: the first and last position
     # (x, y, x, y [m]); and the largest distance [m] of a position from the segment between them (-1: not in the
     # scene in that step), the largest distance of its heading (a unit vector) from the first one, and that
-    # first heading (cos, sin): to leave a vehicle out of a whole transition (expansion.vehicles_in_reach)
+    # first heading (cos, sin): to leave a vehicle out of a whole transition (kernels/reach.py)
     veh_seg: wp.array(dtype=wp.vec4)
     veh_seg_head: wp.array(dtype=wp.vec4)

@@ -12,7 +12,8 @@ Twin: planner_warp/reference/pruning.py."""
 
 import warp as wp
 
-from .layout import BIG, EMPTY_CELL, INVALID_KEY, Candidates, Nodes, PlanParams, vecK
+from .layout import BIG, EMPTY_CELL, INVALID_KEY, Candidates, CycleInputs, Nodes, PlanParams, vecK
+from .reach import node_reach
 from .rng import GOLDEN, pcg_hash
 from .trig import wrap
 
@@ -400,10 +401,12 @@ def gather_survivors(
     p: PlanParams,
     pool: int,
     cand: Candidates,
+    inp: CycleInputs,
     nodes: Nodes,
 ):
     """Keep the N best of every cycle b (launch dim B N): candidate order[b pool + r] becomes slot r of layer + 1
-    (r < min(n_win[b], N))."""
+    (r < min(n_win[b], N)), with the vehicles its next transition may reach (reach.node_reach) unless layer + 1
+    is the last."""
     g = wp.tid()
     b = g / p.budget
     r = g - b * p.budget
@@ -426,6 +429,10 @@ def gather_survivors(
     nodes.feat[dst] = cand.feat[i]
     nodes.dist[dst] = cand.dist[i]
     nodes.value[dst] = cand.value[i]
+    if layer + 1 < p.horizon:
+        nodes.reach[dst] = node_reach(
+            cand.x[i], cand.y[i], cand.yaw[i], cand.v[i], cand.a[i], cand.delta[i], b, layer + 1, inp, p
+        )
 
 
 @wp.kernel(enable_backward=False)

@@ -6,17 +6,9 @@ import warp as wp
 from .layout import DYN_CYCLE, N_DYN, Candidates, CycleInputs, Nodes, PlanParams
 from .pruning import step_size
 from .rng import GOLDEN, pcg_hash, unit_float
+from .vehicle import action_box
 
 STEADY_TIE = wp.constant(1.0e-3)
-
-
-@wp.func
-def ordered_range(lo: float, hi: float) -> wp.vec2:
-    """An empty range (lo > hi, when limits conflict) collapses to its midpoint."""
-    if lo > hi:
-        m = 0.5 * (lo + hi)
-        return wp.vec2(m, m)
-    return wp.vec2(lo, hi)
 
 
 @wp.func
@@ -40,7 +32,7 @@ def sample_action(
     v0: float, a0: float, d0: float, parent: int, action: int, layer: int, cycle: int, p: PlanParams
 ) -> wp.vec2:
     """End acceleration a1 [m/s^2] and wheel angle delta1 [rad] of action `action` of a state (v0, a0, d0):
-    stratum (action / n_lat, action % n_lat) of the feasible box, with counter-based jitter
+    stratum (action / n_lat, action % n_lat) of the feasible box (vehicle.action_box), with counter-based jitter
     (seed, cycle, layer, parent, action) inside the stratum. The stratum that holds the steady action (the
     acceleration as close to 0 as the jerk reach allows, the wheel held) draws exactly that action, so every
     state can keep its course and speed."""
@@ -52,14 +44,10 @@ def sample_action(
     u_lat = unit_float(pcg_hash(h ^ GOLDEN))
     i_lon = action / p.n_lat
     i_lat = action - i_lon * p.n_lat
-    # jerk reach and the friction circle bound a1; wheel-angle, steering-rate and lateral-acceleration
-    # limits bound delta1
-    alat0 = v0 * v0 * wp.tan(d0) / p.wheelbase
-    fr = wp.sqrt(wp.max(p.a_fric * p.a_fric - alat0 * alat0, 0.0))
-    ar = ordered_range(wp.max(wp.max(p.a_min, a0 - p.dj), -fr), wp.min(wp.min(p.a_max, a0 + p.dj), fr))
+    box = action_box(v0, a0, d0, p)
+    ar = wp.vec2(box[0], box[1])
+    dr = wp.vec2(box[2], box[3])
     a1 = stratum_value(ar[0], ar[1], i_lon, p.n_lon, u_lon)
-    bound = wp.min(p.delta_max, wp.atan(p.wheelbase * p.a_lat_max / wp.max(v0 * v0, 1.0e-3)))
-    dr = ordered_range(wp.max(-bound, d0 - p.dd), wp.min(bound, d0 + p.dd))
     d1 = stratum_value(dr[0], dr[1], i_lat, p.n_lat, u_lat)
     a_s = wp.clamp(0.0, ar[0], ar[1])
     d_s = wp.clamp(d0, dr[0], dr[1])

@@ -4,6 +4,7 @@ Twins: drive_irl.world.vehicle (NumPy)."""
 
 import warp as wp
 
+from .layout import PlanParams
 from .trig import sin_cos
 
 
@@ -17,6 +18,28 @@ def smoothstep(u: float) -> float:
 def smoothstep_rate(u: float) -> float:
     """S'(u) = 6u(1 - u)."""
     return 6.0 * u * (1.0 - u)
+
+
+@wp.func
+def ordered_range(lo: float, hi: float) -> wp.vec2:
+    """An empty range (lo > hi, when limits conflict) collapses to its midpoint."""
+    if lo > hi:
+        m = 0.5 * (lo + hi)
+        return wp.vec2(m, m)
+    return wp.vec2(lo, hi)
+
+
+@wp.func
+def action_box(v0: float, a0: float, d0: float, p: PlanParams) -> wp.vec4:
+    """The feasible end values of a transition from speed v0 [m/s], acceleration a0 [m/s^2] and wheel angle d0
+    [rad]: (a1 low, a1 high, delta1 low, delta1 high). Jerk reach and the friction circle bound a1; wheel-angle,
+    steering-rate and lateral-acceleration limits bound delta1 (twin: planner_warp/reference/sampling.py)."""
+    alat0 = v0 * v0 * wp.tan(d0) / p.wheelbase
+    fr = wp.sqrt(wp.max(p.a_fric * p.a_fric - alat0 * alat0, 0.0))
+    ar = ordered_range(wp.max(wp.max(p.a_min, a0 - p.dj), -fr), wp.min(wp.min(p.a_max, a0 + p.dj), fr))
+    bound = wp.min(p.delta_max, wp.atan(p.wheelbase * p.a_lat_max / wp.max(v0 * v0, 1.0e-3)))
+    dr = ordered_range(wp.max(-bound, d0 - p.dd), wp.min(bound, d0 + p.dd))
+    return wp.vec4(ar[0], ar[1], dr[0], dr[1])
 
 
 @wp.func

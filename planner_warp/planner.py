@@ -16,7 +16,7 @@ import warp as wp
 from drive_irl import layout as L
 from drive_irl.config import WEIGHT_MAX, Config
 from drive_irl.errors import InputError, ResourceError
-from drive_irl.kernels import expansion, pruning, sampling, upload
+from drive_irl.kernels import expansion, pruning, reach, sampling, upload
 from drive_irl.kernels.layout import Candidates, CycleInputs, Nodes, PlanParams, texel, vecK
 from drive_irl.layout import STATE_KEYS, K
 from drive_irl.world.maps import TILE, FeatureMap, RoadMap
@@ -327,7 +327,7 @@ def estimate_bytes(cfg: Config, fmap_cells: int, batch: int = 1) -> int:
     pc = cfg.planner
     n_nodes = (pc.horizon_steps + 1) * pc.budget
     m = pc.budget * pc.actions
-    node_bytes = n_nodes * (4 * 9 + 8 + 4 * K)  # 9 scalars (Nodes), the action (vec2), the features
+    node_bytes = n_nodes * (4 * 10 + 8 + 4 * K)  # 10 scalars (Nodes), the action (vec2), the features
     cand_bytes = m * (4 * 11 + 8 + 4 * K)  # 11 scalars (Candidates), the action (vec2), the features
     sort_bytes = 2 * m * (8 + 4 * 5) + m * 4 + 2 * m * 8  # 64-bit value keys, five int32 key / order arrays,
     # the winners' flags and their prefix sums
@@ -544,6 +544,8 @@ class Planner:
             arrays.feat = z(n, vecK)
             arrays.dist = z(n)
             arrays.value = z(n)
+            if arrays is self.nodes:
+                arrays.reach = z(n, wp.uint32)
             for k in extra:
                 setattr(arrays, k, z(B * (self.H + 1) if k == "count" else n, int))
         # sort buffers: radix_sort_pairs needs twice the sorted length
@@ -746,7 +748,12 @@ class Planner:
             ),
             (
                 "gather_survivors",
-                launch(pruning.gather_survivors, B * self.N, [self.order2, self.n_win, t, p, pool, c], [self.nodes]),
+                launch(
+                    pruning.gather_survivors,
+                    B * self.N,
+                    [self.order2, self.n_win, t, p, pool, c, self.inp],
+                    [self.nodes],
+                ),
             ),
         ]
 
@@ -768,6 +775,8 @@ class Planner:
             inputs=[self.packed, self.n_odo, self.n_veh, per, self.params],
             outputs=[self.nodes, self.inp],
         )
+        if self.n_veh > 0:
+            wp.launch(reach.start_reach, dim=self.B, device=self.device, inputs=[self.nodes, self.inp, self.params])
         for t in range(self.H):
             for _name, op in self.step_ops(t):
                 op()

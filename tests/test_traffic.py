@@ -12,8 +12,9 @@ import warp as wp
 from drive_irl import layout as L
 from drive_irl.config import Config, TrafficConfig, configs_dir, load_weights
 from drive_irl.errors import InputError
-from drive_irl.kernels.expansion import vehicles_in_reach
 from drive_irl.kernels.layout import CycleInputs, PlanParams
+from drive_irl.kernels.reach import node_reach
+from drive_irl.kernels.vehicle import action_box
 from drive_irl.planner_warp.planner import Planner
 from drive_irl.planner_warp.reference import plan_reference
 from drive_irl.world.generators import make
@@ -108,7 +109,7 @@ def spread_traffic(start, t0, n=60, seed=4):
 
 @pytest.mark.parametrize("device", DEVICES)
 def test_many_vehicles_the_kernel_matches_numpy_reference(road, device):
-    """60 vehicles over five lanes, 36 of them uploaded (beyond the 32 that vehicles_in_reach can leave out of a
+    """60 vehicles over five lanes, 36 of them uploaded (beyond the 32 that Nodes.reach can leave out of a
     transition): the kernel's policy set equals the reference's, which looks at every vehicle at every sub-step."""
     sc, demo, t0, start = road
     sc = replace(sc, vehicles=spread_traffic(start, t0))
@@ -127,21 +128,24 @@ def test_many_vehicles_the_kernel_matches_numpy_reference(road, device):
 
 @wp.kernel(enable_backward=False)
 def _masks(
-    tr: wp.array(dtype=float), layer: int, n_veh: int, inp: CycleInputs, p: PlanParams, out: wp.array(dtype=int)
+    tr: wp.array(dtype=float),
+    layer: int,
+    inp: CycleInputs,
+    p: PlanParams,
+    out: wp.array(dtype=int),
+    box: wp.array(dtype=wp.vec4),
 ):
     i = wp.tid()
-    o = 8 * i
-    m = vehicles_in_reach(
-        tr[o], tr[o + 1], tr[o + 2], tr[o + 3], tr[o + 4], tr[o + 5], tr[o + 6], tr[o + 7], 0, layer, n_veh, inp, p
-    )
-    out[i] = int(m)
+    o = 6 * i
+    out[i] = int(node_reach(tr[o], tr[o + 1], tr[o + 2], tr[o + 3], tr[o + 4], tr[o + 5], 0, layer, inp, p))
+    box[i] = action_box(tr[o + 3], tr[o + 4], tr[o + 5], p)
 
 
-def test_vehicles_left_out_of_a_transition_stay_beyond_its_lateral_reach(road):
-    """vehicles_in_reach is a bound: for random transitions (speeds 0 to 30 m/s, braking to a stop, wheel
-    angles up to 0.3 rad) no vehicle it leaves out overlaps the ego (boxes grown by the margin) or is in its
-    corridor at any sub-step (the transition integrated in float64), and on highway-like transitions it leaves
-    out a good share of them."""
+def test_vehicles_left_out_of_a_state_stay_beyond_its_lateral_reach(road):
+    """Nodes.reach is a bound: for random states (speeds 0 to 30 m/s, accelerations -6 to 3 m/s^2, wheel angles
+    up to 0.3 rad) no vehicle it leaves out overlaps the ego (boxes grown by the margin) or is in its corridor at
+    any sub-step of any transition the state can sample (the corners of its action box and points inside it,
+    integrated in float64), and on highway-like states it leaves out a good share of them."""
     sc, demo, t0, start = road
     sc = replace(sc, vehicles=spread_traffic(start, t0))
     cfg = small_config()
@@ -154,7 +158,7 @@ def test_vehicles_left_out_of_a_transition_stay_beyond_its_lateral_reach(road):
     x0, y0, yaw0 = (float(getattr(pl.nodes, k).numpy()[0]) for k in ("x", "y", "yaw"))
     poses, near = pl.inp.veh_pose.numpy(), pl.inp.veh_near.numpy()
     rng = np.random.default_rng(11)
-    n = 400  # half of them anywhere in the ranges, half as on a highway (15 to 30 m/s, wheel within 0.02 rad)
+    n = 300  # half of them anywhere in the ranges, half as on a highway (15 to 30 m/s, wheel within 0.02 rad)
     t = np.stack(
         [
             x0 + rng.uniform(0, 60, n),
@@ -162,8 +166,6 @@ def test_vehicles_left_out_of_a_transition_stay_beyond_its_lateral_reach(road):
             yaw0 + rng.uniform(-0.2, 0.2, n),
             rng.uniform(0, 30, n),
             rng.uniform(-6, 3, n),
-            rng.uniform(-6, 3, n),
-            rng.uniform(-0.3, 0.3, n),
             rng.uniform(-0.3, 0.3, n),
         ],
         axis=1,
@@ -172,21 +174,27 @@ def test_vehicles_left_out_of_a_transition_stay_beyond_its_lateral_reach(road):
     t[h:, 1] = y0 + rng.uniform(-1, 1, n - h)
     t[h:, 2] = yaw0 + rng.uniform(-0.02, 0.02, n - h)
     t[h:, 3] = rng.uniform(15, 30, n - h)
-    t[h:, 4:6] = rng.uniform(-2, 2, (n - h, 2))
-    t[h:, 6:8] = rng.uniform(-0.02, 0.02, (n - h, 2))
+    t[h:, 4] = rng.uniform(-2, 2, n - h)
+    t[h:, 5] = rng.uniform(-0.02, 0.02, n - h)
     left = kept = 0
     for layer in (0, 2):
         out = wp.zeros(n, dtype=int, device="cpu")
+        box = wp.zeros(n, dtype=wp.vec4, device="cpu")
         wp.launch(
             _masks,
             dim=n,
-            inputs=[wp.array(t.astype(np.float32).ravel(), device="cpu"), layer, n_veh, pl.inp, pl.params, out],
+            inputs=[wp.array(t.astype(np.float32).ravel(), device="cpu"), layer, pl.inp, pl.params, out, box],
             device="cpu",
         )
         masks = out.numpy().astype(np.int64) & 0xFFFFFFFF
-        for j in range(n):
-            st = dict(zip(("x", "y", "yaw", "v", "a", "delta"), t[j, [0, 1, 2, 3, 4, 6]], strict=True))
-            path = integrate_transition(st, t[j, 5], t[j, 7], cfg.planner.transition_s, n_sub, cfg.vehicle.wheelbase_m)
+        for j, (a_lo, a_hi, d_lo, d_hi) in enumerate(box.numpy().astype(float)):
+            st = dict(zip(("x", "y", "yaw", "v", "a", "delta"), t[j], strict=True))
+            ends = [(a, d) for a in (a_lo, a_hi) for d in (d_lo, d_hi)]
+            ends += list(zip(rng.uniform(a_lo, a_hi, 2), rng.uniform(d_lo, d_hi, 2), strict=True))
+            paths = [
+                integrate_transition(st, a1, d1, cfg.planner.transition_s, n_sub, cfg.vehicle.wheelbase_m)
+                for a1, d1 in ends
+            ]
             for i in range(min(n_veh, 32)):
                 if (masks[j] >> i) & 1:
                     kept += j >= h
@@ -198,16 +206,17 @@ def test_vehicles_left_out_of_a_transition_stay_beyond_its_lateral_reach(road):
                     if near[row, 2] < 0:
                         continue
                     q = poses[row]
-                    x, y, yaw = path["x"][k + 1], path["y"][k + 1], path["yaw"][k + 1]
-                    c, s_ = math.cos(yaw), math.sin(yaw)
-                    lat = -(q[0] - x) * s_ + (q[1] - y) * c
-                    assert abs(lat) >= ehw + hw + cfg.traffic.corridor_m - 1e-3, (layer, j, i, k, lat)
-                    grow = m + 1e-3
-                    hit = boxes_overlap(
-                        x, y, c, s_, ehl + grow, ehw + grow, q[0], q[1], q[2], q[3], hl + grow, hw + grow
-                    )
-                    assert not hit, (layer, j, i, k)
-    assert left > 0.45 * (left + kept) and kept > 0
+                    for path in paths:
+                        x, y, yaw = path["x"][k + 1], path["y"][k + 1], path["yaw"][k + 1]
+                        c, s_ = math.cos(yaw), math.sin(yaw)
+                        lat = -(q[0] - x) * s_ + (q[1] - y) * c
+                        assert abs(lat) >= ehw + hw + cfg.traffic.corridor_m - 1e-3, (layer, j, i, k, lat)
+                        grow = m + 1e-3
+                        hit = boxes_overlap(
+                            x, y, c, s_, ehl + grow, ehw + grow, q[0], q[1], q[2], q[3], hl + grow, hw + grow
+                        )
+                        assert not hit, (layer, j, i, k)
+    assert left > 0.25 * (left + kept) and kept > 0
 
 
 def test_boxes_overlap_is_exact_against_sampled_points():
