@@ -76,10 +76,39 @@ from .vehicle import bicycle_step, profile_speed, smoothstep, smoothstep_rate
 
 
 @wp.func
-def stop_speed(x: float, y: float, t_abs: float, stops: wp.array2d(dtype=float), p: PlanParams) -> float:
-    """The speed [m/s] a red stop line ahead allows, sqrt(2 b (d - margin)) (0 at the line); BIG where none."""
+def red_rows(t_lo: float, t_hi: float, stops: wp.array2d(dtype=float)) -> wp.uint32:
+    """Bit s set for each stop-line row s below 32 that is red at some time within [t_lo, t_hi] [s]: the rows a
+    transition within that window looks at (next_row), the others being green throughout."""
+    mask = wp.uint32(0)
+    for s in range(wp.min(stops.shape[0], 32)):
+        if stops[s, S_RED_START] <= t_hi and stops[s, S_RED_END] >= t_lo:
+            mask = mask | (wp.uint32(1) << wp.uint32(s))
+    return mask
+
+
+@wp.func
+def next_row(red: wp.uint32, s: int, n: int) -> int:
+    """The stop-line row after row s (-1: the first) that may be red: the next bit of red (rows below 32), then
+    every row from 32 on; n when none is left."""
+    j = s + 1
+    if j < 32:
+        rest = red >> wp.uint32(j)
+        if rest != wp.uint32(0):
+            return j + int(wp.bit_count((rest & (rest ^ (rest - wp.uint32(1)))) - wp.uint32(1)))
+        j = 32
+    return wp.min(j, n)
+
+
+@wp.func
+def stop_speed(
+    x: float, y: float, t_abs: float, stops: wp.array2d(dtype=float), red: wp.uint32, p: PlanParams
+) -> float:
+    """The speed [m/s] a red stop line ahead allows, sqrt(2 b (d - margin)) (0 at the line); BIG where none.
+    red: the rows that may be red (red_rows)."""
     vt = BIG
-    for s in range(stops.shape[0]):
+    n = stops.shape[0]
+    s = next_row(red, -1, n)
+    while s < n:
         if t_abs >= stops[s, S_RED_START] and t_abs <= stops[s, S_RED_END]:
             rx = x - stops[s, S_X]
             ry = y - stops[s, S_Y]
@@ -88,19 +117,25 @@ def stop_speed(x: float, y: float, t_abs: float, stops: wp.array2d(dtype=float),
             if along < 0.0 and along > -100.0 and lat < stops[s, S_HALF]:
                 d = wp.max(-along - p.stop_margin, 0.0)
                 vt = wp.min(vt, wp.sqrt(2.0 * p.stop_decel * d))
+        s = next_row(red, s, n)
     return vt
 
 
 @wp.func
-def crosses_red(x0: float, y0: float, x1: float, y1: float, t_abs: float, stops: wp.array2d(dtype=float)) -> int:
-    """1 when the step (x0, y0) -> (x1, y1) [m] crosses a stop line that is red at t_abs [s]."""
-    for s in range(stops.shape[0]):
+def crosses_red(
+    x0: float, y0: float, x1: float, y1: float, t_abs: float, stops: wp.array2d(dtype=float), red: wp.uint32
+) -> int:
+    """1 when the step (x0, y0) -> (x1, y1) [m] crosses a stop line that is red at t_abs [s] (red: red_rows)."""
+    n = stops.shape[0]
+    s = next_row(red, -1, n)
+    while s < n:
         if t_abs >= stops[s, S_RED_START] and t_abs <= stops[s, S_RED_END]:
             a0 = (x0 - stops[s, S_X]) * stops[s, S_COS] + (y0 - stops[s, S_Y]) * stops[s, S_SIN]
             a1 = (x1 - stops[s, S_X]) * stops[s, S_COS] + (y1 - stops[s, S_Y]) * stops[s, S_SIN]
             lat = wp.abs(-(x1 - stops[s, S_X]) * stops[s, S_SIN] + (y1 - stops[s, S_Y]) * stops[s, S_COS])
             if a0 < 0.0 and a1 >= 0.0 and lat < stops[s, S_HALF]:
                 return 1
+        s = next_row(red, s, n)
     return 0
 
 
@@ -329,6 +364,8 @@ def expand(
     disc_step = wp.exp(p.log_gamma * p.dt)
     pdisc = wp.exp(p.log_alpha * t_layer)
     pdisc_step = wp.exp(p.log_alpha * p.dt)
+    # the stop-line rows red at some sub-step of this transition (its times lie within one sub-step of it)
+    red = red_rows(t0 + t_layer - p.dt, t0 + t_layer + p.big_t + p.dt, stops)
     for k in range(p.n_sub):
         tau_m = (float(k) + 0.5) * p.dt
         u_m = tau_m * p.inv_big_t
@@ -362,7 +399,7 @@ def expand(
         pdisc = pdisc * pdisc_step
         w = disc * p.dt
         m = sample_map(fmap, map_nx, map_ny, p.map_ox, p.map_oy, p.map_inv_res, x, y)
-        v_stop = stop_speed(x, y, t_abs, stops, p)
+        v_stop = stop_speed(x, y, t_abs, stops, red, p)
         vt = wp.min(m[CH_TARGET_SPEED], v_stop)
         r = v / wp.max(wp.min(m[CH_SPEED_LIMIT], v_stop), p.v_creep)
         s_off = m[CH_LANE_OFFSET]
@@ -417,7 +454,7 @@ def expand(
             label = label | LABEL_COLLISION
         if wp.abs(alat) > p.a_lat_max * 1.05 or v > p.v_max:
             label = label | LABEL_DYNAMICS
-        if crosses_red(xp, yp, x, y, t_abs, stops) == 1:
+        if crosses_red(xp, yp, x, y, t_abs, stops, red) == 1:
             label = label | LABEL_RED_LIGHT
         if has_odo:
             o = inp.odo[(b * p.horizon + layer) * p.n_sub + k]

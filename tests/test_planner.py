@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import warp as wp
@@ -44,12 +46,15 @@ def test_warp_cycle_matches_numpy_reference(urban, device):
     cfg = small_config()
     demo = sc.demonstrations[0]
     red = sc.stop_lines[0].red[0][0]
-    pl = Planner(cfg, fmap, sc.stop_lines, device)
-    for t in (3.0, red + 4.0):  # free road, then approaching the red stop line
+    # the light green again 1.3 s into the horizon of a cycle that approaches it (the window ends in a transition)
+    short = (replace(sc.stop_lines[0], red=((red, red + 5.3),)),)
+    # free road, approaching the red stop line, the light turning red within a transition, and green
+    for t, lines in ((3.0, sc.stop_lines), (red + 4.0, sc.stop_lines), (red - 1.3, sc.stop_lines), (red + 4.0, short)):
+        pl = Planner(cfg, fmap, lines, device)
         s = demo.odometry.at(t)
         start = {k: float(s[k][0]) for k in ("x", "y", "yaw", "v", "a", "delta")}
         ps = pl.plan(start, EXPERT, t0=t, cycle=5, odometry=demo.odometry)
-        ref = plan_reference(cfg, fmap, sc.stop_lines, start, EXPERT, t0=t, cycle=5, odometry=demo.odometry)
+        ref = plan_reference(cfg, fmap, lines, start, EXPERT, t0=t, cycle=5, odometry=demo.odometry)
         assert ps.n > 10
         np.testing.assert_array_equal(ps.valid_candidates, ref.valid_candidates)
         assert_same_policy_set(ps, ref)
