@@ -1231,7 +1231,7 @@ def demo_cmd(
         typer.Option(
             "--segment",
             metavar="KIND",
-            help="Segment type to run (repeat; default: straight, curvy, traffic, real_us101).",
+            help="Segment type to run (repeat; default: straight, curvy, urban, traffic, real_us101).",
         ),
     ] = None,
 ):

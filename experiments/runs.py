@@ -40,14 +40,16 @@ from drive_irl.world.scenario import Scenario, read_scenario
 REAL_SEGMENT = Path(str(importlib.resources.files("drive_irl.world"))) / "data" / "USA_US101-4_1_T-1.json"
 
 
-SEGMENT_KINDS = ("straight", "curvy", "traffic", "real_us101")
-"""the demo's segment types: synthetic roads, the synthetic highway in traffic, the shipped NGSIM segment"""
+SEGMENT_KINDS = ("straight", "curvy", "urban", "traffic", "real_us101")
+"""the demo's segment types: synthetic roads (the urban street with a crosswalk and a stop line that turns red),
+the synthetic highway in traffic, the shipped NGSIM segment"""
 
 
 @dataclass
 class DemoSettings:
     straight_m: float = 700.0
     curvy_m: float = 500.0
+    urban_m: float = 500.0
     traffic_m: float = 900.0
     max_cycles: int | None = 150
     eval_cycles: int | None = 150
@@ -66,6 +68,7 @@ class DemoSettings:
         return DemoSettings(
             straight_m=300.0,
             curvy_m=250.0,
+            urban_m=300.0,
             traffic_m=400.0,
             max_cycles=40,
             eval_cycles=40,
@@ -158,6 +161,10 @@ def segments(st: DemoSettings, styles: tuple[DriverStyle, ...]) -> dict[str, tup
         "curvy": (
             make("curvy", st.seed, styles=styles, length_m=st.curvy_m),
             make("curvy", st.seed + 100, styles=styles, length_m=st.curvy_m),
+        ),
+        "urban": (
+            make("urban", st.seed, styles=styles, length_m=st.urban_m),
+            make("urban", st.seed + 100, styles=styles, length_m=st.urban_m),
         ),
         "traffic": (
             make("highway", st.seed, styles=styles, length_m=st.traffic_m),

@@ -492,13 +492,14 @@ def test_diagnose_profiles_the_features_of_the_optimal_and_the_closest_policy(rn
 
 
 def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
-    """A tiny demo: the three synthetic segment types, the four reward functions, the training figures, the
+    """A tiny demo: the four synthetic segment types, the four reward functions, the training figures, the
     feature ceiling, and a report whose every picture exists."""
     from drive_irl.experiments.runs import DemoSettings, run_demo
 
     st = DemoSettings(
         straight_m=150.0,
         curvy_m=150.0,
+        urban_m=150.0,
         traffic_m=200.0,
         max_cycles=6,
         eval_cycles=6,
@@ -509,8 +510,8 @@ def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
     )
     s = run_demo(tmp_path, cfg=small_config(), settings=st, log=lambda _m: None)
     saved = json.loads((tmp_path / "summary.json").read_text())
-    assert set(saved["segments"]) == {"straight", "curvy", "traffic"}
-    for kind in ("straight", "curvy", "traffic"):
+    assert set(saved["segments"]) == {"straight", "curvy", "urban", "traffic"}
+    for kind in ("straight", "curvy", "urban", "traffic"):
         rf = saved["segments"][kind]["reward_functions"]
         assert set(rf) == {"random_3", "random_4", "expert", "irl_random_3", "irl_random_4", "irl_expert"} | set(
             BASELINES
