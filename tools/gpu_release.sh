@@ -16,6 +16,8 @@
 #   record where a recording's time goes (tools/record_parts.py: planning, the writer, both), $OUT/record_parts.json;
 #          with BASE=<older checkout> also record and evaluate timed against it, alternating
 #          (tools/record_ab.py, tools/evaluate_ab.py on US-101's test files), $OUT/record_ab.json, $OUT/evaluate_ab.json
+#   ab     this checkout against BASE=<older checkout> (tools/expand_ab.py, alternating, one round): the expansion
+#          and the cycle at 4,096 and 65,536 x 64 and the bench's traffic case, policy sets hashed, $OUT/expand_ab.json
 #   probe  the vehicles' cost (tools/traffic_probe.py): the bench's traffic case with the kernel of BASE_FILE (or
 #          HEAD) and of this checkout, then this checkout's real playback of US-101's training split among its
 #          vehicles and without them, $OUT/traffic_probe*.json
@@ -134,6 +136,8 @@ EOF
           "$NGSIM"/ngsim/USA_US101-1[1-6]_1_T-1.json 2>&1 | tail -4 | log
       fi
       ;;
+    ab)
+      timeout 500 python tools/expand_ab.py "$OUT/expand_ab.json" "${BASE:?BASE=<older checkout>},." 1 2>&1 | tail -4 | log ;;
     probe)
       timeout 280 python tools/traffic_probe.py "$OUT/traffic_probe.json" head 2>&1 | tail -1 | log
       SPLIT="$NGSIM/ngsim:us101/train" SPLIT_ZERO=1 timeout 400 python tools/traffic_probe.py \
@@ -170,12 +174,12 @@ EOF
       done
       python -c "import json; json.dump({k: json.load(open(f'$OUT/plan/{k}/metrics.json'))['summary'] for k in \
         ('straight', 'curvy', 'urban', 'highway')}, open('$OUT/plan_checks.json', 'w'), indent=1)" ;;
-    *) echo "unknown part $part (tests bench demo real_us101 real_lanker checks styles small traffic batch probe train profile closed e2e)" >&2
+    *) echo "unknown part $part (tests bench demo real_us101 real_lanker checks styles small traffic batch ab probe train profile closed e2e)" >&2
        exit 2 ;;
   esac
 done
 # What comes back: the log, the JSON results (summaries, bench) in one archive; no buffers or checkpoints.
 (cd "$OUT" && find . -name "summary.json" -o -name "metrics.json" -o -name "*.csv" -o -name "report.md" \
-  -o -name "bench_cuda*.json" -o -name "expand_ncu.txt" -o -name "ab_cycle.json" -o -name "e2e_seconds.txt" -o -name "train_check.json" -o -name "plan_checks.json" -o -name "weights*.toml" \
+  -o -name "bench_cuda*.json" -o -name "expand_ncu.txt" -o -name "ab_cycle.json" -o -name "expand_ab.json" -o -name "e2e_seconds.txt" -o -name "train_check.json" -o -name "plan_checks.json" -o -name "weights*.toml" \
   | tar czf results.tar.gz -T - 2>/dev/null)
 find "$OUT" -mindepth 1 -maxdepth 1 -type d -exec rm -rf {} +
