@@ -44,14 +44,12 @@ def sample_action(
     u_lat = unit_float(pcg_hash(h ^ GOLDEN))
     i_lon = action / p.n_lat
     i_lat = action - i_lon * p.n_lat
-    box = action_box(v0, a0, d0, p)
-    ar = wp.vec2(box[0], box[1])
-    dr = wp.vec2(box[2], box[3])
-    a1 = stratum_value(ar[0], ar[1], i_lon, p.n_lon, u_lon)
-    d1 = stratum_value(dr[0], dr[1], i_lat, p.n_lat, u_lat)
-    a_s = wp.clamp(0.0, ar[0], ar[1])
-    d_s = wp.clamp(d0, dr[0], dr[1])
-    if i_lon == steady_stratum(ar[0], ar[1], a_s, p.n_lon) and i_lat == steady_stratum(dr[0], dr[1], d_s, p.n_lat):
+    box = action_box(v0, a0, d0, p)  # (a1 low, a1 high, delta1 low, delta1 high)
+    a1 = stratum_value(box[0], box[1], i_lon, p.n_lon, u_lon)
+    d1 = stratum_value(box[2], box[3], i_lat, p.n_lat, u_lat)
+    a_s = wp.clamp(0.0, box[0], box[1])
+    d_s = wp.clamp(d0, box[2], box[3])
+    if i_lon == steady_stratum(box[0], box[1], a_s, p.n_lon) and i_lat == steady_stratum(box[2], box[3], d_s, p.n_lat):
         a1 = a_s
         d1 = d_s
     return wp.vec2(a1, d1)
