@@ -1157,6 +1157,16 @@ def diagnose_cmd(
     ] = None,
     iterations: Annotated[int, typer.Option("--iterations", min=0, max=1_000_000, help="Search steps.")] = 600,
     seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the search and of its held-out split.")] = 0,
+    restarts: Annotated[
+        int,
+        typer.Option(
+            "--restarts",
+            min=1,
+            max=1000,
+            help="Climbs of --iterations steps each: the first from the given and recording weights, the others "
+            "from random weights; the best is kept.",
+        ),
+    ] = 1,
     feature_set: Annotated[
         str | None,
         typer.Option(
@@ -1182,8 +1192,8 @@ def diagnose_cmd(
     if feature_set is None:
         known = [b.feature_set for b in bufs if b.feature_set in FEATURE_SETS] or [FeatureConfig().set]
         feature_set = max(known, key=list(FEATURE_SETS).index)
-    with progress_bar(iterations, "search") as cb:
-        r = diagnose(bufs, ws, iterations, seed, cb, feature_set)
+    with progress_bar(iterations * restarts, "search") as cb:
+        r = diagnose(bufs, ws, iterations, seed, cb, feature_set, restarts)
     c = r["linear_ceiling"]
     typer.echo(
         f"{r['cycles']} cycles; mean distance to the human [m]: best policy in the sets "

@@ -109,28 +109,39 @@ def search(
     seed: int,
     progress: Callable[[int, int], None] | None = None,
     feature_set: str = "style",
+    restarts: int = 1,
 ) -> np.ndarray:
     """Derivative-free hill climbing on theta >= 0 over the weights of a feature set: each step scales a random
     third of them by exp(N(0, 0.7)) (and sometimes sets one to 0); kept when the optimal-policy distance on
-    ``rows`` falls."""
+    ``rows`` falls. The first climb starts from the best of ``starts``; each of the other ``restarts`` - 1 from
+    weights drawn log-normally (exp(N(0, 1.5)) each, a weight set to 0 stays 0 within a climb); the best end
+    of all of them is returned. ``progress`` counts the steps of all climbs."""
     rng = np.random.default_rng(seed)
     mask = set_mask(feature_set)
     idx = np.flatnonzero(mask)
-    best = min(starts, key=lambda t: ps.optimal_distance(t * mask, rows)).astype(np.float64) * mask
-    best = np.where(mask & (best <= 0), 1e-3 * max(float(best.max()), 1e-3), best)
-    bd = ps.optimal_distance(best, rows)
-    for it in range(iterations):
-        step = np.zeros(K)
-        step[idx] = rng.normal(0.0, 0.7, len(idx)) * (rng.random(len(idx)) < 0.3)
-        cand = best * np.exp(step)
-        if rng.random() < 0.1:
-            cand[idx[rng.integers(len(idx))]] = 0.0
-        dd = ps.optimal_distance(cand, rows)
-        if dd < bd:
-            best, bd = cand, dd
-        if progress:
-            progress(it + 1, iterations)
-    return best / max(float(best.max()), 1e-12)
+    total = iterations * restarts
+    best_all, bd_all = None, np.inf
+    for r in range(restarts):
+        if r == 0:
+            best = min(starts, key=lambda t: ps.optimal_distance(t * mask, rows)).astype(np.float64) * mask
+        else:
+            best = np.exp(rng.normal(0.0, 1.5, K)) * mask
+        best = np.where(mask & (best <= 0), 1e-3 * max(float(best.max()), 1e-3), best)
+        bd = ps.optimal_distance(best, rows)
+        for it in range(iterations):
+            step = np.zeros(K)
+            step[idx] = rng.normal(0.0, 0.7, len(idx)) * (rng.random(len(idx)) < 0.3)
+            cand = best * np.exp(step)
+            if rng.random() < 0.1:
+                cand[idx[rng.integers(len(idx))]] = 0.0
+            dd = ps.optimal_distance(cand, rows)
+            if dd < bd:
+                best, bd = cand, dd
+            if progress:
+                progress(r * iterations + it + 1, total)
+        if bd < bd_all:
+            best_all, bd_all = best, bd
+    return best_all / max(float(best_all.max()), 1e-12)
 
 
 def diagnose(
@@ -140,6 +151,7 @@ def diagnose(
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
     feature_set: str = "style",
+    restarts: int = 1,
 ) -> dict:
     ps = PolicySets(buffers)
     ws = dict(weights)
@@ -158,6 +170,7 @@ def diagnose(
         seed,
         progress,
         feature_set,
+        restarts,
     )
     named = lambda v: dict(zip(FEATURE_NAMES, (float(x) for x in v), strict=True))  # noqa: E731
     set_mean, set_spread = ps.set_features()
@@ -179,6 +192,7 @@ def diagnose(
             "all_distance": ps.optimal_distance(theta),
             "weights": dict(zip(FEATURE_NAMES, (float(x) for x in theta), strict=True)),
             "iterations": iterations,
+            "restarts": restarts,
             "seed": seed,
             "feature_set": feature_set,
         },

@@ -454,6 +454,27 @@ def test_diagnose_finds_the_planted_reward_on_its_own_policy_sets(rng):
     assert c["fit_distance"] < 0.25 * r["optimal_distance"]["recording"]
 
 
+def test_diagnose_restarts_keep_the_best_climb(rng):
+    """--restarts: the first climb is the single search's own (same seed, same steps), so N climbs end at most
+    where one does; progress counts the steps of all of them."""
+    from drive_irl.config import set_mask
+    from drive_irl.irl.diagnose import PolicySets, search
+
+    hidden = rng.uniform(0.2, 1.0, K) * set_mask("base")
+    feats = rng.gamma(2.0, 1.0, (40, 30, K))
+    dist = rng.uniform(0.5, 2.0, (40, 30))
+    dist[np.arange(40), np.argmin(feats @ hidden, axis=1)] = 0.0
+    ps = PolicySets([policy_set_buffer(feats.reshape(-1, K), dist.reshape(-1), [30] * 40)])
+    rows = np.arange(40)
+    start = [np.ones(K)]
+    one = ps.optimal_distance(search(ps, start, rows, 40, 3, feature_set="base"), rows)
+    seen = []
+    many = search(ps, start, rows, 40, 3, lambda i, n: seen.append((i, n)), feature_set="base", restarts=5)
+    assert ps.optimal_distance(many, rows) <= one
+    assert seen[-1] == (200, 200) and len(seen) == 200
+    assert np.all(many[set_mask("base") == 0] == 0) and many.max() == 1.0
+
+
 def test_diagnose_profiles_the_features_of_the_optimal_and_the_closest_policy(rng):
     """diagnose's feature profile: the closest policy's, each weights' optimal policy's and the set's mean features
     (against a direct computation, padding never counted); a reward that overweighs jerk_lon picks policies
