@@ -103,6 +103,81 @@ def graph_nodes(graph) -> int | None:
     return int(n.value) if rc == 0 else None
 
 
+def graph_profile(pl: Planner, device, repeats: int) -> dict:
+    """The cycle as one CUDA graph with a timing event after every launch (events recorded as graph nodes):
+    each operation's time within the replay, summed over the horizon steps (CUB's sorts with all their nodes),
+    and the replay's total, which the events lengthen a little against the graph without them
+    (``cycle_graph``): {"ops_ms": {name: median [ms] a cycle}, "step_ms": [median of each step], "total_ms"}."""
+    marks: list[tuple[str, wp.Event]] = []
+
+    def mark(name: str) -> None:
+        marks.append((name, wp.record_event(wp.Event(device, enable_timing=True))))
+
+    pl.grow_sort_storage()
+    with wp.ScopedCapture(device=device, force_module_load=True) as cap:
+        mark("start")
+        pl._launch_cycle(mark)
+    per_op: dict[str, list[float]] = {}
+    steps: list[list[float]] = []
+    totals = []
+    per_step = [len(pl.step_ops(t)) for t in range(pl.H)]
+    ends = np.cumsum(per_step)
+    for rep in range(repeats + 2):  # two warm-ups
+        wp.capture_launch(cap.graph)
+        wp.synchronize_device(device)
+        if rep < 2:
+            continue
+        times: dict[str, float] = {}
+        gaps = [wp.get_event_elapsed_time(marks[i - 1][1], marks[i][1]) for i in range(1, len(marks))]
+        for (name, _), ms in zip(marks[1:], gaps, strict=True):
+            times[name] = times.get(name, 0.0) + ms
+        for name, ms in times.items():
+            per_op.setdefault(name, []).append(ms)
+        body = gaps[1:-1]  # between load_inputs and backtrack: the steps' launches
+        steps.append([sum(body[e - n : e]) for n, e in zip(per_step, ends, strict=True)])
+        totals.append(sum(gaps))
+    return {
+        "ops_ms": {name: float(np.median(v)) for name, v in per_op.items()},
+        "step_ms": [float(x) for x in np.median(np.array(steps), axis=0)],
+        "total_ms": float(np.median(totals)),
+        "repeats": repeats,
+    }
+
+
+@wp.kernel(enable_backward=False)
+def _noop(a: wp.array(dtype=int)):
+    i = wp.tid()
+    if i < 0:
+        a[0] = i
+
+
+def graph_floor(device, nodes: int, candidates: int, pool: int, repeats: int) -> dict:
+    """What a graph costs before any work: `nodes` launches of a kernel that does nothing, one thread each or
+    `candidates` threads each, in a chain; and CUB's radix sort (Warp's radix_sort_pairs) alone in a graph at a
+    step's sizes: `candidates` pairs of 64-bit keys over 32 bits (sort_by_value), `pool` pairs of int keys over
+    16 bits (sort_by_cell, sort_by_rank). Medians [ms] of a replay, and per node or per sort."""
+    out = {}
+    dummy = wp.zeros(1, dtype=int, device=device)
+    for label, dim in (("one_thread", 1), ("candidates", candidates)):
+        with wp.ScopedCapture(device=device) as cap:
+            for _ in range(nodes):
+                wp.launch(_noop, dim=dim, inputs=[dummy], device=device)
+        t = _timeit(lambda g=cap.graph: wp.capture_launch(g), device, repeats)["median_ms"]
+        out[f"noop_{label}"] = {"nodes": nodes, "threads": dim, "graph_ms": t, "us_per_node": 1e3 * t / nodes}
+    rng = np.random.default_rng(0)
+    for label, n, dtype, bits in (("value", candidates, wp.uint64, 32), ("short", pool, int, 16)):
+        host = rng.integers(0, 1 << bits, size=2 * n).astype(np.uint64 if dtype is wp.uint64 else np.int32)
+        keys = wp.array(host, dtype=dtype, device=device)
+        vals = wp.zeros(2 * n, dtype=int, device=device)
+        wp.utils.radix_sort_pairs(keys, vals, n, 0, bits)
+        with wp.ScopedCapture(device=device) as cap:
+            for _ in range(8):
+                wp.utils.radix_sort_pairs(keys, vals, n, 0, bits)
+        t = _timeit(lambda g=cap.graph: wp.capture_launch(g), device, repeats)["median_ms"]
+        out[f"sort_{label}"] = {"pairs": n, "bits": bits, "graph_nodes": graph_nodes(cap.graph), "ms_per_sort": t / 8}
+    return out
+
+
 def _start(sc):
     s = sc.demonstrations[0].odometry.at(10.0)
     return {k: float(s[k][0]) for k in ("x", "y", "yaw", "v", "a", "delta")}
@@ -255,6 +330,8 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, l
         if nodes is not None:  # upload, zeroing and backtrack are three of them
             r["cycle_graph"]["graph_nodes_per_step"] = (nodes - 3) / cfg.planner.horizon_steps
         r["cycle_graph"]["launches_per_step"] = len(pl.step_ops(mid))
+        r["graph_profile"] = graph_profile(pl, dev, repeats)
+        r["graph_floor"] = graph_floor(dev, nodes or 300, pl.step_candidates(mid), pl.pool, repeats)
         r["expand"]["share_of_lookup_bound"] = r["expand"]["gsubsteps_per_s"] / ROOFLINE_LOOKUP_GSUBSTEPS
         r["expand"]["share_of_arithmetic_bound"] = r["expand"]["gsubsteps_per_s"] / ROOFLINE_ARITHMETIC_GSUBSTEPS
     # the estimate checked before allocating, against what a fresh process really takes for this size

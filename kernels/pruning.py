@@ -344,24 +344,25 @@ def diversity_slots(
             s = 0
 
 
-@wp.kernel(enable_backward=False)
-def diversity_heads(keys: wp.array(dtype=int), last: int, run_start: wp.array(dtype=int)):
-    """After the stable sort by slot: the first position of every cell's run, by slot (last: the "no winner"
-    slot of each cycle's region, regions being powers of two)."""
-    q = wp.tid()
+@wp.func
+def run_head(keys: wp.array(dtype=int), lo: int, q: int) -> int:
+    """The first place in [lo, q] whose key is keys[q], the keys sorted ascending from lo on (a binary search:
+    where the run of keys[q]'s cell begins)."""
     k = keys[q]
-    if (k & last) != last:
-        if q == 0:
-            run_start[k] = q
-        elif keys[q - 1] != k:
-            run_start[k] = q
+    hi = q
+    while lo < hi:
+        mid = (lo + hi) / 2
+        if keys[mid] < k:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
 
 
 @wp.kernel(enable_backward=False)
 def round_robin_ranks(
     keys: wp.array(dtype=int),
     pos: wp.array(dtype=int),
-    run_start: wp.array(dtype=int),
     win_order: wp.array(dtype=int),
     table: wp.array(dtype=int),
     last: int,
@@ -375,10 +376,11 @@ def round_robin_ranks(
     rr_keys: wp.array(dtype=int),
     rr_order: wp.array(dtype=int),
 ):
-    """Rank of each winner within its diversity cell (0 = the cell's best; all rank bits set: no winner), with
-    the cycle's index above rank_bits, written in value order, so that one stable sort by these keys gives every
-    cycle's cells' best first, then every second best, ..., each round in value order. Frees the table slots
-    for the next step."""
+    """After the stable sort by slot (keys, each cycle's pool places in a block of its own): the rank of each
+    winner within its diversity cell (0 = the cell's best; all rank bits set: no winner), its distance from
+    where its cell's run begins (run_head), with the cycle's index above rank_bits, written in value order, so
+    that one stable sort by these keys gives every cycle's cells' best first, then every second best, ..., each
+    round in value order. Frees the table slots for the next step."""
     q = wp.tid()
     k = keys[q]
     g = pos[q]
@@ -386,7 +388,7 @@ def round_robin_ranks(
     high = b << rank_bits
     if (k & last) != last:
         rr_order[g] = win_order[winners_start(b, step_size(layer, p), compact, overflow, start, layer) + g - b * pool]
-        rr_keys[g] = high | (q - run_start[k])
+        rr_keys[g] = high | (q - run_head(keys, b * pool, q))
         table[k] = EMPTY_CELL
     else:
         rr_order[g] = -1

@@ -332,7 +332,7 @@ def estimate_bytes(cfg: Config, fmap_cells: int, batch: int = 1) -> int:
     sort_bytes = 2 * m * (8 + 4 * 5) + m * 4 + 2 * m * 8  # 64-bit value keys, five int32 key / order arrays,
     # the winners' flags and their prefix sums
     pool = min(m, pc.diversity_pool * pc.budget)
-    table_bytes = table_slots(m) * 12 + table_slots(pool) * 8
+    table_bytes = table_slots(m) * 12 + table_slots(pool) * 4
     path_bytes = pc.budget * (pc.horizon_steps + 1) * 4
     n_odo = pc.horizon_steps * pc.substeps
     # device arrays (sizes; poses, speeds and near records a sub-step; segments a step) and the packed upload
@@ -572,11 +572,9 @@ class Planner:
         self.table_keys = wp.full(B * n_slots, -1, dtype=int, device=dev)
         self.table_best = wp.zeros(B * n_slots, dtype=wp.uint64, device=dev)
         self.pool = pc.diversity_pool * self.N
-        # diversity-cell hash table (diversity_slots), per cycle, empty between steps; run_start and rr_keys by
-        # slot / rank
+        # diversity-cell hash table (diversity_slots), per cycle, empty between steps; rr_keys by rank
         self.n_div = table_slots(min(self.M, self.pool))
         self.div_table = wp.full(B * self.n_div, -1, dtype=int, device=dev)
-        self.run_start = z(B * self.n_div, int)
         self.rr_keys = z(2 * m_all, int)
         self.n_valid = z(B * self.H, int)
         self.paths = wp.zeros((B * self.N, self.H + 1), dtype=int, device=dev)
@@ -731,14 +729,12 @@ class Planner:
                 "sort_by_cell",
                 lambda: wp.utils.radix_sort_pairs(self.keys_i, self.pos, B * pool, 0, bit_length(B * self.n_div - 1)),
             ),
-            ("diversity_heads", launch(pruning.diversity_heads, B * pool, [self.keys_i, last], [self.run_start])),
             (
                 "round_robin_ranks",
                 launch(
                     pruning.round_robin_ranks,
                     B * pool,
-                    [self.keys_i, self.pos, self.run_start, self.win_order, self.div_table, last, t, p, pool]
-                    + [rank_bits, *where],
+                    [self.keys_i, self.pos, self.win_order, self.div_table, last, t, p, pool] + [rank_bits, *where],
                     [self.rr_keys, self.order2],
                 ),
             ),
@@ -766,7 +762,9 @@ class Planner:
             outputs=[self.paths],
         )
 
-    def _launch_cycle(self) -> None:
+    def _launch_cycle(self, mark: Callable[[str], None] | None = None) -> None:
+        """Every launch of one cycle, in order; ``mark(name)`` (the graph profile of ``drive-irl bench``) is
+        called after each, named as in :meth:`step_ops`."""
         per = max(K, self.n_odo * self.n_veh)
         wp.launch(
             upload.load_inputs,
@@ -777,18 +775,27 @@ class Planner:
         )
         if self.n_veh > 0:
             wp.launch(reach.start_reach, dim=self.B, device=self.device, inputs=[self.nodes, self.inp, self.params])
+        if mark:
+            mark("load_inputs")
         for t in range(self.H):
-            for _name, op in self.step_ops(t):
+            for name, op in self.step_ops(t):
                 op()
+                if mark:
+                    mark(name)
         self.launch_backtrack()
+        if mark:
+            mark("backtrack")
+
+    def grow_sort_storage(self) -> None:
+        """The radix sort's temporary memory, grown to the largest sort before a capture: a conditional node's
+        branch (sort_by_value) may not allocate."""
+        wp.utils.radix_sort_pairs(self.keys_u, self.win_order, self.B * self.M)
 
     def run_cycle(self) -> None:
         """Launch (or replay) one cycle on the inputs already on the device; no host synchronization."""
         if self.use_graph:
             if self.graph is None:
-                # The radix sort's temporary memory, grown to the largest sort before the capture: a conditional
-                # node's branch (sort_by_value) may not allocate.
-                wp.utils.radix_sort_pairs(self.keys_u, self.win_order, self.B * self.M)
+                self.grow_sort_storage()
                 with wp.ScopedCapture(device=self.device, force_module_load=True) as cap:
                     self._launch_cycle()
                 self.graph = cap.graph

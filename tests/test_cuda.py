@@ -82,3 +82,26 @@ def test_training_on_the_gpu_learns_what_numpy_learns_and_the_same_every_run(tmp
     assert gpu.weights.theta == again.weights.theta
     np.testing.assert_allclose([h["train_ed"] for h in gpu.history], [h["train_ed"] for h in host.history], rtol=1e-3)
     assert gpu.history[0]["train_od"] == pytest.approx(host.history[0]["train_od"], rel=1e-5)  # the same weights
+
+
+def test_the_graph_profile_times_every_launch_of_a_cycle_within_one_replay():
+    # bench's graph_profile: a timing event after every launch of the captured cycle; each op's share is
+    # positive, the steps add up to the ops between the inputs and the backtrack, and planning is unchanged.
+    import warp as wp
+
+    from drive_irl.benchmarks.bench import graph_floor, graph_profile
+
+    for _cpu, gpu, kw in cycles(512, 4):
+        before = gpu.plan(**kw)
+        prof = graph_profile(gpu, wp.get_device(CUDA_DEVICES[0]), 3)
+        names = {name for t in range(gpu.H) for name, _ in gpu.step_ops(t)} | {"load_inputs", "backtrack"}
+        assert set(prof["ops_ms"]) == names
+        assert all(ms > 0.0 for ms in prof["ops_ms"].values())
+        between = sum(v for k, v in prof["ops_ms"].items() if k not in ("load_inputs", "backtrack"))
+        assert np.isclose(sum(prof["step_ms"]), between, rtol=0.05)
+        assert prof["total_ms"] >= max(prof["step_ms"])
+        again = gpu.plan(**kw)
+        np.testing.assert_array_equal(before.features, again.features)
+        break
+    floor = graph_floor(wp.get_device(CUDA_DEVICES[0]), 20, 4096, 512, 3)
+    assert floor["noop_one_thread"]["us_per_node"] > 0.0 and floor["sort_value"]["ms_per_sort"] > 0.0

@@ -24,6 +24,9 @@
 #   train  training on the GPU against NumPy on US-101's training files (tools/gpu_train_check.py), $OUT/train_check.json
 #   profile  Nsight Compute's profile of one expansion launch at 65,536 x 64 (tools/expand_profile.py), its
 #          summary sections in $OUT/expand_ncu.txt (needs ncu on the PATH or in /usr/local/cuda/bin)
+#   graph  the paper-scale cycles' in-graph profile (each launch timed within one replay) and what a graph costs
+#          before any work (tools/graph_profile.py), block-level sorts against CUB's (tools/tile_sort_probe.py),
+#          $OUT/graph_profile.json, $OUT/tile_sort.json
 #   kernels  each kernel's device time in an eager cycle at 4,096 and 65,536 states (ncu, tools/cycle_kernels.py),
 #          $OUT/cycle_kernels_*.json
 #   closed evaluate --closed-loop on US-101's first test file among cars that react (configs/planner.toml with
@@ -111,6 +114,9 @@ EOF
       [ "${SWEEP:-1}" = 1 ] && timeout 300 $D bench --device cuda:0 ${QUICK:+--quick} --out "$OUT/bench_cuda.json" 2>&1 \
         | tail -4 | log
       ;;
+    graph)
+      timeout 300 python tools/graph_profile.py "$OUT/graph_profile.json" 2>&1 | grep -v "^Module\|^Warp" | tail -40 | log
+      timeout 200 python tools/tile_sort_probe.py "$OUT/tile_sort.json" 2>&1 | grep -E "^(cub|u64|i32)" | log ;;
     demo)  # SEGMENTS="straight curvy" runs those segment types only (into demo_straight_curvy)
       seg=(); for k in ${SEGMENTS:-}; do seg+=(--segment "$k"); done
       name=demo${SEGMENTS:+_${SEGMENTS// /_}}
