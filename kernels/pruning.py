@@ -10,6 +10,8 @@ array and its own region of each hash table, and every sort key carries the cycl
 one sort orders all cycles at once, each exactly as it would be alone.
 Twin: planner_warp/reference/pruning.py."""
 
+from typing import Any
+
 import warp as wp
 
 from .layout import BIG, EMPTY_CELL, INVALID_KEY, Candidates, CycleInputs, Nodes, PlanParams, vecK
@@ -208,6 +210,39 @@ def compact_winners(
         if i >= total and i < room:
             keys[i] = wp.uint64(0xFFFFFFFFFFFFFFFF)
             order[i] = -1
+
+
+@wp.kernel(enable_backward=False)
+def stage_pairs(keys: wp.array(dtype=Any), values: wp.array(dtype=int), count: int):
+    """keys, values [count + i] = [i]: the pairs rank_sort_pairs sorts, moved to the upper half of the arrays."""
+    i = wp.tid()
+    keys[count + i] = keys[i]
+    values[count + i] = values[i]
+
+
+@wp.kernel(enable_backward=False)
+def rank_sort_pairs(keys: wp.array(dtype=Any), values: wp.array(dtype=int), count: int, per: int):
+    """The stable sort of every block of `per` pairs (a cycle's) by key, by counting: pair i, staged at count + i
+    (stage_pairs), goes to its block's start plus the number of the block's pairs whose key is smaller, or equal
+    and before it; the same order as the radix sort of all blocks at once where every key carries its block's
+    index above the bits sorted. per^2 comparisons a block, one launch: for short blocks (a step's first
+    candidates) cheaper than a radix sort's passes, whose launches cost the same whatever the length."""
+    i = wp.tid()
+    b = i / per
+    lo = b * per
+    k = keys[count + i]
+    r = int(0)
+    for j in range(lo, lo + per):
+        kj = keys[count + j]
+        if kj < k or (kj == k and j < i):
+            r += 1
+    keys[lo + r] = k
+    values[lo + r] = values[count + i]
+
+
+for _dt in (wp.uint64, int):
+    wp.overload(stage_pairs, {"keys": wp.array(dtype=_dt)})
+    wp.overload(rank_sort_pairs, {"keys": wp.array(dtype=_dt)})
 
 
 @wp.func
