@@ -612,6 +612,7 @@ class Planner:
         self.compact_min = 0 if not dev.is_cuda else (COMPACT_MIN_CUDA if conditional() else None)
         """the fewest candidates (all B cycles') a step sorts its winners alone at (pruning.compact_winners); None:
         never (CUDA graphs without conditional nodes)"""
+        self.ranks = z(m_all, int)
         self.rank_sort_max = RANK_SORT_MAX_CUDA if dev.is_cuda else 0
         """the most comparisons (B per^2) of a sort that sorts by counting (:meth:`sort_pairs`); 0 on the CPU,
         where the radix sort is the faster at every length"""
@@ -761,13 +762,15 @@ class Planner:
 
     def sort_pairs(self, keys: wp.array, values: wp.array, per: int, bits: int) -> None:
         """Stable sort of B blocks of `per` pairs (one a cycle, the cycle's index in every key above `bits`) by
-        key: by counting (pruning.rank_sort_pairs, two launches) where B per^2 comparisons are at most
+        key: by counting (pruning.rank_count, three launches) where B per^2 comparisons are at most
         ``rank_sort_max``, else CUB's radix sort over the bits (10 to 14 graph nodes, about as long for 4,096
         pairs as for 262,144: docs/benchmarks.md). Both give the same order."""
-        n = self.B * per
+        n, dev = self.B * per, self.device
         if self.B * per * per <= self.rank_sort_max:
-            wp.launch(pruning.stage_pairs, dim=n, device=self.device, inputs=[keys, values, n])
-            wp.launch(pruning.rank_sort_pairs, dim=n, device=self.device, inputs=[keys, values, n, per])
+            wp.launch(pruning.stage_pairs, dim=n, device=dev, inputs=[keys, values, n, self.ranks])
+            ways = pruning.RANK_WAYS
+            wp.launch(pruning.rank_count, dim=n * ways, device=dev, inputs=[keys, n, per, self.ranks])
+            wp.launch(pruning.rank_scatter, dim=n, device=dev, inputs=[keys, values, n, per, self.ranks])
         else:
             wp.utils.radix_sort_pairs(keys, values, n, 0, bits)
 

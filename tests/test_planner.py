@@ -218,7 +218,7 @@ def test_cycles_that_sort_only_the_winners_plan_what_sorting_every_candidate_pla
 
 @pytest.mark.parametrize("device", DEVICES)
 def test_sorting_by_counting_gives_the_radix_sorts_order(device, rng):
-    """Planner.sort_pairs by counting (pruning.rank_sort_pairs) and by CUB's or the CPU's radix sort: the same
+    """Planner.sort_pairs by counting (pruning.rank_count) and by CUB's or the CPU's radix sort: the same
     keys and values in the same places, for 64-bit and int keys with many ties and the block's index above the
     sorted bits, as every sort of the pruning writes them."""
     fmap = rasterize(make("straight", 0, with_demo=False, length_m=100.0))
