@@ -10,8 +10,6 @@ array and its own region of each hash table, and every sort key carries the cycl
 one sort orders all cycles at once, each exactly as it would be alone.
 Twin: planner_warp/reference/pruning.py."""
 
-from typing import Any
-
 import warp as wp
 
 from .layout import BIG, EMPTY_CELL, INVALID_KEY, Candidates, CycleInputs, Nodes, PlanParams, vecK
@@ -210,55 +208,6 @@ def compact_winners(
         if i >= total and i < room:
             keys[i] = wp.uint64(0xFFFFFFFFFFFFFFFF)
             order[i] = -1
-
-
-RANK_WAYS = wp.constant(16)
-"""threads that count one pair's rank together (rank_count), each over every RANK_WAYS-th pair of the block"""
-
-
-@wp.kernel(enable_backward=False)
-def stage_pairs(keys: wp.array(dtype=Any), values: wp.array(dtype=int), count: int, ranks: wp.array(dtype=int)):
-    """keys, values [count + i] = [i] (the pairs to sort, moved to the upper half of the arrays), ranks[i] = 0."""
-    i = wp.tid()
-    keys[count + i] = keys[i]
-    values[count + i] = values[i]
-    ranks[i] = 0
-
-
-@wp.kernel(enable_backward=False)
-def rank_count(keys: wp.array(dtype=Any), count: int, per: int, ranks: wp.array(dtype=int)):
-    """ranks[i] = the pairs of i's block of `per` (a cycle's) whose key is smaller than i's, or equal and before
-    it: i's place in the block's stable sort. RANK_WAYS threads a pair, neighbours reading neighbouring keys."""
-    t = wp.tid()
-    i = t / RANK_WAYS
-    lo = (i / per) * per
-    k = keys[count + i]
-    r = int(0)
-    for j in range(lo + t - i * RANK_WAYS, lo + per, RANK_WAYS):
-        kj = keys[count + j]
-        if kj < k or (kj == k and j < i):
-            r += 1
-    if r > 0:
-        wp.atomic_add(ranks, i, r)
-
-
-@wp.kernel(enable_backward=False)
-def rank_scatter(
-    keys: wp.array(dtype=Any), values: wp.array(dtype=int), count: int, per: int, ranks: wp.array(dtype=int)
-):
-    """Pair i (staged at count + i) to its block's start plus its rank: the stable sort of every block by key,
-    the order of the radix sort of all blocks at once where every key carries its block's index above the bits
-    sorted (Planner.sort_pairs)."""
-    i = wp.tid()
-    at = (i / per) * per + ranks[i]
-    keys[at] = keys[count + i]
-    values[at] = values[count + i]
-
-
-for _dt in (wp.uint64, int):
-    wp.overload(stage_pairs, {"keys": wp.array(dtype=_dt)})
-    wp.overload(rank_count, {"keys": wp.array(dtype=_dt)})
-    wp.overload(rank_scatter, {"keys": wp.array(dtype=_dt)})
 
 
 @wp.func

@@ -195,9 +195,6 @@ COMPACT_MIN_CUDA = 1 << 20
 the three launches that gather them cost more than the shorter sort saves at 262,144 (the paper's scale, one
 cycle: 1.74 against 1.63 ms a cycle) and far less at 4,194,304 (65,536 x 64: 5.01 against 5.59 ms; H100,
 docs/benchmarks.md). On the CPU every step with more candidates than the pool does."""
-RANK_SORT_MAX_CUDA = 1 << 24
-"""On CUDA, the most comparisons (B per^2) of a sort of B blocks of per pairs that sorts by counting
-(Planner.sort_pairs): one cycle's first two steps at the paper's scale (64 and 4,096 pairs a block)."""
 
 EXPAND_BLOCK = 128
 """Threads a block of the expansion (CUDA; Warp's default is 256): at 128 registers a thread both give the same
@@ -612,10 +609,6 @@ class Planner:
         self.compact_min = 0 if not dev.is_cuda else (COMPACT_MIN_CUDA if conditional() else None)
         """the fewest candidates (all B cycles') a step sorts its winners alone at (pruning.compact_winners); None:
         never (CUDA graphs without conditional nodes)"""
-        self.ranks = z(m_all, int)
-        self.rank_sort_max = RANK_SORT_MAX_CUDA if dev.is_cuda else 0
-        """the most comparisons (B per^2) of a sort that sorts by counting (:meth:`sort_pairs`); 0 on the CPU,
-        where the radix sort is the faster at every length"""
         self.graph = None
         self._stages: list[_Stage] = []
         self._staged: deque[_Stage] = deque()
@@ -688,7 +681,7 @@ class Planner:
 
         def sort_all():
             all_keys()
-            self.sort_pairs(self.keys_u, self.win_order, m_t, value_bits)
+            wp.utils.radix_sort_pairs(self.keys_u, self.win_order, B * m_t, 0, value_bits)
 
         compact = int(m_t > pool and self.compact_min is not None and B * m_t >= self.compact_min)
         if compact:
@@ -734,7 +727,7 @@ class Planner:
             ),
             (
                 "sort_by_cell",
-                lambda: self.sort_pairs(self.keys_i, self.pos, pool, bit_length(B * self.n_div - 1)),
+                lambda: wp.utils.radix_sort_pairs(self.keys_i, self.pos, B * pool, 0, bit_length(B * self.n_div - 1)),
             ),
             (
                 "round_robin_ranks",
@@ -747,7 +740,7 @@ class Planner:
             ),
             (
                 "sort_by_rank",
-                lambda: self.sort_pairs(self.rr_keys, self.order2, pool, rank_bits + batch_bits),
+                lambda: wp.utils.radix_sort_pairs(self.rr_keys, self.order2, B * pool, 0, rank_bits + batch_bits),
             ),
             (
                 "gather_survivors",
@@ -759,20 +752,6 @@ class Planner:
                 ),
             ),
         ]
-
-    def sort_pairs(self, keys: wp.array, values: wp.array, per: int, bits: int) -> None:
-        """Stable sort of B blocks of `per` pairs (one a cycle, the cycle's index in every key above `bits`) by
-        key: by counting (pruning.rank_count, three launches) where B per^2 comparisons are at most
-        ``rank_sort_max``, else CUB's radix sort over the bits (10 to 14 graph nodes, about as long for 4,096
-        pairs as for 262,144: docs/benchmarks.md). Both give the same order."""
-        n, dev = self.B * per, self.device
-        if self.B * per * per <= self.rank_sort_max:
-            wp.launch(pruning.stage_pairs, dim=n, device=dev, inputs=[keys, values, n, self.ranks])
-            ways = pruning.RANK_WAYS
-            wp.launch(pruning.rank_count, dim=n * ways, device=dev, inputs=[keys, n, per, self.ranks])
-            wp.launch(pruning.rank_scatter, dim=n, device=dev, inputs=[keys, values, n, per, self.ranks])
-        else:
-            wp.utils.radix_sort_pairs(keys, values, n, 0, bits)
 
     def launch_backtrack(self) -> None:
         wp.launch(

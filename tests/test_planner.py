@@ -149,13 +149,12 @@ def test_same_seed_same_policy_set_and_seed_changes_it():
 
 
 @pytest.mark.parametrize("device", DEVICES)
-@pytest.mark.parametrize("pool, columns, by_counting", [(8, 6, False), (1, 60, False), (1, 60, True)])
-def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(device, rng, pool, columns, by_counting):
+@pytest.mark.parametrize("pool, columns", [(8, 6), (1, 60)])
+def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(device, rng, pool, columns):
     """The kernels' pruning (hash table of cells, atomics, sorts) keeps exactly the reference's candidates in
     the same order, with many equal values and many candidates per cell; the table is empty afterwards. With
     a pool of 8 x budget the winners (at most 72 cells) fit the compact list and only they are sorted; with a
-    pool of 1 x budget and up to 720 cells they do not, and the step sorts every candidate, with by_counting
-    by counting (Planner.sort_pairs) instead of the radix sort."""
+    pool of 1 x budget and up to 720 cells they do not, and the step sorts every candidate."""
 
     from drive_irl.planner_warp.planner import plan_params
 
@@ -164,7 +163,6 @@ def test_warp_pruning_matches_reference_on_ties_and_crowded_cells(device, rng, p
     pl = Planner(cfg, fmap, (), device)
     if pl.compact_min is not None:
         pl.compact_min = 0  # every step with more candidates than the pool sorts its winners alone, CUDA too
-    pl.rank_sort_max = pl.M * pl.M if by_counting else 0
     m = pl.M
     c = {
         "x": rng.integers(0, columns, m).astype(np.float32) * 0.5 + 0.1,
@@ -214,50 +212,6 @@ def test_cycles_that_sort_only_the_winners_plan_what_sorting_every_candidate_pla
             np.testing.assert_array_equal(got, want)
         np.testing.assert_array_equal(a.valid_candidates, b.valid_candidates)
         assert np.all(alone.overflow.numpy()[2:] == int(pool == 1))  # the full steps, each by the branch meant
-
-
-@pytest.mark.parametrize("device", DEVICES)
-def test_sorting_by_counting_gives_the_radix_sorts_order(device, rng):
-    """Planner.sort_pairs by counting (pruning.rank_count) and by CUB's or the CPU's radix sort: the same
-    keys and values in the same places, for 64-bit and int keys with many ties and the block's index above the
-    sorted bits, as every sort of the pruning writes them."""
-    fmap = rasterize(make("straight", 0, with_demo=False, length_m=100.0))
-    pl = Planner(small_config(), fmap, (), device, batch=3)
-    per = 100
-    for dtype, bits in ((wp.uint64, 34), (int, 9)):
-        low = rng.integers(0, 7, 3 * per)
-        keys = ((np.repeat(np.arange(3), per) << bits) | low).astype(np.uint64 if dtype is wp.uint64 else np.int32)
-        values = rng.permutation(3 * per).astype(np.int32)
-        out = []
-        for counting in (True, False):
-            pl.rank_sort_max = 3 * per * per if counting else 0
-            k = wp.array(np.concatenate([keys, keys]), dtype=dtype, device=device)
-            v = wp.array(np.concatenate([values, values]), dtype=int, device=device)
-            pl.sort_pairs(k, v, per, bits + 2)
-            out.append((k.numpy()[: 3 * per], v.numpy()[: 3 * per]))
-        order = np.argsort(keys, kind="stable")
-        for k, v in out:
-            np.testing.assert_array_equal(k, keys[order])
-            np.testing.assert_array_equal(v, values[order])
-
-
-@pytest.mark.parametrize("device", DEVICES)
-def test_cycles_that_sort_by_counting_plan_what_radix_sorts_plan(device):
-    """Whole cycles whose every sort runs by counting plan the very policy sets of the same planner whose every
-    sort is the radix sort."""
-    sc = make("curvy", 3, length_m=400.0)
-    fmap = rasterize(sc)
-    cfg = Config(PlannerConfig(budget=64, actions_lon=4, actions_lat=4))
-    counting, radix = (Planner(cfg, fmap, sc.stop_lines, device) for _ in range(2))
-    counting.rank_sort_max, radix.rank_sort_max = counting.M * counting.M, 0
-    demo = sc.demonstrations[0]
-    for c, t in enumerate((2.0, 10.0)):
-        s = demo.odometry.at(t)
-        start = {k: float(s[k][0]) for k in ("x", "y", "yaw", "v", "a", "delta")}
-        kw = dict(start=start, weights=EXPERT, t0=t, cycle=c, odometry=demo.odometry)
-        a, b = counting.plan(**kw), radix.plan(**kw)
-        for got, want in ((a.features, b.features), (a.distance, b.distance), (a.paths, b.paths)):
-            np.testing.assert_array_equal(got, want)
 
 
 def test_strata_cover_the_feasible_box_with_one_sample_each(urban):
