@@ -21,6 +21,8 @@ KEY_OFFSET = wp.constant(1073741824)  # 2^30: cell indices of either sign as pos
 U32_SIGN = wp.constant(wp.uint32(0x80000000))
 U32_ONES = wp.constant(wp.uint32(0xFFFFFFFF))
 U64_LOW = wp.constant(wp.uint64(0xFFFFFFFF))
+I64_LOW = wp.constant(wp.int64(0xFFFFFFFF))
+I64_SHIFT = wp.constant(wp.int64(32))
 
 
 @wp.func
@@ -155,20 +157,34 @@ def winner_flags(
     table_best: wp.array(dtype=wp.uint64),
     layer: int,
     p: PlanParams,
-    flags: wp.array(dtype=wp.vec2i),
+    flags: wp.array(dtype=wp.int64),
 ):
-    """flags[i] = (1 if candidate i is its cell's best, 1 if it is unlabelled): their exclusive prefix sums place
-    every winner in one compact list (compact_winners) and count each cycle's winners and unlabelled candidates."""
+    """flags[i] = (1 if candidate i is its cell's best) << 32 | (1 if it is unlabelled): their exclusive prefix
+    sums (one scan of 64-bit integers, where a vector's components would take a strided scan each) place every
+    winner in one compact list (compact_winners) and count each cycle's winners (high word) and unlabelled
+    candidates (low word; every batch holds fewer than 2^32 candidates)."""
     i = wp.tid()
     kind = cell_winner(cand, table_best, i, p, layer)
-    flags[i] = wp.vec2i(kind / 2, wp.min(kind, 1))
+    flags[i] = (wp.int64(kind / 2) << I64_SHIFT) | wp.int64(wp.min(kind, 1))
+
+
+@wp.func
+def high(v: wp.int64) -> int:
+    """The high word of a packed winner_flags count (winners)."""
+    return int(v >> I64_SHIFT)
+
+
+@wp.func
+def low(v: wp.int64) -> int:
+    """The low word of a packed winner_flags count (unlabelled candidates)."""
+    return int(v & I64_LOW)
 
 
 @wp.kernel(enable_backward=False)
 def compact_winners(
     cand: Candidates,
-    flags: wp.array(dtype=wp.vec2i),
-    prefix: wp.array(dtype=wp.vec2i),
+    flags: wp.array(dtype=wp.int64),
+    prefix: wp.array(dtype=wp.int64),
     layer: int,
     p: PlanParams,
     room: int,
@@ -190,21 +206,22 @@ def compact_winners(
     b = i / m
     loc = i - b * m
     last = p.batch * m - 1
-    total = prefix[last][0] + flags[last][0]
+    total = high(prefix[last]) + high(flags[last])
     if i == 0:
         overflow[layer] = int(total > room)
     f = flags[i]
     q = prefix[i]
+    at = high(q)
     if loc == 0:
-        start[b] = q[0]
+        start[b] = at
     if loc == m - 1:
         s = prefix[b * m]
-        count[b] = q[0] + f[0] - s[0]
-        n_valid[b * p.horizon + layer] = q[1] + f[1] - s[1]
+        count[b] = at + high(f) - high(s)
+        n_valid[b * p.horizon + layer] = low(q) + low(f) - low(s)
     if total <= room:
-        if f[0] == 1:
-            keys[q[0]] = (wp.uint64(b) << wp.uint64(32)) | wp.uint64(sortable(0.0 - cand.value[i]))
-            order[q[0]] = i
+        if high(f) == 1:
+            keys[at] = (wp.uint64(b) << wp.uint64(32)) | wp.uint64(sortable(0.0 - cand.value[i]))
+            order[at] = i
         if i >= total and i < room:
             keys[i] = wp.uint64(0xFFFFFFFFFFFFFFFF)
             order[i] = -1

@@ -557,15 +557,15 @@ class Planner:
         self.win_order = z(2 * m_all, int)
         # a step's winners in one compact list (pruning.compact_winners): flags, their prefix sums, each cycle's
         # first place and count, and per step whether they overflowed the list
-        self.flags = z(m_all, wp.vec2i)
-        self.prefix = z(m_all, wp.vec2i)
+        self.flags = z(m_all, wp.int64)
+        self.prefix = z(m_all, wp.int64)
         self.win_start = z(B, int)
         self.win_count = z(B, int)
         self.overflow = z(self.H, int)
         self.scan_storage = {}
         """the scan's temporary memory, where this Warp takes it (else each scan allocates its own)"""
         if dev.is_cuda and "temp_storage" in inspect.signature(wp.utils.array_scan).parameters:
-            n_bytes = wp.utils.array_scan_temp_storage_size(m_all, wp.vec2i, dev)
+            n_bytes = wp.utils.array_scan_temp_storage_size(m_all, wp.int64, dev)
             self.scan_storage["temp_storage"] = wp.empty(max(int(n_bytes), 1), dtype=wp.uint8, device=dev)
         # cell hash table (insert_cells): per cycle a power of two >= 2 M slots, empty between steps
         n_slots = table_slots(self.M)
