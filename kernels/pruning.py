@@ -169,13 +169,13 @@ def winner_flags(
 
 
 @wp.func
-def high(v: wp.int64) -> int:
+def winners_of(v: wp.int64) -> int:
     """The high word of a packed winner_flags count (winners)."""
     return int(v >> I64_SHIFT)
 
 
 @wp.func
-def low(v: wp.int64) -> int:
+def unlabelled_of(v: wp.int64) -> int:
     """The low word of a packed winner_flags count (unlabelled candidates)."""
     return int(v & I64_LOW)
 
@@ -206,20 +206,20 @@ def compact_winners(
     b = i / m
     loc = i - b * m
     last = p.batch * m - 1
-    total = high(prefix[last]) + high(flags[last])
+    total = winners_of(prefix[last]) + winners_of(flags[last])
     if i == 0:
         overflow[layer] = int(total > room)
     f = flags[i]
     q = prefix[i]
-    at = high(q)
+    at = winners_of(q)
     if loc == 0:
         start[b] = at
     if loc == m - 1:
         s = prefix[b * m]
-        count[b] = at + high(f) - high(s)
-        n_valid[b * p.horizon + layer] = low(q) + low(f) - low(s)
+        count[b] = at + winners_of(f) - winners_of(s)
+        n_valid[b * p.horizon + layer] = unlabelled_of(q) + unlabelled_of(f) - unlabelled_of(s)
     if total <= room:
-        if high(f) == 1:
+        if winners_of(f) == 1:
             keys[at] = (wp.uint64(b) << wp.uint64(32)) | wp.uint64(sortable(0.0 - cand.value[i]))
             order[at] = i
         if i >= total and i < room:
