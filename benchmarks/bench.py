@@ -116,7 +116,7 @@ def graph_profile(pl: Planner, device, repeats: int) -> dict:
     pl.grow_sort_storage()
     with wp.ScopedCapture(device=device, force_module_load=True) as cap:
         mark("start")
-        pl._launch_cycle(mark)
+        pl.launch_cycle(mark)
     per_op: dict[str, list[float]] = {}
     steps: list[list[float]] = []
     totals = []

@@ -762,7 +762,7 @@ class Planner:
             outputs=[self.paths],
         )
 
-    def _launch_cycle(self, mark: Callable[[str], None] | None = None) -> None:
+    def launch_cycle(self, mark: Callable[[str], None] | None = None) -> None:
         """Every launch of one cycle, in order; ``mark(name)`` (the graph profile of ``drive-irl bench``) is
         called after each, named as in :meth:`step_ops`."""
         per = max(K, self.n_odo * self.n_veh)
@@ -797,11 +797,11 @@ class Planner:
             if self.graph is None:
                 self.grow_sort_storage()
                 with wp.ScopedCapture(device=self.device, force_module_load=True) as cap:
-                    self._launch_cycle()
+                    self.launch_cycle()
                 self.graph = cap.graph
             wp.capture_launch(self.graph)
         else:
-            self._launch_cycle()
+            self.launch_cycle()
 
     def set_inputs(
         self,
