@@ -17,6 +17,7 @@ from typing import Annotated
 import typer
 
 from drive_irl.errors import DriveIrlError, InputError
+from drive_irl.names import check_name, safe_name
 
 
 def _metavar_alone() -> None:
@@ -192,9 +193,10 @@ def _named_weights(items: list[str]) -> dict:
     {NAME: Weights}; names non-empty and unique."""
     ws = {}
     for item in items:
-        name, path = item.split("=", 1) if "=" in item else (Path(item).stem, item)
-        if not name or name in ws:
-            fail(f"--weights {item!r}: names must be non-empty and unique", 2)
+        name, path = item.split("=", 1) if "=" in item else (safe_name(Path(item).stem, "weights"), item)
+        if name in ws:
+            fail(f"--weights {item!r}: names must be unique", 2)
+        check_name(name, "reward name", key="--weights")
         ws[name] = _weights_file(path)
     return ws
 
@@ -1106,8 +1108,10 @@ def evaluate_cmd(
     else:
         scenarios = d / "scenarios"
         scenarios.mkdir(exist_ok=True)
-        for sc, _ in jobs:
-            write_scenario(sc, scenarios / f"{sc.id}.json")
+        for i, (sc, _) in enumerate(jobs):  # the file name by the id's one rule, a job index where ids repeat
+            name = safe_name(sc.id, "scenario")
+            unique = sum(s.id == sc.id for s, _ in jobs) == 1
+            write_scenario(sc, scenarios / (f"{name}.json" if unique else f"{i}-{name}.json"))
     summary = summarize(res)
     if interrupted:
         summary["interrupted"] = True

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from drive_irl.errors import InputError
+from drive_irl.names import check_name
 
 SPLITS = ("train", "validation", "test")
 
@@ -99,6 +100,7 @@ def read_manifest(path: str | Path, source: str | Path | None = None) -> Manifes
 
     locations: dict[str, dict[str, list[str]]] = {}
     for loc, splits in (d.get("locations") or {}).items():
+        check_name(loc, "location", p, f"[locations.{str(loc)[:60]}]")
         if not isinstance(splits, dict) or set(splits) - set(SPLITS) or not {"train", "test"} <= set(splits):
             raise InputError(f"[locations.{loc}]: needs train and test (and may have validation), nothing else", p)
         locations[loc] = {k: expand(splits[k], f"[locations.{loc}] {k}") for k in SPLITS if k in splits}
@@ -112,6 +114,7 @@ def read_manifest(path: str | Path, source: str | Path | None = None) -> Manifes
         raise InputError("no [locations.NAME] table", p)
     cross = {}
     for name, c in (d.get("cross") or {}).items():
+        check_name(name, "cross entry", p, f"[cross.{str(name)[:60]}]")
         if not isinstance(c, dict) or c.get("train") not in locations or "test" not in c:
             raise InputError(f"[cross.{name}]: train = a location of [locations], test = files or globs", p)
         test = expand(c["test"], f"[cross.{name}] test")

@@ -33,7 +33,15 @@ from drive_irl.irl.evaluate import bootstrap_reduction, evaluate, summarize, wri
 from drive_irl.irl.plots import evaluation_figures, training_figure
 from drive_irl.irl.record import InputCache, record, rerecorder
 from drive_irl.irl.train import chosen_line, train
-from drive_irl.viz.report import along_across, contacts, evaluation_markdown, metres, reduction_rows, write_report
+from drive_irl.viz.report import (
+    along_across,
+    contacts,
+    evaluation_markdown,
+    md_escape,
+    metres,
+    reduction_rows,
+    write_report,
+)
 from drive_irl.world.generators import make
 from drive_irl.world.scenario import Scenario, read_scenario
 
@@ -269,7 +277,7 @@ def run_demo(
         report += [
             f"## {kind}",
             "",
-            f"Training segment `{train_sc.id}`, test segment `{test_sc.id}`.",
+            f"Training segment {md_escape(train_sc.id)}, test segment {md_escape(test_sc.id)}.",
             "",
             "| reward function | cycles | mean optimal distance [m] | std [m] | mean expected distance [m] "
             "| along / across the human's heading [m] | closest policy of its set [m] "
@@ -278,7 +286,7 @@ def run_demo(
         ]
         for n, r in s["reward_functions"].items():
             report.append(
-                f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | "
+                f"| {md_escape(n)} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | "
                 f"{r['std_optimal_distance']:.3f} | {r['mean_expected_distance']:.3f} | {along_across(r)} | "
                 f"{metres(r.get('mean_closest_distance'))} | {contacts(r)} |"
             )
@@ -579,7 +587,7 @@ def dataset_report(summary: dict) -> str:
     entries += [(f"cross {k} (weights of {v['train']})", v) for k, v in summary["cross"].items()]
     for title, e in entries:
         t = e["test"]
-        lines += [f"## {title}", "", f"Test scenarios: {', '.join(e['test_scenarios'])}.", ""]
+        lines += [f"## {md_escape(title)}", "", f"Test scenarios: {md_escape(', '.join(e['test_scenarios']))}.", ""]
         lines += [
             "| reward function or baseline | cycles | mean optimal distance [m] | along / across the human's heading "
             "[m] | collisions / follower contacts |",
@@ -587,7 +595,8 @@ def dataset_report(summary: dict) -> str:
         ]
         for n, r in t["reward_functions"].items():
             lines.append(
-                f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | {along_across(r)} | {contacts(r)} |"
+                f"| {md_escape(n)} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | {along_across(r)} "
+                f"| {contacts(r)} |"
             )
         lines += ["", *reduction_rows(t["reductions"], "cars")]
         sp = t.get("random_seeds")

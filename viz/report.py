@@ -21,14 +21,49 @@ code { background: #f4f4f4; padding: 0 0.2em; }
 MIME = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".gif": "image/gif", ".svg": "image/svg+xml"}
 
 
-def _embed(match: re.Match, folder: Path) -> str:
-    src = html.unescape(match.group(2))
-    p = folder / src
-    mime = MIME.get(p.suffix.lower())
-    if mime is None or not p.is_file():
-        return match.group(0)  # a link elsewhere, or a figure that is not there: left as it is
+SAFE_HREF = re.compile(r"(?i)(https?://|mailto:|#)|[A-Za-z0-9_.-]+(\.html?|\.md|\.json|\.csv|\.toml)?(#.*)?$")
+"""where a link of a report may point: the web, an anchor, or a file name beside the page (no folder, no scheme)"""
+
+
+def md_escape(text: object) -> str:
+    """A name (reward, scenario, folder, location) as literal Markdown text within a line: the characters that
+    could open markup there (code, emphasis, a link or image, a table cell, a tag, an entity) backslash-escaped or
+    written as entities, so the name shows as it is and builds nothing; other characters stay as they are, so
+    report.md reads plainly."""
+    s = re.sub(r"([\\`*\[\]|])", r"\\\1", str(text).replace("\n", " "))
+    return s.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+
+
+def _figure(match: re.Match, folder: Path) -> str:
+    """An <img> of the page: a figure file of the run folder (a relative path of plain names, an image suffix, no
+    link out of the folder) as a data URI; anything else (an absolute path, a URL, a missing file) dropped, its alt
+    text kept as text."""
+    tag = match.group(0)
+    src = re.search(r'\ssrc="([^"]*)"', tag)
+    alt = re.search(r'\salt="([^"]*)"', tag)
+    name = html.unescape(src.group(1)) if src else ""
+    p = folder / name
+    mime = MIME.get(Path(name).suffix.lower())
+    part = r"[A-Za-z0-9][A-Za-z0-9_.+()-]*"
+    inside = re.fullmatch(rf"{part}(/{part})*", name) is not None and ".." not in name.split("/")
+    if not inside or mime is None or not p.is_file() or not p.resolve().is_relative_to(folder.resolve()):
+        return f"<em>{alt.group(1) if alt else ''}</em>"
     data = base64.b64encode(p.read_bytes()).decode("ascii")
-    return f'{match.group(1)}"data:{mime};base64,{data}"'
+    return f'<img alt="{alt.group(1) if alt else ""}" src="data:{mime};base64,{data}">'
+
+
+def _link(match: re.Match) -> str:
+    href = html.unescape(match.group(2))
+    return match.group(0) if SAFE_HREF.match(href) else f'{match.group(1)}"#"'
+
+
+def _markdown_without_html():
+    """A Markdown converter that reads raw HTML in the text as text (Python-Markdown's HTML block and inline
+    patterns removed): a name that holds a tag shows as the tag's characters and never becomes one."""
+    md = markdown.Markdown(extensions=["tables", "fenced_code"])
+    md.preprocessors.deregister("html_block")
+    md.inlinePatterns.deregister("html")
+    return md
 
 
 def write_report(folder: str | Path, text: str) -> None:
@@ -41,15 +76,21 @@ def write_report(folder: str | Path, text: str) -> None:
 
 
 def write_html_report(md_path: str | Path) -> Path:
-    """report.html beside ``md_path``: the Markdown (tables included) as HTML, every local figure as a data URI;
-    written atomically. Returns its path."""
+    """report.html beside ``md_path``: the Markdown (tables included) as HTML, every figure of the run folder as a
+    data URI; written atomically. Returns its path. Raw HTML in the Markdown shows as text, images other than the
+    run folder's figure files are dropped and links only point at the web, an anchor or a file beside the page, so
+    no name that reaches the report (a reward, folder, scenario or location) can run a script or embed a file."""
     md_path = Path(md_path)
     text = md_path.read_text()
     title = next((ln.lstrip("# ").strip() for ln in text.splitlines() if ln.startswith("#")), md_path.stem)
-    body = markdown.markdown(text, extensions=["tables", "fenced_code"])
-    body = re.sub(r'(<img[^>]*?\ssrc=)"([^"]+)"', lambda m: _embed(m, md_path.parent), body)
+    title = re.sub(r"\\(.)", r"\1", title)
+    body = _markdown_without_html().convert(text)
+    body = re.sub(r"<img\b[^>]*>", lambda m: _figure(m, md_path.parent), body)
+    body = re.sub(r'(<a\b[^>]*?\shref=)"([^"]*)"', _link, body)
     page = (
-        f'<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n<title>{html.escape(title)}</title>\n'
+        f'<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
+        f'<meta http-equiv="Content-Security-Policy" content="default-src \'none\'; img-src data:; '
+        f"style-src 'unsafe-inline'\">\n<title>{html.escape(html.unescape(title))}</title>\n"
         f"<style>{STYLE}</style>\n</head>\n<body>\n{body}\n</body>\n</html>\n"
     )
     out = md_path.with_suffix(".html")
@@ -72,7 +113,8 @@ def reduction_rows(reductions: dict, groups: str = "demonstrations") -> list[str
     for n, r in reductions.items():
         lo, hi = r["optimal_distance_ci"]
         rows.append(
-            f"| {n} | {r['vs']} | {-100 * r['optimal_distance']:+.0f} % | {-100 * hi:+.0f} to {-100 * lo:+.0f} % "
+            f"| {md_escape(n)} | {md_escape(r['vs'])} | {-100 * r['optimal_distance']:+.0f} % "
+            f"| {-100 * hi:+.0f} to {-100 * lo:+.0f} % "
             f"| {r['demonstrations']} |"
         )
     return rows
@@ -92,7 +134,7 @@ def evaluation_markdown(summary: dict, figures: list[Path], title: str) -> str:
     """report.md of ``drive-irl evaluate``: every reward function and baseline, the reductions with their 95 %
     intervals, the figures."""
     lines = [
-        f"# {title}",
+        f"# {md_escape(title)}",
         "",
         "| reward function or baseline | cycles | mean optimal distance [m] | std [m] "
         "| along / across the human's heading [m] | closest policy of its set [m] | collisions / follower contacts |",
@@ -100,7 +142,7 @@ def evaluation_markdown(summary: dict, figures: list[Path], title: str) -> str:
     ]
     for n, r in summary["reward_functions"].items():
         lines.append(
-            f"| {n} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | {r['std_optimal_distance']:.3f} "
+            f"| {md_escape(n)} | {r['cycles']} | {r['mean_optimal_distance']:.3f} | {r['std_optimal_distance']:.3f} "
             f"| {along_across(r)} | {metres(r.get('mean_closest_distance'))} | {contacts(r)} |"
         )
     if summary["reductions"]:
@@ -108,5 +150,5 @@ def evaluation_markdown(summary: dict, figures: list[Path], title: str) -> str:
     if summary.get("cycles_left_out"):
         lines += ["", f"{summary['cycles_left_out']} cycle(s) some reward function could not plan: left out for all."]
     lines.append("")
-    lines += [f"![{Path(f).stem}]({Path(f).name})" for f in figures]
+    lines += [f"![{md_escape(Path(f).stem)}]({Path(f).name})" for f in figures]
     return "\n".join(lines) + "\n"

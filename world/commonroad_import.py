@@ -16,6 +16,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from drive_irl.errors import InputError
+from drive_irl.names import safe_name
 
 from .odometry import WHEELBASE_M, Odometry
 from .scenario import Demonstration, Lane, Obstacle, Scenario, StopLine, Vehicle, approach_yaw
@@ -418,7 +419,7 @@ def import_commonroad(
     stops, left_out = traffic_light_lines(cr, tuple(lanes), vehicles, dt, t_end, p)
     notes += left_out
     return Scenario(
-        str(cr.scenario_id),
+        safe_name(str(cr.scenario_id), "commonroad"),
         tuple(lanes),
         tuple(edges),
         stop_lines=tuple(stops),

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from drive_irl.errors import InputError
+from drive_irl.names import check_name
 
 from .odometry import Odometry, read_odometry_csv
 
@@ -380,8 +381,9 @@ def scenario_from_dict(data: Any, src: object = "<scenario>", base: Path | None 
     meta = data.get("meta", {})
     if not isinstance(meta, dict):
         raise InputError("meta must be an object", src, "meta")
+    sid = data.get("id", "scenario")
     return Scenario(
-        str(data.get("id", "scenario")),
+        check_name(str(sid) if isinstance(sid, int) and not isinstance(sid, bool) else sid, "scenario id", src, "id"),
         lanes,
         edges,
         tuple(conflicts),
