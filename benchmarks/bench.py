@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import hashlib
+import importlib.resources
 import platform
 import tempfile
 import time
@@ -17,7 +18,15 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from drive_irl.config import Config, PlannerConfig, TrainConfig, configs_dir, load_driver_style, load_weights
+from drive_irl.config import (
+    Config,
+    PlannerConfig,
+    TrainConfig,
+    Weights,
+    configs_dir,
+    load_driver_style,
+    load_weights,
+)
 from drive_irl.errors import InputError, ResourceError
 from drive_irl.layout import K
 from drive_irl.planner_warp.planner import CycleRequest, Planner
@@ -235,6 +244,7 @@ def bench(
         out["batched_cycle"] = bench_batched(dev, fmap, sc, theta, od, start, repeats, log)
     out["record"] = bench_record(sc, dev, quick, log)
     out["train"] = bench_train(quick, log, dev)
+    out["situational"] = bench_situational(dev, quick, log)
     if fleet:
         out["fleet"] = bench_fleet(str(dev), fleet, quick, log)
     return out
@@ -638,6 +648,82 @@ def _record_run(
         "digest": h.hexdigest(),
         "kept": kept,
     }
+
+
+def bench_situational(dev, quick: bool, log) -> dict:
+    """What a situational reward adds to planning: on the packaged NGSIM sample (US-101, 22 recorded cars) at the
+    recording case's size, the host's time for each cycle's context and the model's weights, and playback cycles
+    per second with them (computed a demonstration at a time as the playback asks, as record and evaluate do)
+    against the same cycles under one weight vector; and the model's training throughput (cycle-gradients per
+    second through the network, NumPy, at up to 4,096 policies per cycle)."""
+    from drive_irl.irl.maxent import Batch, padded_blocks
+    from drive_irl.irl.record import Playback, cycle_times
+    from drive_irl.irl.situational import likelihood_gradient
+    from drive_irl.rewards.situational import new_model
+    from drive_irl.world.context import ContextBuilder
+    from drive_irl.world.scenario import read_scenario
+
+    cfg, theta = record_case(dev, quick)
+    sc = read_scenario(Path(str(importlib.resources.files("drive_irl.world"))) / "data" / "USA_US101-4_1_T-1.json")
+    demos = [d for d in sc.demonstrations if len(cycle_times(d, cfg))]
+    times = {d.id: cycle_times(d, cfg) for d in demos}
+    n_cyc = sum(len(t) for t in times.values())
+    rng = np.random.default_rng(0)
+    base = load_weights(configs_dir() / "weights" / "expert.toml")
+    base = Weights.from_array(np.asarray(base.theta), np.ones(K), feature_set=base.feature_set)
+    builder = ContextBuilder(sc, cfg)
+    ctx = np.concatenate([builder.contexts(d.odometry, times[d.id], d.id) for d in demos])  # warm: the map
+    model = new_model(base, ctx, seed=1)
+    model = model.with_params(model.params() + rng.normal(0.0, 0.3, model.params().shape))
+    t0 = time.perf_counter()
+    for d in demos:
+        builder.contexts(d.odometry, times[d.id], d.id)
+    t1 = time.perf_counter()
+    model.thetas(ctx)
+    t2 = time.perf_counter()
+    res: dict = {"scenario": sc.id, "cycles": n_cyc, "states": cfg.planner.budget, "actions": cfg.planner.actions}
+    res["context_ms_per_cycle"] = (t1 - t0) * 1e3 / n_cyc
+    res["model_ms_per_cycle"] = (t2 - t1) * 1e3 / n_cyc
+    pb = Playback(sc, cfg, str(dev))
+
+    def linear():
+        return [(d, float(t), c, theta) for d in demos for c, t in enumerate(times[d.id])]
+
+    def situational():
+        for d in demos:
+            th = model.thetas(builder.contexts(d.odometry, times[d.id], d.id))
+            yield from ((d, float(t), c, th[c]) for c, t in enumerate(times[d.id]))
+
+    for _ in pb.cycles(linear()):  # warm-up: compilation, graph capture
+        pass
+    rates = {}
+    for name, items in (("linear", linear), ("situational", situational), ("linear_again", linear)):
+        t0 = time.perf_counter()
+        for _ in pb.cycles(items(), selected=True):
+            pass
+        rates[name] = n_cyc / (time.perf_counter() - t0)
+    res["playback_cycles_per_s"] = rates
+    lin = 0.5 * (rates["linear"] + rates["linear_again"])
+    res["added_fraction"] = lin / rates["situational"] - 1.0
+    log(
+        f"situational: context {res['context_ms_per_cycle']:.3f} ms and weights {res['model_ms_per_cycle']:.4f} ms "
+        f"a cycle on the host; playback {rates['situational']:.0f} against {lin:.0f} cycles/s under one weight "
+        f"vector ({100 * res['added_fraction']:+.1f} %)"
+    )
+    n_pol, c = 4096, (32 if quick else 128)
+    counts = rng.integers(n_pol // 2, n_pol + 1, c)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    f = rng.gamma(2.0, 1.0, (int(counts.sum()), K)).astype(np.float32)
+    dist = rng.uniform(0, 3, int(counts.sum()))
+    b = Batch(f, dist, starts, starts + rng.integers(0, counts), np.arange(c))
+    b.padded, b.padded_distance = padded_blocks(f, dist, starts)
+    xs = model.standardise(rng.normal(0, 1, (c, len(model.mean))))
+    flat = model.params()
+    t = _timeit(lambda: likelihood_gradient(model, flat, xs, b, np.ones(K)), "cpu", 3 if quick else 5, warmup=1)
+    res["train"] = {"policies_per_cycle": [n_pol // 2, n_pol], "cycles": c, "gradient": t}
+    res["train"]["cycle_gradients_per_s"] = c / (t["median_ms"] * 1e-3)
+    log(f"situational training: {res['train']['cycle_gradients_per_s']:.0f} cycle-gradients/s through the network")
+    return res
 
 
 def bench_train(quick: bool, log, dev=None) -> dict:

@@ -127,15 +127,17 @@ def _load_cfg(config: Path | None):
 
 
 def _weights_file(path: Path | str, flag: str = "--weights"):
-    """Weights from a TOML file or a built-in name (expert, planted, random_SEED)."""
+    """Weights from a TOML file (linear weights or a situational model) or a built-in name (expert, planted,
+    random_SEED)."""
     from dataclasses import replace
 
-    from drive_irl.config import configs_dir, load_weights, random_weights
+    from drive_irl.config import configs_dir, random_weights
+    from drive_irl.rewards.situational import load_reward
 
     p = Path(path)
     if not p.exists() and p.name.startswith("random_") and p.name[7:].isdigit() and len(p.parts) == 1:
         return replace(random_weights(int(p.name[7:])), name=p.name)
-    return load_weights(_builtin(p, configs_dir() / "weights", flag))
+    return load_reward(_builtin(p, configs_dir() / "weights", flag))
 
 
 def _feature_set(name: str, flag: str) -> str:
@@ -470,6 +472,8 @@ def plan_cmd(
     from drive_irl.planner_warp.frames import FrameLog
     from drive_irl.planner_warp.mpc import drive_closed_loop
     from drive_irl.planner_warp.planner import Planner
+    from drive_irl.rewards.situational import closed_loop_weights, is_situational
+    from drive_irl.world.context import ContextBuilder
     from drive_irl.world.maps import RoadMap
     from drive_irl.world.scenario import read_scenario, write_scenario
 
@@ -485,6 +489,7 @@ def plan_cmd(
         sc = dataclasses.replace(sc, demonstrations=(first, *(dm for dm in sc.demonstrations if dm.id != demo)))
     d = _out_dir(out)
     fmap = RoadMap(sc, cfg.features)
+    first_id = sc.demonstrations[0].id if sc.demonstrations else None  # the car it drives (left out of the traffic)
     # closed loop: a follower that hits the ego counts (the ego could have moved away)
     cfg = dataclasses.replace(cfg, traffic=dataclasses.replace(cfg.traffic, ignore_followers=False))
     planner = Planner(cfg, fmap, sc.stop_lines, device)
@@ -498,9 +503,8 @@ def plan_cmd(
 
         frames = FrameLog(d / "frames.h5", "plan", cfg.planner.horizon_steps, {"scenario": sc.id, "weights": w.name})
         try:
-            res = drive_closed_loop(
-                sc, fmap, cfg, w.as_array(), planner, cycles, period, figure_cycle, cb, frames=frames
-            )
+            theta = closed_loop_weights(w, ContextBuilder(sc, cfg, fmap) if is_situational(w) else None, first_id)
+            res = drive_closed_loop(sc, fmap, cfg, theta, planner, cycles, period, figure_cycle, cb, frames=frames)
         finally:
             frames.close()
         bar(total, total)
@@ -944,10 +948,18 @@ def train_cmd(
         typer.Option("--scenario", metavar="FILE.json", help="Scenarios of the buffers, for --rerecord-every."),
     ] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from --out's checkpoint.")] = False,
+    situational: Annotated[
+        bool,
+        typer.Option(
+            "--situational",
+            help="Learn a situational model over the linear weights of --init (weights.toml of a linear training): "
+            "each cycle its own weights from its context; writes model.toml. Buffers need contexts.",
+        ),
+    ] = False,
     device: DeviceOpt = "cpu",
     config: ConfigOpt = None,
 ):
-    """Learn reward weights with path-integral maximum-entropy IRL."""
+    """Learn reward weights with path-integral maximum-entropy IRL (linear, or --situational)."""
     from dataclasses import replace
 
     from drive_irl.config import configs_dir, load_train_config, load_weights, random_weights
@@ -968,6 +980,9 @@ def train_cmd(
         nonnegative=False if allow_negative else None,
     )
     bufs = [read_buffer(b) for b in buffers]
+    if situational:
+        _train_situational(bufs, init, tc, epochs, lr, out)
+        return
     fs = _load_cfg(config).features.set
     if init == "random":
         w0 = replace(random_weights(tc.seed, fs), name="random")
@@ -1026,6 +1041,36 @@ def train_cmd(
         raise typer.Exit(130)
 
 
+def _train_situational(bufs, init: str, tc, epochs: int | None, lr: float | None, out: Path) -> None:
+    """train --situational: a model over --init's linear weights from the buffers' cycles and contexts."""
+    from drive_irl.irl.plots import situational_figure
+    from drive_irl.irl.situational import SituationalConfig, fit_situational, write_history
+    from drive_irl.rewards.situational import is_situational, write_model
+
+    if init in ("random", "expert"):
+        fail("--situational needs --init WEIGHTS.toml: the linear weights a training learned (with normalization)", 2)
+    base = _weights_file(init, "--init")
+    if is_situational(base):
+        base = base.base
+    kw = {"seed": tc.seed} | ({"epochs": epochs} if epochs else {}) | ({"lr": lr} if lr else {})
+    scfg = SituationalConfig(**kw)
+    d = _out_dir(out)
+    with progress_bar(scfg.epochs, "train") as cb:
+        res = fit_situational(
+            bufs, base, cfg=scfg, val_fraction=tc.val_fraction, progress=lambda r: cb(r["epoch"], scfg.epochs),
+            name=f"situational_{Path(init).stem}",
+        )  # fmt: skip
+    write_model(res.model, d / "model.toml")
+    write_history(d / "history.csv", res.history)
+    situational_figure(res.history, d / "training.png")
+    h0, hc = res.history[0], res.history[res.chosen_epoch]
+    val = f", validation cars {h0['val_od']:.3f} -> {hc['val_od']:.3f} m" if h0["val_od"] == h0["val_od"] else ""
+    typer.echo(
+        f"{len(res.history) - 1} epochs ({res.stop_reason}); optimal policy on the recorded sets: training cars "
+        f"{h0['train_od']:.3f} -> {hc['train_od']:.3f} m{val}; kept epoch {res.chosen_epoch}; wrote {d / 'model.toml'}"
+    )
+
+
 @app.command("evaluate")
 def evaluate_cmd(
     weights: Annotated[
@@ -1071,7 +1116,7 @@ def evaluate_cmd(
 ):
     """Compare reward functions in playback on held-out segments (the paper's Fig. 4), or closed-loop."""
     from drive_irl.irl.evaluate import Interrupted, evaluate, summarize, write_per_cycle
-    from drive_irl.irl.plots import evaluation_figures
+    from drive_irl.irl.plots import evaluation_figures, situational_figures
     from drive_irl.planner_warp.frames import FrameLog
     from drive_irl.viz.report import along_across, evaluation_markdown, metres, write_report
     from drive_irl.world.scenario import write_scenario
@@ -1117,7 +1162,7 @@ def evaluate_cmd(
         summary["interrupted"] = True
     _write_json(d / "summary.json", summary)
     write_per_cycle(d / "per_cycle.csv", res)
-    figs = evaluation_figures(res, ws, d)
+    figs = evaluation_figures(res, ws, d) + situational_figures(jobs, cfg, ws, d, stride, max_cycles)
     write_report(d, evaluation_markdown(summary, figs, f"drive-irl evaluate: {d.name}"))
     if interrupted:
         typer.echo(
@@ -1179,9 +1224,21 @@ def diagnose_cmd(
             "buffers were recorded with, the widest where they differ).",
         ),
     ] = None,
+    per_cycle: Annotated[
+        int,
+        typer.Option(
+            "--per-cycle",
+            min=0,
+            max=1_000_000,
+            help="Cycles (spread evenly) on which to find the per-cycle linear ceiling: the closest policy some "
+            "non-negative weights make optimal, one linear program per candidate; 0: not computed.",
+        ),
+    ] = 200,
     out: Annotated[Path | None, typer.Option("--out", help="Write the figures as JSON.")] = None,
 ):
-    """How close can a linear reward bring the optimal policy to the human on these policy sets?"""
+    """How close can a reward bring the optimal policy to the human on these policy sets? Three ceilings side by
+    side (the closest policy, the best single linear reward, the per-cycle linear ceiling) and where each given
+    reward (linear weights or a situational model) lands."""
     if feature_set is not None:
         _feature_set(feature_set, "--feature-set")
     if out:
@@ -1197,12 +1254,18 @@ def diagnose_cmd(
         known = [b.feature_set for b in bufs if b.feature_set in FEATURE_SETS] or [FeatureConfig().set]
         feature_set = max(known, key=list(FEATURE_SETS).index)
     with progress_bar(iterations * restarts, "search") as cb:
-        r = diagnose(bufs, ws, iterations, seed, cb, feature_set, restarts)
-    c = r["linear_ceiling"]
+        r = diagnose(bufs, ws, iterations, seed, cb, feature_set, restarts, per_cycle)
+    c, pc = r["linear_ceiling"], r["per_cycle_ceiling"]
     typer.echo(
         f"{r['cycles']} cycles; mean distance to the human [m]: best policy in the sets "
         f"{r['best_policy_distance']:.3f}; best linear reward found {c['fit_distance']:.3f} on the cycles it "
         f"was fitted to, {c['held_out_distance']:.3f} on the others"
+        + (
+            f"; per-cycle linear ceiling {pc['distance']:.3f} on {pc['cycles']} cycles ({pc['capped']} beyond "
+            f"{pc['candidates']} candidates)"
+            if pc
+            else ""
+        )
     )
     for n, d in r["optimal_distance"].items():
         gaps = describe_gaps(r["features"], n)

@@ -6,9 +6,10 @@ Subpackages, lowest layer first (each imports only from the layers below it):
   the packed upload) and ``config`` (typed, validated TOML configuration);
 - ``world``: the road world in NumPy (scenarios, odometry, feature maps, generators, the synthetic driver,
   CommonRoad import, the vehicle model); no Warp;
+- ``rewards``: reward models (a situational model's network, its file, the weights of a drive's cycles); no Warp;
 - ``kernels``: Warp kernels and functions only;
 - ``planner_warp``: the planner (buffers, launches, CUDA graphs), its NumPy reference, closed-loop MPC;
-- ``irl``: replay buffers, path-integral MaxEnt IRL, training, evaluation, diagnosis;
+- ``irl``: replay buffers, path-integral MaxEnt IRL (linear and situational), training, evaluation, diagnosis;
 - ``viz``: videos of runs, Rerun recordings, HTML reports;
 - ``experiments``: the demo, planted weights, NGSIM train / test;
 - ``benchmarks``: ``drive-irl bench``;

@@ -546,9 +546,21 @@ def load_weights(path: str | Path) -> Weights:
     """Read ``[weights]`` (and the optional ``[normalization]``) from a TOML file; the names it lists choose
     its feature set."""
     data = read_toml(path)
+    if "model" in data:
+        raise ConfigError(
+            "is a situational reward model ([model]); this reader takes linear weights only "
+            "(drive_irl.rewards.situational.load_reward reads both)",
+            path,
+        )
     unknown = sorted(set(data) - {"weights", "normalization"})
     if unknown:
         raise ConfigError(f"unknown section(s) {', '.join(unknown)}; allowed: weights, normalization", path)
+    return weights_from_tables(data, path)
+
+
+def weights_from_tables(data: dict, path: str | Path) -> Weights:
+    """The :class:`Weights` of a parsed TOML file's ``[weights]`` and optional ``[normalization]`` tables (of a
+    weights file or a model file's base reward)."""
     if "weights" not in data:
         raise ConfigError("missing table [weights]", path)
     theta, feature_set = _weights_table(data["weights"], path, "weights")

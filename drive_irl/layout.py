@@ -133,6 +133,57 @@ def feature_table() -> str:
     return "\n".join(rows) + "\n"
 
 
+@dataclass(frozen=True)
+class Context:
+    """One entry of a cycle's context: what the car knows at the cycle's start (its own state and past, the road
+    ahead, the signals and the cars around it; nothing of the human's future), the input of a situational reward
+    model (rewards/situational.py). Stored raw, in ``unit``, in replay buffers (``cycles/context``); ``scale`` is its
+    typical magnitude (the plots' unit; the models standardise by statistics of their training cars)."""
+
+    name: str
+    unit: str
+    scale: float
+    doc: str
+
+
+CONTEXT_REACH_M = 100.0
+"""[m] how far ahead a stop line or a car ahead counts; beyond it (or where there is none) the entry reads this"""
+CONTEXT_BESIDE_M = 30.0
+"""[m] how far along a car beside counts; beyond it (or where there is none) ``beside_gap`` reads this"""
+CONTEXT_AHEAD_M = 50.0
+"""[m] the stretch of road ahead ``target_ahead`` and ``curve_ahead`` look at, along the lanes' direction"""
+
+CONTEXTS: tuple[Context, ...] = (
+    Context("speed", "m/s", 10.0, "own speed v at the cycle's start"),
+    Context("acceleration", "m/s^2", 2.0, "own longitudinal acceleration at the cycle's start"),
+    Context("speed_trend", "m/s", 3.0, "v now minus v 2 s before (since the drive began, where shorter)"),
+    Context("acceleration_trend", "m/s^2", 1.0, "a now minus a 1 s before: easing off - or pressing on +"),
+    Context("lateral_speed", "m/s", 0.5, "v sin(yaw - lane direction): drifting or changing lanes, left +"),
+    Context("speed_limit", "m/s", 10.0, "the speed-limit map at the car's position"),
+    Context("target_ahead", "m/s", 10.0, "the lowest target speed (limit lowered in curves) over 50 m of road ahead"),
+    Context("curve_ahead", "1", 1.0, "the largest |curve map| (curvature x curve_radius_m) over 50 m of road ahead"),
+    Context("lane_offset", "1", 1.0, "the lane-offset map at the car (half lane widths from the centreline, left +)"),
+    Context("stop_distance", "m", 50.0, "distance ahead to the nearest stop line red now (recorded or inferred)"),
+    Context("lead_gap", "m", 50.0, "bumper gap to the nearest car ahead in the car's corridor"),
+    Context("lead_closing", "m/s", 5.0, "own speed minus the car ahead's (0 where there is none)"),
+    Context("lead_trend", "m/s", 3.0, "the car ahead's speed now minus 1 s before: pulling away + or braking -"),
+    Context("beside_gap", "m", 30.0, "smallest bumper gap along to a car in a lane beside (2 to 6 m across)"),
+)  # end of CONTEXTS
+
+CONTEXT_NAMES: tuple[str, ...] = tuple(c.name for c in CONTEXTS)
+X: int = len(CONTEXTS)
+"""number of context entries"""
+CONTEXT_INDEX: dict[str, int] = {name: i for i, name in enumerate(CONTEXT_NAMES)}
+
+
+def context_table() -> str:
+    """The Markdown table of every context entry (docs/features.md holds it; a test checks that it is current)."""
+    rows = ["| # | name | unit | scale | what the car knows at the cycle's start |", "|---|---|---|---|---|"]
+    for i, c in enumerate(CONTEXTS):
+        rows.append(f"| {i} | `{c.name}` | {c.unit} | {c.scale:g} | {c.doc} |")
+    return "\n".join(rows) + "\n"
+
+
 # Channels of the interleaved feature map: one bilinear lookup reads all of them (float16 texels; on the device
 # padded to TEXEL_WORDS 8-byte words, so that a texel is read in a few wide loads).
 MAP_CHANNELS: tuple[str, ...] = (

@@ -30,9 +30,11 @@ from drive_irl.config import random_weights as make_random
 from drive_irl.errors import InputError
 from drive_irl.irl.diagnose import describe_gaps, diagnose
 from drive_irl.irl.evaluate import bootstrap_reduction, evaluate, summarize, write_per_cycle
-from drive_irl.irl.plots import evaluation_figures, training_figure
+from drive_irl.irl.plots import evaluation_figures, situational_figures, training_figure
 from drive_irl.irl.record import InputCache, record, rerecorder
+from drive_irl.irl.situational import SituationalConfig
 from drive_irl.irl.train import chosen_line, train
+from drive_irl.rewards.situational import is_situational, load_reward
 from drive_irl.viz.report import (
     along_across,
     contacts,
@@ -261,6 +263,14 @@ def run_demo(
             learned[f"irl_{init_name}"] = res.weights
             summary["training"][kind][f"irl_{init_name}"] = training_summary(res, stats)
             log(f"[{kind}] IRL({init_name}): {training_line(res, stats)}")
+        # a situational model over IRL(expert): each cycle its own weights from its context
+        sit, n_rec = fit_situational_on(
+            [train_sc], None, learned["irl_expert"], cfg, device, kdir / "sit_expert", SituationalConfig(),
+            {"stride": st.stride, "max_cycles": st.max_cycles, "overwrite": True, "inputs": inputs},
+        )  # fmt: skip
+        learned["sit_expert"] = sit.model
+        summary["training"][kind]["sit_expert"] = situational_summary(sit, n_rec)
+        log(f"[{kind}] situational(expert): {situational_line(sit)}")
         weights = {**inits, **learned}
         # What a linear reward could reach at best on these policy sets (irl/diagnose.py)
         dg = diagnose(bufs, weights, iterations=300, seed=st.seed, feature_set=cfg.features.set)
@@ -270,9 +280,10 @@ def run_demo(
         summary["segments"][kind] = summarize(results)
         summary["segments"][kind]["random_seeds"] = random_spread(summary["segments"][kind], st.random_seeds, results)
         figs = evaluation_figures(results, weights, kdir)
+        figs += situational_figures([(test_sc, None)], cfg, weights, kdir, st.stride, st.eval_cycles)
         write_per_cycle(kdir / "per_cycle.csv", results)
         for n, w in weights.items():
-            (kdir / f"weights_{n}.toml").write_text(w.to_toml())
+            (kdir / reward_file(n, w)).write_text(w.to_toml())
         s = summary["segments"][kind]
         report += [
             f"## {kind}",
@@ -310,6 +321,14 @@ def run_demo(
             if gaps:
                 report.append(f"- {n}'s optimal policy against the closest, the features that part most: {gaps}")
         for n, tr in summary["training"][kind].items():
+            if n.startswith("sit_"):
+                tv = tr["train_od_m"] + tr["val_od_m"]
+                report.append(
+                    f"- {n} training (a situational model over irl_{n[4:]}): epoch {tr['chosen_epoch']} of "
+                    f"{tr['epochs']} kept ({tr['stop_reason']}); optimal policy on the recorded sets {tv[0]:.3f} -> "
+                    f"{tv[1]:.3f} m (training cycles), {tv[2]:.3f} -> {tv[3]:.3f} m (held-out cycles)"
+                )
+                continue
             report.append(
                 f"- {n} training: mean |EVD| {-100 * tr['evd_abs_reduction']:+.0f} % (signed EVD "
                 f"{-100 * tr['evd_reduction']:+.0f} %), ED "
@@ -361,10 +380,12 @@ def run_transfer(
     max_cycles: int | None = None,
     log: Callable[[str], None] = print,
     validation_sets: list[Scenario] | None = None,
+    situational: SituationalConfig | None = None,
 ) -> dict:
     """Record on the training scenarios under each initial reward, train IRL(init) per init (the epoch chosen on
-    the validation scenarios' cars, or on held-out training cars without them), and test every reward function
-    (the inits, their IRL versions and ``extra``) on the held-out scenarios."""
+    the validation scenarios' cars, or on held-out training cars without them), with ``situational`` a
+    situational model over each IRL(init) (sit_INIT, :func:`fit_situational_on`), and test every reward function
+    (the inits, their IRL versions, the models and ``extra``) on the held-out scenarios."""
     from drive_irl.config import load_weights as _lw
 
     out.mkdir(parents=True, exist_ok=True)
@@ -409,6 +430,15 @@ def run_transfer(
         learned[f"irl_{name}"] = res.weights
         training[f"irl_{name}"] = training_summary(res, stats)
         log(f"IRL({name}): {training_line(res, stats)}")
+        if situational is not None:
+            t1 = time.perf_counter()
+            sit, n_rec = fit_situational_on(
+                train_sets, validation_sets, res.weights, cfg, device, out / f"sit_{name}", situational, kw, train_cfg
+            )
+            seconds["situational"] = seconds.get("situational", 0.0) + time.perf_counter() - t1
+            learned[f"sit_{name}"] = sit.model
+            training[f"sit_{name}"] = situational_summary(sit, n_rec)
+            log(f"situational({name}): {situational_line(sit)}")
     weights = {**inits, **(extra or {}), **learned}
     t0 = time.perf_counter()
     results = evaluate(
@@ -428,12 +458,65 @@ def run_transfer(
         "seconds": {k: round(v, 3) for k, v in seconds.items()},
     }
     figs = evaluation_figures(results, weights, out)
+    figs += situational_figures([(sc, None) for sc in test_sets], cfg, weights, out, stride, max_cycles)
     write_per_cycle(out / "per_cycle.csv", results)
     for n, w in weights.items():
-        (out / f"weights_{n}.toml").write_text(w.to_toml())
+        (out / reward_file(n, w)).write_text(w.to_toml())
     _write(out / "summary.json", json.dumps(summary, indent=2))
     write_report(out, evaluation_markdown(test, figs, f"drive-irl: test drives of {out.name}"))
     return summary
+
+
+def reward_file(name: str, w) -> str:
+    """The file an experiment writes a reward to: model_NAME.toml for a situational model (``w`` one, or True),
+    weights_NAME.toml for linear weights."""
+    return f"model_{name}.toml" if w is True or is_situational(w) else f"weights_{name}.toml"
+
+
+def fit_situational_on(train_sets, validation_sets, base, cfg, device, out: Path, scfg, kw: dict, train_cfg=None):
+    """A situational model over the linear weights ``base``: the training (and validation) scenarios recorded
+    under ``base`` into ``out`` (the policy sets its planner proposes, with each cycle's context), the model
+    trained on them (validation: the validation scenarios' cars, else cars held out of training), its history and
+    figure beside it. Returns (irl.situational.SituationalResult, cycles recorded)."""
+    from drive_irl.irl.plots import situational_figure
+    from drive_irl.irl.situational import fit_situational, write_history
+    from drive_irl.rewards.situational import write_model
+
+    out.mkdir(parents=True, exist_ok=True)
+    bufs, val = [], None
+    st = record([(sc, None) for sc in train_sets], cfg, base, str(out / "buffer.h5"), device, **kw, into=bufs)
+    if validation_sets:
+        val = []
+        record([(sc, None) for sc in validation_sets], cfg, base, str(out / "validation.h5"), device, **kw, into=val)
+    vf = (train_cfg or TrainConfig()).val_fraction
+    res = fit_situational(bufs, base, val, scfg, vf, name=out.name)
+    write_model(res.model, out / "model.toml")
+    write_history(out / "history.csv", res.history)
+    situational_figure(res.history, out / "training.png", f"situational model over {base.name or 'IRL'}")
+    return res, st.cycles
+
+
+def situational_summary(res, cycles: int) -> dict:
+    """What summary.json keeps of a situational training (res: irl.situational.SituationalResult)."""
+    h0, hc = res.history[0], res.history[res.chosen_epoch]
+    return {
+        "chosen_epoch": res.chosen_epoch,
+        "epochs": len(res.history) - 1,
+        "stop_reason": res.stop_reason,
+        "cycles_recorded": int(cycles),
+        "train_od_m": [h0["train_od"], hc["train_od"]],
+        "val_od_m": [h0["val_od"], hc["val_od"]],
+        "mean_abs_modulation": hc["mean_abs_h"],
+    }
+
+
+def situational_line(res) -> str:
+    h0, hc = res.history[0], res.history[res.chosen_epoch]
+    return (
+        f"epoch {res.chosen_epoch} of {len(res.history) - 1} ({res.stop_reason}); optimal policy on the recorded sets: "
+        f"training cars {h0['train_od']:.3f} -> {hc['train_od']:.3f} m, validation cars {h0['val_od']:.3f} -> "
+        f"{hc['val_od']:.3f} m"
+    )
 
 
 def planted_scenarios(
@@ -519,9 +602,11 @@ def run_dataset(
     log: Callable[[str], None] = print,
     train_cfg: TrainConfig | None = None,
     random_seeds: tuple[int, ...] = (7, 8, 9, 10, 11),
+    situational: SituationalConfig | None = SituationalConfig(),
 ) -> dict:
     """Real drivers from a dataset manifest (experiments.dataset): per location, record on its train split, choose
-    the epoch on its validation split, report on its test split; then every cross-location entry whose training
+    the epoch on its validation split (with ``situational``, a situational model over each learned linear reward
+    too, its epoch chosen there as well), report on its test split; then every cross-location entry whose training
     location ran (its learned weights on another location's files). Writes out/LOCATION/... and out/summary.json."""
     from drive_irl.experiments.dataset import scenarios as dataset_scenarios
 
@@ -556,11 +641,12 @@ def run_dataset(
             max_cycles=max_cycles,
             log=lambda m, loc=loc: log(f"{loc}: {m}"),
             validation_sets=splits.get("validation"),
+            situational=situational,
         )
         summary["locations"][loc] = s
         log(f"{loc}: " + ", ".join(f"{k} {v:.0f} s" for k, v in s["seconds"].items()))
         names = [n for n in s["test"]["reward_functions"] if n not in s["test"]["baselines"]]
-        learned[loc] = {n: load_weights(out / loc / f"weights_{n}.toml") for n in names}
+        learned[loc] = {n: load_reward(out / loc / reward_file(n, n.startswith("sit_"))) for n in names}
     for name, c in manifest.cross.items():
         if c["train"] not in learned:
             continue

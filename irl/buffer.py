@@ -17,7 +17,7 @@ import queue
 import tempfile
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
@@ -25,14 +25,15 @@ import numpy as np
 
 from drive_irl import __version__
 from drive_irl.errors import InputError
-from drive_irl.layout import FEATURE_NAMES, N_STATE, K
+from drive_irl.layout import CONTEXT_NAMES, FEATURE_NAMES, N_STATE, K, X
 
 SCHEMA = "drive-irl-replay-buffer"
-SCHEMA_VERSION = 4
-READABLE_VERSIONS = (4,)
+SCHEMA_VERSION = 5
+READABLE_VERSIONS = (4, 5)
+"""version 4: no cycle contexts (read with ``context`` NaN: linear training reads it, situational refuses it)"""
 OLD_VERSIONS = {1: "the 12 base features", 2: "the 12 base features", 3: "19 features and no padded chunks"}
 """what the buffers of older versions hold (refused with a one-line error)"""
-RESUME_KEYS = ("recording_weights", "config", "stride", "max_cycles")
+RESUME_KEYS = ("recording_weights", "recording_model", "config", "stride", "max_cycles")
 """attributes a resumed recording must share with the first run"""
 CHUNK_POLICIES = 1024
 CHUNK_POLICIES_MAX = 4096
@@ -64,7 +65,10 @@ CYCLE_SETS = {
     "source": (np.int32, ()),
     "best_distance": (np.float32, ()),
     "fallback": (np.bool_, ()),
+    "context": (np.float32, (X,)),
 }
+NO_CONTEXT = np.full(X, np.nan, dtype=np.float32)
+"""the context of a cycle recorded without one (a version 4 buffer)"""
 
 
 @dataclass
@@ -79,6 +83,7 @@ class CycleRecord:
     source: int
     best_distance: float  # time-averaged [m]
     fallback: bool = False
+    context: np.ndarray = field(default_factory=lambda: NO_CONTEXT.copy())  # (X,) float32 (drive_irl.layout.CONTEXTS)
 
 
 def policy_chunk(budget: int) -> int:
@@ -198,6 +203,7 @@ class BufferWriter:
             f.attrs["schema"] = SCHEMA
             f.attrs["schema_version"] = SCHEMA_VERSION
             f.attrs["feature_names"] = json.dumps(list(FEATURE_NAMES))
+            f.attrs["context_names"] = json.dumps(list(CONTEXT_NAMES))
             f.attrs["tool_version"] = __version__
             for k, v in attrs.items():
                 f.attrs[k] = v
@@ -305,6 +311,7 @@ class BufferWriter:
             "source": [r.source for r in recs],
             "best_distance": [r.best_distance for r in recs],
             "fallback": [r.fallback for r in recs],
+            "context": np.stack([r.context for r in recs]),
         }
         for name, v in vals.items():
             pad = PAD_SOURCE if name == "source" else 0
@@ -369,6 +376,7 @@ def _record_of(b: Buffer, c: int) -> CycleRecord:
         int(b.source[c]),
         float(b.best_distance[c]),
         bool(b.fallback[c]),
+        b.context[c],
     )
 
 
@@ -458,6 +466,12 @@ def check_schema(f: h5py.File, path: Path) -> None:
     names = json.loads(f.attrs.get("feature_names", "[]"))
     if list(names) != list(FEATURE_NAMES):
         raise InputError(f"its feature names {names} differ from this tool's {list(FEATURE_NAMES)}", path)
+    if v >= 5 and json.loads(f.attrs.get("context_names", "[]")) != list(CONTEXT_NAMES):
+        raise InputError(
+            f"its context names {f.attrs.get('context_names')} differ from this tool's {list(CONTEXT_NAMES)}; "
+            "record the buffer again",
+            path,
+        )
 
 
 @dataclass
@@ -481,6 +495,11 @@ class Buffer:
     fallback: np.ndarray
     attrs: dict
     sources: list
+    context: np.ndarray = None  # (C, X) float32 raw contexts (NaN rows: recorded without, version 4)
+
+    def __post_init__(self):
+        if self.context is None:
+            self.context = np.tile(NO_CONTEXT, (len(self.offset), 1))
 
     @property
     def n_cycles(self) -> int:
@@ -513,6 +532,10 @@ class Buffer:
                 self.demo_index[self.demo_offset[c] : self.demo_offset[c] + self.demo_count[c]],
             )
 
+    def valid_contexts(self) -> np.ndarray:
+        """(n, X) the contexts of the cycles :meth:`valid_cycles` yields, in its order."""
+        return self.context[self.count > 0]
+
     def cycle_cars(self) -> list[str]:
         """Per cycle with at least one policy (the order of valid_cycles): its car, "scenario/demonstration"."""
         keys = [f"{s['scenario']}/{s['demo']}" for s in self.sources]
@@ -541,6 +564,7 @@ def buffer_of(path: Path, attrs: dict, sources: list, recs: list[CycleRecord]) -
         "source": [r.source for r in recs],
         "best_distance": [r.best_distance for r in recs],
         "fallback": [r.fallback for r in recs],
+        "context": [r.context for r in recs] if recs else np.zeros((0, X)),
     }
     out.update({name: np.asarray(vals[name], dtype=dt).reshape(-1, *sh) for name, (dt, sh) in CYCLE_SETS.items()})
     return Buffer(Path(path), attrs=attrs, sources=sources, **out)
@@ -567,7 +591,12 @@ def read_buffer(path: str | Path) -> Buffer:
             except KeyError as e:
                 raise InputError(f"damaged or incomplete buffer: attribute {e} is missing", p) from None
             out = {name: _read(f, f"policies/{name}", npol, p) for name in POLICY_SETS}
-            out.update({name: _read(f, f"cycles/{name}", nc, p) for name in CYCLE_SETS})
+            v4 = int(f.attrs.get("schema_version", -1)) == 4
+            out.update(
+                {name: _read(f, f"cycles/{name}", nc, p) for name in CYCLE_SETS if not (v4 and name == "context")}
+            )
+            if v4:
+                out["context"] = np.tile(NO_CONTEXT, (nc, 1))
             out["demo_index"] = _read(f, "demos/index", nd, p)
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
             sources = json.loads(attrs.get("sources", "[]"))
@@ -630,6 +659,7 @@ def _read_shards(p: Path, shards: list[dict]) -> Buffer:
         source=np.concatenate([b.source + o for b, o in zip(parts, src, strict=True)]).astype(first.source.dtype),
         best_distance=cat("best_distance"),
         fallback=cat("fallback"),
+        context=cat("context"),
         attrs={**first.attrs, "n_cycles": sum(b.n_cycles for b in parts)},
         sources=[s_ for b in parts for s_ in b.sources],
     )
@@ -685,6 +715,10 @@ def _validate(b: Buffer, p: Path) -> None:
     D = len(b.demo_index)
     if np.any(b.demo_offset < 0) or np.any(b.demo_count < 0) or np.any(b.demo_offset + b.demo_count > D):
         raise InputError("inconsistent buffer: demonstration offsets run past the index", p)
+    if b.context.shape != (b.n_cycles, X):
+        raise InputError(f"damaged buffer: cycles/context has shape {b.context.shape}, expected ({b.n_cycles}, {X})", p)
+    if np.any(np.isinf(b.context)) or np.any(np.isnan(b.context).any(axis=1) & ~np.isnan(b.context).all(axis=1)):
+        raise InputError("non-finite values in context", p)
     for name in ("features", "distance", "value", "start_state", "t", "best_distance"):
         if not np.all(np.isfinite(getattr(b, name))):
             raise InputError(f"non-finite values in {name}", p)

@@ -16,6 +16,8 @@ from drive_irl.config import Config, Weights
 from drive_irl.irl.record import PlannerPool, side_planners, start_from_odometry
 from drive_irl.planner_warp.mpc import drive_closed_loop, summarize
 from drive_irl.planner_warp.planner import Planner
+from drive_irl.rewards.situational import closed_loop_weights, is_situational
+from drive_irl.world.context import ContextBuilder
 from drive_irl.world.maps import RoadMap
 from drive_irl.world.scenario import Demonstration, Scenario
 from drive_irl.world.signals import SignalEvidence
@@ -50,7 +52,7 @@ def drive_against_human(
     planner: Planner,
     fmap: RoadMap,
     cfg: Config,
-    weights: np.ndarray,
+    weights,
     signals: SignalEvidence | None,
     max_cycles: int | None = None,
 ) -> dict:
@@ -164,7 +166,12 @@ def drive_all(
         return {"reward": name, **drive_against_human(sc, demo, p, fmap, cfg, w, signals, max_cycles)}
 
     with PlannerPool(planners, "closed-loop") as pool:
-        futures = [[pool.submit(drive, d, n, w.as_array()) for n, w in weights.items()] for d in demos]
+        builder = None
+        if any(is_situational(w) for w in weights.values()):
+            builder = ContextBuilder(sc, cfg, fmap, signals)
+        futures = [
+            [pool.submit(drive, d, n, closed_loop_weights(w, builder, d.id)) for n, w in weights.items()] for d in demos
+        ]
         for demo_futures in futures:
             yield [f.result() for f in demo_futures]
 

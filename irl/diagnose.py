@@ -24,7 +24,8 @@ import numpy as np
 
 from drive_irl.config import Weights, set_mask
 from drive_irl.errors import InputError
-from drive_irl.layout import FEATURE_NAMES, K
+from drive_irl.layout import FEATURE_NAMES, K, X
+from drive_irl.rewards.situational import is_situational
 
 from .buffer import Buffer
 
@@ -33,12 +34,15 @@ class PolicySets:
     """Every cycle's policies of some buffers, padded to one (C, n_max) array; padding never wins."""
 
     def __init__(self, buffers: list[Buffer]):
-        feats, dists = [], []
+        feats, dists, ctx = [], [], []
         for b in buffers:
             h = b.horizon_s
             for f, d, _ in b.valid_cycles():
                 feats.append(f.astype(np.float64))
                 dists.append(d.astype(np.float64) / h)
+            ctx.append(b.valid_contexts())
+        self.ctx = np.concatenate(ctx) if ctx else np.zeros((0, X), np.float32)
+        """(C, X) each cycle's context (NaN rows: recorded without)"""
         if not feats:
             raise InputError("the buffers hold no cycle with a valid policy")
         n_max = max(len(d) for d in dists)
@@ -57,8 +61,47 @@ class PolicySets:
         return np.argmin(np.where(self.pad[rows], np.inf, score), axis=1)
 
     def optimal(self, theta: np.ndarray, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
-        """Each cycle's best-valued policy under theta."""
+        """Each cycle's best-valued policy under theta ((K,), or (cycles, K): each cycle its own)."""
+        if theta.ndim == 2:
+            return self.least(np.einsum("cnk,ck->cn", self.f[rows], theta), rows)
         return self.least(self.f[rows] @ theta, rows)
+
+    def reward_optimal(self, w) -> np.ndarray:
+        """Each cycle's best-valued policy under linear weights or a situational model (its cycles' contexts)."""
+        if is_situational(w):
+            if np.isnan(self.ctx).any():
+                raise InputError("the buffers hold cycles recorded without contexts; a situational model needs them")
+            return self.optimal(w.thetas(self.ctx).astype(np.float64))
+        return self.optimal(w.as_array().astype(np.float64))
+
+    def per_cycle_ceiling(self, feature_set: str, cycles: np.ndarray, candidates: int = 64) -> dict:
+        """The per-cycle linear ceiling on ``cycles``: in each, the closest policy to the human that some theta >= 0
+        over the feature set makes optimal (a linear program per candidate, closest first: theta . (f_i - f_j) <= 0
+        for every policy j, sum theta = 1), at most ``candidates`` tried (beyond: the distance of the last
+        candidate tried, a bound from below, counted in ``capped``)."""
+        from scipy.optimize import linprog
+
+        idx = np.flatnonzero(set_mask(feature_set))
+        dist, tried, capped = [], 0, 0
+        for c in cycles:
+            ok = ~self.pad[c]
+            f, d = self.f[c][ok][:, idx], self.d[c][ok]
+            got = None
+            for i in np.argsort(d, kind="stable")[:candidates]:
+                tried += 1
+                r = linprog(
+                    np.zeros(len(idx)), A_ub=f[i] - f, b_ub=np.zeros(len(f)), A_eq=np.ones((1, len(idx))), b_eq=[1.0],
+                    bounds=(0, None), method="highs",
+                )  # fmt: skip
+                if r.status == 0:
+                    got = float(d[i])
+                    break
+            if got is None:
+                capped += 1
+                got = float(d[np.argsort(d, kind="stable")[min(candidates, len(d)) - 1]])
+            dist.append(got)
+        return {"cycles": int(len(cycles)), "distance": float(np.mean(dist)) if dist else float("nan"),
+                "linear_programs": tried, "capped": capped, "candidates": candidates}  # fmt: skip
 
     def optimal_distance(self, theta: np.ndarray, rows: np.ndarray | slice = slice(None)) -> float:
         """Mean distance [m] of each cycle's best-valued policy under theta."""
@@ -152,7 +195,11 @@ def diagnose(
     progress: Callable[[int, int], None] | None = None,
     feature_set: str = "style",
     restarts: int = 1,
+    per_cycle: int = 0,
 ) -> dict:
+    """The figures of the module's docstring; ``weights`` may hold situational models (scored with each cycle's
+    own weights). ``per_cycle``: the per-cycle linear ceiling (PolicySets.per_cycle_ceiling) on that many
+    cycles spread evenly over the buffers (0: not computed)."""
     ps = PolicySets(buffers)
     ws = dict(weights)
     for i, b in enumerate(buffers):
@@ -174,7 +221,8 @@ def diagnose(
     )
     named = lambda v: dict(zip(FEATURE_NAMES, (float(x) for x in v), strict=True))  # noqa: E731
     set_mean, set_spread = ps.set_features()
-    best = {n: ps.optimal(w.as_array().astype(np.float64)) for n, w in ws.items()}
+    best = {n: ps.reward_optimal(w) for n, w in ws.items()}
+    every = max(1, ps.n // max(per_cycle, 1)) if per_cycle else 0
     return {
         "cycles": ps.n,
         "best_policy_distance": ps.best_distance(),
@@ -196,4 +244,7 @@ def diagnose(
             "seed": seed,
             "feature_set": feature_set,
         },
+        "per_cycle_ceiling": ps.per_cycle_ceiling(feature_set, np.arange(0, ps.n, every)[:per_cycle])
+        if per_cycle
+        else None,
     }

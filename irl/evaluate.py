@@ -11,6 +11,7 @@ import numpy as np
 from drive_irl.config import Config, Weights
 from drive_irl.planner_warp.frames import FrameLog
 from drive_irl.planner_warp.mpc import execute
+from drive_irl.rewards.situational import context_builders, drive_thetas
 from drive_irl.world.odometry import Odometry
 from drive_irl.world.scenario import Scenario
 from drive_irl.world.traffic import hits
@@ -74,8 +75,8 @@ def evaluate(
     # (they share the cycle's start and vehicle inputs), scenario after scenario, so a batch holds cycles of
     # several reward functions and scenarios.
     names = list(weights)
-    arrays = {name: w.as_array() for name, w in weights.items()}
-    group_items, stream, meta = [], [], []
+    builder = context_builders(cfg)
+    group_items, meta = [], []
     for g, (sc, demos) in enumerate(groups):
         items = [(d, float(t), c) for d, times in demos for c, t in enumerate(times)]
         group_items.append(items)
@@ -84,15 +85,26 @@ def evaluate(
             where["demonstration"] += [d.id] * len(times)
             where["cycle"] += list(range(len(times)))
             where["t"] += [float(t) for t in times]
-        stream += [(*it, arrays[name]) for it in items for name in names]
         meta += [(g, name, k) for k in range(len(items)) for name in names]
+
+    def stream():
+        """Every cycle under every reward in turn, a demonstration at a time: each reward's weights of its cycles
+        (theta_0, or a situational model's theta_c from the cycle's context), computed as the playback asks for
+        them (on the host while the device plans the cycles before)."""
+        for sc, demos in groups:
+            for d, times in demos:
+                th = {name: drive_thetas(w, builder, sc, d.odometry, times, d.id) for name, w in weights.items()}
+                for c, t in enumerate(times):
+                    for name in names:
+                        yield (d, float(t), c, th[name][c])
+
     closest = [np.full(len(items), np.inf) for items in group_items]
     # the optimal policies are checked for contact where vehicles are uploaded
     among = [bool(sc.vehicles) and cfg.traffic.max_vehicles > 0 for sc, _ in groups]
-    pb = Playback([sc for sc, _ in groups], cfg, device, batch, inputs) if stream else None
+    pb = Playback([sc for sc, _ in groups], cfg, device, batch, inputs) if meta else None
     # executing the optimal policy needs its actions alone; a figure of the cycles needs every policy's path
     want = {"trajectories": True} if frames is not None else {"selected": True}
-    cycles = pb.cycles(stream, **want) if pb else iter(())
+    cycles = pb.cycles(stream(), **want) if pb else iter(())
     interrupted = False
     try:
         for (g, name, k), cyc in zip(meta, cycles, strict=True):
@@ -320,6 +332,8 @@ def summarize(results: dict[str, dict[str, np.ndarray]], pairs: dict[str, str] |
             rf[name]["mean_expected_expert_value"] = float(r["expected_expert_value"].mean())
     if pairs is None:
         pairs = {n: n[4:] for n in results if n.startswith("irl_") and n[4:] in results}
+        # a situational model (sit_X) against the linear IRL result it modulates (irl_X)
+        pairs |= {n: f"irl_{n[4:]}" for n in results if n.startswith("sit_") and f"irl_{n[4:]}" in results}
     red = {}
     for a, b in pairs.items():
         ma, mb = rf[a]["mean_optimal_distance"], rf[b]["mean_optimal_distance"]

@@ -61,7 +61,8 @@ def cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str, 
     magnitude);  ED_c = sum_pi p(pi) d(pi); ``od``: the distance of the cycle's optimal policy (the largest
     value; ties: the first).
     Every cycle of the batch must hold at least one demonstration (demo_cycle sorted). ``metrics=False``: only
-    E_p[f] and m_c (what the gradient needs)."""
+    E_p[f] and m_c (what the gradient needs). ``theta`` (K,) for every cycle, or (C, K): each cycle its own
+    weights (a situational reward, method.md section 9)."""
     return _cycle_stats(theta, b, metrics)
 
 
@@ -110,7 +111,10 @@ def _cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str,
         # batched matrix products, exponentials in place. A padded policy has logit -inf: weight exactly 0.
         n = fb.shape[2] if fb is not None else int(counts[0])
         f3 = None if fb is not None else feats.reshape(n_cyc, n, -1)
-        logits = f3 @ -th if fb is None else -th @ fb
+        if th.ndim == 2:  # weights per cycle
+            logits = np.einsum("cnk,ck->cn", f3, -th) if fb is None else np.einsum("ck,ckn->cn", -th, fb)
+        else:
+            logits = f3 @ -th if fb is None else -th @ fb
         if fb is not None and np.any(counts != n):
             logits[np.arange(n)[None, :] >= counts[:, None]] = -np.inf
         z = logits.copy() if metrics else logits
@@ -131,14 +135,18 @@ def _cycle_stats(theta: np.ndarray, b: Batch, metrics: bool = True) -> dict[str,
         demo_at = b.demo_cycle * n + (b.demo_rows - b.starts[b.demo_cycle])
         ll = np.add.reduceat(logits.reshape(-1)[demo_at], d_starts) - m * log_z
     else:
-        logits = -(feats @ th)
+        if th.ndim == 2:
+            logits = -np.einsum("pk,pk->p", feats, th[np.repeat(np.arange(n_cyc), counts)])
+        else:
+            logits = -(feats @ th)
         p, log_z = segment_softmax(logits, b.starts)
         e_f = np.add.reduceat(p[:, None] * feats, b.starts, axis=0)
         ed = np.add.reduceat(p * b.distance, b.starts)
         ll = np.add.reduceat(logits[b.demo_rows], d_starts) - m * log_z
         od = b.distance[segment_argmax(logits, b.starts)]
     f_d = np.add.reduceat(feats[b.demo_rows], d_starts, axis=0) / m[:, None]
-    evd = -(e_f @ th) + f_d @ th  # E_p[V] - mean V(demonstrations), V = -theta . f
+    # E_p[V] - mean V(demonstrations), V = -theta . f
+    evd = -(e_f @ th) + f_d @ th if th.ndim == 1 else np.einsum("ck,ck->c", f_d - e_f, th)
     return {"e_f": e_f, "f_d": f_d, "m": m, "ll": ll, "evd": evd, "evd_abs": np.abs(evd), "ed": ed, "od": od}
 
 

@@ -130,3 +130,75 @@ def evaluation_figures(results: dict, weights: dict[str, Weights], out_dir: Path
         ax.set_ylabel("expected value under the expert reward")
         _finish(fig, ax, out_dir / f"{prefix}value_vs_distance.png", files)
     return files
+
+
+def situational_figure(history: list[dict], path: str | Path, title: str = "situational model") -> None:
+    """A situational model's training: the optimal policy's distance on the recorded sets (training and
+    validation cars) and the mean log-likelihood per demonstration, over epochs."""
+    ep = [h["epoch"] for h in history]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, key, label in ((axes[0], "od", "optimal policy to the human [m]"), (axes[1], "ll", "log-likelihood")):
+        ax.plot(ep, [h[f"train_{key}"] for h in history], label="training cars", color="tab:blue")
+        if any(np.isfinite(h[f"val_{key}"]) for h in history):
+            ax.plot(ep, [h[f"val_{key}"] for h in history], label="validation cars", color="tab:orange", ls="--")
+        ax.set_xlabel("epoch (0: the linear weights it modulates)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend()
+    axes[0].set_ylim(bottom=0.0)
+    fig.suptitle(title)
+    fig.tight_layout()
+    save(fig, path)
+
+
+def situational_figures(jobs, cfg, weights: dict, out_dir: Path, stride: int = 1, max_cycles=None) -> list[Path]:
+    """For every situational model among ``weights``: how its weights move over the first demonstration of the
+    first job (weights_over_drive_NAME.png, :func:`weights_over_drive_figure`). Returns the files written."""
+    from drive_irl.irl.record import playback_plan
+    from drive_irl.rewards.situational import is_situational
+    from drive_irl.world.context import ContextBuilder
+
+    models = {n: w for n, w in weights.items() if is_situational(w)}
+    if not models or not jobs:
+        return []
+    plan, _ = playback_plan(jobs[:1], cfg, stride, max_cycles)
+    if not plan:
+        return []
+    sc, demo, times = plan[0]
+    ctx = ContextBuilder(sc, cfg).contexts(demo.odometry, times, demo.id)
+    files = []
+    for n, m in models.items():
+        out = m.outputs
+        base = np.asarray(m.base.theta, dtype=np.float64)[out]
+        th = m.thetas(ctx).astype(np.float64)[:, out]
+        ratio = np.where(base > 0, th / np.where(base > 0, base, 1.0), np.nan)
+        spread = np.log(np.maximum(np.nan_to_num(ratio, nan=1.0), 1e-12)).std(axis=0)
+        moving = np.argsort(-np.where(base > 0, spread, -1.0), kind="stable")[: min(10, int((base > 0).sum()))]
+        path = Path(out_dir) / f"weights_over_drive_{n}.png"
+        weights_over_drive_figure(
+            np.asarray(times), ratio[:, moving], [FEATURE_NAMES[out[j]] for j in moving], path,
+            f"{n}: its ten most moving weights over {demo.id} of {sc.id}",
+        )  # fmt: skip
+        files.append(path)
+    return files
+
+
+def weights_over_drive_figure(t: np.ndarray, thetas: np.ndarray, names: list[str], path: str | Path, title: str):
+    """How a situational model's weights move over one drive: each weight over its linear base value (1: no
+    modulation), log scale, at most five per panel."""
+    n = len(names)
+    panels = max(1, -(-n // 5))
+    fig, axes = plt.subplots(panels, 1, figsize=(9, 2.4 * panels), sharex=True, squeeze=False)
+    for p in range(panels):
+        ax = axes[p, 0]
+        for j in range(p * 5, min(n, p * 5 + 5)):
+            ax.plot(t, thetas[:, j], label=names[j])
+        ax.axhline(1.0, color="black", lw=0.6)
+        ax.set_yscale("log")
+        ax.set_ylabel("weight / linear weight")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    axes[-1, 0].set_xlabel("t [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    save(fig, path)

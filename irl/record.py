@@ -429,7 +429,9 @@ def by_scenario(plan) -> list[tuple[Scenario, list[tuple[Demonstration, np.ndarr
     return groups
 
 
-def cycle_record(r: PlaybackCycle, t: float, source: int, cfg: Config) -> CycleRecord:
+def cycle_record(
+    r: PlaybackCycle, t: float, source: int, cfg: Config, context: np.ndarray | None = None
+) -> CycleRecord:
     """A playback cycle as a buffer record, with its demonstration set (none when the recorded car overlaps
     another vehicle at the start: the recording itself collides, there is nothing to learn from)."""
     ps = r.ps
@@ -447,6 +449,7 @@ def cycle_record(r: PlaybackCycle, t: float, source: int, cfg: Config) -> CycleR
         source=source,
         best_distance=best if np.isfinite(best) else -1.0,
         fallback=ps.fallback,
+        **({} if context is None else {"context": np.asarray(context, dtype=np.float32)}),
     )
 
 
@@ -472,8 +475,11 @@ def record(
     inputs of earlier playbacks of the same scenarios (the buffer is the same with or without). ``into``: the
     buffer, as read_buffer would load it, is appended to this list from memory (not read back). ``threads``: CPU
     planners side by side (:class:`Playback`; the buffer is the same for any)."""
+    from drive_irl.rewards.situational import context_builders, is_situational
+
     attrs = {
         "recording_weights": json.dumps(list(weights.theta)),
+        "recording_model": weights.to_toml() if is_situational(weights) else "",
         "weights_name": weights.name,
         "config": json.dumps(cfg.to_dict(), sort_keys=True),
         "stride": int(stride),
@@ -482,29 +488,46 @@ def record(
     plan, short = playback_plan(jobs, cfg, stride, max_cycles)
     total = sum(len(t) for _, _, t in plan)
     stats = RecordStats(short_demos=short)
-    w = weights.as_array()
+    builder = context_builders(cfg)
     done = 0
     chunk = policy_chunk(cfg.planner.budget)
     with BufferWriter(out, attrs, resume, overwrite, keep=into is not None, chunk_policies=chunk) as buf:
-        work = []  # (source, demonstration, cycle, t) still to record, scenario by scenario
+        blocks = []  # (scenario, source, demonstration, times still to record), scenario by scenario
         scenarios = []
         for sc, demos in by_scenario(plan):
             digest = scenario_digest(sc)  # once per scenario (it serializes the whole scenario)
-            todo = []
+            n_before = len(blocks)
             for d, times in demos:
                 src = buf.source_index(sc.id, d.id, digest)
                 skip = buf.cycles_of(src) if resume else 0
                 stats.skipped_resume += skip
                 done += skip
-                todo += [(src, d, c, float(times[c])) for c in range(skip, len(times))]
-            if todo:
-                work += todo
+                if skip < len(times):
+                    blocks.append((sc, src, d, skip, times[skip:]))
+            if len(blocks) > n_before:
                 scenarios.append(sc)
-        if work:
+        contexts: dict[int, np.ndarray] = {}
+
+        def items():
+            """The cycles to plan, a demonstration at a time: its contexts (and a situational model's weights)
+            are computed as the playback asks for its cycles, on the host while the device plans the ones
+            before."""
+            for i, (sc, _, d, skip, times) in enumerate(blocks):
+                contexts[i] = builder(sc).contexts(d.odometry, times, d.id)
+                th = weights.thetas(contexts[i]) if is_situational(weights) else weights.as_array()
+                for j, t in enumerate(times):
+                    yield (d, float(t), skip + j, th[j] if th.ndim == 2 else th)
+
+        if blocks:
             # one planner for every scenario: a batch may hold cycles of several
             pb = Playback(scenarios, cfg, device, batch, inputs, threads)
-            for (src, _, _, t), r in zip(work, pb.cycles([(d, t, c) for _, d, c, t in work], w), strict=True):
-                rec = cycle_record(r, t, src, cfg)
+            meta = [
+                (i, j, src, float(t)) for i, (_, src, _, _, times) in enumerate(blocks) for j, t in enumerate(times)
+            ]
+            for (i, j, src, t), r in zip(meta, pb.cycles(items()), strict=True):
+                rec = cycle_record(r, t, src, cfg, contexts[i][j])
+                if j == len(blocks[i][4]) - 1:
+                    del contexts[i]
                 buf.append(rec)
                 stats.cycles += 1
                 stats.without_demo += int(len(rec.demo_index) == 0)

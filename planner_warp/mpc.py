@@ -172,7 +172,7 @@ def drive_closed_loop(
     sc: Scenario,
     fmap: FeatureMap | RoadMap,
     cfg: Config,
-    weights: np.ndarray,
+    weights: np.ndarray | Callable[[float, list, tuple | None], np.ndarray],
     planner: Planner,
     cycles: int | None = None,
     period_s: float | None = None,
@@ -184,7 +184,10 @@ def drive_closed_loop(
 ) -> ClosedLoopResult:
     """Drive ``sc`` from its first demonstration's state at ``t_start`` (its recorded car out of the traffic).
     ``signals``: the stop lines the other recorded cars imply join each cycle, as in playback (the planner needs
-    ``extra_stops`` for them)."""
+    ``extra_stops`` for them). ``weights``: (K,) for every cycle, or a function of the cycle's start time, the
+    rows driven so far (t and STATE_KEYS each, the last the cycle's start) and the other vehicles as they drove
+    (the reactive agents' tracks so far; None: their recordings) giving each cycle its own (a situational
+    reward)."""
     period = period_s or cfg.planner.period_s
     lane = min(sc.lanes, key=lambda ln: ln.cost)
     end = lane.centerline[-1]
@@ -214,7 +217,11 @@ def drive_closed_loop(
             stops = None
             if signals is not None and signals.stops:
                 stops = cycle_stop_lines(signals, ego_id or "", state, t, cfg)
-            ps = planner.plan(state, weights, t0=t, cycle=c, traffic=traffic, stops=stops)
+            if callable(weights):
+                theta = weights(t, res.rows, tuple(agents.driven()) if agents is not None else None)
+            else:
+                theta = weights
+            ps = planner.plan(state, theta, t0=t, cycle=c, traffic=traffic, stops=stops)
             ms = (time.perf_counter() - t_wall) * 1e3
             kept = False  # no valid policy, but the rest of the plan driven so far is still clear: drive on it
             if ps.fallback and plan is not None:

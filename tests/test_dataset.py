@@ -84,8 +84,11 @@ def test_a_tiny_real_driver_experiment_from_a_manifest(tmp_path, capsys):
     assert loc["test"]["random_seeds"]["seeds"] == [7, 9]
     assert red["vs"] == "random_7" and len(red["optimal_distance_ci"]) == 2 and red["demonstrations"] >= 2
     assert s["cross"]["other"]["test_scenarios"] == ["USA_Lanker-9_1_T-1"]
+    sit = loc["test"]["reductions"]["sit_random_7"]  # a situational model over each learned linear reward
+    assert sit["vs"] == "irl_random_7" and "sit_expert" in s["cross"]["other"]["test"]["reward_functions"]
+    assert (tmp_path / "o" / "us101" / "model_sit_expert.toml").is_file()
     took = loc["seconds"]  # where the experiment's time went
-    assert set(took) == {"record", "train", "evaluate"} and all(v > 0 for v in took.values())
+    assert set(took) == {"record", "train", "situational", "evaluate"} and all(v > 0 for v in took.values())
     assert s["elapsed_s"] >= sum(took.values()) - 0.3
     assert (tmp_path / "o" / "us101" / "per_cycle.csv").is_file() and (
         tmp_path / "o" / "other" / "per_cycle.csv"

@@ -534,19 +534,23 @@ def test_demo_runs_end_to_end_and_writes_the_summary_schema(tmp_path):
     assert set(saved["segments"]) == {"straight", "curvy", "urban", "traffic"}
     for kind in ("straight", "curvy", "urban", "traffic"):
         rf = saved["segments"][kind]["reward_functions"]
-        assert set(rf) == {"random_3", "random_4", "expert", "irl_random_3", "irl_random_4", "irl_expert"} | set(
-            BASELINES
-        )
+        learned = {"irl_random_3", "irl_random_4", "irl_expert", "sit_expert"}
+        assert set(rf) == {"random_3", "random_4", "expert"} | learned | set(BASELINES)
         assert saved["segments"][kind]["baselines"] == list(BASELINES)
         oracle = rf["oracle"]["mean_optimal_distance"]
         assert all(oracle <= r["mean_optimal_distance"] + 1e-9 for n, r in rf.items() if n not in BASELINES)
         assert all(r["cycles"] > 0 and r["mean_optimal_distance"] >= 0 for r in rf.values())
         red = saved["segments"][kind]["reductions"]
-        assert set(red) == {"irl_random_3", "irl_random_4", "irl_expert"}
+        assert set(red) == learned and red["sit_expert"]["vs"] == "irl_expert"
         assert set(saved["training"][kind]) == set(red)
         assert all(
             len(t["optimal_distance_m"]) == 2 and min(t["optimal_distance_m"]) >= 0
-            for t in saved["training"][kind].values()
+            for n, t in saved["training"][kind].items()
+            if n.startswith("irl_")
+        )
+        sit = saved["training"][kind]["sit_expert"]  # chosen on the segment's last stretch: never worse there
+        assert (
+            sit["val_od_m"][1] <= sit["val_od_m"][0] + 1e-12 and (tmp_path / kind / "model_sit_expert.toml").is_file()
         )
         sp = saved["segments"][kind]["random_seeds"]
         assert sp["seeds"] == [3, 4]

@@ -8,7 +8,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 # lowest first: the base modules of drive_irl itself, then each subpackage (folder) in order
-LAYERS = ("drive_irl", "world", "kernels", "planner_warp", "irl", "viz", "experiments", "benchmarks", "cli")
+LAYERS = ("drive_irl", "world", "rewards", "kernels", "planner_warp", "irl", "viz", "experiments", "benchmarks", "cli")
 
 
 def package_files() -> dict[str, list[Path]]:

@@ -54,7 +54,7 @@ for part in $parts; do
     tests)
       nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | log
       timeout 400 python -m pytest -q tests/test_cuda.py tests/test_planner.py tests/test_trig.py tests/test_maps.py \
-        tests/test_vehicle.py tests/test_traffic.py tests/test_batch.py 2>&1 | tail -3 | log ;;
+        tests/test_vehicle.py tests/test_traffic.py tests/test_batch.py tests/test_situational.py 2>&1 | tail -3 | log ;;
     batch)  # the short check of batched planning: its CUDA tests, then the batched cycle and recording at paper scale
       [ "${TESTS:-1}" = 1 ] && timeout 200 python -m pytest -q -k cuda tests/test_batch.py tests/test_cuda.py 2>&1 \
         | tail -2 | log

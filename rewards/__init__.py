@@ -1,0 +1,1 @@
+"""Reward models: linear weights and situational models (rewards/situational.py)."""
