@@ -717,7 +717,7 @@ def bench_situational(dev, quick: bool, log) -> dict:
     dist = rng.uniform(0, 3, int(counts.sum()))
     b = Batch(f, dist, starts, starts + rng.integers(0, counts), np.arange(c))
     b.padded, b.padded_distance = padded_blocks(f, dist, starts)
-    xs = model.standardise(rng.normal(0, 1, (c, len(model.mean))))
+    xs = model.inputs(model.mean + model.std * rng.normal(0, 1, (c, len(model.mean))))
     flat = model.params()
     t = _timeit(lambda: likelihood_gradient(model, flat, xs, b, np.ones(K)), "cpu", 3 if quick else 5, warmup=1)
     res["train"] = {"policies_per_cycle": [n_pol // 2, n_pol], "cycles": c, "gradient": t}

@@ -29,10 +29,11 @@ from drive_irl.rewards.situational import (
 from .maxent import Adam, Batch, cycle_stats
 
 
-def normalized_thetas(model: SituationalModel, flat: np.ndarray, xs: np.ndarray, scales: np.ndarray):
+def normalized_thetas(model: SituationalModel, flat: np.ndarray, inputs: tuple, scales: np.ndarray):
     """(n, K) weights in the normalized feature space (theta_c * scales), d theta / d h (n, S) and the forward
-    cache."""
-    h, cache = forward(flat, xs, model.shapes(), model.bound)
+    cache; ``inputs``: SituationalModel.inputs of the cycles' contexts."""
+    xs, guard = inputs
+    h, cache = forward(flat, xs, model.shapes(), model.bound, guard)
     th = np.tile(np.asarray(model.base.theta, dtype=np.float64) * scales, (len(xs), 1))
     out = model.outputs
     delta = model.offsets() * scales[out]
@@ -42,10 +43,11 @@ def normalized_thetas(model: SituationalModel, flat: np.ndarray, xs: np.ndarray,
     return th, dth, cache
 
 
-def likelihood_gradient(model: SituationalModel, flat: np.ndarray, xs: np.ndarray, b: Batch, scales: np.ndarray):
+def likelihood_gradient(model: SituationalModel, flat: np.ndarray, inputs: tuple, b: Batch, scales: np.ndarray):
     """(mean log-likelihood per demonstration, its flat gradient w.r.t. the parameters, per-cycle stats) of the
-    cycles of ``b`` (features normalized by ``scales``) with contexts ``xs`` (C, X) standardised."""
-    th, dth, cache = normalized_thetas(model, flat, xs, scales)
+    cycles of ``b`` (features normalized by ``scales``) with ``inputs`` SituationalModel.inputs of their
+    contexts."""
+    th, dth, cache = normalized_thetas(model, flat, inputs, scales)
     st = cycle_stats(th, b)
     d_starts = np.searchsorted(b.demo_cycle, np.arange(b.n_cycles))
     f_demo = np.add.reduceat(b.features[b.demo_rows].astype(np.float64), d_starts, axis=0)
@@ -102,8 +104,8 @@ def train_situational(
     scales = np.asarray(base.scales, dtype=np.float64)
     tb, tctx = train
     model = new_model(base, tctx, cfg.seed, cfg.hidden, name, cfg.floor)
-    xs_t = model.standardise(tctx)
-    xs_v = model.standardise(val[1]) if val is not None and val[0].n_cycles else None
+    xs_t = model.inputs(tctx)
+    xs_v = model.inputs(val[1]) if val is not None and val[0].n_cycles else None
     flat = model.params()
     opt = Adam(cfg.lr)
     rng = np.random.default_rng([cfg.seed, 31337])
@@ -117,7 +119,7 @@ def train_situational(
     def measure(epoch: int, gnorm: float) -> dict:
         ll_t, _, st_t = likelihood_gradient(model, flat, xs_t, tb, scales)
         row = {"epoch": epoch, "train_ll": ll_t, "train_od": float(st_t["od"].mean()), "grad_norm": gnorm}
-        row["mean_abs_h"] = float(np.abs(forward(flat, xs_t, model.shapes(), model.bound)[0]).mean())
+        row["mean_abs_h"] = float(np.abs(forward(flat, *xs_t[:1], model.shapes(), model.bound, xs_t[1])[0]).mean())
         if xs_v is not None:
             ll_v, _, st_v = likelihood_gradient(model, flat, xs_v, val[0], scales)
             row.update(val_ll=ll_v, val_od=float(st_v["od"].mean()))
@@ -136,7 +138,7 @@ def train_situational(
         gsq = 0.0
         for i in rng.permutation(len(bounds)):
             c0, c1 = bounds[i]
-            _, g, _ = likelihood_gradient(model, flat, xs_t[c0:c1], sub_batch(tb, c0, c1), scales)
+            _, g, _ = likelihood_gradient(model, flat, (xs_t[0][c0:c1], xs_t[1][c0:c1]), sub_batch(tb, c0, c1), scales)
             g = g - cfg.l2 * decay * flat
             gsq += float(g @ g)
             flat = opt.step(flat, g, nonneg=False)

@@ -41,6 +41,11 @@ FLOOR = 0.1
 (normalized space; :func:`modulate`)"""
 
 
+REACH = 1.0
+"""[standard deviations] how fast the modulation fades beyond the box of the training contexts: a context a
+distance d (in standard deviations, summed in squares over the entries) outside it is modulated by
+exp(-d^2 / (2 REACH^2)) of the network's h, so a model never extrapolates far from what it learned (another
+road, another city): there it falls back to theta_0"""
 PARAM_MAX = 1.0e3
 """largest |parameter|, mean and standard deviation a model file may hold"""
 
@@ -67,6 +72,11 @@ class SituationalModel:
     floor: float = FLOOR
     """the floor offset delta as a fraction of the median non-zero base weight (normalized space)"""
     name: str = ""
+    lo: np.ndarray | None = None
+    """(X,) float64 the training contexts' smallest value of each entry (raw units; None: no bound)"""
+    hi: np.ndarray | None = None
+    """(X,) float64 their largest"""
+    reach: float = REACH
 
     # --- what a single weight vector's readers see: the base reward ---
     @property
@@ -94,12 +104,32 @@ class SituationalModel:
         """(S,) indices into FEATURE_NAMES of the features the network modulates"""
         return np.array([FEATURE_INDEX[n] for n in self.base.names], dtype=np.int64)
 
+    def _raw(self, contexts: np.ndarray) -> np.ndarray:
+        return np.asarray(contexts, dtype=np.float64).reshape(-1, X)
+
     def standardise(self, contexts: np.ndarray) -> np.ndarray:
-        return (np.asarray(contexts, dtype=np.float64).reshape(-1, X) - self.mean) / self.std
+        """(n, X) the network's input: raw contexts held within the training box [lo, hi], standardised."""
+        c = self._raw(contexts)
+        if self.lo is not None:
+            c = np.clip(c, self.lo, self.hi)
+        return (c - self.mean) / self.std
+
+    def guard(self, contexts: np.ndarray) -> np.ndarray:
+        """(n,) the share of the network's h a context gets: 1 inside the training box, exp(-d^2 / (2 reach^2))
+        at d standard deviations outside it (REACH)."""
+        c = self._raw(contexts)
+        if self.lo is None:
+            return np.ones(len(c))
+        out = np.maximum(np.maximum(self.lo - c, c - self.hi), 0.0) / self.std
+        return np.exp(-0.5 * (out * out).sum(axis=1) / self.reach**2)
+
+    def inputs(self, contexts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(:meth:`standardise`, :meth:`guard`) of raw contexts: what :func:`forward` takes."""
+        return self.standardise(contexts), self.guard(contexts)
 
     def modulation(self, contexts: np.ndarray) -> np.ndarray:
-        """(n, S) h(x): the log-factor of each modulated weight, in [-bound, bound]."""
-        return forward(self.params(), self.standardise(contexts), self.shapes(), self.bound)[0]
+        """(n, S) h(x): the log-factor of each modulated weight, in [-bound, bound] (times :meth:`guard`)."""
+        return forward(self.params(), self.standardise(contexts), self.shapes(), self.bound, self.guard(contexts))[0]
 
     def offsets(self) -> np.ndarray:
         """(S,) raw delta of each modulated weight (:func:`modulate`): ``floor`` times the median non-zero
@@ -141,12 +171,16 @@ class SituationalModel:
             f"hidden = {self.w1.shape[0]}",
             f"bound = {fmt(self.bound)}",
             f"floor = {fmt(self.floor)}",
+            f"reach = {fmt(self.reach)}",
             "",
             self.base.to_toml().rstrip(),
             "",
-            "[contexts]  # name = [mean, standard deviation] over the training cars, raw units (docs/features.md)",
+            "[contexts]  # name = [mean, standard deviation, smallest, largest] over the training cars, raw units",
         ]
-        lines += [f"{n} = [{fmt(m)}, {fmt(s)}]" for n, m, s in zip(CONTEXT_NAMES, self.mean, self.std, strict=True)]
+        lo = self.lo if self.lo is not None else np.full(X, -PARAM_MAX)
+        hi = self.hi if self.hi is not None else np.full(X, PARAM_MAX)
+        rows = zip(CONTEXT_NAMES, self.mean, self.std, lo, hi, strict=True)
+        lines += [f"{n} = [{fmt(m)}, {fmt(s)}, {fmt(a)}, {fmt(b)}]" for n, m, s, a, b in rows]
         lines += ["", "[network]  # h = bound tanh((w2 tanh(w1 x + b1) + b2) / bound), x standardised"]
         lines.append("w1 = [\n" + ",\n".join("  " + row(r) for r in self.w1) + ",\n]")
         lines.append(f"b1 = {row(self.b1)}")
@@ -164,6 +198,7 @@ def new_model(
     mean = c.mean(axis=0) if len(c) else np.zeros(X)
     std = c.std(axis=0) if len(c) else np.ones(X)
     std = np.where(std > 1e-6, std, 1.0)
+    lo, hi = (c.min(axis=0), c.max(axis=0)) if len(c) else (None, None)
     rng = np.random.default_rng([seed, 4242])
     s = len(base.names)
     return SituationalModel(
@@ -177,6 +212,8 @@ def new_model(
         BOUND,
         floor,
         name,
+        lo,
+        hi,
     )
 
 
@@ -189,19 +226,21 @@ def unflatten(flat: np.ndarray, shapes) -> list[np.ndarray]:
     return out
 
 
-def forward(flat: np.ndarray, xs: np.ndarray, shapes, bound: float):
-    """h (n, S) of standardised contexts ``xs`` (n, X), and what :func:`backward` needs."""
+def forward(flat: np.ndarray, xs: np.ndarray, shapes, bound: float, guard: np.ndarray | None = None):
+    """h (n, S) of standardised contexts ``xs`` (n, X), each row times its ``guard`` (n,) share
+    (SituationalModel.guard; None: 1), and what :func:`backward` needs."""
     w1, b1, w2, b2 = unflatten(flat, shapes)
     a = np.tanh(xs @ w1.T + b1)
     z = a @ w2.T + b2
     t = np.tanh(z / bound)
-    return bound * t, (xs, a, t, w2)
+    g = np.ones((len(xs), 1)) if guard is None else np.asarray(guard, dtype=np.float64).reshape(-1, 1)
+    return bound * t * g, (xs, a, t, w2, g)
 
 
 def backward(cache, dh: np.ndarray) -> np.ndarray:
     """The flat gradient of a scalar with respect to the parameters, given its gradient ``dh`` (n, S) w.r.t. h."""
-    xs, a, t, w2 = cache
-    dz = dh * (1.0 - t * t)
+    xs, a, t, w2, g = cache
+    dz = dh * g * (1.0 - t * t)
     dw2, db2 = dz.T @ a, dz.sum(axis=0)
     du = (dz @ w2) * (1.0 - a * a)
     dw1, db1 = du.T @ xs, du.sum(axis=0)
@@ -251,14 +290,17 @@ def model_from_tables(data: dict, path: str | Path) -> SituationalModel:
         raise ConfigError(
             f"version {m.get('version')!r} is not supported; this tool reads version {VERSION}", path, "[model] version"
         )
-    extra = sorted(set(m) - {"format", "version", "hidden", "bound", "floor"})
+    extra = sorted(set(m) - {"format", "version", "hidden", "bound", "floor", "reach"})
     if extra:
         raise ConfigError(
-            f"unknown key(s) {', '.join(extra)}; allowed: format, version, hidden, bound, floor", path, "[model]"
+            f"unknown key(s) {', '.join(extra)}; allowed: format, version, hidden, bound, floor, reach", path, "[model]"
         )
-    hidden, bound, floor = m.get("hidden"), m.get("bound", BOUND), m.get("floor", FLOOR)
+    hidden, bound = m.get("hidden"), m.get("bound", BOUND)
+    floor, reach = m.get("floor", FLOOR), m.get("reach", REACH)
     if isinstance(floor, bool) or not isinstance(floor, int | float) or not 0.0 <= float(floor) <= 10.0:
         raise ConfigError(f"expected a number in [0, 10], got {floor!r}", path, "[model] floor")
+    if isinstance(reach, bool) or not isinstance(reach, int | float) or not 0.0 < float(reach) <= 100.0:
+        raise ConfigError(f"expected a number in (0, 100], got {reach!r}", path, "[model] reach")
     if isinstance(hidden, bool) or not isinstance(hidden, int) or not 1 <= hidden <= 256:
         raise ConfigError(f"expected an integer 1 to 256, got {hidden!r}", path, "[model] hidden")
     if isinstance(bound, bool) or not isinstance(bound, int | float) or not 0.0 < float(bound) <= 10.0:
@@ -268,16 +310,19 @@ def model_from_tables(data: dict, path: str | Path) -> SituationalModel:
         raise ConfigError("a model's base reward needs its [normalization] scales", path, "[normalization]")
     ctx = data.get("contexts")
     if not isinstance(ctx, dict):
-        raise ConfigError("missing table [contexts] (name = [mean, standard deviation])", path, "[contexts]")
+        raise ConfigError(
+            "missing table [contexts] (name = [mean, standard deviation, smallest, largest])", path, "[contexts]"
+        )
     if tuple(ctx) != CONTEXT_NAMES:
         missing = [n for n in CONTEXT_NAMES if n not in ctx]
         other = [n for n in ctx if n not in CONTEXT_NAMES]
         what = f"unknown {', '.join(other)}" if other else f"missing {', '.join(missing)}" if missing else "order"
         raise ConfigError(f"the contexts must be {', '.join(CONTEXT_NAMES)} in this order ({what})", path, "[contexts]")
-    stats = np.stack([_array(ctx[n], path, f"[contexts] {n}", (2,)) for n in CONTEXT_NAMES])
-    if np.any(stats[:, 1] <= 0):
-        n = CONTEXT_NAMES[int(np.flatnonzero(stats[:, 1] <= 0)[0])]
-        raise ConfigError("the standard deviation must be > 0", path, f"[contexts] {n}")
+    stats = np.stack([_array(ctx[n], path, f"[contexts] {n}", (4,)) for n in CONTEXT_NAMES])
+    for bad, what in ((stats[:, 1] <= 0, "the standard deviation must be > 0"),
+                      (stats[:, 2] > stats[:, 3], "the smallest value must not exceed the largest")):  # fmt: skip
+        if np.any(bad):
+            raise ConfigError(what, path, f"[contexts] {CONTEXT_NAMES[int(np.flatnonzero(bad)[0])]}")
     net = data.get("network")
     if not isinstance(net, dict):
         raise ConfigError("missing table [network]", path, "[network]")
@@ -289,7 +334,7 @@ def model_from_tables(data: dict, path: str | Path) -> SituationalModel:
     arr = {k: _array(net.get(k), path, f"[network] {k}", sh) for k, sh in shapes.items()}
     return SituationalModel(
         base, stats[:, 0], stats[:, 1], arr["w1"], arr["b1"], arr["w2"], arr["b2"], float(bound), float(floor),
-        Path(path).stem,
+        Path(path).stem, stats[:, 2], stats[:, 3], float(reach),
     )  # fmt: skip
 
 

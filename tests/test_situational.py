@@ -45,7 +45,10 @@ def test_the_likelihood_gradient_through_the_network_matches_finite_differences(
     ctx = rng.normal(0, 1, (b.n_cycles, X))
     m = new_model(base_weights(), ctx, seed=1)
     flat = m.params() + rng.normal(0, 0.3, m.params().shape)  # away from zero, every layer active
-    xs, ones = m.standardise(ctx), np.ones(K)
+    beyond = ctx.copy()
+    beyond[::2] *= 1.4  # some contexts beyond the training box: clipped and faded
+    xs, ones = m.inputs(beyond), np.ones(K)
+    assert 0.0 < xs[1].min() < 1.0 and xs[1].max() == 1.0
     _, g, _ = likelihood_gradient(m, flat, xs, b, ones)
     eps, num = 1e-6, np.zeros_like(flat)
     for i in range(len(flat)):
@@ -70,6 +73,21 @@ def test_zero_modulation_gives_the_linear_weights_exactly(rng):
         np.testing.assert_allclose(many[k], one[k], rtol=1e-12, atol=1e-12)
 
 
+def test_a_context_far_outside_the_training_contexts_falls_back_to_the_linear_weights(rng):
+    base = base_weights()
+    ctx = rng.normal(5, 1, (50, X))
+    m = new_model(base, ctx, seed=4)
+    m = m.with_params(m.params() + rng.normal(0, 0.5, m.params().shape))
+    far = ctx[:3].copy()
+    far[:, CONTEXT_INDEX["speed"]] = 5 + 60.0  # sixty standard deviations away: another kind of road
+    assert np.array_equal(m.thetas(far), np.tile(base.as_array(), (3, 1)))
+    inside = m.thetas(ctx[:3])
+    assert not np.allclose(inside, np.tile(base.as_array(), (3, 1)))
+    near = ctx[:1].copy()  # half a standard deviation beyond the largest speed seen: most of the modulation stays
+    near[0, CONTEXT_INDEX["speed"]] = ctx[:, CONTEXT_INDEX["speed"]].max() + 0.5 * m.std[CONTEXT_INDEX["speed"]]
+    assert m.guard(near)[0] == pytest.approx(np.exp(-0.125))
+
+
 def test_a_model_file_round_trips_and_bad_ones_name_the_file_and_key(tmp_path, rng):
     lin = load_weights(configs_dir() / "weights" / "expert.toml")
     lin = dataclasses.replace(lin, scales=tuple(np.linspace(0.5, 2.0, K).tolist()))
@@ -80,6 +98,7 @@ def test_a_model_file_round_trips_and_bad_ones_name_the_file_and_key(tmp_path, r
     back = load_reward(p)
     assert isinstance(back, SituationalModel)
     assert np.array_equal(back.params(), m.params()) and np.array_equal(back.mean, m.mean)
+    assert np.array_equal(back.lo, m.lo) and np.array_equal(back.hi, m.hi) and back.reach == m.reach
     ctx = rng.normal(0, 2, (5, X))
     assert np.array_equal(back.thetas(ctx), m.thetas(ctx))
     assert isinstance(load_reward(configs_dir() / "weights" / "expert.toml"), Weights)
@@ -87,7 +106,12 @@ def test_a_model_file_round_trips_and_bad_ones_name_the_file_and_key(tmp_path, r
     bad = {
         "nan.toml": (text.replace("b1 = [", "b1 = [nan, ", 1), "[network] b1"),
         "ctx.toml": (text.replace("speed = [", "sped = [", 1), "[contexts]"),
-        "std.toml": (text.replace(f"{float(m.std[0])!r}]", "-1.0]", 1), "[contexts] speed"),
+        "std.toml": (text.replace(f"{float(m.std[0])!r},", "-1.0,", 1), "[contexts] speed"),
+        "box.toml": (
+            text.replace(f"{float(m.lo[0])!r}, {float(m.hi[0])!r}]", f"{float(m.hi[0]) + 1}, 0.0]", 1),
+            "[contexts] speed",
+        ),  # fmt: skip
+        "reach.toml": (text.replace("reach = 1.0", "reach = 0.0"), "[model] reach"),
         "version.toml": (text.replace("version = 1", "version = 9"), "[model] version"),
         "hidden.toml": (text.replace("hidden = 32", "hidden = 3"), "[network] w1"),
         "huge.toml": (text.replace("b2 = [", "b2 = [1e9, ", 1), "[network] b2"),
