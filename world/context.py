@@ -29,8 +29,9 @@ from drive_irl.layout import (
 
 from .maps import RoadMap
 from .scenario import Scenario
+from .signals import SAME_WAY_COS as SIGNALS_SAME_WAY_COS
 from .signals import SignalEvidence
-from .traffic import in_corridor, predict
+from .traffic import in_corridor
 
 TREND_S = 2.0
 """[s] how far back ``speed_trend`` looks"""
@@ -43,6 +44,8 @@ AHEAD_STEP_M = 10.0
 SAME_WAY_COS = math.cos(math.radians(45.0))
 """a stop line counts for a car heading within 45 degrees of its approach direction"""
 BESIDE_LAT_M = (2.0, 6.0)
+GRID_S = 0.05
+"""[s] the time grid of :class:`TrafficGrid`"""
 """[m] how far across a car's centre lies from the ego's axis to count as beside it"""
 
 
@@ -56,6 +59,8 @@ class ContextBuilder:
         if signals is None and tc.infer_stop_lines and tc.max_stop_lines > 0 and sc.vehicles:
             signals = SignalEvidence(sc.vehicles, tc)
         self.signals = signals
+        self.traffic = TrafficGrid(sc.vehicles)
+        """the scenario's recorded vehicles on one time grid"""
 
     def context(self, own: dict[str, np.ndarray], t: float, own_id: str | None = None) -> np.ndarray:
         """(X,) float32 raw context (units of drive_irl.layout.CONTEXTS) of a cycle starting at t.
@@ -99,9 +104,7 @@ class ContextBuilder:
         target, curve = self._road_ahead(x, y, yaw, here)
         out[:, CONTEXT_INDEX["target_ahead"]] = target
         out[:, CONTEXT_INDEX["curve_ahead"]] = curve
-        out[:, CONTEXT_INDEX["stop_distance"]] = [
-            self._stop_distance(x[i], y[i], yaw[i], times[i], own_id) for i in range(n)
-        ]
+        out[:, CONTEXT_INDEX["stop_distance"]] = self._stop_distances(x, y, yaw, times, own_id)
         cars = self._cars(x, y, yaw, v, times, own_id, self.sc.vehicles if vehicles is None else vehicles)
         for name, val in zip(("lead_gap", "lead_closing", "lead_trend", "beside_gap"), cars, strict=True):
             out[:, CONTEXT_INDEX[name]] = val
@@ -132,54 +135,94 @@ class ContextBuilder:
             curve = np.where(on, np.maximum(curve, np.abs(tex[:, CH_CURVE])), curve)
         return target, curve
 
-    def _stop_distance(self, x: float, y: float, yaw: float, t: float, own_id: str | None) -> float:
-        """Distance ahead [m] to the nearest stop line red at t for the car's direction of travel (the scenario's
-        and those the other recorded cars imply), CONTEXT_REACH_M where none is within it."""
-        c, s = math.cos(yaw), math.sin(yaw)
-        best = CONTEXT_REACH_M
+    def _stop_distances(self, x, y, yaw, times, own_id: str | None) -> np.ndarray:
+        """Per cycle, the distance ahead [m] to the nearest stop line red at its start for the car's direction of
+        travel (the scenario's, within 45 degrees of their approach, and those the other recorded cars imply, as
+        world.signals.SignalEvidence.lines gives a cycle), CONTEXT_REACH_M where none is within it."""
+        c, s = np.cos(yaw), np.sin(yaw)
+        best = np.full(len(times), CONTEXT_REACH_M)
         for ln in self.sc.stop_lines:
-            if not ln.is_red(t) or math.cos(ln.approach_yaw - yaw) < SAME_WAY_COS:
-                continue
+            red = np.array([ln.is_red(float(t)) for t in times])
             mx, my = ln.points.mean(axis=0)
             along = (mx - x) * c + (my - y) * s
             half = 0.5 * float(np.hypot(*(ln.points[1] - ln.points[0])))
-            if 0.0 < along and abs(-(mx - x) * s + (my - y) * c) <= half + 2.0:
-                best = min(best, along)
-        if self.signals is not None:
-            rows = self.signals.lines(own_id, t, t, (x, y, yaw), CONTEXT_REACH_M)
+            ok = red & (np.cos(ln.approach_yaw - yaw) >= SAME_WAY_COS) & (along > 0.0)
+            ok &= np.abs(-(mx - x) * s + (my - y) * c) <= half + 2.0
+            best = np.where(ok, np.minimum(best, along), best)
+        if self.signals is not None and len(times):
+            rows = self.signals.lines(own_id, float(times.min()), float(times.max()))  # red at some start
             if len(rows):
-                along = (rows[:, 0] - x) * rows[:, 2] + (rows[:, 1] - y) * rows[:, 3]
-                best = min(best, float(along.min()))
-        return float(max(best, 0.0))
+                dx, dy = x[:, None] - rows[None, :, 0], y[:, None] - rows[None, :, 1]
+                red = (rows[None, :, 5] <= times[:, None]) & (times[:, None] <= rows[None, :, 6])
+                same_way = rows[None, :, 2] * c[:, None] + rows[None, :, 3] * s[:, None] > SIGNALS_SAME_WAY_COS
+                ahead = dx * rows[None, :, 2] + dy * rows[None, :, 3] < 0.0
+                ok = red & same_way & ahead & (np.hypot(dx, dy) <= CONTEXT_REACH_M)
+                along = np.where(ok, -(dx * rows[None, :, 2] + dy * rows[None, :, 3]), np.inf)
+                best = np.minimum(best, along.min(axis=1))
+        return np.maximum(best, 0.0)
 
     def _cars(self, x, y, yaw, v, times, own_id: str | None, vehicles):
         """Per cycle: (lead gap [m], closing speed [m/s], the lead's speed trend [m/s], smallest gap beside [m]);
-        the other cars where world.traffic.poses_at puts them at each cycle's start (and, for the trend, 1 s
-        before)."""
+        the other cars where world.traffic.predict's log replay puts them at each cycle's start (and, for the
+        trend, 1 s before), every car at once (:class:`TrafficGrid`)."""
         cfg = self.cfg
+        grid = self.traffic if vehicles is self.sc.vehicles else TrafficGrid(vehicles)
         n = len(times)
-        c, s = np.cos(yaw), np.sin(yaw)
-        gap = np.full(n, CONTEXT_REACH_M)
-        closing, trend = np.zeros(n), np.zeros(n)
-        beside = np.full(n, CONTEXT_BESIDE_M)
-        for veh in vehicles:
-            if veh.id == own_id or times.max() < veh.track.t[0]:
-                continue
-            q = predict(veh, times, 0.0, "log")
-            present = q[:, 4] > 0
-            rx, ry = q[:, 0] - x, q[:, 1] - y
-            along, lat = rx * c + ry * s, -rx * s + ry * c
-            bumper = np.maximum(np.abs(along) - 0.5 * cfg.vehicle.length_m - 0.5 * veh.length_m, 0.0)
-            ahead = present & (along > 0) & in_corridor(lat, 0.5 * veh.width_m, cfg)
-            new = ahead & (bumper < gap)
-            if new.any():
-                before = predict(veh, times - LEAD_TREND_S, 0.0, "log")
-                gap = np.where(new, bumper, gap)
-                closing = np.where(new, v - q[:, 3], closing)
-                trend = np.where(new, np.where(before[:, 4] > 0, q[:, 3] - before[:, 3], 0.0), trend)
-            side = present & ~ahead & (np.abs(lat) >= BESIDE_LAT_M[0]) & (np.abs(lat) <= BESIDE_LAT_M[1])
-            beside = np.where(side, np.minimum(beside, bumper), beside)
-        return gap, closing, trend, beside
+        if grid.n == 0:
+            return np.full(n, CONTEXT_REACH_M), np.zeros(n), np.zeros(n), np.full(n, CONTEXT_BESIDE_M)
+        qx, qy, _, qv, present = grid.at(times)
+        present &= (grid.ids != own_id)[:, None]
+        c, s = np.cos(yaw)[None], np.sin(yaw)[None]
+        rx, ry = qx - x[None], qy - y[None]
+        along, lat = rx * c + ry * s, -rx * s + ry * c
+        bumper = np.maximum(np.abs(along) - 0.5 * cfg.vehicle.length_m - 0.5 * grid.lengths[:, None], 0.0)
+        ahead = present & (along > 0) & in_corridor(lat, 0.5 * grid.widths[:, None], cfg)
+        cand = np.where(ahead, bumper, np.inf)
+        lead = np.argmin(cand, axis=0)
+        cols = np.arange(n)
+        has = cand[lead, cols] < CONTEXT_REACH_M
+        gap = np.where(has, cand[lead, cols], CONTEXT_REACH_M)
+        v_lead = qv[lead, cols]
+        _, _, _, bv, b_present = grid.at(times - LEAD_TREND_S)
+        trend = np.where(b_present[lead, cols], v_lead - bv[lead, cols], 0.0)
+        side = present & ~ahead & (np.abs(lat) >= BESIDE_LAT_M[0]) & (np.abs(lat) <= BESIDE_LAT_M[1])
+        beside = np.minimum(np.where(side, bumper, np.inf).min(axis=0), CONTEXT_BESIDE_M)
+        return gap, np.where(has, v - v_lead, 0.0), np.where(has, trend, 0.0), beside
+
+
+class TrafficGrid:
+    """Other vehicles' recorded tracks on one time grid, so that every car's pose at many times is one array
+    operation: world.traffic.predict's log replay (the recorded track, at constant velocity beyond its end,
+    absent before its start), its linear interpolation taken on a grid of GRID_S (exact where a track's samples lie
+    on the grid, as NGSIM's 0.1 s samples do, or the track is linear between them)."""
+
+    def __init__(self, vehicles):
+        vehicles = tuple(vehicles)
+        self.n = len(vehicles)
+        self.ids = np.array([vh.id for vh in vehicles], dtype=object)
+        self.lengths = np.array([vh.length_m for vh in vehicles], dtype=np.float64)
+        self.widths = np.array([vh.width_m for vh in vehicles], dtype=np.float64)
+        if not self.n:
+            return
+        self.t0 = np.array([vh.track.t[0] for vh in vehicles], dtype=np.float64)
+        self.t1 = np.array([vh.track.t[-1] for vh in vehicles], dtype=np.float64)
+        self.g0 = float(np.floor(self.t0.min() / GRID_S) * GRID_S)
+        g = self.g0 + GRID_S * np.arange(int(np.ceil((self.t1.max() - self.g0) / GRID_S)) + 2)
+        self.cols = {k: np.stack([np.interp(g, vh.track.t, getattr(vh.track, k)) for vh in vehicles])
+                     for k in ("x", "y", "yaw", "v")}  # fmt: skip
+
+    def at(self, times: np.ndarray):
+        """(V, n) x, y, yaw, v and presence (bool) of every vehicle at ``times``."""
+        base = np.clip(np.asarray(times, dtype=np.float64)[None], self.t0[:, None], self.t1[:, None])
+        f = (base - self.g0) / GRID_S
+        i0 = np.clip(np.floor(f).astype(np.int64), 0, self.cols["x"].shape[1] - 2)
+        w = f - i0
+        rows = np.arange(self.n)[:, None]
+        st = {k: a[rows, i0] * (1.0 - w) + a[rows, i0 + 1] * w for k, a in self.cols.items()}
+        on = np.maximum(np.asarray(times, dtype=np.float64)[None] - base, 0.0)
+        x = st["x"] + st["v"] * np.cos(st["yaw"]) * on
+        y = st["y"] + st["v"] * np.sin(st["yaw"]) * on
+        return x, y, st["yaw"], st["v"], np.asarray(times, dtype=np.float64)[None] >= self.t0[:, None]
 
 
 DRIVE_KEYS = ("t", "x", "y", "yaw", "v", "a")
