@@ -186,6 +186,6 @@ EOF
 done
 # What comes back: the log, the JSON results (summaries, bench) in one archive; no buffers or checkpoints.
 (cd "$OUT" && find . -name "summary.json" -o -name "metrics.json" -o -name "*.csv" -o -name "report.md" \
-  -o -name "bench_cuda*.json" -o -name "expand_ncu.txt" -o -name "ab_cycle.json" -o -name "expand_ab.json" -o -name "e2e_seconds.txt" -o -name "train_check.json" -o -name "plan_checks.json" -o -name "weights*.toml" \
+  -o -name "bench_cuda*.json" -o -name "expand_ncu.txt" -o -name "ab_cycle.json" -o -name "expand_ab.json" -o -name "e2e_seconds.txt" -o -name "train_check.json" -o -name "plan_checks.json" -o -name "weights*.toml" -o -name "model_*.toml" \
   | tar czf results.tar.gz -T - 2>/dev/null)
 find "$OUT" -mindepth 1 -maxdepth 1 -type d -exec rm -rf {} +
