@@ -106,17 +106,23 @@ def evaluate(
     want = {"trajectories": True} if frames is not None else {"selected": True}
     cycles = pb.cycles(stream(), **want) if pb else iter(())
     interrupted = False
+    frame_thetas: dict = {}
     try:
         for (g, name, k), cyc in zip(meta, cycles, strict=True):
             sc = groups[g][0]
-            d, t, _c = group_items[g][k]
+            d, t, c = group_items[g][k]
             r = out[name]
             ps, start = cyc.ps, cyc.start
             if frames is not None and name == frames_of:
                 tt = t + cfg.planner.transition_s * np.arange(cfg.planner.horizon_steps + 1)
                 o = d.odometry.at(np.minimum(tt, d.odometry.t[-1]))
                 human = np.stack([o["x"], o["y"]], axis=1)
-                frames.add(t, start, ps, human, d.id, name, horizon, sc.id)
+                key = (g, d.id)
+                if key not in frame_thetas:  # the weights this reward planned the demonstration's cycles with
+                    times = dict((dm.id, ts) for dm, ts in groups[g][1])[d.id]
+                    frame_thetas.clear()
+                    frame_thetas[key] = drive_thetas(weights[name], builder, sc, d.odometry, times, d.id)
+                frames.add(t, start, ps, human, d.id, name, horizon, sc.id, theta=frame_thetas[key][c])
             done += 1
             if progress:
                 progress(done, total)

@@ -13,6 +13,7 @@ import h5py
 import numpy as np
 
 from drive_irl.errors import InputError
+from drive_irl.layout import K
 
 from .planner import STATE_KEYS, PolicySet
 
@@ -55,6 +56,7 @@ class FrameLog:
             "n_policies": ((), np.int32),
             "fallback": ((), np.int8),
             "distance": ((), np.float32),
+            "theta": ((K,), np.float32),
         }
         for k, (shape, dt) in shapes.items():
             self.f.create_dataset(
@@ -75,10 +77,12 @@ class FrameLog:
         horizon_s: float = 1.0,
         scenario: str = "",
         kept_xy: np.ndarray | None = None,
+        theta: np.ndarray | None = None,
     ) -> None:
         """One cycle's frame; ``ps`` must hold trajectories; ``human_xy`` (H+1, 2): the odometry at the node
         times; ``kept_xy`` (H+1, 2, NaN past its end): the previous plan a cycle without a valid policy drove
-        on (drawn instead of the braking fallback; ``fallback`` 2)."""
+        on (drawn instead of the braking fallback; ``fallback`` 2); ``theta`` (K,): the weights the cycle planned
+        with (a situational reward's own; NaN where not given)."""
         H1 = self.H + 1
         nan = np.full((H1, 2), np.nan, np.float32)
         xy_all = ps.xy() if ps.n else np.zeros((0, H1, 2))
@@ -108,6 +112,7 @@ class FrameLog:
             "n_policies": ps.n,
             "fallback": 2 if ps.fallback and kept_xy is not None else int(ps.fallback),
             "distance": dist,
+            "theta": np.full(K, np.nan, np.float32) if theta is None else np.asarray(theta, np.float32),
             "scenario": scenario,
             "demonstration": demonstration,
             "weights": weights,
@@ -139,6 +144,8 @@ class Frames:
     n_policies: np.ndarray
     fallback: np.ndarray
     distance: np.ndarray
+    theta: np.ndarray
+    """(n, K) float32 the weights each cycle planned with (NaN: not recorded)"""
     scenario: np.ndarray
     demonstration: np.ndarray
     weights: np.ndarray
@@ -168,4 +175,6 @@ def read_frames(path: str | Path) -> Frames:
         raise InputError(f"cannot read: {e}", p) from None
     for k in ("scenario", "demonstration", "weights"):
         arrays[k] = np.array([s.decode() if isinstance(s, bytes) else s for s in arrays[k]], dtype=object)
+    if "theta" not in arrays:  # frames written before the weights were kept
+        arrays["theta"] = np.full((len(arrays["t"]), K), np.nan, np.float32)
     return Frames(str(attrs["kind"]), attrs=attrs, **arrays)

@@ -243,6 +243,7 @@ def drive_closed_loop(
                     horizon_s=cfg.planner.horizon_s,
                     scenario=sc.id,
                     kept_xy=node_path(rest, cfg) if kept else None,
+                    theta=theta,
                 )
             hits, gap, thw, agents_ms = [], math.inf, math.inf, None
             if sc.vehicles:  # every vehicle at the period's sample times, in one call (agents: as they react)

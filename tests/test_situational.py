@@ -296,3 +296,36 @@ def test_a_situational_model_plans_the_same_on_cpu_and_cuda(recorded):
     a, b = got["cpu"], got[CUDA_DEVICES[0]]
     assert np.array_equal(a.context, b.context) and np.array_equal(a.count > 0, b.count > 0)
     assert np.all(np.abs(a.best_distance - b.best_distance) <= 2e-2 * np.maximum(np.abs(a.best_distance), 1.0))
+
+
+def test_evaluate_keeps_each_cycles_weights_and_render_draws_them(recorded, tmp_path, capsys):
+    """evaluate --frames of a situational model: frames.h5 holds the weights each cycle planned with (the model's
+    own for that cycle's context); render draws the frame with the model's weights beside the scene; report.html
+    carries the weights over the drive."""
+    from drive_irl.planner_warp.frames import read_frames
+    from drive_irl.world.scenario import read_scenario, write_scenario
+
+    _, sc, cfg, buf = recorded
+    lin = dataclasses.replace(load_weights(configs_dir() / "weights" / "expert.toml"), scales=tuple([1.0] * K))
+    m = new_model(lin, buf.context, seed=8)
+    m = m.with_params(m.params() + np.random.default_rng(8).normal(0.0, 0.5, m.params().shape))
+    write_model(m, tmp_path / "model.toml")
+    write_scenario(sc, tmp_path / "s.json")
+    (tmp_path / "p.toml").write_text(
+        "[planner]\nbudget = 64\nactions_lon = 4\nactions_lat = 4\nhorizon_steps = 4\nsubsteps = 5\n"
+    )
+    args = ["evaluate", "--scenario", tmp_path / "s.json", "--weights", f"sit={tmp_path / 'model.toml'}",
+            "--weights", "expert", "--frames", "sit", "--config", tmp_path / "p.toml", "--max-cycles", "4",
+            "--stride", "4", "--out", tmp_path / "ev"]  # fmt: skip
+    code, _, err = run_cli(args, capsys)
+    assert code == 0, err
+    fr = read_frames(tmp_path / "ev" / "frames.h5")
+    sc = read_scenario(tmp_path / "s.json")  # as the command read it (coordinates rounded in the file)
+    demo = sc.demo(fr.demonstration[0])
+    want = m.thetas(ContextBuilder(sc, cfg).contexts(demo.odometry, fr.t[fr.demonstration == demo.id], demo.id))
+    np.testing.assert_array_equal(fr.theta[fr.demonstration == demo.id], want)
+    assert (tmp_path / "ev" / "weights_over_drive_sit.png").is_file()
+    assert "weights_over_drive_sit" in (tmp_path / "ev" / "report.md").read_text()
+    code, _, err = run_cli(["render", tmp_path / "ev", "--out", tmp_path / "f.png", "--cycle", "1",
+                            "--config", tmp_path / "p.toml"], capsys)  # fmt: skip
+    assert code == 0 and (tmp_path / "f.png").is_file(), err

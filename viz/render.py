@@ -23,7 +23,7 @@ from matplotlib.patches import Polygon  # noqa: E402
 
 from drive_irl.config import Config  # noqa: E402
 from drive_irl.errors import InputError  # noqa: E402
-from drive_irl.layout import CH_DRIVABLE, CH_LANE_CENTER, STATE_KEYS  # noqa: E402
+from drive_irl.layout import CH_DRIVABLE, CH_LANE_CENTER, FEATURE_NAMES, STATE_KEYS  # noqa: E402
 from drive_irl.planner_warp.frames import Frames, read_frames  # noqa: E402
 from drive_irl.planner_warp.stop_lines import cycle_stop_lines  # noqa: E402
 from drive_irl.world.maps import RoadMap  # noqa: E402
@@ -107,6 +107,14 @@ class FrameDrawer:
         self.cax = self.fig.add_axes([0.87, 0.30, 0.02, 0.65])
         self.panel = self.fig.add_axes([0.07, 0.06, 0.78, 0.17])
         self.panel2 = self.panel.twinx()
+        th = run.frames.theta.astype(np.float64)
+        med = np.nanmedian(th, axis=0) if np.isfinite(th).any() else np.full(th.shape[1], np.nan)
+        spread = np.nanstd(np.log(np.maximum(th, 1e-12)), axis=0) if np.isfinite(th).any() else np.zeros(0)
+        live = np.flatnonzero(np.isfinite(med) & (med > 0) & (np.nan_to_num(spread) > 1e-6))
+        top = live[np.argsort(-spread[live], kind="stable")][:5]
+        self.moving = (top, med[top]) if len(top) else None
+        """(feature indices, their median weight) of the five weights that move most over the run; None where
+        the weights stay put (a linear reward) or were not recorded"""
 
     def draw(self, i: int) -> np.ndarray:
         fr, cfg = self.run.frames, self.cfg
@@ -201,8 +209,25 @@ class FrameDrawer:
         self.panel2.yaxis.set_label_position("right")
         self.panel2.set_ylabel("accel. [m/s^2]", color="tab:orange", fontsize=8)
         self.panel.set_xlabel("t [s]", fontsize=8)
+        self._weights_inset(i)
         self.fig.canvas.draw()
         return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
+
+    def _weights_inset(self, i: int) -> None:
+        """A situational reward's weights at cycle i (where they move over the run): the five that move most, each
+        over its median over the run, on a log scale (1: its usual weight)."""
+        if self.moving is None:
+            return
+        idx, med = self.moving
+        ratio = self.run.frames.theta[i, idx].astype(np.float64) / med
+        ins = self.ax.inset_axes([0.70, 0.66, 0.29, 0.32])
+        ins.barh(np.arange(len(idx)), np.log2(np.maximum(ratio, 1e-6)), color="tab:purple")
+        ins.axvline(0.0, color="black", lw=0.6)
+        ins.set_yticks(np.arange(len(idx)), [FEATURE_NAMES[j] for j in idx], fontsize=6)
+        ins.set_xlim(-2.2, 2.2)
+        ins.set_xticks([-2, -1, 0, 1, 2], ["1/4", "1/2", "1", "2", "4"], fontsize=6)
+        ins.set_title("weights this cycle / their median", fontsize=7)
+        ins.patch.set_alpha(0.85)
 
     def close(self) -> None:
         plt.close(self.fig)
