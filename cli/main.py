@@ -1283,7 +1283,7 @@ def demo_cmd(
         typer.Option(
             "--quick",
             help="Short segments, two random seeds, the configured prior strength (no search): a first look "
-            "(225 s on a 2-core CPU).",
+            "(243 s on a 2-core CPU).",
         ),
     ] = False,
     device: DeviceOpt = "cpu",

@@ -189,6 +189,16 @@ def segments(st: DemoSettings, styles: tuple[DriverStyle, ...]) -> dict[str, tup
     return {k: v for k, v in seg.items() if not st.only or k in st.only}
 
 
+def validation_segment(kind: str, train_sc: Scenario, st: DemoSettings, styles) -> Scenario | None:
+    """The demo's validation road of a synthetic segment kind: the generator's, seed + 50, as long as the training
+    segment (None for the real segment, whose training cars validate by car)."""
+    gen = {"straight": "straight", "curvy": "curvy", "urban": "urban", "traffic": "highway"}.get(kind)
+    if gen is None:
+        return None
+    length = {"straight": st.straight_m, "curvy": st.curvy_m, "urban": st.urban_m, "traffic": st.traffic_m}[kind]
+    return make(gen, st.seed + 50, styles=styles, length_m=length)
+
+
 def run_demo(
     out: Path,
     quick: bool = False,
@@ -263,9 +273,12 @@ def run_demo(
             learned[f"irl_{init_name}"] = res.weights
             summary["training"][kind][f"irl_{init_name}"] = training_summary(res, stats)
             log(f"[{kind}] IRL({init_name}): {training_line(res, stats)}")
-        # a situational model over IRL(expert): each cycle its own weights from its context
+        # a situational model over IRL(expert): each cycle its own weights from its context, its epoch chosen on
+        # another road and driver of the kind (the segment's one drive cannot validate a model of situations)
+        val_sc = validation_segment(kind, train_sc, st, (style,))
         sit, n_rec = fit_situational_on(
-            [train_sc], None, learned["irl_expert"], cfg, device, kdir / "sit_expert", SituationalConfig(),
+            [train_sc], [val_sc] if val_sc else None, learned["irl_expert"], cfg, device, kdir / "sit_expert",
+            SituationalConfig(),
             {"stride": st.stride, "max_cycles": st.max_cycles, "overwrite": True, "inputs": inputs},
         )  # fmt: skip
         learned["sit_expert"] = sit.model

@@ -69,6 +69,9 @@ class SituationalConfig:
     """weight decay on both layers' weights (ascent on ll - l2 / 2 |W|^2)"""
     patience: int = 12
     """epochs without a lower validation optimal-policy distance before training stops"""
+    min_gain: float = 0.01
+    """the share by which the kept epoch's validation distance must lie below the linear reward's (epoch 0);
+    otherwise the model stays the linear reward (a validation set of few cars or one drive moves by chance)"""
     hidden: int = HIDDEN
     floor: float = FLOOR
     """how far a weight of 0 in the base may grow (SituationalModel.floor)"""
@@ -97,8 +100,9 @@ def train_situational(
     """Adam ascent on the mean per-demonstration log-likelihood over the training cycles (each a Batch of
     features normalized by ``base.scales`` and its (C, X) raw contexts), from zero modulation. After every epoch
     the validation cars' mean optimal-policy distance on their recorded sets is measured; the model of the epoch
-    where it was lowest is kept (epoch 0: the base reward itself), and training stops after ``patience`` epochs
-    without a new lowest one. Without validation cycles the last epoch is kept."""
+    where it was lowest is kept (epoch 0: the base reward itself) if it lies ``min_gain`` below epoch 0's, and
+    training stops after ``patience`` epochs without a new lowest one. Without validation cycles the last epoch is
+    kept."""
     if base.scales is None:
         raise InputError("the base reward has no normalization scales (weights learned by drive-irl train)")
     scales = np.asarray(base.scales, dtype=np.float64)
@@ -155,6 +159,9 @@ def train_situational(
             if stale >= cfg.patience:
                 reason = f"no lower validation optimal-policy distance for {cfg.patience} epochs"
                 break
+    if xs_v is not None and best_epoch and best > history[0]["val_od"] * (1.0 - cfg.min_gain):
+        best_flat, best_epoch = model.params(), 0  # no epoch beat the linear reward by the margin: keep it
+        reason += f"; no epoch {100 * cfg.min_gain:g} % below the linear reward on validation"
     return SituationalResult(model.with_params(best_flat), history, best_epoch, reason)
 
 

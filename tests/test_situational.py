@@ -248,7 +248,9 @@ def test_a_situational_model_is_reproducible_from_its_seed_and_starts_at_the_lin
     b = fit_situational([buf], lin, cfg=cfg, val_fraction=0.5)
     assert np.array_equal(a.model.params(), b.model.params()) and a.history == b.history
     assert a.history[0]["mean_abs_h"] == 0.0 and len(a.history) == 5
-    assert a.history[a.chosen_epoch]["val_od"] == min(h["val_od"] for h in a.history)
+    low = min(h["val_od"] for h in a.history)
+    v0 = a.history[0]["val_od"]  # the lowest epoch, if 1 % below the linear reward's; else the linear reward
+    assert a.history[a.chosen_epoch]["val_od"] == (low if low < 0.99 * v0 else v0)
     c = fit_situational([buf], lin, cfg=dataclasses.replace(cfg, seed=4), val_fraction=0.5)
     assert not np.array_equal(a.model.params(), c.model.params())
 
