@@ -76,6 +76,7 @@ def evaluate(
     # several reward functions and scenarios.
     names = list(weights)
     builder = context_builders(cfg)
+    frame_thetas: dict[int, np.ndarray] = {}  # per demonstration: the weights of frames_of's cycles
     group_items, meta = [], []
     for g, (sc, demos) in enumerate(groups):
         items = [(d, float(t), c) for d, times in demos for c, t in enumerate(times)]
@@ -94,6 +95,8 @@ def evaluate(
         for sc, demos in groups:
             for d, times in demos:
                 th = {name: drive_thetas(w, builder, sc, d.odometry, times, d.id) for name, w in weights.items()}
+                if frames is not None:  # what frames.h5 keeps of the reward it draws (the stream runs ahead)
+                    frame_thetas[id(d)] = th[frames_of]
                 for c, t in enumerate(times):
                     for name in names:
                         yield (d, float(t), c, th[name][c])
@@ -106,7 +109,6 @@ def evaluate(
     want = {"trajectories": True} if frames is not None else {"selected": True}
     cycles = pb.cycles(stream(), **want) if pb else iter(())
     interrupted = False
-    frame_thetas: dict = {}
     try:
         for (g, name, k), cyc in zip(meta, cycles, strict=True):
             sc = groups[g][0]
@@ -117,12 +119,7 @@ def evaluate(
                 tt = t + cfg.planner.transition_s * np.arange(cfg.planner.horizon_steps + 1)
                 o = d.odometry.at(np.minimum(tt, d.odometry.t[-1]))
                 human = np.stack([o["x"], o["y"]], axis=1)
-                key = (g, d.id)
-                if key not in frame_thetas:  # the weights this reward planned the demonstration's cycles with
-                    times = dict((dm.id, ts) for dm, ts in groups[g][1])[d.id]
-                    frame_thetas.clear()
-                    frame_thetas[key] = drive_thetas(weights[name], builder, sc, d.odometry, times, d.id)
-                frames.add(t, start, ps, human, d.id, name, horizon, sc.id, theta=frame_thetas[key][c])
+                frames.add(t, start, ps, human, d.id, name, horizon, sc.id, theta=frame_thetas[id(d)][c])
             done += 1
             if progress:
                 progress(done, total)

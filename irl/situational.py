@@ -222,9 +222,9 @@ def fit_situational(
             cut = int(round(len(cycles) * (1.0 - val_fraction)))
             tr, va = list(range(cut)), list(range(cut, len(cycles)))
         v_cycles, v_ctx = [cycles[i] for i in va], ctx[va]
-    scales = np.asarray(base.scales, dtype=np.float64) if base.scales is not None else None
-    if scales is None:
+    if base.scales is None:
         raise InputError("the base reward has no normalization scales (weights learned by drive-irl train)")
+    scales = np.asarray(base.scales, dtype=np.float64)
     order = np.asarray(tr)[np.random.default_rng([cfg.seed, 2718]).permutation(len(tr))]
     train_set = _batch(cycles, ctx, scales, order)
     val_set = _batch(v_cycles, v_ctx, scales, np.arange(len(v_cycles))) if v_cycles else None

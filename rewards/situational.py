@@ -11,6 +11,7 @@ path-integral likelihood. The network is two layers in NumPy (tanh hidden units,
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -21,26 +22,17 @@ import numpy as np
 from drive_irl.config import Config, ConfigError, Weights, read_toml, weights_from_tables
 from drive_irl.errors import InputError
 from drive_irl.layout import CONTEXT_NAMES, FEATURE_INDEX, X
+from drive_irl.world.context import HISTORY_S
 
 FORMAT = "drive-irl-situational-model"
-
-
 VERSION = 1
-
-
 HIDDEN = 32
 """hidden units of the network"""
-
-
 BOUND = 3.0
 """|h| <= BOUND: a cycle's weight lies within about theta_0 e^-BOUND .. theta_0 e^BOUND"""
-
-
 FLOOR = 0.1
 """delta, the offset that lets a weight of 0 in theta_0 grow, as a fraction of the median non-zero base weight
 (normalized space; :func:`modulate`)"""
-
-
 REACH = 1.0
 """[standard deviations] how fast the modulation fades beyond the box of the training contexts: a context a
 distance d (in standard deviations, summed in squares over the entries) outside it is modulated by
@@ -371,7 +363,9 @@ def closed_loop_weights(w, builder, own_id: str | None):
         return w.as_array()
 
     def of(t: float, rows: list, vehicles) -> np.ndarray:
-        r = np.asarray(rows, dtype=np.float64)
+        # the rows of the last HISTORY_S (what a context reads), not the whole drive so far: each cycle costs
+        # the same however long the drive has been
+        r = np.asarray(rows[bisect.bisect_left(rows, t - HISTORY_S, key=lambda row: row[0]) :] or rows[-1:])
         keep = np.concatenate([[True], np.diff(r[:, 0]) > 1e-9])  # strictly increasing times
         r = r[keep]
         drive = {"t": r[:, 0], "x": r[:, 1], "y": r[:, 2], "yaw": r[:, 3], "v": r[:, 4], "a": r[:, 5]}
@@ -380,16 +374,9 @@ def closed_loop_weights(w, builder, own_id: str | None):
     return of
 
 
-def describe(w) -> str:
-    """One line: what kind of reward this is."""
-    if is_situational(w):
-        return f"situational model over {w.feature_set} ({len(w.base.names)} weights modulated, {X} contexts)"
-    return f"linear weights over {w.feature_set}"
-
-
 def context_builders(cfg: Config):
     """A cache of world.context.ContextBuilder by scenario (one per scenario object)."""
-    from drive_irl.world.context import ContextBuilder
+    from drive_irl.world.context import ContextBuilder  # (its map is rasterized on first use)
 
     cache: dict[int, ContextBuilder] = {}
 

@@ -37,6 +37,9 @@ TREND_S = 2.0
 """[s] how far back ``speed_trend`` looks"""
 ACCEL_TREND_S = 1.0
 """[s] how far back ``acceleration_trend`` looks"""
+HISTORY_S = max(TREND_S, ACCEL_TREND_S) + 0.5
+"""[s] how much of the drive before a cycle's start its context reads, at most (with a margin for the rows'
+spacing)"""
 LEAD_TREND_S = 1.0
 """[s] how far back ``lead_trend`` looks"""
 AHEAD_STEP_M = 10.0
