@@ -1043,6 +1043,8 @@ def train_cmd(
 
 def _train_situational(bufs, init: str, tc, epochs: int | None, lr: float | None, out: Path) -> None:
     """train --situational: a model over --init's linear weights from the buffers' cycles and contexts."""
+    import math
+
     from drive_irl.irl.plots import situational_figure
     from drive_irl.irl.situational import SituationalConfig, fit_situational, write_history
     from drive_irl.rewards.situational import is_situational, write_model
@@ -1064,7 +1066,7 @@ def _train_situational(bufs, init: str, tc, epochs: int | None, lr: float | None
     write_history(d / "history.csv", res.history)
     situational_figure(res.history, d / "training.png")
     h0, hc = res.history[0], res.history[res.chosen_epoch]
-    val = f", validation cars {h0['val_od']:.3f} -> {hc['val_od']:.3f} m" if h0["val_od"] == h0["val_od"] else ""
+    val = f", validation cars {h0['val_od']:.3f} -> {hc['val_od']:.3f} m" if math.isfinite(h0["val_od"]) else ""
     typer.echo(
         f"{len(res.history) - 1} epochs ({res.stop_reason}); optimal policy on the recorded sets: training cars "
         f"{h0['train_od']:.3f} -> {hc['train_od']:.3f} m{val}; kept epoch {res.chosen_epoch}; wrote {d / 'model.toml'}"
