@@ -31,7 +31,7 @@ from drive_irl.errors import InputError, ResourceError
 from drive_irl.layout import K
 from drive_irl.planner_warp.planner import CycleRequest, Planner
 from drive_irl.planner_warp.reference import plan_reference
-from drive_irl.planner_warp.warp_init import init_warp
+from drive_irl.planner_warp.warp_init import init_warp, warp_device
 from drive_irl.world.generators import make
 from drive_irl.world.maps import rasterize
 
@@ -192,6 +192,11 @@ def _start(sc):
     return {k: float(s[k][0]) for k in ("x", "y", "yaw", "v", "a", "delta")}
 
 
+def _rate(g: float) -> str:
+    """A rate given in G/s, with the prefix that shows its digits (G on a GPU, M on the CPU)."""
+    return f"{g:.2f} G" if g >= 0.1 else f"{1e3 * g:.1f} M"
+
+
 def bench(
     device: str = "cpu",
     sizes: list[tuple[int, int]] | None = None,
@@ -201,13 +206,7 @@ def bench(
 ) -> dict:
     """``fleet``: also record one set of demonstrations on a local Ray cluster of each of these sizes
     (``bench_fleet``; minutes, so asked for by ``--fleet N``)."""
-    init_warp()
-    dev = wp.get_device(device) if device in [str(d) for d in wp.get_devices()] else None
-    if dev is None:
-        raise InputError(
-            f"device {device!r} is not available; available: {', '.join(str(d) for d in wp.get_devices())}",
-            key="--device",
-        )
+    dev = warp_device(device)
     if sizes is None:
         if dev.is_cuda:
             sizes = [(1024, 16), (4096, 16), (4096, 64), (4096, 128), (16384, 64), (65536, 64)]
@@ -359,7 +358,7 @@ def _bench_size(n: int, a: int, dev, fmap, sc, theta, od, start, repeats: int, l
         r["speedup_vs_numpy"] = ref["median_ms"] / r["full_cycle_ms"]
     log(
         f"{n:>6} x {a:<4} cycle {r['full_cycle_ms']:.3f} ms, expand {r['expand']['median_ms']:.3f} ms "
-        f"({r['expand']['gsubsteps_per_s']:.2f} G sub-steps/s), prune {r['prune']['median_ms']:.3f} ms"
+        f"({_rate(r['expand']['gsubsteps_per_s'])} sub-steps/s), prune {r['prune']['median_ms']:.3f} ms"
         + (f", {r['speedup_vs_numpy']:.1f}x NumPy" if "speedup_vs_numpy" in r else "")
         + f", memory {r['memory']['measured_mib']:.0f} MiB (estimate {r['memory']['estimate_mib']:.0f})"
     )

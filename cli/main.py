@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shlex
 import sys
 import tempfile
 from contextlib import contextmanager
@@ -47,15 +48,25 @@ app.add_typer(scenario_app, name="scenario")
 app.add_typer(import_app, name="import")
 app.add_typer(weights_app, name="weights")
 
-DeviceOpt = Annotated[str, typer.Option("--device", help="Warp device: cpu or cuda:0.")]
+DeviceOpt = Annotated[str, typer.Option("--device", metavar="DEVICE", help="Warp device: cpu or cuda:0.")]
+BUILTIN_CONFIGS = (
+    "planner (paper scale, 4,096 states x 64 actions), demo (512 x 32, for the CPU), style_features and "
+    "paper_features (fewer reward features), style_features_cpu and paper_features_cpu (the same at demo scale)"
+)
+CONFIG_HELP = f"Planner TOML ([planner], [vehicle], [features], [traffic]) or a built-in name: {BUILTIN_CONFIGS}"
 ConfigOpt = Annotated[
-    Path | None,
-    typer.Option(
-        "--config",
-        help="Planner TOML ([planner], [vehicle], [features], [traffic]) or a built-in name: planner (the default, "
-        "paper scale), demo (512 x 32, for the CPU), style_features, paper_features",
-    ),
+    Path | None, typer.Option("--config", metavar="FILE|NAME", help=f"{CONFIG_HELP}. Default: planner.")
 ]
+DemoConfigOpt = Annotated[
+    Path | None,
+    typer.Option("--config", metavar="FILE|NAME", help=f"{CONFIG_HELP}. Default: demo on the CPU, planner on CUDA."),
+]
+BUILTIN_WEIGHTS = "expert (hand-set weights), planted, random_SEED (random weights from an integer seed)"
+WEIGHTS_HELP = f"Reward: a weights or model TOML or a built-in name, {BUILTIN_WEIGHTS}; NAME= names it in the outputs"
+WeightsOpt = Annotated[
+    str | None, typer.Option("--weights", metavar="[NAME=]FILE|NAME", help=f"{WEIGHTS_HELP}. Default: expert.")
+]
+ScenarioOpt = Annotated[Path, typer.Option("--scenario", metavar="FILE.json", help="Scenario JSON.")]
 TrainConfigOpt = Annotated[
     Path | None, typer.Option("--train-config", help="TOML with a [train] table (defaults: docs/configuration.md).")
 ]
@@ -86,11 +97,11 @@ def progress_bar(total: int, label: str):
     if not sys.stderr.isatty():
         state = {"next": 0.1}
 
-        def plain(done: int, tot: int | None = None) -> None:
+        def plain(done: int, tot: int | None = None) -> None:  # tenths of the way, not the end (the caller says it)
             tot = tot or total
-            if tot and done / tot >= state["next"] - 1e-9:
+            if tot and done < tot and done / tot >= state["next"] - 1e-9:
                 typer.echo(f"{label}: {done}/{tot}", err=True)
-                state["next"] = min(1.0, done / tot + 0.1)
+                state["next"] = done / tot + 0.1
 
         yield plain
         return
@@ -103,9 +114,6 @@ def progress_bar(total: int, label: str):
         yield cb
 
 
-NOT_PLANNER_CONFIGS = ("ngsim", "ngsim_small", "speed_limits")  # packaged TOML of other kinds (manifests, limits)
-
-
 def _builtin(path: Path, folder: Path, flag: str) -> Path:
     """A file, or the name of a packaged one (``demo`` for configs/demo.toml, ``expert`` for
     configs/weights/expert.toml): a bare name that is no file here resolves to the package's."""
@@ -114,15 +122,18 @@ def _builtin(path: Path, folder: Path, flag: str) -> Path:
     f = folder / f"{path.name}.toml"
     if f.is_file():
         return f
-    known = ", ".join(sorted(q.stem for q in folder.glob("*.toml") if q.stem not in NOT_PLANNER_CONFIGS))
+    known = BUILTIN_WEIGHTS if folder.name == "weights" else BUILTIN_CONFIGS
     raise InputError(f"not found, and no built-in of that name; built-in: {known} (or a .toml file)", path, flag)
 
 
-def _load_cfg(config: Path | None):
+def _load_cfg(config: Path | None, device: str | None = None):
+    """--config: a file or a built-in name; without one, planner.toml, or with ``device`` given, the size for it
+    (demo.toml on the CPU, planner.toml on CUDA)."""
     from drive_irl.config import configs_dir, load_config
 
     if config is None:
-        return load_config(configs_dir() / "planner.toml")
+        light = device is not None and not device.startswith("cuda")
+        return load_config(configs_dir() / ("demo.toml" if light else "planner.toml"))
     return load_config(_builtin(config, configs_dir(), "--config"))
 
 
@@ -131,12 +142,13 @@ def _weights_file(path: Path | str, flag: str = "--weights"):
     random_SEED)."""
     from dataclasses import replace
 
-    from drive_irl.config import configs_dir, random_weights
+    from drive_irl.config import FeatureConfig, configs_dir, random_weights
     from drive_irl.rewards.situational import load_reward
 
     p = Path(path)
     if not p.exists() and p.name.startswith("random_") and p.name[7:].isdigit() and len(p.parts) == 1:
-        return replace(random_weights(int(p.name[7:])), name=p.name)
+        # the demo's random_SEED, as `weights random --seed SEED` writes it: over the default feature set
+        return replace(random_weights(int(p.name[7:]), FeatureConfig().set), name=p.name)
     return load_reward(_builtin(p, configs_dir() / "weights", flag))
 
 
@@ -148,8 +160,12 @@ def _feature_set(name: str, flag: str) -> str:
     return name
 
 
-def _load_weights(path: Path | None, flag: str = "--weights"):
-    return _weights_file(path if path is not None else Path("expert"), flag)
+def _load_weights(item: str | None):
+    """--weights [NAME=]FILE|NAME, once (default: expert), named as given."""
+    from dataclasses import replace
+
+    ((name, w),) = _named_weights([item or "expert"]).items()
+    return replace(w, name=name) if item and "=" in item and hasattr(w, "name") else w
 
 
 def _out_dir(out: Path) -> Path:
@@ -191,7 +207,7 @@ def _image_suffixes() -> tuple[str, ...]:
 
 
 def _named_weights(items: list[str]) -> dict:
-    """--weights NAME=FILE.toml or a built-in name (expert, random_7: the name is its own NAME), repeated ->
+    """--weights [NAME=]FILE.toml or a built-in name (expert, random_7: the name is its own NAME), repeated ->
     {NAME: Weights}; names non-empty and unique."""
     ws = {}
     for item in items:
@@ -201,6 +217,11 @@ def _named_weights(items: list[str]) -> dict:
         check_name(name, "reward name", key="--weights")
         ws[name] = _weights_file(path)
     return ws
+
+
+def _command_line() -> str:
+    """The command as typed, for the outputs that name where they came from."""
+    return shlex.join(["drive-irl", *sys.argv[1:]])
 
 
 def _write_json(path: Path, obj) -> None:
@@ -263,7 +284,7 @@ def _driver_style(name: str):
 
 @scenario_app.command("show")
 def scenario_show(
-    scenario: Annotated[Path, typer.Argument(help="Scenario JSON.")],
+    scenario: ScenarioOpt,
     out: Annotated[Path, typer.Option("--out", help="Image to write (.png, .pdf, .svg, ...).")],
     around: Annotated[
         float | None,
@@ -328,7 +349,11 @@ def import_commonroad_cmd(
     ] = None,
     sample: Annotated[
         bool,
-        typer.Option("--sample", help="Import the CommonRoad sample packaged with drive-irl (US-101, BSD-3) too."),
+        typer.Option(
+            "--sample",
+            help="Import the CommonRoad samples packaged with drive-irl too: two NGSIM recordings, Peachtree Street "
+            "(USA_Peach-4_8_T-1) and US-101 (USA_US101-4_1_T-1); BSD-3.",
+        ),
     ] = False,
     min_duration: Annotated[
         float | None,
@@ -357,7 +382,8 @@ def import_commonroad_cmd(
     if sample:
         import importlib.resources
 
-        files.append(Path(str(importlib.resources.files("drive_irl.world"))) / "data" / "USA_US101-4_1_T-1.xml")
+        data = Path(str(importlib.resources.files("drive_irl.world"))) / "data"
+        files += [data / f"{name}.xml" for name in SAMPLES]
     stems: dict[str, Path] = {}
     for f in files:
         name = scenario_name(f)
@@ -388,12 +414,11 @@ def import_commonroad_cmd(
                 typer.echo(
                     f"warning: {f}: no recorded car longer than the {horizon:g} s horizon; not written", err=True
                 )
-            others = len(sc.vehicles) - sc.meta.get("recorded_cars", len(sc.vehicles))
-            row = (sc.meta.get("recorded_cars", len(sc.demonstrations)), len(usable), cycles, others)
+            row = (sc.meta.get("recorded_cars", len(sc.demonstrations)), len(usable), cycles, len(sc.vehicles))
             rows.append((f.name, *row, len(sc.stop_lines), len(sc.obstacles)))
             cb(i + 1, len(files))
     width = max([len("file"), *(len(r[0]) for r in rows)])
-    heads = ("cars", "usable", "cycles", "other road users", "stop lines", "obstacles")
+    heads = ("cars", "usable", "cycles", "vehicles", "stop lines", "obstacles")
     typer.echo(f"{'file':<{width}}  " + "  ".join(heads))
     for name, *vals in rows:
         typer.echo(f"{name:<{width}}  " + "  ".join(f"{v:>{len(h)}}" for v, h in zip(vals, heads, strict=True)))
@@ -402,6 +427,54 @@ def import_commonroad_cmd(
         fail(f"{len(broken)} of {len(files)} file(s) could not be read (listed above); the others were imported")
     if skipped == len(rows):
         fail(f"{d}: no file had a recorded car longer than the {horizon:g} s horizon")
+
+
+SAMPLES = ("USA_Peach-4_8_T-1", "USA_US101-4_1_T-1")
+"""the CommonRoad files packaged in world/data (BSD-3, from commonroad-io's test scenarios)"""
+
+
+@import_app.command("manifest")
+def import_manifest_cmd(
+    source: Annotated[
+        Path,
+        typer.Argument(
+            metavar="SOURCE", help="A folder of CommonRoad XML or of imported scenario JSON, or a .tar.xz of XML."
+        ),
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Manifest TOML to write.")],
+    train: Annotated[
+        list[str], typer.Option("--train", metavar="PATTERN", help="Training files: names or globs (repeat).")
+    ],
+    test: Annotated[list[str], typer.Option("--test", metavar="PATTERN", help="Test files: names or globs (repeat).")],
+    validation: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--validation",
+            metavar="PATTERN",
+            help="Validation files, which choose the training epoch (repeat; default: held-out training cars).",
+        ),
+    ] = None,
+    location: Annotated[str, typer.Option("--location", metavar="NAME", help="The location's name.")] = "mine",
+):
+    """Write a dataset manifest for experiment dataset, record --dataset and evaluate --dataset: named splits
+    of SOURCE's files and the SHA-256 of each, so a run uses exactly these files."""
+    from drive_irl.experiments.dataset import manifest_toml, read_manifest
+
+    check_name(location, "location", key="--location")
+    if out.exists():
+        raise InputError("exists; remove it first or name another file", out, "--out")
+    text = manifest_toml(source, location, {"train": train, "validation": validation or [], "test": test})
+    _out_file(out, (".toml",))
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(text)
+    try:
+        m = read_manifest(tmp)
+    except InputError:
+        tmp.unlink()
+        raise
+    tmp.replace(out)
+    n = {k: len(v) for k, v in m.locations[location].items()}
+    typer.echo(f"wrote {out}: location {location}, " + ", ".join(f"{v} {k} file(s)" for k, v in n.items()))
 
 
 def _expand_paths(paths: list[str], endings: tuple[str, ...]) -> list[Path]:
@@ -437,12 +510,9 @@ def _expand_paths(paths: list[str], endings: tuple[str, ...]) -> list[Path]:
 # ----------------------------------------------------------------------------------------------- plan
 @app.command("plan")
 def plan_cmd(
-    scenario: Annotated[Path, typer.Option("--scenario", help="Scenario JSON.")],
+    scenario: ScenarioOpt,
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
-    weights: Annotated[
-        Path | None,
-        typer.Option("--weights", help="Weights TOML or a built-in name: expert (default), planted, random_SEED."),
-    ] = None,
+    weights: WeightsOpt = None,
     device: DeviceOpt = "cpu",
     cycles: Annotated[
         int | None,
@@ -809,10 +879,7 @@ def record_cmd(
     dataset: DatasetOpt = None,
     split: SplitOpt = None,
     data: DataOpt = None,
-    weights: Annotated[
-        Path | None,
-        typer.Option("--weights", help="Recording weights: TOML or built-in name (expert, the default; random_7 ...)."),
-    ] = None,
+    weights: WeightsOpt = None,
     demo: Annotated[
         list[str] | None, typer.Option("--demo", metavar="ID", help="Demonstration id (repeat; default all).")
     ] = None,
@@ -902,7 +969,12 @@ def train_cmd(
     buffers: Annotated[list[Path], typer.Argument(metavar="BUFFER.h5", help="Replay buffers (HDF5).")],
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
     init: Annotated[
-        str, typer.Option("--init", help="Initial weights: random (from --seed), expert, random_SEED or a TOML.")
+        str,
+        typer.Option(
+            "--init",
+            metavar="FILE|NAME",
+            help=f"Initial weights: a TOML, random (from --seed) or a built-in name, {BUILTIN_WEIGHTS}.",
+        ),
     ] = "random",
     train_config: TrainConfigOpt = None,
     epochs: Annotated[
@@ -1079,8 +1151,8 @@ def evaluate_cmd(
         list[str],
         typer.Option(
             "--weights",
-            metavar="NAME=FILE",
-            help="NAME=W.toml or a built-in name (expert, random_7); repeat: one test drive each.",
+            metavar="[NAME=]FILE|NAME",
+            help=f"{WEIGHTS_HELP}; repeat: one test drive each.",
         ),
     ],
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
@@ -1125,7 +1197,7 @@ def evaluate_cmd(
 
     ws = _named_weights(weights)
     cfg = _load_cfg(config)
-    ex = _load_weights(expert, "--expert")
+    ex = _weights_file(expert or "expert", "--expert")
     with tempfile.TemporaryDirectory() as work:
         jobs = _jobs(_scenario_paths(scenario, dataset, split, data, cfg, Path(work)), demo)
     if frames is not None and frames not in ws:
@@ -1165,7 +1237,9 @@ def evaluate_cmd(
     _write_json(d / "summary.json", summary)
     write_per_cycle(d / "per_cycle.csv", res)
     figs = evaluation_figures(res, ws, d) + situational_figures(jobs, cfg, ws, d, stride, max_cycles)
-    write_report(d, evaluation_markdown(summary, figs, f"drive-irl evaluate: {d.name}"))
+    ids = sorted({sc.id for sc, _ in jobs})
+    source = f"Scenario{'s' if len(ids) > 1 else ''} {', '.join(ids)}; command: {_command_line()}"
+    write_report(d, evaluation_markdown(summary, figs, f"drive-irl evaluate: {d.name}", source))
     if interrupted:
         typer.echo(
             f"interrupted; {d} holds the summary, per_cycle.csv and report of the {n_done} cycle(s) every reward "
@@ -1194,7 +1268,10 @@ def evaluate_cmd(
         )
     if summary.get("cycles_left_out"):
         typer.echo(f"{summary['cycles_left_out']} cycle(s) some reward function could not plan: left out for all")
-    typer.echo(f"wrote {d / 'summary.json'}, {d / 'per_cycle.csv'}, report.md and report.html; frames.h5 for render")
+    typer.echo(
+        f"wrote {d / 'summary.json'}, {d / 'per_cycle.csv'}, {d / 'report.md'} and {d / 'report.html'}; "
+        f"{d / 'frames.h5'} for render"
+    )
 
 
 @app.command("diagnose")
@@ -1203,7 +1280,9 @@ def diagnose_cmd(
     weights: Annotated[
         list[str] | None,
         typer.Option(
-            "--weights", metavar="NAME=FILE", help="NAME=W.toml (repeat) to score besides the recording weights."
+            "--weights",
+            metavar="[NAME=]FILE|NAME",
+            help=f"{WEIGHTS_HELP}; repeat: each scored besides the recording weights.",
         ),
     ] = None,
     iterations: Annotated[int, typer.Option("--iterations", min=0, max=1_000_000, help="Search steps.")] = 600,
@@ -1280,12 +1359,14 @@ def diagnose_cmd(
 @app.command("demo")
 def demo_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("demo_out"),
-    quick: Annotated[
+    full: Annotated[
         bool,
         typer.Option(
-            "--quick",
-            help="Short segments, two random seeds, the configured prior strength (no search): a first look "
-            "(243 s on a 2-core CPU).",
+            "--full",
+            help="The whole experiment: longer segments, 150 training and 150 test cycles each, five random seeds, "
+            "the prior strength searched on validation cars, a situational model per segment (on a GPU at the "
+            "paper's scale, 4,096 x 64: about 7 minutes; on a 2-core CPU at 512 x 32: about 30 minutes). "
+            "Without it: short segments, two random seeds, no situational model, a first look in minutes.",
         ),
     ] = False,
     device: DeviceOpt = "cpu",
@@ -1298,13 +1379,7 @@ def demo_cmd(
             "[train] rerecord_every: 15.",
         ),
     ] = None,
-    config: Annotated[
-        Path | None,
-        typer.Option(
-            "--config",
-            help="Planner TOML (default: configs/demo.toml on the CPU, configs/planner.toml on CUDA).",
-        ),
-    ] = None,
+    config: DemoConfigOpt = None,
     segment: Annotated[
         list[str] | None,
         typer.Option(
@@ -1314,24 +1389,24 @@ def demo_cmd(
         ),
     ] = None,
 ):
-    """The paper's experiment end to end on the built-in default (synthetic drivers, synthetic traffic and one
-    real NGSIM segment)."""
+    """The paper's experiment end to end on the built-in default: synthetic drivers on four synthetic roads (one in
+    traffic) and one real NGSIM segment; for each, rewards learned from random and hand-set ones are compared on
+    held-out drives (summary.json, report.md, report.html)."""
     from dataclasses import replace
 
-    from drive_irl.config import load_config
     from drive_irl.experiments.runs import SEGMENT_KINDS, DemoSettings, run_demo
 
     for k in segment or ():
         if k not in SEGMENT_KINDS:
             raise InputError(f"unknown segment type {k!r}; allowed: {', '.join(SEGMENT_KINDS)}", key="--segment")
-    cfg = load_config(config) if config is not None else None
+    cfg = _load_cfg(config, device)
     d = _out_dir(out)
-    st = DemoSettings.quick() if quick else DemoSettings()
+    st = DemoSettings() if full else DemoSettings.quick()
     if rerecord_every is not None:
         st = replace(st, train=replace(st.train, rerecord_every=rerecord_every))
     st = replace(st, only=tuple(segment or ()))
     with stop_on_ctrl_c(d):
-        s = run_demo(d, quick, device, cfg=cfg, settings=st, log=typer.echo)
+        s = run_demo(d, device, cfg=cfg, settings=st, log=typer.echo, command=_command_line())
     for kind, seg in s["segments"].items():
         sp = seg["random_seeds"]["reduction"]
         typer.echo(
@@ -1355,6 +1430,7 @@ def planted_cmd(
         bool, typer.Option("--quick", help="A shorter drive (60 training cycles instead of 200).")
     ] = False,
     train_config: TrainConfigOpt = None,
+    config: DemoConfigOpt = None,
 ):
     """Demonstrations driven by the planner under hidden weights (configs/weights/planted.toml); IRL(random)
     should find a reward that drives like them."""
@@ -1362,9 +1438,10 @@ def planted_cmd(
     from drive_irl.experiments.runs import run_planted
 
     tc = load_train_config(train_config)
+    cfg = _load_cfg(config, device)
     d = _out_dir(out)
     with stop_on_ctrl_c(d):
-        s = run_planted(d, device, quick=quick, log=typer.echo, train_cfg=tc)
+        s = run_planted(d, device, cfg, quick=quick, log=typer.echo, train_cfg=tc)
     for n, r in s["test"]["reward_functions"].items():
         typer.echo(f"{n}: optimal-policy distance {r['mean_optimal_distance']:.3f} m over {r['cycles']} cycles")
     typer.echo(json.dumps(s["checks"]))
@@ -1375,7 +1452,7 @@ def styles_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
     device: DeviceOpt = "cpu",
     quick: Annotated[bool, typer.Option("--quick", help="Shorter roads and fewer cycles.")] = False,
-    config: ConfigOpt = None,
+    config: DemoConfigOpt = None,
     pair: Annotated[
         list[str] | None,
         typer.Option("--pair", metavar="NAME", help="Run this pair only (curve_speed, cruise_speed; repeat)."),
@@ -1383,12 +1460,10 @@ def styles_cmd(
 ):
     """Pairs of synthetic driving styles that differ in one trait (curve speed, cruise speed): is each style's
     learned reward closer to its own held-out drives than the other style's?"""
-    from drive_irl.config import configs_dir, load_config
     from drive_irl.experiments.styles import StyleSettings, check_pairs, run_styles
 
     check_pairs(tuple(pair or ()))
-    default = configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml")
-    cfg = load_config(config or default)
+    cfg = _load_cfg(config, device)
     d = _out_dir(out)
     with stop_on_ctrl_c(d):
         settings = StyleSettings.quick() if quick else StyleSettings()
@@ -1398,8 +1473,8 @@ def styles_cmd(
     typer.echo(f"wrote {d / 'summary.json'}")
 
 
-@experiment_app.command("ngsim")
-def ngsim_cmd(
+@experiment_app.command("dataset")
+def dataset_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
     dataset: Annotated[
         Path | None,
@@ -1421,7 +1496,7 @@ def ngsim_cmd(
         int | None, typer.Option("--max-cycles", min=1, help="Cycles per demonstration (default: all).")
     ] = None,
     device: DeviceOpt = "cpu",
-    config: ConfigOpt = None,
+    config: DemoConfigOpt = None,
     random_seed: Annotated[
         list[int] | None,
         typer.Option(
@@ -1438,7 +1513,7 @@ def ngsim_cmd(
 
     m = read_manifest(dataset or configs_dir() / "ngsim.toml", data)
     m.check_locations(location)  # before the output folder is made
-    cfg = _load_cfg(config) if config else None
+    cfg = _load_cfg(config, device)
     d = _out_dir(out)
     with stop_on_ctrl_c(d):
         s = run_dataset(
@@ -1497,7 +1572,7 @@ def bench_cmd(
         fail(str(e), 2)
     _out_file(out, (".json",))  # before the benchmark runs
     res = bench(device, sz, quick, log=typer.echo, fleet=tuple(fleet or ()))
-    res["command"] = " ".join(["drive-irl", *sys.argv[1:]])
+    res["command"] = _command_line()
     _write_json(out, res)
     typer.echo(f"wrote {out}")
 

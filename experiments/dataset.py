@@ -133,6 +133,46 @@ def sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def manifest_toml(source: str | Path, location: str, splits: dict[str, list[str]]) -> str:
+    """A manifest of one location over ``source`` (as given: relative paths are read from the current folder):
+    its splits (file names or globs, each matching some file) and the SHA-256 of every file they match (of an
+    imported JSON: of the XML it came from). Checked as any manifest is by :func:`read_manifest`."""
+    import json
+
+    from drive_irl.world.scenario import read_scenario
+
+    src = Path(source)
+    index = source_files(src)
+    names = sorted(index, key=natural_key)
+    lines = ["[dataset]", f"source = {json.dumps(str(src))}", "", f"[locations.{location}]"]
+    used: list[str] = []
+    for split, patterns in splits.items():
+        if not patterns:
+            continue
+        for pat in patterns:
+            hit = [n for n in names if fnmatch.fnmatch(n, pat) or fnmatch.fnmatch(n, pat + ".xml")]
+            if not hit:
+                raise InputError(f"--{split} {pat!r} matches no file of {src}")
+            used += [h for h in hit if h not in used]
+        lines.append(f"{split} = [{', '.join(json.dumps(x) for x in patterns)}]")
+    lines += ["", "[checksums]"]
+    tf = tarfile.open(src) if not src.is_dir() else None
+    try:
+        for name in sorted(used, key=natural_key):
+            ref = index[name]
+            if isinstance(ref, Path) and ref.suffix == ".json":
+                digest = read_scenario(ref).meta.get("source_sha256", "")
+                if not digest:
+                    raise InputError("imported scenario without meta.source_sha256 (import it again)", ref)
+            else:
+                digest = sha256(ref.read_bytes() if isinstance(ref, Path) else tf.extractfile(ref).read())
+            lines.append(f"{json.dumps(name)} = {json.dumps(digest)}")
+    finally:
+        if tf is not None:
+            tf.close()
+    return "\n".join(lines) + "\n"
+
+
 def scenarios(m: Manifest, files: list[str], workdir: Path, min_duration_s: float) -> list[Path]:
     """Scenario JSON of ``files``, each checked against its checksum: imported from the source's XML into workdir
     (kept there for the next run), or taken from a source folder of imported JSON, whose ``source_sha256`` (the

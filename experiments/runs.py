@@ -30,15 +30,17 @@ from drive_irl.config import random_weights as make_random
 from drive_irl.errors import InputError
 from drive_irl.irl.diagnose import describe_gaps, diagnose
 from drive_irl.irl.evaluate import bootstrap_reduction, evaluate, summarize, write_per_cycle
-from drive_irl.irl.plots import evaluation_figures, situational_figures, training_figure
+from drive_irl.irl.plots import caption, evaluation_figures, situational_figures, training_figure
 from drive_irl.irl.record import InputCache, record, rerecorder
 from drive_irl.irl.situational import SituationalConfig
 from drive_irl.irl.train import chosen_line, train
 from drive_irl.rewards.situational import is_situational, load_reward
 from drive_irl.viz.report import (
+    GLOSSARY,
     along_across,
     contacts,
     evaluation_markdown,
+    figure_markdown,
     md_escape,
     metres,
     reduction_rows,
@@ -72,6 +74,8 @@ class DemoSettings:
     only: tuple[str, ...] = ()
     """the segment types to run (empty: all of SEGMENT_KINDS)"""
     train: TrainConfig = field(default_factory=TrainConfig)
+    situational: bool = True
+    """also train a situational model over IRL(expert) on each segment"""
 
     @staticmethod
     def quick() -> DemoSettings:
@@ -80,12 +84,38 @@ class DemoSettings:
             curvy_m=250.0,
             urban_m=300.0,
             traffic_m=400.0,
-            max_cycles=40,
-            eval_cycles=40,
+            max_cycles=30,
+            eval_cycles=30,
             stride=2,
             random_seeds=(7, 8),
             train=replace(TrainConfig(), epochs=40, l2_search=False),
+            situational=False,
         )
+
+
+def demo_table(summary: dict) -> list[str]:
+    """The demo's results across segments as a Markdown table: each reward's optimal-policy distance to the
+    human on the test segment [m] (lower is better), the changes learning brought, the baselines."""
+    rows = [
+        "Mean distance [m] of the optimal policy to the human on each held-out test segment (lower is better):",
+        "",
+        "| segment | random (mean, range over seeds) | expert | IRL(random) | IRL(expert) | IRL(random) vs random "
+        "| IRL(expert) vs expert | constant velocity / CTRV / closest policy |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for kind, seg in summary["segments"].items():
+        rf, sp = seg["reward_functions"], seg["random_seeds"]
+
+        def m(name: str, rf=rf) -> str:
+            return metres(rf.get(name, {}).get("mean_optimal_distance"))
+
+        red = seg["reductions"].get("irl_expert", {}).get("optimal_distance")
+        rows.append(
+            f"| {md_escape(kind)} | {_spread(sp['random'], 'm')} | {m('expert')} | {_spread(sp['irl_random'], 'm')} "
+            f"| {m('irl_expert')} | {_spread(sp['reduction'], '%')} | {'-' if red is None else f'{-100 * red:+.0f} %'} "
+            f"| {m('constant_velocity')} / {m('ctrv')} / {m('oracle')} |"
+        )
+    return rows
 
 
 def random_inits(seeds, feature_set: str | None = None) -> dict[str, Weights]:
@@ -201,14 +231,16 @@ def validation_segment(kind: str, train_sc: Scenario, st: DemoSettings, styles) 
 
 def run_demo(
     out: Path,
-    quick: bool = False,
     device: str = "cpu",
     cfg: Config | None = None,
     settings: DemoSettings | None = None,
     log: Callable[[str], None] = print,
+    command: str = "drive-irl demo --full",
 ) -> dict:
+    """The demo's experiment (``settings``, default: the paper-scale one) into ``out``; ``command`` is what the
+    report names as its source."""
     out.mkdir(parents=True, exist_ok=True)
-    st = settings or (DemoSettings.quick() if quick else DemoSettings())
+    st = settings or DemoSettings()
     if cfg is None:
         cfg = load_config(configs_dir() / ("planner.toml" if device.startswith("cuda") else "demo.toml"))
     expert = load_weights(configs_dir() / "weights" / "expert.toml")
@@ -275,15 +307,16 @@ def run_demo(
             log(f"[{kind}] IRL({init_name}): {training_line(res, stats)}")
         # a situational model over IRL(expert): each cycle its own weights from its context, its epoch chosen on
         # another road and driver of the kind (the segment's one drive cannot validate a model of situations)
-        val_sc = validation_segment(kind, train_sc, st, (style,))
-        sit, n_rec = fit_situational_on(
-            [train_sc], [val_sc] if val_sc else None, learned["irl_expert"], cfg, device, kdir / "sit_expert",
-            SituationalConfig(),
-            {"stride": st.stride, "max_cycles": st.max_cycles, "overwrite": True, "inputs": inputs},
-        )  # fmt: skip
-        learned["sit_expert"] = sit.model
-        summary["training"][kind]["sit_expert"] = situational_summary(sit, n_rec)
-        log(f"[{kind}] situational(expert): {situational_line(sit)}")
+        if st.situational:
+            val_sc = validation_segment(kind, train_sc, st, (style,))
+            sit, n_rec = fit_situational_on(
+                [train_sc], [val_sc] if val_sc else None, learned["irl_expert"], cfg, device, kdir / "sit_expert",
+                SituationalConfig(),
+                {"stride": st.stride, "max_cycles": st.max_cycles, "overwrite": True, "inputs": inputs},
+            )  # fmt: skip
+            learned["sit_expert"] = sit.model
+            summary["training"][kind]["sit_expert"] = situational_summary(sit, n_rec)
+            log(f"[{kind}] situational(expert): {situational_line(sit)}")
         weights = {**inits, **learned}
         # What a linear reward could reach at best on these policy sets (irl/diagnose.py)
         dg = diagnose(bufs, weights, iterations=300, seed=st.seed, feature_set=cfg.features.set)
@@ -355,19 +388,29 @@ def run_demo(
             f"- Over the {len(sp['seeds'])} random rewards: random {_spread(sp['random'], 'm')}, IRL(random) "
             f"{_spread(sp['irl_random'], 'm')}, reduction {_spread(sp['reduction'], '%')}"
         )
-        for n in learned:
-            report.append(f"![{kind} {n} training]({kind}/{n}/training.png)")
-        for f in figs:
-            report.append(f"![{kind} {f.stem}]({kind}/{f.name})")
         report.append("")
+        for n in learned:
+            report += [
+                figure_markdown(
+                    f"{kind}/{n}/training.png",
+                    f"{kind}, {n}. {caption('situational' if n.startswith('sit_') else 'training')}",
+                ),
+                "",
+            ]
+        for f in figs:
+            report += [figure_markdown(f"{kind}/{f.name}", f"{kind}: {caption(f)}"), ""]
         _write(out / "summary.json", json.dumps(summary, indent=2))
         write_report(out, "\n".join(report) + "\n")
     summary["elapsed_s"] = round(time.perf_counter() - t_start, 1)
-    report.insert(
-        2,
+    report[2:2] = [
         f"Device `{device}`, {summary['elapsed_s']} s, planner budget {cfg.planner.budget} x "
-        f"{cfg.planner.actions} actions, command `drive-irl demo{' --quick' if quick else ''}`.\n",
-    )
+        f"{cfg.planner.actions} actions, command: {md_escape(command)}.",
+        "",
+        GLOSSARY,
+        "",
+        *demo_table(summary),
+        "",
+    ]
     _write(out / "summary.json", json.dumps(summary, indent=2))
     write_report(out, "\n".join(report) + "\n")
     return summary
@@ -476,7 +519,8 @@ def run_transfer(
     for n, w in weights.items():
         (out / reward_file(n, w)).write_text(w.to_toml())
     _write(out / "summary.json", json.dumps(summary, indent=2))
-    write_report(out, evaluation_markdown(test, figs, f"drive-irl: test drives of {out.name}"))
+    source = f"Trained on {', '.join(summary['train_scenarios'])}; tested on {', '.join(summary['test_scenarios'])}."
+    write_report(out, evaluation_markdown(test, figs, f"drive-irl: test drives of {out.name}", source))
     return summary
 
 
@@ -674,14 +718,14 @@ def run_dataset(
         log(f"{name}: weights of {c['train']} on {len(test)} files")
     summary["elapsed_s"] = round(time.perf_counter() - t_start, 1)
     _write(out / "summary.json", json.dumps(summary, indent=2))
-    write_report(out, dataset_report(summary))
+    write_report(out, dataset_report(summary, out))
     return summary
 
 
-def dataset_report(summary: dict) -> str:
+def dataset_report(summary: dict, out: Path | None = None) -> str:
     """report.md of a dataset experiment: per location and cross entry, every reward function and baseline, and
-    every reduction with its 95 % interval over the test cars."""
-    lines = [f"# drive-irl experiment ngsim: {summary['manifest']}", ""]
+    every reduction with its 95 % interval over the test cars; with ``out``, each location's distance figures."""
+    lines = [f"# drive-irl experiment dataset: {md_escape(summary['manifest'])}", "", GLOSSARY, ""]
     entries = [(f"location {k}", v) for k, v in summary["locations"].items()]
     entries += [(f"cross {k} (weights of {v['train']})", v) for k, v in summary["cross"].items()]
     for title, e in entries:
@@ -707,4 +751,8 @@ def dataset_report(summary: dict) -> str:
                 f"{-100 * hi:+.0f} to {-100 * lo:+.0f} % | |"
             )
         lines.append("")
+        loc = title.split(" ", 1)[1] if title.startswith("location ") else None
+        for fig in ("distance_cdf.png", "distance_over_cycles.png"):
+            if out is not None and loc is not None and (out / loc / fig).is_file():
+                lines += [figure_markdown(f"{loc}/{fig}", f"{loc}: {caption(fig)}"), ""]
     return "\n".join(lines) + "\n"

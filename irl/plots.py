@@ -19,7 +19,10 @@ def training_figure(history: list[dict], path: str | Path, title: str = "") -> N
     """EVD and ED over epochs, train and validation (Fig. 3), and beside ED the distance of the optimal policy."""
     ep = [h["epoch"] for h in history]
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for ax, key, label in ((axes[0], "evd", "expected value difference"), (axes[1], "ed", "distance to the human [m]")):
+    for ax, key, label in (
+        (axes[0], "evd", "expected value difference (EVD)"),
+        (axes[1], "ed", "distance to the human [m]"),
+    ):
         what = ", expected (ED)" if key == "ed" else ""
         ax.plot(ep, [h[f"train_{key}"] for h in history], label=f"train{what}", color="tab:blue")
         if any(np.isfinite(h[f"val_{key}"]) for h in history):
@@ -35,15 +38,62 @@ def training_figure(history: list[dict], path: str | Path, title: str = "") -> N
         ax.set_xlabel("epoch")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-        ax.legend()
-    if title:
-        fig.suptitle(title)
+        ax.legend(fontsize=8)
+    axes[1].set_ylim(bottom=0.0)
+    fig.suptitle(title or "IRL training")
     fig.tight_layout()
     save(fig, path)
 
 
-def _finish(fig, ax, path: Path, files: list[Path]) -> None:
-    ax.legend(fontsize=8)
+MAX_SERIES = 5
+"""at most this many series share a panel; more go to further panels (small multiples)"""
+
+CAPTIONS = {
+    "training": "Training curves. Left: expected value difference (EVD) of the human's drive against the policy set's "
+    "expected drive under the current weights; 0 means the learned reward values the human's drive as it values its "
+    "own policies. Right: ED, the expected distance [m] of the policy set to the human under the current weights, "
+    "and the optimal policy's distance; lower is better.",
+    "weights": "Each reward function's weights on the scale of their features: weight x the feature's mean over the "
+    "evaluated policy sets, as a share of the reward's whole mean cost (the shares of one reward sum to 1).",
+    "distance_cdf": "Distribution over the test cycles of the optimal policy's distance to the human [m] "
+    "(time-averaged over the horizon), as empirical cumulative distributions: a curve further left is closer to "
+    "the human; the dot marks the median.",
+    "distance_over_cycles": "The optimal policy's distance to the human [m] over the test cycles, in order: the "
+    "running median over 15 cycles, the band between its 25 % and 75 % quantiles; lower is better.",
+    "value_vs_distance": "Per test cycle, the expected distance to the human [m] under each reward against the "
+    "expected value of its policy set under the expert (hand-set) reward; large dots: the means.",
+    "weights_over_drive": "How a situational model's weights move over one drive: each weight divided by the linear "
+    "weight it modulates (1: unchanged), at most five per panel.",
+    "situational": "A situational model's training: the optimal policy's distance to the human [m] on the recorded "
+    "sets of training and validation cars, and the mean log-likelihood per demonstration; epoch 0 is the linear "
+    "reward it starts from.",
+}
+
+
+def caption(path: str | Path) -> str:
+    """The caption of a figure file this module writes (by its name)."""
+    stem = Path(path).stem
+    for key in sorted(CAPTIONS, key=len, reverse=True):
+        if stem == key or stem.endswith(key) or stem.startswith(key):
+            return CAPTIONS[key]
+    return stem.replace("_", " ")
+
+
+def _chunks(names: list[str]) -> list[list[str]]:
+    return [names[i : i + MAX_SERIES] for i in range(0, len(names), MAX_SERIES)] or [[]]
+
+
+def _panels(n: int, width: float, height: float):
+    fig, axes = plt.subplots(n, 1, figsize=(width, height * n), sharex=True, squeeze=False)
+    return fig, list(axes[:, 0])
+
+
+def _legend_outside(ax) -> None:
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+
+
+def _finish(fig, path: Path, files: list[Path]) -> None:
     fig.tight_layout()
     files.append(path)
     save(fig, path)
@@ -57,78 +107,102 @@ def cost_shares(theta: np.ndarray, feature_mean: np.ndarray | None) -> np.ndarra
     return c / max(c.sum(), 1e-300)
 
 
+def running_quantiles(d: np.ndarray, window: int = 15) -> np.ndarray:
+    """The 25 %, 50 % and 75 % quantiles of ``d`` over a centred window of ``window`` values (shorter at the
+    ends), shape (3, len(d)): every value within the range of the data, so distances stay >= 0."""
+    d = np.asarray(d, dtype=np.float64)
+    h = window // 2
+    out = np.empty((3, len(d)))
+    for i in range(len(d)):
+        out[:, i] = np.quantile(d[max(0, i - h) : i + h + 1], (0.25, 0.5, 0.75))
+    return out
+
+
 def evaluation_figures(results: dict, weights: dict[str, Weights], out_dir: Path, prefix: str = "") -> list[Path]:
-    """Fig. 4: weights per reward function, histograms with fitted Gaussians, distance over cycles (+/- 1 std),
-    expected value (expert reward) against expected distance. Returns the files written."""
+    """Fig. 4: weights per reward function, the distributions of the optimal policy's distance (empirical CDFs),
+    that distance over the cycles (running median and quartiles), expected value (expert reward) against
+    expected distance; at most MAX_SERIES series a panel. Returns the files written."""
     out_dir = Path(out_dir)
     files = []
-    names = list(results)
+    names = [n for n in results if len(results[n]["optimal_distance"])]
     palette = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    if len(names) > len(palette):  # several random seeds: enough distinct colours
-        palette = [plt.get_cmap("tab20")(i % 20) for i in range(len(names))]
-    colors = dict(zip(names, palette, strict=False))
+    if len(results) > len(palette):  # several random seeds: enough distinct colours
+        palette = [plt.get_cmap("tab20")(i % 20) for i in range(len(results))]
+    colors = dict(zip(results, palette, strict=False))
     # weights on the scale of their features: weight x the feature's mean over the evaluated policy sets, as a share
     # of the reward's whole mean cost (a large weight on a feature that is almost always zero stays small)
-    fig, ax = plt.subplots(figsize=(11, 3.6))
-    wdt = 0.8 / max(len(weights), 1)
-    for i, (n, w) in enumerate(weights.items()):
-        share = cost_shares(np.asarray(w.theta, dtype=np.float64), results.get(n, {}).get("feature_mean"))
-        ax.bar(np.arange(len(share)) + i * wdt, share, wdt, label=n, color=colors.get(n))
-    ax.set_xticks(np.arange(len(FEATURE_NAMES)) + 0.4 - wdt / 2)
-    ax.set_xticklabels(FEATURE_NAMES, rotation=35, ha="right", fontsize=8)
-    ax.set_ylabel("share of the mean cost\n(weight x mean feature)")
-    _finish(fig, ax, out_dir / f"{prefix}weights.png", files)
-    # histograms with fitted Gaussians
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    allv = np.concatenate(
-        [results[n]["optimal_distance"] for n in names if len(results[n]["optimal_distance"])] or [np.zeros(1)]
-    )
-    bins = np.linspace(0, np.percentile(allv, 99) + 1e-6, 40)
-    xs = np.linspace(bins[0], bins[-1], 200)
-    for n in names:
-        d = results[n]["optimal_distance"]
-        if not len(d):
-            continue
-        ax.hist(d, bins=bins, density=True, alpha=0.35, color=colors[n], label=n)
-        mu, sd = d.mean(), max(d.std(), 1e-6)
-        ax.plot(xs, np.exp(-0.5 * ((xs - mu) / sd) ** 2) / (sd * np.sqrt(2 * np.pi)), color=colors[n])
-    ax.set_xlabel("distance of the optimal policy to the odometry [m]")
-    ax.set_ylabel("density")
-    _finish(fig, ax, out_dir / f"{prefix}histograms.png", files)
-    # distance over cycles with a one-standard-deviation band (rolling over 15 cycles)
-    fig, ax = plt.subplots(figsize=(9, 3.6))
-    for n in names:
-        d = results[n]["optimal_distance"]
-        if len(d) < 2:
-            continue
-        k = min(15, len(d))
-        ker = np.ones(k) / k
-        mu = np.convolve(d, ker, mode="same")
-        sd = np.sqrt(np.maximum(np.convolve(d * d, ker, mode="same") - mu * mu, 0))
-        x = np.arange(len(d))
-        ax.plot(x, mu, color=colors[n], label=n)
-        ax.fill_between(x, mu - sd, mu + sd, color=colors[n], alpha=0.2)
-    ax.set_xlabel("cycle")
-    ax.set_ylabel("optimal-policy distance [m]")
-    _finish(fig, ax, out_dir / f"{prefix}distance_over_cycles.png", files)
+    groups = _chunks(list(weights))
+    fig, axes = _panels(len(groups), 11, 2.6)
+    for ax, group in zip(axes, groups, strict=True):
+        wdt = 0.8 / max(len(group), 1)
+        for i, n in enumerate(group):
+            w = weights[n]
+            share = cost_shares(np.asarray(w.theta, dtype=np.float64), results.get(n, {}).get("feature_mean"))
+            ax.bar(np.arange(len(share)) + i * wdt, share, wdt, label=n, color=colors.get(n))
+        ax.set_ylabel("share of mean cost")
+        ax.set_ylim(0.0, None)
+        ax.grid(alpha=0.3, axis="y")
+        _legend_outside(ax)
+    axes[-1].set_xticks(np.arange(len(FEATURE_NAMES)) + 0.4 - 0.4 / MAX_SERIES)
+    axes[-1].set_xticklabels(FEATURE_NAMES, rotation=35, ha="right", fontsize=8)
+    axes[-1].set_xlabel("feature")
+    _finish(fig, out_dir / f"{prefix}weights.png", files)
+    if not names:
+        return files
+    # distributions as empirical CDFs (no fitted curve: the data as they are)
+    allv = np.concatenate([results[n]["optimal_distance"] for n in names])
+    top = float(np.percentile(allv, 99)) * 1.05 + 1e-6
+    groups = _chunks(names)
+    fig, axes = _panels(len(groups), 8, 2.8)
+    for ax, group in zip(axes, groups, strict=True):
+        for n in group:
+            d = np.sort(np.asarray(results[n]["optimal_distance"], dtype=np.float64))
+            q = np.arange(1, len(d) + 1) / len(d)
+            ax.step(np.concatenate([[0.0], d]), np.concatenate([[0.0], q]), where="post", color=colors[n], label=n)
+            ax.plot([np.median(d)], [0.5], "o", color=colors[n], ms=5)
+        ax.set_ylabel("share of test cycles\nwith distance <= x")
+        ax.set_ylim(0.0, 1.02)
+        ax.grid(alpha=0.3)
+        _legend_outside(ax)
+    axes[-1].set_xlim(0.0, top)
+    axes[-1].set_xlabel("distance of the optimal policy to the human [m]")
+    _finish(fig, out_dir / f"{prefix}distance_cdf.png", files)
+    # distance over cycles: running median and interquartile band (15 cycles)
+    fig, axes = _panels(len(groups), 9, 2.6)
+    for ax, group in zip(axes, groups, strict=True):
+        for n in group:
+            d = results[n]["optimal_distance"]
+            lo, mid, hi = running_quantiles(d)
+            x = np.arange(len(d))
+            ax.plot(x, mid, color=colors[n], label=n)
+            ax.fill_between(x, lo, hi, color=colors[n], alpha=0.2, lw=0)
+        ax.set_ylabel("distance [m]")
+        ax.set_ylim(0.0, None)
+        ax.grid(alpha=0.3)
+        _legend_outside(ax)
+    axes[-1].set_xlabel("test cycle (in the order driven)")
+    _finish(fig, out_dir / f"{prefix}distance_over_cycles.png", files)
     # expected value under the expert reward vs expected distance
-    names = [n for n in names if n in weights]  # the reward functions (baselines have no expected value)
-    if all(len(results[n]["expected_expert_value"]) for n in names):
-        fig, ax = plt.subplots(figsize=(6, 4.5))
-        for n in names:
-            r = results[n]
-            ax.scatter(r["expected_distance"], r["expected_expert_value"], s=4, alpha=0.25, color=colors[n])
-            ax.scatter(
-                [r["expected_distance"].mean()],
-                [r["expected_expert_value"].mean()],
-                s=90,
-                color=colors[n],
-                edgecolor="black",
-                label=n,
-            )
-        ax.set_xlabel("expected distance [m]")
-        ax.set_ylabel("expected value under the expert reward")
-        _finish(fig, ax, out_dir / f"{prefix}value_vs_distance.png", files)
+    rewards = [n for n in names if n in weights]  # the reward functions (baselines have no expected value)
+    if rewards and all(len(results[n]["expected_expert_value"]) for n in rewards):
+        groups = _chunks(rewards)
+        fig, axes = plt.subplots(
+            1, len(groups), figsize=(6.5 * len(groups), 4.2), sharex=True, sharey=True, squeeze=False
+        )
+        for ax, group in zip(axes[0], groups, strict=True):
+            for n in group:
+                r = results[n]
+                ax.scatter(r["expected_distance"], r["expected_expert_value"], s=4, alpha=0.25, color=colors[n])
+                ax.scatter(
+                    [r["expected_distance"].mean()], [r["expected_expert_value"].mean()], s=90, color=colors[n],
+                    edgecolor="black", label=n,
+                )  # fmt: skip
+            ax.set_xlim(0.0, None)
+            ax.set_xlabel("expected distance to the human [m]")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=3)
+        axes[0, 0].set_ylabel("expected value under the expert reward\n(-cost, higher: preferred by it)")
+        _finish(fig, out_dir / f"{prefix}value_vs_distance.png", files)
     return files
 
 

@@ -25,7 +25,7 @@ from drive_irl.world.scenario import StopLine
 from drive_irl.world.traffic import TrafficInputs
 from drive_irl.world.vehicle import integrate_transition
 
-from .warp_init import init_warp
+from .warp_init import warp_device
 
 
 @dataclass
@@ -441,12 +441,7 @@ class Planner:
         windows: int | None = None,
         extra_stops: int = 0,
     ):
-        init_warp()
-        try:
-            self.device = wp.get_device(device)
-        except (RuntimeError, ValueError):
-            names = ", ".join(str(d) for d in wp.get_devices())
-            raise InputError(f"device {device!r} is not available; available: {names}", key="--device") from None
+        self.device = warp_device(device)
         self.cfg = cfg
         pc = cfg.planner
         self.H, self.N, self.A = pc.horizon_steps, pc.budget, pc.actions

@@ -42,3 +42,16 @@ def init_warp() -> None:
         if _NOISE not in line:
             print(line, file=sys.stderr)
     _done = True
+
+
+def warp_device(name: str):
+    """The Warp device called ``name`` (cpu, cuda, cuda:N); one that this machine lacks is an InputError naming
+    those it has, checked before Warp is asked for it (which would print raw CUDA errors first)."""
+    from drive_irl.errors import InputError
+
+    init_warp()
+    have = [str(d) for d in wp.get_devices()]
+    alias = {"cuda": next((d for d in have if d.startswith("cuda")), None)}
+    if name not in have and alias.get(name) is None:
+        raise InputError(f"device {name!r} is not available; available: {', '.join(have)}", key="--device")
+    return wp.get_device(alias.get(name) or name)

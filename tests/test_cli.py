@@ -1,6 +1,7 @@
 """The command line: the happy paths that matter, and bad input (one-line message, exit code, no traceback)."""
 
 import json
+import re
 
 import pytest
 
@@ -20,7 +21,7 @@ def test_scenario_make_and_show(tmp_path, capsys):
     f = tmp_path / "c.json"
     code, out, err = run_cli(["scenario", "make", "curvy", "--seed", "1", "--length", "200", "--out", f], capsys)
     assert code == 0, err
-    code, out, err = run_cli(["scenario", "show", f, "--out", tmp_path / "c.png"], capsys)
+    code, out, err = run_cli(["scenario", "show", "--scenario", f, "--out", tmp_path / "c.png"], capsys)
     assert code == 0, err
     assert (tmp_path / "c.png").stat().st_size > 10_000
 
@@ -50,7 +51,8 @@ def test_plan_drives_closed_loop(tmp_path, capsys):
 
 
 def test_plan_to_the_end_reports_progress_against_the_drive_length(tmp_path, capsys):
-    """Without --cycles the progress total is the demonstration's length in cycles, and the last line is 100 %."""
+    """Without --cycles the progress total is the demonstration's length in cycles; each line is a new tenth of
+    the way, never repeated, and the summary line says how many cycles were driven."""
     f = tmp_path / "s.json"
     run_cli(["scenario", "make", "straight", "--length", "120", "--out", f], capsys)
     demo_s = json.loads(f.read_text())["demonstrations"][0]["odometry"]["t"]
@@ -61,7 +63,9 @@ def test_plan_to_the_end_reports_progress_against_the_drive_length(tmp_path, cap
     assert code == 0, err
     lines = [ln for ln in err.splitlines() if ln.startswith("plan: ")]
     assert len(lines) >= 2 and all(ln.endswith(f"/{expect}") for ln in lines)
-    assert lines[-1] == f"plan: {expect}/{expect}"
+    done = [int(ln.split()[1].split("/")[0]) for ln in lines]
+    assert done == sorted(set(done)) and done[-1] < expect and done[-1] >= 0.8 * expect, lines
+    assert re.search(r"^\d+ cycles \(", out, re.M), out
     assert json.loads((tmp_path / "o" / "metrics.json").read_text())["summary"]["reached_end"]
 
 
@@ -74,8 +78,8 @@ def _bad_cases(tmp):
     (tmp / "notbuf.h5").write_text("not hdf5")
     return [
         (["scenario", "make", "spiral", "--out", tmp / "x.json"], 2, "unknown scenario kind"),
-        (["scenario", "show", tmp / "missing.json", "--out", tmp / "x.png"], 1, "file not found"),
-        (["scenario", "show", tmp / "bad.json", "--out", tmp / "x.png"], 1, "malformed JSON"),
+        (["scenario", "show", "--scenario", tmp / "missing.json", "--out", tmp / "x.png"], 1, "file not found"),
+        (["scenario", "show", "--scenario", tmp / "bad.json", "--out", tmp / "x.png"], 1, "malformed JSON"),
         (["plan", "--scenario", tmp / "nolanes.json", "--out", tmp / "o"], 1, "at least one lane"),
         (
             ["plan", "--scenario", DATA / "none.json", "--weights", tmp / "bad.toml", "--out", tmp / "o"],
@@ -97,7 +101,7 @@ def _bad_cases(tmp):
         (["train", tmp / "missing.h5", "--out", tmp / "t"], 1, "file not found"),
         (["diagnose", tmp / "notbuf.h5"], 1, "not a readable HDF5"),
         (["diagnose", tmp / "notbuf.h5", "--weights", "x"], 1, "no built-in of that name; built-in: expert"),
-        (["plan", "--config", "nonesuch", "--scenario", tmp / "bad.json", "--out", tmp / "o"], 1, "built-in: demo"),
+        (["plan", "--config", "nonesuch", "--scenario", tmp / "bad.json", "--out", tmp / "o"], 1, "built-in: planner (paper scale"),
         # usage errors: one line too (click's own are three), exit 2
         (["plan", "--out", tmp / "o"], 2, "drive-irl plan: Missing option '--scenario'"),
         (["plan", "--scenario", tmp / "bad.json", "--out", tmp / "o", "--bogus"], 2, "No such option: --bogus"),
@@ -142,14 +146,14 @@ def _bad_cases(tmp):
         (["demo", "--out", tmp / "bad.json"], 1, "not a directory"),
         (["experiment", "planted", "--out", tmp / "bad.json"], 1, "not a directory"),
         (["experiment", "styles", "--pair", "bogus", "--out", tmp / "s"], 1, "unknown style pair 'bogus'"),
-        (["experiment", "ngsim", "--data", tmp / "nowhere", "--out", tmp / "n"], 1, "not found"),
+        (["experiment", "dataset", "--data", tmp / "nowhere", "--out", tmp / "n"], 1, "not found"),
         (["plan", "--scenario", tmp / "bad.json", "--device", "tpu", "--out", tmp / "o"], 1, "malformed JSON"),
         (["scenario", "make", "curvy", "--length", "5", "--out", tmp / "x.json"], 2, "out of range"),
         # output paths: a folder for a file, an unknown suffix, a file in the way of a folder, checked first
         (["scenario", "make", "straight", "--out", tmp], 1, "is a folder; expected a file name"),
         (["scenario", "make", "straight", "--out", tmp / "x.txt"], 1, "unsupported file type '.txt'"),
         (["scenario", "make", "straight", "--out", tmp / "bad.json" / "x.json"], 1, "is not a folder"),
-        (["scenario", "show", DATA / "none.json", "--out", tmp / "x.xyz"], 1, ""),
+        (["scenario", "show", "--scenario", DATA / "none.json", "--out", tmp / "x.xyz"], 1, ""),
         (["bench", "--sizes", "16x4", "--out", tmp], 1, "is a folder"),
         (["record", "--scenario", tmp / "nolanes.json", "--out", tmp / "r.txt"], 1, ""),
         (["diagnose", tmp / "notbuf.h5", "--out", tmp], 1, "is a folder"),
@@ -233,7 +237,7 @@ def test_scenario_show_around_a_time(tmp_path, capsys):
     f = tmp_path / "h.json"
     run_cli(["scenario", "make", "highway", "--length", "300", "--out", f], capsys)
     code, out, err = run_cli(
-        ["scenario", "show", f, "--around", "5", "--window", "60", "--out", tmp_path / "z.png"], capsys
+        ["scenario", "show", "--scenario", f, "--around", "5", "--window", "60", "--out", tmp_path / "z.png"], capsys
     )
     assert code == 0, err
     assert (tmp_path / "z.png").stat().st_size > 10_000
@@ -243,7 +247,8 @@ def test_scenario_show_around_a_time(tmp_path, capsys):
 
     got = re.search(r"(\d+) vehicles; (\d+) of their stops head a queue", out)
     assert got and int(got[1]) == len(read_scenario(f).vehicles)
-    code, out, err = run_cli(["scenario", "show", f, "--around", "500", "--out", tmp_path / "y.png"], capsys)
+    args = ["scenario", "show", "--scenario", f, "--around", "500", "--out", tmp_path / "y.png"]
+    code, out, err = run_cli(args, capsys)
     assert code == 1 and "outside demonstration" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "y.png").exists()
 
@@ -303,3 +308,74 @@ def test_an_interrupted_evaluation_keeps_the_cycles_every_reward_finished(tmp_pa
     s = json.loads((tmp_path / "cut" / "summary.json").read_text())
     assert s["interrupted"] is True and s["reward_functions"]["expert"]["cycles"] == 2
     assert (tmp_path / "cut" / "report.md").exists()
+
+
+def _commands():
+    """(path, click command) of every leaf command of the CLI."""
+    import typer
+
+    from drive_irl.cli.main import app
+
+    out = []
+
+    def walk(cmd, path):
+        if hasattr(cmd, "commands"):
+            for name, sub in cmd.commands.items():
+                walk(sub, [*path, name])
+        else:
+            out.append((" ".join(path), cmd))
+
+    walk(typer.main.get_command(app), [])
+    return out
+
+
+def test_one_grammar_for_scenario_weights_config_and_device():
+    """Every command names a scenario --scenario FILE.json, a reward --weights [NAME=]FILE|NAME with one list of
+    built-in names, a planner --config FILE|NAME and a device --device, with the same help; every command that
+    plans takes both --config and --device (bench: --sizes sets its planners)."""
+    from drive_irl.cli.main import BUILTIN_WEIGHTS, CONFIG_HELP
+
+    bad, seen = [], set()
+    for path, cmd in _commands():
+        opts = {o: p for p in cmd.params for o in getattr(p, "opts", ())}
+        for p in cmd.params:
+            if p.name in ("scenario", "weights", "config", "device") and p.param_type_name == "argument":
+                bad.append(f"{path}: {p.name} is positional")
+        checks = {
+            "--scenario": lambda p: p.metavar == "FILE.json",
+            "--weights": lambda p: p.metavar == "[NAME=]FILE|NAME" and BUILTIN_WEIGHTS in p.help,
+            "--init": lambda p: BUILTIN_WEIGHTS in p.help,
+            "--config": lambda p: p.metavar == "FILE|NAME" and p.help.startswith(CONFIG_HELP),
+            "--device": lambda p: p.metavar == "DEVICE" and p.help == "Warp device: cpu or cuda:0.",
+        }
+        for flag, ok in checks.items():
+            if flag in opts:
+                seen.add(flag)
+                if not ok(opts[flag]):
+                    bad.append(f"{path} {flag}: {opts[flag].metavar} {opts[flag].help!r}")
+        if "--device" in opts and "--config" not in opts and path != "bench":
+            bad.append(f"{path}: --device without --config")
+    assert not bad, bad
+    assert seen == {"--scenario", "--weights", "--init", "--config", "--device"}
+
+
+def test_unknown_builtin_names_list_what_exists(tmp_path, capsys):
+    """A reward or planner name that is neither a file nor a built-in: one line listing the built-ins, the same
+    list as the help."""
+    from drive_irl.cli.main import BUILTIN_CONFIGS, BUILTIN_WEIGHTS
+
+    f = tmp_path / "s.json"
+    run_cli(["scenario", "make", "straight", "--length", "150", "--out", f], capsys)
+    for args in (["plan", "--scenario", f, "--weights", "nosuch", "--out", tmp_path / "p"],
+                 ["evaluate", "--scenario", f, "--weights", "a=nosuch", "--out", tmp_path / "e"],
+                 ["record", "--scenario", f, "--weights", "nosuch", "--out", tmp_path / "r.h5"]):  # fmt: skip
+        code, _, err = run_cli(args, capsys)
+        assert code == 1 and BUILTIN_WEIGHTS in err and len(err.strip().splitlines()) == 1, (args, err)
+    code, _, err = run_cli(["plan", "--scenario", f, "--config", "nosuch", "--out", tmp_path / "p"], capsys)
+    assert code == 1 and f"built-in: {BUILTIN_CONFIGS} (or a .toml file)" in err, err
+    from drive_irl.config import configs_dir
+
+    planners = [q.stem for q in configs_dir().glob("*.toml") if not q.stem.startswith(("ngsim", "speed_limits"))]
+    assert planners and all(re.search(rf"\b{n}\b", BUILTIN_CONFIGS) for n in planners), planners
+    code, _, err = run_cli(["demo", "--config", "nosuch", "--out", tmp_path / "d"], capsys)
+    assert code == 1 and f"built-in: {BUILTIN_CONFIGS}" in err, err

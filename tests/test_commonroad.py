@@ -6,13 +6,11 @@ import tarfile
 import numpy as np
 import pytest
 
+from drive_irl.errors import InputError
+from drive_irl.world.commonroad_import import import_commonroad
+from drive_irl.world.maps import rasterize
+
 from .conftest import DATA, SHARED
-
-pytest.importorskip("commonroad")
-
-from drive_irl.errors import InputError  # noqa: E402
-from drive_irl.world.commonroad_import import import_commonroad  # noqa: E402
-from drive_irl.world.maps import rasterize  # noqa: E402
 
 
 def test_bsd_us101_sample_becomes_a_scenario_with_demonstrations():

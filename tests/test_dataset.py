@@ -12,8 +12,6 @@ from drive_irl.experiments.dataset import read_manifest
 
 from .conftest import DATA, run_cli
 
-pytest.importorskip("commonroad")
-
 XML = DATA / "USA_US101-4_1_T-1.xml"
 
 
@@ -73,7 +71,7 @@ def test_a_tiny_real_driver_experiment_from_a_manifest(tmp_path, capsys):
     cfg.write_text("[planner]\nbudget = 64\nactions_lon = 4\nactions_lat = 4\nhorizon_steps = 4\nsubsteps = 5\n")
     tc = tmp_path / "t.toml"
     tc.write_text("[train]\nepochs = 4\n")
-    args = ["experiment", "ngsim", "--dataset", str(m), "--out", str(tmp_path / "o"), "--max-cycles", "3"]
+    args = ["experiment", "dataset", "--dataset", str(m), "--out", str(tmp_path / "o"), "--max-cycles", "3"]
     args += ["--random-seed", "7", "--random-seed", "9"]
     code, out, err = run_cli([*args, "--config", str(cfg), "--train-config", str(tc)], capsys)
     assert code == 0, err
@@ -133,9 +131,30 @@ def test_an_unknown_location_or_a_broken_manifest_leaves_no_output(tmp_path, cap
     m = manifest(tmp_path, src, sums, 'train = ["USA_US101-4_*"]\ntest = ["USA_US101-5_*"]')
     out = tmp_path / "o"
     code, _, err = run_cli(
-        ["experiment", "ngsim", "--dataset", str(m), "--location", "mars", "--out", str(out)], capsys
+        ["experiment", "dataset", "--dataset", str(m), "--location", "mars", "--out", str(out)], capsys
     )
     assert code == 1 and "unknown location 'mars'; the manifest has us101" in err and not out.exists()
     (tmp_path / "bad.toml").write_text("[locations.a]\ntrain = [")
-    code, _, err = run_cli(["experiment", "ngsim", "--dataset", str(tmp_path / "bad.toml"), "--out", str(out)], capsys)
+    code, _, err = run_cli(
+        ["experiment", "dataset", "--dataset", str(tmp_path / "bad.toml"), "--out", str(out)], capsys
+    )
     assert code == 1 and "not a readable TOML file" in err and not out.exists()
+
+
+def test_import_manifest_writes_splits_and_checksums_that_read_back(tmp_path, capsys, monkeypatch):
+    """import manifest over a folder of imported JSON (the packaged samples): the splits and each file's SHA-256
+    (of the XML it came from); a pattern that matches nothing and an existing --out are one-line errors that
+    write nothing."""
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(["import", "commonroad", "--sample", "--out", "sample"], capsys)
+    assert code == 0, err
+    args = ["import", "manifest", "sample", "--location", "ngsim", "--train", "USA_Peach*"]
+    code, out, err = run_cli([*args, "--test", "USA_US101-4_1*", "--out", "m.toml"], capsys)
+    assert code == 0 and "1 train file(s)" in out and "1 test file(s)" in out, err
+    m = read_manifest(tmp_path / "m.toml")
+    assert m.locations["ngsim"] == {"train": ["USA_Peach-4_8_T-1.xml"], "test": ["USA_US101-4_1_T-1.xml"]}
+    assert m.checksums["USA_US101-4_1_T-1.xml"] == hashlib.sha256(XML.read_bytes()).hexdigest()
+    code, _, err = run_cli([*args, "--test", "USA_US101-4_1*", "--out", "m.toml"], capsys)
+    assert code == 1 and "exists" in err
+    code, _, err = run_cli([*args, "--test", "nothing*", "--out", "n.toml"], capsys)
+    assert code == 1 and "--test 'nothing*' matches no file of sample" in err and not (tmp_path / "n.toml").exists()

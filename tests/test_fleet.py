@@ -45,7 +45,6 @@ def scenarios(tmp_path_factory):
 
 
 def test_two_workers_record_what_one_process_records_with_a_worker_killed(scenarios, capsys):
-    pytest.importorskip("ray")
     d, args = scenarios
     code, _, err = run_cli(["record", *args, "--out", d / "one.h5"], capsys)
     assert code == 0, err

@@ -327,7 +327,6 @@ def test_sigkill_during_train_then_resume(tmp_path):
 @FUZZ
 @given(st.one_of(st.binary(max_size=200), st.text(max_size=200).map(lambda t: f"<commonRoad>{t}</commonRoad>")))
 def test_fuzz_commonroad_reader(tmp_path, raw):
-    pytest.importorskip("commonroad")
     from drive_irl.world.commonroad_import import import_commonroad
 
     p = tmp_path / "x.xml"
@@ -343,7 +342,7 @@ def test_sigint_during_the_demo_exits_130_without_a_summary(tmp_path):
     status 130 and one line, and writes no summary.json or report.md that would look complete."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     out = tmp_path / "d"
-    p = _cli(["demo", "--quick", "--out", out], env)
+    p = _cli(["demo", "--out", out], env)
     deadline = time.time() + 300
     while not (out / "straight" / "irl_random_7" / "history.csv").exists() and time.time() < deadline:
         time.sleep(0.05)

@@ -3,6 +3,8 @@ the policies in the pixels) and the Rerun recording, read back with Rerun's own 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from matplotlib import colormaps
@@ -174,3 +176,92 @@ def test_weights_plot_scales_each_weight_by_its_feature():
     mean = np.array([1.0, 0.5, 1e-6])
     share = cost_shares(theta, mean)
     assert np.isclose(share.sum(), 1.0) and share[2] < 0.01 and np.isclose(share[0], share[1])
+
+
+@pytest.mark.skipif(_browser() is None, reason="no Chromium here (.ci/run installs Debian's chromium)")
+def test_every_figure_of_a_report_has_a_caption_in_the_browser(highway_run):
+    """evaluate's report.html as Chromium renders it: every image sits in a <figure> with a caption of a
+    sentence or more, and the page names the scenario and the command it came from."""
+    import subprocess
+    from html.parser import HTMLParser
+
+    d, _ = highway_run
+    dom = subprocess.run(
+        [_browser(), "--headless", "--no-sandbox", "--disable-gpu", "--dump-dom",
+         (d / "eval" / "report.html").as_uri()],
+        check=True, capture_output=True, text=True, timeout=120,
+    ).stdout  # fmt: skip
+
+    class Figures(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.stack, self.images, self.captions, self.text = [], 0, [], None
+
+        def handle_starttag(self, tag, attrs):
+            if tag == "img":
+                self.images += 1
+                assert "figure" in self.stack, "an image outside a <figure>"
+            elif tag == "figcaption":
+                self.text = ""
+            if tag not in ("img", "br", "meta"):
+                self.stack.append(tag)
+
+        def handle_endtag(self, tag):
+            if tag == "figcaption":
+                self.captions.append(self.text)
+                self.text = None
+            if self.stack and self.stack[-1] == tag:
+                self.stack.pop()
+
+        def handle_data(self, data):
+            if self.text is not None:
+                self.text += data
+
+    p = Figures()
+    p.feed(dom)
+    assert p.images >= 4 and len(p.captions) == p.images, (p.images, p.captions)
+    assert all(len(c.split()) >= 12 for c in p.captions), p.captions
+    assert "command: drive-irl evaluate" in dom and "Scenario" in dom and "lower is better" in dom
+
+
+def test_evaluation_figures_draw_distances_as_they_are(tmp_path, monkeypatch):
+    """Nine reward functions and baselines with skewed distances (a spike far out): every distance axis starts
+    at 0 m and shows nothing below it, no panel holds more than five series, legends sit outside the data, every
+    axis is labelled, and every figure has a caption of its own."""
+    import matplotlib.pyplot as plt
+
+    from drive_irl.config import Weights
+    from drive_irl.irl import plots
+    from drive_irl.layout import FEATURE_NAMES
+
+    rng = np.random.default_rng(0)
+    names = [f"r{i}" for i in range(7)] + ["constant_velocity", "oracle"]
+    res = {}
+    for n in names:
+        d = np.concatenate([rng.exponential(0.3, 60), [2.8, 2.8, 2.8]])
+        res[n] = {"optimal_distance": d, "expected_distance": d + 0.1, "expected_expert_value": -d}
+    ws = {n: Weights(tuple(np.abs(rng.normal(size=len(FEATURE_NAMES)))), name=n) for n in names[:7]}
+    figs = []
+    monkeypatch.setattr(plots, "save", lambda fig, path: figs.append((Path(path).name, fig)))
+    files = plots.evaluation_figures(res, ws, tmp_path)
+    assert [f.name for f in files] == [n for n, _ in figs]
+    assert {n for n, _ in figs} == {"weights.png", "distance_cdf.png", "distance_over_cycles.png",
+                                    "value_vs_distance.png"}  # fmt: skip
+    for name, fig in figs:
+        assert plots.caption(name) != Path(name).stem.replace("_", " "), name
+        for ax in fig.axes:
+            assert ax.get_xlabel() or ax.get_ylabel(), name
+            assert len(ax.get_legend_handles_labels()[1]) <= plots.MAX_SERIES, name
+            for label, lim in ((ax.get_xlabel(), ax.get_xlim()), (ax.get_ylabel(), ax.get_ylim())):
+                if "[m]" in label:
+                    assert lim[0] >= 0.0, (name, label, lim)
+            for coll in ax.collections:  # bands and scatter: nothing below 0 m on a distance axis
+                if "[m]" in ax.get_ylabel() and len(coll.get_paths()):
+                    assert min(p.vertices[:, 1].min() for p in coll.get_paths()) >= 0.0, name
+            leg = ax.get_legend()
+            if leg is not None:
+                box = leg.get_window_extent(fig.canvas.get_renderer())
+                assert not box.overlaps(ax.get_window_extent(fig.canvas.get_renderer())), name
+        plt.close(fig)
+    q = plots.running_quantiles(np.array([0.0, 0.0, 5.0, 0.0, 0.0]), 3)
+    assert q.min() >= 0.0 and q.max() <= 5.0

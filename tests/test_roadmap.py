@@ -152,7 +152,7 @@ def test_the_longest_road_scenario_make_writes_is_shown_and_planned(tmp_path, ca
     small_toml = tmp_path / "small.toml"
     small_toml.write_text("[planner]\nbudget = 64\nactions_lon = 4\nactions_lat = 4\nhorizon_steps = 2\n")
     assert run_cli(["scenario", "make", "straight", "--length", "20000", "--out", str(sc)], capsys)[0] == 0
-    code, out, err = run_cli(["scenario", "show", str(sc), "--out", str(tmp_path / "s.png")], capsys)
+    code, out, err = run_cli(["scenario", "show", "--scenario", str(sc), "--out", str(tmp_path / "s.png")], capsys)
     assert code == 0 and "drawn at" in out, err
     code, out, err = run_cli(
         ["plan", "--scenario", str(sc), "--cycles", "3", "--config", str(small_toml), "--out", str(tmp_path / "p")],

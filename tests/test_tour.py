@@ -36,7 +36,6 @@ def small(args: list[str], cfg: Path) -> list[str]:
 
 
 def test_readme_tour_runs_verbatim_in_an_empty_folder(tmp_path, monkeypatch, capsys):
-    pytest.importorskip("commonroad")  # import commonroad --sample needs the extra
     cmds = tour_commands()
     assert [c[0] for c in cmds] == ["drive-irl"] * len(cmds) and len(cmds) >= 10
     cfg = tmp_path / "small.toml"
@@ -48,6 +47,38 @@ def test_readme_tour_runs_verbatim_in_an_empty_folder(tmp_path, monkeypatch, cap
         code, out, err = run_cli(small(c, cfg)[1:], capsys)
         assert code == 0, f"{shlex.join(c)}: {err.strip().splitlines()[-1:] if err.strip() else out[-300:]}"
     for f in ("c.json", "test.json", "c.png", "real/USA_US101-4_1_T-1.json", "run/metrics.json", "run/frames.h5",
-              "drive.gif", "expert.h5", "irl/weights.toml", "eval/summary.json", "eval/report.html",
-              "closed/per_drive.csv", "r.toml", "bench.json"):  # fmt: skip
+              "drive.gif", "rec.h5", "irl/weights.toml", "irl/training.png", "eval/summary.json", "eval/report.html",
+              "closed/per_drive.csv", "sit/model.toml", "r.toml", "bench.json"):  # fmt: skip
         assert (work / f).is_file(), f"{f} was not written"
+
+
+def _blocks(path: Path, heading: str) -> list[str]:
+    """The command lines of the first bash block after ``heading`` (continuation lines joined, as typed)."""
+    text = path.read_text()
+    block = text.split(heading, 1)[1].split("```bash", 1)[1].split("```", 1)[0]
+    return [line for line in block.replace("\\\n", " ").splitlines() if line.strip()]
+
+
+@pytest.mark.slow
+def test_readme_tour_verbatim_after_a_non_editable_install(tmp_path):
+    """The README's tour and docs/your_data.md's worked example, each line as written, by the `drive-irl` a
+    non-editable install put on PATH, in an empty folder: every line exits 0, and the tour's learned reward
+    drives closer to the held-out human than the random reward it started from, as its comment says."""
+    import json
+    import os
+    import subprocess
+
+    from .test_wheel import install_wheel
+
+    py, _ = install_wheel(tmp_path)
+    env = {**os.environ, "PATH": f"{py.parent}{os.pathsep}{os.environ['PATH']}", "PYTHONPATH": ""}
+    work = tmp_path / "empty"
+    work.mkdir()
+    lines = _blocks(README, "## CLI tour") + _blocks(README.parent / "docs" / "your_data.md", "## A worked example")
+    for line in lines:
+        r = subprocess.run(["bash", "-c", line], cwd=work, env=env, capture_output=True, text=True, timeout=900)
+        assert r.returncode == 0, f"{line}\n{r.stdout[-1500:]}\n{r.stderr[-1500:]}"
+        assert "Traceback" not in r.stderr, f"{line}\n{r.stderr[-1500:]}"
+    rf = json.loads((work / "eval" / "summary.json").read_text())["reward_functions"]
+    assert rf["irl"]["mean_optimal_distance"] < rf["random_7"]["mean_optimal_distance"], rf
+    assert (work / "sample_run" / "report.html").is_file()

@@ -21,7 +21,9 @@ def _run(args, cwd, **kw):
     return r
 
 
-def test_wheel_installs_and_plans_from_another_folder(tmp_path):
+def install_wheel(tmp_path: Path) -> tuple[Path, Path]:
+    """The package built as a wheel from a copy of the sources and installed (not editable) into a fresh virtual
+    environment that sees this one's dependencies but not this checkout: (its python, its site-packages)."""
     pytest.importorskip("setuptools")
     src = tmp_path / "src"
     keep = (*LAYERS, "configs")
@@ -43,6 +45,13 @@ def test_wheel_installs_and_plans_from_another_folder(tmp_path):
     deps = {sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]}
     (site / "deps.pth").write_text("\n".join(sorted(deps)) + "\n")
     _run([sys.executable, "-m", "pip", "--python", py, "install", "-q", "--no-deps", "--no-index", wheel], tmp_path)
+    return py, site
+
+
+def test_wheel_installs_and_plans_from_another_folder(tmp_path):
+    py, site = install_wheel(tmp_path)
+    venv = py.parent.parent
+    keep = (*LAYERS, "configs")
     installed = {p.name for p in site.iterdir()}
     assert "drive_irl" in installed
     assert not installed & {"cli", "kernels", "configs", "irl", "world", "planner_warp", "experiments"}

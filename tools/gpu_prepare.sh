@@ -3,7 +3,7 @@
 #   .gpu/b/base            an older checkout for the bench A/B (REF, when given)
 #   .gpu/b/ngsim.tar.xz    scenario JSON of every file of configs/ngsim.toml, with the recorded vehicles (the GPU
 #                          machine has no commonroad-io); tools/gpu_release.sh unpacks it into $NGSIM/ngsim
-# Usage: bash tools/gpu_prepare.sh [REF]   (after bash ../shared/gpu/make_parts.sh; needs the commonroad extra)
+# Usage: bash tools/gpu_prepare.sh [REF]   (after bash ../shared/gpu/make_parts.sh)
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 ref=${1:-}

@@ -9,7 +9,7 @@
 #   checks planted weights and closed-loop plan checks (straight, curvy, urban, highway) with the expert
 # CONFIG=<planner TOML> runs demo, real_* and styles under it (default: configs/planner.toml).
 #   styles drive-irl experiment styles (pairs of synthetic driving styles told apart)
-#   small  drive-irl experiment ngsim on configs/ngsim_small.toml (2 cycles per car, random seeds 7 and 8)
+#   small  drive-irl experiment dataset on configs/ngsim_small.toml (2 cycles per car, random seeds 7 and 8)
 #   traffic  drive-irl demo --segment traffic (the synthetic highway) and closed-loop plan on it
 #   batch  the CUDA tests of batched planning, then the batched cycle and recording at paper scale, also among the
 #          vehicles of the synthetic highway (a few minutes; TESTS=0 skips the tests)
@@ -82,11 +82,11 @@ json.dump(out, open(sys.argv[1], "w"), indent=1)
 EOF
       ;;
     small)
-      timeout 580 $D experiment ngsim --dataset configs/ngsim_small.toml --data "$NGSIM/ngsim" --max-cycles 2 \
+      timeout 580 $D experiment dataset --dataset configs/ngsim_small.toml --data "$NGSIM/ngsim" --max-cycles 2 \
         --random-seed 7 --random-seed 8 --device cuda:0 "${CFG[@]}" --out "$OUT/ngsim_small_$(basename "${CFG[1]}" .toml)" \
         2>&1 | tail -14 | log ;;
     traffic)
-      timeout 400 $D demo --segment traffic --device cuda:0 "${CFG[@]}" --out "$OUT/demo_traffic" 2>&1 \
+      timeout 400 $D demo --full --segment traffic --device cuda:0 "${CFG[@]}" --out "$OUT/demo_traffic" 2>&1 \
         | grep -E "IRL|irl_|wrote" | log
       mkdir -p "$OUT/plan"
       $D scenario make highway --out "$OUT/plan/highway.json" >/dev/null 2>&1
@@ -120,16 +120,16 @@ EOF
     demo)  # SEGMENTS="straight curvy" runs those segment types only (into demo_straight_curvy)
       seg=(); for k in ${SEGMENTS:-}; do seg+=(--segment "$k"); done
       name=demo${SEGMENTS:+_${SEGMENTS// /_}}
-      timeout 540 $D demo --device cuda:0 "${CFG[@]}" "${seg[@]}" --out "$OUT/$name" 2>&1 | grep -E "IRL|irl_|wrote" | log ;;
+      timeout 540 $D demo --full --device cuda:0 "${CFG[@]}" "${seg[@]}" --out "$OUT/$name" 2>&1 | grep -E "IRL|irl_|wrote" | log ;;
     styles)
       timeout 580 $D experiment styles --device cuda:0 "${CFG[@]}" --out "$OUT/styles" 2>&1 | grep -E "told|drives" | log ;;
     real_us101|real_lanker)  # one location per command (each fits 10 minutes); lanker also runs lanker -> Peachtree
       loc=${part#real_}
-      timeout 580 $D experiment ngsim --data "$NGSIM/ngsim" --location "$loc" --device cuda:0 "${CFG[@]}" \
+      timeout 580 $D experiment dataset --data "$NGSIM/ngsim" --location "$loc" --device cuda:0 "${CFG[@]}" \
         --out "$OUT/ngsim_$loc" 2>&1 | tail -14 | log ;;
     e2e)
       t0=$(date +%s)
-      PYTHONUNBUFFERED=1 timeout "${E2E_TIMEOUT:-580}" $D experiment ngsim --data "$NGSIM/ngsim" --random-seed 7 --device cuda:0 "${CFG[@]}" \
+      PYTHONUNBUFFERED=1 timeout "${E2E_TIMEOUT:-580}" $D experiment dataset --data "$NGSIM/ngsim" --random-seed 7 --device cuda:0 "${CFG[@]}" \
         --out "$OUT/ngsim_e2e" 2>&1 | while IFS= read -r line; do echo "$(( $(date +%s) - t0 )) s: $line"; done \
         | tee "$OUT/e2e_log.txt" | tail -6 | log
       rc=${PIPESTATUS[0]}

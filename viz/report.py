@@ -16,6 +16,8 @@ table { border-collapse: collapse; margin: 1em 0; font-size: 0.9em; }
 th, td { border: 1px solid #ccc; padding: 0.3em 0.6em; text-align: right; }
 th:first-child, td:first-child { text-align: left; }
 img { max-width: 100%; border: 1px solid #eee; margin: 0.5em 0; }
+figure { margin: 1.2em 0; }
+figcaption { font-size: 0.9em; color: #444; max-width: 900px; }
 code { background: #f4f4f4; padding: 0 0.2em; }
 """
 MIME = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".gif": "image/gif", ".svg": "image/svg+xml"}
@@ -66,6 +68,15 @@ def _markdown_without_html():
     return md
 
 
+def _captioned(match: re.Match) -> str:
+    """A paragraph of figures -> a <figure> each, its alt text as caption."""
+    out = []
+    for tag in re.findall(r"<img\b[^>]*>", match.group(1)):
+        alt = re.search(r'\salt="([^"]*)"', tag)
+        out.append(f"<figure>{tag}<figcaption>{alt.group(1) if alt else ''}</figcaption></figure>")
+    return "\n".join(out)
+
+
 def write_report(folder: str | Path, text: str) -> None:
     """``folder/report.md`` (atomically) and, beside it, the self-contained report.html."""
     md = Path(folder) / "report.md"
@@ -86,6 +97,7 @@ def write_html_report(md_path: str | Path) -> Path:
     title = re.sub(r"\\(.)", r"\1", title)
     body = _markdown_without_html().convert(text)
     body = re.sub(r"<img\b[^>]*>", lambda m: _figure(m, md_path.parent), body)
+    body = re.sub(r"<p>((?:<img\b[^>]*>\s*)+)</p>", _captioned, body)
     body = re.sub(r'(<a\b[^>]*?\shref=)"([^"]*)"', _link, body)
     page = (
         f'<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
@@ -130,11 +142,34 @@ def along_across(r: dict) -> str:
     return f"{metres(r.get('mean_optimal_along'))} / {metres(r.get('mean_optimal_across'))}"
 
 
-def evaluation_markdown(summary: dict, figures: list[Path], title: str) -> str:
-    """report.md of ``drive-irl evaluate``: every reward function and baseline, the reductions with their 95 %
-    intervals, the figures."""
+GLOSSARY = (
+    "Terms: the *human* is the recorded drive of a demonstration; a reward's *distance* is the mean distance [m] "
+    "between the path of the policy the planner picks under it (its *optimal policy*) and the human's path over "
+    "the planning horizon, lower is better; the *closest policy* (oracle) is the policy of the same set nearest "
+    "the human, the floor any reward could reach; *expert* is the hand-set reward (configs/weights/expert.toml), "
+    "not the human; *random_SEED* a random one; *irl_X* the reward learned from the humans starting from X "
+    "(*sit_X*: a situational model over irl_X, its weights set every cycle); *constant_velocity* and *ctrv* "
+    "(constant turn rate and velocity) extrapolate the human's start state without a planner; *EVD* (expected "
+    "value difference) compares the human's drive with the policy set's expected drive under the reward being "
+    "learned, *ED* is the set's expected distance to the human."
+)
+
+
+def figure_markdown(rel: str | Path, text: str) -> str:
+    """A figure of the run folder with its caption (the image's alt text, shown under it in report.html)."""
+    return f"![{md_escape(text)}]({Path(rel).as_posix()})"
+
+
+def evaluation_markdown(summary: dict, figures: list[Path], title: str, source: str = "") -> str:
+    """report.md of ``drive-irl evaluate``: where it came from, every reward function and baseline, the
+    reductions with their 95 % intervals, the figures with their captions."""
+    from drive_irl.irl.plots import caption
+
     lines = [
         f"# {md_escape(title)}",
+        "",
+        *([md_escape(source), ""] if source else []),
+        GLOSSARY,
         "",
         "| reward function or baseline | cycles | mean optimal distance [m] | std [m] "
         "| along / across the human's heading [m] | closest policy of its set [m] | collisions / follower contacts |",
@@ -150,5 +185,5 @@ def evaluation_markdown(summary: dict, figures: list[Path], title: str) -> str:
     if summary.get("cycles_left_out"):
         lines += ["", f"{summary['cycles_left_out']} cycle(s) some reward function could not plan: left out for all."]
     lines.append("")
-    lines += [f"![{md_escape(Path(f).stem)}]({Path(f).name})" for f in figures]
+    lines += [figure_markdown(Path(f).name, caption(f)) for f in figures]
     return "\n".join(lines) + "\n"

@@ -333,12 +333,14 @@ def scenario_name(path: Path) -> str:
 def import_commonroad(
     path: str | Path, min_duration_s: float = 3.0, speed_limit_mps: float | None = None, max_demos: int | None = None
 ) -> Scenario:
-    """Read a CommonRoad scenario into the project's format (needs ``pip install drive-irl[commonroad]``)."""
+    """Read a CommonRoad scenario (XML, or a 2024 protobuf scenario with its map) into the project's format."""
     p = Path(path)
     try:
         from commonroad.common.file_reader import CommonRoadFileReader
     except ImportError:
-        raise InputError("CommonRoad import needs the extra: pip install -e '.[commonroad]'") from None
+        raise InputError(
+            "CommonRoad import needs commonroad-io, a dependency of drive-irl: pip install commonroad-io"
+        ) from None
     if not p.is_file():
         raise InputError("file not found", p)
     parts = commonroad_files(p)

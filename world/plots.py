@@ -92,6 +92,19 @@ def draw_vehicles(ax, sc: Scenario, t: float, horizon_s: float = 0.0, exclude: s
             ax.plot(path[:, 0], path[:, 1], color="tab:blue", lw=0.8, alpha=0.6)
 
 
+CHANNEL_UNITS = {"target_speed": "[m/s]", "speed_limit": "[m/s]"}
+"""units of the map channels that have one (the others are unitless: costs, cosines, fractions of a lane)"""
+
+
+def _window(layer: np.ndarray, ext, zoom) -> np.ndarray:
+    """The cells of ``layer`` (drawn over ``ext``) inside the view ``zoom`` (x0, x1, y0, y1)."""
+    ny, nx = layer.shape
+    fx = lambda x: int(np.clip((x - ext[0]) / max(ext[1] - ext[0], 1e-9) * nx, 0, nx))  # noqa: E731
+    fy = lambda y: int(np.clip((y - ext[2]) / max(ext[3] - ext[2], 1e-9) * ny, 0, ny))  # noqa: E731
+    part = layer[fy(zoom[2]) : max(fy(zoom[3]), fy(zoom[2]) + 1), fx(zoom[0]) : max(fx(zoom[1]), fx(zoom[0]) + 1)]
+    return part if part.size else layer
+
+
 def _crop(fmap: FeatureMap, sc: Scenario, max_cells: int = 1_500_000):
     step = max(1, int(np.ceil(np.sqrt(fmap.data.shape[0] * fmap.data.shape[1] / max_cells))))
     return fmap.data[::step, ::step], fmap.extent()
@@ -135,25 +148,42 @@ def scenario_figure(
     draw_scenario(ax0, sc)
     if around is not None and sc.vehicles:
         draw_vehicles(ax0, sc, around, exclude=sc.demonstrations[0].id)
+    car = None
+    if around is not None:
+        od = sc.demonstrations[0].odometry
+        p = od.at(float(np.clip(around, od.t[0], od.t[-1])))
+        car = (float(p["x"][0]), float(p["y"][0]))
     ax0.set_title(
         f"{sc.id}: road, conflict areas, stop lines, {len(sc.demonstrations)} demonstration(s)"
         + (f", t = {around:g} s" if around is not None else "")
     )
-    ax0.legend(loc="upper right", fontsize=7)
     cmaps = {"direction_cos": "coolwarm", "direction_sin": "coolwarm", "target_speed": "viridis"}
     for k, name in enumerate(MAP_CHANNELS):
         ax = axes[(k + 1) // ncols, (k + 1) % ncols]
         layer = data[..., k]
         if name not in ("drivable", "curb", "lane_center"):
             layer = np.where(data[..., 7] > 0, layer, np.nan)  # off the road these channels mean nothing
+        unit = CHANNEL_UNITS.get(name, "")
+        shown = layer if zoom is None else _window(layer, ext, zoom)
+        finite = shown[np.isfinite(shown)]
+        flat = finite.size == 0 or float(finite.max() - finite.min()) < 1e-6
         im = ax.imshow(layer, origin="lower", extent=ext, cmap=cmaps.get(name, "magma"), interpolation="nearest")
         draw_demonstrations(ax, sc, lw=0.6)
-        unit = " [m/s]" if name == "target_speed" else ""
-        ax.set_title(f"{name}{unit}")
-        fig.colorbar(im, ax=ax, fraction=0.03, pad=0.01)
+        if flat:  # one value everywhere in view: said in words, no colour bar to read
+            value = f"{float(finite[0]):g}{unit.replace('[', ' ').replace(']', '')}" if finite.size else "no road here"
+            ax.set_title(f"{name}: constant {value} in this view", fontsize=9)
+        else:
+            ax.set_title(name, fontsize=9)
+            fig.colorbar(im, ax=ax, fraction=0.03, pad=0.01, label=unit or "(unitless)")
     for k, ax in enumerate(axes.ravel()):
         ax.set_aspect("equal")
         ax.tick_params(labelsize=7)
+        if k <= len(MAP_CHANNELS):
+            ax.set_xlabel("x [m]", fontsize=8)
+            ax.set_ylabel("y [m]", fontsize=8)
+        if car is not None and k <= len(MAP_CHANNELS):
+            ax.plot(*car, marker="*", ms=13, color="gold", mec="black", mew=0.8, ls="none",
+                    label=f"{sc.demonstrations[0].id} at t = {around:g} s" if k == 0 else None)  # fmt: skip
         if zoom is not None and (k > 0 or around is not None or window_m is not None):
             ax.set_xlim(zoom[0], zoom[1])
             ax.set_ylim(zoom[2], zoom[3])
@@ -166,7 +196,10 @@ def scenario_figure(
         axes[0, 0].set_title(axes[0, 0].get_title() + " (blue: window of the other panels)", fontsize=9)
     for k in range(len(MAP_CHANNELS) + 1, nrows * ncols):
         axes[k // ncols, k % ncols].axis("off")
-    fig.tight_layout()
+    handles, labels = ax0.get_legend_handles_labels()
+    fig.tight_layout(rect=(0.0, 0.05 if handles else 0.0, 1.0, 1.0))
+    if handles:  # below the panels: it covers no data
+        fig.legend(handles, labels, loc="lower center", ncol=min(4, len(handles)), fontsize=8, frameon=False)
     save(fig, path)
 
 
