@@ -1095,7 +1095,7 @@ def train_cmd(
             resume=resume,
             device=device,
         )
-    training_figure(res.history, d / "training.png")
+    training_figure(res.history, d / "training.png", "IRL from " + str(init).replace("$", r"\$"))
     h = res.history[-1]
     typer.echo(
         f"{len(res.history) - 1} epochs ({res.stop_reason}): mean |EVD| "

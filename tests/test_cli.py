@@ -101,7 +101,11 @@ def _bad_cases(tmp):
         (["train", tmp / "missing.h5", "--out", tmp / "t"], 1, "file not found"),
         (["diagnose", tmp / "notbuf.h5"], 1, "not a readable HDF5"),
         (["diagnose", tmp / "notbuf.h5", "--weights", "x"], 1, "no built-in of that name; built-in: expert"),
-        (["plan", "--config", "nonesuch", "--scenario", tmp / "bad.json", "--out", tmp / "o"], 1, "built-in: planner (paper scale"),
+        (
+            ["plan", "--config", "nonesuch", "--scenario", tmp / "bad.json", "--out", tmp / "o"],
+            1,
+            "built-in: planner (paper scale",
+        ),
         # usage errors: one line too (click's own are three), exit 2
         (["plan", "--out", tmp / "o"], 2, "drive-irl plan: Missing option '--scenario'"),
         (["plan", "--scenario", tmp / "bad.json", "--out", tmp / "o", "--bogus"], 2, "No such option: --bogus"),

@@ -1,4 +1,5 @@
 import concurrent.futures as cf
+import json
 import math
 import multiprocessing as mp
 import tarfile
@@ -79,9 +80,10 @@ def test_import_takes_files_folders_and_globs_and_tables_what_it_kept(tmp_path, 
     assert code == 0, err
     table = [ln.split() for ln in out.splitlines() if ln.split() and ln.split()[0].endswith(".xml")]
     assert sorted(r[0] for r in table) == ["a.xml", "b.xml"] and table[0][1:] == table[1][1:]
-    cars, usable, cycles, others, lines, obstacles = map(int, table[0][1:])
-    assert cars == 22 and 0 < usable < cars and cycles > 0 and others == lines == obstacles == 0
+    cars, usable, cycles, vehicles, lines, obstacles = map(int, table[0][1:])
+    assert cars == 22 and 0 < usable < cars and cycles > 0 and lines == obstacles == 0
     assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["a.json", "b.json"]
+    assert vehicles == len(json.loads((tmp_path / "o" / "a.json").read_text())["vehicles"]) == 22  # as the JSON holds
     # a horizon no recorded car covers: warnings, nothing written, exit 1
     cfg = tmp_path / "long.toml"
     cfg.write_text("[planner]\nhorizon_steps = 32\ntransition_s = 1.0\n")

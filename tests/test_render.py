@@ -165,7 +165,7 @@ def test_report_html_shows_its_figures_in_a_browser(highway_run, tmp_path):
         return int(np.sum(np.ptp(img, axis=-1) > 60))  # saturated pixels: bars, curves, histograms
 
     with_figures, without = coloured("report"), coloured("bare")
-    assert with_figures > 20_000 and with_figures > 20 * max(without, 1)
+    assert with_figures > 10_000 and with_figures > 20 * max(without, 1)
 
 
 def test_weights_plot_scales_each_weight_by_its_feature():

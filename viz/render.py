@@ -168,7 +168,7 @@ class FrameDrawer:
             order = np.argsort(vals[ok])
             lc = LineCollection(fr.policies_xy[i][ok][order], array=vals[ok][order], cmap="viridis", lw=1.0)
             ax.add_collection(lc)
-            self.fig.colorbar(lc, cax=self.cax, label="value V = -theta . f")
+            self.fig.colorbar(lc, cax=self.cax, label="value under the reward (-cost; higher: preferred)")
         else:
             self.cax.axis("off")
         sel = fr.selected_xy[i]

@@ -246,7 +246,7 @@ def policy_figure(
         order = np.argsort(ps.value)
         lc = LineCollection(xy[order], array=ps.value[order], cmap="viridis", linewidths=0.7, alpha=0.7)
         ax.add_collection(lc)
-        fig.colorbar(lc, ax=ax, fraction=0.04, label="value V = -theta . f")
+        fig.colorbar(lc, ax=ax, fraction=0.04, label="value under the reward (-cost; higher: preferred)")
         sel = xy[ps.selected]
         ax.plot(sel[:, 0], sel[:, 1], color="black", lw=2.5, label="selected policy")
         if odometry_xy is not None:
