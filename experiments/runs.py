@@ -110,8 +110,12 @@ def demo_table(summary: dict) -> list[str]:
             return metres(rf.get(name, {}).get("mean_optimal_distance"))
 
         red = seg["reductions"].get("irl_expert", {}).get("optimal_distance")
+
+        def spread(st: dict | None) -> str:
+            return "-" if st is None else f"{st['mean']:.3f} ({st['min']:.3f} to {st['max']:.3f})"
+
         rows.append(
-            f"| {md_escape(kind)} | {_spread(sp['random'], 'm')} | {m('expert')} | {_spread(sp['irl_random'], 'm')} "
+            f"| {md_escape(kind)} | {spread(sp['random'])} | {m('expert')} | {spread(sp['irl_random'])} "
             f"| {m('irl_expert')} | {_spread(sp['reduction'], '%')} | {'-' if red is None else f'{-100 * red:+.0f} %'} "
             f"| {m('constant_velocity')} / {m('ctrv')} / {m('oracle')} |"
         )
