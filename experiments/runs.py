@@ -596,6 +596,8 @@ def planted_scenarios(
         fmap = RoadMap(sc, cfg.features)
         pl = Planner(cfg, fmap, sc.stop_lines, device)
         res = drive_closed_loop(sc, fmap, cfg, hidden.as_array(), pl, cycles=cycles)
+        if res.interrupted:  # Ctrl-C while the demonstrations are driven: the experiment stops, not the drive
+            raise KeyboardInterrupt
         tr = res.trajectory()
         keep = np.concatenate([[True], np.diff(tr[:, 0]) > 1e-9])
         tr = tr[keep]

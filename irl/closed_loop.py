@@ -65,6 +65,8 @@ def drive_against_human(
         cycles = min(cycles, max_cycles)
     one = replace(sc, demonstrations=(demo, *(d for d in sc.demonstrations if d.id != demo.id)))
     res = drive_closed_loop(one, fmap, cfg, weights, planner, cycles=cycles, t_start=float(od.t[0]), signals=signals)
+    if res.interrupted:  # Ctrl-C: a drive cut short is no drive to score
+        raise KeyboardInterrupt
     s = summarize(res, cfg, str(planner.device))
     tr = res.trajectory()
     inside = tr[:, 0] <= float(od.t[-1]) + 1e-9

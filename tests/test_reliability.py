@@ -20,7 +20,7 @@ from drive_irl.irl.buffer import BufferWriter, read_buffer
 from drive_irl.world.odometry import parse_odometry_csv
 from drive_irl.world.scenario import SCENARIO_KEYS, read_scenario, scenario_from_dict
 
-from .conftest import ROOT, small_config
+from .conftest import ROOT, run_cli, small_config
 
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 json_values = st.recursive(
@@ -683,3 +683,57 @@ def test_every_scenario_key_refuses_wrong_values(data, value):
     except InputError:
         return
     assert sc.lanes
+
+
+def _cut_short(monkeypatch, module):
+    """drive_closed_loop in ``module`` as Ctrl-C leaves it: a few cycles, then marked interrupted."""
+    real = module.drive_closed_loop
+
+    def cut(*args, **kw):
+        res = real(*args, **{**kw, "cycles": 2})
+        res.interrupted, res.stopped = True, "interrupted"
+        return res
+
+    monkeypatch.setattr(module, "drive_closed_loop", cut)
+
+
+def test_ctrl_c_while_experiment_planted_drives_its_demonstrations_stops_the_run(tmp_path, monkeypatch, capsys):
+    """A Ctrl-C while the planted experiment drives its own demonstrations stops the experiment (exit 130, one
+    line, no summary), not just that drive."""
+    import drive_irl.planner_warp.mpc as mpc
+
+    _cut_short(monkeypatch, mpc)
+    cfg = tmp_path / "p.toml"
+    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    out = tmp_path / "planted"
+    code, _, err = run_cli(["experiment", "planted", "--quick", "--config", cfg, "--out", out], capsys)
+    assert code == 130 and "interrupted" in err.strip().splitlines()[-1] and "Traceback" not in err, err
+    assert not (out / "summary.json").exists()
+
+
+def test_ctrl_c_inside_a_closed_loop_drive_is_not_scored_as_a_short_drive(tmp_path, monkeypatch, capsys):
+    import drive_irl.irl.closed_loop as cl
+
+    f = tmp_path / "s.json"
+    run_cli(["scenario", "make", "straight", "--length", "150", "--out", f], capsys)
+    _cut_short(monkeypatch, cl)
+    cfg = tmp_path / "p.toml"
+    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    args = [
+        "evaluate",
+        "--closed-loop",
+        "--scenario",
+        f,
+        "--config",
+        cfg,
+        "--weights",
+        "expert",
+        "--out",
+        tmp_path / "c",
+    ]
+    code, _, err = run_cli(args, capsys)
+    assert code == 130 and "interrupted" in err and "Traceback" not in err, err
+    assert (
+        not (tmp_path / "c" / "per_drive.csv").exists()
+        or "interrupted" in (tmp_path / "c" / "summary.json").read_text()
+    )
