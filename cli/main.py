@@ -169,11 +169,43 @@ def _load_weights(item: str | None):
 
 
 def _out_dir(out: Path) -> Path:
-    """An output folder: created with its parents; a file of that name or an unwritable place is an error."""
+    """An output folder: created with its parents and locked for the rest of the command (:func:`_lock_folder`);
+    a file of that name, an unwritable place or a folder another command writes into is an error."""
     if out.exists() and not out.is_dir():
         raise InputError("exists and is not a directory", out, "--out")
     _writable_folder(out, out, "--out", "this folder")
+    _lock_folder(out)
     return out
+
+
+_HELD: dict[Path, int] = {}
+"""the output folders this command has locked, with their descriptors (released when it ends: main)"""
+
+
+def _lock_folder(folder: Path, flag: str = "--out") -> None:
+    """An exclusive lock on an output folder until the command ends: a second drive-irl command writing into it
+    stops at once with one line. The lock is flock(2) on the folder itself, so nothing is written into it."""
+    try:
+        import fcntl
+    except ImportError:  # not a POSIX system: no lock
+        return
+    key = folder.resolve()
+    if key in _HELD:
+        return
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        msg = "another drive-irl command is writing into this folder; wait for it to end, or write elsewhere"
+        raise InputError(msg, folder, flag) from None
+    _HELD[key] = fd
+
+
+def _release_folders() -> None:
+    for fd in _HELD.values():
+        os.close(fd)
+    _HELD.clear()
 
 
 def _writable_folder(folder: Path, out: Path, flag: str, what: str) -> None:
@@ -1602,6 +1634,8 @@ def main() -> None:
     except KeyboardInterrupt:
         typer.echo("interrupted", err=True)
         sys.exit(130)
+    finally:
+        _release_folders()
     sys.exit(code if isinstance(code, int) else 0)
 
 

@@ -737,3 +737,28 @@ def test_ctrl_c_inside_a_closed_loop_drive_is_not_scored_as_a_short_drive(tmp_pa
         not (tmp_path / "c" / "per_drive.csv").exists()
         or "interrupted" in (tmp_path / "c" / "summary.json").read_text()
     )
+
+
+def test_a_second_command_writing_into_a_locked_out_folder_stops_at_once(tmp_path, capsys):
+    """While one command writes into an output folder (here: a lock held as plan holds it), a second plan or
+    evaluate into it stops with one line and writes nothing; once the lock is gone the folder is usable again."""
+    import fcntl
+
+    f = tmp_path / "s.json"
+    run_cli(["scenario", "make", "straight", "--length", "150", "--out", f], capsys)
+    cfg = tmp_path / "p.toml"
+    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    out = tmp_path / "run"
+    out.mkdir()
+    fd = os.open(out, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    try:
+        for args in (["plan", "--scenario", f, "--config", cfg, "--cycles", "2", "--out", out],
+                     ["evaluate", "--scenario", f, "--config", cfg, "--weights", "expert", "--out", out]):  # fmt: skip
+            code, _, err = run_cli(args, capsys)
+            assert code == 1 and "another drive-irl command is writing into this folder" in err, (args, err)
+            assert len(err.strip().splitlines()) == 1 and not any(out.iterdir())
+    finally:
+        os.close(fd)
+    code, _, err = run_cli(["plan", "--scenario", f, "--config", cfg, "--cycles", "2", "--out", out], capsys)
+    assert code == 0 and (out / "metrics.json").is_file(), err
