@@ -202,6 +202,20 @@ def _lock_folder(folder: Path, flag: str = "--out") -> None:
     _HELD[key] = fd
 
 
+def _drop_partial(name) -> str | None:
+    """After a failed write: remove the temporary file it was writing (every output is written to NAME.tmp, or
+    NAME.tmp.SUFFIX, and renamed when complete), so nothing partial is left under any name. Returns the name of
+    the output the error is about."""
+    if not isinstance(name, str) or ".tmp" not in Path(name).name:
+        return name if isinstance(name, str) else None
+    try:
+        Path(name).unlink(missing_ok=True)
+    except OSError:
+        pass
+    p = Path(name)
+    return str(p.with_name(p.name.replace(".tmp", "", 1)))
+
+
 def _release_folders() -> None:
     for fd in _HELD.values():
         os.close(fd)
@@ -1630,6 +1644,10 @@ def main() -> None:
         sys.exit(130)
     except DriveIrlError as e:
         typer.echo(f"error: {e}", err=True)
+        sys.exit(1)
+    except OSError as e:  # a write the command could not finish (a full disk, a folder gone, a quota)
+        name = _drop_partial(e.filename)
+        typer.echo(f"error: {name + ': ' if name else ''}{e.strerror or e}", err=True)
         sys.exit(1)
     except KeyboardInterrupt:
         typer.echo("interrupted", err=True)

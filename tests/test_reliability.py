@@ -762,3 +762,23 @@ def test_a_second_command_writing_into_a_locked_out_folder_stops_at_once(tmp_pat
         os.close(fd)
     code, _, err = run_cli(["plan", "--scenario", f, "--config", cfg, "--cycles", "2", "--out", out], capsys)
     assert code == 0 and (out / "metrics.json").is_file(), err
+
+
+def test_a_full_disk_is_one_line_and_leaves_no_partial_file(tmp_path, monkeypatch, capsys):
+    """A write that runs out of space (ENOSPC injected into every text write after its first bytes): one line
+    naming the file, exit 1, no traceback, and neither the output nor its temporary file left behind."""
+    import errno
+    from pathlib import Path
+
+    def full(self, data, *a, **k):
+        with open(self, "w") as fh:
+            fh.write(data[:10])
+        raise OSError(errno.ENOSPC, "No space left on device", str(self))
+
+    monkeypatch.setattr(Path, "write_text", full)
+    for args, name in ((["scenario", "make", "straight", "--length", "150", "--out", tmp_path / "s.json"], "s.json"),
+                       (["weights", "random", "--seed", "3", "--out", tmp_path / "r.toml"], "r.toml")):  # fmt: skip
+        code, out, err = run_cli(args, capsys)
+        assert code == 1 and "Traceback" not in err + out, err
+        assert err.strip().splitlines() == [f"error: {tmp_path / name}: No space left on device"], err
+        assert sorted(p.name for p in tmp_path.iterdir()) == [], list(tmp_path.iterdir())
