@@ -35,7 +35,7 @@ def small(args: list[str], cfg: Path) -> list[str]:
     return out
 
 
-@pytest.mark.slow  # the verbatim run below covers it at full size; this one is for a quick look: pytest -m slow -k tour
+@pytest.mark.slow  # the verbatim run below covers it at full size
 def test_readme_tour_runs_verbatim_in_an_empty_folder(tmp_path, monkeypatch, capsys):
     cmds = tour_commands()
     assert [c[0] for c in cmds] == ["drive-irl"] * len(cmds) and len(cmds) >= 10
