@@ -79,9 +79,13 @@ def read_manifest(path: str | Path, source: str | Path | None = None) -> Manifes
         raise InputError("manifest not found", p) from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError) as e:
         raise InputError(f"not a readable TOML file: {e}", p) from None
-    src = Path(source) if source is not None else Path(str(d.get("dataset", {}).get("source", "")))
-    if not str(src):
-        raise InputError("[dataset] source is missing (or pass --data)", p)
+    for table in ("dataset", "locations", "cross", "checksums"):
+        if not isinstance(d.get(table, {}), dict):
+            raise InputError(f"{table} must be a table ([{table}] ...), got {type(d[table]).__name__}", p)
+    raw = str(d.get("dataset", {}).get("source", "")) if source is None else str(source)
+    if not raw.strip():
+        raise InputError("[dataset] source is missing or empty (or pass --data)", p)
+    src = Path(raw)
     index = source_files(src)
     names = sorted(index, key=natural_key)
 

@@ -782,3 +782,44 @@ def test_a_full_disk_is_one_line_and_leaves_no_partial_file(tmp_path, monkeypatc
         assert code == 1 and "Traceback" not in err + out, err
         assert err.strip().splitlines() == [f"error: {tmp_path / name}: No space left on device"], err
         assert sorted(p.name for p in tmp_path.iterdir()) == [], list(tmp_path.iterdir())
+
+
+def test_numbers_of_any_size_are_one_line_naming_the_key(tmp_path, capsys):
+    """Integers too large for a float (400 and 5,000 digits, past Python's own limit), coordinates of 1e300 in a
+    lane, an odometry and a vehicle track, a manifest whose tables are strings or whose source is empty: one line
+    naming the file and the key, exit 1, no traceback."""
+    f, h = tmp_path / "s.json", tmp_path / "h.json"
+    run_cli(["scenario", "make", "straight", "--length", "150", "--out", f], capsys)
+    run_cli(["scenario", "make", "highway", "--length", "200", "--out", h], capsys)
+    s, hv = json.loads(f.read_text()), json.loads(h.read_text())
+    cases = []
+    for digits in (400, 5000):  # written as text: json.dumps itself refuses 5,000 digits
+        p = tmp_path / f"int{digits}.json"
+        was = f'"speed_limit_mps": {json.dumps(s["lanes"][0]["speed_limit_mps"])}'
+        p.write_text(json.dumps(s).replace(was, '"speed_limit_mps": ' + "9" * digits, 1))
+        cases.append((p, "lanes[0].speed_limit_mps"))
+    for name, edit, key in (
+        ("lane", lambda d: d["lanes"][0]["centerline"][0].__setitem__(0, 1e300), "lanes[0].centerline"),
+        ("odo", lambda d: d["demonstrations"][0]["odometry"]["x"].__setitem__(3, 1e300), "odometry: x"),
+    ):
+        d = json.loads(json.dumps(s))
+        edit(d)
+        (tmp_path / f"{name}.json").write_text(json.dumps(d))
+        cases.append((tmp_path / f"{name}.json", key))
+    hv["vehicles"][0]["track"]["x"][2] = 1e300
+    (tmp_path / "veh.json").write_text(json.dumps(hv))
+    cases.append((tmp_path / "veh.json", "track: x"))
+    cfg = tmp_path / "p.toml"
+    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    for p, key in cases:
+        args = ["plan", "--scenario", p, "--config", cfg, "--cycles", "1", "--out", tmp_path / "o"]
+        code, out, err = run_cli(args, capsys)
+        lines = err.strip().splitlines()
+        assert code == 1 and len(lines) == 1 and "Traceback" not in err + out, (p.name, err)
+        assert lines[0].startswith(f"error: {p}") and key in lines[0], (p.name, lines)
+    empty = '[dataset]\nsource = ""\n[locations.a]\ntrain = ["x"]\ntest = ["y"]\n'
+    for text, needle in (('dataset = "x"\n', "dataset must be a table"), (empty, "source is missing or empty")):
+        m = tmp_path / "m.toml"
+        m.write_text(text)
+        code, _, err = run_cli(["experiment", "dataset", "--dataset", m, "--out", tmp_path / "e"], capsys)
+        assert code == 1 and needle in err and len(err.strip().splitlines()) == 1, err

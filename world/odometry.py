@@ -12,6 +12,7 @@ import numpy as np
 
 from drive_irl.config import VehicleConfig
 from drive_irl.errors import InputError
+from drive_irl.numbers import COORD_MAX_M
 
 WHEELBASE_M = VehicleConfig().wheelbase_m  # [m] wheel angles derived from odometry use the vehicle's default
 
@@ -65,6 +66,9 @@ class Odometry:
             if not np.all(np.isfinite(arr)):
                 bad = int(np.flatnonzero(~np.isfinite(arr))[0])
                 raise InputError(f"NaN or infinite value at row {bad + 1}", source, name)
+            if np.any(np.abs(arr) > COORD_MAX_M):  # no time, position, angle or speed is this large
+                bad = int(np.flatnonzero(np.abs(arr) > COORD_MAX_M)[0])
+                raise InputError(f"value beyond {COORD_MAX_M:g} at row {bad + 1}", source, name)
             arrs[name] = arr
         n = len(arrs["t"])
         for name, arr in arrs.items():

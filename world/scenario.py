@@ -14,6 +14,7 @@ import numpy as np
 
 from drive_irl.errors import InputError
 from drive_irl.names import check_name
+from drive_irl.numbers import COORD_MAX_M, loads_json
 
 from .odometry import Odometry, read_odometry_csv
 
@@ -148,6 +149,8 @@ def _points(value: Any, src: object, key: str, min_len: int = 2) -> np.ndarray:
         raise InputError(f"needs at least {min_len} points, got {len(arr)}", src, key)
     if not np.all(np.isfinite(arr)):
         raise InputError("NaN or infinite coordinate", src, key)
+    if np.abs(arr).max() > COORD_MAX_M:
+        raise InputError(f"a coordinate beyond {COORD_MAX_M:g} m", src, key)
     return arr
 
 
@@ -430,7 +433,7 @@ def read_scenario(path: str | Path) -> Scenario:
     except OSError as e:
         raise InputError(f"cannot read: {e.strerror}", p) from None
     try:
-        data = json.loads(text)
+        data = loads_json(text)
     except json.JSONDecodeError as e:
         raise InputError(f"malformed JSON at line {e.lineno} column {e.colno}: {e.msg}", p) from None
     except RecursionError:
