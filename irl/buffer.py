@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import queue
 import tempfile
@@ -512,7 +513,10 @@ class Buffer:
     @property
     def horizon_s(self) -> float:
         """The recording planner's horizon [s] (projection distances / horizon = time-averaged distance)."""
-        planner = json.loads(self.attrs["config"])["planner"]
+        planner = json.loads(self.attrs["config"]).get("planner")
+        if planner is None:
+            raise InputError("its recording config names no planner (no horizon to average distances over)", self.path)
+        planner_problem(planner, self.path)
         return planner["horizon_steps"] * planner["transition_s"]
 
     @property
@@ -581,7 +585,12 @@ def read_buffer(path: str | Path) -> Buffer:
         raise _open_error(p, e) from None
     if f.attrs.get("schema") == MANIFEST_SCHEMA:
         with f:
-            shards = json.loads(f.attrs["shards"])
+            shards = _json_attr(dict(f.attrs), "shards", p, list)
+        for s in shards:
+            if not isinstance(s, dict) or not isinstance(s.get("file"), str) or not isinstance(s.get("sha256"), str):
+                raise InputError("damaged fleet manifest: attribute shards: each entry needs file and sha256", p)
+            if s["file"].startswith("/") or ".." in s["file"].split("/"):
+                raise InputError(f"damaged fleet manifest: shard {s['file']!r} lies outside its folder", p)
         return _read_shards(p, shards)
     try:
         with f:
@@ -599,7 +608,7 @@ def read_buffer(path: str | Path) -> Buffer:
                 out["context"] = np.tile(NO_CONTEXT, (nc, 1))
             out["demo_index"] = _read(f, "demos/index", nd, p)
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
-            sources = json.loads(attrs.get("sources", "[]"))
+            sources = _check_attrs(attrs, p)
     except InputError:
         raise
     except Exception as e:  # noqa: BLE001 (a damaged file makes h5py raise many kinds of error)
@@ -689,14 +698,71 @@ def _without_padding(b: Buffer) -> Buffer:
     return b
 
 
+def _json_attr(attrs: dict, key: str, p: Path, kind: type):
+    """An attribute holding JSON of ``kind`` (list or dict); anything else names the attribute."""
+    raw = attrs.get(key)
+    if raw is None:
+        raise InputError(f"damaged or incomplete buffer: attribute {key} is missing", p)
+    try:
+        value = json.loads(raw.decode() if isinstance(raw, bytes) else str(raw))
+    except (ValueError, RecursionError):
+        raise InputError(f"damaged buffer: attribute {key} is not JSON", p) from None
+    if not isinstance(value, kind):
+        raise InputError(f"damaged buffer: attribute {key} is not a JSON {kind.__name__}", p)
+    return value
+
+
+def _check_attrs(attrs: dict, p: Path) -> list:
+    """The attributes a reader relies on, checked for type and range (hand-edited or damaged files): the
+    recording config a JSON object (its planner, where it names one, with horizon_steps >= 1 and transition_s >
+    0), the recording weights a JSON list of finite numbers (none, or one per feature), stride and max_cycles
+    integers, the sources a list of scenario and demonstration names. Returns the sources."""
+    cfg = _json_attr(attrs, "config", p, dict)
+    if "planner" in cfg:
+        planner_problem(cfg["planner"], p)
+    w = _json_attr(attrs, "recording_weights", p, list)
+    if len(w) not in (0, K) or not all(
+        isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in w
+    ):
+        raise InputError(f"damaged buffer: attribute recording_weights: {K} finite numbers needed", p)
+    for key in ("stride", "max_cycles"):
+        v = attrs.get(key, 1)
+        if not isinstance(v, int | np.integer) or isinstance(v, bool | np.bool_) or (key == "stride" and v < 1):
+            raise InputError(f"damaged buffer: attribute {key} is {v!r}", p)
+    sources = _json_attr(attrs, "sources", p, list) if "sources" in attrs else []
+    if not all(isinstance(s, dict) and isinstance(s.get("scenario"), str) and isinstance(s.get("demo"), str)
+               for s in sources):  # fmt: skip
+        raise InputError("damaged buffer: attribute sources: each entry needs scenario and demo", p)
+    return sources
+
+
+def planner_problem(planner, p: Path) -> None:
+    """A recording config's planner table as the readers use it: horizon_steps >= 1, transition_s > 0."""
+    steps = planner.get("horizon_steps") if isinstance(planner, dict) else None
+    dt = planner.get("transition_s") if isinstance(planner, dict) else None
+    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
+        raise InputError("damaged buffer: attribute config: [planner] horizon_steps must be an integer >= 1", p)
+    if not isinstance(dt, int | float) or isinstance(dt, bool) or not (math.isfinite(dt) and dt > 0):
+        raise InputError("damaged buffer: attribute config: [planner] transition_s must be a number > 0", p)
+
+
 def _read(f: h5py.File, name: str, n: int, p: Path) -> np.ndarray:
-    """The first n rows of a dataset; a failed checksum (or any unreadable chunk) names the dataset."""
+    """The first n rows of a dataset, checked against its schema (dtype and row shape); a failed checksum (or any
+    unreadable chunk) names the dataset."""
     try:
         ds = f[name]
     except KeyError:
         raise InputError(f"damaged or incomplete buffer: dataset {name} is missing", p) from None
     if not isinstance(ds, h5py.Dataset) or not ds.shape:
         raise InputError(f"damaged buffer: {name} is not a dataset", p)
+    group, _, leaf = name.partition("/")
+    want = {"policies": POLICY_SETS, "cycles": CYCLE_SETS}.get(group, {}).get(leaf, (np.int32, ()))
+    if ds.dtype != np.dtype(want[0]) or tuple(ds.shape[1:]) != tuple(want[1]):
+        raise InputError(
+            f"damaged buffer: {name} is {ds.dtype} of rows {tuple(ds.shape[1:])}, expected {np.dtype(want[0])} "
+            f"of rows {tuple(want[1])}",
+            p,
+        )
     if ds.shape[0] < n:
         raise InputError(f"damaged or incomplete buffer: {name} holds {ds.shape[0]} rows, the header says {n}", p)
     try:

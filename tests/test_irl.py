@@ -109,7 +109,7 @@ def test_buffer_roundtrip_and_append(tmp_path, cycles, split):
     recs = [record_of(rng, n, min(m, n)) for n, m in cycles]
     p = tmp_path / f"b{len(cycles)}_{split}.h5"
     p.unlink(missing_ok=True)
-    attrs = {"recording_weights": "[1]", "config": "{}"}
+    attrs = {"recording_weights": "[]", "config": "{}"}
     k = min(split, len(recs))
     with BufferWriter(p, attrs) as w:
         w.source_index("s", "d")

@@ -823,3 +823,68 @@ def test_numbers_of_any_size_are_one_line_naming_the_key(tmp_path, capsys):
         m.write_text(text)
         code, _, err = run_cli(["experiment", "dataset", "--dataset", m, "--out", tmp_path / "e"], capsys)
         assert code == 1 and needle in err and len(err.strip().splitlines()) == 1, err
+
+
+def _damage(src, dst, how):
+    import shutil
+
+    import h5py
+
+    shutil.copy(src, dst)
+    with h5py.File(dst, "a") as f:
+        how(f)
+    return dst
+
+
+def _replace(f, name, data):
+    del f[name]
+    f.create_dataset(name, data=data, maxshape=(None, *np.shape(data)[1:]))
+
+
+def test_hand_damaged_buffers_are_one_line_naming_the_dataset_or_attribute(tmp_path, capsys):
+    """A buffer rewritten by hand with h5py (features of 12 columns, 1-D or strings, float offsets, a start state
+    of 5 columns, config not JSON, a planner of 0 horizon steps, sources an object, recording weights not JSON or
+    NaN, stride 0) and a fleet manifest whose shards are missing, not JSON or an object: train refuses each with
+    one line naming what is wrong, exit 1, no traceback."""
+    import h5py
+
+    f = tmp_path / "s.json"
+    run_cli(["scenario", "make", "straight", "--length", "150", "--out", f], capsys)
+    cfg = tmp_path / "p.toml"
+    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    good = tmp_path / "good.h5"
+    code, _, err = run_cli(["record", "--scenario", f, "--config", cfg, "--max-cycles", "3", "--out", good], capsys)
+    assert code == 0, err
+    with h5py.File(good, "r") as g:
+        P, C = g["policies/features"].shape[0], g["cycles/offset"].shape[0]
+        conf = json.loads(g.attrs["config"])
+    zero = json.dumps({**conf, "planner": {**conf["planner"], "horizon_steps": 0}})
+    cases = {
+        "features12": (lambda h: _replace(h, "policies/features", np.zeros((P, 12), np.float32)), "policies/features"),
+        "features1d": (lambda h: _replace(h, "policies/features", np.zeros(P, np.float32)), "policies/features"),
+        "features_str": (lambda h: _replace(h, "policies/features", np.array(["x"] * P, "S2")), "policies/features"),
+        "offset_float": (lambda h: _replace(h, "cycles/offset", np.zeros(C, np.float64)), "cycles/offset"),
+        "start5": (lambda h: _replace(h, "cycles/start_state", np.zeros((C, 5))), "cycles/start_state"),
+        "config_brace": (lambda h: h.attrs.__setitem__("config", "{"), "attribute config"),
+        "config_zero": (lambda h: h.attrs.__setitem__("config", zero), "horizon_steps"),
+        "sources_obj": (lambda h: h.attrs.__setitem__("sources", '{"a": 1}'), "attribute sources"),
+        "weights_text": (lambda h: h.attrs.__setitem__("recording_weights", "fast"), "attribute recording_weights"),
+        "weights_nan": (lambda h: h.attrs.__setitem__("recording_weights", "[NaN]"), "attribute recording_weights"),
+        "stride0": (lambda h: h.attrs.__setitem__("stride", 0), "attribute stride"),
+    }  # fmt: skip
+    man = {"schema": "drive-irl-replay-buffer-manifest", "schema_version": 1}
+    for name, shards, needle in (("no_shards", None, "attribute shards is missing"),
+                                 ("shards_text", "{", "attribute shards is not JSON"),
+                                 ("shards_obj", '{"a": 1}', "attribute shards is not a JSON list")):  # fmt: skip
+        with h5py.File(tmp_path / f"{name}.h5", "w") as h:
+            for k, v in {**man, **({"shards": shards} if shards is not None else {})}.items():
+                h.attrs[k] = v
+        cases[name] = (None, needle)
+    for name, (how, needle) in cases.items():
+        p = tmp_path / f"{name}.h5"
+        if how is not None:
+            _damage(good, p, how)
+        code, out, err = run_cli(["train", p, "--epochs", "1", "--out", tmp_path / f"t_{name}"], capsys)
+        lines = err.strip().splitlines()
+        assert code == 1 and len(lines) == 1 and "Traceback" not in err + out, (name, err)
+        assert str(p) in lines[0] and needle in lines[0], (name, lines[0])
