@@ -42,7 +42,7 @@ def test_bsd_us101_sample_becomes_a_scenario_with_demonstrations():
 def test_not_commonroad(tmp_path):
     p = tmp_path / "x.xml"
     p.write_text("<html>nope</html>")
-    with pytest.raises(InputError, match="not a readable CommonRoad scenario"):
+    with pytest.raises(InputError, match="not a CommonRoad file: its root element is <html>"):
         import_commonroad(p)
 
 
@@ -326,3 +326,22 @@ def test_a_traffic_light_the_recorded_cars_cross_while_red_is_left_out_with_a_wa
     assert all(ln.red and not red_crossings(ln, sc.vehicles, 0.0) for ln in sc.stop_lines)
     code, _, err = run_cli(["import", "commonroad", path, "--out", tmp_path / "o"], capsys)
     assert code == 0 and "warning: USA_Peach-4_8_T-1.xml: traffic light 43920" in err
+
+
+def test_import_writes_only_what_the_reader_accepts(tmp_path, capsys):
+    """A lanelet with a coordinate of 1e300, and an XML file whose root is not <commonRoad>: each refused with
+    one line naming the file, nothing written, exit 1; a good file beside them is still imported."""
+    import shutil
+
+    from .conftest import run_cli
+
+    text = (DATA / "USA_US101-4_1_T-1.xml").read_text()
+    i = text.index("<x>")
+    (tmp_path / "far.xml").write_text(text[:i] + "<x>1e300" + text[text.index("</x>", i) :])
+    (tmp_path / "foreign.xml").write_text('<?xml version="1.0"?>\n<!-- <commonRoad> -->\n<foo><commonRoad/></foo>\n')
+    shutil.copy(DATA / "USA_US101-4_1_T-1.xml", tmp_path / "good.xml")
+    code, out, err = run_cli(["import", "commonroad", tmp_path, "--out", tmp_path / "o"], capsys)
+    assert code == 1 and "Traceback" not in err and "Warning" not in err, err
+    assert f"error: {tmp_path / 'far.xml'}: lanelet" in err and "within 1e+08 m" in err, err
+    assert f"error: {tmp_path / 'foreign.xml'}: not a CommonRoad file: its root element is <foo>" in err, err
+    assert sorted(q.name for q in (tmp_path / "o").iterdir()) == ["good.json"]

@@ -9,7 +9,9 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import io
+import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -17,9 +19,20 @@ from scipy.signal import savgol_filter
 
 from drive_irl.errors import InputError
 from drive_irl.names import safe_name
+from drive_irl.numbers import COORD_MAX_M
 
 from .odometry import WHEELBASE_M, Odometry
-from .scenario import Demonstration, Lane, Obstacle, Scenario, StopLine, Vehicle, approach_yaw
+from .scenario import (
+    Demonstration,
+    Lane,
+    Obstacle,
+    Scenario,
+    StopLine,
+    Vehicle,
+    approach_yaw,
+    scenario_from_dict,
+    scenario_to_dict,
+)
 
 
 def _smooth(z: np.ndarray, window: int) -> np.ndarray:
@@ -343,6 +356,12 @@ def import_commonroad(
         ) from None
     if not p.is_file():
         raise InputError("file not found", p)
+    if p.suffix.lower() == ".xml":
+        with p.open("rb") as fh:
+            head = fh.read(4096).decode("utf-8", "replace")
+        root = re.search(r"<([A-Za-z_][\w.-]*)", re.sub(r"<\?.*?\?>|<!--.*?-->|<!DOCTYPE[^>]*>", "", head, flags=re.S))
+        if root is None or root.group(1) != "commonRoad":
+            raise InputError(f"not a CommonRoad file: its root element is <{root.group(1) if root else '?'}>", p)
     parts = commonroad_files(p)
     try:
         with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
@@ -356,6 +375,13 @@ def import_commonroad(
     net = cr.lanelet_network
     if not net.lanelets:
         raise InputError("the scenario has no lanelets", p)
+    for ll in net.lanelets:  # before any geometry is computed from them
+        for side in ("left_vertices", "right_vertices", "center_vertices"):
+            pts = np.asarray(getattr(ll, side), dtype=np.float64)
+            if pts.ndim != 2 or len(pts) < 2 or not np.all(np.isfinite(pts)) or np.abs(pts).max() > COORD_MAX_M:
+                raise InputError(
+                    f"lanelet {ll.lanelet_id}: {side} must be 2 or more finite points within {COORD_MAX_M:g} m", p
+                )
     demos, vehicles, obstacles, notes = [], [], [], []
     for ob in sorted(cr.static_obstacles, key=lambda o: o.obstacle_id):
         obstacles += _standing(ob, "static")
@@ -420,7 +446,7 @@ def import_commonroad(
     t_end = max([float(vh.track.t[-1]) for vh in vehicles] + [0.0]) + 60.0
     stops, left_out = traffic_light_lines(cr, tuple(lanes), vehicles, dt, t_end, p)
     notes += left_out
-    return Scenario(
+    sc = Scenario(
         safe_name(str(cr.scenario_id), "commonroad"),
         tuple(lanes),
         tuple(edges),
@@ -442,3 +468,6 @@ def import_commonroad(
             "import_warnings": notes,
         },
     )
+    # what import writes, the reader takes: the same validation (finite, bounded coordinates, lanes of length)
+    scenario_from_dict(json.loads(json.dumps(scenario_to_dict(sc))), p, p.parent)
+    return sc
