@@ -15,6 +15,7 @@ import json
 import math
 import os
 import queue
+import re
 import tempfile
 import threading
 import time
@@ -96,9 +97,15 @@ def policy_chunk(budget: int) -> int:
 
 
 def _open_error(path: Path, e: Exception) -> InputError:
+    """HDF5's refusal to open a file, by what its error stack says: another process's lock, a truncated file,
+    or no HDF5 file at all."""
     msg = str(e)
-    if "lock" in msg.lower():
+    low = msg.lower()
+    if "unable to lock file" in low or isinstance(e, BlockingIOError):
         return InputError("is open in another process (HDF5 file lock); two writers on one buffer are refused", path)
+    cut = re.search(r"truncated file: eof = (\d+).*stored_eof = (\d+)", low)
+    if cut:
+        return InputError(f"damaged or incomplete buffer: the file is truncated ({cut[1]} of its {cut[2]} bytes)", path)
     return InputError(f"not a readable HDF5 file ({msg.splitlines()[0] if msg else type(e).__name__})", path)
 
 

@@ -888,3 +888,19 @@ def test_hand_damaged_buffers_are_one_line_naming_the_dataset_or_attribute(tmp_p
         lines = err.strip().splitlines()
         assert code == 1 and len(lines) == 1 and "Traceback" not in err + out, (name, err)
         assert str(p) in lines[0] and needle in lines[0], (name, lines[0])
+
+
+def test_a_truncated_buffer_is_called_truncated_not_locked(tmp_path, capsys):
+    """A buffer cut at 10 to 90 % of its bytes: 'truncated (N of M bytes)', never 'open in another process'."""
+    f = tmp_path / "s.json"
+    run_cli(["scenario", "make", "straight", "--length", "150", "--out", f], capsys)
+    cfg = tmp_path / "p.toml"
+    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    good = tmp_path / "good.h5"
+    assert run_cli(["record", "--scenario", f, "--config", cfg, "--max-cycles", "3", "--out", good], capsys)[0] == 0
+    data = good.read_bytes()
+    for frac in (0.1, 0.5, 0.9):
+        p = tmp_path / f"cut{frac}.h5"
+        p.write_bytes(data[: int(len(data) * frac)])
+        code, _, err = run_cli(["train", p, "--out", tmp_path / f"t{frac}"], capsys)
+        assert code == 1 and "the file is truncated" in err and "another process" not in err, err
