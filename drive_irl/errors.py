@@ -19,7 +19,8 @@ class InputError(DriveIrlError):
             where += ": "
         elif key:
             where = f"{key}: "
-        super().__init__(where + message)
+        # one line, whatever a file or a name holds: line breaks shown as \n
+        super().__init__((where + message).replace("\r", "\\r").replace("\n", "\\n"))
         self.path = path
         self.key = key
 

@@ -2,6 +2,7 @@
 
 import inspect
 import json
+import math
 import os
 import signal
 import subprocess
@@ -18,7 +19,7 @@ from drive_irl.config import load_config, load_weights
 from drive_irl.errors import DriveIrlError, InputError, ResourceError
 from drive_irl.irl.buffer import BufferWriter, read_buffer
 from drive_irl.world.odometry import parse_odometry_csv
-from drive_irl.world.scenario import SCENARIO_KEYS, read_scenario, scenario_from_dict
+from drive_irl.world.scenario import SCENARIO_KEYS, read_scenario, scenario_from_dict, scenario_to_dict
 
 from .conftest import ROOT, run_cli, small_config
 
@@ -59,13 +60,28 @@ scenario_like = st.recursive(
 )
 
 
+def _refused(e: Exception, src) -> None:
+    """The readers' contract for bad input: one line, naming the file first."""
+    msg = str(e)
+    assert "\n" not in msg and msg.startswith(str(src)), msg
+
+
+def _valid(sc) -> None:
+    """The readers' contract for good input: a scenario the reader takes again as it is written."""
+    assert sc.lanes and all(np.all(np.isfinite(ln.centerline)) for ln in sc.lanes)
+    again = scenario_from_dict(json.loads(json.dumps(scenario_to_dict(sc))), "again.json")
+    assert again.id == sc.id and len(again.lanes) == len(sc.lanes) and len(again.vehicles) == len(sc.vehicles)
+
+
 @FUZZ
 @given(json_values)
 def test_fuzz_scenario_reader_any_json(data):
     try:
-        scenario_from_dict(data, "fuzz.json")
-    except InputError:
-        pass
+        sc = scenario_from_dict(data, "fuzz.json")
+    except InputError as e:
+        _refused(e, "fuzz.json")
+        return
+    _valid(sc)
 
 
 @FUZZ
@@ -73,9 +89,10 @@ def test_fuzz_scenario_reader_any_json(data):
 def test_fuzz_scenario_reader_scenario_like(data):
     try:
         sc = scenario_from_dict(data, "fuzz.json")
-    except InputError:
+    except InputError as e:
+        _refused(e, "fuzz.json")
         return
-    assert sc.lanes and all(np.all(np.isfinite(ln.centerline)) for ln in sc.lanes)
+    _valid(sc)
 
 
 @FUZZ
@@ -84,9 +101,11 @@ def test_fuzz_scenario_file_bytes(tmp_path, raw):
     p = tmp_path / "s.json"
     p.write_bytes(raw)
     try:
-        read_scenario(p)
-    except InputError:
-        pass
+        sc = read_scenario(p)
+    except InputError as e:
+        _refused(e, p)
+        return
+    _valid(sc)
 
 
 csv_cells = st.sampled_from(
@@ -101,7 +120,8 @@ def test_fuzz_odometry_csv(rows, with_header):
     text = "\n".join(",".join(r) for r in lines)
     try:
         od = parse_odometry_csv(text, "fuzz.csv")
-    except InputError:
+    except InputError as e:
+        _refused(e, "fuzz.csv")
         return
     assert np.all(np.diff(od.t) > 0) and np.all(np.isfinite(od.x)) and len(od) >= 2
 
@@ -137,9 +157,14 @@ def test_fuzz_toml_readers(tmp_path, lines):
     p.write_text("\n".join(lines) + "\n")
     for reader in (load_config, load_weights):
         try:
-            reader(p)
-        except DriveIrlError:
-            pass
+            got = reader(p)
+        except DriveIrlError as e:
+            _refused(e, p)
+            continue
+        if reader is load_config:  # every value finite, as the planner takes it
+            json.dumps(got.to_dict(), allow_nan=False)
+        else:
+            assert all(math.isfinite(x) and x >= 0 for x in got.theta)
 
 
 @FUZZ
@@ -332,9 +357,11 @@ def test_fuzz_commonroad_reader(tmp_path, raw):
     p = tmp_path / "x.xml"
     p.write_bytes(raw if isinstance(raw, bytes) else raw.encode())
     try:
-        import_commonroad(p)
-    except InputError:
-        pass
+        sc = import_commonroad(p)
+    except InputError as e:
+        _refused(e, p)
+        return
+    _valid(sc)
 
 
 def test_sigint_during_the_demo_exits_130_without_a_summary(tmp_path):
