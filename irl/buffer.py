@@ -727,7 +727,7 @@ def _check_attrs(attrs: dict, p: Path) -> list:
     cfg = _json_attr(attrs, "config", p, dict)
     if "planner" in cfg:
         planner_problem(cfg["planner"], p)
-    w = _json_attr(attrs, "recording_weights", p, list)
+    w = _json_attr(attrs, "recording_weights", p, list) if "recording_weights" in attrs else []
     if len(w) not in (0, K) or not all(
         isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in w
     ):
