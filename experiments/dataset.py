@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import fnmatch
 import hashlib
+import lzma
 import re
 import tarfile
 import tomllib
@@ -137,6 +138,23 @@ def sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def _member_bytes(ref, tf, source) -> bytes:
+    """A file of the source (a path, or a member of the open archive ``tf``), its size checked before it is read;
+    a damaged archive is one line naming it."""
+    from drive_irl.numbers import FILE_MAX_BYTES, check_size
+
+    if isinstance(ref, Path):
+        check_size(ref, "commonroad")
+        return ref.read_bytes()
+    try:
+        info = tf.getmember(ref)
+        if info.size > FILE_MAX_BYTES["archive member"]:
+            raise InputError(f"member {ref} holds {info.size >> 20} MiB, larger than any CommonRoad file read", source)
+        return tf.extractfile(info).read()
+    except (tarfile.TarError, OSError, EOFError, lzma.LZMAError) as e:
+        raise InputError(f"damaged archive: {ref}: {e}", source) from None
+
+
 def manifest_toml(source: str | Path, location: str, splits: dict[str, list[str]]) -> str:
     """A manifest of one location over ``source`` (as given: relative paths are read from the current folder):
     its splits (file names or globs, each matching some file) and the SHA-256 of every file they match (of an
@@ -169,7 +187,7 @@ def manifest_toml(source: str | Path, location: str, splits: dict[str, list[str]
                 if not digest:
                     raise InputError("imported scenario without meta.source_sha256 (import it again)", ref)
             else:
-                digest = sha256(ref.read_bytes() if isinstance(ref, Path) else tf.extractfile(ref).read())
+                digest = sha256(_member_bytes(ref, tf, src))
             lines.append(f"{json.dumps(name)} = {json.dumps(digest)}")
     finally:
         if tf is not None:
@@ -201,7 +219,7 @@ def scenarios(m: Manifest, files: list[str], workdir: Path, min_duration_s: floa
                     raise InputError(f"imported from other content than the manifest's {name} (sha256 {got[:12]})", ref)
                 out.append(ref)
                 continue
-            data = ref.read_bytes() if isinstance(ref, Path) else tf.extractfile(ref).read()
+            data = _member_bytes(ref, tf, m.source)
             if sha256(data) != want:
                 raise InputError(
                     f"{name} differs from the manifest's checksum (sha256 {sha256(data)[:12]}...)", m.source

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -21,7 +22,7 @@ from drive_irl.irl.buffer import BufferWriter, read_buffer
 from drive_irl.world.odometry import parse_odometry_csv
 from drive_irl.world.scenario import SCENARIO_KEYS, read_scenario, scenario_from_dict, scenario_to_dict
 
-from .conftest import ROOT, run_cli, small_config
+from .conftest import DATA, ROOT, run_cli, small_config
 
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 json_values = st.recursive(
@@ -931,3 +932,39 @@ def test_a_truncated_buffer_is_called_truncated_not_locked(tmp_path, capsys):
         p.write_bytes(data[: int(len(data) * frac)])
         code, _, err = run_cli(["train", p, "--out", tmp_path / f"t{frac}"], capsys)
         assert code == 1 and "the file is truncated" in err and "another process" not in err, err
+
+
+def test_sizes_are_checked_before_a_file_is_read(tmp_path, capsys, monkeypatch):
+    """An odometry CSV or a scenario that is /dev/zero, and an archive member larger than the limit: one line,
+    exit 1, before any byte is read whole (the limits: drive_irl.numbers.FILE_MAX_BYTES)."""
+    import tarfile
+
+    from drive_irl import numbers
+
+    f = tmp_path / "s.json"
+    run_cli(["scenario", "make", "straight", "--length", "150", "--out", f], capsys)
+    s = json.loads(f.read_text())
+    s["demonstrations"][0].pop("odometry")
+    s["demonstrations"][0]["odometry_csv"] = "/dev/zero"
+    (tmp_path / "zero.json").write_text(json.dumps(s))
+    for sc, kind in ((tmp_path / "zero.json", "odometry"), (Path("/dev/zero"), "scenario")):
+        needle = f"/dev/zero: not a regular file; {kind} files are read whole"
+        code, _, err = run_cli(["plan", "--scenario", sc, "--cycles", "1", "--out", tmp_path / "o"], capsys)
+        assert code == 1 and needle in err and len(err.strip().splitlines()) == 1, err
+    xml = DATA / "USA_US101-4_1_T-1.xml"
+    with tarfile.open(tmp_path / "a.tar.xz", "w:xz") as tf:
+        tf.add(xml, arcname=xml.name)
+    args = [
+        "import",
+        "manifest",
+        tmp_path / "a.tar.xz",
+        "--train",
+        "USA*",
+        "--test",
+        "USA*",
+        "--out",
+        tmp_path / "m.toml",
+    ]
+    monkeypatch.setitem(numbers.FILE_MAX_BYTES, "archive member", 1000)
+    code, _, err = run_cli(args, capsys)
+    assert code == 1 and "larger than any CommonRoad file read" in err and not (tmp_path / "m.toml").exists(), err

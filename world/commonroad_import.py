@@ -19,7 +19,7 @@ from scipy.signal import savgol_filter
 
 from drive_irl.errors import InputError
 from drive_irl.names import safe_name
-from drive_irl.numbers import COORD_MAX_M
+from drive_irl.numbers import COORD_MAX_M, check_size
 
 from .odometry import WHEELBASE_M, Odometry
 from .scenario import (
@@ -356,6 +356,7 @@ def import_commonroad(
         ) from None
     if not p.is_file():
         raise InputError("file not found", p)
+    check_size(p, "commonroad")
     if p.suffix.lower() == ".xml":
         with p.open("rb") as fh:
             head = fh.read(4096).decode("utf-8", "replace")

@@ -12,7 +12,7 @@ import numpy as np
 
 from drive_irl.config import VehicleConfig
 from drive_irl.errors import InputError
-from drive_irl.numbers import COORD_MAX_M
+from drive_irl.numbers import COORD_MAX_M, check_size
 
 WHEELBASE_M = VehicleConfig().wheelbase_m  # [m] wheel angles derived from odometry use the vehicle's default
 
@@ -137,6 +137,7 @@ class Odometry:
 def read_odometry_csv(path: str | Path, wheelbase_m: float = WHEELBASE_M) -> Odometry:
     """Read a CSV with a header naming at least ``t,x,y,yaw,v`` (optionally ``a,delta``)."""
     p = Path(path)
+    check_size(p, "odometry")
     try:
         text = p.read_text()
     except FileNotFoundError:

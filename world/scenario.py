@@ -14,7 +14,7 @@ import numpy as np
 
 from drive_irl.errors import InputError
 from drive_irl.names import check_name
-from drive_irl.numbers import COORD_MAX_M, loads_json
+from drive_irl.numbers import COORD_MAX_M, check_size, loads_json
 
 from .odometry import Odometry, read_odometry_csv
 
@@ -422,6 +422,8 @@ def approach_yaw(pts: np.ndarray, lanes: tuple[Lane, ...]) -> float:
 def read_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario JSON file; every problem is an :class:`InputError` naming the file."""
     p = Path(path)
+    if not p.is_dir():
+        check_size(p, "scenario")
     try:
         text = p.read_text()
     except FileNotFoundError:
