@@ -30,9 +30,15 @@ from drive_irl.errors import InputError
 from drive_irl.layout import CONTEXT_NAMES, FEATURE_NAMES, N_STATE, K, X
 
 SCHEMA = "drive-irl-replay-buffer"
-SCHEMA_VERSION = 5
-READABLE_VERSIONS = (4, 5)
-"""version 4: no cycle contexts (read with ``context`` NaN: linear training reads it, situational refuses it)"""
+SCHEMA_VERSION = 6
+READABLE_VERSIONS = (4, 5, 6)
+"""version 4: no cycle contexts (read with ``context`` NaN: linear training reads it, situational refuses it);
+version 5: no checksums over the attributes (read as before); version 6: meta_sha256 and sources_sha256"""
+SEALED = 6
+"""the first version whose attributes carry checksums (``meta_sha256``, ``sources_sha256``)"""
+MUTABLE_ATTRS = ("n_cycles", "n_cycle_rows", "n_policy_rows", "n_demo_rows", "sources", "meta_sha256", "sources_sha256")
+"""attributes a writer changes after the file is created (outside meta_sha256; the counters are checked against
+the datasets, the sources by sources_sha256)"""
 OLD_VERSIONS = {1: "the 12 base features", 2: "the 12 base features", 3: "19 features and no padded chunks"}
 """what the buffers of older versions hold (refused with a one-line error)"""
 RESUME_KEYS = ("recording_weights", "recording_model", "config", "stride", "max_cycles")
@@ -94,6 +100,37 @@ def policy_chunk(budget: int) -> int:
     flush holds few cycles (on the CPU); at the paper's 4,096 the writer is 15 % faster than with 1,024-row
     chunks (docs/benchmarks.md)."""
     return min(max(int(budget), CHUNK_POLICIES), CHUNK_POLICIES_MAX)
+
+
+def meta_sha256(attrs) -> str:
+    """SHA-256 over a buffer's attributes that never change after it is created (every one but MUTABLE_ATTRS), by
+    name and value as text: a changed bit in any of them is detected when the buffer is opened."""
+    h = hashlib.sha256()
+    for k in sorted(k for k in attrs.keys() if k not in MUTABLE_ATTRS):
+        v = attrs[k]
+        h.update(f"{k}={v.decode() if isinstance(v, bytes) else v}\n".encode())
+    return h.hexdigest()
+
+
+def _set_sources(f, sources: list) -> None:
+    text = json.dumps(sources)
+    f.attrs["sources"] = text
+    f.attrs["sources_sha256"] = hashlib.sha256(text.encode()).hexdigest()
+
+
+def _check_sealed(attrs: dict, p: Path) -> None:
+    """A version-6 buffer's attributes against their checksums (after their types are checked)."""
+    if int(attrs.get("schema_version", -1)) < SEALED:
+        return
+    for key in ("meta_sha256", "sources_sha256"):
+        if not isinstance(attrs.get(key), str):
+            raise InputError(f"damaged buffer: attribute {key} is missing (the attributes cannot be checked)", p)
+    if attrs["meta_sha256"] != meta_sha256(attrs):
+        raise InputError(
+            "damaged buffer: its attributes differ from their checksum meta_sha256 (changed after writing)", p
+        )
+    if attrs["sources_sha256"] != hashlib.sha256(str(attrs.get("sources", "")).encode()).hexdigest():
+        raise InputError("damaged buffer: attribute sources differs from its checksum sources_sha256", p)
 
 
 def _open_error(path: Path, e: Exception) -> InputError:
@@ -165,7 +202,7 @@ class BufferWriter:
             self.f = h5py.File(tmp, "a")
             self.rows_c = self.rows_p = self.rows_d = self.n_cycles = 0
             self.sources = list(old.sources)
-            self.f.attrs["sources"] = json.dumps(self.sources)
+            _set_sources(self.f, self.sources)
             for lo in range(0, old.n_cycles, RESUME_BATCH):
                 self._write([_record_of(old, c) for c in range(lo, min(lo + RESUME_BATCH, old.n_cycles))])
             self.f.flush()
@@ -208,17 +245,19 @@ class BufferWriter:
             tmp.unlink(missing_ok=True)
             raise _open_error(tmp, e) from None
         with f:
-            f.attrs["schema"] = SCHEMA
+            for k, v in attrs.items():
+                if k not in MUTABLE_ATTRS:
+                    f.attrs[k] = v
+            f.attrs["schema"] = SCHEMA  # after the caller's (a resumed file's own): this writer's format
             f.attrs["schema_version"] = SCHEMA_VERSION
             f.attrs["feature_names"] = json.dumps(list(FEATURE_NAMES))
             f.attrs["context_names"] = json.dumps(list(CONTEXT_NAMES))
             f.attrs["tool_version"] = __version__
-            for k, v in attrs.items():
-                f.attrs[k] = v
-            f.attrs["sources"] = "[]"
             f.attrs["n_cycles"] = 0
             for name in COUNTERS:
                 f.attrs[name] = 0
+            _set_sources(f, [])
+            f.attrs["meta_sha256"] = meta_sha256(f.attrs)
             g = f.create_group("policies")
             for name, (dt, shape) in POLICY_SETS.items():
                 # not compressed: lzf would shrink them by a fifth and cost ~7 ms a cycle of 4,096 policies on one
@@ -243,7 +282,7 @@ class BufferWriter:
                     )
                 return i
         self.sources.append({"scenario": scenario_id, "demo": demo_id, "digest": digest})
-        self.f.attrs["sources"] = json.dumps(self.sources)
+        _set_sources(self.f, self.sources)
         return len(self.sources) - 1
 
     def cycles_of(self, source: int) -> int:
@@ -616,6 +655,7 @@ def read_buffer(path: str | Path) -> Buffer:
             out["demo_index"] = _read(f, "demos/index", nd, p)
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
             sources = _check_attrs(attrs, p)
+            _check_sealed(attrs, p)
     except InputError:
         raise
     except Exception as e:  # noqa: BLE001 (a damaged file makes h5py raise many kinds of error)

@@ -968,3 +968,32 @@ def test_sizes_are_checked_before_a_file_is_read(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(numbers.FILE_MAX_BYTES, "archive member", 1000)
     code, _, err = run_cli(args, capsys)
     assert code == 1 and "larger than any CommonRoad file read" in err and not (tmp_path / "m.toml").exists(), err
+
+
+def test_a_changed_attribute_of_a_buffer_is_detected(tmp_path, capsys):
+    """One bit flipped in any attribute of a recorded buffer but its row counters (the last character of a text,
+    the lowest bit of a number): train refuses the buffer in one line, whichever attribute it was."""
+    from drive_irl.irl.buffer import COUNTERS
+
+    f = tmp_path / "s.json"
+    run_cli(["scenario", "make", "straight", "--length", "150", "--out", f], capsys)
+    cfg = tmp_path / "p.toml"
+    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    good = tmp_path / "good.h5"
+    assert run_cli(["record", "--scenario", f, "--config", cfg, "--max-cycles", "3", "--out", good], capsys)[0] == 0
+    with h5py.File(good, "r") as g:
+        names = [k for k in g.attrs if k not in (*COUNTERS, "n_cycles")]
+    assert {"config", "recording_weights", "weights_name", "sources", "meta_sha256", "sources_sha256"} <= set(names)
+    for name in names:
+
+        def flip(h, name=name):
+            v = h.attrs[name]
+            v = v.decode() if isinstance(v, bytes) else v
+            if isinstance(v, str):
+                h.attrs[name] = v[:-1] + chr(ord(v[-1]) ^ 1) if v else "\x01"
+            else:
+                h.attrs[name] = int(v) ^ 1
+
+        p = _damage(good, tmp_path / f"flip_{name}.h5", flip)
+        code, out, err = run_cli(["train", p, "--epochs", "1", "--out", tmp_path / f"t_{name}"], capsys)
+        assert code == 1 and len(err.strip().splitlines()) == 1 and "Traceback" not in err + out, (name, err)

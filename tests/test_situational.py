@@ -215,7 +215,7 @@ def test_a_buffer_stores_each_cycles_context_as_the_builder_computes_it(recorded
         demo = sc.demo(src["demo"])
         np.testing.assert_array_equal(buf.context[c], b.contexts(demo.odometry, [float(buf.t[c])], demo.id)[0])
     with h5py.File(d / "b.h5") as f:
-        assert json.loads(f.attrs["context_names"]) == list(CONTEXT_NAMES) and f.attrs["schema_version"] == 5
+        assert json.loads(f.attrs["context_names"]) == list(CONTEXT_NAMES) and f.attrs["schema_version"] >= 5
 
 
 def test_a_buffer_without_contexts_is_refused_for_a_situational_model_in_one_line(recorded, tmp_path):
