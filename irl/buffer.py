@@ -43,6 +43,8 @@ OLD_VERSIONS = {1: "the 12 base features", 2: "the 12 base features", 3: "19 fea
 """what the buffers of older versions hold (refused with a one-line error)"""
 RESUME_KEYS = ("recording_weights", "recording_model", "config", "stride", "max_cycles")
 """attributes a resumed recording must share with the first run"""
+SPACE_RESERVE = 1 << 20
+"""bytes a write leaves free on the device besides its own estimate (HDF5's metadata, the counters)"""
 CHUNK_POLICIES = 1024
 CHUNK_POLICIES_MAX = 4096
 """policy rows a chunk holds: those of one full cycle (the planner's budget) within these bounds
@@ -179,6 +181,8 @@ class BufferWriter:
         self.last_flush = time.perf_counter()
         self._queue: queue.Queue = queue.Queue()
         self._error: BaseException | None = None
+        self._broken = False
+        """a write failed: the file keeps what was committed before it, and nothing more is written"""
         self._thread: threading.Thread | None = None
         self.path = Path(path)
         if resume and self.path.exists():
@@ -321,10 +325,10 @@ class BufferWriter:
             try:
                 if recs is None:
                     return
-                if self._error is None:
+                if self._error is None and not self._broken:
                     self._write(recs)
-            except BaseException as e:  # reported to the caller on its next call
-                self._error = e
+            except BaseException as e:  # reported to the caller on its next call; nothing is written after it
+                self._error, self._broken = e, True
             finally:
                 self._queue.task_done()
 
@@ -343,6 +347,7 @@ class BufferWriter:
         dcounts = np.array([len(r.demo_index) for r in recs])
         n, k = int(counts.sum()), len(recs)
         chunk = self.f["policies/features"].chunks[0]
+        self._check_space(_padded(n, chunk))
         for name in POLICY_SETS:
             _append(self.f["policies"][name], p0, [getattr(r, name) for r in recs], chunk, 0, self._blocks)
         di = np.concatenate([r.demo_index for r in recs]).astype(np.int32)
@@ -375,7 +380,31 @@ class BufferWriter:
         self.f.attrs["n_cycles"] = self.n_cycles
         self.f.flush()
 
+    def _check_space(self, policy_rows: int) -> None:
+        """Refuse a write the file system has no room for, before HDF5 starts it: HDF5 reports a full disk only
+        when its caches are flushed, after the counters could have been committed. The estimate: the policy rows
+        (K + 2 four-byte numbers each), a fresh chunk of every per-cycle set, and room for HDF5's metadata."""
+        need = int(1.25 * policy_rows * (K + 2) * 4) + CHUNK_CYCLES * 512 + CHUNK_DEMOS * 4 + SPACE_RESERVE
+        st = os.statvfs(self.path.parent)
+        free = st.f_bavail * st.f_frsize
+        if free < need:
+            raise InputError(
+                f"no space left on its device for the next cycles ({free >> 10} KiB free, {need >> 10} KiB needed); "
+                f"it holds the {self.n_cycles} cycles committed before: free space and continue with --resume",
+                self.path,
+            )
+
     def close(self) -> None:
+        if self.f and self._broken:  # a write failed: close what was committed, write nothing more
+            self.pending = []
+            if self._thread is not None:
+                self._queue.put(None)
+                self._thread.join()
+                self._thread = None
+            self.f.close()
+            self.f = None
+            self._raise()
+            return
         if self.f:
             try:
                 self.flush()

@@ -997,3 +997,42 @@ def test_a_changed_attribute_of_a_buffer_is_detected(tmp_path, capsys):
         p = _damage(good, tmp_path / f"flip_{name}.h5", flip)
         code, out, err = run_cli(["train", p, "--epochs", "1", "--out", tmp_path / f"t_{name}"], capsys)
         assert code == 1 and len(err.strip().splitlines()) == 1 and "Traceback" not in err + out, (name, err)
+
+
+def test_a_recording_that_runs_out_of_space_keeps_its_cycles_and_resumes_to_the_same_buffer(tmp_path, capsys,
+                                                                                             monkeypatch):  # fmt: skip
+    """The device fills up after two groups of cycles (the free space record checks before each write, made
+    small): one line, exit 1, the committed cycles readable; with space again, --resume gives the buffer an
+    uninterrupted recording gives."""
+    import drive_irl.irl.buffer as bufmod
+
+    f = tmp_path / "s.json"
+    run_cli(["scenario", "make", "straight", "--length", "300", "--out", f], capsys)
+    cfg = tmp_path / "p.toml"
+    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    args = ["record", "--scenario", f, "--config", cfg, "--max-cycles", "30"]
+    assert run_cli([*args, "--out", tmp_path / "whole.h5"], capsys)[0] == 0
+    real, calls = os.statvfs, {"n": 0}
+
+    class Full:
+        f_frsize, f_bavail = 4096, 10
+
+    def statvfs(path):
+        calls["n"] += 1
+        return real(path) if calls["n"] <= 2 else Full()
+
+    monkeypatch.setattr(bufmod.os, "statvfs", statvfs)
+    monkeypatch.setattr(bufmod, "GROUP_MAX", 4)  # several groups in this short recording
+    part = tmp_path / "part.h5"
+    code, _, err = run_cli([*args, "--out", part], capsys)
+    lines = err.strip().splitlines()
+    assert code == 1 and "no space left on its device" in lines[-1] and "--resume" in lines[-1], err
+    assert "Traceback" not in err
+    kept = read_buffer(part)
+    assert 0 < kept.n_cycles < read_buffer(tmp_path / "whole.h5").n_cycles
+    monkeypatch.setattr(bufmod.os, "statvfs", real)
+    code, _, err = run_cli([*args, "--out", part, "--resume"], capsys)
+    assert code == 0, err
+    a, b = read_buffer(part), read_buffer(tmp_path / "whole.h5")
+    for name in ("features", "distance", "value", "offset", "count", "start_state", "t", "demo_index"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
