@@ -28,6 +28,7 @@ import numpy as np
 from drive_irl import __version__
 from drive_irl.errors import InputError
 from drive_irl.layout import CONTEXT_NAMES, FEATURE_NAMES, N_STATE, K, X
+from drive_irl.space import require_space
 
 SCHEMA = "drive-irl-replay-buffer"
 SCHEMA_VERSION = 6
@@ -43,8 +44,6 @@ OLD_VERSIONS = {1: "the 12 base features", 2: "the 12 base features", 3: "19 fea
 """what the buffers of older versions hold (refused with a one-line error)"""
 RESUME_KEYS = ("recording_weights", "recording_model", "config", "stride", "max_cycles")
 """attributes a resumed recording must share with the first run"""
-SPACE_RESERVE = 1 << 20
-"""bytes a write leaves free on the device besides its own estimate (HDF5's metadata, the counters)"""
 CHUNK_POLICIES = 1024
 CHUNK_POLICIES_MAX = 4096
 """policy rows a chunk holds: those of one full cycle (the planner's budget) within these bounds
@@ -381,18 +380,15 @@ class BufferWriter:
         self.f.flush()
 
     def _check_space(self, policy_rows: int) -> None:
-        """Refuse a write the file system has no room for, before HDF5 starts it: HDF5 reports a full disk only
-        when its caches are flushed, after the counters could have been committed. The estimate: the policy rows
-        (K + 2 four-byte numbers each), a fresh chunk of every per-cycle set, and room for HDF5's metadata."""
-        need = int(1.25 * policy_rows * (K + 2) * 4) + CHUNK_CYCLES * 512 + CHUNK_DEMOS * 4 + SPACE_RESERVE
-        st = os.statvfs(self.path.parent)
-        free = st.f_bavail * st.f_frsize
-        if free < need:
-            raise InputError(
-                f"no space left on its device for the next cycles ({free >> 10} KiB free, {need >> 10} KiB needed); "
-                f"it holds the {self.n_cycles} cycles committed before: free space and continue with --resume",
-                self.path,
-            )
+        """Refuse a write the file system has no room for, before HDF5 starts it (drive_irl.space). The estimate:
+        the policy rows (K + 2 four-byte numbers each), a fresh chunk of every per-cycle set and of the
+        demonstration index."""
+        need = int(1.25 * policy_rows * (K + 2) * 4) + CHUNK_CYCLES * 512 + CHUNK_DEMOS * 4
+        require_space(
+            self.path,
+            need,
+            f"it holds the {self.n_cycles} cycles committed before: free space and continue with --resume",
+        )
 
     def close(self) -> None:
         if self.f and self._broken:  # a write failed: close what was committed, write nothing more

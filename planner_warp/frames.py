@@ -14,6 +14,7 @@ import numpy as np
 
 from drive_irl.errors import InputError
 from drive_irl.layout import K
+from drive_irl.space import require_space
 
 from .planner import STATE_KEYS, PolicySet
 
@@ -117,6 +118,9 @@ class FrameLog:
             "demonstration": demonstration,
             "weights": weights,
         }
+        if self.n % 16 == 0:  # a fresh chunk of every set: room for 16 frames first
+            need = 16 * (MAX_POLICIES * (H1 * 2 + 1) * 4 + 4096)
+            require_space(self.path, need, f"the {self.n} frames written before are kept in it")
         for k, v in row.items():
             ds = self.f[k]
             ds.resize(self.n + 1, axis=0)

@@ -1036,3 +1036,30 @@ def test_a_recording_that_runs_out_of_space_keeps_its_cycles_and_resumes_to_the_
     a, b = read_buffer(part), read_buffer(tmp_path / "whole.h5")
     for name in ("features", "distance", "value", "offset", "count", "start_state", "t", "demo_index"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_plan_on_a_full_device_is_one_line_and_keeps_its_frames(tmp_path, capsys, monkeypatch):
+    """plan whose device fills up after its first frames (the free space checked before each chunk of frames,
+    made small): one line naming frames.h5, exit 1, no traceback, the frames written before readable."""
+    from drive_irl.planner_warp.frames import read_frames
+
+    f = tmp_path / "s.json"
+    run_cli(["scenario", "make", "straight", "--length", "300", "--out", f], capsys)
+    cfg = tmp_path / "p.toml"
+    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    real, calls = os.statvfs, {"n": 0}
+
+    class Full:
+        f_frsize, f_bavail = 4096, 10
+
+    def statvfs(path):
+        calls["n"] += 1
+        return real(path) if calls["n"] <= 1 else Full()
+
+    monkeypatch.setattr(os, "statvfs", statvfs)
+    out = tmp_path / "run"
+    code, _, err = run_cli(["plan", "--scenario", f, "--config", cfg, "--cycles", "40", "--out", out], capsys)
+    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("plan: ")]
+    assert code == 1 and len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith(f"error: {out / 'frames.h5'}: no space left on its device"), lines
+    assert read_frames(out / "frames.h5").n == 16
