@@ -9,7 +9,13 @@ import math
 COORD_MAX_M = 1e8
 """the largest world coordinate any scenario may hold [m] (projected coordinates reach a few 1e6 m)"""
 
-FILE_MAX_BYTES = {"scenario": 512 << 20, "odometry": 256 << 20, "commonroad": 1 << 30, "archive member": 1 << 30}
+FILE_MAX_BYTES = {
+    "scenario": 512 << 20,
+    "odometry": 256 << 20,
+    "configuration": 64 << 20,
+    "commonroad": 1 << 30,
+    "archive member": 1 << 30,
+}
 """the largest file of each kind a reader reads (checked before reading; a larger one is refused in one line)"""
 
 _DIGITS_MAX = 300

@@ -1063,3 +1063,23 @@ def test_plan_on_a_full_device_is_one_line_and_keeps_its_frames(tmp_path, capsys
     assert code == 1 and len(lines) == 1 and "Traceback" not in err, err
     assert lines[0].startswith(f"error: {out / 'frames.h5'}: no space left on its device"), lines
     assert read_frames(out / "frames.h5").n == 16
+
+
+def test_numbers_of_any_size_in_toml_files_are_one_line_naming_the_key(tmp_path, capsys):
+    """A weights TOML with an integer of 400 digits (beyond float64) or of 5,000 (past Python's own limit), and
+    a planner TOML that is /dev/zero: one line naming the file (and the key), exit 1, no traceback."""
+    import re as _re
+
+    f = tmp_path / "s.json"
+    run_cli(["scenario", "make", "straight", "--length", "150", "--out", f], capsys)
+    run_cli(["weights", "random", "--out", tmp_path / "w.toml"], capsys)
+    text = (tmp_path / "w.toml").read_text()
+    for digits, needle in ((400, "[weights] velocity_deviation: expected a finite number"), (5000, "malformed TOML")):
+        w = tmp_path / f"w{digits}.toml"
+        w.write_text(_re.sub(r"(velocity_deviation = )[^\n]*", r"\g<1>" + "9" * digits, text))
+        code, out, err = run_cli(
+            ["plan", "--scenario", f, "--weights", w, "--cycles", "1", "--out", tmp_path / "o"], capsys
+        )
+        assert code == 1 and needle in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    code, _, err = run_cli(["plan", "--scenario", f, "--config", "/dev/zero", "--out", tmp_path / "o"], capsys)
+    assert code == 1 and "not a regular file; configuration files are read whole" in err, err
