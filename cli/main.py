@@ -6,6 +6,7 @@ Every error the library reports (``DriveIrlError``) becomes a one-line message a
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
 import os
 import shlex
@@ -175,6 +176,7 @@ def _out_dir(out: Path) -> Path:
         raise InputError("exists and is not a directory", out, "--out")
     _writable_folder(out, out, "--out", "this folder")
     _lock_folder(out)
+    _OUTPUTS.append(out)
     return out
 
 
@@ -216,6 +218,23 @@ def _drop_partial(name) -> str | None:
     return str(p.with_name(p.name.replace(".tmp", "", 1)))
 
 
+_OUTPUTS: list[Path] = []
+"""the outputs this command writes (--out files and folders), for the error of a write that names no file"""
+
+
+def _drop_partial_outputs() -> str | None:
+    """After a failed write that names no file: remove the temporary files of this command's file outputs
+    (NAME.tmp.SUFFIX, NAME.tmp) and return the output the command was writing (its last)."""
+    for out in _OUTPUTS:
+        temps = [out.with_name(out.stem + ".tmp" + out.suffix), out.with_name(out.name + ".tmp")]
+        if out.is_dir():  # this command's folder (it holds the lock): its temporary files, at any depth
+            temps += [p for p in out.rglob("*") if p.name.endswith(".tmp") or ".tmp." in p.name]
+        for tmp in temps:
+            if tmp.is_file():
+                tmp.unlink(missing_ok=True)
+    return str(_OUTPUTS[-1]) if _OUTPUTS else None
+
+
 def _release_folders() -> None:
     for fd in _HELD.values():
         os.close(fd)
@@ -243,6 +262,7 @@ def _out_file(out: Path, suffixes: tuple[str, ...], flag: str = "--out") -> Path
     if out.parent.exists() and not out.parent.is_dir():
         raise InputError(f"{out.parent} is not a folder", out, flag)
     _writable_folder(out.parent, out, flag, "its folder")
+    _OUTPUTS.append(out)
     return out
 
 
@@ -1646,14 +1666,18 @@ def main() -> None:
         typer.echo(f"error: {e}", err=True)
         sys.exit(1)
     except OSError as e:  # a write the command could not finish (a full disk, a folder gone, a quota)
-        name = _drop_partial(e.filename)
-        typer.echo(f"error: {name + ': ' if name else ''}{e.strerror or e}", err=True)
+        name = _drop_partial(e.filename) or _drop_partial_outputs()
+        full = e.errno == errno.ENOSPC or "errno = 28" in str(e)  # HDF5 puts the errno in its text
+        why = "No space left on device" if full else (e.strerror or str(e)).splitlines()[0]
+        typer.echo(f"error: {name + ': ' if name else ''}{why}", err=True)
+        sys.unraisablehook = lambda _u: None  # writers closed again when collected fail alike: said once above
         sys.exit(1)
     except KeyboardInterrupt:
         typer.echo("interrupted", err=True)
         sys.exit(130)
     finally:
         _release_folders()
+        _OUTPUTS.clear()
     sys.exit(code if isinstance(code, int) else 0)
 
 

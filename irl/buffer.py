@@ -234,6 +234,7 @@ class BufferWriter:
         """An empty buffer with ``attrs`` under a unique temporary name beside the path (closed); returns it."""
         if not self.path.parent.is_dir():
             raise InputError("its folder does not exist", self.path)
+        require_space(self.path, 256 << 10, "nothing was written")
         # A new buffer is built under a unique temporary name and then linked to its name, which fails if the
         # name exists: of two recordings started at once on one new file, exactly one gets it.
         try:

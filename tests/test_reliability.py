@@ -1083,3 +1083,52 @@ def test_numbers_of_any_size_in_toml_files_are_one_line_naming_the_key(tmp_path,
         assert code == 1 and needle in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
     code, _, err = run_cli(["plan", "--scenario", f, "--config", "/dev/zero", "--out", tmp_path / "o"], capsys)
     assert code == 1 and "not a regular file; configuration files are read whole" in err, err
+
+
+def test_every_writing_command_on_a_full_tmpfs_is_one_line(tmp_path, capsys):
+    """A 300 KB tmpfs filled to its last kilobytes (mounted where this runs as root with the right to mount;
+    skipped elsewhere): every command that writes says so in one line, exits 1, shows no traceback and leaves
+    no temporary file."""
+    import shutil
+
+    tiny = tmp_path / "tiny"
+    tiny.mkdir()
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("mounting a tmpfs needs root")
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=300k", "tmpfs", str(tiny)], capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        f = tmp_path / "s.json"
+        cfg = tmp_path / "p.toml"
+        cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+        run_cli(["scenario", "make", "straight", "--length", "300", "--out", f], capsys)
+        run_cli(["plan", "--scenario", f, "--config", cfg, "--cycles", "20", "--out", tmp_path / "run"], capsys)
+        run_cli(["record", "--scenario", f, "--config", cfg, "--max-cycles", "5", "--out", tmp_path / "b.h5"], capsys)
+        commands = [
+            ["scenario", "make", "straight", "--length", "3000", "--out", tiny / "s.json"],
+            ["scenario", "show", "--scenario", f, "--out", tiny / "s.png"],
+            ["plan", "--scenario", f, "--config", cfg, "--out", tiny / "run"],
+            ["render", tmp_path / "run", "--out", tiny / "d.gif"],
+            ["record", "--scenario", f, "--config", cfg, "--out", tiny / "b.h5"],
+            ["train", tmp_path / "b.h5", "--epochs", "3", "--out", tiny / "tr"],
+            ["evaluate", "--scenario", f, "--config", cfg, "--weights", "expert", "--out", tiny / "ev"],
+            ["import", "commonroad", "--sample", "--out", tiny / "imp"],
+            ["demo", "--segment", "straight", "--config", cfg, "--out", tiny / "demo"],
+        ]
+        for args in commands:
+            for p in tiny.iterdir():
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
+            with open(tiny / "fill", "wb", buffering=0) as fh:  # all but a few kilobytes
+                try:
+                    while True:
+                        fh.write(b"\0" * 4096)
+                except OSError:
+                    pass
+            os.truncate(tiny / "fill", max(0, (tiny / "fill").stat().st_size - 16384))
+            code, out, err = run_cli(args, capsys)
+            lines = [ln for ln in err.strip().splitlines() if ln.startswith("error: ")]
+            assert code == 1 and len(lines) == 1 and "Traceback" not in err + out, (args[:2], err[-800:])
+            assert "space" in lines[0], (args[:2], lines)
+            assert not [p for p in tiny.rglob("*") if ".tmp" in p.name], (args[:2], list(tiny.rglob("*")))
+    finally:
+        subprocess.run(["umount", str(tiny)], capture_output=True)
