@@ -1132,3 +1132,22 @@ def test_every_writing_command_on_a_full_tmpfs_is_one_line(tmp_path, capsys):
             assert not [p for p in tiny.rglob("*") if ".tmp" in p.name], (args[:2], list(tiny.rglob("*")))
     finally:
         subprocess.run(["umount", str(tiny)], capture_output=True)
+
+
+def test_a_damaged_archive_and_an_overlong_out_name_are_one_line(tmp_path, capsys):
+    """A .tar.xz cut short as a dataset source, and an --out name of 300 characters: one line, exit 1."""
+    import tarfile
+
+    xml = DATA / "USA_US101-4_1_T-1.xml"
+    whole = tmp_path / "a.tar.xz"
+    with tarfile.open(whole, "w:xz") as tf:
+        tf.add(xml, arcname=xml.name)
+    cut = tmp_path / "cut.tar.xz"
+    cut.write_bytes(whole.read_bytes()[: whole.stat().st_size // 2])
+    args = ["import", "manifest", cut, "--train", "U*", "--test", "V*", "--out", tmp_path / "m.toml"]
+    code, _, err = run_cli(args, capsys)
+    assert code == 1 and len(err.strip().splitlines()) == 1 and str(cut) in err and "Traceback" not in err, err
+    f = tmp_path / "s.json"
+    run_cli(["scenario", "make", "straight", "--length", "150", "--out", f], capsys)
+    code, _, err = run_cli(["plan", "--scenario", f, "--cycles", "1", "--out", tmp_path / ("x" * 300)], capsys)
+    assert code == 1 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
