@@ -713,6 +713,28 @@ def test_every_scenario_key_refuses_wrong_values(data, value):
     assert sc.lanes
 
 
+def _small(tmp_path) -> Path:
+    """A planner TOML of 32 states x 8 actions, 4 steps: the size these tests plan at."""
+    cfg = tmp_path / "p.toml"
+    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    return cfg
+
+
+def _full_after(monkeypatch, n: int):
+    """The free space os.statvfs reports: as it is for the first ``n`` calls, then 40 KiB. Returns the real one."""
+    real, calls = os.statvfs, {"n": 0}
+
+    class Full:
+        f_frsize, f_bavail = 4096, 10
+
+    def statvfs(path):
+        calls["n"] += 1
+        return real(path) if calls["n"] <= n else Full()
+
+    monkeypatch.setattr(os, "statvfs", statvfs)
+    return real
+
+
 def _cut_short(monkeypatch, module):
     """drive_closed_loop in ``module`` as Ctrl-C leaves it: a few cycles, then marked interrupted."""
     real = module.drive_closed_loop
@@ -731,8 +753,7 @@ def test_ctrl_c_while_experiment_planted_drives_its_demonstrations_stops_the_run
     import drive_irl.planner_warp.mpc as mpc
 
     _cut_short(monkeypatch, mpc)
-    cfg = tmp_path / "p.toml"
-    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    cfg = _small(tmp_path)
     out = tmp_path / "planted"
     code, _, err = run_cli(["experiment", "planted", "--quick", "--config", cfg, "--out", out], capsys)
     assert code == 130 and "interrupted" in err.strip().splitlines()[-1] and "Traceback" not in err, err
@@ -745,8 +766,7 @@ def test_ctrl_c_inside_a_closed_loop_drive_is_not_scored_as_a_short_drive(tmp_pa
     f = tmp_path / "s.json"
     run_cli(["scenario", "make", "straight", "--length", "150", "--out", f], capsys)
     _cut_short(monkeypatch, cl)
-    cfg = tmp_path / "p.toml"
-    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    cfg = _small(tmp_path)
     args = [
         "evaluate",
         "--closed-loop",
@@ -774,8 +794,7 @@ def test_a_second_command_writing_into_a_locked_out_folder_stops_at_once(tmp_pat
 
     f = tmp_path / "s.json"
     run_cli(["scenario", "make", "straight", "--length", "150", "--out", f], capsys)
-    cfg = tmp_path / "p.toml"
-    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    cfg = _small(tmp_path)
     out = tmp_path / "run"
     out.mkdir()
     fd = os.open(out, os.O_RDONLY)
@@ -837,8 +856,7 @@ def test_numbers_of_any_size_are_one_line_naming_the_key(tmp_path, capsys):
     hv["vehicles"][0]["track"]["x"][2] = 1e300
     (tmp_path / "veh.json").write_text(json.dumps(hv))
     cases.append((tmp_path / "veh.json", "track: x"))
-    cfg = tmp_path / "p.toml"
-    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    cfg = _small(tmp_path)
     for p, key in cases:
         args = ["plan", "--scenario", p, "--config", cfg, "--cycles", "1", "--out", tmp_path / "o"]
         code, out, err = run_cli(args, capsys)
@@ -878,8 +896,7 @@ def test_hand_damaged_buffers_are_one_line_naming_the_dataset_or_attribute(tmp_p
 
     f = tmp_path / "s.json"
     run_cli(["scenario", "make", "straight", "--length", "150", "--out", f], capsys)
-    cfg = tmp_path / "p.toml"
-    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    cfg = _small(tmp_path)
     good = tmp_path / "good.h5"
     code, _, err = run_cli(["record", "--scenario", f, "--config", cfg, "--max-cycles", "3", "--out", good], capsys)
     assert code == 0, err
@@ -922,8 +939,7 @@ def test_a_truncated_buffer_is_called_truncated_not_locked(tmp_path, capsys):
     """A buffer cut at 10 to 90 % of its bytes: 'truncated (N of M bytes)', never 'open in another process'."""
     f = tmp_path / "s.json"
     run_cli(["scenario", "make", "straight", "--length", "150", "--out", f], capsys)
-    cfg = tmp_path / "p.toml"
-    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    cfg = _small(tmp_path)
     good = tmp_path / "good.h5"
     assert run_cli(["record", "--scenario", f, "--config", cfg, "--max-cycles", "3", "--out", good], capsys)[0] == 0
     data = good.read_bytes()
@@ -977,8 +993,7 @@ def test_a_changed_attribute_of_a_buffer_is_detected(tmp_path, capsys):
 
     f = tmp_path / "s.json"
     run_cli(["scenario", "make", "straight", "--length", "150", "--out", f], capsys)
-    cfg = tmp_path / "p.toml"
-    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    cfg = _small(tmp_path)
     good = tmp_path / "good.h5"
     assert run_cli(["record", "--scenario", f, "--config", cfg, "--max-cycles", "3", "--out", good], capsys)[0] == 0
     with h5py.File(good, "r") as g:
@@ -1008,20 +1023,10 @@ def test_a_recording_that_runs_out_of_space_keeps_its_cycles_and_resumes_to_the_
 
     f = tmp_path / "s.json"
     run_cli(["scenario", "make", "straight", "--length", "300", "--out", f], capsys)
-    cfg = tmp_path / "p.toml"
-    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+    cfg = _small(tmp_path)
     args = ["record", "--scenario", f, "--config", cfg, "--max-cycles", "30"]
     assert run_cli([*args, "--out", tmp_path / "whole.h5"], capsys)[0] == 0
-    real, calls = os.statvfs, {"n": 0}
-
-    class Full:
-        f_frsize, f_bavail = 4096, 10
-
-    def statvfs(path):
-        calls["n"] += 1
-        return real(path) if calls["n"] <= 2 else Full()
-
-    monkeypatch.setattr(bufmod.os, "statvfs", statvfs)
+    real = _full_after(monkeypatch, 2)
     monkeypatch.setattr(bufmod, "GROUP_MAX", 4)  # several groups in this short recording
     part = tmp_path / "part.h5"
     code, _, err = run_cli([*args, "--out", part], capsys)
@@ -1030,7 +1035,7 @@ def test_a_recording_that_runs_out_of_space_keeps_its_cycles_and_resumes_to_the_
     assert "Traceback" not in err
     kept = read_buffer(part)
     assert 0 < kept.n_cycles < read_buffer(tmp_path / "whole.h5").n_cycles
-    monkeypatch.setattr(bufmod.os, "statvfs", real)
+    monkeypatch.setattr(os, "statvfs", real)
     code, _, err = run_cli([*args, "--out", part, "--resume"], capsys)
     assert code == 0, err
     a, b = read_buffer(part), read_buffer(tmp_path / "whole.h5")
@@ -1045,18 +1050,8 @@ def test_plan_on_a_full_device_is_one_line_and_keeps_its_frames(tmp_path, capsys
 
     f = tmp_path / "s.json"
     run_cli(["scenario", "make", "straight", "--length", "300", "--out", f], capsys)
-    cfg = tmp_path / "p.toml"
-    cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
-    real, calls = os.statvfs, {"n": 0}
-
-    class Full:
-        f_frsize, f_bavail = 4096, 10
-
-    def statvfs(path):
-        calls["n"] += 1
-        return real(path) if calls["n"] <= 1 else Full()
-
-    monkeypatch.setattr(os, "statvfs", statvfs)
+    cfg = _small(tmp_path)
+    _full_after(monkeypatch, 1)
     out = tmp_path / "run"
     code, _, err = run_cli(["plan", "--scenario", f, "--config", cfg, "--cycles", "40", "--out", out], capsys)
     lines = [ln for ln in err.strip().splitlines() if not ln.startswith("plan: ")]
@@ -1099,8 +1094,7 @@ def test_every_writing_command_on_a_full_tmpfs_is_one_line(tmp_path, capsys):
         pytest.skip("cannot mount a tmpfs here")
     try:
         f = tmp_path / "s.json"
-        cfg = tmp_path / "p.toml"
-        cfg.write_text("[planner]\nbudget = 32\nactions_lon = 4\nactions_lat = 2\nhorizon_steps = 4\n")
+        cfg = _small(tmp_path)
         run_cli(["scenario", "make", "straight", "--length", "300", "--out", f], capsys)
         run_cli(["plan", "--scenario", f, "--config", cfg, "--cycles", "20", "--out", tmp_path / "run"], capsys)
         run_cli(["record", "--scenario", f, "--config", cfg, "--max-cycles", "5", "--out", tmp_path / "b.h5"], capsys)
