@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .layout import FEATURE_NAMES, FEATURE_SETS, K
-from .numbers import check_size
+from .numbers import check_size, finite_ints
 
 
 def _f(default: Any, unit: str, lo: float | None, hi: float | None, doc: str, **kw: Any) -> Any:
@@ -380,18 +380,6 @@ def _build(cls: type, data: dict[str, Any], path: object, section: str) -> Any:
     return cls(**kwargs)
 
 
-def _finite_ints(value):
-    """Integers beyond float64 as signed infinity, so every key's finite-number check names them (float() of such
-    an integer would raise OverflowError)."""
-    if isinstance(value, dict):
-        return {k: _finite_ints(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_finite_ints(v) for v in value]
-    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 2**1023:
-        return math.inf if value > 0 else -math.inf
-    return value
-
-
 def read_toml(path: str | Path) -> dict[str, Any]:
     """Parse a TOML file, turning every failure into a :class:`ConfigError` naming the file."""
     p = Path(path)
@@ -399,7 +387,7 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         check_size(p, "configuration")
     try:
         with p.open("rb") as fh:
-            return _finite_ints(tomllib.load(fh))
+            return finite_ints(tomllib.load(fh))
     except FileNotFoundError:
         raise ConfigError("file not found", p) from None
     except ValueError as e:  # Python's limit on the digits of an integer

@@ -30,6 +30,18 @@ def _float(text: str) -> float:
     return float(text)  # beyond float64 reads as inf, which every reader refuses by key
 
 
+def finite_ints(value):
+    """A parsed file (TOML) with its integers beyond float64 as signed infinity, so every key's finite-number
+    check names them (float() of such an integer would raise OverflowError)."""
+    if isinstance(value, dict):
+        return {k: finite_ints(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [finite_ints(v) for v in value]
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 2**1023:
+        return math.inf if value > 0 else -math.inf
+    return value
+
+
 def loads_json(text: str):
     """``json.loads`` whose huge integers become infinite floats, so a reader's finite-number check names the key
     instead of an OverflowError or Python's integer-digit limit escaping."""

@@ -29,7 +29,7 @@ from drive_irl.config import (
 from drive_irl.config import random_weights as make_random
 from drive_irl.errors import InputError
 from drive_irl.irl.diagnose import describe_gaps, diagnose
-from drive_irl.irl.evaluate import bootstrap_reduction, evaluate, summarize, write_per_cycle
+from drive_irl.irl.evaluate import BASELINES, bootstrap_reduction, evaluate, summarize, write_per_cycle
 from drive_irl.irl.plots import caption, evaluation_figures, situational_figures, training_figure
 from drive_irl.irl.record import InputCache, record, rerecorder
 from drive_irl.irl.situational import SituationalConfig
@@ -103,21 +103,18 @@ def demo_table(summary: dict) -> list[str]:
         "| IRL(expert) vs expert | constant velocity / CTRV / closest policy |",
         "|---|---|---|---|---|---|---|---|",
     ]
+
+    def spread(st: dict | None) -> str:
+        return "-" if st is None else f"{st['mean']:.3f} ({st['min']:.3f} to {st['max']:.3f})"
+
     for kind, seg in summary["segments"].items():
         rf, sp = seg["reward_functions"], seg["random_seeds"]
-
-        def m(name: str, rf=rf) -> str:
-            return metres(rf.get(name, {}).get("mean_optimal_distance"))
-
+        m = {n: metres(rf.get(n, {}).get("mean_optimal_distance")) for n in ("expert", "irl_expert", *BASELINES)}
         red = seg["reductions"].get("irl_expert", {}).get("optimal_distance")
-
-        def spread(st: dict | None) -> str:
-            return "-" if st is None else f"{st['mean']:.3f} ({st['min']:.3f} to {st['max']:.3f})"
-
         rows.append(
-            f"| {md_escape(kind)} | {spread(sp['random'])} | {m('expert')} | {spread(sp['irl_random'])} "
-            f"| {m('irl_expert')} | {_spread(sp['reduction'], '%')} | {'-' if red is None else f'{-100 * red:+.0f} %'} "
-            f"| {m('constant_velocity')} / {m('ctrv')} / {m('oracle')} |"
+            f"| {md_escape(kind)} | {spread(sp['random'])} | {m['expert']} | {spread(sp['irl_random'])} "
+            f"| {m['irl_expert']} | {_spread(sp['reduction'], '%')} | {'-' if red is None else f'{-100 * red:+.0f} %'} "
+            f"| {m['constant_velocity']} / {m['ctrv']} / {m['oracle']} |"
         )
     return rows
 
